@@ -1,0 +1,42 @@
+# The README's two commands: `make demo` and `make test`.
+# Both create .venv/ on first use and install everything into it.
+
+PYTHON ?= python3
+VENV ?= .venv
+VPY := $(VENV)/bin/python
+SOURCES := $(shell find ehydraulic_control ehydraulic_sim config launch resource -type f \
+             -not -path '*/__pycache__/*' 2>/dev/null) setup.py setup.cfg package.xml
+
+# ROS traffic stays on this machine unless the user chose otherwise.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export AMENT_PREFIX_PATH := $(abspath $(VENV))
+export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
+
+.PHONY: venv demo test lint bench clean
+
+venv: $(VENV)/.project-installed
+
+$(VENV)/.deps-installed: requirements.txt
+	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --upgrade pip
+	$(VPY) -m pip install --quiet -r requirements.txt
+	touch $@
+
+# A plain `pip install .` so that data_files (config/, launch/, the ament
+# index marker) land under $(VENV)/share; redone whenever a source changes.
+$(VENV)/.project-installed: $(VENV)/.deps-installed $(SOURCES)
+	$(VPY) -m pip install --quiet --no-deps --force-reinstall .
+	touch $@
+
+demo: venv
+	$(VENV)/bin/ehydraulic demo
+
+test: venv
+	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks
+	cd test && ../$(VENV)/bin/python -m pytest -q
+
+bench: venv
+	$(VPY) benchmarks/run_all.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info runs

@@ -1,0 +1,9 @@
+"""ehydraulic_control: nonlinear position control of an electrohydraulic actuator.
+
+Implements "Cascade Tuning for Nonlinear Position Control of an
+Electrohydraulic Actuator": the near input-output linearising position
+controller, its equivalent cascade, the tuning rule, and a PID baseline.
+The math modules (rig, model, laws, tuning, reference, limits) do not import rclpy.
+"""
+
+__version__ = "0.1.0"

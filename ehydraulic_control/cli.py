@@ -1,0 +1,286 @@
+"""The ``ehydraulic`` command line: tune, simulate, demo.
+
+Bad input gives one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .laws import CascadeGains, GainError, IOGains, PIDGains
+from .reference import REFERENCE_TYPES, ReferenceError, make_reference
+from .rig import RigParameterError, RigParameters, default_rig, load_rig
+from .structures import POSITION_STRUCTURES, default_pid_gains, make_position_law
+from .tuning import (
+    Decomposition,
+    TuningError,
+    cascade_decompositions,
+    cascade_gains,
+    describe,
+    io_gains_from_poles,
+)
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors are one line and exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def _number(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+# ------------------------------------------------------------------ tune
+
+
+def _format_pole(p: complex) -> str:
+    if abs(p.imag) < 1e-9 * max(1.0, abs(p)):
+        return f"{p.real:.4g}"
+    return f"{p.real:.4g}{p.imag:+.4g}j"
+
+
+def _print_table(decompositions: list[Decomposition], m_p: float) -> None:
+    print(f"m_p = {m_p:g} kg; {len(decompositions)} cascade decomposition(s)"
+          + (", fastest inner loop first" if len(decompositions) > 1 else ""))
+    header = (f"{'':>3} {'k_o [1/s]':>11} {'k_p [N/m]':>11} {'k_v [N·s/m]':>12} "
+              f"{'k1 [1/s³]':>11} {'k2 [1/s²]':>11} {'k3 [1/s]':>10} "
+              f"{'inner pole':>10} {'outer poles [rad/s]':>22} {'ω_n':>8} {'ζ':>6}")
+    print(header)
+    for n, d in enumerate(decompositions, 1):
+        g, io = d.gains, d.io
+        outer = ", ".join(_format_pole(p) for p in d.outer_poles)
+        print(f"{n:>3} {g.k_o:>11.5g} {g.k_p:>11.5g} {g.k_v:>12.5g} {io.k1:>11.5g} "
+              f"{io.k2:>11.5g} {io.k3:>10.5g} {d.inner_pole:>10.4g} {outer:>22} "
+              f"{d.omega_n:>8.4g} {d.zeta:>6.3f}")
+
+
+def _mass(args: argparse.Namespace) -> float:
+    if args.mass is not None:
+        return args.mass
+    if args.rig is not None:
+        return load_rig(args.rig).m_p
+    raise UsageError("missing --mass M (kg) or --rig FILE")
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    modes = [args.pole is not None, args.poles is not None,
+             any(v is not None for v in (args.k1, args.k2, args.k3)),
+             any(v is not None for v in (args.k_o, args.k_p, args.k_v))]
+    if sum(modes) != 1:
+        raise UsageError("give exactly one of --pole A, --poles P1 P2 P3, "
+                         "--k1 --k2 --k3, or --k-o --k-p --k-v")
+    m_p = _mass(args)
+    if args.pole is not None:
+        decompositions = [describe(cascade_gains(args.pole, m_p), m_p)]
+    elif args.poles is not None:
+        decompositions = cascade_decompositions(io_gains_from_poles(args.poles), m_p)
+    elif modes[2]:
+        if None in (args.k1, args.k2, args.k3):
+            raise UsageError("--k1, --k2 and --k3 go together")
+        decompositions = cascade_decompositions(IOGains(args.k1, args.k2, args.k3), m_p)
+    else:
+        if None in (args.k_o, args.k_p, args.k_v):
+            raise UsageError("--k-o, --k-p and --k-v go together")
+        gains = CascadeGains(args.k_o, args.k_p, args.k_v)
+        decompositions = [describe(gains, m_p)]
+    if args.json:
+        items = [d.as_dict() for d in decompositions]
+        print(json.dumps(items[0] if len(items) == 1 else items, indent=2))
+    else:
+        _print_table(decompositions, m_p)
+    return 0
+
+
+# ------------------------------------------------------------------ simulate
+
+
+def _rig(args: argparse.Namespace) -> RigParameters:
+    return load_rig(args.rig) if args.rig else default_rig()
+
+
+def _cascade_from_args(args: argparse.Namespace, m_p: float) -> CascadeGains:
+    explicit = [args.k_o, args.k_p, args.k_v]
+    if any(v is not None for v in explicit):
+        if None in explicit:
+            raise UsageError("--k-o, --k-p and --k-v go together")
+        if args.pole is not None:
+            raise UsageError("give --pole or --k-o/--k-p/--k-v, not both")
+        return CascadeGains(*explicit)
+    return cascade_gains(args.pole if args.pole is not None else 250.0, m_p)
+
+
+def _pid_from_args(args: argparse.Namespace, rig: RigParameters) -> PIDGains:
+    base = default_pid_gains(rig)
+    return PIDGains(
+        p=base.p if args.pid_p is None else args.pid_p,
+        i=base.i if args.pid_i is None else args.pid_i,
+        d=base.d if args.pid_d is None else args.pid_d,
+        ff=base.ff if args.pid_ff is None else args.pid_ff,
+        anti_windup=args.anti_windup,
+    )
+
+
+def _reference_from_args(args: argparse.Namespace):
+    return make_reference(args.reference, amplitude=args.amplitude, offset=args.offset,
+                          start_time=args.start_time, rise_time=args.rise_time,
+                          frequency=args.frequency, f1=args.f1,
+                          duration=args.chirp_duration)
+
+
+def _simulate(structure: str, args: argparse.Namespace, rig: RigParameters):
+    from ehydraulic_sim.runner import run_closed_loop
+
+    dt = 1.0 / args.control_rate
+    law = make_position_law(structure, rig, dt, cascade=_cascade_from_args(args, rig.m_p),
+                            pid=_pid_from_args(args, rig), sign_rule=args.sign_rule,
+                            derivative=args.derivative, cutoff_hz=args.cutoff_hz)
+    return run_closed_loop(law, _reference_from_args(args), rig, duration=args.duration,
+                           control_rate=args.control_rate, x0=args.initial_position)
+
+
+def _print_metrics(label: str, result) -> None:
+    m = result.metrics()
+    print(f"{label:<16} max|e| = {m.max_abs_error * 1e3:8.4f} mm   "
+          f"RMS e = {m.rms_error * 1e3:8.4f} mm   "
+          f"saturated {m.saturated_share * 100:5.1f} %")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    rig = _rig(args)
+    result = _simulate(args.structure, args, rig)
+    if args.out:
+        result.write_csv(args.out)
+        print(f"wrote {args.out} ({len(result.t)} rows)")
+    _print_metrics(args.structure, result)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    rig = _rig(args)
+    out = Path(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"Offline closed loop, default rig (m_p = {rig.m_p} kg): tanh step "
+          f"{args.amplitude * 1e3:g} mm, rise {args.rise_time * 1e3:g} ms, "
+          f"poles -{args.pole if args.pole else 250:g}, {args.control_rate:g} Hz control")
+    for structure in POSITION_STRUCTURES:
+        result = _simulate(structure, args, rig)
+        path = out / f"demo_{structure}.csv"
+        result.write_csv(path)
+        _print_metrics(structure, result)
+    print(f"traces in {out}/demo_*.csv")
+    return 0
+
+
+# ------------------------------------------------------------------ main
+
+
+def _add_rig(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", type=Path, help="rig params file (default: config/rig.yaml)")
+
+
+def _add_sim_options(p: argparse.ArgumentParser) -> None:
+    _add_rig(p)
+    p.add_argument("--pole", type=_positive, help="all three poles at -A [rad/s] (36)")
+    p.add_argument("--k-o", dest="k_o", type=_positive, help="force loop gain [1/s]")
+    p.add_argument("--k-p", dest="k_p", type=_positive, help="position gain [N/m]")
+    p.add_argument("--k-v", dest="k_v", type=_positive, help="velocity gain [N·s/m]")
+    p.add_argument("--pid-p", type=_number, help="PID P gain [A/m]")
+    p.add_argument("--pid-i", type=_number, help="PID I gain [A/(m·s)]")
+    p.add_argument("--pid-d", type=_number, help="PID D gain [A·s/m]")
+    p.add_argument("--pid-ff", type=_number, help="PID velocity feedforward [A·s/m]")
+    p.add_argument("--anti-windup", default="back_calculation",
+                   choices=("back_calculation", "conditional", "none"))
+    p.add_argument("--sign-rule", default="exact", choices=("exact", "previous"))
+    p.add_argument("--derivative", default="analytic", choices=("analytic", "numerical"),
+                   help="cascade F_p,d derivative")
+    p.add_argument("--cutoff-hz", type=_positive, default=200.0,
+                   help="numerical derivative low-pass cutoff [Hz]")
+    p.add_argument("--reference", default="tanh_step", choices=REFERENCE_TYPES)
+    p.add_argument("--amplitude", type=_number, default=0.01, help="[m]")
+    p.add_argument("--offset", type=_number, default=0.0, help="[m]")
+    p.add_argument("--start-time", type=_number, default=0.1, help="tanh step centre [s]")
+    p.add_argument("--rise-time", type=_positive, default=0.05, help="10-90 %% [s]")
+    p.add_argument("--frequency", type=_positive, default=2.0, help="sine / chirp f0 [Hz]")
+    p.add_argument("--f1", type=_positive, default=10.0, help="chirp end frequency [Hz]")
+    p.add_argument("--chirp-duration", type=_positive, default=5.0, help="[s]")
+    p.add_argument("--initial-position", type=_number, default=0.0, help="x_p(0) [m]")
+    p.add_argument("--duration", type=_positive, default=0.5, help="[s]")
+    p.add_argument("--control-rate", type=_positive, default=1000.0, help="[Hz]")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``ehydraulic``."""
+    parser = _Parser(prog="ehydraulic", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    tune = sub.add_parser("tune", help="poles -> gains and back (Eqs. (35), (36))")
+    tune.add_argument("--pole", type=_positive, help="all three poles at -A [rad/s]")
+    tune.add_argument("--poles", type=_positive, nargs=3, metavar="P",
+                      help="three pole magnitudes [rad/s]")
+    tune.add_argument("--k1", type=_positive, help="[1/s³]")
+    tune.add_argument("--k2", type=_positive, help="[1/s²]")
+    tune.add_argument("--k3", type=_positive, help="[1/s]")
+    tune.add_argument("--k-o", dest="k_o", type=_positive, help="[1/s]")
+    tune.add_argument("--k-p", dest="k_p", type=_positive, help="[N/m]")
+    tune.add_argument("--k-v", dest="k_v", type=_positive, help="[N·s/m]")
+    tune.add_argument("--mass", type=_positive, help="moving mass m_p [kg]")
+    _add_rig(tune)
+    tune.add_argument("--json", action="store_true", help="machine-readable output")
+    tune.set_defaults(func=_cmd_tune)
+
+    sim = sub.add_parser("simulate", help="offline closed loop to CSV")
+    sim.add_argument("--structure", default="io_linearizing", choices=POSITION_STRUCTURES)
+    _add_sim_options(sim)
+    sim.add_argument("--out", type=Path, help="CSV file to write")
+    sim.set_defaults(func=_cmd_simulate)
+
+    demo = sub.add_parser("demo", help="offline comparison of the three structures")
+    _add_sim_options(demo)
+    demo.add_argument("--out-dir", default="runs", help="folder for the CSV traces")
+    demo.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``ehydraulic`` console script."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.func(args))
+    except (UsageError, GainError, TuningError, RigParameterError, ReferenceError,
+            ValueError, OSError) as exc:
+        command = f"ehydraulic {argv[0]}" if argv else "ehydraulic"
+        if argv is None and len(sys.argv) > 1:
+            command = f"ehydraulic {sys.argv[1]}"
+        print(f"{command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,425 @@
+"""Control laws of the paper: force loop (22), near-IO (30), cascade (31)+(22), PID.
+
+Each law has one implementation: a compiled kernel of floats (used as is by
+the batch simulator) and a small class that keeps its state (previous sign,
+derivative filters, integrators) for the offline runner and the nodes.
+Conventions: e = x_p − x_d, ī_v = i_v − i_v,off, SI units.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .limits import saturate
+from .model import (
+    GRAVITY,
+    I_V_OFF,
+    M_P,
+    acceleration,
+    f_F,
+    friction,
+    friction_slope,
+    g_F_branches,
+    pressure_force,
+)
+from .rig import RigParameters
+
+__all__ = [
+    "SIGN_RULES",
+    "CascadeController",
+    "CascadeGains",
+    "ControlOutput",
+    "ForceController",
+    "GainError",
+    "IOGains",
+    "Measurement",
+    "NearIOController",
+    "PIDController",
+    "PIDGains",
+    "ReferenceSample",
+    "cascade_force_demand",
+    "force_rate_target",
+    "io_force_rate_target",
+    "linearizing_current",
+]
+
+SIGN_EXACT = 0
+SIGN_PREVIOUS = 1
+SIGN_RULES: dict[str, int] = {"exact": SIGN_EXACT, "previous": SIGN_PREVIOUS}
+
+#: g_F below this share of its mid-pressure value is treated as this share
+#: (pressures outside p_R..p_S would otherwise make the inversion blow up).
+G_F_FLOOR_SHARE = 1e-3
+
+
+class GainError(ValueError):
+    """A controller gain or setting breaks its rule."""
+
+
+def _check_positive(name: str, value: float, unit: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise GainError(f"{name} = {value!r} must be a number in {unit}")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise GainError(f"{name} = {value} {unit} must be positive and finite")
+    return value
+
+
+@dataclass(frozen=True)
+class CascadeGains:
+    """Cascade gains: inner force loop k_o [1/s], outer loop k_p [N/m], k_v [N·s/m]."""
+
+    k_o: float
+    k_p: float
+    k_v: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "k_o", _check_positive("k_o", self.k_o, "1/s"))
+        object.__setattr__(self, "k_p", _check_positive("k_p", self.k_p, "N/m"))
+        object.__setattr__(self, "k_v", _check_positive("k_v", self.k_v, "N·s/m"))
+
+
+@dataclass(frozen=True)
+class IOGains:
+    """Near-IO gains of Eq. (29): k1 [1/s³], k2 [1/s²], k3 [1/s]."""
+
+    k1: float
+    k2: float
+    k3: float
+
+    def __post_init__(self) -> None:
+        for name, unit in (("k1", "1/s³"), ("k2", "1/s²"), ("k3", "1/s")):
+            object.__setattr__(self, name, _check_positive(name, getattr(self, name), unit))
+        if self.k3 * self.k2 <= self.k1:
+            raise GainError(
+                f"k1 = {self.k1:.4g}, k2 = {self.k2:.4g}, k3 = {self.k3:.4g}: "
+                f"e''' + k3 ë + k2 ė + k1 e = 0 is unstable (needs k3·k2 > k1)"
+            )
+
+
+class Measurement(NamedTuple):
+    """One sample of the rig's sensors (SI units)."""
+
+    x_p: float
+    v_p: float
+    p_b: float
+    p_t: float
+    p_S: float
+    p_R: float
+
+
+class ReferenceSample(NamedTuple):
+    """Desired position and its first three time derivatives [m, m/s, m/s², m/s³]."""
+
+    x: float
+    dx: float
+    ddx: float
+    dddx: float
+
+
+class ControlOutput(NamedTuple):
+    """What a law computed in one cycle.
+
+    ``i_v`` is the applied (saturated) current [A], ``i_unsat`` the law's
+    value before saturation, ``w`` the commanded force rate Ḟ_p [N/s] of the
+    linearised loop (v of Eq. (19)), ``F_pd``/``dF_pd`` the desired force and
+    its rate (cascade and force loops; NaN otherwise), ``sign`` the g_F branch.
+    """
+
+    i_v: float
+    i_unsat: float
+    w: float
+    F_pd: float
+    dF_pd: float
+    sign: float
+
+
+# ---------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def linearizing_current(w: float, x_p: float, v_p: float, p_b: float, p_t: float,
+                        p_S: float, p_R: float, sign_rule: int, prev_sign: float,
+                        g_min: float, rig: np.ndarray) -> tuple[float, float]:
+    """Current i_v that makes Ḟ_p = w: Eq. (18), ī_v = (w − f_F)/g_F.
+
+    ``sign_rule`` picks the g_F branch: exact, sgn(ī_v) = sgn(w − f_F)
+    (both branches positive, DESIGN.md §2), or previous, the paper's sign of
+    the previous sample. Returns (i_v [A], sign of the ī_v computed).
+    """
+    drift = f_F(x_p, v_p, p_b, p_t, rig)
+    g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, rig)
+    if sign_rule == SIGN_EXACT:
+        branch = 1.0 if w - drift >= 0.0 else -1.0
+    else:
+        branch = prev_sign
+    g = g_pos if branch >= 0.0 else g_neg
+    if g < g_min:
+        g = g_min
+    ibar = (w - drift) / g
+    return ibar + rig[I_V_OFF], (1.0 if ibar >= 0.0 else -1.0)
+
+
+@njit(cache=True)
+def force_rate_target(F_pd: float, dF_pd: float, k_o: float, p_b: float, p_t: float,
+                      rig: np.ndarray) -> float:
+    """Force loop, Eq. (20): v = Ḟ_p,d − k_o (F_p − F_p,d) [N/s]."""
+    return dF_pd - k_o * (pressure_force(p_b, p_t, rig) - F_pd)
+
+
+@njit(cache=True)
+def io_force_rate_target(k1: float, k2: float, k3: float, x_d: float, dx_d: float,
+                         ddx_d: float, dddx_d: float, x_p: float, v_p: float, p_b: float,
+                         p_t: float, F_L: float, dF_L: float, rig: np.ndarray) -> float:
+    """Near-IO position law, Eqs. (28), (30), as a force-rate target [N/s].
+
+    w = m_p (x_d''' − k3 ë − k2 ė − k1 e) + Ḟ_f + Ḟ_L, so that (w − f_F)/g_F is
+    Eq. (30). ẍ_p comes from the measured pressures (Eq. (9)) and
+    Ḟ_f = (dF_f/dv) ẍ_p.
+    """
+    a_p = acceleration(v_p, p_b, p_t, F_L, rig)
+    e = x_p - x_d
+    de = v_p - dx_d
+    dde = a_p - ddx_d
+    dF_f = friction_slope(v_p, rig) * a_p
+    return rig[M_P] * (dddx_d - k3 * dde - k2 * de - k1 * e) + dF_f + dF_L
+
+
+@njit(cache=True)
+def cascade_force_demand(k_p: float, k_v: float, x_d: float, dx_d: float, ddx_d: float,
+                         dddx_d: float, x_p: float, v_p: float, p_b: float, p_t: float,
+                         F_L: float, dF_L: float, rig: np.ndarray) -> tuple[float, float]:
+    """Outer loop, Eq. (31): F_p,d [N] and its analytic rate Ḟ_p,d [N/s].
+
+    F_p,d = m_p ẍ_d − k_v ė − k_p e + F_L + F_f + m_p g;
+    Ḟ_p,d = m_p x_d''' − k_v ë − k_p ė + Ḟ_L + Ḟ_f with ẍ_p from the pressures.
+    """
+    m = rig[M_P]
+    a_p = acceleration(v_p, p_b, p_t, F_L, rig)
+    e = x_p - x_d
+    de = v_p - dx_d
+    dde = a_p - ddx_d
+    F_pd = m * ddx_d - k_v * de - k_p * e + F_L + friction(v_p, rig) + m * rig[GRAVITY]
+    dF_pd = m * dddx_d - k_v * dde - k_p * de + dF_L + friction_slope(v_p, rig) * a_p
+    return F_pd, dF_pd
+
+
+# ---------------------------------------------------------------- classes
+
+
+def _sign_rule_code(sign_rule: str) -> int:
+    if sign_rule not in SIGN_RULES:
+        raise GainError(f"sign_rule = {sign_rule!r} must be one of {sorted(SIGN_RULES)}")
+    return SIGN_RULES[sign_rule]
+
+
+def _g_floor(rig: RigParameters) -> float:
+    mid = 0.5 * (rig.p_S + rig.p_R)
+    g_pos, g_neg = g_F_branches(0.0, mid, mid, rig.p_S, rig.p_R, rig.vector())
+    return G_F_FLOOR_SHARE * min(g_pos, g_neg)
+
+
+def _check_dt(dt: float) -> float:
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+        raise GainError(f"dt = {dt!r} s must be positive and finite")
+    return float(dt)
+
+
+class _LinearizingLaw:
+    """Shared state of the laws that invert Eq. (15): rig, sign rule, saturation."""
+
+    def __init__(self, rig: RigParameters, dt: float, sign_rule: str) -> None:
+        self.rig = rig
+        self.dt = _check_dt(dt)
+        self._rig_vector = rig.vector()
+        self._sign_rule = _sign_rule_code(sign_rule)
+        self.sign_rule = sign_rule
+        self._g_min = _g_floor(rig)
+        self._prev_sign = math.nan
+
+    def reset(self) -> None:
+        """Forget the previous sample (sign memory, filters)."""
+        self._prev_sign = math.nan
+
+    def _current(self, w: float, m: Measurement) -> tuple[float, float, float]:
+        # The first sample has no previous sign: it takes the exact one.
+        rule = SIGN_EXACT if self._prev_sign != self._prev_sign else self._sign_rule
+        i_unsat, sign = linearizing_current(
+            w, m.x_p, m.v_p, m.p_b, m.p_t, m.p_S, m.p_R, rule,
+            self._prev_sign, self._g_min, self._rig_vector)
+        self._prev_sign = sign
+        return saturate(i_unsat, self.rig.i_rated), i_unsat, sign
+
+
+class ForceController(_LinearizingLaw):
+    """Near-IO pressure-force tracking controller, Eq. (22).
+
+    ī_v = (Ḟ_p,d − k_o e_F − f_F)/g_F with e_F = F_p − F_p,d; the force error
+    then obeys ė_F + k_o e_F = 0 (Eq. (21)).
+    """
+
+    def __init__(self, rig: RigParameters, k_o: float, dt: float,
+                 sign_rule: str = "exact") -> None:
+        super().__init__(rig, dt, sign_rule)
+        self.k_o = _check_positive("k_o", k_o, "1/s")
+
+    def update(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:
+        """Current for the desired force F_p,d [N] and its rate Ḟ_p,d [N/s]."""
+        w = force_rate_target(F_pd, dF_pd, self.k_o, m.p_b, m.p_t, self._rig_vector)
+        i_v, i_unsat, sign = self._current(w, m)
+        return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
+
+
+class NearIOController(_LinearizingLaw):
+    """Near input-output linearising position controller, Eq. (30).
+
+    The error obeys e''' + k3 ë + k2 ė + k1 e = 0 (Eq. (29)). Gains are best
+    set from cascade gains by Eq. (35) (:func:`ehydraulic_control.tuning.io_gains`).
+    """
+
+    def __init__(self, rig: RigParameters, gains: IOGains, dt: float,
+                 sign_rule: str = "exact") -> None:
+        super().__init__(rig, dt, sign_rule)
+        self.gains = gains
+
+    def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
+        """Current for the reference sample and the measurement."""
+        g = self.gains
+        rig = self.rig
+        w = io_force_rate_target(g.k1, g.k2, g.k3, ref.x, ref.dx, ref.ddx, ref.dddx,
+                                 m.x_p, m.v_p, m.p_b, m.p_t, rig.F_L, 0.0,
+                                 self._rig_vector)
+        i_v, i_unsat, sign = self._current(w, m)
+        return ControlOutput(i_v, i_unsat, w, math.nan, math.nan, sign)
+
+
+DERIVATIVES = ("analytic", "numerical")
+
+
+class CascadeController(_LinearizingLaw):
+    """Cascade: outer position loop (31) feeding the force loop (22).
+
+    ``derivative='analytic'`` differentiates F_p,d through the model (ẍ_p from
+    measured pressures, DESIGN.md §2): identical to :class:`NearIOController`
+    with gains from Eq. (35). ``'numerical'`` is the paper's practical
+    variant: a backward difference of F_p,d through a first-order low-pass
+    with cutoff ``cutoff_hz`` (Ḟ_p,d ≈ s/(τ s + 1) F_p,d, τ = 1/(2π f_c),
+    backward Euler).
+    """
+
+    def __init__(self, rig: RigParameters, gains: CascadeGains, dt: float,
+                 derivative: str = "analytic", cutoff_hz: float = 200.0,
+                 sign_rule: str = "exact") -> None:
+        super().__init__(rig, dt, sign_rule)
+        if derivative not in DERIVATIVES:
+            raise GainError(f"derivative = {derivative!r} must be one of {DERIVATIVES}")
+        self.gains = gains
+        self.derivative = derivative
+        self.cutoff_hz = _check_positive("cutoff_hz", cutoff_hz, "Hz")
+        self._tau = 1.0 / (2.0 * math.pi * self.cutoff_hz)
+        self._F_pd_prev = math.nan
+        self._dF_pd_filtered = 0.0
+
+    def reset(self) -> None:
+        super().reset()
+        self._F_pd_prev = math.nan
+        self._dF_pd_filtered = 0.0
+
+    def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
+        """Current for the reference sample and the measurement."""
+        g = self.gains
+        rig = self.rig
+        F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx, ref.dddx,
+                                           m.x_p, m.v_p, m.p_b, m.p_t, rig.F_L, 0.0,
+                                           self._rig_vector)
+        if self.derivative == "numerical":
+            if self._F_pd_prev != self._F_pd_prev:  # first sample: no kick
+                self._F_pd_prev = F_pd
+            self._dF_pd_filtered = ((self._tau * self._dF_pd_filtered + F_pd - self._F_pd_prev)
+                                    / (self._tau + self.dt))
+            self._F_pd_prev = F_pd
+            dF_pd = self._dF_pd_filtered
+        w = force_rate_target(F_pd, dF_pd, g.k_o, m.p_b, m.p_t, self._rig_vector)
+        i_v, i_unsat, sign = self._current(w, m)
+        return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
+
+
+ANTI_WINDUP = ("back_calculation", "conditional", "none")
+
+
+@dataclass(frozen=True)
+class PIDGains:
+    """PID baseline in the style of ros2_control's pid_controller.
+
+    u = p e + i ∫e + d ė_f + ff ẋ_d with e = x_d − x_p (note: the opposite
+    sign of the paper's e), derivative filtered by a first-order low-pass of
+    cutoff ``d_filter_hz``. Units: p [A/m], i [A/(m·s)], d [A·s/m],
+    ff [A·s/m] (velocity feedforward; 1/K_q for a valve of flow gain K_q).
+    ``anti_windup``: back_calculation (integrator tracks the clamp with time
+    constant ``tracking_time_s``), conditional (integration paused while the
+    output is clamped and the error pushes further into the clamp), or none.
+    """
+
+    p: float
+    i: float = 0.0
+    d: float = 0.0
+    ff: float = 0.0
+    d_filter_hz: float = 500.0
+    anti_windup: str = "back_calculation"
+    tracking_time_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("p", "i", "d", "ff"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0.0:
+                raise GainError(f"PID gain {name} = {value!r} must be finite and ≥ 0")
+            object.__setattr__(self, name, float(value))
+        object.__setattr__(self, "d_filter_hz",
+                           _check_positive("d_filter_hz", self.d_filter_hz, "Hz"))
+        object.__setattr__(self, "tracking_time_s",
+                           _check_positive("tracking_time_s", self.tracking_time_s, "s"))
+        if self.anti_windup not in ANTI_WINDUP:
+            raise GainError(f"anti_windup = {self.anti_windup!r} must be one of {ANTI_WINDUP}")
+
+
+class PIDController:
+    """Position PID baseline with derivative filter, feedforward and anti-windup."""
+
+    def __init__(self, rig: RigParameters, gains: PIDGains, dt: float) -> None:
+        self.rig = rig
+        self.gains = gains
+        self.dt = _check_dt(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the integrator and the derivative filter."""
+        self.integral = 0.0
+        self._e_prev = math.nan
+        self._d_term = 0.0
+
+    def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
+        """Current for the reference sample and the measurement."""
+        g = self.gains
+        dt = self.dt
+        e = ref.x - m.x_p
+        if self._e_prev != self._e_prev:
+            self._e_prev = e
+        tau = 1.0 / (2.0 * math.pi * g.d_filter_hz)
+        self._d_term = (tau * self._d_term + g.d * (e - self._e_prev)) / (tau + dt)
+        self._e_prev = e
+        u = g.p * e + self.integral + self._d_term + g.ff * ref.dx + self.rig.i_v_off
+        i_v = saturate(u, self.rig.i_rated)
+        if g.anti_windup == "back_calculation":
+            self.integral += dt * (g.i * e + (i_v - u) / g.tracking_time_s)
+        elif g.anti_windup == "conditional":
+            if i_v == u or (u > i_v and e < 0.0) or (u < i_v and e > 0.0):
+                self.integral += dt * g.i * e
+        else:
+            self.integral += dt * g.i * e
+        return ControlOutput(i_v, u, math.nan, math.nan, math.nan, 1.0 if u >= 0 else -1.0)

@@ -1,0 +1,1 @@
+"""The plant side of ehydraulic_control: integrator, offline closed-loop runner."""

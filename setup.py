@@ -1,0 +1,33 @@
+"""ament_python package ehydraulic_control (colcon build, or pip install .)."""
+
+from glob import glob
+
+from setuptools import setup
+
+package_name = "ehydraulic_control"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=["ehydraulic_control", "ehydraulic_sim"],
+    package_data={"ehydraulic_control": ["py.typed"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
+        (f"share/{package_name}", ["package.xml"]),
+        (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.eds")),
+        (f"share/{package_name}/launch", glob("launch/*.py")),
+    ],
+    python_requires=">=3.11",
+    install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml"],
+    extras_require={"test": ["pytest", "hypothesis", "ruff"]},
+    zip_safe=False,
+    maintainer="ehydraulic_control maintainers",
+    maintainer_email="maintainers@ehydraulic-control.invalid",
+    description="Nonlinear position control of a servo-hydraulic test rig (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "ehydraulic = ehydraulic_control.cli:main",
+        ],
+    },
+)

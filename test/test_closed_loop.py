@@ -1,0 +1,142 @@
+"""Closed loop on the ideal model: the paper's theory, equivalence and sign rules."""
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from ehydraulic_control.model import pressure_force_rate
+from ehydraulic_control.reference import Hold, TanhStep
+from ehydraulic_control.structures import default_pid_gains, make_position_law
+from ehydraulic_control.tuning import cascade_gains, io_gains, io_gains_from_poles
+from ehydraulic_sim.runner import run_closed_loop
+
+OFFSET = 0.002  # m
+
+
+def _third_order_error(io, e0, t):
+    """Closed-form solution of e''' + k3 ë + k2 ė + k1 e = 0, e(0)=e0, ė(0)=ë(0)=0."""
+    a = np.array([[0, 1, 0], [0, 0, 1], [-io.k1, -io.k2, -io.k3]], dtype=float)
+    return np.array([(expm(a * tk) @ [e0, 0.0, 0.0])[0] for tk in t])
+
+
+def _io_law(rig, rate, a=250.0, **kw):
+    return make_position_law("io_linearizing", rig, 1.0 / rate,
+                             cascade=cascade_gains(a, rig.m_p), **kw)
+
+
+def test_near_io_error_follows_triple_pole_closed_form(rig):
+    a, rate = 250.0, 50_000.0
+    r = run_closed_loop(_io_law(rig, rate, a), Hold(0.0), rig, duration=0.08,
+                        control_rate=rate, x0=OFFSET)
+    theory = OFFSET * (1 + a * r.t + (a * r.t) ** 2 / 2) * np.exp(-a * r.t)
+    deviation = np.max(np.abs(r.error - theory)) / OFFSET
+    assert deviation <= 0.02  # measured 0.70 % at 50 kHz (1.7 % at 20 kHz)
+
+
+def test_near_io_error_follows_distinct_poles(rig):
+    rate = 50_000.0
+    io = io_gains_from_poles([150.0, 250.0, 400.0])
+    from ehydraulic_control.laws import NearIOController
+
+    law = NearIOController(rig, io, 1.0 / rate)
+    r = run_closed_loop(law, Hold(0.0), rig, duration=0.08, control_rate=rate, x0=-OFFSET)
+    theory = _third_order_error(io, -OFFSET, r.t[::20])
+    deviation = np.max(np.abs(r.error[::20] - theory)) / OFFSET
+    assert deviation <= 0.02
+
+
+def test_sampling_degrades_gracefully(rig):
+    """Deviation from the continuous theory shrinks with the control rate (DESIGN §2b)."""
+    a = 250.0
+    deviations = []
+    for rate in (1000.0, 5000.0, 20000.0):
+        r = run_closed_loop(_io_law(rig, rate, a), Hold(0.0), rig, duration=0.08,
+                            control_rate=rate, x0=OFFSET)
+        theory = OFFSET * (1 + a * r.t + (a * r.t) ** 2 / 2) * np.exp(-a * r.t)
+        deviations.append(np.max(np.abs(r.error - theory)) / OFFSET)
+    assert deviations[0] > deviations[1] > deviations[2]
+    assert deviations[2] < 0.02 < deviations[0]
+
+
+@pytest.mark.parametrize("rate", [1000.0, 20000.0])
+def test_cascade_analytic_equals_near_io(rig, rate):
+    """Paper Fig. 3: both structures at poles −250 give the same trajectory."""
+    g = cascade_gains(250.0, rig.m_p)
+    io = run_closed_loop(make_position_law("io_linearizing", rig, 1 / rate, cascade=g),
+                         TanhStep(), rig, duration=0.5, control_rate=rate)
+    ca = run_closed_loop(make_position_law("cascade", rig, 1 / rate, cascade=g),
+                         TanhStep(), rig, duration=0.5, control_rate=rate)
+    assert np.max(np.abs(io.x_p - ca.x_p)) <= 1e-9
+    np.testing.assert_allclose(io.i_v, ca.i_v, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("rate", "cutoff", "bound"),
+                         [(20000.0, 1000.0, 2e-6), (1000.0, 200.0, 6e-5)])
+def test_cascade_numerical_derivative_is_close(rig, rate, cutoff, bound):
+    # Measured: 0.88 µm at 20 kHz / 1 kHz cutoff, 43 µm at 1 kHz / 200 Hz cutoff.
+    g = cascade_gains(250.0, rig.m_p)
+    io = run_closed_loop(make_position_law("io_linearizing", rig, 1 / rate, cascade=g),
+                         TanhStep(), rig, duration=0.5, control_rate=rate)
+    cn = run_closed_loop(make_position_law("cascade", rig, 1 / rate, cascade=g,
+                                           derivative="numerical", cutoff_hz=cutoff),
+                         TanhStep(), rig, duration=0.5, control_rate=rate)
+    difference = np.max(np.abs(io.x_p - cn.x_p))
+    assert 0.0 < difference <= bound
+
+
+def _residuals(rig, r):
+    rv = rig.vector()
+    return np.array([pressure_force_rate(x, v, pb, pt, i, rig.p_S, rig.p_R, rv) - w
+                     for x, v, pb, pt, i, w in zip(r.x_p, r.v_p, r.p_b, r.p_t,
+                                                   r.i_unsat, r.w)])
+
+
+@pytest.mark.parametrize("rate", [1000.0, 20000.0])
+def test_exact_sign_rule_linearizes_every_sample(rig, rate):
+    r = run_closed_loop(_io_law(rig, rate), TanhStep(), rig, duration=0.5, control_rate=rate)
+    ibar = r.i_unsat - rig.i_v_off
+    assert np.count_nonzero(np.diff(np.sign(ibar))) >= 2  # the current does change sign
+    res = _residuals(rig, r)
+    assert np.max(np.abs(res)) <= 1e-12 * np.max(np.abs(r.w)) + 1e-8
+
+
+@pytest.mark.parametrize("rate", [1000.0, 20000.0])
+def test_previous_sign_rule_errs_only_where_the_sign_changes(rig, rate):
+    r = run_closed_loop(_io_law(rig, rate, sign_rule="previous"), TanhStep(), rig,
+                        duration=0.5, control_rate=rate)
+    ibar = r.i_unsat - rig.i_v_off
+    changed = np.flatnonzero(np.diff(np.sign(ibar))) + 1
+    res = np.abs(_residuals(rig, r))
+    tiny = 1e-12 * np.max(np.abs(r.w)) + 1e-8
+    assert changed.size >= 2
+    assert np.all(res[changed] > tiny)  # wrong branch of g_F at each change
+    others = np.setdiff1d(np.arange(len(res)), changed)
+    assert np.max(res[others]) <= tiny
+    # No chatter on this run: the sign changes no more often than the exact rule's.
+    exact = run_closed_loop(_io_law(rig, rate), TanhStep(), rig, duration=0.5,
+                            control_rate=rate)
+    assert changed.size <= np.count_nonzero(np.diff(np.sign(exact.i_unsat))) + 2
+
+
+def test_pid_baseline_tracks_and_saturates_safely(rig):
+    r = run_closed_loop(make_position_law("pid", rig, 1e-3, pid=default_pid_gains(rig)),
+                        TanhStep(), rig, duration=0.5, control_rate=1000.0)
+    m = r.metrics()
+    assert m.max_abs_error < 1e-3  # measured 0.23 mm on the 10 mm step
+    assert np.all(np.abs(r.i_v) <= rig.i_rated)
+    big = run_closed_loop(make_position_law("pid", rig, 1e-3, pid=default_pid_gains(rig)),
+                          TanhStep(amplitude=0.06, rise_time=0.01), rig, duration=0.5,
+                          control_rate=1000.0)
+    assert big.metrics().saturated_share > 0.0
+    assert np.all(np.abs(big.i_v) <= rig.i_rated)
+    assert np.all(np.isfinite(big.x_p))
+
+
+def test_saturation_keeps_unsaturated_value(rig):
+    law = _io_law(rig, 1000.0)
+    r = run_closed_loop(law, TanhStep(amplitude=0.05, rise_time=0.005), rig, duration=0.3,
+                        control_rate=1000.0)
+    saturated = np.abs(r.i_unsat) > rig.i_rated
+    assert saturated.any()
+    np.testing.assert_allclose(np.abs(r.i_v[saturated]), rig.i_rated)
+    assert io_gains(cascade_gains(250.0, rig.m_p), rig.m_p).k3 == pytest.approx(750.0)
