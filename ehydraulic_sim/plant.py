@@ -1,94 +1,269 @@
-"""Integration of the paper's actuator model, Eqs. (1)-(3), (7)-(9), (11), (12).
+"""Integration of the paper's actuator model plus the realism a rig has.
 
-State vector ``[x_p, v_p, p_b, p_t]`` (m, m/s, Pa, Pa). The servovalve is
-ideal, as in the paper: the flow follows the current instantly. Fixed-step
-classical Runge-Kutta (RK4), compiled with numba, over a zero-order-hold
-interval; the step must stay below 2.8/|λ| of the stiffest mode (the
-friction slope near v = 0, DESIGN.md §2), which :func:`max_stable_step` gives.
+State vector ``[x_p, v_p, p_b, p_t, i_s, di_s]`` (m, m/s, Pa, Pa, A, A/s):
+the paper's four states, Eqs. (1)-(3), (7)-(9), (11), (12), and the spool
+position expressed as an equivalent current i_s with its rate. With the
+ideal valve (the paper's assumption, ``valve_bandwidth_hz = 0``) i_s equals
+the held command; otherwise i_s follows the command plus a null offset
+through a second-order lag (bandwidth, damping). Also modelled, each
+switchable by :class:`PlantOptions`: supply pressure dip and ripple, supply
+loss, a stuck spool, end stops at ±stroke and a pressure floor.
+
+Fixed-step classical Runge-Kutta (RK4), compiled with numba, over each
+zero-order-hold interval; the step stays below half of 2.78/|λ| of the
+stiffest mode (the friction slope near v = 0, DESIGN.md §2).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from numba import njit
 
 from ehydraulic_control.model import (
+    M_P,
+    P_R,
+    P_S,
+    STROKE,
     acceleration,
     pressure_derivatives,
 )
 from ehydraulic_control.rig import RigParameters
 
-__all__ = ["integrate_hold", "max_stable_step", "plant_rhs", "substeps_for"]
+__all__ = [
+    "DEFAULT_MAX_STEP",
+    "PlantOptionError",
+    "PlantOptions",
+    "integrate_hold",
+    "max_stable_step",
+    "plant_rhs",
+    "substeps_for",
+    "supply_pressure",
+    "true_rig",
+]
 
-#: Default upper bound on the RK4 step [s]; with the default rig the position
-#: error against a tight implicit reference stays far below 1 µm (benchmarks/).
+#: Default upper bound on the RK4 step [s] (accuracy figures in benchmarks/).
 DEFAULT_MAX_STEP = 2.0e-5
+
+N_STATE = 6
+
+
+class PlantOptionError(ValueError):
+    """A plant realism option breaks its rule."""
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Realism of the simulated rig beyond the paper's model (SI units).
+
+    Off by default where the paper assumes it away (ideal valve, constant
+    supply); end stops and the pressure floor are always on, since a real
+    piston stops at its ends and no absolute pressure goes below zero.
+
+    valve_bandwidth_hz, valve_damping: second-order spool lag (0 Hz = ideal).
+    spool_null_offset: current [A] added to the command at the spool.
+    supply_dip_depth, supply_dip_start, supply_dip_duration: a raised-cosine
+        dip of p_S [Pa, s, s]. supply_ripple_amplitude, supply_ripple_hz: a
+        sinusoidal ripple on p_S [Pa, Hz].
+    supply_scale: share of p_S − p_R available (1 = healthy, 0 = supply lost).
+    valve_stuck: the spool stays where it is.
+    end_stop_stiffness, end_stop_damping: contact at ±stroke [N/m, N·s/m].
+    pressure_floor: lowest absolute chamber pressure [Pa].
+    beta_e_scale, friction_scale, mass_scale: true/nominal factors for the plant.
+    """
+
+    valve_bandwidth_hz: float = 0.0
+    valve_damping: float = 0.7
+    spool_null_offset: float = 0.0
+    supply_dip_depth: float = 0.0
+    supply_dip_start: float = 0.0
+    supply_dip_duration: float = 0.05
+    supply_ripple_amplitude: float = 0.0
+    supply_ripple_hz: float = 0.0
+    supply_scale: float = 1.0
+    valve_stuck: bool = False
+    end_stop_stiffness: float = 1.0e8
+    end_stop_damping: float = 5.0e4
+    pressure_floor: float = 1.0e4
+    beta_e_scale: float = 1.0
+    friction_scale: float = 1.0
+    mass_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "valve_stuck":
+                if not isinstance(value, bool):
+                    raise PlantOptionError(f"valve_stuck = {value!r} must be true or false")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value):
+                raise PlantOptionError(f"{f.name} = {value!r} must be a finite number")
+            object.__setattr__(self, f.name, float(value))
+        for name in ("valve_bandwidth_hz", "supply_dip_depth", "supply_dip_start",
+                     "supply_ripple_amplitude", "supply_ripple_hz", "end_stop_damping",
+                     "pressure_floor"):
+            if getattr(self, name) < 0.0:
+                raise PlantOptionError(f"{name} = {getattr(self, name)} must not be negative")
+        for name in ("valve_damping", "supply_dip_duration", "end_stop_stiffness",
+                     "beta_e_scale", "mass_scale"):
+            if getattr(self, name) <= 0.0:
+                raise PlantOptionError(f"{name} = {getattr(self, name)} must be positive")
+        if self.friction_scale < 0.0:
+            raise PlantOptionError(f"friction_scale = {self.friction_scale} must not be negative")
+        if not 0.0 <= self.supply_scale <= 1.0:
+            raise PlantOptionError(f"supply_scale = {self.supply_scale} must lie in [0, 1]")
+
+    def vector(self) -> np.ndarray:
+        """The options as a float array for the compiled kernels."""
+        return np.array([float(getattr(self, name)) for name in PLANT_VECTOR_FIELDS])
+
+    def as_dict(self) -> dict[str, float | bool]:
+        return asdict(self)
+
+
+PLANT_VECTOR_FIELDS = tuple(f.name for f in fields(PlantOptions))
+VALVE_BW = PLANT_VECTOR_FIELDS.index("valve_bandwidth_hz")
+VALVE_ZETA = PLANT_VECTOR_FIELDS.index("valve_damping")
+NULL_OFFSET = PLANT_VECTOR_FIELDS.index("spool_null_offset")
+DIP_DEPTH = PLANT_VECTOR_FIELDS.index("supply_dip_depth")
+DIP_START = PLANT_VECTOR_FIELDS.index("supply_dip_start")
+DIP_DURATION = PLANT_VECTOR_FIELDS.index("supply_dip_duration")
+RIPPLE_AMP = PLANT_VECTOR_FIELDS.index("supply_ripple_amplitude")
+RIPPLE_HZ = PLANT_VECTOR_FIELDS.index("supply_ripple_hz")
+SUPPLY_SCALE = PLANT_VECTOR_FIELDS.index("supply_scale")
+VALVE_STUCK = PLANT_VECTOR_FIELDS.index("valve_stuck")
+STOP_K = PLANT_VECTOR_FIELDS.index("end_stop_stiffness")
+STOP_C = PLANT_VECTOR_FIELDS.index("end_stop_damping")
+P_FLOOR = PLANT_VECTOR_FIELDS.index("pressure_floor")
+
+
+def true_rig(nominal: RigParameters, options: PlantOptions) -> RigParameters:
+    """The plant's true parameters: the nominal rig with the mismatch factors applied."""
+    return nominal.replace(
+        beta_e=nominal.beta_e * options.beta_e_scale,
+        m_p=nominal.m_p * options.mass_scale,
+        F_c=nominal.F_c * options.friction_scale,
+        F_s=nominal.F_s * options.friction_scale,
+        sigma=nominal.sigma * options.friction_scale,
+    )
 
 
 @njit(cache=True)
-def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, p_S: float,
-              p_R: float, rig: np.ndarray, out: np.ndarray) -> None:
-    """Right-hand side d/dt [x_p, v_p, p_b, p_t] written into ``out``.
+def supply_pressure(t: float, rig: np.ndarray, plant: np.ndarray) -> float:
+    """Supply pressure at the valve p_S(t) [Pa]: dip, ripple and supply loss."""
+    p_S = rig[P_S]
+    depth = plant[DIP_DEPTH]
+    if depth > 0.0:
+        u = (t - plant[DIP_START]) / plant[DIP_DURATION]
+        if 0.0 < u < 1.0:
+            p_S -= depth * 0.5 * (1.0 - math.cos(2.0 * math.pi * u))
+    if plant[RIPPLE_AMP] > 0.0:
+        p_S += plant[RIPPLE_AMP] * math.sin(2.0 * math.pi * plant[RIPPLE_HZ] * t)
+    return rig[P_R] + plant[SUPPLY_SCALE] * (p_S - rig[P_R])
 
-    Eqs. (8), (9) for the motion and (1), (2) for the pressures; ``i_v`` [A]
-    is held, ``F_L`` [N] is the load force, ``p_S``/``p_R`` [Pa] the valve's
-    supply and return pressures.
+
+@njit(cache=True)
+def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig: np.ndarray,
+              plant: np.ndarray, out: np.ndarray) -> None:
+    """Right-hand side d/dt [x_p, v_p, p_b, p_t, i_s, di_s] written into ``out``.
+
+    Eqs. (8), (9) for the motion with end-stop contact, (1), (2) for the
+    pressures with the valve flow of the spool current i_s, and the spool lag
+    ï_s = ω² (i_v + offset − i_s) − 2 ζ ω i̇_s when the valve is not ideal.
     """
     x_p = state[0]
     v_p = state[1]
     p_b = state[2]
     p_t = state[3]
-    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_v, p_S, p_R, rig)
+    ideal = plant[VALVE_BW] <= 0.0
+    stuck = plant[VALVE_STUCK] != 0.0
+    i_spool = i_v + plant[NULL_OFFSET] if (ideal and not stuck) else state[4]
+    p_S = supply_pressure(t, rig, plant)
+    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_spool, p_S, rig[P_R], rig)
+    if p_b <= plant[P_FLOOR] and dp_b < 0.0:
+        dp_b = 0.0
+    if p_t <= plant[P_FLOOR] and dp_t < 0.0:
+        dp_t = 0.0
+    accel = acceleration(v_p, p_b, p_t, F_L, rig)
+    stroke = rig[STROKE]
+    if x_p > stroke:
+        contact = plant[STOP_K] * (x_p - stroke) + plant[STOP_C] * v_p
+        if contact > 0.0:
+            accel -= contact / rig[M_P]
+    elif x_p < -stroke:
+        contact = plant[STOP_K] * (x_p + stroke) + plant[STOP_C] * v_p
+        if contact < 0.0:
+            accel -= contact / rig[M_P]
     out[0] = v_p
-    out[1] = acceleration(v_p, p_b, p_t, F_L, rig)
+    out[1] = accel
     out[2] = dp_b
     out[3] = dp_t
+    if ideal or stuck:
+        out[4] = 0.0
+        out[5] = 0.0
+    else:
+        w = 2.0 * math.pi * plant[VALVE_BW]
+        out[4] = state[5]
+        out[5] = w * w * (i_v + plant[NULL_OFFSET] - state[4]) - 2.0 * plant[VALVE_ZETA] * w * state[5]
 
 
 @njit(cache=True)
-def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, p_S: float,
-                   p_R: float, dt: float, n_sub: int, rig: np.ndarray) -> np.ndarray:
-    """Advance ``state`` by ``dt`` [s] with the current held, in ``n_sub`` RK4 steps."""
+def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
+                   n_sub: int, rig: np.ndarray, plant: np.ndarray) -> np.ndarray:
+    """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps."""
     n = state.shape[0]
     y = state.copy()
+    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
+        # ideal valve: the spool is where the command puts it
+        y[4] = i_v + plant[NULL_OFFSET]
+        y[5] = 0.0
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
     k4 = np.empty(n)
     tmp = np.empty(n)
     h = dt / n_sub
+    floor = plant[P_FLOOR]
     for step in range(n_sub):
         ts = t + step * h
-        plant_rhs(ts, y, i_v, F_L, p_S, p_R, rig, k1)
+        plant_rhs(ts, y, i_v, F_L, rig, plant, k1)
         for j in range(n):
             tmp[j] = y[j] + 0.5 * h * k1[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, p_S, p_R, rig, k2)
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig, plant, k2)
         for j in range(n):
             tmp[j] = y[j] + 0.5 * h * k2[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, p_S, p_R, rig, k3)
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig, plant, k3)
         for j in range(n):
             tmp[j] = y[j] + h * k3[j]
-        plant_rhs(ts + h, tmp, i_v, F_L, p_S, p_R, rig, k4)
+        plant_rhs(ts + h, tmp, i_v, F_L, rig, plant, k4)
         for j in range(n):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        if y[2] < floor:
+            y[2] = floor
+        if y[3] < floor:
+            y[3] = floor
     return y
 
 
-def max_stable_step(rig: RigParameters) -> float:
-    """Largest RK4 step [s] stable on the friction mode near v = 0.
+def max_stable_step(rig: RigParameters, options: PlantOptions | None = None) -> float:
+    """Largest RK4 step [s] stable on the stiffest mode.
 
     The friction slope at v = 0 is about F_s/v_ε + σ, an eigenvalue
-    λ ≈ −(F_s/v_ε + σ)/m_p; RK4 is stable on the real axis for |λ| h < 2.78.
+    λ ≈ −(F_s/v_ε + σ)/m_p; the end stop adds √(k/m) and c/m. RK4 is stable
+    on the real axis for |λ| h < 2.78 (and on the imaginary axis up to 2.83).
     """
     lam = (rig.F_s / rig.v_eps + rig.sigma) / rig.m_p
+    if options is not None:
+        lam = max(lam, options.end_stop_damping / rig.m_p,
+                  math.sqrt(options.end_stop_stiffness / rig.m_p))
     return 2.78 / lam
 
 
-def substeps_for(dt: float, rig: RigParameters, max_step: float = DEFAULT_MAX_STEP) -> int:
+def substeps_for(dt: float, rig: RigParameters, options: PlantOptions | None = None,
+                 max_step: float = DEFAULT_MAX_STEP) -> int:
     """RK4 sub-steps per control period ``dt`` [s]: within ``max_step`` and stable."""
-    h = min(max_step, 0.5 * max_stable_step(rig))
+    h = min(max_step, 0.5 * max_stable_step(rig, options))
     return max(1, math.ceil(dt / h - 1e-9))
-
-

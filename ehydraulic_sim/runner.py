@@ -18,13 +18,15 @@ import numpy as np
 
 from ehydraulic_control.laws import Measurement, ReferenceSample
 from ehydraulic_control.metrics import TrackingMetrics, tracking_metrics
-from ehydraulic_control.model import pressure_force, static_equilibrium
+from ehydraulic_control.model import pressure_force
 from ehydraulic_control.rig import RigParameters
 from ehydraulic_control.structures import PositionLaw
 
-from .plant import DEFAULT_MAX_STEP, integrate_hold, substeps_for
+from .plant import DEFAULT_MAX_STEP, PlantOptions
+from .sensors import SensorOptions
+from .simulator import PlantSimulator
 
-__all__ = ["CSV_COLUMNS", "SimulationResult", "initial_state", "run_closed_loop"]
+__all__ = ["CSV_COLUMNS", "SimulationResult", "run_closed_loop"]
 
 CSV_COLUMNS = ("t", "x_d", "dx_d", "x_p", "v_p", "p_b", "p_t", "F_p", "F_pd",
                "i_v", "i_unsat", "w")
@@ -69,22 +71,17 @@ class SimulationResult:
                 writer.writerow([f"{value:.10g}" for value in row])
 
 
-def initial_state(rig: RigParameters, x0: float) -> np.ndarray:
-    """Plant state at rest at x_p = ``x0`` [m] with pressures in static equilibrium."""
-    if not (isinstance(x0, (int, float)) and math.isfinite(x0)) or abs(x0) >= rig.stroke:
-        raise ValueError(f"initial position {x0!r} m must lie within ±stroke = "
-                         f"±{rig.stroke} m")
-    p_b, p_t, _ = static_equilibrium(rig)
-    return np.array([float(x0), 0.0, p_b, p_t])
-
-
 def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSample],
                     plant_rig: RigParameters, *, duration: float, control_rate: float,
-                    x0: float = 0.0, max_step: float = DEFAULT_MAX_STEP) -> SimulationResult:
-    """Simulate ``law`` tracking ``reference`` on the plant ``plant_rig``.
+                    x0: float = 0.0, options: PlantOptions | None = None,
+                    sensor_options: SensorOptions | None = None,
+                    max_step: float = DEFAULT_MAX_STEP) -> SimulationResult:
+    """Simulate ``law`` tracking ``reference`` on the rig ``plant_rig``.
 
-    ``law`` carries its own (nominal) rig; ``plant_rig`` is the true one.
-    ``control_rate`` [Hz] must match the law's ``dt``.
+    ``law`` carries its own (nominal) rig; ``plant_rig`` with ``options``
+    (realism, mismatch factors) is the true one, ``sensor_options`` its
+    sensors. ``control_rate`` [Hz] must match the law's ``dt``. Rows hold the
+    true state at t_k; the law sees the sensor readings.
     """
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration = {duration!r} s must be positive")
@@ -93,22 +90,26 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     dt = 1.0 / control_rate
     if abs(law.dt - dt) > 1e-12 * dt:
         raise ValueError(f"law period {law.dt} s differs from 1/control_rate = {dt} s")
+    sim = PlantSimulator(plant_rig, dt, options=options, sensor_options=sensor_options,
+                         initial_position=x0, max_step=max_step)
     n = round(duration * control_rate) + 1
-    n_sub = substeps_for(dt, plant_rig, max_step)
-    rig_vec = plant_rig.vector()
-    state = initial_state(plant_rig, x0)
+    rig_vec = sim.rig.vector()
     rows = np.empty((n, 13))
-    p_S, p_R, F_L = plant_rig.p_S, plant_rig.p_R, plant_rig.F_L
+    last = None
     for k in range(n):
-        t = k * dt
-        x_p, v_p, p_b, p_t = state
+        t = sim.time
+        reading = sim.read()
+        if reading.position_valid or last is None:
+            last = reading
         ref = reference(t)
-        out = law.update(ref, Measurement(x_p, v_p, p_b, p_t, p_S, p_R))
+        out = law.update(ref, Measurement(last.x_p, last.v_p, last.p_b, last.p_t,
+                                          last.p_S, last.p_R))
+        x_p, v_p, p_b, p_t = sim.state[:4]
         rows[k] = (t, ref.x, ref.dx, x_p, v_p, p_b, p_t,
                    pressure_force(p_b, p_t, rig_vec), out.F_pd, out.i_v, out.i_unsat,
                    out.w, out.sign)
         if k < n - 1:
-            state = integrate_hold(state, t, out.i_v, F_L, p_S, p_R, dt, n_sub, rig_vec)
+            sim.step(sim.screen(out.i_v).applied)
     cols = rows.T
     return SimulationResult(*cols, i_rated=plant_rig.i_rated,
-                            info={"control_rate": control_rate, "substeps": n_sub})
+                            info={"control_rate": control_rate, "substeps": sim.n_sub})

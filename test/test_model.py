@@ -15,7 +15,7 @@ from ehydraulic_control.model import (
     pressure_force_rate,
     static_equilibrium,
 )
-from ehydraulic_sim.plant import integrate_hold, plant_rhs
+from ehydraulic_sim.plant import PlantOptions, integrate_hold, plant_rhs
 
 
 def _random_states(rig, n, seed=1):
@@ -56,11 +56,12 @@ def test_force_rate_is_f_plus_g_times_current(rig):
 def test_f_and_g_match_finite_difference_of_F_p(rig):
     """Ḟ_p = f_F + g_F ī_v against a central difference of F_p along the model's flow."""
     rv = rig.vector()
+    ideal = PlantOptions(pressure_floor=0.0).vector()
     h = 2e-7
     for x, v, p_b, p_t, i_v in _random_states(rig, 50, seed=2):
-        state = np.array([x, v, p_b, p_t])
-        ahead = integrate_hold(state, 0.0, i_v, 0.0, rig.p_S, rig.p_R, h, 1, rv)
-        behind = integrate_hold(state, 0.0, i_v, 0.0, rig.p_S, rig.p_R, -h, 1, rv)
+        state = np.array([x, v, p_b, p_t, i_v, 0.0])
+        ahead = integrate_hold(state, 0.0, i_v, 0.0, h, 1, rv, ideal)
+        behind = integrate_hold(state, 0.0, i_v, 0.0, -h, 1, rv, ideal)
         fd = (pressure_force(ahead[2], ahead[3], rv)
               - pressure_force(behind[2], behind[3], rv)) / (2 * h)
         sign = 1.0 if i_v >= rig.i_v_off else -1.0
@@ -89,10 +90,10 @@ def test_friction_slope_matches_finite_difference(rig):
 
 def test_static_equilibrium_is_at_rest(rig):
     p_b, p_t, i_v = static_equilibrium(rig)
-    out = np.empty(4)
+    out = np.empty(6)
     for x in (-0.05, 0.0, 0.05):
-        plant_rhs(0.0, np.array([x, 0.0, p_b, p_t]), i_v, rig.F_L, rig.p_S, rig.p_R,
-                  rig.vector(), out)
+        plant_rhs(0.0, np.array([x, 0.0, p_b, p_t, i_v, 0.0]), i_v, rig.F_L, rig.vector(),
+                  PlantOptions().vector(), out)
         np.testing.assert_allclose(out[1], 0.0, atol=1e-9)
         np.testing.assert_allclose(out[2:], 0.0, atol=1e-3)  # Pa/s
     assert rig.p_R < p_b < rig.p_S and rig.p_R < p_t < rig.p_S

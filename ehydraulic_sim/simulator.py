@@ -1,0 +1,122 @@
+"""The simulated rig as one object: true plant, realism, sensors, command safety.
+
+Shared by the offline runner and the ``plant_sim`` node, so both step the very
+same way: read the sensors at t_k, hold a command until t_(k+1), integrate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ehydraulic_control.model import static_equilibrium
+from ehydraulic_control.rig import RigParameters
+
+from .plant import (
+    DEFAULT_MAX_STEP,
+    PlantOptions,
+    integrate_hold,
+    substeps_for,
+    supply_pressure,
+    true_rig,
+)
+from .sensors import Reading, SensorOptions, Sensors
+
+__all__ = ["COMMAND_POLICIES", "CommandCheck", "PlantSimulator"]
+
+COMMAND_POLICIES = ("hold_last", "zero")
+
+
+class CommandCheck:
+    """Outcome of screening one command: the value applied and why, if replaced."""
+
+    __slots__ = ("applied", "problem")
+
+    def __init__(self, applied: float, problem: str) -> None:
+        self.applied = applied
+        self.problem = problem
+
+
+class PlantSimulator:
+    """The rig: nominal rig + :class:`PlantOptions` mismatch, sensors, a period ``dt``.
+
+    ``command_limit`` [A] is the hard bound beyond which a command is refused
+    (held at the last good value or zero, by ``command_policy``).
+    """
+
+    def __init__(self, nominal: RigParameters, dt: float, *,
+                 options: PlantOptions | None = None,
+                 sensor_options: SensorOptions | None = None,
+                 initial_position: float = 0.0, command_limit: float | None = None,
+                 command_policy: str = "hold_last",
+                 max_step: float = DEFAULT_MAX_STEP) -> None:
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt = {dt!r} s must be positive")
+        if command_policy not in COMMAND_POLICIES:
+            raise ValueError(f"command_policy = {command_policy!r} must be one of "
+                             f"{COMMAND_POLICIES}")
+        self.nominal = nominal
+        self.dt = float(dt)
+        self.options = options or PlantOptions()
+        self.rig = true_rig(nominal, self.options)
+        self.sensors = Sensors(sensor_options or SensorOptions())
+        self.command_limit = 2.0 * nominal.i_rated if command_limit is None else command_limit
+        self.command_policy = command_policy
+        self.max_step = max_step
+        self.initial_position = float(initial_position)
+        self._rig_vector = self.rig.vector()
+        self.set_options(self.options)
+        self.reset()
+
+    def set_options(self, options: PlantOptions) -> None:
+        """Change realism or faults live (the true rig follows the scale factors)."""
+        self.options = options
+        self.rig = true_rig(self.nominal, options)
+        self._rig_vector = self.rig.vector()
+        self._plant_vector = options.vector()
+        self.n_sub = substeps_for(self.dt, self.rig, options, self.max_step)
+
+    def reset(self) -> None:
+        """Back to rest at the initial position, pressures in static equilibrium."""
+        x0 = self.initial_position
+        if not (math.isfinite(x0) and abs(x0) < self.rig.stroke):
+            raise ValueError(f"initial position {x0!r} m must lie within ±stroke = "
+                             f"±{self.rig.stroke} m")
+        p_b, p_t, i_eq = static_equilibrium(self.rig)
+        self.state = np.array([x0, 0.0, p_b, p_t, i_eq, 0.0])
+        self.step_index = 0
+        self.last_command = 0.0
+        self.sensors.reset()
+
+    @property
+    def time(self) -> float:
+        """Simulated time t_k = k·dt [s]."""
+        return self.step_index * self.dt
+
+    def supply_pressure(self) -> float:
+        """p_S at the valve now [Pa]."""
+        return float(supply_pressure(self.time, self._rig_vector, self._plant_vector))
+
+    def read(self) -> Reading:
+        """Sensor readings at t_k."""
+        return self.sensors.read(self.state, self.supply_pressure(), self.rig.p_R)
+
+    def screen(self, i_v: float) -> CommandCheck:
+        """Refuse NaN, infinite or out-of-bound commands by the command policy."""
+        problem = ""
+        if not isinstance(i_v, (int, float)) or not math.isfinite(i_v):
+            problem = f"non-finite command {i_v!r} A"
+        elif abs(i_v) > self.command_limit:
+            problem = f"command {i_v:.4g} A beyond the hard bound ±{self.command_limit:.4g} A"
+        if not problem:
+            return CommandCheck(float(i_v), "")
+        fallback = self.last_command if self.command_policy == "hold_last" else 0.0
+        return CommandCheck(fallback, problem)
+
+    def step(self, i_v: float) -> None:
+        """Hold ``i_v`` [A] (already screened) for one period and advance to t_(k+1)."""
+        self.last_command = float(i_v)
+        self.state = integrate_hold(self.state, self.time, self.last_command, self.rig.F_L,
+                                    self.dt, self.n_sub, self._rig_vector, self._plant_vector)
+        self.step_index += 1
