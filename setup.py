@@ -28,6 +28,8 @@ setup(
     entry_points={
         "console_scripts": [
             "ehydraulic = ehydraulic_control.cli:main",
+            "plant_sim = ehydraulic_sim.sim_node:main",
+            "controller = ehydraulic_control.controller_node:main",
         ],
     },
 )

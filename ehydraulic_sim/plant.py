@@ -207,7 +207,8 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig: np.ndarr
     else:
         w = 2.0 * math.pi * plant[VALVE_BW]
         out[4] = state[5]
-        out[5] = w * w * (i_v + plant[NULL_OFFSET] - state[4]) - 2.0 * plant[VALVE_ZETA] * w * state[5]
+        out[5] = (w * w * (i_v + plant[NULL_OFFSET] - state[4])
+                  - 2.0 * plant[VALVE_ZETA] * w * state[5])
 
 
 @njit(cache=True)

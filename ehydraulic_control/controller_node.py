@@ -1,0 +1,360 @@
+"""The ``controller`` node: position control of the rig over the topic contract.
+
+Event-driven: one /ehydraulic/servovalve_current per position measurement,
+its header.stamp copied from that measurement, computed with the pressures of
+the same stamp (or the newest, if they come later). Gains and settings are
+parameters, validated in the on-set callback and applied in the post-set
+callback, so ``ros2 param set`` and ``set_parameters_atomically`` act from the
+next cycle, all together.
+"""
+
+from __future__ import annotations
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from .laws import CascadeGains, GainError, IOGains, PIDGains
+from .rig import RigParameterError, default_rig, load_rig
+from .ros_io import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    MessageError,
+    diagnostic_array,
+    diagnostic_status,
+    joint_state,
+    parse_position,
+    parse_pressures,
+    run_node,
+    stamp_to_ns,
+)
+from .ros_params import declare, install_int_to_double
+from .structures import POSITION_STRUCTURES
+from .supervisor import (
+    ACTIONS,
+    ControllerCore,
+    ControllerSettings,
+    InterlockLimits,
+    ReferenceSettings,
+    gain_check,
+)
+from .tuning import TuningError, cascade_decompositions, io_gains, io_poles
+
+__all__ = ["ControllerNode", "main"]
+
+GAIN_SOURCES = ("cascade", "io")
+REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
+
+
+class ControllerNode(Node):
+    """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("controller")
+        install_int_to_double(self)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._declare_parameters()
+        rig_file = self.get_parameter("rig_file").value
+        try:
+            self.rig = load_rig(rig_file) if rig_file else default_rig()
+        except RigParameterError as exc:
+            raise SystemExit(f"controller: {exc}") from None
+        try:
+            settings = self._settings({})
+        except (GainError, TuningError, ValueError) as exc:
+            raise SystemExit(f"controller: {exc}") from None
+        self.core = ControllerCore(self.rig, settings)
+        self.autostart = self.get_parameter("autostart").value
+
+        self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
+        self.pub_status = self.create_publisher(JointState, "/controller/status", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 10)
+        self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
+        self.create_subscription(JointState, "/controller/setpoint", self._on_setpoint, 10)
+        for name in ("enable", "start", "hold", "disable", "reset"):
+            self.create_service(Trigger, f"~/{name}", self._service(name))
+
+        self._pressures: dict[str, float] | None = None
+        self._pressures_ns = -1
+        self._pending: tuple[int, JointState] | None = None
+        self.counters = {"cycles": 0, "bad_messages": 0}
+        self.last_problem = ""
+        self.create_timer(0.01, self._on_stale_timer)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self._log_gains()
+
+    # ------------------------------------------------------------ parameters
+
+    def _declare_parameters(self) -> None:
+        d = ControllerSettings()
+        declare(self, "rig_file", "", "Nominal rig params file; empty = packaged default.",
+                read_only=True)
+        declare(self, "structure", d.structure, "Control structure.",
+                choices=POSITION_STRUCTURES)
+        declare(self, "gains_source", "cascade",
+                "Which gains are the truth: cascade (k_o, k_p, k_v; k1..k3 by Eq. (35)) or "
+                "io (k1, k2, k3; cascade gains by the inverse).", choices=GAIN_SOURCES)
+        declare(self, "k_o", d.gains.k_o, "Force loop gain k_o [1/s].", low=1e-3, high=1e6)
+        declare(self, "k_p", d.gains.k_p, "Position gain k_p [N/m].", low=1e-3, high=1e12)
+        declare(self, "k_v", d.gains.k_v, "Velocity gain k_v [N·s/m].", low=1e-3, high=1e9)
+        io = io_gains(d.gains, 11.12)
+        declare(self, "k1", io.k1, "Near-IO gain k1 [1/s³] (gains_source io).",
+                low=1e-3, high=1e15)
+        declare(self, "k2", io.k2, "Near-IO gain k2 [1/s²] (gains_source io).",
+                low=1e-3, high=1e12)
+        declare(self, "k3", io.k3, "Near-IO gain k3 [1/s] (gains_source io).",
+                low=1e-3, high=1e6)
+        declare(self, "pid.p", d.pid.p, "PID P [A/m].", low=0.0, high=1e4)
+        declare(self, "pid.i", d.pid.i, "PID I [A/(m·s)].", low=0.0, high=1e6)
+        declare(self, "pid.d", d.pid.d, "PID D [A·s/m].", low=0.0, high=1e3)
+        declare(self, "pid.ff", d.pid.ff, "PID velocity feedforward [A·s/m].",
+                low=0.0, high=1e3)
+        declare(self, "pid.d_filter_hz", d.pid.d_filter_hz, "PID derivative filter [Hz].",
+                low=1e-3, high=1e6)
+        declare(self, "pid.anti_windup", d.pid.anti_windup, "PID anti-windup.",
+                choices=("back_calculation", "conditional", "none"))
+        declare(self, "sign_rule", d.sign_rule, "g_F branch rule.", choices=("exact",
+                                                                              "previous"))
+        declare(self, "derivative", d.derivative, "Cascade F_p,d derivative.",
+                choices=("analytic", "numerical"))
+        declare(self, "cutoff_hz", d.cutoff_hz, "Numerical derivative cutoff [Hz].",
+                low=1e-3, high=1e6)
+        declare(self, "control_rate_hz", d.control_rate,
+                "Expected measurement rate; the laws' period is 1/rate [Hz].",
+                low=1.0, high=1e6)
+        declare(self, "velocity_cutoff_hz", d.velocity_cutoff_hz,
+                "Velocity estimate low-pass when the message has no velocity [Hz].",
+                low=1e-3, high=1e6)
+        declare(self, "validate_by_simulation", True,
+                "Refuse gains whose nominal loop at the running rate is unstable or badly "
+                "damped (a 0.2 s simulation from a 1 mm offset).")
+        r = d.reference
+        declare(self, "reference.type", r.type, "Reference generator.",
+                choices=REFERENCE_TYPES)
+        declare(self, "reference.amplitude", r.amplitude, "Amplitude [m].", low=-0.2, high=0.2)
+        declare(self, "reference.start_time", r.start_time, "Tanh step centre after start [s].",
+                low=0.0, high=1e4)
+        declare(self, "reference.rise_time", r.rise_time, "Tanh step 10-90 % rise [s].",
+                low=1e-4, high=1e3)
+        declare(self, "reference.frequency", r.frequency, "Sine / chirp start frequency [Hz].",
+                low=1e-4, high=1e3)
+        declare(self, "reference.f1", r.f1, "Chirp end frequency [Hz].", low=1e-4, high=1e3)
+        declare(self, "reference.duration", r.duration, "Chirp duration [s].",
+                low=1e-3, high=1e5)
+        declare(self, "reference.segments", [0.0], "Segments as a flat list "
+                "[target_m, duration_s, ...] relative to the start position.")
+        lim = d.limits
+        for name in ("position_min", "position_max", "pressure_min", "pressure_max",
+                     "tracking_error_max", "saturation_time_max"):
+            declare(self, f"limits.{name}", float(getattr(lim, name)), f"Interlock {name}.")
+        declare(self, "limits.stale_periods", lim.stale_periods,
+                "Stale-data interlock: periods without a measurement.", low=1, high=100000)
+        for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
+                     "input_action", "saturation_action"):
+            declare(self, f"limits.{name}", getattr(lim, name), f"Interlock {name}.",
+                    choices=ACTIONS)
+        declare(self, "autostart", False, "Enable and start at the first measurement.")
+
+    def _p(self, name: str, changes: dict[str, object]) -> object:
+        return changes[name] if name in changes else self.get_parameter(name).value
+
+    def _settings(self, changes: dict[str, object]) -> ControllerSettings:
+        p = self._p
+        m_p = self.rig.m_p if hasattr(self, "rig") else 11.12
+        if p("gains_source", changes) == "io":
+            io = IOGains(p("k1", changes), p("k2", changes), p("k3", changes))
+            gains = cascade_decompositions(io, m_p)[0].gains
+        else:
+            gains = CascadeGains(p("k_o", changes), p("k_p", changes), p("k_v", changes))
+        pid = PIDGains(p=p("pid.p", changes), i=p("pid.i", changes), d=p("pid.d", changes),
+                       ff=p("pid.ff", changes), d_filter_hz=p("pid.d_filter_hz", changes),
+                       anti_windup=p("pid.anti_windup", changes))
+        flat = list(p("reference.segments", changes))
+        if len(flat) % 2 == 1 and flat != [0.0]:
+            raise GainError("reference.segments must hold pairs [target_m, duration_s, ...]")
+        segments = tuple((float(flat[i]), float(flat[i + 1]))
+                         for i in range(0, len(flat) - 1, 2))
+        reference = ReferenceSettings(
+            type=p("reference.type", changes), amplitude=p("reference.amplitude", changes),
+            start_time=p("reference.start_time", changes),
+            rise_time=p("reference.rise_time", changes),
+            frequency=p("reference.frequency", changes), f1=p("reference.f1", changes),
+            duration=p("reference.duration", changes), segments=segments)
+        limits = InterlockLimits(**{
+            name: p(f"limits.{name}", changes)
+            for name in InterlockLimits.__dataclass_fields__})
+        return ControllerSettings(
+            structure=p("structure", changes), gains=gains, pid=pid,
+            sign_rule=p("sign_rule", changes), derivative=p("derivative", changes),
+            cutoff_hz=p("cutoff_hz", changes), control_rate=p("control_rate_hz", changes),
+            velocity_cutoff_hz=p("velocity_cutoff_hz", changes), reference=reference,
+            limits=limits)
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        if not hasattr(self, "core"):
+            return SetParametersResult(successful=True)  # declaration: checked as a whole
+        changes = {p.name: p.value for p in parameters}
+        for p in parameters:
+            if isinstance(p.value, float) and not math.isfinite(p.value):
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} = {p.value} must be finite")
+        if self.get_parameter("gains_source").value == "cascade" and \
+                "gains_source" not in changes and {"k1", "k2", "k3"} & set(changes):
+            return SetParametersResult(
+                successful=False,
+                reason="k1..k3 are derived from k_o, k_p, k_v (gains_source = cascade); "
+                       "set gains_source to io to set them directly")
+        try:
+            settings = self._settings(changes)
+        except (GainError, TuningError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if self._p("validate_by_simulation", changes) and \
+                (settings.gains != self.core.settings.gains
+                 or settings.pid != self.core.settings.pid
+                 or settings.control_rate != self.core.settings.control_rate
+                 or settings.structure != self.core.settings.structure):
+            problem = gain_check(self.rig, settings)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        self._candidate = settings
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        if not hasattr(self, "core") or not hasattr(self, "_candidate"):
+            return
+        self.core.apply(self._candidate)
+        if any(p.name == "autostart" for p in parameters):
+            self.autostart = self.get_parameter("autostart").value
+        self.get_logger().info("parameters set: " + ", ".join(
+            f"{p.name}={p.value}" for p in parameters))
+        self._log_gains()
+
+    def _log_gains(self) -> None:
+        s = self.core.settings
+        io = io_gains(s.gains, self.rig.m_p)
+        poles = ", ".join(f"{p.real:.1f}{p.imag:+.1f}j" for p in io_poles(io))
+        self.get_logger().info(
+            f"{s.structure}: k_o={s.gains.k_o:.6g} k_p={s.gains.k_p:.6g} "
+            f"k_v={s.gains.k_v:.6g} -> k1={io.k1:.6g} k2={io.k2:.6g} k3={io.k3:.6g}, "
+            f"poles {poles} rad/s")
+
+    # ------------------------------------------------------------ measurements
+
+    def _on_pressures(self, msg: JointState) -> None:
+        try:
+            pressures = parse_pressures(msg)
+        except MessageError as exc:
+            self._bad(str(exc))
+            return
+        self._pressures = pressures
+        self._pressures_ns = stamp_to_ns(msg.header.stamp)
+        if self._pending is not None and self._pressures_ns >= self._pending[0]:
+            _, pending = self._pending
+            self._pending = None
+            self._control(pending)
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        ns = stamp_to_ns(msg.header.stamp)
+        if self._pressures is not None and self._pressures_ns >= ns:
+            self._control(msg)
+        else:
+            if self._pending is not None:  # pressures never came for the previous one
+                self._control(self._pending[1])
+            self._pending = (ns, msg)
+
+    def _control(self, msg: JointState) -> None:
+        ns = stamp_to_ns(msg.header.stamp)
+        try:
+            x, v = parse_position(msg)
+            if self._pressures is None:
+                raise MessageError("no pressure measurement yet")
+        except MessageError as exc:
+            self._bad(str(exc), msg)
+            return
+        p = self._pressures
+        now = self.get_clock().now().nanoseconds * 1e-9
+        result = self.core.step(ns * 1e-9, x, v, p["p_b"], p["p_t"], p.get("p_s"),
+                                p.get("p_r"), wall_time=now)
+        if self.autostart and self.core.state == "DISABLED" and not self.core.fault_cause:
+            self.core.enable()
+            self.core.start()
+            self.autostart = False
+            result = self.core.step(ns * 1e-9, x, v, p["p_b"], p["p_t"], p.get("p_s"),
+                                    p.get("p_r"), wall_time=now)
+        self._publish(msg, result.i_v, result.values)
+
+    def _bad(self, reason: str, msg: JointState | None = None) -> None:
+        self.counters["bad_messages"] += 1
+        self.last_problem = reason
+        self.get_logger().error(reason, throttle_duration_sec=1.0)
+        i_v = self.core.bad_input(reason)
+        if msg is not None:
+            self._publish(msg, i_v, {"i_v": i_v, "state": float(
+                ("DISABLED", "HOLD", "RUN", "FAULT").index(self.core.state))})
+
+    def _publish(self, msg: JointState, i_v: float, values: dict[str, float]) -> None:
+        self.pub_current.publish(joint_state(msg.header.stamp, ("servovalve",),
+                                             effort=(i_v,)))
+        self.counters["cycles"] += 1
+        s = self.core.settings
+        io = io_gains(s.gains, self.rig.m_p)
+        values = {**values, "k_o": s.gains.k_o, "k_p": s.gains.k_p, "k_v": s.gains.k_v,
+                  "k1": io.k1, "k2": io.k2, "k3": io.k3}
+        self.pub_status.publish(joint_state(msg.header.stamp, values.keys(),
+                                            position=values.values()))
+
+    def _on_setpoint(self, msg: JointState) -> None:
+        try:
+            x, _ = parse_position(msg, "/controller/setpoint")
+        except MessageError as exc:
+            self.get_logger().error(str(exc), throttle_duration_sec=1.0)
+            return
+        self.core.set_setpoint(x)
+
+    def _on_stale_timer(self) -> None:
+        before = self.core.state
+        self.core.check_stale(self.get_clock().now().nanoseconds * 1e-9)
+        if self.core.state == "FAULT" and before != "FAULT":
+            self.get_logger().error(f"FAULT: {self.core.fault_cause}")
+            self.pub_current.publish(joint_state(self.get_clock().now().to_msg(),
+                                                 ("servovalve",), effort=(0.0,)))
+
+    def _service(self, name: str):
+        def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            ok, message = getattr(self.core, name)()
+            response.success = ok
+            response.message = message
+            (self.get_logger().info if ok else self.get_logger().warning)(f"{name}: {message}")
+            return response
+        return handler
+
+    def _publish_diagnostics(self) -> None:
+        core = self.core
+        level = {"FAULT": "ERROR", "DISABLED": "OK", "HOLD": "OK", "RUN": "OK"}[core.state]
+        message = core.state if core.state != "FAULT" else f"FAULT: {core.fault_cause}"
+        if self.last_problem and level == "OK":
+            level, message = "WARN", f"{core.state}; last problem: {self.last_problem}"
+        values = {"state": core.state, "structure": core.settings.structure,
+                  "fault_cause": core.fault_cause or "none",
+                  "fault_action": core.fault_action or "none", **self.counters}
+        self.pub_diag.publish(diagnostic_array(
+            self.get_clock().now().to_msg(), [diagnostic_status("controller", level, message,
+                                                                values)]))
+        self.last_problem = ""
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control controller``."""
+    run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    main()

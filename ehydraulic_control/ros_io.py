@@ -1,0 +1,166 @@
+"""Message conversion for the topic contract of DESIGN.md §4 (the nodes' only ROS glue).
+
+Channels are matched by name, never by index. Parsing raises
+:class:`MessageError` with a reason a user can act on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from sensor_msgs.msg import JointState
+
+__all__ = [
+    "JOINT_STATES_TOPIC",
+    "PRESSURES_TOPIC",
+    "SERVOVALVE_TOPIC",
+    "MessageError",
+    "diagnostic_array",
+    "diagnostic_status",
+    "joint_state",
+    "parse_current",
+    "parse_position",
+    "parse_pressures",
+    "run_node",
+    "stamp_to_ns",
+    "time_from_ns",
+]
+
+JOINT_STATES_TOPIC = "/ehydraulic/joint_states"
+PRESSURES_TOPIC = "/ehydraulic/pressures"
+SERVOVALVE_TOPIC = "/ehydraulic/servovalve_current"
+
+PRESSURE_NAMES = ("p_b", "p_t")
+OPTIONAL_PRESSURE_NAMES = ("p_s", "p_r")
+
+
+class MessageError(ValueError):
+    """A message does not follow the topic contract."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """A header stamp as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def time_from_ns(ns: int) -> Time:
+    """Integer nanoseconds as a builtin_interfaces/Time."""
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def _index(msg: JointState, name: str, topic: str) -> int:
+    names = list(msg.name)
+    if name not in names:
+        raise MessageError(f"{topic}: no channel named {name!r} (names: {names})")
+    return names.index(name)
+
+
+def _value(array: Iterable[float], index: int, field: str, name: str, topic: str) -> float:
+    values = list(array)
+    if index >= len(values):
+        raise MessageError(f"{topic}: {field}[{index}] for {name!r} missing "
+                           f"({len(values)} values for the names given)")
+    value = float(values[index])
+    if not math.isfinite(value):
+        raise MessageError(f"{topic}: {name} {field} is {value}")
+    return value
+
+
+def parse_position(msg: JointState, topic: str = JOINT_STATES_TOPIC
+                   ) -> tuple[float, float | None]:
+    """Piston position [m] and velocity [m/s] (None when the message has none)."""
+    i = _index(msg, "piston", topic)
+    x = _value(msg.position, i, "position", "piston", topic)
+    v = None
+    if len(msg.velocity) > 0:
+        v = _value(msg.velocity, i, "velocity", "piston", topic)
+    return x, v
+
+
+def parse_pressures(msg: JointState, topic: str = PRESSURES_TOPIC) -> dict[str, float]:
+    """Chamber pressures p_b, p_t [Pa] (required) and p_s, p_r when present."""
+    out = {}
+    for name in PRESSURE_NAMES:
+        out[name] = _value(msg.effort, _index(msg, name, topic), "effort", name, topic)
+    for name in OPTIONAL_PRESSURE_NAMES:
+        if name in msg.name:
+            out[name] = _value(msg.effort, _index(msg, name, topic), "effort", name, topic)
+    return out
+
+
+def parse_current(msg: JointState, topic: str = SERVOVALVE_TOPIC) -> float:
+    """Servovalve current [A]; non-finite values are returned as they are."""
+    i = _index(msg, "servovalve", topic)
+    values = list(msg.effort)
+    if i >= len(values):
+        raise MessageError(f"{topic}: effort[{i}] for 'servovalve' missing")
+    return float(values[i])
+
+
+def joint_state(stamp: Time, names: Iterable[str], *, position: Iterable[float] = (),
+                velocity: Iterable[float] = (), effort: Iterable[float] = (),
+                frame_id: str = "") -> JointState:
+    """A JointState with the given stamp and channels."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+def diagnostic_status(name: str, level: str, message: str, values: Mapping[str, object],
+                      hardware_id: str = "") -> DiagnosticStatus:
+    """One DiagnosticStatus; ``level`` is OK, WARN, ERROR or STALE."""
+    status = DiagnosticStatus()
+    status.level = LEVELS[level]
+    status.name = name
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    return status
+
+
+def diagnostic_array(stamp: Time, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:
+    """A DiagnosticArray of the statuses."""
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = list(statuses)
+    return msg
+
+
+def run_node(factory, args: list[str] | None = None) -> None:
+    """Init rclpy, spin the node ``factory()`` returns, shut down cleanly on SIGINT/SIGTERM.
+
+    Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
+    before the try so that ``finally`` only touches what exists.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    try:
+        node = factory()
+    except SystemExit as exc:
+        rclpy.try_shutdown()
+        raise SystemExit(str(exc)) from None
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # the signal handler may invalidate the context mid-wait
+        if rclpy.ok():
+            raise
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

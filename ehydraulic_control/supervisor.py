@@ -1,0 +1,384 @@
+"""The controller's state machine, interlocks and reference handling, free of rclpy.
+
+States (MTS-style): DISABLED (zero current) → ``enable`` → HOLD (hold the
+present position) → ``start`` → RUN (track the reference, which begins at the
+present position) ; ``hold`` returns to HOLD, ``disable`` to DISABLED. An
+interlock latches FAULT with its action (hold the position or zero current)
+until ``reset`` (→ DISABLED).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+from .laws import (
+    CascadeGains,
+    ControlOutput,
+    GainError,
+    Measurement,
+    PIDGains,
+    ReferenceSample,
+)
+from .limits import saturate
+from .reference import Hold, ReferenceError, make_reference
+from .rig import RigParameters
+from .structures import POSITION_STRUCTURES, make_position_law
+from .tuning import io_gains
+
+__all__ = [
+    "ACTIONS",
+    "STATES",
+    "ControllerCore",
+    "ControllerSettings",
+    "InterlockLimits",
+    "ReferenceSettings",
+    "StepResult",
+]
+
+STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
+STATE_CODES = {name: n for n, name in enumerate(STATES)}
+ACTIONS = ("hold", "disable")
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Reference generator settings; the offset is the position at ``start``."""
+
+    type: str = "tanh_step"
+    amplitude: float = 0.01
+    start_time: float = 0.1
+    rise_time: float = 0.05
+    frequency: float = 2.0
+    f1: float = 10.0
+    duration: float = 5.0
+    segments: tuple[tuple[float, float], ...] = ()
+
+    def build(self, offset: float):
+        """The generator, starting at ``offset`` [m]."""
+        segments = tuple((offset + target, d) for target, d in self.segments)
+        return make_reference(self.type, amplitude=self.amplitude, offset=offset,
+                              start_time=self.start_time, rise_time=self.rise_time,
+                              frequency=self.frequency, f1=self.f1, duration=self.duration,
+                              segments=segments)
+
+
+@dataclass(frozen=True)
+class InterlockLimits:
+    """Interlock thresholds and actions (``hold`` or ``disable``), SI units."""
+
+    position_min: float = -0.07
+    position_max: float = 0.07
+    position_action: str = "hold"
+    pressure_min: float = 0.0
+    pressure_max: float = 23.0e6
+    pressure_action: str = "disable"
+    tracking_error_max: float = 0.005
+    tracking_action: str = "hold"
+    stale_periods: int = 20
+    stale_action: str = "disable"
+    input_action: str = "disable"
+    saturation_time_max: float = 0.5
+    saturation_action: str = "hold"
+
+    def __post_init__(self) -> None:
+        for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
+                     "input_action", "saturation_action"):
+            if getattr(self, name) not in ACTIONS:
+                raise GainError(f"{name} = {getattr(self, name)!r} must be one of {ACTIONS}")
+        if not self.position_min < self.position_max:
+            raise GainError(f"position_min = {self.position_min} m must be below "
+                            f"position_max = {self.position_max} m")
+        if not self.pressure_min < self.pressure_max:
+            raise GainError(f"pressure_min = {self.pressure_min} Pa must be below "
+                            f"pressure_max = {self.pressure_max} Pa")
+        if not self.tracking_error_max > 0.0:
+            raise GainError(f"tracking_error_max = {self.tracking_error_max} m must be positive")
+        if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
+            raise GainError(f"stale_periods = {self.stale_periods!r} must be an integer ≥ 1")
+        if not self.saturation_time_max > 0.0:
+            raise GainError(f"saturation_time_max = {self.saturation_time_max} s must be "
+                            f"positive")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Everything the controller needs besides the rig (one atomic unit for live tuning)."""
+
+    structure: str = "io_linearizing"
+    gains: CascadeGains = field(default_factory=lambda: CascadeGains(250.0, 6.95e5, 5560.0))
+    pid: PIDGains = field(default_factory=lambda: PIDGains(p=3.0, i=30.0, ff=0.018))
+    sign_rule: str = "exact"
+    derivative: str = "analytic"
+    cutoff_hz: float = 200.0
+    control_rate: float = 1000.0
+    velocity_cutoff_hz: float = 200.0
+    setpoint_bandwidth_hz: float = 5.0
+    reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+    limits: InterlockLimits = field(default_factory=InterlockLimits)
+
+    def __post_init__(self) -> None:
+        if self.structure not in POSITION_STRUCTURES:
+            raise GainError(f"structure = {self.structure!r} must be one of "
+                            f"{POSITION_STRUCTURES}")
+        if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
+            raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
+        if not self.velocity_cutoff_hz > 0.0:
+            raise GainError(f"velocity_cutoff_hz = {self.velocity_cutoff_hz} Hz must be "
+                            f"positive")
+        try:
+            self.reference.build(0.0)
+        except ReferenceError as exc:
+            raise GainError(f"reference: {exc}") from None
+
+
+class _PrefilteredSetpoint:
+    """A setpoint stream through :class:`SetpointPrefilter`, stepped once per cycle."""
+
+    def __init__(self, prefilter) -> None:
+        self.prefilter = prefilter
+        self.target = prefilter.sample().x
+
+    def __call__(self, t: float) -> ReferenceSample:
+        return self.prefilter.step(self.target)
+
+
+class StepResult(NamedTuple):
+    """One control cycle: the applied current [A] and the named values for status."""
+
+    i_v: float
+    values: dict[str, float]
+
+
+def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
+    """Why gains would make a bad loop at the running rate; empty when acceptable.
+
+    Judged by simulation of the nominal model (ideal valve) at the control rate
+    from a 1 mm offset for 0.2 s: the error must stay finite, overshoot by less
+    than 50 % and decay below 10 % of the offset.
+    """
+    from ehydraulic_sim.runner import run_closed_loop  # the plant lives beside us
+
+    dt = 1.0 / settings.control_rate
+    law = make_position_law(settings.structure, rig, dt, cascade=settings.gains,
+                            pid=settings.pid, sign_rule=settings.sign_rule,
+                            derivative=settings.derivative, cutoff_hz=settings.cutoff_hz)
+    offset = 1.0e-3
+    try:
+        r = run_closed_loop(law, Hold(0.0), rig, duration=0.2,
+                            control_rate=settings.control_rate, x0=offset)
+    except (ValueError, FloatingPointError) as exc:  # pragma: no cover - defensive
+        return f"simulation failed: {exc}"
+    e = r.error
+    tail = e[int(0.8 * len(e)):]
+    if not all(math.isfinite(v) for v in e):
+        return "unstable at the running rate (the simulated error diverges)"
+    overshoot = max(0.0, -float(e.min())) / offset
+    settled = float(abs(tail).max()) / offset
+    if settled > 0.1:
+        return (f"badly damped or unstable at {settings.control_rate:g} Hz: a 1 mm offset "
+                f"still shows {settled * 100:.0f} % after 0.16 s")
+    if overshoot > 0.5:
+        return (f"badly damped at {settings.control_rate:g} Hz: {overshoot * 100:.0f} % "
+                f"overshoot from a 1 mm offset")
+    return ""
+
+
+class ControllerCore:
+    """State machine + interlocks + the chosen law; one call per measurement."""
+
+    def __init__(self, rig: RigParameters, settings: ControllerSettings) -> None:
+        self.rig = rig
+        self.state = "DISABLED"
+        self.fault_cause = ""
+        self.fault_action = ""
+        self._ref = None
+        self._ref_t0 = 0.0
+        self._hold_position = 0.0
+        self._last_x: float | None = None
+        self._last_t: float | None = None
+        self._v_est = 0.0
+        self._saturated_since: float | None = None
+        self.last_measurement_time: float | None = None
+        self.settings = settings
+        self.law = self._make_law(settings)
+
+    # --------------------------------------------------------------- settings
+
+    def _make_law(self, s: ControllerSettings):
+        return make_position_law(s.structure, self.rig, 1.0 / s.control_rate, cascade=s.gains,
+                                 pid=s.pid, sign_rule=s.sign_rule, derivative=s.derivative,
+                                 cutoff_hz=s.cutoff_hz)
+
+    def apply(self, settings: ControllerSettings) -> None:
+        """Take new settings from the next cycle; gain-only changes keep the law's state."""
+        old = self.settings
+        same_law = replace(old, gains=settings.gains, pid=settings.pid,
+                           reference=settings.reference, limits=settings.limits) == settings
+        if same_law:
+            if settings.structure == "io_linearizing":
+                self.law.gains = io_gains(settings.gains, self.rig.m_p)
+            elif settings.structure == "cascade":
+                self.law.gains = settings.gains
+            else:
+                self.law.gains = settings.pid
+        else:
+            self.law = self._make_law(settings)
+        self.settings = settings
+
+    # --------------------------------------------------------------- commands
+
+    def enable(self) -> tuple[bool, str]:
+        if self.state != "DISABLED":
+            return False, f"enable needs DISABLED, state is {self.state}"
+        if self._last_x is None:
+            return False, "enable needs a position measurement first"
+        self._enter_hold(self._last_x)
+        return True, f"HOLD at x_p = {self._hold_position:.6f} m"
+
+    def start(self) -> tuple[bool, str]:
+        if self.state != "HOLD":
+            return False, f"start needs HOLD, state is {self.state}"
+        assert self._last_x is not None and self._last_t is not None
+        self._ref = self.settings.reference.build(self._last_x)
+        self._ref_t0 = self._last_t
+        self.state = "RUN"
+        return True, f"RUN {self.settings.reference.type} from x_p = {self._last_x:.6f} m"
+
+    def hold(self) -> tuple[bool, str]:
+        if self.state not in ("HOLD", "RUN"):
+            return False, f"hold needs HOLD or RUN, state is {self.state}"
+        assert self._last_x is not None
+        self._enter_hold(self._last_x)
+        return True, f"HOLD at x_p = {self._hold_position:.6f} m"
+
+    def disable(self) -> tuple[bool, str]:
+        if self.state == "FAULT":
+            return False, f"FAULT latched ({self.fault_cause}): reset first"
+        self.state = "DISABLED"
+        return True, "DISABLED: zero current"
+
+    def reset(self) -> tuple[bool, str]:
+        if self.state != "FAULT":
+            return False, f"nothing to reset, state is {self.state}"
+        cause = self.fault_cause
+        self.state = "DISABLED"
+        self.fault_cause = ""
+        self.fault_action = ""
+        self._saturated_since = None
+        return True, f"fault cleared ({cause}): DISABLED"
+
+    def set_setpoint(self, x: float) -> None:
+        """Track setpoints through the 4th-order prefilter (RUN, from the present position)."""
+        from .reference import SetpointPrefilter
+
+        if self.state != "RUN":
+            return
+        if not isinstance(self._ref, _PrefilteredSetpoint):
+            start = self._last_x if self._last_x is not None else x
+            self._ref = _PrefilteredSetpoint(SetpointPrefilter(
+                self.settings.setpoint_bandwidth_hz, 1.0 / self.settings.control_rate, start))
+            self._ref_t0 = 0.0
+        self._ref.target = x
+
+    def _enter_hold(self, x: float) -> None:
+        self._hold_position = x
+        self._ref = Hold(x)
+        self._ref_t0 = 0.0
+        self.law.reset()
+        self.state = "HOLD"
+
+    def trip(self, cause: str, action: str) -> None:
+        """Latch FAULT with ``action`` (hold the position or zero current)."""
+        if self.state == "FAULT":
+            return
+        self.fault_cause = cause
+        self.fault_action = action
+        if action == "hold" and self._last_x is not None:
+            self._hold_position = self._last_x
+            self._ref = Hold(self._last_x)
+            self._ref_t0 = 0.0
+        self.state = "FAULT"
+
+    # --------------------------------------------------------------- cycle
+
+    def check_stale(self, now: float) -> None:
+        """Trip when no measurement came for ``stale_periods`` periods (a timer calls this)."""
+        if self.last_measurement_time is None or self.state in ("DISABLED", "FAULT"):
+            return
+        limit = self.settings.limits.stale_periods / self.settings.control_rate
+        age = now - self.last_measurement_time
+        if age > limit:
+            self.trip(f"stale sensor data: no measurement for {age * 1e3:.1f} ms "
+                      f"(limit {limit * 1e3:.1f} ms)", self.settings.limits.stale_action)
+
+    def bad_input(self, reason: str) -> float:
+        """A malformed or non-finite message: trip (unless disabled); current to output."""
+        if self.state not in ("DISABLED", "FAULT"):
+            self.trip(f"bad input: {reason}", self.settings.limits.input_action)
+        return 0.0
+
+    def step(self, t: float, x_p: float, v_p: float | None, p_b: float, p_t: float,
+             p_S: float | None = None, p_R: float | None = None,
+             wall_time: float | None = None) -> StepResult:
+        """One control cycle for a measurement at time ``t`` [s] (stamp of the sample)."""
+        s = self.settings
+        lim = s.limits
+        self.last_measurement_time = t if wall_time is None else wall_time
+        v = self._velocity(t, x_p, v_p)
+        self._last_x, self._last_t = x_p, t
+        if self.state not in ("DISABLED", "FAULT"):
+            if not lim.position_min <= x_p <= lim.position_max:
+                self.trip(f"position {x_p:.6f} m outside soft limits "
+                          f"[{lim.position_min}, {lim.position_max}] m", lim.position_action)
+            for name, p in (("p_b", p_b), ("p_t", p_t)):
+                if not lim.pressure_min <= p <= lim.pressure_max:
+                    self.trip(f"pressure {name} = {p:.4g} Pa outside "
+                              f"[{lim.pressure_min:.4g}, {lim.pressure_max:.4g}] Pa",
+                              lim.pressure_action)
+        m = Measurement(x_p, v, p_b, p_t, self.rig.p_S if p_S is None else p_S,
+                        self.rig.p_R if p_R is None else p_R)
+        ref = ReferenceSample(x_p, 0.0, 0.0, 0.0)
+        out: ControlOutput | None = None
+        active = self.state in ("HOLD", "RUN") or (self.state == "FAULT"
+                                                    and self.fault_action == "hold")
+        if active and self._ref is not None:
+            ref = self._ref(t - self._ref_t0)
+            out = self.law.update(ref, m)
+            if self.state == "RUN" and abs(x_p - ref.x) > lim.tracking_error_max:
+                self.trip(f"tracking error {abs(x_p - ref.x) * 1e3:.3f} mm beyond "
+                          f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action)
+            if abs(out.i_unsat) >= self.rig.i_rated:
+                if self._saturated_since is None:
+                    self._saturated_since = t
+                elif t - self._saturated_since > lim.saturation_time_max:
+                    self.trip(f"current saturated for {t - self._saturated_since:.3f} s "
+                              f"(limit {lim.saturation_time_max} s)", lim.saturation_action)
+            else:
+                self._saturated_since = None
+        if self.state == "FAULT" and self.fault_action == "disable":
+            out = None
+        i_v = saturate(out.i_v, self.rig.i_rated) if out is not None else 0.0
+        values = {
+            "x_d": ref.x, "dx_d": ref.dx, "ddx_d": ref.ddx, "dddx_d": ref.dddx,
+            "x_p": x_p, "v_p": v, "e": x_p - ref.x,
+            "F_p": self.rig.A_b * p_b - self.rig.A_t * p_t,
+            "F_pd": out.F_pd if out is not None else math.nan,
+            "i_unsat": out.i_unsat if out is not None else 0.0, "i_v": i_v,
+            "state": float(STATE_CODES[self.state]),
+        }
+        return StepResult(i_v, values)
+
+    def _velocity(self, t: float, x: float, v: float | None) -> float:
+        """Measured velocity, else a first-order filtered backward difference."""
+        if v is not None:
+            self._v_est = v
+            return v
+        if self._last_x is None or self._last_t is None or t <= self._last_t:
+            return self._v_est
+        dt = t - self._last_t
+        tau = 1.0 / (2.0 * math.pi * self.settings.velocity_cutoff_hz)
+        raw = (x - self._last_x) / dt
+        self._v_est += dt / (tau + dt) * (raw - self._v_est)
+        return self._v_est

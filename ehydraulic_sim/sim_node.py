@@ -1,0 +1,382 @@
+"""The ``plant_sim`` node: the simulated rig behind the topic contract.
+
+Publishes /ehydraulic/pressures and /ehydraulic/joint_states every period,
+applies /ehydraulic/servovalve_current by zero-order hold. ``mode: realtime``
+follows the wall clock; ``mode: lockstep`` drives simulated time (and /clock):
+it advances one period only when the command answering the last measurement
+(same header.stamp) has arrived, or after ``lockstep_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import fields, replace
+
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ehydraulic_control.rig import RigParameterError, default_rig, load_rig
+from ehydraulic_control.ros_io import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    MessageError,
+    diagnostic_array,
+    diagnostic_status,
+    joint_state,
+    parse_current,
+    run_node,
+    stamp_to_ns,
+    time_from_ns,
+)
+from ehydraulic_control.ros_params import declare, install_int_to_double
+
+from .plant import PlantOptionError, PlantOptions
+from .sensors import POSITION_FAULTS, PRESSURE_FAULTS, SensorOptions
+from .simulator import COMMAND_POLICIES, PlantSimulator
+
+__all__ = ["PlantSimNode", "main"]
+
+MODES = ("realtime", "lockstep")
+PLANT_PREFIX = "plant."
+SENSOR_PREFIX = "sensors."
+
+
+class PlantSimNode(Node):
+    """Simulated servo-hydraulic rig (see module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("plant_sim")
+        install_int_to_double(self)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        rig_file = declare(self, "rig_file", "", "Rig params file; empty = packaged default.",
+                           read_only=True)
+        self.rate = declare(self, "publish_rate_hz", 1000.0, "Measurement rate [Hz].",
+                            low=1.0, high=100000.0, read_only=True)
+        self.mode = declare(self, "mode", "realtime", "Time base.", choices=MODES,
+                            read_only=True)
+        self.lockstep_timeout = declare(
+            self, "lockstep_timeout_s", 0.5,
+            "Lockstep: wall time to wait for the answering command before holding the "
+            "last one and counting a miss [s].", low=0.001, high=60.0)
+        initial_position = declare(self, "initial_position", 0.0,
+                                   "Initial piston position, at rest [m].", low=-1.0, high=1.0)
+        self.publish_velocity = declare(self, "publish_velocity", True,
+                                        "Publish the piston velocity with the position.")
+        self.command_timeout = declare(
+            self, "command_timeout_s", 0.1,
+            "Watchdog: no valid command for this long (wall time) -> zero current [s].",
+            low=0.001, high=60.0)
+        command_limit = declare(self, "command_limit_a", 0.02,
+                                "Hard bound on the command; beyond it a command is refused [A].",
+                                low=0.0, high=10.0)
+        policy = declare(self, "command_policy", "hold_last",
+                         "What replaces a refused command.", choices=COMMAND_POLICIES)
+        for f in fields(PlantOptions):
+            declare(self, PLANT_PREFIX + f.name, f.default, f"Plant realism: {f.name}.")
+        for f in fields(SensorOptions):
+            declare(self, SENSOR_PREFIX + f.name, f.default, f"Sensor realism: {f.name}.")
+        declare(self, "fault.position", "none", "Position sensor fault.",
+                choices=POSITION_FAULTS)
+        declare(self, "fault.pressure", "none", "Pressure sensor fault.",
+                choices=PRESSURE_FAULTS)
+        declare(self, "fault.supply_loss", False, "Supply pressure lost (p_S falls to p_R).")
+        declare(self, "fault.valve_stuck", False, "Servovalve spool stuck where it is.")
+        self.diagnostics_period = declare(self, "diagnostics_period_s", 1.0,
+                                          "Period of /diagnostics [s].", low=0.01, high=60.0)
+
+        try:
+            rig = load_rig(rig_file) if rig_file else default_rig()
+        except RigParameterError as exc:
+            raise SystemExit(f"plant_sim: {exc}") from None
+        self.sim = PlantSimulator(rig, 1.0 / self.rate, options=self._plant_options(),
+                                  sensor_options=self._sensor_options(),
+                                  initial_position=initial_position,
+                                  command_limit=command_limit, command_policy=policy)
+        self._apply_faults()
+
+        self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
+        self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+
+        self.command = 0.0
+        self.last_command_wall = time.monotonic()
+        self.watchdog_tripped = False
+        self.counters = {"steps": 0, "lockstep_misses": 0, "refused_commands": 0,
+                         "malformed_commands": 0, "stale_commands": 0}
+        self.last_problem = ""
+        self._pending_ns: int | None = None
+        self._pending_since = 0.0
+        self._started = False
+        self._wall_start = time.monotonic()
+        self._steps_at_start = 0
+        self._rate_window = (time.monotonic(), 0)
+        self.step_rate = 0.0
+        self.realtime_factor = 0.0
+
+        if self.mode == "lockstep":
+            self.create_timer(0.005, self._on_lockstep_timer)
+        else:
+            self.create_timer(1.0 / self.rate, self._on_realtime_timer)
+        self.create_timer(self.diagnostics_period, self._publish_diagnostics)
+        self.get_logger().info(
+            f"plant_sim: {self.mode} at {self.rate:g} Hz, {self.sim.n_sub} RK4 sub-steps")
+
+    # ------------------------------------------------------------ parameters
+
+    def _plant_options(self, overrides: dict[str, object] | None = None) -> PlantOptions:
+        values = {f.name: self._param(PLANT_PREFIX + f.name, overrides)
+                  for f in fields(PlantOptions)}
+        options = PlantOptions(**values)
+        if self._param("fault.supply_loss", overrides):
+            options = replace(options, supply_scale=0.0)
+        if self._param("fault.valve_stuck", overrides):
+            options = replace(options, valve_stuck=True)
+        return options
+
+    def _sensor_options(self, overrides: dict[str, object] | None = None) -> SensorOptions:
+        return SensorOptions(**{f.name: self._param(SENSOR_PREFIX + f.name, overrides)
+                                for f in fields(SensorOptions)})
+
+    def _param(self, name: str, overrides: dict[str, object] | None) -> object:
+        if overrides and name in overrides:
+            return overrides[name]
+        return self.get_parameter(name).value
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        overrides = {p.name: p.value for p in parameters}
+        try:
+            # while declaring, each value is checked on its own (the rest is not there yet)
+            self._check(overrides, partial=not hasattr(self, "sim"))
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _check(self, overrides: dict[str, object], partial: bool) -> None:
+        for name, value in overrides.items():
+            if name == "mode" and value not in MODES:
+                raise ValueError(f"mode = {value!r} must be one of {MODES}")
+            if name == "command_policy" and value not in COMMAND_POLICIES:
+                raise ValueError(f"command_policy = {value!r} must be one of "
+                                 f"{COMMAND_POLICIES}")
+            if name == "fault.position" and value not in POSITION_FAULTS:
+                raise ValueError(f"fault.position = {value!r} must be one of {POSITION_FAULTS}")
+            if name == "fault.pressure" and value not in PRESSURE_FAULTS:
+                raise ValueError(f"fault.pressure = {value!r} must be one of {PRESSURE_FAULTS}")
+            if name == "publish_rate_hz" and not partial:
+                raise ValueError("publish_rate_hz is fixed at start; restart the node")
+        if partial:
+            return
+        if any(n.startswith(PLANT_PREFIX) or n.startswith("fault.") for n in overrides):
+            try:
+                self._plant_options(overrides)
+            except PlantOptionError as exc:
+                raise ValueError(str(exc)) from None
+        if any(n.startswith(SENSOR_PREFIX) for n in overrides):
+            self._sensor_options(overrides)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        if not hasattr(self, "sim"):
+            return
+        names = {p.name for p in parameters}
+        if any(n.startswith(PLANT_PREFIX) or n.startswith("fault.") for n in names):
+            self.sim.set_options(self._plant_options())
+        if any(n.startswith(SENSOR_PREFIX) for n in names):
+            faults = (self.sim.sensors.position_fault, self.sim.sensors.pressure_fault)
+            from .sensors import Sensors
+
+            self.sim.sensors = Sensors(self._sensor_options())
+            self.sim.sensors.position_fault, self.sim.sensors.pressure_fault = faults
+        self._apply_faults()
+        for p in parameters:
+            if p.name == "command_policy":
+                self.sim.command_policy = p.value
+            elif p.name == "command_limit_a":
+                self.sim.command_limit = p.value
+            elif p.name == "lockstep_timeout_s":
+                self.lockstep_timeout = p.value
+            elif p.name == "command_timeout_s":
+                self.command_timeout = p.value
+            elif p.name == "publish_velocity":
+                self.publish_velocity = p.value
+        self.get_logger().info("parameters set: " + ", ".join(
+            f"{p.name}={p.value}" for p in parameters))
+
+    def _apply_faults(self) -> None:
+        self.sim.sensors.position_fault = self.get_parameter("fault.position").value
+        self.sim.sensors.pressure_fault = self.get_parameter("fault.pressure").value
+
+    # ------------------------------------------------------------ commands
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            value = parse_current(msg)
+        except MessageError as exc:
+            self.counters["malformed_commands"] += 1
+            self.last_problem = str(exc)
+            return
+        check = self.sim.screen(value)
+        if check.problem:
+            self.counters["refused_commands"] += 1
+            self.last_problem = check.problem
+            self.get_logger().error(f"command refused: {check.problem}; applying "
+                                    f"{check.applied:.4g} A ({self.sim.command_policy})",
+                                    throttle_duration_sec=1.0)
+        else:
+            self.last_command_wall = time.monotonic()
+            self.watchdog_tripped = False
+        self.command = check.applied
+        if self.mode == "lockstep":
+            if self._pending_ns is not None and stamp_to_ns(msg.header.stamp) == self._pending_ns:
+                self._advance_lockstep()
+            else:
+                self.counters["stale_commands"] += 1
+
+    def _watchdog(self) -> float:
+        """The command to hold, zero when none came within ``command_timeout_s``."""
+        if self.mode == "realtime" and \
+                time.monotonic() - self.last_command_wall > self.command_timeout:
+            if not self.watchdog_tripped:
+                self.get_logger().warning(
+                    f"no valid command for {self.command_timeout:g} s: valve to zero current")
+            self.watchdog_tripped = True
+            self.command = 0.0
+        return self.command
+
+    # ------------------------------------------------------------ stepping
+
+    def _stamp_ns(self) -> int:
+        if self.mode == "lockstep":
+            return round(self.sim.time * 1e9)
+        return self.get_clock().now().nanoseconds
+
+    def _publish_measurement(self) -> int:
+        ns = self._stamp_ns()
+        stamp = time_from_ns(ns)
+        r = self.sim.read()
+        if self.mode == "lockstep":
+            self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_pressures.publish(joint_state(
+            stamp, ("p_b", "p_t", "p_s", "p_r"), effort=(r.p_b, r.p_t, r.p_S, r.p_R)))
+        if r.position_valid:
+            self.pub_joints.publish(joint_state(
+                stamp, ("piston",), position=(r.x_p,),
+                velocity=(r.v_p,) if self.publish_velocity else ()))
+        return ns
+
+    def _on_realtime_timer(self) -> None:
+        due = int((time.monotonic() - self._wall_start) * self.rate) + self._steps_at_start
+        behind = due - self.sim.step_index
+        if behind <= 0:
+            return
+        command = self._watchdog()
+        for _ in range(min(behind, 10)):
+            self.sim.step(command)
+            self.counters["steps"] += 1
+        if behind > 10:  # too far behind: drop the backlog, keep real time from here
+            self._wall_start = time.monotonic()
+            self._steps_at_start = self.sim.step_index
+        self._publish_measurement()
+
+    def _lockstep_ready(self) -> bool:
+        return (self.pub_joints.get_subscription_count() > 0
+                and self.pub_pressures.get_subscription_count() > 0
+                and self.count_publishers(SERVOVALVE_TOPIC) > 0)
+
+    def _on_lockstep_timer(self) -> None:
+        now = time.monotonic()
+        if not self._started:
+            if self._lockstep_ready():
+                if self._pending_since == 0.0:
+                    self._pending_since = now  # let discovery settle before the first sample
+                elif now - self._pending_since > 0.5:
+                    self._started = True
+                    self._pending_ns = self._publish_measurement()
+                    self._pending_since = now
+            return
+        if now - self._pending_since > self.lockstep_timeout:
+            self.counters["lockstep_misses"] += 1
+            self._advance_lockstep()
+
+    def _advance_lockstep(self) -> None:
+        self.sim.step(self.command)
+        self.counters["steps"] += 1
+        self._pending_ns = self._publish_measurement()
+        self._pending_since = time.monotonic()
+
+    # ------------------------------------------------------------ services, diagnostics
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        self.sim.reset()
+        self.command = 0.0
+        self._wall_start = time.monotonic()
+        self._steps_at_start = 0
+        if self.mode == "lockstep" and self._started:
+            self._pending_ns = self._publish_measurement()
+            self._pending_since = time.monotonic()
+        response.success = True
+        response.message = (f"reset to x_p = {self.sim.initial_position} m at rest, "
+                            f"pressures in static equilibrium")
+        return response
+
+    def active_faults(self) -> list[str]:
+        """Names of the faults now injected."""
+        faults = []
+        s = self.sim.sensors
+        if s.position_fault != "none":
+            faults.append(f"position_{s.position_fault}")
+        if s.pressure_fault != "none":
+            faults.append(f"pressure_{s.pressure_fault}")
+        if self.get_parameter("fault.supply_loss").value:
+            faults.append("supply_loss")
+        if self.get_parameter("fault.valve_stuck").value:
+            faults.append("valve_stuck")
+        return faults
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        t0, steps0 = self._rate_window
+        elapsed = now - t0
+        if elapsed > 0:
+            self.step_rate = (self.counters["steps"] - steps0) / elapsed
+            self.realtime_factor = self.step_rate / self.rate
+        self._rate_window = (now, self.counters["steps"])
+        faults = self.active_faults()
+        level, message = "OK", "running"
+        if self.last_problem or self.watchdog_tripped:
+            level = "ERROR" if self.counters["refused_commands"] else "WARN"
+            message = self.last_problem or "command watchdog: zero current"
+        if faults:
+            level = "WARN" if level == "OK" else level
+            message = f"faults injected: {', '.join(faults)}" + (
+                f"; {message}" if message != "running" else "")
+        values = {"mode": self.mode, "sim_time_s": f"{self.sim.time:.6f}",
+                  "step_rate_hz": f"{self.step_rate:.1f}",
+                  "realtime_factor": f"{self.realtime_factor:.3f}",
+                  "command_a": f"{self.command:.6g}",
+                  "watchdog_tripped": self.watchdog_tripped,
+                  "active_faults": ",".join(faults) or "none", **self.counters}
+        self.pub_diag.publish(diagnostic_array(
+            self.get_clock().now().to_msg(),
+            [diagnostic_status("plant_sim", level, message, values, "simulated rig")]))
+        self.last_problem = ""
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control plant_sim``."""
+    run_node(PlantSimNode, args)
+
+
+if __name__ == "__main__":
+    main()
