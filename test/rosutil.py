@@ -70,3 +70,32 @@ def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
             return True
         executor.spin_once(timeout_sec=0.02)
     return condition()
+
+
+def call(executor, future, timeout: float = 20.0):
+    """Wait for an rclpy future by spinning; fail loudly on timeout."""
+    if not spin_until(executor, future.done, timeout):
+        raise TimeoutError("no answer from the service")
+    return future.result()
+
+
+def set_params(node, executor, target: str, params, atomically: bool = False):
+    """Set parameters on ``target`` through its parameter services (what ros2 param set does)."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, target)
+    if not spin_until(executor, lambda: client.services_are_ready(), 30.0):
+        raise TimeoutError(f"{target} parameter services not ready")
+    future = (client.set_parameters_atomically(params) if atomically
+              else client.set_parameters(params))
+    return call(executor, future).results
+
+
+def trigger(node, executor, service: str):
+    """Call a std_srvs/Trigger service; returns the response."""
+    from std_srvs.srv import Trigger
+
+    client = node.create_client(Trigger, service)
+    if not client.wait_for_service(timeout_sec=20.0):
+        raise TimeoutError(f"{service} not available")
+    return call(executor, client.call_async(Trigger.Request()))

@@ -1,0 +1,115 @@
+"""plant_sim node: real-time rate, live faults, bad commands, watchdog, diagnostics."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rosutil import set_params, spin_until, trigger
+from sensor_msgs.msg import JointState
+
+from ehydraulic_control.ros_io import joint_state
+
+
+def _watch(node):
+    seen = {"joints": [], "pressures": [], "diag": {}}
+
+    def on_joints(msg):
+        seen["joints"].append((time.monotonic(), msg.position[0]))
+
+    def on_pressures(msg):
+        seen["pressures"].append((time.monotonic(), list(msg.effort)))
+
+    def on_diag(msg):
+        for status in msg.status:
+            seen["diag"][status.name] = status
+
+    node.create_subscription(JointState, "/ehydraulic/joint_states", on_joints, 5000)
+    node.create_subscription(JointState, "/ehydraulic/pressures", on_pressures, 5000)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    return seen
+
+
+def _values(status) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def test_realtime_rate_faults_and_bad_commands(ros, launch):
+    node, executor = ros
+    seen = _watch(node)
+    sim = launch("plant_sim", "--ros-args", "-p", "diagnostics_period_s:=0.5",
+                 "-p", "command_timeout_s:=0.2")
+    assert spin_until(executor, lambda: len(seen["joints"]) > 100, 60.0), sim.log()
+
+    # Realtime mode holds its publish rate (loosely; exact figures are in benchmarks/).
+    start = len(seen["joints"])
+    t0 = time.monotonic()
+    spin_until(executor, lambda: False, 3.0)
+    rate = (len(seen["joints"]) - start) / (time.monotonic() - t0)
+    assert rate >= 900.0, f"{rate:.0f} Hz"
+
+    # No command at all: the watchdog holds the valve at zero and says so.
+    assert spin_until(executor, lambda: "plant_sim" in seen["diag"] and _values(
+        seen["diag"]["plant_sim"]).get("watchdog_tripped") == "True", 10.0)
+
+    # A NaN and a huge command are refused with an error on /diagnostics.
+    pub = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
+    for value in (math.nan, 5.0):
+        seen["diag"].clear()
+        stamp = node.get_clock().now().to_msg()
+        pub.publish(joint_state(stamp, ("servovalve",), effort=(value,)))
+        assert spin_until(executor, lambda: "plant_sim" in seen["diag"]
+                          and int(_values(seen["diag"]["plant_sim"])["refused_commands"]) > 0,
+                          10.0)
+    status = seen["diag"]["plant_sim"]
+    assert status.level == 2 or "refused" in status.message or int(
+        _values(status)["refused_commands"]) >= 1
+    assert sim.proc.poll() is None  # still running
+
+    # Position dropout: joint_states stop while pressures go on.
+    results = set_params(node, executor, "/plant_sim",
+                         [Parameter("fault.position", value="dropout")])
+    assert results[0].successful
+    spin_until(executor, lambda: False, 0.3)
+    n_joints, n_press = len(seen["joints"]), len(seen["pressures"])
+    spin_until(executor, lambda: False, 1.0)
+    assert len(seen["joints"]) == n_joints
+    assert len(seen["pressures"]) > n_press + 500
+
+    # Stuck sensor: the same value over and over.
+    set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="stuck")])
+    spin_until(executor, lambda: len(seen["joints"]) > n_joints + 300, 5.0)
+    tail = [x for _, x in seen["joints"][-200:]]
+    assert len(set(tail)) == 1
+
+    # Pressure sensor failure: NaN readings; diagnostics list the active faults.
+    set_params(node, executor, "/plant_sim", [Parameter("fault.pressure", value="fail")])
+    spin_until(executor, lambda: False, 0.3)
+    assert all(math.isnan(v) for v in seen["pressures"][-1][1][:2])
+    seen["diag"].clear()
+    assert spin_until(executor, lambda: "plant_sim" in seen["diag"], 5.0)
+    faults = _values(seen["diag"]["plant_sim"])["active_faults"]
+    assert "position_stuck" in faults and "pressure_fail" in faults
+
+    # A bad value is refused with a reason; the fault stays as it was.
+    bad = set_params(node, executor, "/plant_sim",
+                     [Parameter("fault.position", value="wobbly")])
+    assert not bad[0].successful and "must be one of" in bad[0].reason
+    bad = set_params(node, executor, "/plant_sim",
+                     [Parameter("plant.supply_scale", value=3.0)])
+    assert not bad[0].successful and "supply_scale" in bad[0].reason
+
+    # Reset returns to rest at the initial position.
+    set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none"),
+                                              Parameter("fault.pressure", value="none")])
+    before = seen["joints"][-1][1]
+    response = trigger(node, executor, "/plant_sim/reset")
+    t_reset = time.monotonic()
+    assert response.success and "reset" in response.message
+    spin_until(executor, lambda: False, 0.2)
+    after = [x for t, x in seen["joints"] if t > t_reset]
+    # back at x = 0 (the piston then drifts slowly: leakage, valve at zero current)
+    assert abs(after[0]) < 2e-5 < abs(before)
+    assert sim.proc.poll() is None
