@@ -329,7 +329,10 @@ class ControllerNode(Node):
 
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-            ok, message = getattr(self.core, name)()
+            if name == "enable":
+                ok, message = self.core.enable(self.get_clock().now().nanoseconds * 1e-9)
+            else:
+                ok, message = getattr(self.core, name)()
             response.success = ok
             response.message = message
             (self.get_logger().info if ok else self.get_logger().warning)(f"{name}: {message}")

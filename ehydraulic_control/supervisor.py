@@ -229,11 +229,18 @@ class ControllerCore:
 
     # --------------------------------------------------------------- commands
 
-    def enable(self) -> tuple[bool, str]:
+    def enable(self, now: float | None = None) -> tuple[bool, str]:
+        """DISABLED → HOLD at the present position; needs a fresh measurement at ``now``."""
         if self.state != "DISABLED":
             return False, f"enable needs DISABLED, state is {self.state}"
         if self._last_x is None:
             return False, "enable needs a position measurement first"
+        if now is not None and self.last_measurement_time is not None:
+            limit = self.settings.limits.stale_periods / self.settings.control_rate
+            age = now - self.last_measurement_time
+            if age > limit:
+                return False, (f"enable needs fresh measurements: the last is "
+                               f"{age * 1e3:.1f} ms old (limit {limit * 1e3:.1f} ms)")
         self._enter_hold(self._last_x)
         return True, f"HOLD at x_p = {self._hold_position:.6f} m"
 

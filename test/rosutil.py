@@ -86,9 +86,9 @@ def set_params(node, executor, target: str, params, atomically: bool = False):
     client = AsyncParameterClient(node, target)
     if not spin_until(executor, lambda: client.services_are_ready(), 30.0):
         raise TimeoutError(f"{target} parameter services not ready")
-    future = (client.set_parameters_atomically(params) if atomically
-              else client.set_parameters(params))
-    return call(executor, future).results
+    if atomically:
+        return [call(executor, client.set_parameters_atomically(params)).result]
+    return call(executor, client.set_parameters(params)).results
 
 
 def trigger(node, executor, service: str):

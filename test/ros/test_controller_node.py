@@ -1,0 +1,193 @@
+"""controller node: live tuning through the parameter services, interlocks, services."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
+from rosutil import set_params, spin_until, trigger
+from sensor_msgs.msg import JointState
+
+from ehydraulic_control.model import static_equilibrium
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.ros_io import joint_state, time_from_ns
+
+RIG = default_rig()
+P_B, P_T, _ = static_equilibrium(RIG)
+
+
+class Rig:
+    """The probe plays the rig: it sends a measurement and waits for the answer."""
+
+    def __init__(self, node, executor):
+        self.node, self.executor = node, executor
+        self.pub_joints = node.create_publisher(JointState, "/ehydraulic/joint_states", 10)
+        self.pub_press = node.create_publisher(JointState, "/ehydraulic/pressures", 10)
+        self.commands: dict[int, float] = {}
+        self.status: dict[int, dict[str, float]] = {}
+        self.diag: dict[str, object] = {}
+        self.k = 0
+        node.create_subscription(JointState, "/ehydraulic/servovalve_current",
+                                 self._on_command, 100)
+        node.create_subscription(JointState, "/controller/status", self._on_status, 100)
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 10)
+
+    def _on_command(self, msg):
+        self.commands[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = msg.effort[0]
+
+    def _on_status(self, msg):
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self.status[ns] = dict(zip(msg.name, msg.position, strict=True))
+
+    def _on_diag(self, msg):
+        for s in msg.status:
+            self.diag[s.name] = s
+
+    def send(self, x=0.0, v=0.0, p_b=P_B, p_t=P_T, *, joints=None, pressures=None,
+             wait=True) -> float | None:
+        """One sample at t = k ms; returns the command that answers it."""
+        self.k += 1
+        ns = self.k * 1_000_000
+        stamp = time_from_ns(ns)
+        self.pub_press.publish(pressures or joint_state(stamp, ("p_b", "p_t"),
+                                                        effort=(p_b, p_t)))
+        msg = joints or joint_state(stamp, ("piston",), position=(x,), velocity=(v,))
+        msg.header.stamp = stamp
+        self.pub_joints.publish(msg)
+        if not wait:
+            return None
+        assert spin_until(self.executor, lambda: ns in self.commands and ns in self.status,
+                          10.0), "no answer"
+        return self.commands[ns]
+
+    def connect(self, proc):
+        node = self.node
+        assert spin_until(self.executor, lambda: node.count_subscribers(
+            "/ehydraulic/joint_states") > 0 and node.count_publishers(
+            "/ehydraulic/servovalve_current") > 0, 30.0), proc.log()
+        spin_until(self.executor, lambda: False, 0.5)
+        for _ in range(50):  # until the first answer arrives (discovery settled)
+            self.send(wait=False)
+            if spin_until(self.executor, lambda: len(self.commands) > 0, 0.2):
+                break
+
+
+@pytest.fixture
+def controller(ros, launch):
+    node, executor = ros
+    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=200",
+                  "-p", "reference.type:=hold")
+    rig = Rig(node, executor)
+    rig.connect(proc)
+    return proc, rig
+
+
+def _set(rig, *params, atomically=False):
+    return set_params(rig.node, rig.executor, "/controller", list(params), atomically)
+
+
+def test_live_tuning(controller):
+    proc, rig = controller
+    assert trigger(rig.node, rig.executor, "/controller/enable").success
+    assert trigger(rig.node, rig.executor, "/controller/start").success
+    before = rig.send(x=0.001)
+    again = rig.send(x=0.001)
+    assert again == pytest.approx(before, rel=1e-9)
+
+    # accepted: the next cycle uses the new gain; an integer is taken as a double
+    (result,) = _set(rig, Parameter("k_p", value=5.0e5))
+    assert result.successful
+    after = rig.send(x=0.001)
+    assert after != pytest.approx(before, rel=1e-6)
+    (result,) = _set(rig, Parameter("k_o", value=300))
+    assert result.successful
+    rig.send(x=0.001)
+    assert rig.status[max(rig.status)]["k_o"] == 300.0
+
+    # rejected: negative, NaN, wrong type, unknown structure, unstable at 1 kHz
+    for param, words in [
+        (Parameter("k_o", value=-5.0), "out of range"),
+        (Parameter("k_v", value=math.nan), "value: nan"),
+        (Parameter("k_p", value="stiff"), "type"),
+        (Parameter("structure", value="fuzzy"), "must be one of"),
+        (Parameter("k_o", value=5000.0), "1000 Hz"),
+    ]:
+        (result,) = _set(rig, param)
+        assert not result.successful, param.name
+        assert words in result.reason, result.reason
+    unchanged = rig.send(x=0.001)
+    status = rig.status[max(rig.status)]
+    assert (status["k_o"], status["k_p"]) == (300.0, 5.0e5)
+    assert unchanged == pytest.approx(rig.send(x=0.001), rel=1e-9)
+
+    # atomic: three gains land in one cycle
+    (result,) = _set(rig, Parameter("k_o", value=200.0), Parameter("k_p", value=4.448e5),
+                     Parameter("k_v", value=4448.0), atomically=True)
+    assert result.successful
+    rig.send(x=0.001)
+    status = rig.status[max(rig.status)]
+    assert (status["k_o"], status["k_p"], status["k_v"]) == (200.0, 4.448e5, 4448.0)
+    # k1..k3 are derived unless gains_source is io
+    (result,) = _set(rig, Parameter("k1", value=1e6))
+    assert not result.successful and "gains_source" in result.reason
+    (result,) = _set(rig, Parameter("gains_source", value="io"), Parameter("k1", value=8e6),
+                     Parameter("k2", value=1.2e5), Parameter("k3", value=600.0),
+                     atomically=True)
+    assert result.successful
+    rig.send(x=0.001)
+    assert rig.status[max(rig.status)]["k3"] == pytest.approx(600.0)
+    assert proc.proc.poll() is None
+
+
+@pytest.mark.parametrize(("kind", "cause"), [
+    ("nan_position", "is nan"),
+    ("missing_pressure", "no channel named 'p_t'"),
+    ("wrong_name", "no channel named 'piston'"),
+    ("empty", "position[0] for 'piston' missing"),
+    ("position_limit", "outside soft limits"),
+    ("pressure_limit", "pressure p_b"),
+    ("stale", "stale sensor data"),
+])
+def test_interlocks(controller, kind, cause):
+    proc, rig = controller
+    rig.send()
+    assert trigger(rig.node, rig.executor, "/controller/enable").success
+    assert rig.send() != 0.0  # HOLD: the law holds the position
+    stamp = time_from_ns(0)
+    if kind == "nan_position":
+        current = rig.send(x=math.nan)
+    elif kind == "missing_pressure":
+        rig.send(pressures=joint_state(stamp, ("p_b",), effort=(P_B,)), wait=False)
+        spin_until(rig.executor, lambda: False, 0.3)
+        current = rig.send()
+    elif kind == "wrong_name":
+        current = rig.send(joints=joint_state(stamp, ("rod",), position=(0.0,)))
+    elif kind == "empty":
+        current = rig.send(joints=joint_state(stamp, ("piston",)))
+    elif kind == "position_limit":
+        current = rig.send(x=0.072)
+    elif kind == "pressure_limit":
+        current = rig.send(p_b=24e6)
+    else:  # stop sending: the timer must notice
+        n = len(rig.commands)
+        assert spin_until(rig.executor, lambda: len(rig.commands) > n, 5.0)
+        current = rig.commands[max(rig.commands)] if rig.commands else None
+    assert spin_until(rig.executor, lambda: "controller" in rig.diag
+                      and "FAULT" in rig.diag["controller"].message, 5.0)
+    status = rig.diag["controller"]
+    assert cause in status.message, status.message
+    assert status.level == DiagnosticStatus.ERROR
+    if kind in ("nan_position", "wrong_name", "empty", "pressure_limit", "stale",
+                "missing_pressure"):
+        assert current == 0.0  # action disable: zero current
+    else:
+        assert current != 0.0  # action hold: the law holds the position
+    assert proc.proc.poll() is None
+    response = trigger(rig.node, rig.executor, "/controller/reset")
+    assert response.success and "DISABLED" in response.message
+    rig.send()
+    assert trigger(rig.node, rig.executor, "/controller/enable").success
+    rig.send()
+    assert rig.status[max(rig.status)]["state"] == 1.0  # HOLD again
