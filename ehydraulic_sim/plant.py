@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 #: Default upper bound on the RK4 step [s] (accuracy figures in benchmarks/).
-DEFAULT_MAX_STEP = 2.0e-5
+DEFAULT_MAX_STEP = 1.0e-4
 
 N_STATE = 6
 
