@@ -7,7 +7,7 @@ import math
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
-from rosutil import set_params, spin_until, trigger
+from rosutil import set_params, spin_until
 from sensor_msgs.msg import JointState
 
 from ehydraulic_control.model import static_equilibrium
@@ -62,6 +62,17 @@ class Rig:
                           10.0), "no answer"
         return self.commands[ns]
 
+    def service(self, name: str):
+        """Call ~/name with a fresh measurement just before (enable needs fresh data)."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, f"/controller/{name}")
+        assert client.wait_for_service(timeout_sec=20.0)
+        self.send()
+        future = client.call_async(Trigger.Request())
+        assert spin_until(self.executor, future.done, 20.0)
+        return future.result()
+
     def connect(self, proc):
         node = self.node
         assert spin_until(self.executor, lambda: node.count_subscribers(
@@ -77,7 +88,7 @@ class Rig:
 @pytest.fixture
 def controller(ros, launch):
     node, executor = ros
-    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=200",
+    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
                   "-p", "reference.type:=hold")
     rig = Rig(node, executor)
     rig.connect(proc)
@@ -90,8 +101,8 @@ def _set(rig, *params, atomically=False):
 
 def test_live_tuning(controller):
     proc, rig = controller
-    assert trigger(rig.node, rig.executor, "/controller/enable").success
-    assert trigger(rig.node, rig.executor, "/controller/start").success
+    assert rig.service("enable").success
+    assert rig.service("start").success
     before = rig.send(x=0.001)
     again = rig.send(x=0.001)
     assert again == pytest.approx(before, rel=1e-9)
@@ -153,7 +164,7 @@ def test_live_tuning(controller):
 def test_interlocks(controller, kind, cause):
     proc, rig = controller
     rig.send()
-    assert trigger(rig.node, rig.executor, "/controller/enable").success
+    assert rig.service("enable").success
     assert rig.send() != 0.0  # HOLD: the law holds the position
     stamp = time_from_ns(0)
     if kind == "nan_position":
@@ -185,9 +196,9 @@ def test_interlocks(controller, kind, cause):
     else:
         assert current != 0.0  # action hold: the law holds the position
     assert proc.proc.poll() is None
-    response = trigger(rig.node, rig.executor, "/controller/reset")
+    response = rig.service("reset")
     assert response.success and "DISABLED" in response.message
     rig.send()
-    assert trigger(rig.node, rig.executor, "/controller/enable").success
+    assert rig.service("enable").success
     rig.send()
     assert rig.status[max(rig.status)]["state"] == 1.0  # HOLD again

@@ -1,0 +1,27 @@
+# Controller node parameters (ros2 run ehydraulic_control controller --ros-args
+# --params-file config/controller.yaml). SI units. Gains: all poles at -250 rad/s
+# for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
+controller:
+  ros__parameters:
+    structure: io_linearizing      # io_linearizing | cascade | pid
+    gains_source: cascade          # cascade: k_o, k_p, k_v -> k1..k3 by (35)
+    k_o: 250.0
+    k_p: 695000.0
+    k_v: 5560.0
+    sign_rule: exact
+    derivative: analytic           # cascade only: analytic | numerical
+    cutoff_hz: 200.0
+    control_rate_hz: 1000.0
+    pid.p: 3.0
+    pid.i: 30.0
+    pid.d: 0.0
+    pid.ff: 0.018
+    reference.type: tanh_step
+    reference.amplitude: 0.01
+    reference.start_time: 0.1
+    reference.rise_time: 0.05
+    limits.position_min: -0.07
+    limits.position_max: 0.07
+    limits.pressure_max: 23.0e+6
+    limits.tracking_error_max: 0.005
+    limits.stale_periods: 20
