@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .laws import CascadeGains, GainError, IOGains, PIDGains
 from .reference import REFERENCE_TYPES, ReferenceError, make_reference
-from .rig import RigParameterError, RigParameters, default_rig, load_rig
+from .rig import RigParameterError, RigParameters, load_rig, rig_or_default
 from .structures import POSITION_STRUCTURES, default_pid_gains, make_position_law
 from .tuning import (
     Decomposition,
@@ -121,7 +121,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _rig(args: argparse.Namespace) -> RigParameters:
-    return load_rig(args.rig) if args.rig else default_rig()
+    return rig_or_default(args.rig)
 
 
 def _cascade_from_args(args: argparse.Namespace, m_p: float) -> CascadeGains:

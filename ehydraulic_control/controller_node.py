@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from .laws import CascadeGains, GainError, IOGains, PIDGains
-from .rig import RigParameterError, default_rig, load_rig
+from .rig import RigParameterError, rig_or_default
 from .ros_io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -63,7 +63,7 @@ class ControllerNode(Node):
         self._declare_parameters()
         rig_file = self.get_parameter("rig_file").value
         try:
-            self.rig = load_rig(rig_file) if rig_file else default_rig()
+            self.rig = rig_or_default(rig_file)
         except RigParameterError as exc:
             raise SystemExit(f"controller: {exc}") from None
         try:

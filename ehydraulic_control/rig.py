@@ -33,6 +33,7 @@ __all__ = [
     "load_ros_parameters",
     "read_yaml",
     "rig_from_mapping",
+    "rig_or_default",
 ]
 
 
@@ -280,3 +281,8 @@ def default_rig_path() -> Path:
 def default_rig() -> RigParameters:
     """The default rig of DESIGN.md §3."""
     return load_rig(default_rig_path())
+
+
+def rig_or_default(path: str | Path | None) -> RigParameters:
+    """The rig of ``path``; the default rig when ``path`` is empty or None."""
+    return load_rig(path) if path else default_rig()

@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.rig import RigParameterError, default_rig, load_rig
+from ehydraulic_control.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros_io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -91,7 +91,7 @@ class PlantSimNode(Node):
                                           "Period of /diagnostics [s].", low=0.01, high=60.0)
 
         try:
-            rig = load_rig(rig_file) if rig_file else default_rig()
+            rig = rig_or_default(rig_file)
         except RigParameterError as exc:
             raise SystemExit(f"plant_sim: {exc}") from None
         self.sim = PlantSimulator(rig, 1.0 / self.rate, options=self._plant_options(),

@@ -140,3 +140,40 @@ def test_saturation_keeps_unsaturated_value(rig):
     assert saturated.any()
     np.testing.assert_allclose(np.abs(r.i_v[saturated]), rig.i_rated)
     assert io_gains(cascade_gains(250.0, rig.m_p), rig.m_p).k3 == pytest.approx(750.0)
+
+
+def test_force_loop_error_decays_at_k_o(rig):
+    """Eq. (21): ė_F + k_o e_F = 0 for the force loop (22) alone, at 50 kHz."""
+    from ehydraulic_control.laws import ForceController, Measurement
+    from ehydraulic_sim.simulator import PlantSimulator
+
+    rate, k_o = 50_000.0, 250.0
+    sim = PlantSimulator(rig, 1.0 / rate)
+    law = ForceController(rig, k_o, 1.0 / rate)
+    F0 = rig.A_b * sim.state[2] - rig.A_t * sim.state[3]
+    F_pd = F0 + 50.0  # 50 N above equilibrium: the piston accelerates, unsaturated
+    errors, times = [], []
+    for _ in range(int(0.02 * rate)):
+        r = sim.read()
+        out = law.update(F_pd, 0.0, Measurement(r.x_p, r.v_p, r.p_b, r.p_t, r.p_S, r.p_R))
+        errors.append(rig.A_b * r.p_b - rig.A_t * r.p_t - F_pd)
+        times.append(sim.time)
+        sim.step(out.i_v)
+    theory = -50.0 * np.exp(-k_o * np.array(times))
+    assert np.max(np.abs(np.array(errors) - theory)) < 0.05  # N; measured 0.006 N
+
+
+def test_pid_conditional_integration_does_not_wind_up(rig):
+    from ehydraulic_control.laws import Measurement, PIDController, PIDGains, ReferenceSample
+
+    m = Measurement(0.0, 0.0, 8e6, 12e6, rig.p_S, rig.p_R)
+    far = ReferenceSample(0.05, 0.0, 0.0, 0.0)  # 50 mm error: saturated at once
+    for mode in ("conditional", "back_calculation", "none"):
+        law = PIDController(rig, PIDGains(p=3.0, i=30.0, anti_windup=mode), 1e-3)
+        for _ in range(1000):
+            out = law.update(far, m)
+        assert out.i_v == rig.i_rated
+        if mode == "none":
+            assert law.integral > 1.0  # 1 s × 30 × 0.05: wound up
+        else:
+            assert law.integral < 0.01  # held near the clamp
