@@ -64,6 +64,10 @@ class PlantSimNode(Node):
             self, "lockstep_timeout_s", 0.5,
             "Lockstep: wall time to wait for the answering command before holding the "
             "last one and counting a miss [s].", low=0.001, high=60.0)
+        self.min_subscribers = declare(
+            self, "lockstep_min_subscribers", 1,
+            "Lockstep: subscribers of joint_states to wait for before the first sample "
+            "(2 = the controller and a recorder).", low=1, high=100)
         initial_position = declare(self, "initial_position", 0.0,
                                    "Initial piston position, at rest [m].", low=-1.0, high=1.0)
         self.publish_velocity = declare(self, "publish_velocity", True,
@@ -289,7 +293,7 @@ class PlantSimNode(Node):
         self._publish_measurement()
 
     def _lockstep_ready(self) -> bool:
-        return (self.pub_joints.get_subscription_count() > 0
+        return (self.pub_joints.get_subscription_count() >= self.min_subscribers
                 and self.pub_pressures.get_subscription_count() > 0
                 and self.count_publishers(SERVOVALVE_TOPIC) > 0)
 

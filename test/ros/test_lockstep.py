@@ -39,7 +39,9 @@ def test_lockstep_equals_offline_runner(ros, launch, structure):
     assert spin_until(executor, lambda: node.count_publishers(
         "/ehydraulic/servovalve_current") > 0, 30.0), ctl.log()
     spin_until(executor, lambda: False, 0.5)
-    launch("plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p", "lockstep_timeout_s:=2.0")
+    # The simulation starts once the controller and this probe both listen.
+    launch("plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p", "lockstep_timeout_s:=2.0",
+           "-p", "lockstep_min_subscribers:=2")
     done = spin_until(executor, lambda: any(ns >= DURATION * 1e9 for ns in currents), 90.0)
     assert done, f"lockstep did not reach {DURATION} s; controller log:\n{ctl.log()}"
 
