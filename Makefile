@@ -32,7 +32,7 @@ demo: venv
 	$(VENV)/bin/ehydraulic demo
 
 test: venv
-	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks
+	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch
 	cd test && ../$(VENV)/bin/python -m pytest -q
 
 bench: venv

@@ -30,6 +30,7 @@ setup(
             "ehydraulic = ehydraulic_control.cli:main",
             "plant_sim = ehydraulic_sim.sim_node:main",
             "controller = ehydraulic_control.controller_node:main",
+            "recorder = ehydraulic_control.recorder_node:main",
         ],
     },
 )

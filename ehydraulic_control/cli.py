@@ -1,4 +1,4 @@
-"""The ``ehydraulic`` command line: tune, simulate, demo.
+"""The ``ehydraulic`` command line: tune, simulate, compare, demo, recover.
 
 Bad input gives one line on stderr and exit code 2.
 """
@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .bag import BagError
 from .laws import CascadeGains, GainError, IOGains, PIDGains
 from .reference import REFERENCE_TYPES, ReferenceError, make_reference
 from .rig import RigParameterError, RigParameters, load_rig, rig_or_default
@@ -181,7 +182,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_compare(args: argparse.Namespace) -> int:
     rig = _rig(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,6 +195,32 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         result.write_csv(path)
         _print_metrics(structure, result)
     print(f"traces in {out}/demo_*.csv")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .ros_demo import DemoError, run_ros_demo
+
+    try:
+        run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
+                     k_p_factor=args.k_p_factor)
+    except DemoError as exc:
+        print(f"ehydraulic demo: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from .bag import recover
+
+    out = args.out or args.bag.with_name(args.bag.stem + "-recovered.mcap")
+    report = recover(args.bag, out)
+    state = (f"the file ends in a cut record ({report.reason})" if report.truncated
+             else "the file was complete")
+    print(f"{out}: {report.messages} messages on {report.channels} channels recovered; "
+          f"{state}")
+    for topic, n in sorted(report.per_topic.items()):
+        print(f"  {topic:<36} {n}")
     return 0
 
 
@@ -260,10 +287,25 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", type=Path, help="CSV file to write")
     sim.set_defaults(func=_cmd_simulate)
 
-    demo = sub.add_parser("demo", help="offline comparison of the three structures")
-    _add_sim_options(demo)
-    demo.add_argument("--out-dir", default="runs", help="folder for the CSV traces")
+    compare = sub.add_parser("compare", help="offline comparison of the three structures")
+    _add_sim_options(compare)
+    compare.add_argument("--out-dir", default="runs", help="folder for the CSV traces")
+    compare.set_defaults(func=_cmd_compare)
+
+    demo = sub.add_parser("demo", help="the ROS demo: plant_sim + controller + recorder")
+    demo.add_argument("--out-dir", default="runs", help="folder for the bag and the logs")
+    demo.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, "
+                      "else 100 + PID mod 100)")
+    demo.add_argument("--pole", type=_positive, default=250.0,
+                      help="all three poles at -A [rad/s]")
+    demo.add_argument("--k-p-factor", type=_positive, default=0.5,
+                      help="k_p is multiplied by this mid-run")
     demo.set_defaults(func=_cmd_demo)
+
+    rec = sub.add_parser("recover", help="a valid bag from one a killed recorder left")
+    rec.add_argument("bag", type=Path, help="the .mcap to recover")
+    rec.add_argument("-o", "--out", type=Path, help="output (default: NAME-recovered.mcap)")
+    rec.set_defaults(func=_cmd_recover)
     return parser
 
 
@@ -274,7 +316,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
         return int(args.func(args))
     except (UsageError, GainError, TuningError, RigParameterError, ReferenceError,
-            ValueError, OSError) as exc:
+            BagError, ValueError, OSError) as exc:
         command = f"ehydraulic {argv[0]}" if argv else "ehydraulic"
         if argv is None and len(sys.argv) > 1:
             command = f"ehydraulic {sys.argv[1]}"

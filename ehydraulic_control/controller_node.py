@@ -35,9 +35,9 @@ from .ros_io import (
     stamp_to_ns,
 )
 from .ros_params import declare, install_int_to_double
-from .structures import POSITION_STRUCTURES
 from .supervisor import (
     ACTIONS,
+    STRUCTURES,
     ControllerCore,
     ControllerSettings,
     InterlockLimits,
@@ -97,8 +97,8 @@ class ControllerNode(Node):
         d = ControllerSettings()
         declare(self, "rig_file", "", "Nominal rig params file; empty = packaged default.",
                 read_only=True)
-        declare(self, "structure", d.structure, "Control structure.",
-                choices=POSITION_STRUCTURES)
+        declare(self, "structure", d.structure, "Control structure (force: the inner "
+                "loop (22) alone, tracking a force reference).", choices=STRUCTURES)
         declare(self, "gains_source", "cascade",
                 "Which gains are the truth: cascade (k_o, k_p, k_v; k1..k3 by Eq. (35)) or "
                 "io (k1, k2, k3; cascade gains by the inverse).", choices=GAIN_SOURCES)
@@ -150,10 +150,13 @@ class ControllerNode(Node):
         declare(self, "reference.duration", r.duration, "Chirp duration [s].",
                 low=1e-3, high=1e5)
         declare(self, "reference.segments", [0.0], "Segments as a flat list "
-                "[target_m, duration_s, ...] relative to the start position.")
+                "[target_m, duration_s, ...] relative to the start position (newtons "
+                "relative to the start force for the force structure).")
+        declare(self, "reference.force_amplitude", r.force_amplitude,
+                "Force structure: step / sine amplitude [N].", low=-1e6, high=1e6)
         lim = d.limits
         for name in ("position_min", "position_max", "pressure_min", "pressure_max",
-                     "tracking_error_max", "saturation_time_max"):
+                     "tracking_error_max", "force_error_max", "saturation_time_max"):
             declare(self, f"limits.{name}", float(getattr(lim, name)), f"Interlock {name}.")
         declare(self, "limits.stale_periods", lim.stale_periods,
                 "Stale-data interlock: periods without a measurement.", low=1, high=100000)
@@ -187,7 +190,8 @@ class ControllerNode(Node):
             start_time=p("reference.start_time", changes),
             rise_time=p("reference.rise_time", changes),
             frequency=p("reference.frequency", changes), f1=p("reference.f1", changes),
-            duration=p("reference.duration", changes), segments=segments)
+            duration=p("reference.duration", changes), segments=segments,
+            force_amplitude=p("reference.force_amplitude", changes))
         limits = InterlockLimits(**{
             name: p(f"limits.{name}", changes)
             for name in InterlockLimits.__dataclass_fields__})
@@ -238,8 +242,11 @@ class ControllerNode(Node):
         self._log_gains()
 
     def _log_gains(self) -> None:
+        """Log the gains, the derived k1..k3 and the poles; keep them for status."""
         s = self.core.settings
         io = io_gains(s.gains, self.rig.m_p)
+        self._gain_values = {"k_o": s.gains.k_o, "k_p": s.gains.k_p, "k_v": s.gains.k_v,
+                             "k1": io.k1, "k2": io.k2, "k3": io.k3}
         poles = ", ".join(f"{p.real:.1f}{p.imag:+.1f}j" for p in io_poles(io))
         self.get_logger().info(
             f"{s.structure}: k_o={s.gains.k_o:.6g} k_p={s.gains.k_p:.6g} "
@@ -304,10 +311,7 @@ class ControllerNode(Node):
         self.pub_current.publish(joint_state(msg.header.stamp, ("servovalve",),
                                              effort=(i_v,)))
         self.counters["cycles"] += 1
-        s = self.core.settings
-        io = io_gains(s.gains, self.rig.m_p)
-        values = {**values, "k_o": s.gains.k_o, "k_p": s.gains.k_p, "k_v": s.gains.k_v,
-                  "k1": io.k1, "k2": io.k2, "k3": io.k3}
+        values = {**values, **self._gain_values}
         self.pub_status.publish(joint_state(msg.header.stamp, values.keys(),
                                             position=values.values()))
 

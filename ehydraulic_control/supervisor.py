@@ -5,6 +5,12 @@ present position) → ``start`` → RUN (track the reference, which begins at th
 present position) ; ``hold`` returns to HOLD, ``disable`` to DISABLED. An
 interlock latches FAULT with its action (hold the position or zero current)
 until ``reset`` (→ DISABLED).
+
+Structure ``force`` runs the paper's inner loop (22) alone: HOLD holds the
+present pressure force F_p, RUN tracks the reference generator scaled to
+newtons (``force_amplitude``) from the present F_p. Holding a force is no
+safe state for a free piston, so a FAULT in force mode always zeroes the
+current (the valve at null stops the piston).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from typing import NamedTuple
 from .laws import (
     CascadeGains,
     ControlOutput,
+    ForceController,
     GainError,
     Measurement,
     PIDGains,
@@ -38,6 +45,7 @@ __all__ = [
 ]
 
 STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
+STRUCTURES = (*POSITION_STRUCTURES, "force")
 STATE_CODES = {name: n for n, name in enumerate(STATES)}
 ACTIONS = ("hold", "disable")
 
@@ -54,11 +62,17 @@ class ReferenceSettings:
     f1: float = 10.0
     duration: float = 5.0
     segments: tuple[tuple[float, float], ...] = ()
+    force_amplitude: float = 1000.0
 
-    def build(self, offset: float):
-        """The generator, starting at ``offset`` [m]."""
+    def build(self, offset: float, force: bool = False):
+        """The generator, starting at ``offset`` [m]; in newtons when ``force``.
+
+        For the force structure the amplitude is ``force_amplitude`` [N] and
+        segment targets are read in newtons.
+        """
         segments = tuple((offset + target, d) for target, d in self.segments)
-        return make_reference(self.type, amplitude=self.amplitude, offset=offset,
+        amplitude = self.force_amplitude if force else self.amplitude
+        return make_reference(self.type, amplitude=amplitude, offset=offset,
                               start_time=self.start_time, rise_time=self.rise_time,
                               frequency=self.frequency, f1=self.f1, duration=self.duration,
                               segments=segments)
@@ -75,6 +89,7 @@ class InterlockLimits:
     pressure_max: float = 23.0e6
     pressure_action: str = "disable"
     tracking_error_max: float = 0.005
+    force_error_max: float = 20000.0
     tracking_action: str = "hold"
     stale_periods: int = 20
     stale_action: str = "disable"
@@ -119,9 +134,8 @@ class ControllerSettings:
     limits: InterlockLimits = field(default_factory=InterlockLimits)
 
     def __post_init__(self) -> None:
-        if self.structure not in POSITION_STRUCTURES:
-            raise GainError(f"structure = {self.structure!r} must be one of "
-                            f"{POSITION_STRUCTURES}")
+        if self.structure not in STRUCTURES:
+            raise GainError(f"structure = {self.structure!r} must be one of {STRUCTURES}")
         if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
             raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
         if not self.velocity_cutoff_hz > 0.0:
@@ -161,6 +175,14 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
     from ehydraulic_sim.runner import run_closed_loop  # the plant lives beside us
 
     dt = 1.0 / settings.control_rate
+    if settings.structure == "force":
+        # (21) sampled: e_F[n+1] ≈ (1 − k_o·dt) e_F[n]; keep the pole in [0, 0.5].
+        if settings.gains.k_o * dt > 0.5:
+            return (f"k_o = {settings.gains.k_o:g} 1/s is too fast for {settings.control_rate:g}"
+                    f" Hz: the sampled force loop pole 1 - k_o/rate = "
+                    f"{1 - settings.gains.k_o * dt:.2f} must be >= 0.5 "
+                    f"(k_o <= {0.5 * settings.control_rate:g} 1/s)")
+        return ""
     law = make_position_law(settings.structure, rig, dt, cascade=settings.gains,
                             pid=settings.pid, sign_rule=settings.sign_rule,
                             derivative=settings.derivative, cutoff_hz=settings.cutoff_hz)
@@ -199,6 +221,7 @@ class ControllerCore:
         self._last_x: float | None = None
         self._last_t: float | None = None
         self._v_est = 0.0
+        self._last_F = 0.0
         self._saturated_since: float | None = None
         self.last_measurement_time: float | None = None
         self.settings = settings
@@ -206,7 +229,14 @@ class ControllerCore:
 
     # --------------------------------------------------------------- settings
 
+    @property
+    def force_mode(self) -> bool:
+        return self.settings.structure == "force"
+
     def _make_law(self, s: ControllerSettings):
+        if s.structure == "force":
+            return ForceController(self.rig, s.gains.k_o, 1.0 / s.control_rate,
+                                   sign_rule=s.sign_rule)
         return make_position_law(s.structure, self.rig, 1.0 / s.control_rate, cascade=s.gains,
                                  pid=s.pid, sign_rule=s.sign_rule, derivative=s.derivative,
                                  cutoff_hz=s.cutoff_hz)
@@ -221,6 +251,8 @@ class ControllerCore:
                 self.law.gains = io_gains(settings.gains, self.rig.m_p)
             elif settings.structure == "cascade":
                 self.law.gains = settings.gains
+            elif settings.structure == "force":
+                self.law.k_o = settings.gains.k_o
             else:
                 self.law.gains = settings.pid
         else:
@@ -248,10 +280,15 @@ class ControllerCore:
         if self.state != "HOLD":
             return False, f"start needs HOLD, state is {self.state}"
         assert self._last_x is not None and self._last_t is not None
-        self._ref = self.settings.reference.build(self._last_x)
+        if self.force_mode:
+            self._ref = self.settings.reference.build(self._last_F, force=True)
+            where = f"F_p = {self._last_F:.1f} N"
+        else:
+            self._ref = self.settings.reference.build(self._last_x)
+            where = f"x_p = {self._last_x:.6f} m"
         self._ref_t0 = self._last_t
         self.state = "RUN"
-        return True, f"RUN {self.settings.reference.type} from x_p = {self._last_x:.6f} m"
+        return True, f"RUN {self.settings.reference.type} from {where}"
 
     def hold(self) -> tuple[bool, str]:
         if self.state not in ("HOLD", "RUN"):
@@ -280,7 +317,7 @@ class ControllerCore:
         """Track setpoints through the 4th-order prefilter (RUN, from the present position)."""
         from .reference import SetpointPrefilter
 
-        if self.state != "RUN":
+        if self.state != "RUN" or self.force_mode:
             return
         if not isinstance(self._ref, _PrefilteredSetpoint):
             start = self._last_x if self._last_x is not None else x
@@ -291,7 +328,7 @@ class ControllerCore:
 
     def _enter_hold(self, x: float) -> None:
         self._hold_position = x
-        self._ref = Hold(x)
+        self._ref = Hold(self._last_F if self.force_mode else x)
         self._ref_t0 = 0.0
         self.law.reset()
         self.state = "HOLD"
@@ -301,8 +338,8 @@ class ControllerCore:
         if self.state == "FAULT":
             return
         self.fault_cause = cause
-        self.fault_action = action
-        if action == "hold" and self._last_x is not None:
+        self.fault_action = "disable" if self.force_mode else action
+        if self.fault_action == "hold" and self._last_x is not None:
             self._hold_position = self._last_x
             self._ref = Hold(self._last_x)
             self._ref_t0 = 0.0
@@ -334,7 +371,8 @@ class ControllerCore:
         lim = s.limits
         self.last_measurement_time = t if wall_time is None else wall_time
         v = self._velocity(t, x_p, v_p)
-        self._last_x, self._last_t = x_p, t
+        F_p = self.rig.A_b * p_b - self.rig.A_t * p_t
+        self._last_x, self._last_t, self._last_F = x_p, t, F_p
         if self.state not in ("DISABLED", "FAULT"):
             if not lim.position_min <= x_p <= lim.position_max:
                 self.trip(f"position {x_p:.6f} m outside soft limits "
@@ -352,8 +390,15 @@ class ControllerCore:
                                                     and self.fault_action == "hold")
         if active and self._ref is not None:
             ref = self._ref(t - self._ref_t0)
-            out = self.law.update(ref, m)
-            if self.state == "RUN" and abs(x_p - ref.x) > lim.tracking_error_max:
+            if self.force_mode:
+                out = self.law.update(ref.x, ref.dx, m)
+                if self.state == "RUN" and abs(F_p - ref.x) > lim.force_error_max:
+                    self.trip(f"force error {abs(F_p - ref.x):.1f} N beyond "
+                              f"{lim.force_error_max:.1f} N", lim.tracking_action)
+            else:
+                out = self.law.update(ref, m)
+            if self.state == "RUN" and not self.force_mode and \
+                    abs(x_p - ref.x) > lim.tracking_error_max:
                 self.trip(f"tracking error {abs(x_p - ref.x) * 1e3:.3f} mm beyond "
                           f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action)
             if abs(out.i_unsat) >= self.rig.i_rated:
@@ -367,10 +412,15 @@ class ControllerCore:
         if self.state == "FAULT" and self.fault_action == "disable":
             out = None
         i_v = saturate(out.i_v, self.rig.i_rated) if out is not None else 0.0
-        values = {
-            "x_d": ref.x, "dx_d": ref.dx, "ddx_d": ref.ddx, "dddx_d": ref.dddx,
-            "x_p": x_p, "v_p": v, "e": x_p - ref.x,
-            "F_p": self.rig.A_b * p_b - self.rig.A_t * p_t,
+        if self.force_mode:  # the reference is a force: no x_d
+            values = {"x_d": math.nan, "dx_d": math.nan, "ddx_d": math.nan,
+                      "dddx_d": math.nan, "x_p": x_p, "v_p": v, "e": math.nan,
+                      "e_F": F_p - out.F_pd if out is not None else math.nan}
+        else:
+            values = {"x_d": ref.x, "dx_d": ref.dx, "ddx_d": ref.ddx, "dddx_d": ref.dddx,
+                      "x_p": x_p, "v_p": v, "e": x_p - ref.x}
+        values |= {
+            "F_p": F_p,
             "F_pd": out.F_pd if out is not None else math.nan,
             "i_unsat": out.i_unsat if out is not None else 0.0, "i_v": i_v,
             "state": float(STATE_CODES[self.state]),

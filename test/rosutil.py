@@ -3,63 +3,18 @@
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
-BIN = Path(sys.executable).parent
+from ehydraulic_control.processes import NodeProcess, ros_env
+
+__all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_until",
+           "trigger"]
 
 
 def domain_id() -> int:
     """A ROS_DOMAIN_ID for this test run (1..100), unless the caller set one."""
     return int(os.environ.get("EHYDRAULIC_TEST_DOMAIN", 1 + os.getpid() % 100))
-
-
-def ros_env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env["AMENT_PREFIX_PATH"] = sys.prefix
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-class NodeProcess:
-    """A node started from the venv's console scripts, stopped by PID."""
-
-    def __init__(self, executable: str, *args: str, domain: int, log_dir: Path) -> None:
-        self.name = executable
-        self.log_path = log_dir / f"{executable}-{time.monotonic_ns()}.log"
-        self._log = open(self.log_path, "w")
-        self.proc = subprocess.Popen([str(BIN / executable), *args], env=ros_env(domain),
-                                     stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def signal(self, sig: int) -> None:
-        if self.proc.poll() is None:
-            os.kill(self.proc.pid, sig)
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGINT, then SIGKILL after ``timeout``; returns the exit code."""
-        self.signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.signal(signal.SIGKILL)
-            self.proc.wait(5)
-        self._log.close()
-        return self.proc.returncode
-
-    def log(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text()
 
 
 def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:

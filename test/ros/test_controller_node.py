@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -62,13 +63,13 @@ class Rig:
                           10.0), "no answer"
         return self.commands[ns]
 
-    def service(self, name: str):
-        """Call ~/name with a fresh measurement just before (enable needs fresh data)."""
+    def service(self, name: str, x: float = 0.0):
+        """Call ~/name with a fresh measurement at ``x`` just before (enable needs it)."""
         from std_srvs.srv import Trigger
 
         client = self.node.create_client(Trigger, f"/controller/{name}")
         assert client.wait_for_service(timeout_sec=20.0)
-        self.send()
+        self.send(x=x)
         future = client.call_async(Trigger.Request())
         assert spin_until(self.executor, future.done, 20.0)
         return future.result()
@@ -202,3 +203,60 @@ def test_interlocks(controller, kind, cause):
     assert rig.service("enable").success
     rig.send()
     assert rig.status[max(rig.status)]["state"] == 1.0  # HOLD again
+
+
+def test_segments_setpoint_and_force_references(ros, launch):
+    """Segments run from the present position; setpoints pass the prefilter; force mode."""
+    node, executor = ros
+    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
+                  "-p", "reference.type:=segments",
+                  "-p", "reference.segments:=[0.003, 0.05, 0.003, 0.02, -0.002, 0.05]")
+    rig = Rig(node, executor)
+    rig.connect(proc)
+    x0 = 0.001
+    rig.send(x=x0)
+    assert rig.service("enable", x=x0).success
+    response = rig.service("start", x=x0)
+    assert response.success and "segments" in response.message
+    t_start = max(rig.status)
+    for _ in range(130):
+        rig.send(x=x0)
+    x_d = {round((ns - t_start) / 1e6): s["x_d"] for ns, s in rig.status.items()
+           if ns > t_start}
+    assert x_d[1] == pytest.approx(x0, abs=1e-6)  # no jump at the start
+    assert x_d[50] == pytest.approx(x0 + 0.003, abs=1e-9)  # end of segment 1
+    assert x_d[70] == pytest.approx(x0 + 0.003, abs=1e-9)  # held for segment 2
+    assert x_d[120] == pytest.approx(x0 - 0.002, abs=1e-9)  # end of segment 3
+
+    # A setpoint stream: the 4th-order prefilter, from the present position.
+    rig.send(x=x0)
+    setpoint = node.create_publisher(JointState, "/controller/setpoint", 10)
+    assert spin_until(executor, lambda: setpoint.get_subscription_count() > 0, 10.0)
+    setpoint.publish(joint_state(time_from_ns(0), ("piston",), position=(x0 + 0.004,)))
+    spin_until(executor, lambda: False, 0.3)
+    first = max(rig.status)
+    for _ in range(400):
+        rig.send(x=x0)
+    trace = [s["x_d"] for ns, s in sorted(rig.status.items()) if ns > first]
+    assert max(abs(b - a) for a, b in itertools.pairwise(trace)) < 1e-4
+    assert trace[-1] == pytest.approx(x0 + 0.004, abs=1e-4)
+    assert trace == sorted(trace)  # a prefiltered step does not overshoot
+
+    # The force structure: the inner loop (22) alone, from the present force.
+    assert rig.service("hold", x=x0).success
+    (result,) = _set(rig, Parameter("structure", value="force"),
+                     Parameter("reference.type", value="tanh_step"),
+                     Parameter("reference.force_amplitude", value=-500.0), atomically=True)
+    assert result.successful, result.reason
+    assert rig.service("start", x=x0).success
+    start = max(rig.status)
+    for _ in range(200):
+        rig.send(x=x0)
+    run = [s for ns, s in sorted(rig.status.items()) if ns > start]
+    F_p = RIG.A_b * P_B - RIG.A_t * P_T
+    assert run[0]["F_pd"] == pytest.approx(F_p, abs=1.0)
+    assert run[-1]["F_pd"] == pytest.approx(F_p - 500.0, abs=5.0)
+    assert math.isnan(run[-1]["x_d"]) and math.isfinite(run[-1]["e_F"])
+    assert rig.commands[max(rig.commands)] < 0.0  # less force: the current goes negative
+    (result,) = _set(rig, Parameter("k_o", value=900.0))
+    assert not result.successful and "k_o <= 500" in result.reason

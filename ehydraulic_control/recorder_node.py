@@ -1,0 +1,236 @@
+"""The ``recorder`` node: the run's topics as raw serialized messages into one MCAP bag.
+
+Topics are chosen by name patterns (``fnmatch``, default /ehydraulic/*,
+/controller/*, /diagnostics, /parameter_events, /rosout). The contract's
+topics are subscribed at start-up with their known types, so a lockstep run
+is heard from its first sample; other matches are found by graph discovery.
+The bag is flushed every ``flush_period_s`` (≤ 1 s), so after SIGKILL all but
+the last period can be recovered (``ehydraulic recover``); SIGINT and SIGTERM
+close a complete file. Counts, detected drops and write errors go to
+/diagnostics.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from fnmatch import fnmatchcase
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from .bag import COMPRESSIONS, BagError, BagWriter, message_definition, qos_profiles_yaml
+from .ros_io import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    diagnostic_array,
+    diagnostic_status,
+    run_node,
+)
+from .ros_params import declare
+
+__all__ = ["DEFAULT_TOPICS", "RecorderNode", "main"]
+
+DEFAULT_TOPICS = ["/ehydraulic/*", "/controller/*", "/diagnostics", "/parameter_events",
+                  "/rosout"]
+JOINT_STATE = "sensor_msgs/msg/JointState"
+KNOWN_TYPES = {
+    JOINT_STATES_TOPIC: JOINT_STATE, PRESSURES_TOPIC: JOINT_STATE,
+    SERVOVALVE_TOPIC: JOINT_STATE, "/controller/status": JOINT_STATE,
+    "/controller/setpoint": JOINT_STATE,
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
+    "/rosout": "rcl_interfaces/msg/Log",
+}
+
+
+def share_directories() -> list[Path]:
+    """Where .msg files live: ``<prefix>/share`` for every AMENT_PREFIX_PATH entry."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    return [Path(p) / "share" for p in dict.fromkeys(prefixes)]
+
+
+def message_class(type_name: str):
+    """The Python class of ``pkg/msg/Type``."""
+    pkg, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def default_output() -> str:
+    return time.strftime("ehydraulic_%Y%m%d-%H%M%S.mcap", time.gmtime())
+
+
+class RecorderNode(Node):
+    """MCAP recorder of the run (see module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        output = declare(self, "output", "", "Bag file (.mcap); empty = "
+                         "ehydraulic_<UTC time>.mcap in the working directory.",
+                         read_only=True) or default_output()
+        self.patterns = list(declare(self, "topics", DEFAULT_TOPICS,
+                                     "Topic name patterns to record (fnmatch).",
+                                     read_only=True))
+        compression = declare(self, "compression", "zstd", "Chunk compression.",
+                              choices=tuple(COMPRESSIONS), read_only=True)
+        chunk_size = declare(self, "chunk_size", 4 * 1024 * 1024,
+                             "Largest uncompressed chunk [bytes].", low=1024,
+                             high=1 << 30, read_only=True)
+        self.flush_period = declare(self, "flush_period_s", 1.0,
+                                    "Flush to disk at least this often [s].", low=0.01,
+                                    high=1.0, read_only=True)
+        self.depth = declare(self, "qos_depth", 1000, "Subscription queue depth.",
+                             low=1, high=100000, read_only=True)
+        discovery = declare(self, "discovery_period_s", 0.5,
+                            "How often to look for new matching topics [s].", low=0.05,
+                            high=60.0, read_only=True)
+        self.share = share_directories()
+        try:
+            self.bag = BagWriter(output, compression=compression, chunk_size=chunk_size)
+        except BagError as exc:
+            raise SystemExit(f"recorder: {exc}") from None
+        self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.path}")
+        self._recorded: dict[str, object] = {}
+        self._definitions: dict[str, tuple[str, str]] = {}
+        self._sequence: dict[str, int] = {}
+        self.unsupported: dict[str, str] = {}
+        self.dropped_on_write = 0
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for topic, type_name in KNOWN_TYPES.items():
+            if self._wanted(topic):
+                self._subscribe(topic, type_name)
+        self._discover()
+        self.create_timer(discovery, self._discover)
+        self.create_timer(self.flush_period, self._flush)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    def _wanted(self, topic: str) -> bool:
+        return any(fnmatchcase(topic, p) for p in self.patterns)
+
+    # ------------------------------------------------------------ subscriptions
+
+    def _offered_qos(self, topic: str) -> tuple[QoSProfile, str]:
+        infos = self.get_publishers_info_by_topic(topic)
+        profiles = [i.qos_profile for i in infos]
+        qos = QoSProfile(depth=self.depth)
+        if profiles and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles):
+            qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+        if any(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in profiles):
+            qos.reliability = ReliabilityPolicy.BEST_EFFORT
+        text = qos_profiles_yaml([{
+            "history": p.history.short_key, "depth": p.depth,
+            "reliability": p.reliability.short_key, "durability": p.durability.short_key,
+            "liveliness": p.liveliness.short_key} for p in profiles])
+        return qos, text
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        try:
+            msg_type = message_class(type_name)
+            definition = message_definition(type_name, self.share)
+        except (BagError, ImportError, AttributeError, ValueError) as exc:
+            if topic not in self.unsupported:
+                self.unsupported[topic] = f"{type_name}: {exc}"
+                self.get_logger().error(f"cannot record {topic}: {exc}")
+            return
+        qos, _ = self._offered_qos(topic)
+        self._definitions[topic] = (type_name, definition)
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, lambda data, info, t=topic: self._on_message(t, data, info),
+            qos, raw=True)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self.unsupported or \
+                    not self._wanted(topic):
+                continue
+            if len(types) != 1:
+                self.unsupported[topic] = f"several types {types}"
+                self.get_logger().error(f"cannot record {topic}: several types {types}")
+                continue
+            self._subscribe(topic, types[0])
+
+    # ------------------------------------------------------------ recording
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        received = info.get("received_timestamp") or time.time_ns()
+        if topic not in self.bag.topics:  # the channel, with the QoS its publishers offer
+            self.bag.add_topic(topic, *self._definitions[topic], self._offered_qos(topic)[1])
+        counts = self.bag.topics[topic]
+        seq = info.get("publication_sequence_number")
+        if seq is not None and self.count_publishers(topic) == 1:
+            last = self._sequence.get(topic)
+            if last is not None and seq > last + 1:
+                counts.dropped += seq - last - 1  # gaps from a single publisher
+            self._sequence[topic] = seq
+        else:
+            self._sequence.pop(topic, None)
+        if self.bag.error:
+            self.dropped_on_write += 1
+            return
+        try:
+            self.bag.write(topic, bytes(data), received, info.get("source_timestamp"))
+        except BagError as exc:
+            self.dropped_on_write += 1
+            self.get_logger().error(f"{exc}; messages are being lost", throttle_duration_sec=1.0)
+
+    def _flush(self) -> None:
+        if self.bag.error or self.bag.closed:
+            return
+        try:
+            self.bag.flush()
+        except BagError as exc:
+            self.get_logger().error(f"{exc}; messages are being lost")
+
+    def _publish_diagnostics(self) -> None:
+        bag = self.bag
+        values: dict[str, object] = {
+            "path": str(bag.path), "messages": bag.message_count,
+            "bytes": sum(c.bytes for c in bag.topics.values()),
+            "dropped": sum(c.dropped for c in bag.topics.values()),
+            "dropped_on_write": self.dropped_on_write, "topics": len(bag.topics),
+            "seconds_since_flush": round(time.monotonic() - bag.last_flush, 3)}
+        for topic, c in sorted(bag.topics.items()):
+            values[f"count {topic}"] = c.messages
+            if c.dropped:
+                values[f"dropped {topic}"] = c.dropped
+        for topic, why in self.unsupported.items():
+            values[f"unsupported {topic}"] = why
+        if bag.error:
+            level, message = "ERROR", f"{bag.error}; {self.dropped_on_write} messages lost"
+        elif self.unsupported or values["dropped"]:
+            level, message = "WARN", (f"recording to {bag.path}; {values['dropped']} dropped, "
+                                      f"{len(self.unsupported)} topic(s) not recordable")
+        else:
+            level, message = "OK", f"recording {bag.message_count} messages to {bag.path}"
+        self.pub_diag.publish(diagnostic_array(
+            self.get_clock().now().to_msg(),
+            [diagnostic_status("recorder", level, message, values)]))
+
+    def close(self) -> None:
+        """Finish the bag; called on shutdown (SIGINT, SIGTERM)."""
+        if self.bag.closed:
+            return
+        try:
+            self.bag.close()
+            self.get_logger().info(f"closed {self.bag.path}: {self.bag.message_count} messages")
+        except BagError as exc:
+            self.get_logger().error(str(exc))
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control recorder``."""
+    run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    main()

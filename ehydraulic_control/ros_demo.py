@@ -1,0 +1,175 @@
+"""The ROS demo (``make demo``): plant_sim (lockstep) + controller + recorder as processes.
+
+1. Start ``recorder`` and ``controller`` (simulated time, autostart, the paper's
+   tanh step at poles −250), then ``plant_sim`` in lockstep once both listen.
+2. When the step has settled, set k_p through the parameter service (the
+   SetParameters request ``ros2 param set /controller k_p …`` sends), then
+   hold and start a step back with the new gain.
+3. Stop every process by PID (SIGINT), read the bag back, print the tracking
+   metrics of each segment and where the bag is.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .analysis import RunData, load_run, segment_metrics
+from .processes import NodeProcess
+
+__all__ = ["DemoError", "DemoResult", "run_ros_demo"]
+
+
+class DemoError(RuntimeError):
+    """A demo step did not happen in time; the message says which, and where the logs are."""
+
+
+@dataclass
+class DemoResult:
+    bag: Path
+    run: RunData
+    segments: list
+    k_p_before: float
+    k_p_after: float
+    exit_codes: dict[str, int]
+
+
+def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        executor.spin_once(timeout_sec=0.02)
+    if not condition():
+        raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
+
+
+def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = None,
+                 pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
+                 settle_time: float = 0.5, log=print) -> DemoResult:
+    """Run the demo; returns the bag, its metrics per segment and the exit codes."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+
+    from .rig import default_rig
+    from .tuning import cascade_gains
+
+    rig = default_rig()
+    gains = cascade_gains(pole, rig.m_p)
+    k_p_after = gains.k_p * k_p_factor
+    if domain is None:
+        domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    out = Path(out_dir).resolve()
+    logs = out / f"demo-{stamp}-logs"
+    bag = out / f"demo-{stamp}.mcap"
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"ROS demo on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz) + controller "
+        f"(io_linearizing, poles -{pole:g}) + recorder, as separate processes")
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("ehydraulic_demo", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    sim_time = [0.0]
+    node.create_subscription(Clock, "/clock", lambda m: sim_time.__setitem__(
+        0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+    procs: dict[str, NodeProcess] = {}
+    codes: dict[str, int] = {}
+    try:
+        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
+                                        domain=domain, log_dir=logs)
+        procs["controller"] = NodeProcess(
+            "controller", "--ros-args", "-p", "use_sim_time:=true", "-p", "autostart:=true",
+            "-p", "structure:=io_linearizing", "-p", f"k_o:={gains.k_o!r}",
+            "-p", f"k_p:={gains.k_p!r}", "-p", f"k_v:={gains.k_v!r}",
+            "-p", "reference.type:=tanh_step", "-p", f"reference.amplitude:={step!r}",
+            domain=domain, log_dir=logs)
+        params = AsyncParameterClient(node, "/controller")
+        hold = node.create_client(Trigger, "/controller/hold")
+        start = node.create_client(Trigger, "/controller/start")
+
+        def alive() -> None:
+            for name, p in procs.items():
+                if not p.running():
+                    raise DemoError(f"{name} exited with {p.proc.returncode}:\n{p.log()}")
+
+        def ready() -> bool:
+            alive()
+            return (params.services_are_ready() and hold.service_is_ready()
+                    and start.service_is_ready()
+                    and node.count_subscribers("/controller/status") >= 1
+                    and node.count_subscribers("/ehydraulic/servovalve_current") >= 1
+                    and node.count_subscribers("/ehydraulic/joint_states") >= 2)
+
+        _wait(executor, ready, 60.0, "the controller and the recorder", logs)
+        procs["plant_sim"] = NodeProcess(
+            "plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p",
+            "lockstep_min_subscribers:=2", "-p", "lockstep_timeout_s:=2.0",
+            domain=domain, log_dir=logs)
+        wall0 = time.monotonic()
+
+        def at(t: float):
+            def reached() -> bool:
+                alive()
+                return sim_time[0] >= t
+            return reached
+
+        def call(future, what: str):
+            _wait(executor, future.done, 20.0, what, logs)
+            return future.result()
+
+        _wait(executor, at(settle_time), 60.0, f"simulated time {settle_time} s", logs)
+        result = call(params.set_parameters([Parameter("k_p", Parameter.Type.DOUBLE,
+                                                       k_p_after)]), "the k_p change")
+        if not result.results[0].successful:
+            raise DemoError(f"k_p = {k_p_after:g} refused: {result.results[0].reason}")
+        t_change = sim_time[0]
+        log(f"  t = {t_change:.3f} s: k_p {gains.k_p:.4g} -> {k_p_after:.4g} N/m by "
+            f"SetParameters (as `ros2 param set /controller k_p {k_p_after:.1f}`)")
+        call(params.set_parameters([Parameter("reference.amplitude", Parameter.Type.DOUBLE,
+                                              -step)]), "the reference change")
+        for client, what in ((hold, "hold"), (start, "start")):
+            response = call(client.call_async(Trigger.Request()), what)
+            if not response.success:
+                raise DemoError(f"{what} refused: {response.message}")
+        t_end = sim_time[0] + settle_time
+        _wait(executor, at(t_end), 60.0, f"simulated time {t_end:.2f} s", logs)
+        wall = time.monotonic() - wall0
+        for name in ("plant_sim", "controller", "recorder"):
+            if name == "recorder":
+                time.sleep(0.3)  # the last samples in flight reach the recorder
+            codes[name] = procs[name].stop(sig=signal.SIGINT)
+    finally:
+        for p in procs.values():
+            if p.running():
+                p.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    run = load_run(bag)
+    segments = segment_metrics(run, [0.0, t_change, float(run.status_t[-1]) + 1e-9],
+                               i_rated=rig.i_rated)
+    log(f"  {t_end:.2f} s simulated in {wall:.1f} s wall time; exit codes "
+        + ", ".join(f"{k} {v}" for k, v in codes.items()))
+    labels = [f"step 0 -> {step * 1e3:g} mm, k_p = {gains.k_p:.4g}",
+              f"step back,     k_p = {k_p_after:.4g}"]
+    for label, (t0, t1, m) in zip(labels, segments, strict=False):
+        log(f"  {label:<34} [{t0:5.3f}, {min(t1, run.status_t[-1]):5.3f}] s  "
+            f"max|e| = {m.max_abs_error * 1e3:6.3f} mm  RMS e = {m.rms_error * 1e3:6.3f} mm  "
+            f"saturated {m.saturated_share * 100:4.1f} %")
+    changes = ", ".join(f"{c.name}={c.value:.6g} at {c.t:.3f} s" if isinstance(c.value, float)
+                        else f"{c.name}={c.value} at {c.t:.3f} s" for c in run.gain_changes)
+    log(f"  gain changes in the bag: {changes or 'none'}")
+    total = sum(run.counts.values())
+    log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
+    return DemoResult(bag, run, segments, gains.k_p, k_p_after, codes)

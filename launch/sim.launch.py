@@ -1,0 +1,44 @@
+"""Simulated rig: plant_sim + controller + recorder (a full ROS 2 Jazzy install).
+
+    ros2 launch ehydraulic_control sim.launch.py
+    ros2 launch ehydraulic_control sim.launch.py mode:=lockstep bag:=run.mcap
+
+``mode:=lockstep`` runs on simulated time (the sim publishes /clock and waits
+for the controller's answer to each sample); ``realtime`` follows the wall clock.
+"""
+
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
+
+PKG = "ehydraulic_control"
+
+
+def generate_launch_description() -> LaunchDescription:
+    config = PathJoinSubstitution([FindPackageShare(PKG), "config"])
+    mode = LaunchConfiguration("mode")
+    lockstep = PythonExpression(["'", mode, "' == 'lockstep'"])
+    return LaunchDescription([
+        DeclareLaunchArgument("mode", default_value="realtime",
+                              description="plant_sim time base: realtime | lockstep"),
+        DeclareLaunchArgument("bag", default_value="",
+                              description="MCAP output; empty = ehydraulic_<UTC time>.mcap"),
+        DeclareLaunchArgument("record", default_value="true",
+                              description="start the recorder"),
+        DeclareLaunchArgument("rig_file", default_value=PathJoinSubstitution([config,
+                                                                              "rig.yaml"])),
+        Node(package=PKG, executable="plant_sim", name="plant_sim", output="screen",
+             parameters=[{"mode": mode, "rig_file": LaunchConfiguration("rig_file"),
+                          "lockstep_min_subscribers": 2}]),
+        Node(package=PKG, executable="controller", name="controller", output="screen",
+             parameters=[PathJoinSubstitution([config, "controller.yaml"]),
+                         {"rig_file": LaunchConfiguration("rig_file"),
+                          "use_sim_time": lockstep}]),
+        Node(package=PKG, executable="recorder", name="recorder", output="screen",
+             condition=IfCondition(LaunchConfiguration("record")),
+             parameters=[{"output": LaunchConfiguration("bag")}]),
+    ])

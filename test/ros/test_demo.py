@@ -1,0 +1,37 @@
+"""The ROS demo end to end: three processes, a live k_p change, the bag read back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.reference import TanhStep
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.ros_demo import run_ros_demo
+from ehydraulic_control.structures import make_position_law
+from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_sim.runner import run_closed_loop
+
+
+def test_ros_demo(ros_domain, tmp_path):
+    lines: list[str] = []
+    result = run_ros_demo(tmp_path, domain=ros_domain, log=lines.append)
+    assert result.exit_codes == {"plant_sim": 0, "controller": 0, "recorder": 0}
+    assert result.bag.is_file() and not result.run.truncated
+    (change,) = [c for c in result.run.gain_changes if c.name == "k_p"]
+    assert change.value == pytest.approx(result.k_p_after)
+    assert len(result.segments) == 2
+
+    # Before the change the lockstep run is the offline runner's, sample for sample.
+    rig = default_rig()
+    law = make_position_law("io_linearizing", rig, 1e-3, cascade=cascade_gains(250.0, rig.m_p))
+    offline = run_closed_loop(law, TanhStep(), rig, duration=0.45, control_rate=1000.0)
+    t = result.run.status_t
+    first = t <= 0.45 + 1e-9
+    k = np.round(t[first] * 1000).astype(int)
+    np.testing.assert_allclose(result.run.status["x_p"][first], offline.x_p[k], atol=1e-12,
+                               rtol=0)
+    before, after = result.segments[0][2], result.segments[1][2]
+    assert before.max_abs_error == pytest.approx(offline.metrics().max_abs_error, rel=1e-6)
+    assert after.rms_error > 1.2 * before.rms_error  # the softer k_p tracks worse
+    assert any(str(result.bag) in line for line in lines)

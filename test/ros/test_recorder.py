@@ -1,0 +1,128 @@
+"""The recorder node across processes: SIGTERM closes a full bag, SIGKILL loses ≤ 1 s."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosutil import spin_until
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from ehydraulic_control.bag import RecoveryReport, read_messages, recover
+
+CURRENT = "/ehydraulic/servovalve_current"
+EXTRA = "/ehydraulic/extra_gauge"  # found by discovery through the /ehydraulic/* pattern
+
+
+def _current(k: int) -> JointState:
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
+    msg.name = ["servovalve"]
+    msg.effort = [1e-6 * k]
+    return msg
+
+
+def _publish(executor, pub_current, pub_extra, ks) -> None:
+    for k in ks:
+        pub_current.publish(_current(k))
+        pub_extra.publish(Float64(data=float(k)))
+        executor.spin_once(timeout_sec=0.0005)
+
+
+def _recorder_ready(ros, launch, path: Path):
+    node, executor = ros
+    pub_current = node.create_publisher(JointState, CURRENT, 1000)
+    pub_extra = node.create_publisher(Float64, EXTRA, 1000)
+    diags: list = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
+        s for s in m.status if s.name == "recorder"), 10)
+    rec = launch("recorder", "--ros-args", "-p", f"output:={path}")
+    ok = spin_until(executor, lambda: pub_current.get_subscription_count() >= 1
+                    and pub_extra.get_subscription_count() >= 1, 30.0)
+    assert ok, rec.log()
+    return rec, pub_current, pub_extra, diags
+
+
+def test_sigterm_closes_a_bag_with_every_message(ros, launch, tmp_path):
+    _node, executor = ros
+    path = tmp_path / "run.mcap"
+    rec, pub_current, pub_extra, diags = _recorder_ready(ros, launch, path)
+    n = 400
+    _publish(executor, pub_current, pub_extra, range(n))
+
+    def counted() -> bool:
+        values = {kv.key: kv.value for kv in diags[-1].values} if diags else {}
+        return values.get(f"count {CURRENT}") == str(n) and \
+            values.get(f"count {EXTRA}") == str(n)
+
+    assert spin_until(executor, counted, 20.0), (diags[-1] if diags else None, rec.log())
+    assert diags[-1].level == b"\x00" and diags[-1].values  # OK, counts reported
+    rec.signal(signal.SIGTERM)
+    assert rec.proc.wait(15) == 0, rec.log()
+    with AnyReader([path]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert conns[CURRENT].msgtype == "sensor_msgs/msg/JointState"
+        assert conns[EXTRA].msgtype == "std_msgs/msg/Float64"
+        assert conns[CURRENT].msgcount == n and conns[EXTRA].msgcount == n
+        currents = [reader.deserialize(raw, c.msgtype) for c, _, raw in
+                    reader.messages(connections=[conns[CURRENT]])]
+        extras = [reader.deserialize(raw, c.msgtype).data for c, _, raw in
+                  reader.messages(connections=[conns[EXTRA]])]
+        assert "diagnostic_msgs/msg/DiagnosticArray" in {c.msgtype for c in conns.values()}
+    assert [m.effort[0] for m in currents] == pytest.approx([1e-6 * k for k in range(n)],
+                                                            abs=0)
+    assert [m.header.stamp.nanosec for m in currents[:3]] == [0, 1_000_000, 2_000_000]
+    assert extras == [float(k) for k in range(n)]
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    channel = next(c for c in summary.channels.values() if c.topic == CURRENT)
+    assert channel.message_encoding == "cdr"
+    assert summary.schemas[channel.schema_id].encoding == "ros2msg"
+    qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+    assert qos[0]["reliability"] == "reliable" and qos[0]["durability"] == "volatile"
+
+
+def test_sigkill_loses_at_most_the_last_second(ros, launch, tmp_path):
+    _node, executor = ros
+    path = tmp_path / "killed.mcap"
+    rec, pub_current, pub_extra, _ = _recorder_ready(ros, launch, path)
+    _publish(executor, pub_current, pub_extra, range(300))
+    spin_until(executor, lambda: False, 2.5)  # more than one flush period
+    _publish(executor, pub_current, pub_extra, range(300, 350))
+    rec.signal(signal.SIGKILL)
+    rec.proc.wait(10)
+    partial = RecoveryReport()
+    seen = [m.message.effort[0] for m in read_messages(path, [CURRENT], partial)]
+    assert partial.truncated
+    assert seen[:300] == pytest.approx([1e-6 * k for k in range(300)], abs=0)
+    fixed = tmp_path / "fixed.mcap"
+    out = subprocess.run([str(Path(sys.executable).parent / "ehydraulic"), "recover",
+                          str(path), "-o", str(fixed)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "recovered" in out.stdout
+    with AnyReader([fixed]) as reader:
+        conn = next(c for c in reader.connections if c.topic == CURRENT)
+        values = [reader.deserialize(raw, c.msgtype).effort[0]
+                  for c, _, raw in reader.messages(connections=[conn])]
+    assert len(values) >= 300 and values == pytest.approx(seen, abs=0)
+    assert recover(fixed, tmp_path / "again.mcap").truncated is False
+
+
+def test_unwritable_output_is_a_clear_error(launch, tmp_path):
+    rec = launch("recorder", "--ros-args", "-p", "output:=/proc/ehydraulic/run.mcap")
+    assert rec.proc.wait(30) != 0
+    assert "cannot write /proc/ehydraulic/run.mcap" in rec.log()
+    existing = tmp_path / "taken.mcap"
+    existing.write_bytes(b"precious")
+    rec = launch("recorder", "--ros-args", "-p", f"output:={existing}")
+    assert rec.proc.wait(30) != 0
+    assert "exists" in rec.log() and existing.read_bytes() == b"precious"

@@ -1,0 +1,81 @@
+"""ControllerCore offline against the plant: the force structure and its safe FAULT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.laws import CascadeGains
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.supervisor import (
+    ControllerCore,
+    ControllerSettings,
+    InterlockLimits,
+    ReferenceSettings,
+    gain_check,
+)
+from ehydraulic_sim.simulator import PlantSimulator
+
+RATE = 1000.0
+
+
+def _loop(core: ControllerCore, sim: PlantSimulator, n: int) -> list[dict[str, float]]:
+    rows = []
+    for _ in range(n):
+        r = sim.read()
+        result = core.step(sim.time, r.x_p, r.v_p, r.p_b, r.p_t)
+        rows.append({**result.values, "t": sim.time, "i_v": result.i_v})
+        sim.step(result.i_v)
+    return rows
+
+
+def _force_settings(amplitude: float, **limits) -> ControllerSettings:
+    return ControllerSettings(
+        structure="force", gains=CascadeGains(250.0, 6.95e5, 5560.0), control_rate=RATE,
+        reference=ReferenceSettings(type="tanh_step", start_time=0.05, rise_time=0.05,
+                                    force_amplitude=amplitude),
+        limits=InterlockLimits(**limits))
+
+
+def test_force_structure_holds_then_tracks_a_force_step():
+    rig = default_rig()
+    core = ControllerCore(rig, _force_settings(-80.0))
+    sim = PlantSimulator(rig, 1.0 / RATE)
+    _loop(core, sim, 5)
+    assert core.enable()[0]
+    hold = _loop(core, sim, 100)
+    target = hold[0]["F_pd"]  # F_p when enabled (it drifted while DISABLED, at zero current)
+    assert all(r["F_pd"] == target for r in hold)
+    assert abs(hold[-1]["F_p"] - target) < 0.5  # e_F decays as exp(-k_o t), Eq. (21)
+    ok, message = core.start()
+    assert ok and "F_p" in message
+    run = _loop(core, sim, 150)
+    e_F = np.array([r["e_F"] for r in run])
+    F_pd = np.array([r["F_pd"] for r in run])
+    # Down by 80 N: the net force stays below stiction, so this is the force loop alone.
+    assert F_pd[-1] - F_pd[0] == pytest.approx(-80.0, rel=0.02)
+    assert np.max(np.abs(e_F[20:])) < 0.05 * 80.0  # within 5 % of the step at 1 kHz
+    assert all(np.isnan(r["x_d"]) for r in run)
+
+
+def test_force_fault_zeroes_the_current_even_with_hold_action():
+    rig = default_rig()
+    core = ControllerCore(rig, _force_settings(2000.0, position_max=0.01,
+                                               position_action="hold"))
+    sim = PlantSimulator(rig, 1.0 / RATE)
+    _loop(core, sim, 5)
+    core.enable()
+    core.start()
+    rows = _loop(core, sim, 400)  # 2 kN net lifts the free piston past the 10 mm limit
+    assert core.state == "FAULT" and "soft limits" in core.fault_cause
+    assert core.fault_action == "disable"
+    after = [r for r in rows if r["state"] == 3.0]
+    assert after and all(r["i_v"] == 0.0 for r in after)
+
+
+def test_force_gain_check_judges_the_sampled_pole():
+    rig = default_rig()
+    assert gain_check(rig, _force_settings(100.0)) == ""
+    fast = ControllerSettings(structure="force", gains=CascadeGains(900.0, 6.95e5, 5560.0),
+                              control_rate=RATE)
+    assert "k_o <= 500" in gain_check(rig, fast)
