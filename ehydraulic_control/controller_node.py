@@ -11,6 +11,7 @@ next cycle, all together.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
@@ -133,9 +134,22 @@ class ControllerNode(Node):
         declare(self, "velocity_cutoff_hz", d.velocity_cutoff_hz,
                 "Velocity estimate low-pass when the message has no velocity [Hz].",
                 low=1e-3, high=1e6)
-        declare(self, "validate_by_simulation", True,
-                "Refuse gains whose nominal loop at the running rate is unstable or badly "
-                "damped (a 0.2 s simulation from a 1 mm offset).")
+        declare(self, "validate_gains", True,
+                "Refuse gains, rates and delays whose nominal closed loop (linearised at "
+                "rest with ZOH and the delay) is unstable or badly damped.")
+        declare(self, "delay_samples", d.delay_samples,
+                "Known transport delay the predictor covers [samples]; 0 = no predictor.",
+                low=0, high=20)
+        declare(self, "sampled_force_loop", d.sampled_force_loop,
+                "Sampled-data force loop: the current that makes the nominal model reach "
+                "the force target at the next sample (io_linearizing, cascade, force).")
+        declare(self, "k_i", d.k_i, "Integral gain on the position error in the outer "
+                "loop [N/(m·s)]; 0 = none.", low=0.0, high=1e12)
+        declare(self, "integral_limit", d.integral_limit,
+                "Clamp of the integral force |k_i ∫e| [N].", low=1e-3, high=1e7)
+        declare(self, "friction_slope_max", 0.0,
+                "Bound on dF_f/dv in the friction feedforward [N·s/m]; 0 = no bound "
+                "(the paper).", low=0.0, high=1e9)
         r = d.reference
         declare(self, "reference.type", r.type, "Reference generator.",
                 choices=REFERENCE_TYPES)
@@ -200,7 +214,10 @@ class ControllerNode(Node):
             sign_rule=p("sign_rule", changes), derivative=p("derivative", changes),
             cutoff_hz=p("cutoff_hz", changes), control_rate=p("control_rate_hz", changes),
             velocity_cutoff_hz=p("velocity_cutoff_hz", changes), reference=reference,
-            limits=limits)
+            limits=limits, delay_samples=p("delay_samples", changes),
+            sampled_force_loop=p("sampled_force_loop", changes), k_i=p("k_i", changes),
+            integral_limit=p("integral_limit", changes),
+            friction_slope_max=p("friction_slope_max", changes) or math.inf)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         if not hasattr(self, "core"):
@@ -220,11 +237,9 @@ class ControllerNode(Node):
             settings = self._settings(changes)
         except (GainError, TuningError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        if self._p("validate_by_simulation", changes) and \
-                (settings.gains != self.core.settings.gains
-                 or settings.pid != self.core.settings.pid
-                 or settings.control_rate != self.core.settings.control_rate
-                 or settings.structure != self.core.settings.structure):
+        old = self.core.settings
+        if self._p("validate_gains", changes) and \
+                replace(settings, reference=old.reference, limits=old.limits) != old:
             problem = gain_check(self.rig, settings)
             if problem:
                 return SetParametersResult(successful=False, reason=problem)

@@ -43,9 +43,12 @@ __all__ = [
     "PIDGains",
     "ReferenceSample",
     "cascade_force_demand",
+    "filtered_derivative",
     "force_rate_target",
+    "friction_rate",
     "io_force_rate_target",
     "linearizing_current",
+    "pid_current",
 ]
 
 SIGN_EXACT = 0
@@ -173,9 +176,24 @@ def force_rate_target(F_pd: float, dF_pd: float, k_o: float, p_b: float, p_t: fl
 
 
 @njit(cache=True)
+def friction_rate(v_p: float, a_p: float, slope_max: float, rig: np.ndarray) -> float:
+    """Ḟ_f = (dF_f/dv) ẍ_p with the slope bounded by ``slope_max`` [N·s/m] (inf: the paper).
+
+    The smooth Coulomb/Stribeck term has the slope F_s/v_ε + σ at v = 0
+    (1.5e5 N·s/m on the default rig); bounded, it no longer injects a huge
+    feedforward from a sampled or noisy ẍ_p near a velocity reversal.
+    """
+    slope = friction_slope(v_p, rig)
+    if slope > slope_max:
+        slope = slope_max
+    return slope * a_p
+
+
+@njit(cache=True)
 def io_force_rate_target(k1: float, k2: float, k3: float, x_d: float, dx_d: float,
                          ddx_d: float, dddx_d: float, x_p: float, v_p: float, p_b: float,
-                         p_t: float, F_L: float, dF_L: float, rig: np.ndarray) -> float:
+                         p_t: float, F_L: float, dF_L: float, rig: np.ndarray,
+                         slope_max: float = math.inf) -> float:
     """Near-IO position law, Eqs. (28), (30), as a force-rate target [N/s].
 
     w = m_p (x_d''' − k3 ë − k2 ė − k1 e) + Ḟ_f + Ḟ_L, so that (w − f_F)/g_F is
@@ -186,14 +204,15 @@ def io_force_rate_target(k1: float, k2: float, k3: float, x_d: float, dx_d: floa
     e = x_p - x_d
     de = v_p - dx_d
     dde = a_p - ddx_d
-    dF_f = friction_slope(v_p, rig) * a_p
+    dF_f = friction_rate(v_p, a_p, slope_max, rig)
     return rig[M_P] * (dddx_d - k3 * dde - k2 * de - k1 * e) + dF_f + dF_L
 
 
 @njit(cache=True)
 def cascade_force_demand(k_p: float, k_v: float, x_d: float, dx_d: float, ddx_d: float,
                          dddx_d: float, x_p: float, v_p: float, p_b: float, p_t: float,
-                         F_L: float, dF_L: float, rig: np.ndarray) -> tuple[float, float]:
+                         F_L: float, dF_L: float, rig: np.ndarray,
+                         slope_max: float = math.inf) -> tuple[float, float]:
     """Outer loop, Eq. (31): F_p,d [N] and its analytic rate Ḟ_p,d [N/s].
 
     F_p,d = m_p ẍ_d − k_v ė − k_p e + F_L + F_f + m_p g;
@@ -205,8 +224,41 @@ def cascade_force_demand(k_p: float, k_v: float, x_d: float, dx_d: float, ddx_d:
     de = v_p - dx_d
     dde = a_p - ddx_d
     F_pd = m * ddx_d - k_v * de - k_p * e + F_L + friction(v_p, rig) + m * rig[GRAVITY]
-    dF_pd = m * dddx_d - k_v * dde - k_p * de + dF_L + friction_slope(v_p, rig) * a_p
+    dF_pd = m * dddx_d - k_v * dde - k_p * de + dF_L + friction_rate(v_p, a_p, slope_max, rig)
     return F_pd, dF_pd
+
+
+@njit(cache=True)
+def filtered_derivative(value: float, previous: float, filtered: float, tau: float,
+                        dt: float) -> float:
+    """Backward difference through a first-order low-pass, s/(τ s + 1), backward Euler."""
+    return (tau * filtered + value - previous) / (tau + dt)
+
+
+ANTI_WINDUP_CODES = {"back_calculation": 0, "conditional": 1, "none": 2}
+
+
+@njit(cache=True)
+def pid_current(e: float, e_prev: float, dx_d: float, integral: float, d_term: float,
+                p: float, i: float, d: float, ff: float, tau: float, dt: float,
+                i_off: float, i_rated: float, anti_windup: int, tracking_time: float
+                ) -> tuple[float, float, float, float]:
+    """PID baseline step: (i_v [A], u unsaturated [A], new integral, new D term).
+
+    u = p e + ∫ + D + ff ẋ_d + i_v,off with e = x_d − x_p and the D term
+    filtered by τ; anti-windup 0 back-calculation, 1 conditional, 2 none.
+    """
+    d_term = (tau * d_term + d * (e - e_prev)) / (tau + dt)
+    u = p * e + integral + d_term + ff * dx_d + i_off
+    i_v = saturate(u, i_rated)
+    if anti_windup == 0:
+        integral += dt * (i * e + (i_v - u) / tracking_time)
+    elif anti_windup == 1:
+        if i_v == u or (u > i_v and e < 0.0) or (u < i_v and e > 0.0):
+            integral += dt * i * e
+    else:
+        integral += dt * i * e
+    return i_v, u, integral, d_term
 
 
 # ---------------------------------------------------------------- classes
@@ -245,6 +297,13 @@ class _LinearizingLaw:
     def reset(self) -> None:
         """Forget the previous sample (sign memory, filters)."""
         self._prev_sign = math.nan
+
+    def law_state(self) -> np.ndarray:
+        """The law's continuous internal states (what a linearisation perturbs)."""
+        return np.zeros(0)
+
+    def set_law_state(self, values: np.ndarray) -> None:
+        """Set what :meth:`law_state` returns."""
 
     def _current(self, w: float, m: Measurement) -> tuple[float, float, float]:
         # The first sample has no previous sign: it takes the exact one.
@@ -330,6 +389,15 @@ class CascadeController(_LinearizingLaw):
         self._F_pd_prev = math.nan
         self._dF_pd_filtered = 0.0
 
+    def law_state(self) -> np.ndarray:
+        if self.derivative != "numerical":
+            return np.zeros(0)
+        return np.array([self._F_pd_prev, self._dF_pd_filtered])
+
+    def set_law_state(self, values: np.ndarray) -> None:
+        if self.derivative == "numerical":
+            self._F_pd_prev, self._dF_pd_filtered = float(values[0]), float(values[1])
+
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
         """Current for the reference sample and the measurement."""
         g = self.gains
@@ -340,8 +408,9 @@ class CascadeController(_LinearizingLaw):
         if self.derivative == "numerical":
             if self._F_pd_prev != self._F_pd_prev:  # first sample: no kick
                 self._F_pd_prev = F_pd
-            self._dF_pd_filtered = ((self._tau * self._dF_pd_filtered + F_pd - self._F_pd_prev)
-                                    / (self._tau + self.dt))
+            self._dF_pd_filtered = filtered_derivative(F_pd, self._F_pd_prev,
+                                                       self._dF_pd_filtered, self._tau,
+                                                       self.dt)
             self._F_pd_prev = F_pd
             dF_pd = self._dF_pd_filtered
         w = force_rate_target(F_pd, dF_pd, g.k_o, m.p_b, m.p_t, self._rig_vector)
@@ -403,23 +472,22 @@ class PIDController:
         self._e_prev = math.nan
         self._d_term = 0.0
 
+    def law_state(self) -> np.ndarray:
+        """Integral, filtered D term, previous error (what a linearisation perturbs)."""
+        return np.array([self.integral, self._d_term, self._e_prev])
+
+    def set_law_state(self, values: np.ndarray) -> None:
+        self.integral, self._d_term, self._e_prev = (float(v) for v in values)
+
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
         """Current for the reference sample and the measurement."""
         g = self.gains
-        dt = self.dt
         e = ref.x - m.x_p
         if self._e_prev != self._e_prev:
             self._e_prev = e
-        tau = 1.0 / (2.0 * math.pi * g.d_filter_hz)
-        self._d_term = (tau * self._d_term + g.d * (e - self._e_prev)) / (tau + dt)
+        i_v, u, self.integral, self._d_term = pid_current(
+            e, self._e_prev, ref.dx, self.integral, self._d_term, g.p, g.i, g.d, g.ff,
+            1.0 / (2.0 * math.pi * g.d_filter_hz), self.dt, self.rig.i_v_off,
+            self.rig.i_rated, ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s)
         self._e_prev = e
-        u = g.p * e + self.integral + self._d_term + g.ff * ref.dx + self.rig.i_v_off
-        i_v = saturate(u, self.rig.i_rated)
-        if g.anti_windup == "back_calculation":
-            self.integral += dt * (g.i * e + (i_v - u) / g.tracking_time_s)
-        elif g.anti_windup == "conditional":
-            if i_v == u or (u > i_v and e < 0.0) or (u < i_v and e > 0.0):
-                self.integral += dt * g.i * e
-        else:
-            self.integral += dt * g.i * e
         return ControlOutput(i_v, u, math.nan, math.nan, math.nan, 1.0 if u >= 0 else -1.0)

@@ -229,7 +229,8 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control recorder``."""
-    run_node(RecorderNode, args)
+    # Raw subscriptions with message info fail on the EventsExecutor in Jazzy.
+    run_node(RecorderNode, args, executor="single")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ __all__ = [
     "diagnostic_array",
     "diagnostic_status",
     "joint_state",
+    "make_executor",
     "parse_current",
     "parse_position",
     "parse_pressures",
@@ -139,11 +140,35 @@ def diagnostic_array(stamp: Time, statuses: Iterable[DiagnosticStatus]) -> Diagn
     return msg
 
 
-def run_node(factory, args: list[str] | None = None) -> None:
+EXECUTORS = ("single", "events")
+
+
+def make_executor(context=None, choice: str | None = None):
+    """The executor ``choice``, else named by ``EHYDRAULIC_EXECUTOR``: ``single`` or ``events``.
+
+    ``events`` is rclpy's EventsExecutor (rclpy.experimental): less CPU and a
+    shorter latency tail (benchmarks/latency.py, sim_rate.py measure both).
+    """
+    import os
+
+    choice = choice or os.environ.get("EHYDRAULIC_EXECUTOR", "single")
+    if choice not in EXECUTORS:
+        raise SystemExit(f"EHYDRAULIC_EXECUTOR = {choice!r} must be one of {EXECUTORS}")
+    if choice == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
+
+
+def run_node(factory, args: list[str] | None = None, executor: str | None = None) -> None:
     """Init rclpy, spin the node ``factory()`` returns, shut down cleanly on SIGINT/SIGTERM.
 
     Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
-    before the try so that ``finally`` only touches what exists.
+    before the try so that ``finally`` only touches what exists. The executor
+    comes from :func:`make_executor` (``executor`` overrides the environment).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -155,7 +180,12 @@ def run_node(factory, args: list[str] | None = None) -> None:
         rclpy.try_shutdown()
         raise SystemExit(str(exc)) from None
     try:
-        rclpy.spin(node)
+        spinner = make_executor(choice=executor)
+        spinner.add_node(node)
+        # spin_once in a loop, not spin(): the EventsExecutor's spin() blocks in C++
+        # and never sees SIGINT/SIGTERM; between calls the signal handlers run.
+        while rclpy.ok():
+            spinner.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # the signal handler may invalidate the context mid-wait

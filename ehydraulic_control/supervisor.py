@@ -19,6 +19,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
+import numpy as np
+
 from .laws import (
     CascadeGains,
     ControlOutput,
@@ -31,6 +33,7 @@ from .laws import (
 from .limits import saturate
 from .reference import Hold, ReferenceError, make_reference
 from .rig import RigParameters
+from .sampled import SampledController
 from .structures import POSITION_STRUCTURES, make_position_law
 from .tuning import io_gains
 
@@ -42,6 +45,8 @@ __all__ = [
     "InterlockLimits",
     "ReferenceSettings",
     "StepResult",
+    "gain_check",
+    "make_law",
 ]
 
 STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
@@ -132,6 +137,19 @@ class ControllerSettings:
     setpoint_bandwidth_hz: float = 5.0
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
     limits: InterlockLimits = field(default_factory=InterlockLimits)
+    # the sample-rate additions (sampled.py); all off = the paper's continuous laws
+    delay_samples: int = 0
+    sampled_force_loop: bool = False
+    k_i: float = 0.0
+    integral_limit: float = 2000.0
+    friction_slope_max: float = math.inf
+
+    @property
+    def uses_sampled(self) -> bool:
+        """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
+        return self.structure != "pid" and (
+            self.delay_samples > 0 or self.sampled_force_loop or self.k_i > 0.0
+            or math.isfinite(self.friction_slope_max))
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -145,6 +163,30 @@ class ControllerSettings:
             self.reference.build(0.0)
         except ReferenceError as exc:
             raise GainError(f"reference: {exc}") from None
+        if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 20):
+            raise GainError(f"delay_samples = {self.delay_samples!r} must be 0..20")
+        if not (math.isfinite(self.k_i) and self.k_i >= 0.0):
+            raise GainError(f"k_i = {self.k_i} N/(m·s) must be finite and ≥ 0")
+        if not self.integral_limit > 0.0:
+            raise GainError(f"integral_limit = {self.integral_limit} N must be positive")
+        if not self.friction_slope_max > 0.0:
+            raise GainError(f"friction_slope_max = {self.friction_slope_max} N·s/m must be "
+                            f"positive (inf = no bound)")
+
+
+def make_law(rig: RigParameters, s: ControllerSettings):
+    """The law the settings name: a continuous law of :mod:`laws`, or the sampled variant."""
+    dt = 1.0 / s.control_rate
+    if s.uses_sampled:
+        return SampledController(rig, s.gains, dt, structure=s.structure,
+                                 delay=s.delay_samples, sampled=s.sampled_force_loop,
+                                 k_i=s.k_i, integral_limit=s.integral_limit,
+                                 friction_slope_max=s.friction_slope_max)
+    if s.structure == "force":
+        return ForceController(rig, s.gains.k_o, dt, sign_rule=s.sign_rule)
+    return make_position_law(s.structure, rig, dt, cascade=s.gains, pid=s.pid,
+                             sign_rule=s.sign_rule, derivative=s.derivative,
+                             cutoff_hz=s.cutoff_hz)
 
 
 class _PrefilteredSetpoint:
@@ -166,45 +208,42 @@ class StepResult(NamedTuple):
 
 
 def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
-    """Why gains would make a bad loop at the running rate; empty when acceptable.
+    """Why the settings would make a bad loop at their rate and delay; empty when fine.
 
-    Judged by simulation of the nominal model (ideal valve) at the control rate
-    from a 1 mm offset for 0.2 s: the error must stay finite, overshoot by less
-    than 50 % and decay below 10 % of the offset.
+    Position structures: the closed-loop poles of the nominal model linearised
+    at rest and moving, with ZOH, the delay and the law's states
+    (:mod:`discrete`); a
+    refusal names the bad pole and the largest a (all poles at −a by (36))
+    that passes at this rate and delay. Force structure: the sampled pole of
+    (21), 1 − k_o/rate, must stay in [0.5, 1).
     """
-    from ehydraulic_sim.runner import run_closed_loop  # the plant lives beside us
+    from .discrete import largest_stable_pole, loop_check
+    from .tuning import cascade_gains
 
-    dt = 1.0 / settings.control_rate
+    rate = settings.control_rate
     if settings.structure == "force":
-        # (21) sampled: e_F[n+1] ≈ (1 − k_o·dt) e_F[n]; keep the pole in [0, 0.5].
-        if settings.gains.k_o * dt > 0.5:
-            return (f"k_o = {settings.gains.k_o:g} 1/s is too fast for {settings.control_rate:g}"
+        if settings.gains.k_o / rate > 0.5:
+            return (f"k_o = {settings.gains.k_o:g} 1/s is too fast for {rate:g}"
                     f" Hz: the sampled force loop pole 1 - k_o/rate = "
-                    f"{1 - settings.gains.k_o * dt:.2f} must be >= 0.5 "
-                    f"(k_o <= {0.5 * settings.control_rate:g} 1/s)")
+                    f"{1 - settings.gains.k_o / rate:.2f} must be >= 0.5 "
+                    f"(k_o <= {0.5 * rate:g} 1/s)")
         return ""
-    law = make_position_law(settings.structure, rig, dt, cascade=settings.gains,
-                            pid=settings.pid, sign_rule=settings.sign_rule,
-                            derivative=settings.derivative, cutoff_hz=settings.cutoff_hz)
-    offset = 1.0e-3
+    delay = settings.delay_samples
     try:
-        r = run_closed_loop(law, Hold(0.0), rig, duration=0.2,
-                            control_rate=settings.control_rate, x0=offset)
-    except (ValueError, FloatingPointError) as exc:  # pragma: no cover - defensive
-        return f"simulation failed: {exc}"
-    e = r.error
-    tail = e[int(0.8 * len(e)):]
-    if not all(math.isfinite(v) for v in e):
-        return "unstable at the running rate (the simulated error diverges)"
-    overshoot = max(0.0, -float(e.min())) / offset
-    settled = float(abs(tail).max()) / offset
-    if settled > 0.1:
-        return (f"badly damped or unstable at {settings.control_rate:g} Hz: a 1 mm offset "
-                f"still shows {settled * 100:.0f} % after 0.16 s")
-    if overshoot > 0.5:
-        return (f"badly damped at {settings.control_rate:g} Hz: {overshoot * 100:.0f} % "
-                f"overshoot from a 1 mm offset")
-    return ""
+        poles = loop_check(lambda r: make_law(r, settings), rig, rate, delay)
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        return f"cannot linearise the loop: {exc}"
+    if poles.ok:
+        return ""
+    if settings.structure == "pid":
+        return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay"
+    best = largest_stable_pole(
+        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
+        rig, rate, delay)
+    hint = (f"; the largest a that passes here is {best:.0f} rad/s (all poles at -a by "
+            f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
+            if best > 0 else "; no a on the rule (36) passes here")
+    return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{hint}"
 
 
 class ControllerCore:
@@ -234,19 +273,16 @@ class ControllerCore:
         return self.settings.structure == "force"
 
     def _make_law(self, s: ControllerSettings):
-        if s.structure == "force":
-            return ForceController(self.rig, s.gains.k_o, 1.0 / s.control_rate,
-                                   sign_rule=s.sign_rule)
-        return make_position_law(s.structure, self.rig, 1.0 / s.control_rate, cascade=s.gains,
-                                 pid=s.pid, sign_rule=s.sign_rule, derivative=s.derivative,
-                                 cutoff_hz=s.cutoff_hz)
+        return make_law(self.rig, s)
 
     def apply(self, settings: ControllerSettings) -> None:
         """Take new settings from the next cycle; gain-only changes keep the law's state."""
         old = self.settings
         same_law = replace(old, gains=settings.gains, pid=settings.pid,
                            reference=settings.reference, limits=settings.limits) == settings
-        if same_law:
+        if same_law and settings.uses_sampled:
+            self.law.gains = settings.gains
+        elif same_law:
             if settings.structure == "io_linearizing":
                 self.law.gains = io_gains(settings.gains, self.rig.m_p)
             elif settings.structure == "cascade":
@@ -391,7 +427,8 @@ class ControllerCore:
         if active and self._ref is not None:
             ref = self._ref(t - self._ref_t0)
             if self.force_mode:
-                out = self.law.update(ref.x, ref.dx, m)
+                force_update = getattr(self.law, "update_force", self.law.update)
+                out = force_update(ref.x, ref.dx, m)
                 if self.state == "RUN" and abs(F_p - ref.x) > lim.force_error_max:
                     self.trip(f"force error {abs(F_p - ref.x):.1f} N beyond "
                               f"{lim.force_error_max:.1f} N", lim.tracking_action)

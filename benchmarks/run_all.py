@@ -1,0 +1,71 @@
+"""Run every benchmark of the project and write one JSON (``make bench``).
+
+Each benchmark is a script here that prints JSON; they run one after the
+other in child processes (same venv, ROS traffic on this machine) and their
+outputs are gathered, with the date and the machine, into
+``benchmarks/results.json`` (or ``--out``).
+
+    .venv/bin/python benchmarks/run_all.py [--quick] [--out FILE]
+
+``--quick`` shortens the timed ROS runs (5 s instead of 60 s / 20 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def benchmarks(quick: bool) -> dict[str, list[str]]:
+    return {
+        "integrator": ["integrator.py"],
+        "batch": ["batch.py"],
+        "latency": ["latency.py", "--seconds", "5" if quick else "60"],
+        "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--out", type=Path, default=HERE / "results.json")
+    parser.add_argument("--only", nargs="*", help="names of benchmarks to run")
+    args = parser.parse_args()
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    results: dict[str, object] = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": platform.platform(), "processor": platform.processor(),
+        "cpus": os.cpu_count(), "python": platform.python_version(), "benchmarks": {}}
+    failed = []
+    for name, command in benchmarks(args.quick).items():
+        if args.only and name not in args.only:
+            continue
+        print(f"running {name} ...", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        proc = subprocess.run([sys.executable, str(HERE / command[0]), *command[1:]],
+                              capture_output=True, text=True, env=env, timeout=1800)
+        entry: dict[str, object] = {"wall_s": round(time.monotonic() - t0, 1)}
+        if proc.returncode != 0:
+            entry["error"] = proc.stderr.strip().splitlines()[-5:]
+            failed.append(name)
+        else:
+            entry["result"] = json.loads(proc.stdout)
+        results["benchmarks"][name] = entry
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {args.out}" + (f"; failed: {', '.join(failed)}" if failed else ""),
+          file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""Batch simulator: the offline runner's numbers, run by run, and unstable runs flagged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.laws import GainError
+from ehydraulic_control.reference import Sine, TanhStep
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.structures import default_pid_gains, make_position_law
+from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_sim.batch import run_batch
+from ehydraulic_sim.plant import PlantOptions
+from ehydraulic_sim.runner import run_closed_loop
+
+RIG = default_rig()
+REALISTIC = PlantOptions(valve_bandwidth_hz=150.0, beta_e_scale=0.8, friction_scale=1.3)
+
+
+@pytest.mark.parametrize("structure", ["io_linearizing", "cascade", "pid"])
+def test_batch_equals_the_offline_runner(structure):
+    gains = [cascade_gains(a, RIG.m_p) for a in (150.0, 250.0)]
+    pid = [default_pid_gains(RIG), default_pid_gains(RIG)]
+    options = [PlantOptions(), REALISTIC]
+    batch = run_batch(structure, RIG, Sine(amplitude=0.005, frequency=4.0), duration=0.3,
+                      control_rate=2000.0, cascade=gains, pid=pid, options=options,
+                      keep_traces=True)
+    for j in range(2):
+        law = make_position_law(structure, RIG, 5e-4, cascade=gains[j], pid=pid[j])
+        offline = run_closed_loop(law, Sine(amplitude=0.005, frequency=4.0), RIG,
+                                  duration=0.3, control_rate=2000.0, options=options[j])
+        np.testing.assert_allclose(batch.x_p[j], offline.x_p, rtol=0, atol=1e-15)
+        m = offline.metrics()
+        assert batch.max_abs_error[j] == pytest.approx(m.max_abs_error, rel=1e-12)
+        assert batch.rms_error[j] == pytest.approx(m.rms_error, rel=1e-9)
+        assert batch.saturated_share[j] == pytest.approx(m.saturated_share, abs=1e-12)
+    assert batch.stable.all()
+
+
+def test_numerical_derivative_and_overshoot():
+    gains = [cascade_gains(250.0, RIG.m_p)]
+    batch = run_batch("cascade", RIG, TanhStep(), duration=0.4, control_rate=1000.0,
+                      cascade=gains, derivative="numerical", cutoff_hz=200.0,
+                      keep_traces=True)
+    law = make_position_law("cascade", RIG, 1e-3, cascade=gains[0], derivative="numerical",
+                            cutoff_hz=200.0)
+    offline = run_closed_loop(law, TanhStep(), RIG, duration=0.4, control_rate=1000.0)
+    np.testing.assert_allclose(batch.x_p[0], offline.x_p, rtol=0, atol=1e-15)
+    step = offline.x_d[-1] - offline.x_d[0]
+    expected = max(0.0, float(np.max(offline.x_p - offline.x_d[-1])) / step)
+    assert batch.overshoot[0] == pytest.approx(expected, abs=1e-12)
+
+
+def test_unstable_runs_are_flagged_not_raised():
+    gains = [cascade_gains(250.0, RIG.m_p), cascade_gains(3000.0, RIG.m_p)]
+    batch = run_batch("io_linearizing", RIG, TanhStep(), duration=0.3, control_rate=1000.0,
+                      cascade=gains)
+    assert batch.stable[0] and batch.max_abs_error[0] < 1e-3
+    # poles at -3000 at 1 kHz: the sampled loop blows up or rails the valve
+    assert (not batch.stable[1]) or batch.max_abs_error[1] > 1e-3 \
+        or batch.saturated_share[1] > 0.2
+
+
+def test_bad_batch_input():
+    with pytest.raises(GainError, match="structure"):
+        run_batch("fuzzy", RIG, TanhStep(), duration=0.1, control_rate=1000.0)
+    with pytest.raises(GainError, match="cascade gains"):
+        run_batch("cascade", RIG, TanhStep(), duration=0.1, control_rate=1000.0)
+    with pytest.raises(ValueError, match="plant options for 1 runs"):
+        run_batch("cascade", RIG, TanhStep(), duration=0.1, control_rate=1000.0,
+                  cascade=[cascade_gains(250.0, RIG.m_p)], options=[REALISTIC] * 2)
