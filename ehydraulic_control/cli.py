@@ -10,6 +10,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from .bag import BagError
@@ -110,12 +111,51 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             raise UsageError("--k-o, --k-p and --k-v go together")
         gains = CascadeGains(args.k_o, args.k_p, args.k_v)
         decompositions = [describe(gains, m_p)]
+    discrete = _discrete_check(args, decompositions[0].gains) if args.rate else None
     if args.json:
         items = [d.as_dict() for d in decompositions]
-        print(json.dumps(items[0] if len(items) == 1 else items, indent=2))
+        out = items[0] if len(items) == 1 else items
+        if discrete is not None:
+            out = {"gains": out, "discrete": discrete}
+        print(json.dumps(out, indent=2))
     else:
         _print_table(decompositions, m_p)
+        if discrete is not None:
+            d = discrete
+            print(f"\nat {d['rate_hz']:g} Hz with {d['delay']} sample(s) of delay "
+                  f"({d['law']}), nominal rig linearised at rest and moving:")
+            print(f"  largest |z| = {d['radius']:.4f}: "
+                  + (d["problem"] or "stable and damped (accepted by the controller)"))
+            print(f"  largest stable a on the rule (36): {d['largest_stable_a']:.0f} rad/s")
     return 0
+
+
+def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, object]:
+    """The controller's discrete-time check for the first decomposition (issue: sample rate)."""
+    from .discrete import largest_stable_pole
+    from .supervisor import ControllerSettings, make_law
+
+    rig = rig_or_default(args.rig)
+    if args.mass is not None:
+        rig = rig.replace(m_p=args.mass)
+    if not 0 <= args.delay <= 20:
+        raise UsageError(f"--delay {args.delay} must be 0..20 samples")
+    settings = ControllerSettings(structure=args.structure, gains=gains,
+                                  control_rate=args.rate,
+                                  delay_samples=0 if args.no_predictor else args.delay,
+                                  sampled_force_loop=args.sampled, k_i=args.k_i)
+    from .discrete import loop_check
+
+    poles = loop_check(lambda r: make_law(r, settings), rig, args.rate, args.delay)
+    best = largest_stable_pole(
+        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
+        rig, args.rate, args.delay)
+    law = args.structure + (", sampled-data force loop" if args.sampled else "") + \
+        (f", predictor over {args.delay}" if settings.delay_samples else "") + \
+        (f", k_i = {args.k_i:g}" if args.k_i else "")
+    return {"rate_hz": args.rate, "delay": args.delay, "law": law,
+            "radius": poles.radius, "problem": poles.problem,
+            "largest_stable_a": best}
 
 
 # ------------------------------------------------------------------ simulate
@@ -278,6 +318,18 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--k-v", dest="k_v", type=_positive, help="[N·s/m]")
     tune.add_argument("--mass", type=_positive, help="moving mass m_p [kg]")
     _add_rig(tune)
+    tune.add_argument("--rate", type=_positive, help="check the gains at this control rate "
+                      "[Hz]: discrete closed-loop poles and the largest stable a")
+    tune.add_argument("--delay", type=int, default=0, help="transport delay [samples]")
+    tune.add_argument("--structure", default="io_linearizing",
+                      choices=("io_linearizing", "cascade"), help="law for --rate")
+    tune.add_argument("--sampled", action="store_true",
+                      help="with --rate: the sampled-data force loop (and the predictor "
+                      "over --delay)")
+    tune.add_argument("--no-predictor", action="store_true",
+                      help="with --rate: the delay is there but the law does not predict")
+    tune.add_argument("--k-i", dest="k_i", type=_number, default=0.0,
+                      help="with --rate: integral gain [N/(m·s)]")
     tune.add_argument("--json", action="store_true", help="machine-readable output")
     tune.set_defaults(func=_cmd_tune)
 

@@ -89,3 +89,19 @@ def test_console_script_exit_code():
                            "x", "--mass", "1"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().endswith("'x' is not a number")
+
+
+def test_tune_at_a_rate_and_delay(capsys):
+    code, out, _ = _run(capsys, "tune", "--pole", "250", "--mass", "11.12", "--rate", "1000",
+                        "--delay", "1", "--no-predictor", "--json")
+    assert code == 0
+    d = json.loads(out)["discrete"]
+    assert d["problem"] and "500.0 Hz" in d["problem"]  # the paper's law with a delay
+    assert d["largest_stable_a"] == 0.0
+    code, out, _ = _run(capsys, "tune", "--pole", "250", "--mass", "11.12", "--rate", "1000",
+                        "--delay", "1", "--structure", "cascade", "--sampled")
+    assert code == 0
+    assert "accepted by the controller" in out and "largest stable a" in out
+    code, _, err = _run(capsys, "tune", "--pole", "250", "--mass", "11.12", "--rate", "1000",
+                        "--delay", "-3")
+    assert code == 2 and "--delay" in err

@@ -260,3 +260,29 @@ def test_segments_setpoint_and_force_references(ros, launch):
     assert rig.commands[max(rig.commands)] < 0.0  # less force: the current goes negative
     (result,) = _set(rig, Parameter("k_o", value=900.0))
     assert not result.successful and "k_o <= 500" in result.reason
+
+
+def test_sample_rate_parameters(controller):
+    """Predictor, sampled force loop, integral: validated by the discrete-time check."""
+    proc, rig = controller
+    assert rig.service("enable").success
+    assert rig.service("start").success
+    before = rig.send(x=0.001)
+    (result,) = _set(rig, Parameter("delay_samples", value=1),
+                     Parameter("sampled_force_loop", value=True),
+                     Parameter("structure", value="cascade"), atomically=True)
+    assert result.successful, result.reason
+    after = rig.send(x=0.001)
+    assert math.isfinite(after) and after != pytest.approx(before, rel=1e-6)
+    (result,) = _set(rig, Parameter("k_p", value=4e7), Parameter("k_v", value=4e4),
+                     atomically=True)
+    assert not result.successful
+    assert "1 sample(s) of delay" in result.reason
+    assert "largest a that passes" in result.reason
+    (result,) = _set(rig, Parameter("k_i", value=3e6), Parameter("friction_slope_max",
+                                                                 value=2000), atomically=True)
+    assert result.successful, result.reason
+    rig.send(x=0.001)
+    (result,) = _set(rig, Parameter("delay_samples", value=-1))
+    assert not result.successful
+    assert proc.proc.poll() is None
