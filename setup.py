@@ -31,6 +31,8 @@ setup(
             "plant_sim = ehydraulic_sim.sim_node:main",
             "controller = ehydraulic_control.controller_node:main",
             "recorder = ehydraulic_control.recorder_node:main",
+            "can_bridge = ehydraulic_control.can_bridge_node:main",
+            "virtual_rig = ehydraulic_sim.virtual_rig_node:main",
         ],
     },
 )

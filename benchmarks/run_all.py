@@ -30,6 +30,7 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "batch": ["batch.py"],
         "latency": ["latency.py", "--seconds", "5" if quick else "60"],
         "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
+        "sample_rate": ["sample_rate.py"],
     }
 
 

@@ -12,6 +12,11 @@ controller:
     derivative: analytic           # cascade only: analytic | numerical
     cutoff_hz: 200.0
     control_rate_hz: 1000.0
+    # sample-rate additions (all off = the paper's continuous laws); see README
+    delay_samples: 0               # known transport delay the predictor covers
+    sampled_force_loop: false      # force loop solved over the hold interval
+    k_i: 0.0                       # integral gain, outer loop [N/(m s)]
+    friction_slope_max: 0.0        # bound on dF_f/dv in the feedforward; 0 = none
     pid.p: 3.0
     pid.i: 30.0
     pid.d: 0.0

@@ -1,0 +1,270 @@
+"""The ``can_bridge`` node: the real rig over CANopen, behind the same topics as plant_sim.
+
+A managed (rclpy.lifecycle) node. configure: load and check the device file
+(its errors fail the transition, naming the entry) and open the python-can
+bus. activate: SDO set-up, PDO mappings, NMT start, SYNC at the control
+rate, valve DISABLED → HOLD → ACTIVE (:class:`can_bridge_core.CanBridge`).
+deactivate and shutdown: set-point 0 and DISABLED on the bus before the
+SYNC stops and the bus closes. ``~/reset`` (std_srvs/Trigger) clears a
+latched device fault once the devices are heard again. Bus errors are
+reported and the bus reopened with back-off (0.1 s doubling to 5 s).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from .can_bridge_core import BusSettings, CanBridge, Sample
+from .canopen_devices import ConfigError, load_devices
+from .ros_io import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    MessageError,
+    diagnostic_array,
+    diagnostic_status,
+    joint_state,
+    parse_current,
+    run_node,
+)
+from .ros_params import declare, install_int_to_double
+
+__all__ = ["CanBridgeNode", "default_device_file", "main"]
+
+
+def default_device_file() -> Path:
+    """The packaged config/can_devices.yaml (installed share, else the source tree)."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        path = Path(get_package_share_directory("ehydraulic_control")) / "config"
+    except Exception:  # not installed: the source tree
+        path = Path(__file__).resolve().parent.parent / "config"
+    return path / "can_devices.yaml"
+
+
+class CanBridgeNode(LifecycleNode):
+    """CANopen master node (module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("can_bridge")
+        install_int_to_double(self)
+        declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
+                "udp_multicast or virtual without hardware).", read_only=True)
+        declare(self, "channel", "can0", "python-can channel (can0; a multicast group for "
+                "udp_multicast).", read_only=True)
+        declare(self, "bitrate", 1_000_000, "Bit rate for interfaces that take one [bit/s].",
+                low=10_000, high=8_000_000, read_only=True)
+        declare(self, "device_file", "", "Device file (YAML + EDS); empty = packaged "
+                "config/can_devices.yaml.", read_only=True)
+        declare(self, "control_rate_hz", 1000.0, "SYNC rate [Hz].", low=1.0, high=10000.0,
+                read_only=True)
+        declare(self, "command_timeout_s", 0.1, "No command for this long: set-point 0 and "
+                "HOLD [s].", low=0.001, high=60.0, read_only=True)
+        declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at activate [s].", low=0.01,
+                high=10.0, read_only=True)
+        self.bridge: CanBridge | None = None
+        self.problem = ""
+        self._backoff = 0.1
+        self._reopen_at = math.inf
+        self._pub_joints = self._pub_press = None
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+        if declare(self, "autostart", False, "Configure and activate at start (without a "
+                   "lifecycle manager).", read_only=True):
+            self._autostart = self.create_timer(0.2, self._on_autostart)
+
+    def _on_autostart(self) -> None:
+        self.destroy_timer(self._autostart)
+        self.trigger_configure()
+        if self.bridge is not None:
+            self.trigger_activate()
+
+    # ------------------------------------------------------------ lifecycle
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        path = self.get_parameter("device_file").value or str(default_device_file())
+        try:
+            devices = load_devices(path)
+        except ConfigError as exc:
+            self.problem = f"configure failed: {exc}"
+            self.get_logger().error(self.problem)
+            return TransitionCallbackReturn.FAILURE
+        bus = BusSettings(
+            interface=self.get_parameter("interface").value,
+            channel=self.get_parameter("channel").value,
+            bitrate=self.get_parameter("bitrate").value,
+            sync_period_s=1.0 / self.get_parameter("control_rate_hz").value,
+            command_timeout_s=self.get_parameter("command_timeout_s").value)
+        self.bridge = CanBridge(devices, bus, self._on_sample)
+        try:
+            self.bridge.open()
+        except ConnectionError as exc:
+            self.problem = f"configure failed: {exc}"
+            self.get_logger().error(self.problem)
+            self.bridge = None
+            return TransitionCallbackReturn.FAILURE
+        self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
+        self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
+        self._timer = self.create_timer(0.01, self._on_check)
+        self.problem = ""
+        self.get_logger().info(f"configured: {bus.interface}:{bus.channel}, valve node "
+                               f"{devices.valve.node_id}, io node {devices.io.node_id}")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.bridge.start(self.get_parameter("sdo_timeout_s").value)
+        except (ConnectionError, ConfigError) as exc:
+            self.problem = f"activate failed: {exc}"
+            self.get_logger().error(self.problem)
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info("active: SYNC running, valve ACTIVE")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.bridge is not None:
+            self.bridge.stop()
+        self.get_logger().info("inactive: set-point 0, valve DISABLED, SYNC stopped")
+        return super().on_deactivate(state)
+
+    def _teardown(self) -> None:
+        if self.bridge is not None:
+            self.bridge.stop()
+            self.bridge.close()
+            self.bridge = None
+        for name in ("_sub", "_timer"):
+            entity = getattr(self, name, None)
+            if entity is not None:
+                (self.destroy_subscription if name == "_sub" else self.destroy_timer)(entity)
+                setattr(self, name, None)
+        for pub in (self._pub_joints, self._pub_press):
+            if pub is not None:
+                self.destroy_publisher(pub)
+        self._pub_joints = self._pub_press = None
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()
+        return TransitionCallbackReturn.SUCCESS
+
+    def destroy_node(self) -> None:
+        self._teardown()  # SIGINT/SIGTERM: zero and disable before the bus closes
+        super().destroy_node()
+
+    # ------------------------------------------------------------ data
+
+    def _on_sample(self, sample: Sample) -> None:
+        """From the CAN thread: one measurement per SYNC (invalid channels are NaN)."""
+        if self._pub_joints is None:
+            return
+        stamp = self.get_clock().now().to_msg()
+        self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"),
+                                            effort=(sample.p_b, sample.p_t)))
+        self._pub_joints.publish(joint_state(stamp, ("piston",), position=(sample.x_p,)))
+        if sample.problems:
+            self.problem = "; ".join(sample.problems)
+
+    def _on_command(self, msg: JointState) -> None:
+        if self.bridge is None or not self.bridge.running:
+            return
+        try:
+            i_v = parse_current(msg)
+        except MessageError as exc:
+            self.problem = str(exc)
+            return
+        if not math.isfinite(i_v):
+            self.problem = f"non-finite command {i_v}: set-point 0"
+            i_v = 0.0
+        self.bridge.command(i_v)
+
+    def _on_check(self) -> None:
+        bridge = self.bridge
+        if bridge is None:
+            return
+        for event in bridge.check():
+            self.get_logger().error(event)
+        if bridge.last_bus_error and self._reopen_at == math.inf:
+            self.get_logger().error(f"bus error: {bridge.last_bus_error}; reopening in "
+                                    f"{self._backoff:.1f} s")
+            self._reopen_at = time.monotonic() + self._backoff
+        if time.monotonic() >= self._reopen_at:
+            self._reopen(bridge)
+
+    def _reopen(self, bridge: CanBridge) -> None:
+        was_running = bridge.running
+        bridge.stop()
+        bridge.close()
+        try:
+            bridge.open()
+            if was_running:
+                bridge.start(self.get_parameter("sdo_timeout_s").value)
+            bridge.last_bus_error = ""
+            self._backoff = 0.1
+            self._reopen_at = math.inf
+            self.get_logger().info("bus reopened")
+        except (ConnectionError, ConfigError) as exc:
+            self._backoff = min(5.0, self._backoff * 2.0)
+            self._reopen_at = time.monotonic() + self._backoff
+            self.problem = f"reconnect failed: {exc}; next try in {self._backoff:.1f} s"
+            self.get_logger().error(self.problem)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        if self.bridge is None:
+            response.success, response.message = False, "not configured"
+        else:
+            response.success, response.message = self.bridge.reset()
+        return response
+
+    def _publish_diagnostics(self) -> None:
+        bridge = self.bridge
+        if bridge is None:
+            level = "ERROR" if self.problem else "OK"
+            message = self.problem or "unconfigured"
+            values: dict[str, object] = {}
+        else:
+            c = bridge.counters
+            values = {"valve_state": bridge.valve_state, "running": bridge.running,
+                      "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
+                      **{k: v for k, v in vars(c).items() if k != "per_id"}}
+            if bridge.fault:
+                level, message = "ERROR", bridge.fault
+            elif bridge.last_bus_error:
+                level, message = "ERROR", f"bus error: {bridge.last_bus_error}"
+            elif self.problem or c.clamped:
+                level = "WARN"
+                message = self.problem or f"{c.clamped} set-points clamped to ±100 %"
+            else:
+                level, message = "OK", "running" if bridge.running else "inactive"
+            if c.unknown_frames or c.wrong_length:
+                values["ignored_frames"] = c.unknown_frames + c.wrong_length
+        self._pub_diag.publish(diagnostic_array(
+            self.get_clock().now().to_msg(), [diagnostic_status("can_bridge", level, message,
+                                                                values)]))
+        self.problem = ""
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control can_bridge``."""
+    run_node(CanBridgeNode, args)
+
+
+if __name__ == "__main__":
+    main()

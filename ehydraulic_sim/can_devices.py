@@ -1,0 +1,173 @@
+"""Simulated CANopen devices backed by the plant: a CiA 408 valve amplifier, a CiA 401 module.
+
+Built on the ``canopen`` library's LocalNode (SDO server, NMT slave,
+heartbeat and EMCY producers) with the same EDS files as the master. PDOs
+follow the mapping the master wrote by SDO (0x1400/0x1600, 0x1800/0x1A00).
+On every SYNC, while OPERATIONAL: the plant advances one SYNC period with
+the spool command of the last period, the set-point received since then
+becomes the next command (ACTIVE: the set-point; HOLD, DISABLED, FAULT:
+null, the fail-safe position), and both devices send their TPDOs (status
+word and actual spool; position and chamber pressures as raw counts).
+
+Faults: heartbeat stop, an EMCY (the valve goes to FAULT), a broken sensor
+cable (the channel reads 0x7FFF), garbage frames (unknown ids and a
+wrong-length PDO every SYNC).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+
+from ehydraulic_control.can_bridge_core import BusSettings
+from ehydraulic_control.canopen_devices import BridgeDevices, ValveStateMachine
+
+from .simulator import PlantSimulator
+
+__all__ = ["VirtualRig"]
+
+FORMATS = {8: "b", 16: "h", 32: "i"}
+UNSIGNED = {(0x6040, 0), (0x6041, 0)}
+
+
+def _mapping(node, map_index: int) -> list[tuple[int, int, int]]:
+    count = node.sdo[map_index][0].raw
+    out = []
+    for sub in range(1, count + 1):
+        value = node.sdo[map_index][sub].raw
+        out.append((value >> 16, (value >> 8) & 0xFF, value & 0xFF))
+    return out
+
+
+def _pack(entries, values: dict[tuple[int, int], int]) -> bytes:
+    data = b""
+    for index, sub, bits in entries:
+        fmt = FORMATS[bits]
+        if (index, sub) in UNSIGNED:
+            fmt = fmt.upper()
+        data += struct.pack("<" + fmt, values.get((index, sub), 0))
+    return data
+
+
+class VirtualRig:
+    """The two devices on a python-can bus, the plant behind them (module docstring)."""
+
+    def __init__(self, devices: BridgeDevices, bus: BusSettings, sim: PlantSimulator) -> None:
+        self.devices = devices
+        self.bus_settings = bus
+        self.sim = sim
+        self.valve_sm = ValveStateMachine()
+        self.setpoint = 0
+        self.command = 0.0
+        self.network = None
+        self.cable_break: set[str] = set()
+        self.garbage = False
+        self.heartbeat_stopped = False
+        self.counters = {"sync": 0, "rpdo": 0, "rpdo_wrong_length": 0, "steps": 0}
+        self._lock = threading.Lock()
+        self._rpdo_ids: dict[int, list[tuple[int, int, int]]] = {}
+
+    def open(self) -> None:
+        import canopen
+
+        self.network = canopen.Network()
+        self.network.connect(**self.bus_settings.bus_kwargs())
+        self.valve = canopen.LocalNode(self.devices.valve.node_id, str(self.devices.valve.eds))
+        self.io = canopen.LocalNode(self.devices.io.node_id, str(self.devices.io.eds))
+        for node in (self.valve, self.io):
+            self.network.add_node(node)
+            node.add_write_callback(self._on_write)
+            node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, heartbeat starts
+        self.network.subscribe(0x080, self._on_sync)
+        self._subscribe_rpdos()
+
+    def close(self) -> None:
+        if self.network is None:
+            return
+        for node in (self.valve, self.io):
+            node.nmt.stop_heartbeat()
+        self.network.disconnect()
+        self.network = None
+
+    def _subscribe_rpdos(self) -> None:
+        for cid in list(self._rpdo_ids):
+            self.network.unsubscribe(cid, self._on_rpdo)
+        cob = self.valve.sdo[0x1400][1].raw & 0x7FF
+        self._rpdo_ids = {cob: _mapping(self.valve, 0x1600)}
+        self.network.subscribe(cob, self._on_rpdo)
+
+    def _on_write(self, index, subindex, od, data) -> None:
+        if index in (0x1400, 0x1600) and self.network is not None:
+            # the master is remapping: re-read once the write has landed
+            threading.Timer(0.0, self._subscribe_rpdos).start()
+
+    # ------------------------------------------------------------ bus traffic
+
+    def _on_rpdo(self, cob_id: int, data: bytearray, timestamp: float) -> None:
+        entries = self._rpdo_ids.get(cob_id)
+        if entries is None:
+            return
+        if len(data) != sum(b for _, _, b in entries) // 8:
+            self.counters["rpdo_wrong_length"] += 1
+            return
+        offset = 0
+        values = {}
+        for index, sub, bits in entries:
+            fmt = FORMATS[bits].upper() if (index, sub) in UNSIGNED else FORMATS[bits]
+            (values[(index, sub)],) = struct.unpack_from("<" + fmt, data, offset)
+            offset += bits // 8
+        with self._lock:
+            self.counters["rpdo"] += 1
+            if (0x6040, 0) in values:
+                self.valve_sm.control(values[(0x6040, 0)])
+            if (0x6300, 1) in values:
+                self.setpoint = values[(0x6300, 1)]
+
+    def _on_sync(self, cob_id: int, data: bytearray, timestamp: float) -> None:
+        if self.valve.nmt.state != "OPERATIONAL":
+            return
+        with self._lock:
+            self.counters["sync"] += 1
+            self.sim.step(self.command)
+            self.counters["steps"] += 1
+            self.command = self.valve_sm.spool_command(self.setpoint,
+                                                       self.devices.valve.rated_current)
+            status = self.valve_sm.status_word
+        reading = self.sim.read()
+        rated = self.devices.valve.rated_current
+        spool = max(-32767, min(32767, round(self.sim.state[4] / rated * 16384)))
+        valve_values = {(0x6041, 0): status, (0x6301, 1): spool}
+        raw = {}
+        for channel in self.devices.io.channels:
+            value = {"piston": reading.x_p, "p_b": reading.p_b, "p_t": reading.p_t}[channel.name]
+            raw[(channel.index, channel.subindex)] = (
+                0x7FFF if channel.name in self.cable_break or value != value
+                else channel.to_raw(value))
+        self._send_tpdos(self.valve, valve_values)
+        if self.io.nmt.state == "OPERATIONAL":
+            self._send_tpdos(self.io, raw)
+        if self.garbage:
+            self.network.send_message(0x7A5, b"\xde\xad\xbe\xef")
+            cob = self.io.sdo[0x1800][1].raw & 0x7FF
+            self.network.send_message(cob, b"\x01")  # a TPDO one byte long
+
+    def _send_tpdos(self, node, values: dict[tuple[int, int], int]) -> None:
+        cob = node.sdo[0x1800][1].raw
+        if cob & 0x80000000:  # PDO disabled
+            return
+        self.network.send_message(cob & 0x7FF, _pack(_mapping(node, 0x1A00), values))
+
+    # ------------------------------------------------------------ faults
+
+    def stop_heartbeat(self, stop: bool = True) -> None:
+        self.heartbeat_stopped = stop
+        if stop:
+            self.valve.nmt.stop_heartbeat()
+        else:
+            self.valve.nmt.start_heartbeat(self.valve.sdo[0x1017].raw)
+
+    def emcy(self, code: int = 0x5000) -> None:
+        """The valve amplifier reports an error and goes to FAULT (fail-safe spool)."""
+        with self._lock:
+            self.valve_sm.fault(code)
+        self.valve.emcy.send(code, register=0x01)

@@ -1,0 +1,108 @@
+"""The ``virtual_rig`` executable: the simulated rig as CANopen devices on a python-can bus.
+
+A CiA 408 valve amplifier and a CiA 401 input module (:class:`can_devices.VirtualRig`)
+with the plant behind them, so that controller ↔ can_bridge ↔ CAN ↔ virtual_rig
+runs with no hardware. It publishes no measurement topics (the bridge does);
+its parameters inject faults live and /diagnostics reports its state.
+"""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+
+from ehydraulic_control.can_bridge_core import BusSettings
+from ehydraulic_control.can_bridge_node import default_device_file
+from ehydraulic_control.canopen_devices import ConfigError, load_devices
+from ehydraulic_control.rig import RigParameterError, rig_or_default
+from ehydraulic_control.ros_io import diagnostic_array, diagnostic_status, run_node
+from ehydraulic_control.ros_params import declare, install_int_to_double
+
+from .can_devices import VirtualRig
+from .simulator import PlantSimulator
+
+__all__ = ["VirtualRigNode", "main"]
+
+CHANNELS = ("none", "piston", "p_b", "p_t")
+
+
+class VirtualRigNode(Node):
+    """Simulated CANopen rig (module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("virtual_rig")
+        install_int_to_double(self)
+        interface = declare(self, "interface", "udp_multicast", "python-can interface.",
+                            read_only=True)
+        channel = declare(self, "channel", "239.74.163.2", "python-can channel.",
+                          read_only=True)
+        device_file = declare(self, "device_file", "", "Device file; empty = packaged.",
+                              read_only=True) or str(default_device_file())
+        rig_file = declare(self, "rig_file", "", "Rig params file; empty = packaged.",
+                           read_only=True)
+        rate = declare(self, "control_rate_hz", 1000.0, "SYNC rate the plant steps at [Hz].",
+                       low=1.0, high=10000.0, read_only=True)
+        declare(self, "fault.heartbeat_stop", False, "The valve stops its heartbeat.")
+        declare(self, "fault.emcy_code", 0, "Nonzero: the valve sends this EMCY code and "
+                "goes to FAULT.", low=0, high=0xFFFF)
+        declare(self, "fault.cable_break", "none", "A sensor line broken.", choices=CHANNELS)
+        declare(self, "fault.garbage", False, "Unknown and wrong-length frames every SYNC.")
+        try:
+            devices = load_devices(device_file)
+            rig = rig_or_default(rig_file)
+        except (ConfigError, RigParameterError) as exc:
+            raise SystemExit(f"virtual_rig: {exc}") from None
+        self.rig = VirtualRig(devices, BusSettings(interface=interface, channel=channel),
+                              PlantSimulator(rig, 1.0 / rate))
+        try:
+            self.rig.open()
+        except Exception as exc:
+            raise SystemExit(f"virtual_rig: cannot open {interface}:{channel}: {exc}") \
+                from None
+        self.add_on_set_parameters_callback(self._on_parameters)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(f"virtual_rig on {interface}:{channel}: valve node "
+                               f"{devices.valve.node_id}, io node {devices.io.node_id}")
+
+    def _on_parameters(self, parameters) -> SetParametersResult:
+        for p in parameters:
+            if p.name == "fault.heartbeat_stop":
+                self.rig.stop_heartbeat(bool(p.value))
+            elif p.name == "fault.emcy_code" and p.value:
+                self.rig.emcy(int(p.value))
+            elif p.name == "fault.cable_break":
+                if p.value not in CHANNELS:
+                    return SetParametersResult(successful=False,
+                                               reason=f"fault.cable_break must be one of "
+                                                      f"{CHANNELS}")
+                self.rig.cable_break = set() if p.value == "none" else {p.value}
+            elif p.name == "fault.garbage":
+                self.rig.garbage = bool(p.value)
+        return SetParametersResult(successful=True)
+
+    def _publish_diagnostics(self) -> None:
+        r = self.rig
+        faults = [n for n, on in (("heartbeat_stop", r.heartbeat_stopped),
+                                  ("garbage", r.garbage)) if on] + \
+            [f"cable_break {c}" for c in sorted(r.cable_break)]
+        values = {"valve_state": r.valve_sm.state, "setpoint": r.setpoint,
+                  "x_p": float(r.sim.state[0]), **r.counters,
+                  "faults": ", ".join(faults) or "none"}
+        level = "WARN" if faults or r.valve_sm.state == "FAULT" else "OK"
+        self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), [
+            diagnostic_status("virtual_rig", level, f"valve {r.valve_sm.state}", values)]))
+
+    def destroy_node(self) -> None:
+        self.rig.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control virtual_rig``."""
+    run_node(VirtualRigNode, args)
+
+
+if __name__ == "__main__":
+    main()
