@@ -10,7 +10,7 @@ valve:                        # servovalve amplifier, CiA 408
     "0x6043": 1               # control mode: spool position, open loop
     "0x1017": 100             # producer heartbeat [ms]
   rpdo:
-    1: {cob_id: 0x201, transmission: 1, map: ["0x6040", "0x6300.1"]}
+    1: {cob_id: 0x201, transmission: 1, map: ["0x6040", "0x6300.1"]}   # applied at SYNC
   tpdo:
     1: {cob_id: 0x181, transmission: 1, map: ["0x6041", "0x6301.1"]}
 io:                           # analogue input module, CiA 401

@@ -60,7 +60,13 @@ class BusSettings:
 
 @dataclass(frozen=True)
 class Sample:
-    """One measurement from the input module: SI values and the problems of bad channels."""
+    """One measurement from the input module: SI values and the problems of bad channels.
+
+    ``time`` [s since the epoch] is the SYNC grid: the start plus the sample's
+    number times the SYNC period, so that samples are evenly spaced whatever
+    the thread latencies (the controller differentiates the position with it;
+    a lost TPDO shifts the grid by one period, counted in ``samples``).
+    """
 
     time: float
     x_p: float
@@ -132,6 +138,8 @@ class CanBridge:
         self.setpoint = 0
         self.control_word = CW_DISABLED
         self.running = False
+        self.last_sync_time = 0.0
+        self.start_time = 0.0
         self.last_command_time = -math.inf
         self.timed_out = False
         self.heartbeat: dict[str, float] = {}
@@ -225,25 +233,57 @@ class CanBridge:
             self.heartbeat[name] = now  # grace: the first heartbeats are on their way
         for node in self._nodes.values():
             node.nmt.state = "OPERATIONAL"
-        self.network.sync.start(self.bus_settings.sync_period_s)
         self.running = True
+        self.start_time = time.time()
+        self.counters.samples = 0
+        self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
+        self._sync_thread.start()
         self.last_command_time = now
         self._send(0, CW_HOLD)
         self._send(0, CW_ACTIVE)
 
     def stop(self) -> None:
-        """Set-point 0 and DISABLED on the bus, then stop the SYNC."""
+        """Stop the SYNC loop; set-point 0 and DISABLED, one SYNC, and again as the last frame.
+
+        The SYNC in between makes a device with synchronous RPDOs apply the
+        zero set-point; the final frame leaves no SYNC after the disable.
+        """
         if self.network is None:
             return
+        was_running = self.running
+        self.running = False
+        thread = getattr(self, "_sync_thread", None)
+        if thread is not None:
+            thread.join(1.0)
+            self._sync_thread = None
+        if not was_running and thread is None:
+            return
+        self._send(0, CW_DISABLED)
         try:
-            self._send(0, CW_DISABLED)
-            self._send(0, CW_DISABLED)
-        finally:
-            self.running = False
+            self.network.send_message(0x080, b"")
+        except Exception as exc:  # a broken bus: the valve's own watchdog takes over
+            self.last_bus_error = f"SYNC: {type(exc).__name__}: {exc}"
+        self._send(0, CW_DISABLED)
+
+    def _sync_loop(self) -> None:
+        """The SYNC producer: a deadline loop at the period (absolute deadlines, no drift)."""
+        period = self.bus_settings.sync_period_s
+        deadline = time.perf_counter()
+        while self.running:
+            deadline += period
+            remaining = deadline - time.perf_counter()
+            if remaining > 0.0:
+                time.sleep(remaining)  # no spin: it would hold the GIL from the receivers
+            if remaining < -5 * period:  # far behind (a stall): start afresh, no burst
+                deadline = time.perf_counter()
             try:
-                self.network.sync.stop()
-            except Exception:
-                pass
+                self.last_sync_time = time.time()  # the instant the devices sample
+                self.network.send_message(0x080, b"")
+                self.counters.sync += 1
+            except Exception as exc:  # CanError, OSError (ENOBUFS) …
+                self.counters.bus_errors += 1
+                self.last_bus_error = f"SYNC: {type(exc).__name__}: {exc}"
+                time.sleep(period)
 
     def _send(self, setpoint: int, word: int) -> None:
         node = self._nodes["valve"]
@@ -277,7 +317,6 @@ class CanBridge:
         return True
 
     def _on_io_pdo(self, pdo) -> None:
-        self.counters.sync += 1
         if self.fault or not self.running:
             return  # no stale or untrusted measurements while faulted
         raws = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
@@ -290,8 +329,10 @@ class CanBridge:
                 problems.append(problem)
         if problems:
             self.counters.invalid_channels += 1
+        # the n-th sample answers the n-th SYNC: stamped on the SYNC grid
+        stamp = self.start_time + self.counters.samples * self.bus_settings.sync_period_s
         self.counters.samples += 1
-        self.on_sample(Sample(self.clock(), values["piston"], values["p_b"], values["p_t"],
+        self.on_sample(Sample(stamp, values["piston"], values["p_b"], values["p_t"],
                               tuple(problems)))
 
     def _on_valve_pdo(self, pdo) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -33,6 +34,7 @@ from .ros_io import (
     joint_state,
     parse_current,
     run_node,
+    time_from_ns,
 )
 from .ros_params import declare, install_int_to_double
 
@@ -76,6 +78,8 @@ class CanBridgeNode(LifecycleNode):
         self._reopen_at = math.inf
         self._pub_joints = self._pub_press = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._samples: deque[Sample] = deque(maxlen=100)
+        self._wake = self.create_guard_condition(self._publish_samples)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
         if declare(self, "autostart", False, "Configure and activate at start (without a "
@@ -171,15 +175,22 @@ class CanBridgeNode(LifecycleNode):
     # ------------------------------------------------------------ data
 
     def _on_sample(self, sample: Sample) -> None:
-        """From the CAN thread: one measurement per SYNC (invalid channels are NaN)."""
-        if self._pub_joints is None:
-            return
-        stamp = self.get_clock().now().to_msg()
-        self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"),
-                                            effort=(sample.p_b, sample.p_t)))
-        self._pub_joints.publish(joint_state(stamp, ("piston",), position=(sample.x_p,)))
-        if sample.problems:
-            self.problem = "; ".join(sample.problems)
+        """From the CAN thread: hand the sample to the executor (a guard condition)."""
+        self._samples.append(sample)
+        self._wake.trigger()
+
+    def _publish_samples(self) -> None:
+        """In the executor: publish what the CAN thread received (invalid channels NaN)."""
+        while self._samples:
+            sample = self._samples.popleft()
+            if self._pub_joints is None:
+                continue
+            stamp = time_from_ns(round(sample.time * 1e9))
+            self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"),
+                                                effort=(sample.p_b, sample.p_t)))
+            self._pub_joints.publish(joint_state(stamp, ("piston",), position=(sample.x_p,)))
+            if sample.problems:
+                self.problem = "; ".join(sample.problems)
 
     def _on_command(self, msg: JointState) -> None:
         if self.bridge is None or not self.bridge.running:
@@ -263,7 +274,9 @@ class CanBridgeNode(LifecycleNode):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control can_bridge``."""
-    run_node(CanBridgeNode, args)
+    # The CAN thread wakes the executor through a guard condition, which the
+    # EventsExecutor of Jazzy does not support: the bridge keeps the standard one.
+    run_node(CanBridgeNode, args, executor="single")
 
 
 if __name__ == "__main__":

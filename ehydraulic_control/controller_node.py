@@ -44,6 +44,7 @@ from .supervisor import (
     InterlockLimits,
     ReferenceSettings,
     gain_check,
+    warm_up,
 )
 from .tuning import TuningError, cascade_decompositions, io_gains, io_poles
 
@@ -72,6 +73,7 @@ class ControllerNode(Node):
         except (GainError, TuningError, ValueError) as exc:
             raise SystemExit(f"controller: {exc}") from None
         self.core = ControllerCore(self.rig, settings)
+        warm_up(self.rig, settings)
         self.autostart = self.get_parameter("autostart").value
 
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, 10)

@@ -47,6 +47,7 @@ __all__ = [
     "StepResult",
     "gain_check",
     "make_law",
+    "warm_up",
 ]
 
 STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
@@ -244,6 +245,24 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
             f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
             if best > 0 else "; no a on the rule (36) passes here")
     return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{hint}"
+
+
+def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:
+    """Run a throw-away core through a few cycles so that numba compiles (or loads) its kernels.
+
+    A node calls this before it subscribes: the first real cycle must not
+    stall for the compiler (a stall trips the stale-data interlock).
+    """
+    from .model import static_equilibrium
+
+    p_b, p_t, _ = static_equilibrium(rig)
+    for structure in {settings.structure, "io_linearizing"}:
+        core = ControllerCore(rig, replace(settings, structure=structure))
+        core.step(0.0, 0.0, 0.0, p_b, p_t)
+        core.enable()
+        core.start()
+        for k in range(1, 4):
+            core.step(k / settings.control_rate, 0.0, None, p_b, p_t)
 
 
 class ControllerCore:

@@ -3,11 +3,15 @@
 Built on the ``canopen`` library's LocalNode (SDO server, NMT slave,
 heartbeat and EMCY producers) with the same EDS files as the master. PDOs
 follow the mapping the master wrote by SDO (0x1400/0x1600, 0x1800/0x1A00).
-On every SYNC, while OPERATIONAL: the plant advances one SYNC period with
-the spool command of the last period, the set-point received since then
-becomes the next command (ACTIVE: the set-point; HOLD, DISABLED, FAULT:
-null, the fail-safe position), and both devices send their TPDOs (status
-word and actual spool; position and chamber pressures as raw counts).
+The plant is locked to the SYNC: every SYNC, while OPERATIONAL, it advances
+one SYNC period with the spool command held since the last one, the
+set-point received in between becomes the next command (synchronous RPDO:
+ACTIVE follows the set-point; HOLD, DISABLED and FAULT hold the null, the
+fail-safe position), and both devices send their TPDOs (status word and
+actual spool; position and chamber pressures as raw counts). So the chain
+has exactly one sample of delay when the controller answers within a
+period, and one more for each period it is late, whatever the thread
+jitter of the processes.
 
 Faults: heartbeat stop, an EMCY (the valve goes to FAULT), a broken sensor
 cable (the channel reads 0x7FFF), garbage frames (unknown ids and a
@@ -66,10 +70,13 @@ class VirtualRig:
         self.counters = {"sync": 0, "rpdo": 0, "rpdo_wrong_length": 0, "steps": 0}
         self._lock = threading.Lock()
         self._rpdo_ids: dict[int, list[tuple[int, int, int]]] = {}
+        self._remapped = False
 
     def open(self) -> None:
         import canopen
 
+        self.sim.step(0.0)  # compile (or load) the plant kernels before the first SYNC
+        self.sim.reset()
         self.network = canopen.Network()
         self.network.connect(**self.bus_settings.bus_kwargs())
         self.valve = canopen.LocalNode(self.devices.valve.node_id, str(self.devices.valve.eds))
@@ -90,16 +97,21 @@ class VirtualRig:
         self.network = None
 
     def _subscribe_rpdos(self) -> None:
+        """(Re)read the PDO set-up the master wrote by SDO; kept out of the SYNC path."""
         for cid in list(self._rpdo_ids):
             self.network.unsubscribe(cid, self._on_rpdo)
         cob = self.valve.sdo[0x1400][1].raw & 0x7FF
         self._rpdo_ids = {cob: _mapping(self.valve, 0x1600)}
         self.network.subscribe(cob, self._on_rpdo)
+        self._tpdos = {}
+        for node in (self.valve, self.io):
+            cob = node.sdo[0x1800][1].raw
+            self._tpdos[node.id] = (None if cob & 0x80000000 else cob & 0x7FF,
+                                    _mapping(node, 0x1A00))
 
     def _on_write(self, index, subindex, od, data) -> None:
-        if index in (0x1400, 0x1600) and self.network is not None:
-            # the master is remapping: re-read once the write has landed
-            threading.Timer(0.0, self._subscribe_rpdos).start()
+        if index in (0x1400, 0x1600, 0x1800, 0x1A00):
+            self._remapped = True  # re-read at the next SYNC, after the writes have landed
 
     # ------------------------------------------------------------ bus traffic
 
@@ -126,9 +138,12 @@ class VirtualRig:
     def _on_sync(self, cob_id: int, data: bytearray, timestamp: float) -> None:
         if self.valve.nmt.state != "OPERATIONAL":
             return
+        if self._remapped:
+            self._remapped = False
+            self._subscribe_rpdos()
         with self._lock:
             self.counters["sync"] += 1
-            self.sim.step(self.command)
+            self.sim.step(self.command)  # one SYNC period of plant time
             self.counters["steps"] += 1
             self.command = self.valve_sm.spool_command(self.setpoint,
                                                        self.devices.valve.rated_current)
@@ -148,14 +163,13 @@ class VirtualRig:
             self._send_tpdos(self.io, raw)
         if self.garbage:
             self.network.send_message(0x7A5, b"\xde\xad\xbe\xef")
-            cob = self.io.sdo[0x1800][1].raw & 0x7FF
+            cob = self._tpdos[self.io.id][0] or 0x182
             self.network.send_message(cob, b"\x01")  # a TPDO one byte long
 
     def _send_tpdos(self, node, values: dict[tuple[int, int], int]) -> None:
-        cob = node.sdo[0x1800][1].raw
-        if cob & 0x80000000:  # PDO disabled
-            return
-        self.network.send_message(cob & 0x7FF, _pack(_mapping(node, 0x1A00), values))
+        cob, entries = self._tpdos[node.id]
+        if cob is not None:  # None: PDO disabled
+            self.network.send_message(cob, _pack(entries, values))
 
     # ------------------------------------------------------------ faults
 

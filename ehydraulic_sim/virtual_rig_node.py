@@ -101,7 +101,7 @@ class VirtualRigNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control virtual_rig``."""
-    run_node(VirtualRigNode, args)
+    run_node(VirtualRigNode, args, executor="single")  # its work is on the CAN thread
 
 
 if __name__ == "__main__":

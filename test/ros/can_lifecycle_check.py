@@ -1,0 +1,106 @@
+"""Run inside a network namespace (test_can_chain.py): the can_bridge lifecycle over UDP CAN.
+
+Prints one JSON object with what it saw; the test asserts on it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import can
+import rclpy
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from sensor_msgs.msg import JointState
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from rosutil import call, spin_until
+
+from ehydraulic_control.processes import NodeProcess
+
+GROUP = "239.74.163.2"
+BUS = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}"]
+
+
+def main() -> None:
+    domain = int(os.environ["ROS_DOMAIN_ID"])
+    logs = Path(tempfile.mkdtemp(prefix="can-lifecycle-"))
+    broken = logs / "broken.yaml"
+    broken.write_text("valve: {node_id: 1}\n")
+    out: dict[str, object] = {}
+    rclpy.init(domain_id=domain)
+    node = rclpy.create_node("can_probe")
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    joints: list[float] = []
+    node.create_subscription(JointState, "/ehydraulic/joint_states",
+                             lambda m: joints.append(m.position[0]), 100)
+    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
+    seen: deque = deque(maxlen=5000)  # read all the time: a full socket drops the newest
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = spy.recv(0.05)
+            if msg is not None:
+                seen.append((msg.arbitration_id, bytes(msg.data).hex()))
+
+    stop = threading.Event()
+    reader = threading.Thread(target=listen, daemon=True)
+    reader.start()
+    rig = NodeProcess("virtual_rig", "--ros-args", *BUS, domain=domain, log_dir=logs)
+    bad = NodeProcess("can_bridge", "--ros-args", *BUS, "-r", "__node:=bad_bridge", "-p",
+                      f"device_file:={broken}", domain=domain, log_dir=logs)
+    bridge = NodeProcess("can_bridge", "--ros-args", *BUS, domain=domain, log_dir=logs)
+    try:
+        def change(name: str, transition: int) -> bool:
+            client = node.create_client(ChangeState, f"/{name}/change_state")
+            assert client.wait_for_service(timeout_sec=30.0), f"{name} has no lifecycle"
+            req = ChangeState.Request()
+            req.transition.id = transition
+            return bool(call(ex, client.call_async(req), 30.0).success)
+
+        def state(name: str) -> str:
+            client = node.create_client(GetState, f"/{name}/get_state")
+            client.wait_for_service(timeout_sec=30.0)
+            return call(ex, client.call_async(GetState.Request()), 30.0).current_state.label
+
+        time.sleep(1.0)
+        out["bad_configure"] = change("bad_bridge", Transition.TRANSITION_CONFIGURE)
+        out["bad_log"] = bad.log()
+        out["configure"] = change("can_bridge", Transition.TRANSITION_CONFIGURE)
+        out["activate"] = change("can_bridge", Transition.TRANSITION_ACTIVATE)
+        out["state_active"] = state("can_bridge")
+        spin_until(ex, lambda: len(joints) > 200, 20.0)
+        out["joint_states"] = len(joints)
+        out["deactivate"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE)
+        time.sleep(0.5)
+        frames = [(cid, data) for cid, data in list(seen)
+                  if not 0x701 <= cid <= 0x77F]  # heartbeats go on
+        out["frames_after_deactivate"] = frames[-20:]
+        out["state_inactive"] = state("can_bridge")
+        n = len(joints)
+        spin_until(ex, lambda: False, 0.3)
+        out["joint_states_after_deactivate"] = len(joints) - n
+    finally:
+        for p in (bridge, bad, rig):
+            p.stop()
+        stop.set()
+        reader.join(1.0)
+        spy.shutdown()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,58 @@
+"""The CAN chain across processes over python-can udp_multicast, in a network namespace.
+
+Multicast stays on this machine: each run re-executes itself under
+``unshare -n`` with loopback up and a multicast route on lo
+(:func:`ehydraulic_control.can_demo.in_netns`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+
+
+def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    out = subprocess.run([sys.executable, "-c",
+                          "import sys; from ehydraulic_control.can_demo import in_netns; "
+                          "sys.exit(in_netns(sys.argv[1:]) or 0)", *args],
+                         capture_output=True, text=True, env=env, timeout=timeout)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def netns_ok():
+    probe = subprocess.run(["unshare", "-n", "true"], capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip(f"no network namespaces here: {probe.stderr.decode().strip()}")
+
+
+def test_lifecycle_over_udp_can(netns_ok, ros_domain):
+    seen = _netns([sys.executable, str(HERE / "can_lifecycle_check.py")], ros_domain)
+    assert seen["bad_configure"] is False
+    assert "valve.eds: missing" in seen["bad_log"] or "valve.eds" in seen["bad_log"]
+    assert seen["configure"] and seen["activate"] and seen["state_active"] == "active"
+    assert seen["joint_states"] > 200
+    assert seen["deactivate"] and seen["state_inactive"] == "inactive"
+    last = seen["frames_after_deactivate"]
+    rpdo = [i for i, (cid, _) in enumerate(last) if cid == 0x201]
+    assert rpdo and last[rpdo[-1]][1] == "01000000"  # control word DISABLED, set-point 0
+    assert all(cid != 0x080 for cid, _ in last[rpdo[-1]:])  # no SYNC after it
+    assert seen["joint_states_after_deactivate"] == 0
+
+
+def test_demo_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
+    result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+                     "--out-dir", str(tmp_path)], ros_domain)
+    assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
+                                    "recorder": 0}
+    assert result["samples"] > 300 and Path(result["bag"]).is_file()

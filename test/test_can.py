@@ -1,0 +1,235 @@
+"""CAN bridge and virtual CANopen rig in one process on python-can's virtual bus."""
+
+from __future__ import annotations
+
+import itertools
+import shutil
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import yaml
+
+from ehydraulic_control.can_bridge_core import BusSettings, CanBridge
+from ehydraulic_control.canopen_devices import (
+    CW_DISABLED,
+    ConfigError,
+    current_to_setpoint,
+    load_devices,
+)
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.supervisor import ControllerCore, ControllerSettings
+from ehydraulic_sim.can_devices import VirtualRig
+from ehydraulic_sim.simulator import PlantSimulator
+
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+RIG = default_rig()
+_channels = itertools.count()
+
+
+def _wait(condition, timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+class Chain:
+    """Bridge + virtual rig + a controller core answering inside the sample callback."""
+
+    def __init__(self, structure: str = "pid", delay: int = 0, control: bool = True) -> None:
+        self.devices = load_devices(CONFIG / "can_devices.yaml")
+        self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
+                               command_timeout_s=0.05)
+        self.sim = PlantSimulator(RIG, 1e-3)
+        self.rig = VirtualRig(self.devices, self.bus, self.sim)
+        self.rig.open()
+        self.core = ControllerCore(RIG, ControllerSettings(structure=structure,
+                                                           delay_samples=delay))
+        self.control = control
+        self.rows: list[tuple[float, float, float, str]] = []
+        self.samples = []
+        self.bridge = CanBridge(self.devices, self.bus, self._on_sample)
+        self.bridge.open()
+
+    def _on_sample(self, s) -> None:
+        self.samples.append(s)
+        if not self.control:
+            return
+        if s.problems:
+            reason = "; ".join(s.problems)
+            i_v = self.core.bad_input(reason)
+        else:
+            r = self.core.step(s.time, s.x_p, None, s.p_b, s.p_t, wall_time=s.time)
+            i_v = r.i_v
+            if self.core.state == "DISABLED" and len(self.samples) > 5:
+                self.core.enable()
+                self.core.start()
+            self.rows.append((s.time, r.values["x_d"], s.x_p, self.core.state))
+        self.bridge.command(i_v)
+
+    def close(self) -> None:
+        self.bridge.stop()
+        self.bridge.close()
+        self.rig.close()
+
+
+@pytest.fixture
+def chain():
+    made = []
+
+    def make(**kw) -> Chain:
+        c = Chain(**kw)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+@pytest.mark.parametrize(("structure", "delay"), [("pid", 0), ("io_linearizing", 1)])
+def test_chain_tracks_the_tanh_step(chain, structure, delay):
+    """The same law and gains as with plant_sim, through CANopen: state how close."""
+    from ehydraulic_control.reference import TanhStep
+    from ehydraulic_control.structures import make_position_law
+    from ehydraulic_control.tuning import cascade_gains
+    from ehydraulic_sim.runner import run_closed_loop
+    from ehydraulic_sim.sensors import SensorOptions
+
+    c = chain(structure=structure, delay=delay)
+    c.bridge.start()
+    assert _wait(lambda: sum(r[3] == "RUN" for r in c.rows) >= 500, 10.0)
+    run = [r for r in c.rows if r[3] == "RUN"][:500]
+    e = np.array([x - xd for _, xd, x, _ in run])
+    # offline, the same law with one sample of delay (the SYNC-locked chain's)
+    if structure == "pid":
+        law = make_position_law("pid", RIG, 1e-3, pid=c.core.settings.pid)
+    else:
+        from ehydraulic_control.sampled import SampledController
+
+        law = SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3,
+                                structure="io_linearizing", delay=1, sampled=False)
+    offline = run_closed_loop(law, TanhStep(), RIG, duration=0.5, control_rate=1000.0,
+                              sensor_options=SensorOptions(delay_samples=1))
+    assert c.core.state == "RUN"
+    assert np.max(np.abs(e)) < 3.0 * offline.metrics().max_abs_error + 0.1e-3
+    assert np.sqrt(np.mean(e * e)) < 3.0 * offline.metrics().rms_error + 0.05e-3
+    assert c.bridge.counters.samples >= 500 and c.bridge.valve_state == "ACTIVE"
+
+
+def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
+    c = chain(control=False)
+    c.bridge.start()
+    for _ in range(50):
+        c.bridge.command(1e-3)
+        time.sleep(0.002)
+    assert c.rig.setpoint == current_to_setpoint(1e-3, 0.01)[0]
+    c.rig.stop_heartbeat()
+    assert _wait(lambda: bool(c.bridge.check()) and "heartbeat" in c.bridge.fault, 2.0)
+    assert "valve (node 1)" in c.bridge.fault
+    assert _wait(lambda: c.rig.setpoint == 0 and c.rig.valve_sm.state == "DISABLED")
+    n = c.bridge.counters.samples
+    time.sleep(0.05)
+    assert c.bridge.counters.samples == n  # no stale measurements while faulted
+    assert not c.bridge.command(2e-3) and c.rig.setpoint == 0
+    ok, message = c.bridge.reset()
+    assert not ok and "still silent" in message
+    c.rig.stop_heartbeat(False)
+    time.sleep(0.2)
+    ok, message = c.bridge.reset()
+    assert ok, message
+    assert c.bridge.command(1e-3)
+    assert _wait(lambda: c.rig.valve_sm.state == "ACTIVE" and c.rig.setpoint > 0)
+    # EMCY: the valve goes to FAULT, the bridge latches the code
+    c.rig.emcy(0x5030)
+    assert _wait(lambda: "EMCY" in c.bridge.fault)
+    assert "code 0x5030" in c.bridge.fault and "valve (node 1)" in c.bridge.fault
+    assert c.rig.valve_sm.state == "FAULT" and c.rig.command == 0.0  # fail-safe spool
+    assert c.bridge.reset()[0]
+    c.bridge.command(1e-3)
+    assert _wait(lambda: c.rig.valve_sm.state == "ACTIVE")
+
+
+def test_command_timeout_clamp_cable_break_and_garbage(chain):
+    c = chain(control=False)
+    c.bridge.start()
+    c.bridge.command(0.5)  # 50 times the rated current
+    assert c.bridge.counters.clamped == 1
+    assert _wait(lambda: c.rig.setpoint == 16384)
+    assert _wait(lambda: any("no command" in e for e in c.bridge.check()), 1.0)
+    assert _wait(lambda: c.rig.valve_sm.state == "HOLD" and c.rig.setpoint == 0)
+    assert c.rig.command == 0.0  # HOLD: null spool
+    c.rig.cable_break = {"p_b"}
+    assert _wait(lambda: c.samples and c.samples[-1].problems, 1.0)
+    last = c.samples[-1]
+    assert np.isnan(last.p_b) and "p_b: cable break" in last.problems[0]
+    assert np.isfinite(last.x_p)
+    c.rig.cable_break = set()
+    c.rig.garbage = True
+    assert _wait(lambda: c.bridge.counters.unknown_frames > 5
+                 and c.bridge.counters.wrong_length > 5, 2.0)
+    c.rig.garbage = False
+    assert not c.bridge.fault  # ignored, only counted
+
+
+def test_deactivate_sends_zero_and_disable_last(chain):
+    c = chain(control=False)
+    spy = can.Bus(interface="virtual", channel=c.bus.channel)
+    c.bridge.start()
+    for _ in range(20):
+        c.bridge.command(2e-3)
+        time.sleep(0.002)
+    c.bridge.stop()
+    frames = []
+    while (msg := spy.recv(0.05)) is not None:
+        frames.append(msg)
+    spy.shutdown()
+    rpdo = [m for m in frames if m.arbitration_id == 0x201]
+    assert rpdo and all(int.from_bytes(m.data[2:4], "little", signed=True) == 0
+                        and int.from_bytes(m.data[0:2], "little") == CW_DISABLED
+                        for m in rpdo[-2:])
+    assert any(int.from_bytes(m.data[2:4], "little", signed=True) > 0 for m in rpdo)
+    n = len([m for m in frames if m.arbitration_id == 0x080])
+    time.sleep(0.05)
+    assert c.bridge._sync_thread is None and n > 0  # SYNC stopped after the zero set-point
+    assert c.rig.valve_sm.state == "DISABLED" and c.rig.setpoint == 0
+
+
+def _broken(tmp_path, edit) -> Path:
+    for f in CONFIG.glob("*.eds"):
+        shutil.copy(f, tmp_path / f.name)
+    data = yaml.safe_load((CONFIG / "can_devices.yaml").read_text())
+    edit(data)
+    path = tmp_path / "devices.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (lambda d: d["valve"]["tpdo"][1]["map"].append("0x6302.1"),
+     "valve.tpdo.1.map[2]: object 0x6302 is not in the EDS"),
+    (lambda d: d["io"]["tpdo"][1]["map"].extend(["0x6401.4"] * 2),
+     "io.tpdo.1: 80 bits mapped do not fit in a CAN frame (64)"),
+    (lambda d: d["io"]["channels"]["p_b"].pop("max"),
+     "io.channels.p_b: a scaling needs its range (min and max)"),
+    (lambda d: d["io"].__setitem__("node_id", 1), "io.node_id: 1 is the valve's node id"),
+    (lambda d: d["valve"].__setitem__("eds", "missing.eds"), "valve.eds:"),
+    (lambda d: d["valve"]["sdo"].__setitem__("0x60", 1), "valve.sdo.0x60"),
+])
+def test_config_errors_name_the_entry(tmp_path, edit, words):
+    with pytest.raises(ConfigError) as info:
+        load_devices(_broken(tmp_path, edit))
+    assert words in str(info.value)
+
+
+def test_packaged_device_file_loads():
+    devices = load_devices(CONFIG / "can_devices.yaml")
+    assert devices.valve.rpdo[0].bits == 32 and devices.io.tpdo[0].bits == 48
+    assert devices.channel("p_b").to_si(0x7FFF)[1].endswith("cable break (raw 0x7fff)")
+    value, problem = devices.channel("piston").to_si(-40000 // 2)
+    assert problem == "" and value == pytest.approx(-20000 * 3.0519e-6)
