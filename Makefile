@@ -12,7 +12,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo demo-can test lint bench clean
 
 venv: $(VENV)/.project-installed
 
@@ -30,6 +30,11 @@ $(VENV)/.project-installed: $(VENV)/.deps-installed $(SOURCES)
 
 demo: venv
 	$(VENV)/bin/ehydraulic demo
+
+# virtual_rig + can_bridge + controller + recorder over udp_multicast CAN, in a
+# network namespace of its own (unshare -n) so that multicast stays on this machine
+demo-can: venv
+	$(VPY) -m ehydraulic_control.can_demo
 
 test: venv
 	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch
