@@ -11,13 +11,15 @@ import itertools
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from .bag import BagError, RecoveryReport, read_messages
-from .metrics import TrackingMetrics, tracking_metrics
+from .metrics import StepMetrics, TrackingMetrics, step_metrics, tracking_metrics
 
-__all__ = ["GainChange", "RunData", "load_run", "segment_metrics"]
+__all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "report",
+           "segment_metrics", "segments"]
 
 STATUS_TOPIC = "/controller/status"
 JOINT_STATES_TOPIC = "/ehydraulic/joint_states"
@@ -66,15 +68,23 @@ def _series(rows: list[tuple[float, dict[str, float]]]) -> tuple[np.ndarray, dic
     return t, {n: np.array([values.get(n, np.nan) for _, values in rows]) for n in names}
 
 
-def load_run(path: str | os.PathLike, node_name: str = "/controller") -> RunData:
+def load_run(path: str | os.PathLike, node_name: str = "/controller",
+             progress: bool = False) -> RunData:
     """Load the controller status, pressures and gain changes of the bag at ``path``."""
+    if not Path(path).is_file():
+        raise BagError(f"{path}: no such file")
     report = RecoveryReport()
     status_rows: list[tuple[float, dict[str, float]]] = []
     pressure_rows: list[tuple[float, dict[str, float]]] = []
     changes: list[GainChange] = []
     counts: dict[str, int] = {}
     topics = (STATUS_TOPIC, PRESSURES_TOPIC, PARAMETER_EVENTS_TOPIC, JOINT_STATES_TOPIC)
-    for item in read_messages(path, topics, report):
+    items = read_messages(path, topics, report)
+    if progress and Path(path).stat().st_size > 20_000_000:  # long bags: a progress bar
+        from tqdm import tqdm
+
+        items = tqdm(items, desc=Path(path).name, unit=" msg", leave=False)
+    for item in items:
         counts[item.topic] = counts.get(item.topic, 0) + 1
         msg = item.message
         if item.topic == STATUS_TOPIC:
@@ -114,3 +124,127 @@ def segment_metrics(run: RunData, boundaries: Iterable[float], i_rated: float | 
             s["x_d"][sel], s["x_p"][sel], s.get("dx_d", np.zeros(0))[sel] if "dx_d" in s
             else None, s["i_v"][sel] if "i_v" in s else None, i_rated)))
     return out
+
+
+@dataclass
+class Segment:
+    """A stretch of RUN between state or gain changes: a step, or tracking."""
+
+    t0: float
+    t1: float
+    kind: str  # "step" or "tracking"
+    tracking: TrackingMetrics
+    step: StepMetrics | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        out: dict[str, object] = {"t0": self.t0, "t1": self.t1, "kind": self.kind,
+                                  **self.tracking.as_dict()}
+        if self.step is not None:
+            out["step"] = self.step.as_dict()
+        return out
+
+
+def segments(run: RunData, i_rated: float | None = None, min_samples: int = 20
+             ) -> list[Segment]:
+    """Split the RUN samples at state changes and gain changes and measure each piece.
+
+    A piece whose reference ends at rest (the last tenth of it has |ẋ_d|
+    below 1 % of its peak) after moving is a **step** (rise, overshoot, 2 %
+    settling, steady-state error besides the tracking figures); any other
+    piece that moves is **tracking**.
+    """
+    s = run.status
+    t = run.status_t
+    running = s["state"] == 2.0 if "state" in s else np.ones(t.size, dtype=bool)
+    cuts = sorted({c.t for c in run.gain_changes})
+    edges = np.zeros(t.size, dtype=bool)
+    edges[1:] = running[1:] != running[:-1]
+    for c in cuts:
+        k = int(np.searchsorted(t, c))
+        if 0 < k < t.size:
+            edges[k] = True
+    starts = [0, *np.nonzero(edges)[0].tolist(), t.size]
+    out = []
+    for a, b in itertools.pairwise(starts):
+        if b - a < min_samples or not running[a]:
+            continue
+        x_d, x_p = s["x_d"][a:b], s["x_p"][a:b]
+        dx_d = s["dx_d"][a:b] if "dx_d" in s else np.gradient(x_d, t[a:b])
+        i_v = s["i_v"][a:b] if "i_v" in s else None
+        if not np.all(np.isfinite(x_d)):
+            continue  # the force structure: no position reference
+        tracking = tracking_metrics(x_d, x_p, dx_d, i_v, i_rated)
+        peak = float(np.max(np.abs(dx_d)))
+        tail = np.abs(dx_d[int(0.9 * (b - a)):])
+        moved = abs(x_d[-1] - x_d[0]) > 1e-6
+        if peak > 0 and moved and float(np.max(tail)) < 0.01 * peak:
+            out.append(Segment(float(t[a]), float(t[b - 1]), "step", tracking,
+                               step_metrics(t[a:b], x_d, x_p)))
+        elif peak > 0:
+            out.append(Segment(float(t[a]), float(t[b - 1]), "tracking", tracking))
+    return out
+
+
+def report(run: RunData, i_rated: float | None = None) -> dict[str, object]:
+    """Everything ``ehydraulic analyze`` prints: segments, pressures, gain changes."""
+    p = run.pressures
+    return {
+        "bag": run.path, "truncated": run.truncated,
+        "truncation": run.truncation_reason, "messages": run.counts,
+        "duration_s": float(run.status_t[-1] - run.status_t[0]) if run.status_t.size else 0.0,
+        "segments": [seg.as_dict() for seg in segments(run, i_rated)],
+        "peak_p_b_Pa": float(np.nanmax(p["p_b"])) if "p_b" in p else None,
+        "peak_p_t_Pa": float(np.nanmax(p["p_t"])) if "p_t" in p else None,
+        "gain_changes": [{"t": c.t, "name": c.name, "value": c.value}
+                         for c in run.gain_changes],
+    }
+
+
+def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None) -> None:
+    """x_d and x_p, e, the current (unsaturated and applied), p_b and p_t, F_p and F_p,d."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s, t = run.status, run.status_t - run.status_t[0]
+    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    ax[0].plot(t, s["x_d"] * 1e3, label="x_d")
+    ax[0].plot(t, s["x_p"] * 1e3, label="x_p")
+    ax[0].set_ylabel("position [mm]")
+    ax[1].plot(t, (s["x_p"] - s["x_d"]) * 1e3, color="C3")
+    ax[1].set_ylabel("e = x_p − x_d [mm]")
+    if "i_unsat" in s:
+        ax[2].plot(t, s["i_unsat"] * 1e3, label="unsaturated", alpha=0.6)
+    ax[2].plot(t, s["i_v"] * 1e3, label="applied")
+    if i_rated:
+        for sign in (1, -1):
+            ax[2].axhline(sign * i_rated * 1e3, color="k", lw=0.5, ls=":")
+    ax[2].set_ylabel("i_v [mA]")
+    if run.pressures:
+        tp = run.pressures_t - run.status_t[0]
+        for name in ("p_b", "p_t"):
+            if name in run.pressures:
+                ax[3].plot(tp, run.pressures[name] / 1e6, label=name)
+    ax[3].set_ylabel("pressure [MPa]")
+    ax[4].plot(t, s["F_p"], label="F_p")
+    if "F_pd" in s and np.any(np.isfinite(s["F_pd"])):
+        ax[4].plot(t, s["F_pd"], label="F_p,d", ls="--")
+    ax[4].set_ylabel("force [N]")
+    ax[4].set_xlabel("time [s]")
+    for n, c in enumerate(run.gain_changes):
+        for a in ax:
+            a.axvline(c.t - run.status_t[0], color="k", lw=0.8, ls="--")
+        ax[0].annotate(f"{c.name}={c.value:.4g}" if isinstance(c.value, float)
+                       else f"{c.name}={c.value}", (c.t - run.status_t[0], 0.05 + 0.3 * (n % 3)),
+                       xycoords=("data", "axes fraction"), fontsize=7,
+                       xytext=(3, 0), textcoords="offset points")
+    for a in ax:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="upper right", fontsize=8)
+    title = Path(run.path).name + (" (truncated: the readable part)" if run.truncated else "")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

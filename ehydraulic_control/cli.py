@@ -1,4 +1,4 @@
-"""The ``ehydraulic`` command line: tune, simulate, compare, demo, recover.
+"""The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, recover.
 
 Bad input gives one line on stderr and exit code 2.
 """
@@ -250,6 +250,47 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from .analysis import load_run, plot, report
+
+    rig = rig_or_default(args.rig)
+    run = load_run(args.bag, progress=not args.json)
+    data = report(run, rig.i_rated)
+    if args.plot:
+        plot(run, args.plot, rig.i_rated)
+        data["plot"] = str(args.plot)
+    if args.json:
+        print(json.dumps(data, indent=2, default=str))
+        return 0
+    print(f"{run.path}: {data['duration_s']:.3f} s, "
+          + ", ".join(f"{k} {v}" for k, v in sorted(run.counts.items())))
+    if run.truncated:
+        print(f"  the bag is cut ({run.truncation_reason}): analysed the readable part "
+              f"(ehydraulic recover makes it a complete file)")
+    for seg in data["segments"]:
+        t0, t1 = seg["t0"] - run.status_t[0], seg["t1"] - run.status_t[0]
+        line = (f"  {seg['kind']:<8} [{t0:7.3f}, {t1:7.3f}] s  max|e| "
+                f"{seg['max_abs_error'] * 1e3:7.3f} mm"
+                f"  RMS {seg['rms_error'] * 1e3:7.3f} mm  mean|e| {seg['mean_abs_error'] * 1e3:.3f}"
+                f" ± {seg['std_abs_error'] * 1e3:.3f} mm  max|e|/max|ẋ_d| "
+                f"{seg['normalised'] * 1e3:.3f} ms  saturated {seg['saturated_share'] * 100:.1f} %")
+        print(line)
+        if "step" in seg:
+            st = seg["step"]
+            print(f"           step {st['amplitude'] * 1e3:+.3f} mm: rise (10-90 %) "
+                  f"{st['rise_time'] * 1e3:.1f} ms, overshoot {st['overshoot'] * 100:.2f} %, "
+                  f"settling (2 %) {st['settling_time'] * 1e3:.1f} ms, steady-state error "
+                  f"{st['steady_state_error'] * 1e6:.2f} µm")
+    if data["peak_p_b_Pa"] is not None:
+        print(f"  peak pressures: p_b {data['peak_p_b_Pa'] / 1e6:.2f} MPa, "
+              f"p_t {data['peak_p_t_Pa'] / 1e6:.2f} MPa")
+    for c in data["gain_changes"]:
+        print(f"  gain change at {c['t'] - run.status_t[0]:.3f} s: {c['name']} = {c['value']}")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    return 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from .bag import recover
 
@@ -353,6 +394,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--k-p-factor", type=_positive, default=0.5,
                       help="k_p is multiplied by this mid-run")
     demo.set_defaults(func=_cmd_demo)
+
+    ana = sub.add_parser("analyze", help="metrics and plots of a recorded run (MCAP)")
+    ana.add_argument("bag", type=Path, help="the .mcap (ours or ros2 bag record -s mcap)")
+    ana.add_argument("--plot", type=Path, help="write a PNG of the run")
+    ana.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_rig(ana)
+    ana.set_defaults(func=_cmd_analyze)
 
     rec = sub.add_parser("recover", help="a valid bag from one a killed recorder left")
     rec.add_argument("bag", type=Path, help="the .mcap to recover")

@@ -1,0 +1,113 @@
+"""ehydraulic analyze: segment metrics from a bag equal the offline figures; bad bags."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from ehydraulic_control.analysis import load_run, report
+from ehydraulic_control.bag import BagWriter, message_definition
+from ehydraulic_control.cli import main as cli_main
+from ehydraulic_control.metrics import step_metrics
+from ehydraulic_control.reference import Segments
+from ehydraulic_control.rig import default_rig
+from ehydraulic_control.structures import make_position_law
+from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_sim.runner import run_closed_loop
+
+SHARE = [Path(sys.prefix) / "share"]
+JS = "sensor_msgs/msg/JointState"
+TYPES = get_typestore(Stores.ROS2_JAZZY)
+RIG = default_rig()
+
+
+def _msg(t: float, names, values, field="position") -> bytes:
+    ty = TYPES.types
+    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+    arrays = {"position": np.zeros(0), "velocity": np.zeros(0), "effort": np.zeros(0)}
+    arrays[field] = np.array(values, dtype=float)
+    msg = ty[JS](header=ty["std_msgs/msg/Header"](
+        stamp=ty["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=""),
+        name=list(names), **arrays)
+    return bytes(TYPES.serialize_cdr(msg, JS))
+
+
+@pytest.fixture(scope="module")
+def offline():
+    law = make_position_law("io_linearizing", RIG, 1e-3, cascade=cascade_gains(250.0, RIG.m_p))
+    ref = Segments(((0.0, 0.05), (0.008, 0.08), (0.008, 0.3), (0.002, 0.2), (0.002, 0.37)))
+    return run_closed_loop(law, ref, RIG, duration=1.0, control_rate=1000.0)
+
+
+def _bag(path: Path, r, cut: int | None = None) -> Path:
+    bag = BagWriter(path)
+    for topic in ("/controller/status", "/ehydraulic/pressures"):
+        bag.add_topic(topic, JS, message_definition(JS, SHARE))
+    names = ("x_d", "dx_d", "x_p", "e", "F_p", "i_v", "i_unsat", "state")
+    for k, t in enumerate(r.t):
+        values = (r.x_d[k], r.dx_d[k], r.x_p[k], r.x_p[k] - r.x_d[k], r.F_p[k], r.i_v[k],
+                  r.i_unsat[k], 2.0)
+        bag.write("/controller/status", _msg(1000.0 + t, names, values), k)
+        bag.write("/ehydraulic/pressures", _msg(1000.0 + t, ("p_b", "p_t"),
+                                                (r.p_b[k], r.p_t[k]), "effort"), k)
+        if k % 200 == 199:
+            bag.flush()
+    if cut is None:
+        bag.close()
+    else:
+        bag._file.flush()
+        data = path.read_bytes()
+        path.write_bytes(data[:cut])
+    return path
+
+
+def test_step_metrics_on_a_known_response():
+    t = np.linspace(0.0, 1.0, 1001)
+    x_d = np.where(t >= 0.1, 1.0, 0.0)
+    x_p = np.where(t >= 0.1, 1.0 - np.exp(-(t - 0.1) / 0.05), 0.0)
+    m = step_metrics(t, x_d, x_p)
+    assert m.rise_time == pytest.approx(0.05 * np.log(9.0), abs=2e-3)  # 10-90 % of 1st order
+    assert m.settling_time == pytest.approx(0.05 * np.log(50.0), abs=2e-3)
+    assert m.overshoot == 0.0 and abs(m.steady_state_error) < 1e-6
+    with pytest.raises(ValueError, match="x_d to move"):
+        step_metrics(t, np.zeros_like(t), x_p)
+
+
+def test_analyze_finds_the_steps_and_their_metrics(tmp_path, offline, capsys):
+    path = _bag(tmp_path / "run.mcap", offline)
+    run = load_run(path)
+    data = report(run, RIG.i_rated)
+    steps = [s for s in data["segments"] if s["kind"] == "step"]
+    assert len(steps) == 1  # one piece of RUN: up, hold, down, hold ends at rest
+    np.testing.assert_allclose(steps[0]["max_abs_error"], offline.metrics().max_abs_error,
+                               rtol=1e-9)
+    assert data["peak_p_b_Pa"] == pytest.approx(float(np.max(offline.p_b)))
+    code = cli_main(["analyze", str(path), "--plot", str(tmp_path / "run.png")])
+    out = capsys.readouterr().out
+    assert code == 0 and "step" in out and "rise (10-90 %)" in out
+    assert (tmp_path / "run.png").stat().st_size > 20_000
+    assert cli_main(["analyze", str(path), "--json"]) == 0
+    parsed = json.loads(capsys.readouterr().out)
+    assert parsed["segments"][0]["kind"] == "step" and not parsed["truncated"]
+
+
+def test_analyze_bad_bags(tmp_path, offline, capsys):
+    assert cli_main(["analyze", str(tmp_path / "none.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    empty = BagWriter(tmp_path / "empty.mcap")
+    empty.add_topic("/ehydraulic/joint_states", JS, message_definition(JS, SHARE))
+    empty.write("/ehydraulic/joint_states", _msg(1.0, ("piston",), (0.0,)), 1)
+    empty.close()
+    assert cli_main(["analyze", str(tmp_path / "empty.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "no /controller/status messages" in err and "/ehydraulic/joint_states" in err
+    size = _bag(tmp_path / "full.mcap", offline).stat().st_size
+    cut = _bag(tmp_path / "cut.mcap", offline, cut=size // 2)
+    assert cli_main(["analyze", str(cut)]) == 0
+    assert "the bag is cut" in capsys.readouterr().out
+    assert load_run(cut).truncated
