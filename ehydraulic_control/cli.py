@@ -1,4 +1,4 @@
-"""The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, recover.
+"""The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, recover.
 
 Bad input gives one line on stderr and exit code 2.
 """
@@ -291,6 +291,16 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from .paper import reproduce
+
+    result = reproduce(args.out, rate=args.rate, duration=args.duration, rig=_rig(args))
+    print("\n".join(result["table"]))
+    print(f"Fig. 3: largest |Δx_p| near-IO vs cascade = {result['fig3_max_difference_m']:.2e} m")
+    print("wrote " + ", ".join(result["files"]))
+    return 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from .bag import recover
 
@@ -401,6 +411,13 @@ def build_parser() -> argparse.ArgumentParser:
     ana.add_argument("--json", action="store_true", help="machine-readable output")
     _add_rig(ana)
     ana.set_defaults(func=_cmd_analyze)
+
+    pap = sub.add_parser("paper", help="the paper's Figs. 3-5 in simulation (PNG + table)")
+    pap.add_argument("--out", default="runs/paper", help="folder for the figures")
+    pap.add_argument("--rate", type=_positive, default=10000.0, help="control rate [Hz]")
+    pap.add_argument("--duration", type=_positive, default=0.4, help="[s]")
+    _add_rig(pap)
+    pap.set_defaults(func=_cmd_paper)
 
     rec = sub.add_parser("recover", help="a valid bag from one a killed recorder left")
     rec.add_argument("bag", type=Path, help="the .mcap to recover")

@@ -111,3 +111,16 @@ def test_analyze_bad_bags(tmp_path, offline, capsys):
     assert cli_main(["analyze", str(cut)]) == 0
     assert "the bag is cut" in capsys.readouterr().out
     assert load_run(cut).truncated
+
+
+def test_paper_figures(tmp_path, capsys):
+    assert cli_main(["paper", "--out", str(tmp_path), "--rate", "2000",
+                     "--duration", "0.3"]) == 0
+    out = capsys.readouterr().out
+    for name in ("fig3.png", "fig4.png", "fig5.png", "metrics.md"):
+        assert (tmp_path / name).stat().st_size > 500, name
+    assert "largest |Δx_p| near-IO vs cascade = 0.00e+00 m" in out  # the analytic cascade
+    table = (tmp_path / "metrics.md").read_text().splitlines()
+    assert len(table) == 2 + 2 + 4 + 4
+    errors = [float(line.split("|")[3]) for line in table if "k_o =" in line]
+    assert errors == sorted(errors, reverse=True)  # a faster force loop tracks better
