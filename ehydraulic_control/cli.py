@@ -1,4 +1,5 @@
-"""The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, recover.
+"""The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, sweep,
+recover.
 
 Bad input gives one line on stderr and exit code 2.
 """
@@ -301,6 +302,33 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import parse_range, sweep
+
+    rows = sweep(parse_range(args.pole), rate=args.rate, realistic=args.realistic,
+                 structure=args.structure, duration=args.duration, rig=_rig(args),
+                 out=args.out)
+    print(f"{'pole':>6} {'max|e| mm':>10} {'RMS mm':>8} {'overshoot %':>12} "
+          f"{'saturated %':>12} {'finite':>7} {'accepted':>9} {'|z|':>7}")
+    for r in rows:
+        print(f"{r['pole']:>6.0f} {r['max_abs_error_mm']:>10.4f} {r['rms_error_mm']:>8.4f} "
+              f"{r['overshoot_pct']:>12.2f} {r['saturated_pct']:>12.1f} "
+              f"{r['finite']!s:>7} {r['accepted']!s:>9} {r['radius']:>7.4f}")
+    good = []
+    for r in rows:  # the contiguous range from the slowest pole up
+        if not (r["finite"] and r["accepted"]):
+            break
+        good.append(r)
+    if good:
+        best = min(good, key=lambda r: r["rms_error_mm"])
+        print(f"practical range: {good[0]['pole']:.0f}...{good[-1]['pole']:.0f} rad/s "
+              f"(accepted and finite from the slowest pole up); lowest RMS there at "
+              f"a = {best['pole']:.0f}")
+    if args.out:
+        print(f"wrote {args.out}/sweep.csv and {args.out}/sweep.png")
+    return 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from .bag import recover
 
@@ -418,6 +446,18 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--duration", type=_positive, default=0.4, help="[s]")
     _add_rig(pap)
     pap.set_defaults(func=_cmd_paper)
+
+    swp = sub.add_parser("sweep", help="error, overshoot, saturation, stability vs pole")
+    swp.add_argument("--pole", default="100:400:25", help="START:STOP:STEP [rad/s]")
+    swp.add_argument("--rate", type=_positive, default=1000.0, help="control rate [Hz]")
+    swp.add_argument("--realistic", action="store_true",
+                     help="150 Hz valve, β_e −20 %%, friction +30 %%")
+    swp.add_argument("--structure", default="io_linearizing",
+                     choices=("io_linearizing", "cascade"))
+    swp.add_argument("--duration", type=_positive, default=0.4, help="[s]")
+    swp.add_argument("--out", help="folder for sweep.csv and sweep.png")
+    _add_rig(swp)
+    swp.set_defaults(func=_cmd_sweep)
 
     rec = sub.add_parser("recover", help="a valid bag from one a killed recorder left")
     rec.add_argument("bag", type=Path, help="the .mcap to recover")

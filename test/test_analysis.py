@@ -124,3 +124,16 @@ def test_paper_figures(tmp_path, capsys):
     assert len(table) == 2 + 2 + 4 + 4
     errors = [float(line.split("|")[3]) for line in table if "k_o =" in line]
     assert errors == sorted(errors, reverse=True)  # a faster force loop tracks better
+
+
+def test_sweep(tmp_path, capsys):
+    assert cli_main(["sweep", "--pole", "150:650:250", "--duration", "0.3",
+                     "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "practical range: 150...400 rad/s" in out
+    rows = (tmp_path / "sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("pole,max_abs_error_mm") and len(rows) == 4
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    last = dict(zip(rows[0].split(","), rows[3].split(","), strict=True))
+    assert last["accepted"] == "False"  # poles at -650 at 1 kHz: refused
+    assert cli_main(["sweep", "--pole", "400:100:25"]) == 2

@@ -1,0 +1,106 @@
+"""``ehydraulic sweep``: the practical tuning range of the rig over pole locations.
+
+All three poles at −a by (36) for each a of the range, run by the batch
+simulator (one run per a, in parallel) on the tanh step; ``realistic`` adds
+the 150 Hz valve and the β_e −20 % / friction +30 % mismatch. Per a: max |e|,
+RMS e, overshoot, saturation share, whether the run stayed finite, and the
+discrete-time verdict of the controller's gain check at the rate.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .reference import TanhStep
+from .rig import RigParameters, default_rig
+from .tuning import cascade_gains
+
+__all__ = ["parse_range", "sweep"]
+
+REALISTIC = {"valve_bandwidth_hz": 150.0, "beta_e_scale": 0.8, "friction_scale": 1.3}
+
+
+def parse_range(text: str) -> np.ndarray:
+    """'100:400:25' → 100, 125, …, 400 (inclusive)."""
+    try:
+        start, stop, step = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ValueError(f"--pole {text!r} must be START:STOP:STEP") from None
+    if not (0 < start <= stop and step > 0):
+        raise ValueError(f"--pole {text!r}: needs 0 < START <= STOP and STEP > 0")
+    return np.arange(start, stop + 0.5 * step, step)
+
+
+def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
+          structure: str = "io_linearizing", duration: float = 0.4,
+          rig: RigParameters | None = None, out: str | os.PathLike | None = None,
+          progress: bool = True) -> list[dict[str, float]]:
+    """Rows per pole (module docstring); with ``out``, a CSV-like table and a PNG there."""
+    from ehydraulic_sim.batch import run_batch
+    from ehydraulic_sim.plant import PlantOptions
+
+    from .discrete import loop_check
+    from .supervisor import ControllerSettings, make_law
+
+    rig = rig or default_rig()
+    options = PlantOptions(**REALISTIC) if realistic else PlantOptions()
+    gains = [cascade_gains(float(a), rig.m_p) for a in poles]
+    result = run_batch(structure, rig, TanhStep(), duration=duration, control_rate=rate,
+                       cascade=gains, options=options)
+    iterator = zip(poles, gains, range(len(poles)), strict=True)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, total=len(poles), desc="discrete check", leave=False)
+    rows = []
+    for a, g, j in iterator:
+        settings = ControllerSettings(structure=structure, gains=g, control_rate=rate)
+        verdict = loop_check(lambda r, s=settings: make_law(r, s), rig, rate)
+        rows.append({"pole": float(a), "max_abs_error_mm": float(result.max_abs_error[j] * 1e3),
+                     "rms_error_mm": float(result.rms_error[j] * 1e3),
+                     "overshoot_pct": float(result.overshoot[j] * 100),
+                     "saturated_pct": float(result.saturated_share[j] * 100),
+                     "finite": bool(result.stable[j]), "accepted": verdict.ok,
+                     "radius": float(verdict.radius)})
+    if out is not None:
+        _write(Path(out), rows, rate, realistic, structure)
+    return rows
+
+
+def _write(out: Path, rows, rate: float, realistic: bool, structure: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    keys = list(rows[0])
+    (out / "sweep.csv").write_text(",".join(keys) + "\n" + "\n".join(
+        ",".join(str(r[k]) for k in keys) for r in rows) + "\n")
+    a = [r["pole"] for r in rows]
+    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    ax[0].semilogy(a, [r["max_abs_error_mm"] for r in rows], "o-", label="max |e|")
+    ax[0].semilogy(a, [r["rms_error_mm"] for r in rows], "s-", label="RMS e")
+    ax[0].set_ylabel("error [mm]")
+    ax[1].plot(a, [r["overshoot_pct"] for r in rows], "o-", label="overshoot")
+    ax[1].plot(a, [r["saturated_pct"] for r in rows], "s-", label="saturated")
+    ax[1].set_ylabel("[%]")
+    ax[2].plot(a, [r["radius"] for r in rows], "o-", label="largest |z| (linearised)")
+    ax[2].axhline(1.0, color="k", lw=0.6)
+    bad = [r["pole"] for r in rows if not r["accepted"]]
+    for p in bad:
+        for x in ax:
+            x.axvspan(p - 2, p + 2, color="C3", alpha=0.15)
+    ax[2].set_ylabel("|z|")
+    ax[2].set_xlabel("pole a [rad/s] (all three at −a)")
+    ax[0].set_title(f"{structure} at {rate:g} Hz, {'realistic' if realistic else 'ideal'} "
+                    f"rig; red: refused by the discrete check", fontsize=10)
+    for x in ax:
+        x.grid(alpha=0.3)
+        x.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "sweep.png", dpi=110)
+    plt.close(fig)
