@@ -78,6 +78,22 @@ def test_step_metrics_on_a_known_response():
         step_metrics(t, np.zeros_like(t), x_p)
 
 
+def test_step_metrics_of_a_second_order_response():
+    """ζ = 0.5, ω_n = 60 rad/s: overshoot exp(−πζ/√(1−ζ²)) = 16.3 %, 2 % settling ≈ 4/(ζ ω_n)."""
+    zeta, wn = 0.5, 60.0
+    t = np.linspace(0.0, 1.0, 20001)
+    wd = wn * np.sqrt(1 - zeta**2)
+    x_p = 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / np.sqrt(1 - zeta**2)
+                                        * np.sin(wd * t))
+    x_d = np.ones_like(t)
+    x_d[0] = 0.0
+    m = step_metrics(t, x_d, x_p)
+    assert m.overshoot == pytest.approx(np.exp(-np.pi * zeta / np.sqrt(1 - zeta**2)),
+                                        abs=1e-4)
+    assert m.settling_time == pytest.approx(4.0 / (zeta * wn), rel=0.15)
+    assert 0.0 < m.rise_time < 1.8 / wn  # 10-90 % of an underdamped response
+
+
 def test_analyze_finds_the_steps_and_their_metrics(tmp_path, offline, capsys):
     path = _bag(tmp_path / "run.mcap", offline)
     run = load_run(path)

@@ -35,3 +35,10 @@ def test_ros_demo(ros_domain, tmp_path):
     assert before.max_abs_error == pytest.approx(offline.metrics().max_abs_error, rel=1e-6)
     assert after.rms_error > 1.2 * before.rms_error  # the softer k_p tracks worse
     assert any(str(result.bag) in line for line in lines)
+    # analyze on the recorder's bag: the two steps, the gain change
+    from ehydraulic_control.analysis import report
+
+    data = report(result.run, rig.i_rated)
+    assert [seg["kind"] for seg in data["segments"]] == ["step", "step"]
+    assert data["segments"][0]["step"]["amplitude"] == pytest.approx(0.01, rel=1e-3)
+    assert any(c["name"] == "k_p" for c in data["gain_changes"])
