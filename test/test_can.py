@@ -233,3 +233,29 @@ def test_packaged_device_file_loads():
     assert devices.channel("p_b").to_si(0x7FFF)[1].endswith("cable break (raw 0x7fff)")
     value, problem = devices.channel("piston").to_si(-40000 // 2)
     assert problem == "" and value == pytest.approx(-20000 * 3.0519e-6)
+
+
+def test_bus_errors_are_reported_and_the_bus_reopens(chain):
+    import errno
+
+    c = chain(control=False)
+    c.bridge.start()
+    assert _wait(lambda: c.bridge.counters.samples > 20)
+    real_send = c.bridge.network.send_message
+
+    def enobufs(*args, **kwargs):
+        raise OSError(errno.ENOBUFS, "No buffer space available")
+
+    c.bridge.network.send_message = enobufs
+    c.bridge.command(1e-3)  # the send fails inside: counted, not raised
+    assert _wait(lambda: c.bridge.counters.bus_errors > 0 and "No buffer space"
+                 in c.bridge.last_bus_error, 1.0)
+    c.bridge.network.send_message = real_send
+    # what the node does with back-off: stop, close, open, start again
+    c.bridge.stop()
+    c.bridge.close()
+    c.bridge.open()
+    c.bridge.start()
+    n = c.bridge.counters.samples
+    assert _wait(lambda: c.bridge.counters.samples > n + 20)
+    assert c.bridge.command(1e-3) and _wait(lambda: c.rig.setpoint > 0)
