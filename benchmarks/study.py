@@ -97,6 +97,21 @@ def pid_grid() -> list[PIDGains]:
             itertools.product((2.0, 5.0, 8.0), (0.0, 100.0), (0.0, 1.0 / k_q))]
 
 
+def full_table(rows: list[dict]) -> str:
+    """Every metric of every case: max |e| [mm], RMS e [mm], max|e|/max|ẋ_d| [ms], saturated [%]."""
+    lines = ["| rig | rate | delay | structure | reference | max \\|e\\| [mm] | RMS e [mm] | "
+             "max\\|e\\|/max\\|ẋ_d\\| [ms] | saturated [%] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        for n in STRUCTURES:
+            for ref in REFS:
+                m = row[n][ref]
+                lines.append(f"| {row['rig']} | {row['rate_hz'] / 1000:g} kHz | {row['delay']} | "
+                             f"{n} | {ref} | {m['max_mm']:.3f} | {m['rms_mm']:.3f} | "
+                             f"{m['normalised_ms']:.3f} | {m['saturated'] * 100:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/study"))
@@ -137,6 +152,7 @@ def main() -> None:
         lines.append(f"| {row['rig']} | {row['rate_hz'] / 1000:g} kHz | {row['delay']} | "
                      + " | ".join(cells) + " |")
     (args.out / "table.md").write_text("\n".join(lines) + "\n")
+    (args.out / "full_table.md").write_text(full_table(rows))
     import matplotlib
 
     matplotlib.use("Agg")
