@@ -87,10 +87,18 @@ class CanBridgeNode(LifecycleNode):
             self._autostart = self.create_timer(0.2, self._on_autostart)
 
     def _on_autostart(self) -> None:
-        self.destroy_timer(self._autostart)
-        self.trigger_configure()
-        if self.bridge is not None:
-            self.trigger_activate()
+        """Configure, then activate; devices that boot after the master: retry each second."""
+        if self.bridge is None:
+            self.trigger_configure()
+        if self.bridge is None:
+            self.destroy_timer(self._autostart)  # a configuration error: no retry
+            return
+        self.trigger_activate()
+        if self.bridge.running:
+            self.destroy_timer(self._autostart)
+        else:
+            self.get_logger().warning("autostart: activate failed, retrying in 1 s")
+            self._autostart.timer_period_ns = 1_000_000_000
 
     # ------------------------------------------------------------ lifecycle
 
@@ -181,7 +189,7 @@ class CanBridgeNode(LifecycleNode):
 
     def _publish_samples(self) -> None:
         """In the executor: publish what the CAN thread received (invalid channels NaN)."""
-        while self._samples:
+        for _ in range(len(self._samples)):  # what is there now: services get their turn
             sample = self._samples.popleft()
             if self._pub_joints is None:
                 continue

@@ -75,9 +75,12 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     seen: list[int] = []  # the controller's cycle count, from its 1 Hz diagnostics
+    rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for s in msg.status:
+            if s.name == "virtual_rig":
+                rig_up.append(1)
             if s.name == "controller":
                 values = {kv.key: kv.value for kv in s.values}
                 if int(values.get("cycles", "0")) > 0:
@@ -99,7 +102,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
                 node.count_subscribers("/ehydraulic/joint_states") < 2
                 or node.count_publishers("/ehydraulic/servovalve_current") < 1):
             executor.spin_once(timeout_sec=0.05)
-        time.sleep(1.0)  # the virtual rig's nodes are up (boot-up sent)
+        while time.monotonic() < deadline and not rig_up:  # numba may still be compiling
+            executor.spin_once(timeout_sec=0.05)
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
                                           "autostart:=true", domain=domain, log_dir=logs)
         deadline = time.monotonic() + 60.0

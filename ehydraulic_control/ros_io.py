@@ -184,8 +184,15 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
         spinner.add_node(node)
         # spin_once in a loop, not spin(): the EventsExecutor's spin() blocks in C++
         # and never sees SIGINT/SIGTERM; between calls the signal handlers run.
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+
         while rclpy.ok():
-            spinner.spin_once(timeout_sec=0.1)
+            try:
+                spinner.spin_once(timeout_sec=0.1)
+            except rclpy_implementation.RCLError as exc:
+                # e.g. a lifecycle transition that is not valid from the present state:
+                # rclpy raises inside its own service callback; the node must live on
+                node.get_logger().error(f"request refused: {exc}")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # the signal handler may invalidate the context mid-wait

@@ -61,19 +61,22 @@ def main() -> None:
                       f"device_file:={broken}", domain=domain, log_dir=logs)
     bridge = NodeProcess("can_bridge", "--ros-args", *BUS, domain=domain, log_dir=logs)
     try:
-        def change(name: str, transition: int) -> bool:
+        def change(name: str, transition: int, timeout: float = 30.0) -> bool:
             client = node.create_client(ChangeState, f"/{name}/change_state")
             assert client.wait_for_service(timeout_sec=30.0), f"{name} has no lifecycle"
             req = ChangeState.Request()
             req.transition.id = transition
-            return bool(call(ex, client.call_async(req), 30.0).success)
+            return bool(call(ex, client.call_async(req), timeout).success)
 
         def state(name: str) -> str:
             client = node.create_client(GetState, f"/{name}/get_state")
             client.wait_for_service(timeout_sec=30.0)
             return call(ex, client.call_async(GetState.Request()), 30.0).current_state.label
 
-        time.sleep(1.0)
+        # the rig's devices are up once their heartbeats are on the bus
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not any(cid == 0x701 for cid, _ in list(seen)):
+            time.sleep(0.05)
         out["bad_configure"] = change("bad_bridge", Transition.TRANSITION_CONFIGURE)
         out["bad_log"] = bad.log()
         out["configure"] = change("can_bridge", Transition.TRANSITION_CONFIGURE)
@@ -87,6 +90,12 @@ def main() -> None:
                   if not 0x701 <= cid <= 0x77F]  # heartbeats go on
         out["frames_after_deactivate"] = frames[-20:]
         out["state_inactive"] = state("can_bridge")
+        try:  # deactivate again from inactive: refused, and the node lives on
+            out["invalid_transition"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE,
+                                               timeout=3.0)
+        except TimeoutError:
+            out["invalid_transition"] = "no answer"
+        out["alive_after_invalid"] = state("can_bridge")
         n = len(joints)
         spin_until(ex, lambda: False, 0.3)
         out["joint_states_after_deactivate"] = len(joints) - n

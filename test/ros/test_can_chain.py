@@ -48,6 +48,7 @@ def test_lifecycle_over_udp_can(netns_ok, ros_domain):
     assert rpdo and last[rpdo[-1]][1] == "01000000"  # control word DISABLED, set-point 0
     assert all(cid != 0x080 for cid, _ in last[rpdo[-1]:])  # no SYNC after it
     assert seen["joint_states_after_deactivate"] == 0
+    assert seen["alive_after_invalid"] == "inactive"  # an invalid transition kills nothing
 
 
 def test_demo_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
