@@ -305,13 +305,16 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import parse_range, sweep
 
-    rows = sweep(parse_range(args.pole), rate=args.rate, realistic=args.realistic,
-                 structure=args.structure, duration=args.duration, rig=_rig(args),
-                 out=args.out)
-    print(f"{'pole':>6} {'max|e| mm':>10} {'RMS mm':>8} {'overshoot %':>12} "
+    poles = parse_range(args.pole) if ":" in args.pole else [_positive(args.pole)]
+    factors = parse_range(args.factors) if args.vary else None
+    rows = sweep(poles, rate=args.rate, realistic=args.realistic, structure=args.structure,
+                 duration=args.duration, rig=_rig(args), out=args.out, vary=args.vary,
+                 factors=factors)
+    key = args.vary or "pole"
+    print(f"{key:>10} {'max|e| mm':>10} {'RMS mm':>8} {'overshoot %':>12} "
           f"{'saturated %':>12} {'finite':>7} {'accepted':>9} {'|z|':>7}")
     for r in rows:
-        print(f"{r['pole']:>6.0f} {r['max_abs_error_mm']:>10.4f} {r['rms_error_mm']:>8.4f} "
+        print(f"{r[key]:>10.4g} {r['max_abs_error_mm']:>10.4f} {r['rms_error_mm']:>8.4f} "
               f"{r['overshoot_pct']:>12.2f} {r['saturated_pct']:>12.1f} "
               f"{r['finite']!s:>7} {r['accepted']!s:>9} {r['radius']:>7.4f}")
     good = []
@@ -321,9 +324,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         good.append(r)
     if good:
         best = min(good, key=lambda r: r["rms_error_mm"])
-        print(f"practical range: {good[0]['pole']:.0f}...{good[-1]['pole']:.0f} rad/s "
-              f"(accepted and finite from the slowest pole up); lowest RMS there at "
-              f"a = {best['pole']:.0f}")
+        print(f"practical range: {key} {good[0][key]:.4g}...{good[-1][key]:.4g} "
+              f"(accepted and finite from the lowest up); lowest RMS there at "
+              f"{key} = {best[key]:.4g}")
     if args.out:
         print(f"wrote {args.out}/sweep.csv and {args.out}/sweep.png")
     return 0
@@ -448,7 +451,11 @@ def build_parser() -> argparse.ArgumentParser:
     pap.set_defaults(func=_cmd_paper)
 
     swp = sub.add_parser("sweep", help="error, overshoot, saturation, stability vs pole")
-    swp.add_argument("--pole", default="100:400:25", help="START:STOP:STEP [rad/s]")
+    swp.add_argument("--pole", default="100:400:25",
+                     help="START:STOP:STEP [rad/s], or one pole with --vary")
+    swp.add_argument("--vary", choices=("k_o", "k_p", "k_v"),
+                     help="sweep this gain by --factors around the rule at --pole")
+    swp.add_argument("--factors", default="0.5:4:0.5", help="START:STOP:STEP (with --vary)")
     swp.add_argument("--rate", type=_positive, default=1000.0, help="control rate [Hz]")
     swp.add_argument("--realistic", action="store_true",
                      help="150 Hz valve, β_e −20 %%, friction +30 %%")

@@ -4,12 +4,14 @@ All three poles at −a by (36) for each a of the range, run by the batch
 simulator (one run per a, in parallel) on the tanh step; ``realistic`` adds
 the 150 Hz valve and the β_e −20 % / friction +30 % mismatch. Per a: max |e|,
 RMS e, overshoot, saturation share, whether the run stayed finite, and the
-discrete-time verdict of the controller's gain check at the rate.
+discrete-time verdict of the controller's gain check at the rate. With
+``vary``, one of k_o, k_p, k_v is swept by factors around the rule instead.
 """
 
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +39,13 @@ def parse_range(text: str) -> np.ndarray:
 def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
           structure: str = "io_linearizing", duration: float = 0.4,
           rig: RigParameters | None = None, out: str | os.PathLike | None = None,
-          progress: bool = True) -> list[dict[str, float]]:
-    """Rows per pole (module docstring); with ``out``, a CSV-like table and a PNG there."""
+          progress: bool = True, vary: str | None = None,
+          factors: np.ndarray | None = None) -> list[dict[str, float]]:
+    """Rows per pole (module docstring); with ``out``, a CSV-like table and a PNG there.
+
+    With ``vary`` (k_o, k_p or k_v) the first pole is the base and that one gain
+    is multiplied by each of ``factors``, the other two kept on the rule.
+    """
     from ehydraulic_sim.batch import run_batch
     from ehydraulic_sim.plant import PlantOptions
 
@@ -47,30 +54,41 @@ def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
 
     rig = rig or default_rig()
     options = PlantOptions(**REALISTIC) if realistic else PlantOptions()
-    gains = [cascade_gains(float(a), rig.m_p) for a in poles]
+    if vary is not None:
+        if vary not in ("k_o", "k_p", "k_v"):
+            raise ValueError(f"--vary {vary!r} must be k_o, k_p or k_v")
+        base = cascade_gains(float(poles[0]), rig.m_p)
+        factors = np.asarray(factors if factors is not None else [1.0])
+        gains = [replace(base, **{vary: getattr(base, vary) * f}) for f in factors]
+        poles = np.full(len(gains), float(poles[0]))
+    else:
+        factors = np.ones(len(poles))
+        gains = [cascade_gains(float(a), rig.m_p) for a in poles]
     result = run_batch(structure, rig, TanhStep(), duration=duration, control_rate=rate,
                        cascade=gains, options=options)
-    iterator = zip(poles, gains, range(len(poles)), strict=True)
+    iterator = zip(poles, factors, gains, range(len(poles)), strict=True)
     if progress:
         from tqdm import tqdm
 
         iterator = tqdm(iterator, total=len(poles), desc="discrete check", leave=False)
     rows = []
-    for a, g, j in iterator:
+    for a, f, g, j in iterator:
         settings = ControllerSettings(structure=structure, gains=g, control_rate=rate)
         verdict = loop_check(lambda r, s=settings: make_law(r, s), rig, rate)
-        rows.append({"pole": float(a), "max_abs_error_mm": float(result.max_abs_error[j] * 1e3),
+        rows.append({"pole": float(a), "factor": float(f), "k_o": g.k_o, "k_p": g.k_p,
+                     "k_v": g.k_v, "max_abs_error_mm": float(result.max_abs_error[j] * 1e3),
                      "rms_error_mm": float(result.rms_error[j] * 1e3),
                      "overshoot_pct": float(result.overshoot[j] * 100),
                      "saturated_pct": float(result.saturated_share[j] * 100),
                      "finite": bool(result.stable[j]), "accepted": verdict.ok,
                      "radius": float(verdict.radius)})
     if out is not None:
-        _write(Path(out), rows, rate, realistic, structure)
+        _write(Path(out), rows, rate, realistic, structure, vary)
     return rows
 
 
-def _write(out: Path, rows, rate: float, realistic: bool, structure: str) -> None:
+def _write(out: Path, rows, rate: float, realistic: bool, structure: str,
+           vary: str | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -80,7 +98,7 @@ def _write(out: Path, rows, rate: float, realistic: bool, structure: str) -> Non
     keys = list(rows[0])
     (out / "sweep.csv").write_text(",".join(keys) + "\n" + "\n".join(
         ",".join(str(r[k]) for k in keys) for r in rows) + "\n")
-    a = [r["pole"] for r in rows]
+    a = [r[vary] if vary else r["pole"] for r in rows]
     fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     ax[0].semilogy(a, [r["max_abs_error_mm"] for r in rows], "o-", label="max |e|")
     ax[0].semilogy(a, [r["rms_error_mm"] for r in rows], "s-", label="RMS e")
@@ -90,12 +108,13 @@ def _write(out: Path, rows, rate: float, realistic: bool, structure: str) -> Non
     ax[1].set_ylabel("[%]")
     ax[2].plot(a, [r["radius"] for r in rows], "o-", label="largest |z| (linearised)")
     ax[2].axhline(1.0, color="k", lw=0.6)
-    bad = [r["pole"] for r in rows if not r["accepted"]]
+    bad = [x for x, r in zip(a, rows, strict=True) if not r["accepted"]]
     for p in bad:
         for x in ax:
-            x.axvspan(p - 2, p + 2, color="C3", alpha=0.15)
+            x.axvspan(p * 0.99, p * 1.01, color="C3", alpha=0.15)
     ax[2].set_ylabel("|z|")
-    ax[2].set_xlabel("pole a [rad/s] (all three at −a)")
+    ax[2].set_xlabel(f"{vary} (the others on the rule at a = {rows[0]['pole']:g})" if vary
+                     else "pole a [rad/s] (all three at −a)")
     ax[0].set_title(f"{structure} at {rate:g} Hz, {'realistic' if realistic else 'ideal'} "
                     f"rig; red: refused by the discrete check", fontsize=10)
     for x in ax:

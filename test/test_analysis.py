@@ -146,10 +146,22 @@ def test_sweep(tmp_path, capsys):
     assert cli_main(["sweep", "--pole", "150:650:250", "--duration", "0.3",
                      "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "practical range: 150...400 rad/s" in out
+    assert "practical range: pole 150...400" in out
     rows = (tmp_path / "sweep.csv").read_text().splitlines()
     assert rows[0].startswith("pole,max_abs_error_mm") and len(rows) == 4
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
     last = dict(zip(rows[0].split(","), rows[3].split(","), strict=True))
     assert last["accepted"] == "False"  # poles at -650 at 1 kHz: refused
     assert cli_main(["sweep", "--pole", "400:100:25"]) == 2
+
+
+def test_sweep_one_gain_around_the_rule(tmp_path, capsys):
+    assert cli_main(["sweep", "--pole", "202", "--vary", "k_o", "--factors", "0.5:2:0.5",
+                     "--duration", "0.3", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = (tmp_path / "sweep.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    k_o = [float(dict(zip(head, r.split(","), strict=True))["k_o"]) for r in rows[1:]]
+    assert k_o == pytest.approx([101.0, 202.0, 303.0, 404.0])
+    assert "k_o" in out.splitlines()[0]
+    assert cli_main(["sweep", "--pole", "202", "--vary", "k_x"]) == 2
