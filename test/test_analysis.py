@@ -148,7 +148,7 @@ def test_sweep(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "practical range: pole 150...400" in out
     rows = (tmp_path / "sweep.csv").read_text().splitlines()
-    assert rows[0].startswith("pole,max_abs_error_mm") and len(rows) == 4
+    assert rows[0].startswith("pole,factor,k_o,k_p,k_v,max_abs_error_mm") and len(rows) == 4
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
     last = dict(zip(rows[0].split(","), rows[3].split(","), strict=True))
     assert last["accepted"] == "False"  # poles at -650 at 1 kHz: refused
