@@ -88,8 +88,12 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
 
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
     try:
-        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
-                                        domain=domain, log_dir=logs)
+        # the controller's status carries x_d, x_p, i_v, F_p: enough for the metrics, and a
+        # quarter of the 1 kHz traffic of recording every topic
+        procs["recorder"] = NodeProcess(
+            "recorder", "--ros-args", "-p", f"output:={bag}", "-p",
+            "topics:=[/controller/status, /diagnostics, /parameter_events, /rosout]",
+            domain=domain, log_dir=logs)
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus,
                                            domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
