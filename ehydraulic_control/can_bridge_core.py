@@ -1,4 +1,4 @@
-"""CANopen master of the rig: valve amplifier (CiA 408) and analogue inputs (CiA 401); no rclpy.
+"""CANopen master of the rig: valve amplifier (CiA 408), inputs (CiA 401, CiA 406); no rclpy.
 
 Built on the ``canopen`` library over a python-can bus. :meth:`CanBridge.open`
 opens the bus; :meth:`start` writes the SDO set-up and the PDO mappings of
@@ -6,15 +6,17 @@ the device file, starts the nodes (NMT), the SYNC producer and brings the
 valve DISABLED → HOLD → ACTIVE; :meth:`stop` sends set-point 0 and DISABLED
 before the SYNC stops; :meth:`close` closes the bus.
 
-Every SYNC the devices answer with their TPDOs; the input module's TPDO
-becomes a :class:`Sample` (SI values, a NaN and a reason for an invalid
-channel) passed to ``on_sample``. :meth:`command` turns a current into the
-set-point RPDO (clamped to ±100 %). :meth:`check` (call it at ~100 Hz) runs
-the watchdogs: command timeout → set-point 0 and HOLD; heartbeat lost or an
-EMCY from a device → set-point 0, a latched fault naming the device and the
-code, samples no longer passed on; :meth:`reset` clears it once the devices
-are back. Frames with unknown ids or a wrong length are counted, bus errors
-counted and reported by :meth:`check` so that the node can reconnect.
+Every SYNC the devices answer with their TPDOs. The input module's TPDO (and
+the encoder's, when the position comes from a CiA 406 encoder: the sample
+waits for both of the same SYNC) becomes a :class:`Sample` (SI values, a NaN
+and a reason for an invalid channel) passed to ``on_sample``.
+:meth:`command` turns a current into the set-point RPDO (clamped to
+±100 %). :meth:`check` (call it at ~100 Hz) runs the watchdogs: command
+timeout → set-point 0 and HOLD; heartbeat lost or an EMCY from a device →
+set-point 0, a latched fault naming the device and the code, samples no
+longer passed on. :meth:`reset` clears it once the devices are back. Frames
+with unknown ids or a wrong length are counted; bus errors are counted and
+reported so that the node can reconnect.
 """
 
 from __future__ import annotations
@@ -143,6 +145,10 @@ class CanBridge:
         self.last_command_time = -math.inf
         self.timed_out = False
         self.heartbeat: dict[str, float] = {}
+        self._inputs: dict[str, dict[tuple[int, int], int]] = {}
+        self._input_counts: dict[str, int] = {}
+        self._emitted = 0
+        self._reset_at = -math.inf
         self.expected_lengths: dict[int, int] = {}
         self._lock = threading.Lock()
         self._nodes: dict[str, object] = {}
@@ -151,7 +157,7 @@ class CanBridge:
 
     def known_id(self, cid: int) -> bool:
         ids = {0x000, 0x080}
-        for dev in (self.devices.valve, self.devices.io):
+        for dev in self.devices.all:
             n = dev.node_id
             ids |= {0x080 + n, 0x580 + n, 0x600 + n, 0x700 + n}
         return cid in ids
@@ -168,14 +174,15 @@ class CanBridge:
             self.network = None
             raise ConnectionError(f"cannot open CAN bus {self.bus_settings.interface}:"
                                   f"{self.bus_settings.channel}: {exc}") from None
-        for dev in (self.devices.valve, self.devices.io):
+        for dev in self.devices.all:
             node = self.network.add_node(dev.node_id, str(dev.eds))
             self._nodes[dev.name] = node
             node.emcy.add_callback(lambda err, d=dev.name: self._on_emcy(d, err))
             self.network.subscribe(0x700 + dev.node_id,
                                    lambda cid, data, ts, d=dev.name: self._on_heartbeat(d))
-        for pdo in self.devices.io.tpdo + self.devices.valve.tpdo:
-            self.expected_lengths[pdo.cob_id] = pdo.bits // 8
+        for dev in self.devices.all:
+            for pdo in dev.tpdo:
+                self.expected_lengths[pdo.cob_id] = pdo.bits // 8
         for pdo in self.devices.valve.rpdo:
             self.expected_lengths[pdo.cob_id] = pdo.bits // 8
 
@@ -209,10 +216,11 @@ class CanBridge:
                 m.trans_type = pdo.transmission
                 m.enabled = True
                 m.save()
-        if name == "io":
-            node.tpdo[self.devices.io.tpdo[0].number].add_callback(self._on_io_pdo)
+        if name == "valve":
+            node.tpdo[dev.tpdo[0].number].add_callback(self._on_valve_pdo)
         else:
-            node.tpdo[self.devices.valve.tpdo[0].number].add_callback(self._on_valve_pdo)
+            node.tpdo[dev.tpdo[0].number].add_callback(
+                lambda pdo, n=name: self._on_input_pdo(n, pdo))
 
     def start(self, sdo_timeout: float = 0.5) -> None:
         """SDO set-up, PDO mappings, NMT start, SYNC, valve to ACTIVE (module docstring)."""
@@ -236,6 +244,7 @@ class CanBridge:
         self.running = True
         self.start_time = time.time()
         self.counters.samples = 0
+        self._inputs, self._input_counts, self._emitted = {}, {}, 0
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
         self.last_command_time = now
@@ -316,13 +325,22 @@ class CanBridge:
         self._send(counts, CW_ACTIVE)
         return True
 
-    def _on_io_pdo(self, pdo) -> None:
+    def _on_input_pdo(self, name: str, pdo) -> None:
+        """An input device's TPDO; a sample once every input device has sent this SYNC's."""
         if self.fault or not self.running:
             return  # no stale or untrusted measurements while faulted
-        raws = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
+        with self._lock:
+            self._inputs[name] = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
+            self._input_counts[name] = self._input_counts.get(name, 0) + 1
+            counts = [self._input_counts.get(d.name, 0) for d in self.devices.inputs]
+            if min(counts) <= self._emitted:
+                return  # the other device's TPDO of this SYNC is still on its way
+            self._emitted = max(counts)
+            raws = {key: v for d in self.devices.inputs
+                    for key, v in self._inputs[d.name].items()}
         values = {}
         problems = []
-        for channel in self.devices.io.channels:
+        for channel in (c for d in self.devices.inputs for c in d.channels):
             value, problem = channel.to_si(raws[(channel.index, channel.subindex)])
             values[channel.name] = value
             if problem:
@@ -340,7 +358,9 @@ class CanBridge:
         self.valve_state = state_of_status(word)
         actual = next(int(v.raw) for v in pdo.map if v.index == 0x6301)
         self.spool_actual = actual * self.devices.valve.rated_current / 16384
-        if self.valve_state == "FAULT" and not self.fault:
+        # a status word sent before the valve saw the fault reset may still say FAULT
+        recent_reset = self.clock() - self._reset_at < 0.05
+        if self.valve_state == "FAULT" and not self.fault and not recent_reset:
             self._trip(f"valve (node {self.devices.valve.node_id}) reports FAULT "
                        f"(status word {word:#06x})")
 
@@ -394,6 +414,7 @@ class CanBridge:
             if now - seen > dev.heartbeat_timeout_s:
                 return False, f"{name} (node {dev.node_id}) is still silent"
         cause = self.fault
+        self._reset_at = now
         self._send(0, CW_FAULT_RESET)
         self._send(0, CW_DISABLED)
         self._send(0, CW_HOLD)

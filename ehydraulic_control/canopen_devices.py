@@ -1,6 +1,7 @@
 """CANopen device configuration and profiles: CiA 408 valve amplifier, CiA 401 inputs (no rclpy).
 
-The device file (``config/can_devices.yaml``) names, per device, its node
+The device file (``config/can_devices.yaml``; ``can_devices_encoder.yaml``
+takes the position from a CiA 406 encoder instead) names, per device, its node
 id, EDS file, the SDO writes made at activation, the PDO mappings, and for
 the analogue inputs the scaling raw int16 → SI of each channel with its
 range. :func:`load_devices` checks everything against the EDS and raises
@@ -88,10 +89,11 @@ class Channel:
     offset: float
     low: float
     high: float
+    bits: int = 16
 
     def to_si(self, raw: int) -> tuple[float, str]:
         """(value, problem): problem is empty for a valid reading, else the reason."""
-        if raw in CABLE_BREAK_CODES:
+        if self.bits == 16 and raw in CABLE_BREAK_CODES:
             return math.nan, f"{self.name}: cable break (raw {raw:#06x})"
         value = self.offset + self.scale * raw
         if not self.low <= value <= self.high:
@@ -101,7 +103,8 @@ class Channel:
     def to_raw(self, value: float) -> int:
         """The raw count of an SI value (the virtual rig's side), clamped to int16."""
         raw = round((value - self.offset) / self.scale)
-        return max(-0x7FFE, min(0x7FFE, raw))
+        top = (1 << (self.bits - 1)) - 2
+        return max(-top, min(top, raw))
 
 
 @dataclass(frozen=True)
@@ -121,14 +124,28 @@ class DeviceConfig:
 
 @dataclass(frozen=True)
 class BridgeDevices:
-    """The valve amplifier and the analogue input module."""
+    """The valve amplifier, the analogue input module and, optionally, a CiA 406 encoder.
+
+    With an encoder the piston position comes from it and the input module
+    supplies the pressures.
+    """
 
     valve: DeviceConfig
     io: DeviceConfig
     path: Path = field(default=Path("."))
+    encoder: DeviceConfig | None = None
+
+    @property
+    def all(self) -> tuple[DeviceConfig, ...]:
+        return (self.valve, self.io) + ((self.encoder,) if self.encoder else ())
+
+    @property
+    def inputs(self) -> tuple[DeviceConfig, ...]:
+        """The devices whose TPDOs make a measurement."""
+        return (self.io,) + ((self.encoder,) if self.encoder else ())
 
     def channel(self, name: str) -> Channel:
-        return next(c for c in self.io.channels if c.name == name)
+        return next(c for d in self.inputs for c in d.channels if c.name == name)
 
 
 def _od(eds: Path, node_id: int, where: str):
@@ -213,14 +230,15 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
         if "min" not in spec or "max" not in spec:
             raise ConfigError(f"{w}: a scaling needs its range (min and max)")
         index, sub = parse_object(spec["object"], f"{w}.object")
-        _od_variable(od, index, sub, f"{w}.object")
+        var = _od_variable(od, index, sub, f"{w}.object")
+        bits = len(var) if hasattr(var, "__len__") else 16
         scale = float(spec["scale"])
         if not (math.isfinite(scale) and scale != 0.0):
             raise ConfigError(f"{w}.scale: {scale} must be finite and nonzero")
         if not float(spec["min"]) < float(spec["max"]):
             raise ConfigError(f"{w}: min {spec['min']} must be below max {spec['max']}")
         channels.append(Channel(cname, index, sub, scale, float(spec.get("offset", 0.0)),
-                                float(spec["min"]), float(spec["max"])))
+                                float(spec["min"]), float(spec["max"]), bits))
     return DeviceConfig(name, node_id, eds, timeout, tuple(sdo),
                         _pdos(raw.get("rpdo"), od, f"{name}.rpdo"),
                         _pdos(raw.get("tpdo"), od, f"{name}.tpdo"), tuple(channels),
@@ -242,25 +260,34 @@ def load_devices(path: str | Path) -> BridgeDevices:
         raise ConfigError(f"device file {path}: not a mapping")
     valve = _device("valve", raw.get("valve"), path.parent)
     io = _device("io", raw.get("io"), path.parent)
+    encoder = _device("encoder", raw["encoder"], path.parent) if raw.get("encoder") else None
     if valve.node_id == io.node_id:
         raise ConfigError(f"io.node_id: {io.node_id} is the valve's node id too")
+    if encoder is not None and encoder.node_id in (valve.node_id, io.node_id):
+        raise ConfigError(f"encoder.node_id: {encoder.node_id} is taken by another device")
     if not (math.isfinite(valve.rated_current) and valve.rated_current > 0.0):
         raise ConfigError("valve.rated_current: must be a positive current [A]")
-    mapped = {(i, s) for pdo in io.tpdo for i, s, _ in pdo.entries}
-    for c in io.channels:
-        if (c.index, c.subindex) not in mapped:
-            raise ConfigError(f"io.channels.{c.name}: {c.index:#06x}.{c.subindex} is in no "
-                              f"io TPDO")
-    names = {c.name for c in io.channels}
-    missing = {"piston", "p_b", "p_t"} - names
+    names: list[str] = []
+    for dev in (io, encoder) if encoder else (io,):
+        mapped = {(i, s) for pdo in dev.tpdo for i, s, _ in pdo.entries}
+        for c in dev.channels:
+            if (c.index, c.subindex) not in mapped:
+                raise ConfigError(f"{dev.name}.channels.{c.name}: {c.index:#06x}.{c.subindex}"
+                                  f" is in no {dev.name} TPDO")
+            names.append(c.name)
+    twice = {n for n in names if names.count(n) > 1}
+    if twice:
+        raise ConfigError(f"channels: {', '.join(sorted(twice))} given by two devices")
+    missing = {"piston", "p_b", "p_t"} - set(names)
     if missing:
-        raise ConfigError(f"io.channels: missing {', '.join(sorted(missing))}")
+        where = "io.channels" if encoder is None else "io/encoder channels"
+        raise ConfigError(f"{where}: missing {', '.join(sorted(missing))}")
     valve_objects = {(i, s) for pdo in valve.rpdo for i, s, _ in pdo.entries}
     for need in ((0x6040, 0), (0x6300, 1)):
         if need not in valve_objects:
             raise ConfigError(f"valve.rpdo: must map {need[0]:#06x}.{need[1]} (control word "
                               f"and set-point)")
-    return BridgeDevices(valve, io, path)
+    return BridgeDevices(valve, io, path, encoder)
 
 
 def current_to_setpoint(i_v: float, rated: float) -> tuple[int, bool]:

@@ -81,7 +81,10 @@ class VirtualRig:
         self.network.connect(**self.bus_settings.bus_kwargs())
         self.valve = canopen.LocalNode(self.devices.valve.node_id, str(self.devices.valve.eds))
         self.io = canopen.LocalNode(self.devices.io.node_id, str(self.devices.io.eds))
-        for node in (self.valve, self.io):
+        enc = self.devices.encoder
+        self.encoder = canopen.LocalNode(enc.node_id, str(enc.eds)) if enc else None
+        self.nodes = [n for n in (self.valve, self.io, self.encoder) if n is not None]
+        for node in self.nodes:
             self.network.add_node(node)
             node.add_write_callback(self._on_write)
             node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, heartbeat starts
@@ -91,7 +94,7 @@ class VirtualRig:
     def close(self) -> None:
         if self.network is None:
             return
-        for node in (self.valve, self.io):
+        for node in self.nodes:
             node.nmt.stop_heartbeat()
         self.network.disconnect()
         self.network = None
@@ -104,7 +107,7 @@ class VirtualRig:
         self._rpdo_ids = {cob: _mapping(self.valve, 0x1600)}
         self.network.subscribe(cob, self._on_rpdo)
         self._tpdos = {}
-        for node in (self.valve, self.io):
+        for node in self.nodes:
             cob = node.sdo[0x1800][1].raw
             self._tpdos[node.id] = (None if cob & 0x80000000 else cob & 0x7FF,
                                     _mapping(node, 0x1A00))
@@ -152,15 +155,18 @@ class VirtualRig:
         rated = self.devices.valve.rated_current
         spool = max(-32767, min(32767, round(self.sim.state[4] / rated * 16384)))
         valve_values = {(0x6041, 0): status, (0x6301, 1): spool}
-        raw = {}
-        for channel in self.devices.io.channels:
-            value = {"piston": reading.x_p, "p_b": reading.p_b, "p_t": reading.p_t}[channel.name]
-            raw[(channel.index, channel.subindex)] = (
-                0x7FFF if channel.name in self.cable_break or value != value
-                else channel.to_raw(value))
+        signals = {"piston": reading.x_p, "p_b": reading.p_b, "p_t": reading.p_t}
         self._send_tpdos(self.valve, valve_values)
-        if self.io.nmt.state == "OPERATIONAL":
-            self._send_tpdos(self.io, raw)
+        for node, dev in ((self.io, self.devices.io), (self.encoder, self.devices.encoder)):
+            if node is None or node.nmt.state != "OPERATIONAL":
+                continue
+            raw = {}
+            for channel in dev.channels:
+                value = signals[channel.name]
+                broken = channel.name in self.cable_break or value != value
+                raw[(channel.index, channel.subindex)] = (
+                    (1 << (channel.bits - 1)) - 1 if broken else channel.to_raw(value))
+            self._send_tpdos(node, raw)
         if self.garbage:
             self.network.send_message(0x7A5, b"\xde\xad\xbe\xef")
             cob = self._tpdos[self.io.id][0] or 0x182

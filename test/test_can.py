@@ -20,7 +20,7 @@ from ehydraulic_control.canopen_devices import (
     load_devices,
 )
 from ehydraulic_control.rig import default_rig
-from ehydraulic_control.supervisor import ControllerCore, ControllerSettings
+from ehydraulic_control.supervisor import ControllerCore, ControllerSettings, warm_up
 from ehydraulic_sim.can_devices import VirtualRig
 from ehydraulic_sim.simulator import PlantSimulator
 
@@ -41,15 +41,17 @@ def _wait(condition, timeout: float = 3.0) -> bool:
 class Chain:
     """Bridge + virtual rig + a controller core answering inside the sample callback."""
 
-    def __init__(self, structure: str = "pid", delay: int = 0, control: bool = True) -> None:
-        self.devices = load_devices(CONFIG / "can_devices.yaml")
+    def __init__(self, structure: str = "pid", delay: int = 0, control: bool = True,
+                 device_file: str = "can_devices.yaml") -> None:
+        self.devices = load_devices(CONFIG / device_file)
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
                                command_timeout_s=0.05)
         self.sim = PlantSimulator(RIG, 1e-3)
         self.rig = VirtualRig(self.devices, self.bus, self.sim)
         self.rig.open()
-        self.core = ControllerCore(RIG, ControllerSettings(structure=structure,
-                                                           delay_samples=delay))
+        settings = ControllerSettings(structure=structure, delay_samples=delay)
+        warm_up(RIG, settings)  # as the node does: no compiler stall in the first cycles
+        self.core = ControllerCore(RIG, settings)
         self.control = control
         self.rows: list[tuple[float, float, float, str]] = []
         self.samples = []
@@ -259,3 +261,19 @@ def test_bus_errors_are_reported_and_the_bus_reopens(chain):
     n = c.bridge.counters.samples
     assert _wait(lambda: c.bridge.counters.samples > n + 20)
     assert c.bridge.command(1e-3) and _wait(lambda: c.rig.setpoint > 0)
+
+
+def test_position_from_a_cia406_encoder(chain):
+    """The piston position from a CiA 406 encoder (int32), pressures from the CiA 401."""
+    c = chain(structure="pid", device_file="can_devices_encoder.yaml")
+    assert c.devices.encoder is not None and c.devices.channel("piston").bits == 32
+    c.bridge.start()
+    assert _wait(lambda: sum(r[3] == "RUN" for r in c.rows) >= 300, 10.0)
+    run = [r for r in c.rows if r[3] == "RUN"]
+    e = np.array([x - xd for _, xd, x, _ in run])
+    assert np.max(np.abs(e)) < 1e-3  # the PID tracks the step through the encoder
+    assert c.bridge.counters.samples >= 300 and not c.bridge.fault
+    assert abs(c.samples[-1].x_p - c.sim.read().x_p) < 5e-4  # µm counts, one SYNC behind
+    assert c.rig.encoder is not None
+    c.rig.encoder.nmt.stop_heartbeat()
+    assert _wait(lambda: bool(c.bridge.check()) and "encoder (node 3)" in c.bridge.fault, 2.0)
