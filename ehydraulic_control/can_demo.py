@@ -103,7 +103,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
             domain=domain, log_dir=logs)
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and (
-                node.count_subscribers("/ehydraulic/joint_states") < 2
+                node.count_subscribers("/ehydraulic/joint_states") < 1  # the controller
+                or node.count_subscribers("/controller/status") < 1  # the recorder
                 or node.count_publishers("/ehydraulic/servovalve_current") < 1):
             executor.spin_once(timeout_sec=0.05)
         while time.monotonic() < deadline and not rig_up:  # numba may still be compiling
