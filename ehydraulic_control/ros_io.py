@@ -179,6 +179,12 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     except SystemExit as exc:
         rclpy.try_shutdown()
         raise SystemExit(str(exc)) from None
+    # Everything made so far (modules, numba dispatchers, the node) lives as long as the
+    # process: keep it out of the collector's scans, which then stay short at 1 kHz.
+    import gc
+
+    gc.collect()
+    gc.freeze()
     try:
         spinner = make_executor(choice=executor)
         spinner.add_node(node)
