@@ -55,8 +55,8 @@ def default_device_file() -> Path:
 class CanBridgeNode(LifecycleNode):
     """CANopen master node (module docstring)."""
 
-    def __init__(self) -> None:
-        super().__init__("can_bridge")
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("can_bridge", **node_kwargs)  # e.g. context= in tests
         install_int_to_double(self)
         declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
                 "udp_multicast or virtual without hardware).", read_only=True)
@@ -76,6 +76,7 @@ class CanBridgeNode(LifecycleNode):
         self.problem = ""
         self._backoff = 0.1
         self._reopen_at = math.inf
+        self._resume = False
         self._pub_joints = self._pub_press = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._samples: deque[Sample] = deque(maxlen=100)
@@ -223,16 +224,16 @@ class CanBridgeNode(LifecycleNode):
             self.get_logger().error(f"bus error: {bridge.last_bus_error}; reopening in "
                                     f"{self._backoff:.1f} s")
             self._reopen_at = time.monotonic() + self._backoff
+            self._resume = bridge.running  # running again once the bus is back
         if time.monotonic() >= self._reopen_at:
             self._reopen(bridge)
 
     def _reopen(self, bridge: CanBridge) -> None:
-        was_running = bridge.running
         bridge.stop()
         bridge.close()
         try:
             bridge.open()
-            if was_running:
+            if self._resume:
                 bridge.start(self.get_parameter("sdo_timeout_s").value)
             bridge.last_bus_error = ""
             self._backoff = 0.1

@@ -1,0 +1,82 @@
+"""The can_bridge node's reconnection with back-off, on python-can's virtual bus."""
+
+from __future__ import annotations
+
+import errno
+import time
+from pathlib import Path
+
+import pytest
+
+from ehydraulic_control.can_bridge_core import BusSettings
+from ehydraulic_control.canopen_devices import load_devices
+from ehydraulic_control.rig import default_rig
+from ehydraulic_sim.can_devices import VirtualRig
+from ehydraulic_sim.simulator import PlantSimulator
+
+CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+
+
+@pytest.fixture
+def node_on_virtual_bus(ros_domain):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ehydraulic_control.can_bridge_node import CanBridgeNode
+
+    devices = load_devices(CONFIG / "can_devices.yaml")
+    rig = VirtualRig(devices, BusSettings(interface="virtual", channel="nodebus"),
+                     PlantSimulator(default_rig(), 1e-3))
+    rig.open()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain, args=[
+        "--ros-args", "-p", "interface:=virtual", "-p", "channel:=nodebus",
+        "-p", f"device_file:={CONFIG / 'can_devices.yaml'}"])
+    node = CanBridgeNode(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield node, executor, rig
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+    rig.close()
+
+
+def _spin(executor, condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=0.01)
+    return condition()
+
+
+def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
+    node, executor, _ = node_on_virtual_bus
+    node.trigger_configure()
+    node.trigger_activate()
+    bridge = node.bridge
+    assert bridge is not None and bridge.running
+    assert _spin(executor, lambda: bridge.counters.samples > 20, 5.0)
+
+    def enobufs(*args, **kwargs):
+        raise OSError(errno.ENOBUFS, "No buffer space available")
+
+    failures = {"left": 2}
+    real_open = bridge.open
+
+    def flaky_open():
+        if failures["left"] > 0:
+            failures["left"] -= 1
+            raise ConnectionError("cannot open CAN bus virtual:nodebus: (test) adapter gone")
+        real_open()
+
+    bridge.network.send_message = enobufs
+    bridge.open = flaky_open
+    backoffs = []
+    assert _spin(executor, lambda: (backoffs.append(node._backoff) or False)
+                 or (failures["left"] == 0 and node._backoff == 0.1
+                     and bridge.running and not bridge.last_bus_error), 10.0)
+    assert 0.2 in backoffs and 0.4 in backoffs  # doubled after each failed reopen
+    n = bridge.counters.samples
+    assert _spin(executor, lambda: bridge.counters.samples > n + 20, 5.0)  # flowing again
