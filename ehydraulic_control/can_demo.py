@@ -76,11 +76,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
     executor.add_node(node)
     seen: list[int] = []  # the controller's cycle count, from its 1 Hz diagnostics
     rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
+    bridge_status: list[str] = [""]  # the bridge's last /diagnostics message
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for s in msg.status:
             if s.name == "virtual_rig":
                 rig_up.append(1)
+            if s.name == "can_bridge":
+                bridge_status[:] = [s.message]
             if s.name == "controller":
                 values = {kv.key: kv.value for kv in s.values}
                 if int(values.get("cycles", "0")) > 0:
@@ -120,6 +123,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
         if not seen:
             raise RuntimeError(f"the controller got no measurement within 60 s; logs in {logs}")
         time.sleep(duration)  # this process stays off the 1 kHz path
+        end = time.monotonic() + 2.0  # one more bridge diagnostic: its state at the end
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
         codes = {}
         for name in ("can_bridge", "controller", "virtual_rig", "recorder"):
             if name == "recorder":
@@ -139,13 +145,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
     result = {"bag": str(bag), "exit_codes": codes, "samples": len(t),
               "max_abs_error_mm": m.max_abs_error * 1e3, "rms_error_mm": m.rms_error * 1e3,
               "saturated_share": m.saturated_share, "duration_s": t1 - t0,
-              "delay_samples": delay_samples, "rate_hz": rate, "structure": structure}
+              "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
+              "bridge": bridge_status[0]}
     log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
         f"namespace, SYNC {rate:g} Hz) + controller ({structure}, delay_samples "
         f"{delay_samples}) + recorder")
     log(f"  {len(t)} samples over {t1 - t0:.2f} s; max|e| = {m.max_abs_error * 1e3:.3f} mm, "
         f"RMS e = {m.rms_error * 1e3:.3f} mm")
-    log(f"  exit codes {codes}; bag {bag}")
+    log(f"  bridge: {bridge_status[0]}; exit codes {codes}; bag {bag}")
     return result
 
 
