@@ -17,7 +17,6 @@ import argparse
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ehydraulic_control.model import static_equilibrium
-from ehydraulic_control.processes import NodeProcess, ros_env
+from ehydraulic_control.processes import NodeProcess, node_group, ros_probe, spin_until
 from ehydraulic_control.rig import default_rig
 from ehydraulic_control.ros_io import joint_state, time_from_ns
 from ehydraulic_control.supervisor import ControllerCore, ControllerSettings, ReferenceSettings
@@ -56,74 +55,46 @@ def compute_time_us() -> dict[str, float]:
 def measure(executable: list[str], executor: str, seconds: float, domain: int,
             log_dir: Path) -> dict[str, float]:
     """Ping the node at 1 kHz for ``seconds``; latency statistics in ms."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    os.environ["EHYDRAULIC_EXECUTOR"] = executor
-    if executable[0].endswith(".py"):
-        import subprocess
-
-        log = open(log_dir / f"echo-{executor}.log", "w")
-        proc = subprocess.Popen([sys.executable, *executable], env=ros_env(domain),
-                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        stop = lambda: (proc.send_signal(2), proc.wait(10), log.close())  # noqa: E731
-    else:
-        node_proc = NodeProcess(executable[0], *executable[1:], domain=domain, log_dir=log_dir)
-        stop = node_proc.stop
-    del os.environ["EHYDRAULIC_EXECUTOR"]
-    rig = default_rig()
-    p_b, p_t, _ = static_equilibrium(rig)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("latency_probe", context=context)
-    executor_ = SingleThreadedExecutor(context=context)
-    executor_.add_node(node)
+    p_b, p_t, _ = static_equilibrium(default_rig())
     sent: dict[int, int] = {}
     latency: dict[int, int] = {}
-    pub_p = node.create_publisher(JointState, "/ehydraulic/pressures", 10)
-    pub_j = node.create_publisher(JointState, "/ehydraulic/joint_states", 10)
+    with ros_probe(domain, "latency_probe") as (node, ex), node_group() as procs:
+        os.environ["EHYDRAULIC_EXECUTOR"] = executor
+        procs["target"] = NodeProcess(executable[0], *executable[1:], domain=domain,
+                                      log_dir=log_dir)
+        del os.environ["EHYDRAULIC_EXECUTOR"]
+        pub_p = node.create_publisher(JointState, "/ehydraulic/pressures", 10)
+        pub_j = node.create_publisher(JointState, "/ehydraulic/joint_states", 10)
 
-    def on_command(msg) -> None:
-        ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if ns in sent and ns not in latency:
-            latency[ns] = time.perf_counter_ns() - sent[ns]
+        def on_command(msg) -> None:
+            ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if ns in sent and ns not in latency:
+                latency[ns] = time.perf_counter_ns() - sent[ns]
 
-    node.create_subscription(JointState, "/ehydraulic/servovalve_current", on_command, 100)
-    k = [0]
-    measuring = [False]
+        node.create_subscription(JointState, "/ehydraulic/servovalve_current", on_command,
+                                 100)
+        k = [0]
+        measuring = [False]
 
-    def tick() -> None:
-        k[0] += 1
-        ns = k[0] * 1_000_000
-        stamp = time_from_ns(ns)
-        pub_p.publish(joint_state(stamp, ("p_b", "p_t"), effort=(p_b, p_t)))
-        if measuring[0]:
-            sent[ns] = time.perf_counter_ns()
-        pub_j.publish(joint_state(stamp, ("piston",), position=(0.0,), velocity=(0.0,)))
+        def tick() -> None:
+            k[0] += 1
+            ns = k[0] * 1_000_000
+            stamp = time_from_ns(ns)
+            pub_p.publish(joint_state(stamp, ("p_b", "p_t"), effort=(p_b, p_t)))
+            if measuring[0]:
+                sent[ns] = time.perf_counter_ns()
+            pub_j.publish(joint_state(stamp, ("piston",), position=(0.0,), velocity=(0.0,)))
 
-    try:
-        deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and node.count_publishers(
-                "/ehydraulic/servovalve_current") == 0:
-            executor_.spin_once(timeout_sec=0.05)
+        spin_until(ex, lambda: node.count_publishers("/ehydraulic/servovalve_current") > 0,
+                   30.0, 0.05)
         node.create_timer(1e-3, tick)
-        end = time.monotonic() + 2.0  # warm-up: discovery, caches
-        while time.monotonic() < end:
-            executor_.spin_once(timeout_sec=0.01)
+        spin_until(ex, lambda: False, 2.0, 0.01)  # warm-up: discovery, caches
         measuring[0] = True
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor_.spin_once(timeout_sec=0.01)
+        spin_until(ex, lambda: False, seconds, 0.01)
         measuring[0] = False
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            executor_.spin_once(timeout_sec=0.01)
-    finally:
-        executor_.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
-        stop()
+        spin_until(ex, lambda: False, 0.5, 0.01)  # the last answers
     values = np.array(list(latency.values()), dtype=float) / 1e6
     if values.size == 0:
         return {"samples": len(sent), "answered": 0}

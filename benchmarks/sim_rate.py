@@ -20,46 +20,22 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.processes import NodeProcess
-
-
-def _probe(domain: int):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("rate_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    return rclpy, context, node, executor
+from ehydraulic_control.processes import NodeProcess, node_group, ros_probe, spin_until
 
 
 def realtime(seconds: float, domain: int, logs: Path) -> dict[str, float]:
     from sensor_msgs.msg import JointState
 
-    rclpy, context, node, executor = _probe(domain)
-    arrivals: list[int] = []
-    node.create_subscription(JointState, "/ehydraulic/joint_states",
-                             lambda m: arrivals.append(time.perf_counter_ns()), 1000)
-    sim = NodeProcess("plant_sim", domain=domain, log_dir=logs)
-    try:
-        end = time.monotonic() + 30.0
-        while not arrivals and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+    with ros_probe(domain, "rate_probe") as (node, executor), node_group() as procs:
+        arrivals: list[int] = []
+        node.create_subscription(JointState, "/ehydraulic/joint_states",
+                                 lambda m: arrivals.append(time.perf_counter_ns()), 1000)
+        procs["sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
+        spin_until(executor, lambda: bool(arrivals), 30.0, 0.05)
+        spin_until(executor, lambda: False, 1.0, 0.01)  # discovery settles
         arrivals.clear()
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: False, seconds, 0.01)
         received = list(arrivals)
-    finally:
-        sim.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
     gaps = np.diff(np.array(received, dtype=float)) / 1e6
     return {"rate_hz": len(received) / seconds, "target_hz": 1000.0,
             "gap_p50_ms": float(np.percentile(gaps, 50)),
@@ -70,34 +46,21 @@ def lockstep(seconds: float, domain: int, logs: Path, executor_name: str
              ) -> dict[str, float]:
     from rosgraph_msgs.msg import Clock
 
-    os.environ["EHYDRAULIC_EXECUTOR"] = executor_name  # for the two nodes
-    rclpy, context, node, executor = _probe(domain)
-    clock: list[tuple[float, float]] = []
-    node.create_subscription(Clock, "/clock", lambda m: clock.append(
-        (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 1000)
-    ctl = NodeProcess("controller", "--ros-args", "-p", "use_sim_time:=true", "-p",
-                      "autostart:=true", domain=domain, log_dir=logs)
-    sim = NodeProcess("plant_sim", "--ros-args", "-p", "mode:=lockstep", domain=domain,
-                      log_dir=logs)
-    del os.environ["EHYDRAULIC_EXECUTOR"]
-    try:
-        end = time.monotonic() + 40.0
-        while not clock and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+    with ros_probe(domain, "rate_probe") as (node, executor), node_group() as procs:
+        clock: list[tuple[float, float]] = []
+        node.create_subscription(Clock, "/clock", lambda m: clock.append(
+            (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 1000)
+        os.environ["EHYDRAULIC_EXECUTOR"] = executor_name  # for the two nodes
+        procs["ctl"] = NodeProcess("controller", "--ros-args", "-p", "use_sim_time:=true",
+                                   "-p", "autostart:=true", domain=domain, log_dir=logs)
+        procs["sim"] = NodeProcess("plant_sim", "--ros-args", "-p", "mode:=lockstep",
+                                   domain=domain, log_dir=logs)
+        del os.environ["EHYDRAULIC_EXECUTOR"]
+        spin_until(executor, lambda: bool(clock), 40.0, 0.05)
+        spin_until(executor, lambda: False, 1.0, 0.01)
         start = clock[-1]
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+        spin_until(executor, lambda: False, seconds, 0.01)
         stop = clock[-1]
-    finally:
-        sim.stop()
-        ctl.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
     factor = (stop[1] - start[1]) / (stop[0] - start[0])
     return {"sim_seconds_per_wall_second": factor, "steps_per_second": factor * 1000.0}
 

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from .processes import NodeProcess
+from .processes import NodeProcess, node_group, ros_probe, spin_until
 
 __all__ = ["in_netns", "run_can_demo"]
 
@@ -50,9 +50,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
                  log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns)."""
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
 
     from .analysis import load_run, segment_metrics
     from .rig import default_rig
@@ -68,29 +66,23 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
     bag = out / f"demo-can-{stamp}.mcap"
     bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
            f"control_rate_hz:={rate!r}"]
-    procs: dict[str, NodeProcess] = {}
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("can_demo", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    seen: list[int] = []  # the controller's cycle count, from its 1 Hz diagnostics
-    rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
-    bridge_status: list[str] = [""]  # the bridge's last /diagnostics message
+    with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
+        seen: list[int] = []  # the controller's cycle count, from its 1 Hz diagnostics
+        rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
+        bridge_status: list[str] = [""]  # the bridge's last /diagnostics message
 
-    def on_diagnostics(msg: DiagnosticArray) -> None:
-        for s in msg.status:
-            if s.name == "virtual_rig":
-                rig_up.append(1)
-            if s.name == "can_bridge":
-                bridge_status[:] = [s.message]
-            if s.name == "controller":
-                values = {kv.key: kv.value for kv in s.values}
-                if int(values.get("cycles", "0")) > 0:
-                    seen.append(1)
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            for s in msg.status:
+                if s.name == "virtual_rig":
+                    rig_up.append(1)
+                if s.name == "can_bridge":
+                    bridge_status[:] = [s.message]
+                if s.name == "controller":
+                    values = {kv.key: kv.value for kv in s.values}
+                    if int(values.get("cycles", "0")) > 0:
+                        seen.append(1)
 
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
-    try:
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         # the controller's status carries x_d, x_p, i_v, F_p: enough for the metrics, and a
         # quarter of the 1 kHz traffic of recording every topic
         procs["recorder"] = NodeProcess(
@@ -104,40 +96,28 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
             f"delay_samples:={delay_samples}", "-p", f"structure:={structure}",
             "-p", f"control_rate_hz:={rate!r}",
             domain=domain, log_dir=logs)
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and (
-                node.count_subscribers("/ehydraulic/joint_states") < 1  # the controller
-                or node.count_subscribers("/controller/status") < 1  # the recorder
-                or node.count_publishers("/ehydraulic/servovalve_current") < 1):
-            executor.spin_once(timeout_sec=0.05)
-        while time.monotonic() < deadline and not rig_up:  # numba may still be compiling
-            executor.spin_once(timeout_sec=0.05)
+        spin_until(executor, lambda: (
+            node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
+            and node.count_subscribers("/controller/status") >= 1  # the recorder
+            and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
+        spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
                                           "autostart:=true", domain=domain, log_dir=logs)
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and not seen:
-            executor.spin_once(timeout_sec=0.05)
+        def started() -> bool:
             for name, p in procs.items():
                 if not p.running():
                     raise RuntimeError(f"{name} exited:\n{p.log()}")
-        if not seen:
+            return bool(seen)
+
+        if not spin_until(executor, started, 60.0, 0.05):
             raise RuntimeError(f"the controller got no measurement within 60 s; logs in {logs}")
         time.sleep(duration)  # this process stays off the 1 kHz path
-        end = time.monotonic() + 2.0  # one more bridge diagnostic: its state at the end
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+        spin_until(executor, lambda: False, 2.0, 0.05)  # one more bridge diagnostic
         codes = {}
         for name in ("can_bridge", "controller", "virtual_rig", "recorder"):
             if name == "recorder":
                 time.sleep(0.3)
             codes[name] = procs[name].stop()
-    finally:
-        for p in procs.values():
-            if p.running():
-                p.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
     run = load_run(bag)
     t = run.status_t
     (t0, t1, m), = segment_metrics(run, [float(t[0]), float(t[-1]) + 1e-9],

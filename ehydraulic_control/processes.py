@@ -12,9 +12,11 @@ import signal as signals
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["NodeProcess", "ros_env"]
+__all__ = ["NodeProcess", "node_group", "ros_env", "ros_probe", "spin_until"]
 
 BIN = Path(sys.executable).parent
 
@@ -36,11 +38,14 @@ class NodeProcess:
 
     def __init__(self, executable: str, *args: str, domain: int, log_dir: Path,
                  cwd: Path | None = None) -> None:
-        self.name = executable
+        # a console script of the venv, or a Python script by its path (benchmarks)
+        script = executable.endswith(".py")
+        self.name = Path(executable).stem if script else executable
+        command = [sys.executable, executable] if script else [str(BIN / executable)]
         log_dir.mkdir(parents=True, exist_ok=True)
-        self.log_path = log_dir / f"{executable}-{time.monotonic_ns()}.log"
+        self.log_path = log_dir / f"{self.name}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "w")
-        self.proc = subprocess.Popen([str(BIN / executable), *args], env=ros_env(domain),
+        self.proc = subprocess.Popen([*command, *args], env=ros_env(domain),
                                      stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True, cwd=cwd)
 
@@ -70,3 +75,45 @@ class NodeProcess:
         if not self._log.closed:
             self._log.flush()
         return self.log_path.read_text()
+
+
+@contextmanager
+def node_group() -> Iterator[dict[str, NodeProcess]]:
+    """A dict to start nodes into; any still running when the block ends is stopped."""
+    procs: dict[str, NodeProcess] = {}
+    try:
+        yield procs
+    finally:
+        for p in procs.values():
+            if p.running():
+                p.stop()
+
+
+@contextmanager
+def ros_probe(domain: int, name: str = "probe"):
+    """An rclpy context of its own on ``domain``, a node and its executor; all shut down after."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def spin_until(executor, condition: Callable[[], bool], timeout: float,
+               period: float = 0.02) -> bool:
+    """Spin ``executor`` until ``condition()`` or ``timeout`` seconds (a bounded poll)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=period)
+    return condition()

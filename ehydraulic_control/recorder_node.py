@@ -98,6 +98,7 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {', '.join(self.patterns)} to {self.bag.path}")
         self._recorded: dict[str, object] = {}
         self._definitions: dict[str, tuple[str, str]] = {}
+        self._publisher_counts: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
         self.unsupported: dict[str, str] = {}
         self.dropped_on_write = 0
@@ -145,6 +146,8 @@ class RecorderNode(Node):
             qos, raw=True)
 
     def _discover(self) -> None:
+        # publisher counts for the drop detection, refreshed here, not per message
+        self._publisher_counts = {t: self.count_publishers(t) for t in self._recorded}
         for topic, types in self.get_topic_names_and_types():
             if topic in self._recorded or topic in self.unsupported or \
                     not self._wanted(topic):
@@ -163,7 +166,7 @@ class RecorderNode(Node):
             self.bag.add_topic(topic, *self._definitions[topic], self._offered_qos(topic)[1])
         counts = self.bag.topics[topic]
         seq = info.get("publication_sequence_number")
-        if seq is not None and self.count_publishers(topic) == 1:
+        if seq is not None and self._publisher_counts.get(topic) == 1:
             last = self._sequence.get(topic)
             if last is not None and seq > last + 1:
                 counts.dropped += seq - last - 1  # gaps from a single publisher

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .analysis import RunData, load_run, segment_metrics
-from .processes import NodeProcess
+from .processes import NodeProcess, node_group, ros_probe, spin_until
 
 __all__ = ["DemoError", "DemoResult", "run_ros_demo"]
 
@@ -38,12 +38,7 @@ class DemoResult:
 
 
 def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return
-        executor.spin_once(timeout_sec=0.02)
-    if not condition():
+    if not spin_until(executor, condition, timeout):
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
 
 
@@ -51,8 +46,6 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = No
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, log=print) -> DemoResult:
     """Run the demo; returns the bag, its metrics per segment and the exit codes."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from rosgraph_msgs.msg import Clock
@@ -74,17 +67,11 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = No
     log(f"ROS demo on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz) + controller "
         f"(io_linearizing, poles -{pole:g}) + recorder, as separate processes")
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node("ehydraulic_demo", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    sim_time = [0.0]
-    node.create_subscription(Clock, "/clock", lambda m: sim_time.__setitem__(
-        0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
-    procs: dict[str, NodeProcess] = {}
-    codes: dict[str, int] = {}
-    try:
+    with ros_probe(domain, "ehydraulic_demo") as (node, executor), node_group() as procs:
+        sim_time = [0.0]
+        node.create_subscription(Clock, "/clock", lambda m: sim_time.__setitem__(
+            0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+        codes: dict[str, int] = {}
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
@@ -148,13 +135,6 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = No
             if name == "recorder":
                 time.sleep(0.3)  # the last samples in flight reach the recorder
             codes[name] = procs[name].stop(sig=signal.SIGINT)
-    finally:
-        for p in procs.values():
-            if p.running():
-                p.stop()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
     run = load_run(bag)
     segments = segment_metrics(run, [0.0, t_change, float(run.status_t[-1]) + 1e-9],

@@ -23,6 +23,7 @@ The friction-derivative guard (``friction_slope_max``) bounds dF_f/dv in the
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 
@@ -52,8 +53,12 @@ __all__ = ["SAMPLED_STRUCTURES", "SampledController", "predict_state",
 SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
 
 
+@functools.cache
 def _plant(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7):
-    """The plant integrator and the nominal model's option vector (valve lag or ideal)."""
+    """The plant integrator and the nominal model's options (valve lag or ideal).
+
+    Cached: the predictor and the sampled force loop ask for it every cycle.
+    """
     from ehydraulic_sim.plant import PlantOptions, integrate_hold, substeps_for
 
     options = PlantOptions(valve_bandwidth_hz=valve_bandwidth_hz, valve_damping=valve_damping)

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import os
-import time
-from collections.abc import Callable
 
-from ehydraulic_control.processes import NodeProcess, ros_env
+from ehydraulic_control.processes import NodeProcess, ros_env, spin_until
 
 __all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_until",
            "trigger"]
@@ -15,16 +13,6 @@ __all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_un
 def domain_id() -> int:
     """A ROS_DOMAIN_ID for this test run (1..100), unless the caller set one."""
     return int(os.environ.get("EHYDRAULIC_TEST_DOMAIN", 1 + os.getpid() % 100))
-
-
-def spin_until(executor, condition: Callable[[], bool], timeout: float) -> bool:
-    """Spin ``executor`` until ``condition()`` or ``timeout`` seconds (bounded poll)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        executor.spin_once(timeout_sec=0.02)
-    return condition()
 
 
 def call(executor, future, timeout: float = 20.0):

@@ -11,6 +11,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rosutil import NodeProcess, domain_id
 
+from ehydraulic_control.processes import ros_probe
+
 
 @pytest.fixture(scope="session")
 def ros_domain() -> int:
@@ -20,18 +22,8 @@ def ros_domain() -> int:
 @pytest.fixture
 def ros(ros_domain):
     """An initialised rclpy context and a probe node on the test's domain."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain)
-    node = rclpy.create_node("test_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
+    with ros_probe(ros_domain, "test_probe") as probe:
+        yield probe
 
 
 @pytest.fixture
