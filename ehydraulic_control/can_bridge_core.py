@@ -25,7 +25,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .canopen_devices import (
     CW_ACTIVE,
@@ -90,7 +90,6 @@ class Counters:
     heartbeat_losses: int = 0
     emcy: int = 0
     command_timeouts: int = 0
-    per_id: dict[int, int] = field(default_factory=dict)
 
 
 def _frame_audit(bridge: CanBridge):

@@ -263,7 +263,7 @@ class CanBridgeNode(LifecycleNode):
             c = bridge.counters
             values = {"valve_state": bridge.valve_state, "running": bridge.running,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
-                      **{k: v for k, v in vars(c).items() if k != "per_id"}}
+                      **vars(c)}
             if bridge.fault:
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:
