@@ -38,18 +38,36 @@ from .canopen_devices import (
     state_of_status,
 )
 
-__all__ = ["BusSettings", "CanBridge", "Sample"]
+__all__ = ["SYNC_MODES", "BusSettings", "CanBridge", "Sample"]
+
+SYNC_MODES = ("periodic", "lockstep")
 
 
 @dataclass(frozen=True)
 class BusSettings:
-    """python-can bus: ``interface`` (socketcan, udp_multicast, virtual, …), ``channel``."""
+    """python-can bus: ``interface`` (socketcan, udp_multicast, virtual, …), ``channel``.
+
+    ``sync_mode`` "periodic" (a rig): SYNC every ``sync_period_s`` of wall time.
+    "lockstep" (a simulated rig locked to the SYNC only): the next SYNC goes out
+    once the command answering the last sample is on the bus, or after
+    ``lockstep_timeout_s`` (counted as a miss), so that the chain has exactly
+    one sample of delay whatever the processes' stalls.
+    """
 
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 1_000_000
     sync_period_s: float = 0.001
     command_timeout_s: float = 0.1
+    sync_mode: str = "periodic"
+    lockstep_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.sync_mode not in SYNC_MODES:
+            raise ValueError(f"sync_mode = {self.sync_mode!r} must be one of {SYNC_MODES}")
+        if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0.0):
+            raise ValueError(f"lockstep_timeout_s = {self.lockstep_timeout_s!r} s must be "
+                             f"positive")
 
     def bus_kwargs(self) -> dict[str, object]:
         kwargs: dict[str, object] = {"interface": self.interface, "channel": self.channel}
@@ -64,17 +82,23 @@ class BusSettings:
 class Sample:
     """One measurement from the input module: SI values and the problems of bad channels.
 
-    ``time`` [s since the epoch] is the SYNC grid: the start plus the sample's
-    number times the SYNC period, so that samples are evenly spaced whatever
-    the thread latencies (the controller differentiates the position with it;
-    a lost TPDO shifts the grid by one period, counted in ``samples``).
+    ``stamp_ns`` [ns since the epoch] is the SYNC grid: the start plus the
+    sample's number times the SYNC period, in integer nanoseconds, so that
+    samples are evenly spaced whatever the thread latencies (the controller
+    differentiates the position with it; a lost TPDO shifts the grid by one
+    period, counted in ``samples``).
     """
 
-    time: float
+    stamp_ns: int
     x_p: float
     p_b: float
     p_t: float
     problems: tuple[str, ...] = ()
+
+    @property
+    def time(self) -> float:
+        """The stamp [s since the epoch]."""
+        return self.stamp_ns * 1e-9
 
 
 @dataclass
@@ -90,6 +114,7 @@ class Counters:
     heartbeat_losses: int = 0
     emcy: int = 0
     command_timeouts: int = 0
+    lockstep_misses: int = 0
 
 
 def _frame_audit(bridge: CanBridge):
@@ -140,7 +165,7 @@ class CanBridge:
         self.control_word = CW_DISABLED
         self.running = False
         self.last_sync_time = 0.0
-        self.start_time = 0.0
+        self.start_ns = 0
         self.last_command_time = -math.inf
         self.timed_out = False
         self.heartbeat: dict[str, float] = {}
@@ -151,6 +176,8 @@ class CanBridge:
         self.expected_lengths: dict[int, int] = {}
         self._lock = threading.Lock()
         self._nodes: dict[str, object] = {}
+        self._answered = 0  # lockstep: samples passed on before the last command
+        self._answer = threading.Event()
 
     # ------------------------------------------------------------ bus
 
@@ -241,8 +268,9 @@ class CanBridge:
         for node in self._nodes.values():
             node.nmt.state = "OPERATIONAL"
         self.running = True
-        self.start_time = time.time()
+        self.start_ns = time.time_ns()
         self.counters.samples = 0
+        self._answered = 0
         self._inputs, self._input_counts, self._emitted = {}, {}, 0
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
@@ -273,8 +301,22 @@ class CanBridge:
             self.last_bus_error = f"SYNC: {type(exc).__name__}: {exc}"
         self._send(0, CW_DISABLED)
 
+    def _send_sync(self) -> bool:
+        try:
+            self.last_sync_time = time.time()  # the instant the devices sample
+            self.network.send_message(0x080, b"")
+            self.counters.sync += 1
+            return True
+        except Exception as exc:  # CanError, OSError (ENOBUFS) …
+            self.counters.bus_errors += 1
+            self.last_bus_error = f"SYNC: {type(exc).__name__}: {exc}"
+            return False
+
     def _sync_loop(self) -> None:
         """The SYNC producer: a deadline loop at the period (absolute deadlines, no drift)."""
+        if self.bus_settings.sync_mode == "lockstep":
+            self._lockstep_loop()
+            return
         period = self.bus_settings.sync_period_s
         deadline = time.perf_counter()
         while self.running:
@@ -284,14 +326,30 @@ class CanBridge:
                 time.sleep(remaining)  # no spin: it would hold the GIL from the receivers
             if remaining < -5 * period:  # far behind (a stall): start afresh, no burst
                 deadline = time.perf_counter()
-            try:
-                self.last_sync_time = time.time()  # the instant the devices sample
-                self.network.send_message(0x080, b"")
-                self.counters.sync += 1
-            except Exception as exc:  # CanError, OSError (ENOBUFS) …
-                self.counters.bus_errors += 1
-                self.last_bus_error = f"SYNC: {type(exc).__name__}: {exc}"
+            if not self._send_sync():
                 time.sleep(period)
+
+    def _lockstep_loop(self) -> None:
+        """Simulation: a SYNC once the last sample's command is sent (:class:`BusSettings`)."""
+        period = self.bus_settings.sync_period_s
+        timeout = self.bus_settings.lockstep_timeout_s
+        while self.running:
+            if self.fault:  # no samples are passed on: nothing to wait for
+                time.sleep(period)
+                self._send_sync()
+                continue
+            target = self.counters.samples + 1
+            self._answer.clear()
+            if not self._send_sync():
+                time.sleep(period)
+                continue
+            deadline = time.perf_counter() + timeout
+            while self.running and self._answered < target:
+                left = deadline - time.perf_counter()
+                if left <= 0.0 or not self._answer.wait(left):
+                    self.counters.lockstep_misses += 1
+                    break
+                self._answer.clear()
 
     def _send(self, setpoint: int, word: int) -> None:
         node = self._nodes["valve"]
@@ -322,6 +380,8 @@ class CanBridge:
         self.counters.commands += 1
         self.timed_out = False
         self._send(counts, CW_ACTIVE)
+        self._answered = self.counters.samples
+        self._answer.set()
         return True
 
     def _on_input_pdo(self, name: str, pdo) -> None:
@@ -347,7 +407,8 @@ class CanBridge:
         if problems:
             self.counters.invalid_channels += 1
         # the n-th sample answers the n-th SYNC: stamped on the SYNC grid
-        stamp = self.start_time + self.counters.samples * self.bus_settings.sync_period_s
+        stamp = self.start_ns + round(self.counters.samples * self.bus_settings.sync_period_s
+                                      * 1e9)
         self.counters.samples += 1
         self.on_sample(Sample(stamp, values["piston"], values["p_b"], values["p_t"],
                               tuple(problems)))

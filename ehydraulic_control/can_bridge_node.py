@@ -5,7 +5,10 @@ A managed (rclpy.lifecycle) node. configure: load and check the device file
 bus. activate: SDO set-up, PDO mappings, NMT start, SYNC at the control
 rate, valve DISABLED → HOLD → ACTIVE (:class:`can_bridge_core.CanBridge`).
 deactivate and shutdown: set-point 0 and DISABLED on the bus before the
-SYNC stops and the bus closes. ``~/reset`` (std_srvs/Trigger) clears a
+SYNC stops and the bus closes. ``sync_mode: lockstep`` (a simulated rig
+only) waits for each sample's answer before the next SYNC and publishes
+/clock with the sample stamps (run the controller with use_sim_time).
+``~/reset`` (std_srvs/Trigger) clears a
 latched device fault once the devices are heard again. Bus errors are
 reported and the bus reopened with back-off (0.1 s doubling to 5 s).
 """
@@ -19,10 +22,11 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from .can_bridge_core import BusSettings, CanBridge, Sample
+from .can_bridge_core import SYNC_MODES, BusSettings, CanBridge, Sample
 from .canopen_devices import ConfigError, load_devices
 from .ros_io import (
     JOINT_STATES_TOPIC,
@@ -70,6 +74,11 @@ class CanBridgeNode(LifecycleNode):
                 read_only=True)
         declare(self, "command_timeout_s", 0.1, "No command for this long: set-point 0 and "
                 "HOLD [s].", low=0.001, high=60.0, read_only=True)
+        declare(self, "sync_mode", "periodic", "periodic: SYNC every period (a rig); "
+                "lockstep: the next SYNC once the last sample is answered (a simulated rig "
+                "locked to the SYNC, virtual_rig).", choices=SYNC_MODES, read_only=True)
+        declare(self, "lockstep_timeout_s", 0.5, "lockstep: longest wait for the answering "
+                "command before the next SYNC [s].", low=0.001, high=60.0, read_only=True)
         declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at activate [s].", low=0.01,
                 high=10.0, read_only=True)
         self.bridge: CanBridge | None = None
@@ -77,7 +86,7 @@ class CanBridgeNode(LifecycleNode):
         self._backoff = 0.1
         self._reopen_at = math.inf
         self._resume = False
-        self._pub_joints = self._pub_press = None
+        self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._samples: deque[Sample] = deque(maxlen=100)
         self._wake = self.create_guard_condition(self._publish_samples)
@@ -103,30 +112,28 @@ class CanBridgeNode(LifecycleNode):
 
     # ------------------------------------------------------------ lifecycle
 
+    def _failed(self, what: str, exc: Exception) -> TransitionCallbackReturn:
+        self.problem = f"{what} failed: {exc}"
+        self.get_logger().error(self.problem)
+        return TransitionCallbackReturn.FAILURE
+
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         path = self.get_parameter("device_file").value or str(default_device_file())
         try:
             devices = load_devices(path)
-        except ConfigError as exc:
-            self.problem = f"configure failed: {exc}"
-            self.get_logger().error(self.problem)
-            return TransitionCallbackReturn.FAILURE
-        bus = BusSettings(
-            interface=self.get_parameter("interface").value,
-            channel=self.get_parameter("channel").value,
-            bitrate=self.get_parameter("bitrate").value,
-            sync_period_s=1.0 / self.get_parameter("control_rate_hz").value,
-            command_timeout_s=self.get_parameter("command_timeout_s").value)
+            bus = self._bus_settings()
+        except (ConfigError, ValueError) as exc:
+            return self._failed("configure", exc)
         self.bridge = CanBridge(devices, bus, self._on_sample)
         try:
             self.bridge.open()
         except ConnectionError as exc:
-            self.problem = f"configure failed: {exc}"
-            self.get_logger().error(self.problem)
             self.bridge = None
-            return TransitionCallbackReturn.FAILURE
+            return self._failed("configure", exc)
         self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
         self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
+        if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
+            self._pub_clock = self.create_publisher(Clock, "/clock", 10)
         self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""
@@ -134,14 +141,23 @@ class CanBridgeNode(LifecycleNode):
                                f"{devices.valve.node_id}, io node {devices.io.node_id}")
         return TransitionCallbackReturn.SUCCESS
 
+    def _bus_settings(self) -> BusSettings:
+        return BusSettings(
+            interface=self.get_parameter("interface").value,
+            channel=self.get_parameter("channel").value,
+            bitrate=self.get_parameter("bitrate").value,
+            sync_period_s=1.0 / self.get_parameter("control_rate_hz").value,
+            command_timeout_s=self.get_parameter("command_timeout_s").value,
+            sync_mode=self.get_parameter("sync_mode").value,
+            lockstep_timeout_s=self.get_parameter("lockstep_timeout_s").value)
+
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self.bridge.start(self.get_parameter("sdo_timeout_s").value)
         except (ConnectionError, ConfigError) as exc:
-            self.problem = f"activate failed: {exc}"
-            self.get_logger().error(self.problem)
-            return TransitionCallbackReturn.FAILURE
-        self.get_logger().info("active: SYNC running, valve ACTIVE")
+            return self._failed("activate", exc)
+        self.get_logger().info(f"active: SYNC running ({self.bridge.bus_settings.sync_mode}),"
+                               f" valve ACTIVE")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -160,10 +176,10 @@ class CanBridgeNode(LifecycleNode):
             if entity is not None:
                 (self.destroy_subscription if name == "_sub" else self.destroy_timer)(entity)
                 setattr(self, name, None)
-        for pub in (self._pub_joints, self._pub_press):
+        for pub in (self._pub_joints, self._pub_press, self._pub_clock):
             if pub is not None:
                 self.destroy_publisher(pub)
-        self._pub_joints = self._pub_press = None
+        self._pub_joints = self._pub_press = self._pub_clock = None
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._teardown()
@@ -194,7 +210,9 @@ class CanBridgeNode(LifecycleNode):
             sample = self._samples.popleft()
             if self._pub_joints is None:
                 continue
-            stamp = time_from_ns(round(sample.time * 1e9))
+            stamp = time_from_ns(sample.stamp_ns)
+            if self._pub_clock is not None:
+                self._pub_clock.publish(Clock(clock=stamp))
             self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"),
                                                 effort=(sample.p_b, sample.p_t)))
             self._pub_joints.publish(joint_state(stamp, ("piston",), position=(sample.x_p,)))

@@ -6,12 +6,16 @@ leave the machine, so the demo runs in a network namespace of its own
 re-executes the command there when it is not there yet. ROS traffic stays
 on loopback inside the same namespace.
 
-The controller runs the paper's tanh step at poles −250 (autostart) with the
-predictor over one sample (``delay_samples`` 1): a sample taken at SYNC comes
-back as a set-point about one period later (bridge, DDS, controller, bridge),
-and the continuous law is unstable with that delay (sample-rate issue). The
-bridge is configured and activated at start (autostart); the bag is read
-back for the tracking metrics, printed beside the plant_sim figure.
+The controller runs the paper's tanh step (autostart) with the predictor
+over one sample (``delay_samples`` 1): the virtual rig applies a set-point
+at the SYNC after the sample it answers (a synchronous RPDO), one sample of
+delay, with which the continuous law is unstable (sample-rate issue).
+``--sync lockstep`` (the default) has the bridge send the next SYNC only
+once the answer is on the bus and publish /clock (the controller runs on
+simulated time), so that the run does not depend on the processes'
+stalls; ``--sync periodic`` is the rig's real-time SYNC. The bag is read
+back and its metrics printed beside :func:`chain_counterpart`, the offline
+runner as the chain sees the loop.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from pathlib import Path
 
 from .processes import NodeProcess, node_group, ros_probe, spin_until
 
-__all__ = ["in_netns", "run_can_demo"]
+__all__ = ["chain_counterpart", "in_netns", "run_can_demo"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
 GROUP = "239.74.163.2"
@@ -46,55 +50,83 @@ def in_netns(argv: list[str]) -> int | None:
     return subprocess.call([unshare, *flags, "sh", "-c", script, "sh", *argv], env=env)
 
 
-def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
+def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float):
+    """The offline runner as the SYNC-locked CAN chain sees the loop (same law and gains).
+
+    The controller node's defaults for ``structure`` and ``delay_samples``;
+    the command applied one SYNC late (``command_delay`` 1), 16-bit inputs,
+    the velocity estimated from the position as the node does without a
+    velocity channel. Returns the :class:`SimulationResult`.
+    """
+    from ehydraulic_sim.runner import run_closed_loop
+    from ehydraulic_sim.sensors import SensorOptions
+
+    from .rig import default_rig
+    from .supervisor import ControllerSettings, make_law
+
+    rig = default_rig()
+    settings = ControllerSettings(structure=structure, delay_samples=delay_samples,
+                                  control_rate=rate)
+    return run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
+                           duration=duration, control_rate=rate, command_delay=1,
+                           sensor_options=SensorOptions(adc_bits=16),
+                           velocity_cutoff_hz=settings.velocity_cutoff_hz)
+
+
+def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
-                 log=print) -> dict[str, object]:
+                 sync: str = "lockstep", log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns)."""
-    from diagnostic_msgs.msg import DiagnosticArray
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     from .analysis import load_run, segment_metrics
     from .rig import default_rig
 
     domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
     # Four Python processes at 1 kHz on a small machine: the EventsExecutor keeps the
-    # controller and the bridge answering every SYNC (the recorder keeps its own).
+    # controller answering sooner (the bridge and the recorder keep their own).
     os.environ.setdefault("EHYDRAULIC_EXECUTOR", "events")
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     logs = out / f"demo-can-{stamp}-logs"
     bag = out / f"demo-can-{stamp}.mcap"
+    lockstep = sync == "lockstep"
     bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
            f"control_rate_hz:={rate!r}"]
+    # lockstep: nothing the recorder costs can disturb the loop, so it takes every topic;
+    # periodic: the controller's status only (x_d, x_p, i_v, F_p), a quarter of the traffic
+    topics = "/controller/status, /diagnostics, /parameter_events, /rosout"
+    if lockstep:
+        topics += (", /ehydraulic/joint_states, /ehydraulic/pressures, "
+                   "/ehydraulic/servovalve_current, /clock")
+    cycles_needed = round((duration + 0.3) * rate)
     with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
-        seen: list[int] = []  # the controller's cycle count, from its 1 Hz diagnostics
+        cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
         rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
-        bridge_status: list[str] = [""]  # the bridge's last /diagnostics message
+        bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for s in msg.status:
+                values = {kv.key: kv.value for kv in s.values}
                 if s.name == "virtual_rig":
                     rig_up.append(1)
                 if s.name == "can_bridge":
-                    bridge_status[:] = [s.message]
+                    bridge.update(values, message=s.message,
+                                  fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
-                    values = {kv.key: kv.value for kv in s.values}
-                    if int(values.get("cycles", "0")) > 0:
-                        seen.append(1)
+                    cycles[0] = int(values.get("cycles", "0"))
 
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
-        # the controller's status carries x_d, x_p, i_v, F_p: enough for the metrics, and a
-        # quarter of the 1 kHz traffic of recording every topic
         procs["recorder"] = NodeProcess(
-            "recorder", "--ros-args", "-p", f"output:={bag}", "-p",
-            "topics:=[/controller/status, /diagnostics, /parameter_events, /rosout]",
+            "recorder", "--ros-args", "-p", f"output:={bag}", "-p", f"topics:=[{topics}]",
             domain=domain, log_dir=logs)
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus,
                                            domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "-p", "autostart:=true", "-p",
             f"delay_samples:={delay_samples}", "-p", f"structure:={structure}",
-            "-p", f"control_rate_hz:={rate!r}",
+            "-p", f"control_rate_hz:={rate!r}", "-p", f"use_sim_time:={str(lockstep).lower()}",
             domain=domain, log_dir=logs)
         spin_until(executor, lambda: (
             node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
@@ -102,54 +134,85 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.8,
             and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
         spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
-                                          "autostart:=true", domain=domain, log_dir=logs)
-        def started() -> bool:
+                                          "autostart:=true", "-p", f"sync_mode:={sync}",
+                                          domain=domain, log_dir=logs)
+
+        def done() -> bool:
             for name, p in procs.items():
                 if not p.running():
                     raise RuntimeError(f"{name} exited:\n{p.log()}")
-            return bool(seen)
+            # a latched device fault stops the measurements: the run ends there
+            return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
 
-        if not spin_until(executor, started, 60.0, 0.05):
-            raise RuntimeError(f"the controller got no measurement within 60 s; logs in {logs}")
-        time.sleep(duration)  # this process stays off the 1 kHz path
-        spin_until(executor, lambda: False, 2.0, 0.05)  # one more bridge diagnostic
+        t_wall = time.monotonic()
+        # diagnostics come at 1 Hz: this process stays off the 1 kHz path
+        if not spin_until(executor, done, 120.0, 0.05):
+            raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
+                               f"in 120 s; logs in {logs}")
+        wall = time.monotonic() - t_wall
+        spin_until(executor, lambda: False, 1.2, 0.05)  # one more bridge diagnostic
         codes = {}
         for name in ("can_bridge", "controller", "virtual_rig", "recorder"):
             if name == "recorder":
                 time.sleep(0.3)
             codes[name] = procs[name].stop()
     run = load_run(bag)
-    t = run.status_t
-    (t0, t1, m), = segment_metrics(run, [float(t[0]), float(t[-1]) + 1e-9],
-                                   i_rated=default_rig().i_rated)
-    result = {"bag": str(bag), "exit_codes": codes, "samples": len(t),
-              "max_abs_error_mm": m.max_abs_error * 1e3, "rms_error_mm": m.rms_error * 1e3,
-              "saturated_share": m.saturated_share, "duration_s": t1 - t0,
+    running = run.status_t[run.status["state"] == 2.0]
+    t0 = float(running[0]) if len(running) else float(run.status_t[0])
+    segments = segment_metrics(run, [t0, t0 + duration], i_rated=default_rig().i_rated)
+    if not segments:
+        raise RuntimeError(f"the controller never reached RUN (bridge: {bridge['message']}); "
+                           f"logs in {logs}")
+    (_, _, m), = segments
+    offline = chain_counterpart(structure, delay_samples, rate, duration).metrics()
+    result = {"bag": str(bag), "exit_codes": codes, "samples": len(run.status_t),
+              "sync": sync, "max_abs_error_mm": m.max_abs_error * 1e3,
+              "rms_error_mm": m.rms_error * 1e3, "saturated_share": m.saturated_share,
+              "offline_max_abs_error_mm": offline.max_abs_error * 1e3,
+              "offline_rms_error_mm": offline.rms_error * 1e3, "wall_s": wall,
               "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
-              "bridge": bridge_status[0]}
+              "bridge": bridge["message"],
+              "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
+              "sync_frames": int(bridge.get("sync", "0"))}
     log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
-        f"namespace, SYNC {rate:g} Hz) + controller ({structure}, delay_samples "
+        f"namespace, SYNC {sync} at {rate:g} Hz) + controller ({structure}, delay_samples "
         f"{delay_samples}) + recorder")
-    log(f"  {len(t)} samples over {t1 - t0:.2f} s; max|e| = {m.max_abs_error * 1e3:.3f} mm, "
-        f"RMS e = {m.rms_error * 1e3:.3f} mm")
-    log(f"  bridge: {bridge_status[0]}; exit codes {codes}; bag {bag}")
+    log(f"  tanh step, first {duration:g} s of RUN: max|e| = {m.max_abs_error * 1e3:.3f} mm, "
+        f"RMS e = {m.rms_error * 1e3:.3f} mm, saturated {m.saturated_share * 100:.1f} %")
+    log(f"  offline runner as the chain sees the loop: max|e| = "
+        f"{offline.max_abs_error * 1e3:.3f} mm, RMS e = {offline.rms_error * 1e3:.3f} mm")
+    log(f"  {cycles[0]} cycles in {wall:.1f} s wall; bridge: {bridge['message']} "
+        f"({result['sync_frames']} SYNCs, {result['lockstep_misses']} lockstep misses)")
+    log(f"  exit codes {codes}; bag {bag}")
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m ehydraulic_control.can_demo [--json] [--delay N]``."""
+    """``python -m ehydraulic_control.can_demo`` (``--help`` for the options)."""
+    import argparse
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="python -m ehydraulic_control.can_demo",
+                                     description="The controller over a simulated CANopen "
+                                     "rig (virtual_rig + can_bridge), in its own netns.")
+    parser.add_argument("--structure", default="pid", choices=("pid", "io_linearizing",
+                                                                "cascade"))
+    parser.add_argument("--delay", type=int, default=1, help="the controller's "
+                        "delay_samples (predictor; the chain has one)")
+    parser.add_argument("--rate", type=float, default=1000.0, help="SYNC rate [Hz]")
+    parser.add_argument("--sync", default="lockstep", choices=("lockstep", "periodic"))
+    parser.add_argument("--duration", type=float, default=0.5, help="s of RUN analysed")
+    parser.add_argument("--out-dir", default="runs")
+    parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
+    args = parser.parse_args(argv)  # before the netns: a bad option fails at once
     code = in_netns([sys.executable, "-m", "ehydraulic_control.can_demo", *argv])
     if code is not None:
         return code
-    delay = int(argv[argv.index("--delay") + 1]) if "--delay" in argv else 1
-    rate = float(argv[argv.index("--rate") + 1]) if "--rate" in argv else 1000.0
-    structure = argv[argv.index("--structure") + 1] if "--structure" in argv else "pid"
-    out_dir = argv[argv.index("--out-dir") + 1] if "--out-dir" in argv else "runs"
-    result = run_can_demo(out_dir, delay_samples=delay, rate=rate, structure=structure,
-                          log=(lambda *a: print(*a, file=sys.stderr)) if "--json" in argv
+    result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
+                          rate=args.rate, structure=args.structure, sync=args.sync,
+                          log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
-    if "--json" in argv:
+    if args.json:
         print(json.dumps(result))
     return 0
 

@@ -29,6 +29,7 @@ from .laws import (
     Measurement,
     PIDGains,
     ReferenceSample,
+    filtered_derivative,
 )
 from .limits import saturate
 from .reference import Hold, ReferenceError, make_reference
@@ -490,8 +491,6 @@ class ControllerCore:
             return v
         if self._last_x is None or self._last_t is None or t <= self._last_t:
             return self._v_est
-        dt = t - self._last_t
         tau = 1.0 / (2.0 * math.pi * self.settings.velocity_cutoff_hz)
-        raw = (x - self._last_x) / dt
-        self._v_est += dt / (tau + dt) * (raw - self._v_est)
+        self._v_est = filtered_derivative(x, self._last_x, self._v_est, tau, t - self._last_t)
         return self._v_est

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import csv
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.laws import Measurement, ReferenceSample
+from ehydraulic_control.laws import Measurement, ReferenceSample, filtered_derivative
 from ehydraulic_control.metrics import TrackingMetrics, tracking_metrics
 from ehydraulic_control.model import pressure_force
 from ehydraulic_control.rig import RigParameters
@@ -75,18 +76,27 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                     plant_rig: RigParameters, *, duration: float, control_rate: float,
                     x0: float = 0.0, options: PlantOptions | None = None,
                     sensor_options: SensorOptions | None = None,
-                    max_step: float = DEFAULT_MAX_STEP) -> SimulationResult:
+                    max_step: float = DEFAULT_MAX_STEP,
+                    command_delay: int = 0,
+                    velocity_cutoff_hz: float | None = None) -> SimulationResult:
     """Simulate ``law`` tracking ``reference`` on the rig ``plant_rig``.
 
     ``law`` carries its own (nominal) rig; ``plant_rig`` with ``options``
     (realism, mismatch factors) is the true one, ``sensor_options`` its
     sensors. ``control_rate`` [Hz] must match the law's ``dt``. Rows hold the
-    true state at t_k; the law sees the sensor readings.
+    true state at t_k; the law sees the sensor readings. ``command_delay``
+    whole periods pass between the law's output and the valve (a synchronous
+    CANopen RPDO, applied at the next SYNC: 1); the valve holds 0 A before.
+    ``velocity_cutoff_hz``: None, the law sees the measured velocity; a
+    cutoff, it sees the position's filtered backward difference, as the
+    controller node estimates it when no velocity is measured.
     """
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration = {duration!r} s must be positive")
     if not (math.isfinite(control_rate) and control_rate > 0.0):
         raise ValueError(f"control_rate = {control_rate!r} Hz must be positive")
+    if not (isinstance(command_delay, int) and 0 <= command_delay <= 1000):
+        raise ValueError(f"command_delay = {command_delay!r} must be an integer in 0..1000")
     dt = 1.0 / control_rate
     if abs(law.dt - dt) > 1e-12 * dt:
         raise ValueError(f"law period {law.dt} s differs from 1/control_rate = {dt} s")
@@ -96,20 +106,29 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     rig_vec = sim.rig.vector()
     rows = np.empty((n, 13))
     last = None
+    pending = deque([0.0] * command_delay)
+    tau = math.inf if velocity_cutoff_hz is None else 1.0 / (2.0 * math.pi * velocity_cutoff_hz)
+    v_est, x_prev = 0.0, math.nan
     for k in range(n):
         t = sim.time
         reading = sim.read()
         if reading.position_valid or last is None:
             last = reading
         ref = reference(t)
-        out = law.update(ref, Measurement(last.x_p, last.v_p, last.p_b, last.p_t,
+        v_seen = last.v_p
+        if velocity_cutoff_hz is not None:
+            if x_prev == x_prev:  # not the first sample
+                v_est = filtered_derivative(last.x_p, x_prev, v_est, tau, dt)
+            v_seen, x_prev = v_est, last.x_p
+        out = law.update(ref, Measurement(last.x_p, v_seen, last.p_b, last.p_t,
                                           last.p_S, last.p_R))
         x_p, v_p, p_b, p_t = sim.state[:4]
         rows[k] = (t, ref.x, ref.dx, x_p, v_p, p_b, p_t,
                    pressure_force(p_b, p_t, rig_vec), out.F_pd, out.i_v, out.i_unsat,
                    out.w, out.sign)
         if k < n - 1:
-            sim.step(sim.screen(out.i_v).applied)
+            pending.append(out.i_v)
+            sim.step(sim.screen(pending.popleft()).applied)
     cols = rows.T
     return SimulationResult(*cols, i_rated=plant_rig.i_rated,
                             info={"control_rate": control_rate, "substeps": sim.n_sub})

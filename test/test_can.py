@@ -42,10 +42,10 @@ class Chain:
     """Bridge + virtual rig + a controller core answering inside the sample callback."""
 
     def __init__(self, structure: str = "pid", delay: int = 0, control: bool = True,
-                 device_file: str = "can_devices.yaml") -> None:
+                 device_file: str = "can_devices.yaml", sync_mode: str = "periodic") -> None:
         self.devices = load_devices(CONFIG / device_file)
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
-                               command_timeout_s=0.05)
+                               command_timeout_s=0.05, sync_mode=sync_mode)
         self.sim = PlantSimulator(RIG, 1e-3)
         self.rig = VirtualRig(self.devices, self.bus, self.sim)
         self.rig.open()
@@ -66,12 +66,14 @@ class Chain:
             reason = "; ".join(s.problems)
             i_v = self.core.bad_input(reason)
         else:
-            r = self.core.step(s.time, s.x_p, None, s.p_b, s.p_t, wall_time=s.time)
+            # seconds since the start: exact 1 ms steps (epoch seconds resolve 0.24 µs)
+            t = (s.stamp_ns - self.bridge.start_ns) * 1e-9
+            r = self.core.step(t, s.x_p, None, s.p_b, s.p_t, wall_time=t)
             i_v = r.i_v
             if self.core.state == "DISABLED" and len(self.samples) > 5:
                 self.core.enable()
                 self.core.start()
-            self.rows.append((s.time, r.values["x_d"], s.x_p, self.core.state))
+            self.rows.append((t, r.values["x_d"], s.x_p, self.core.state))
         self.bridge.command(i_v)
 
     def close(self) -> None:
@@ -123,6 +125,36 @@ def test_chain_tracks_the_tanh_step(chain, structure, delay):
     assert np.sqrt(np.mean(e * e)) < 3.0 * offline.metrics().rms_error + 0.05e-3
     assert c.bridge.counters.samples >= 500 and c.bridge.valve_state == "ACTIVE"
 
+
+
+@pytest.mark.parametrize("structure", ["pid", "io_linearizing"])
+def test_lockstep_sync_makes_controller_stalls_harmless(chain, structure):
+    """sync_mode lockstep: answers 2-30 ms late change no sample; the chain is its offline model."""
+    import random
+    import threading
+
+    from ehydraulic_control.can_demo import chain_counterpart
+
+    def run(stalls: bool) -> np.ndarray:
+        c = chain(structure=structure, delay=1, sync_mode="lockstep")
+        if stalls:
+            answer, pick = c.bridge.on_sample, random.Random(7).choice
+            c.bridge.on_sample = lambda s: threading.Timer(
+                pick([0.0, 0.0, 0.002, 0.01, 0.03]), answer, (s,)).start()
+        c.bridge.start()
+        assert _wait(lambda: sum(r[3] == "RUN" for r in c.rows) >= 300, 60.0)
+        c.close()
+        misses = c.bridge.counters.lockstep_misses
+        assert misses <= 1, misses  # the first SYNC, before the devices are OPERATIONAL
+        return np.array([x - xd for _, xd, x, state in c.rows if state == "RUN"][:300])
+
+    steady, stalled = run(False), run(True)
+    np.testing.assert_array_equal(stalled, steady)
+    offline = chain_counterpart(structure, 1, 1000.0, 0.299)
+    e_off = offline.error[offline.t >= 0.0]
+    # measured: PID 0.2305 vs 0.2309 mm, near-IO 1.154 vs 1.151 mm (16-bit ADC vs 15-bit p)
+    assert np.max(np.abs(steady)) == pytest.approx(np.max(np.abs(e_off)), rel=0.02)
+    assert np.sqrt(np.mean(steady**2)) == pytest.approx(np.sqrt(np.mean(e_off**2)), rel=0.02)
 
 def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     c = chain(control=False)
@@ -277,3 +309,10 @@ def test_position_from_a_cia406_encoder(chain):
     assert c.rig.encoder is not None
     c.rig.encoder.nmt.stop_heartbeat()
     assert _wait(lambda: bool(c.bridge.check()) and "encoder (node 3)" in c.bridge.fault, 2.0)
+
+
+def test_bus_settings_refuse_an_unknown_sync_mode():
+    with pytest.raises(ValueError, match="sync_mode = 'free' must be one of"):
+        BusSettings(sync_mode="free")
+    with pytest.raises(ValueError, match="lockstep_timeout_s"):
+        BusSettings(sync_mode="lockstep", lockstep_timeout_s=0.0)

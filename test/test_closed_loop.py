@@ -177,3 +177,52 @@ def test_pid_conditional_integration_does_not_wind_up(rig):
             assert law.integral > 1.0  # 1 s × 30 × 0.05: wound up
         else:
             assert law.integral < 0.01  # held near the clamp
+
+
+class _Recording:
+    """A law that answers a known current sequence and records what it was given."""
+
+    def __init__(self, dt: float, currents) -> None:
+        self.dt = dt
+        self.currents = list(currents)
+        self.seen = []
+
+    def update(self, ref, m):
+        from ehydraulic_control.laws import ControlOutput
+
+        self.seen.append(m)
+        i_v = self.currents[len(self.seen) - 1]
+        return ControlOutput(i_v, i_v, 0.0, 0.0, 0.0, 1.0)
+
+
+def test_command_delay_applies_each_current_one_period_late(rig):
+    """command_delay 1 (a synchronous RPDO) = the law answering one period later."""
+    dt, n = 1e-3, 40
+    currents = [0.002 * np.sin(0.3 * k) for k in range(n + 1)]
+    late = run_closed_loop(_Recording(dt, currents), Hold(0.0), rig, duration=n * dt,
+                           control_rate=1e3, command_delay=1)
+    shifted = run_closed_loop(_Recording(dt, [0.0, *currents]), Hold(0.0), rig,
+                              duration=n * dt, control_rate=1e3)
+    np.testing.assert_array_equal(late.x_p, shifted.x_p)
+    assert np.max(np.abs(late.x_p - late.x_p[0])) > 1e-5  # the currents moved the piston
+    with pytest.raises(ValueError, match="command_delay"):
+        run_closed_loop(_Recording(dt, currents), Hold(0.0), rig, duration=dt,
+                        control_rate=1e3, command_delay=-1)
+
+
+def test_velocity_estimate_is_the_filtered_backward_difference(rig):
+    from ehydraulic_control.laws import filtered_derivative
+
+    dt, n, cutoff = 1e-3, 60, 200.0
+    law = _Recording(dt, [0.004] * (n + 1))
+    r = run_closed_loop(law, Hold(0.0), rig, duration=n * dt, control_rate=1e3,
+                        velocity_cutoff_hz=cutoff)
+    tau = 1.0 / (2.0 * np.pi * cutoff)
+    v = 0.0
+    expected = [0.0]
+    for k in range(1, n + 1):
+        v = filtered_derivative(r.x_p[k], r.x_p[k - 1], v, tau, dt)
+        expected.append(v)
+    seen = np.array([m.v_p for m in law.seen])
+    np.testing.assert_allclose(seen, expected, rtol=0, atol=1e-15)
+    assert np.max(np.abs(seen - r.v_p)) > 1e-4  # not the measured velocity

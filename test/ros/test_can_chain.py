@@ -51,15 +51,34 @@ def test_lifecycle_over_udp_can(netns_ok, ros_domain):
     assert seen["alive_after_invalid"] == "inactive"  # an invalid transition kills nothing
 
 
-def test_demo_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
+@pytest.mark.parametrize("structure", ["pid", "io_linearizing"])
+def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_domain, tmp_path,
+                                                              structure):
+    """virtual_rig + can_bridge (lockstep) + controller + recorder: the tanh step as offline."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
-                     "--out-dir", str(tmp_path)], ros_domain)
+                     "--structure", structure, "--out-dir", str(tmp_path)], ros_domain)
+    assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
+                                    "recorder": 0}
+    assert result["bridge"] == "running", result
+    # measured: PID 0.232 vs 0.231 mm, near-IO with the predictor 1.156 vs 1.151 mm
+    assert result["max_abs_error_mm"] == pytest.approx(result["offline_max_abs_error_mm"],
+                                                       rel=0.02), result
+    assert result["rms_error_mm"] == pytest.approx(result["offline_rms_error_mm"],
+                                                   rel=0.02), result
+    assert Path(result["bag"]).is_file()
+
+
+def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
+    """The rig's real-time SYNC: the chain runs; its tracking depends on this machine."""
+    result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+                     "--sync", "periodic", "--out-dir", str(tmp_path)], ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert Path(result["bag"]).is_file()
-    if result["samples"] < 300:
+    if "heartbeat of" in result["bridge"]:
         # on a loaded machine a device's heartbeat may come late: then the bridge must have
         # latched the documented fault, naming the device (and stopped the measurements)
-        assert "heartbeat of" in result["bridge"] and "(node " in result["bridge"], result
+        assert "(node " in result["bridge"], result
     else:  # the chain ran; the bridge reported no device or bus fault
-        assert not any(w in result["bridge"] for w in ("heartbeat", "EMCY", "bus error")), result
+        assert not any(w in result["bridge"] for w in ("EMCY", "bus error")), result
+        assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result

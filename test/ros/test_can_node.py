@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import errno
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ehydraulic_control.can_bridge_core import BusSettings
@@ -17,8 +19,8 @@ from ehydraulic_sim.simulator import PlantSimulator
 CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 
 
-@pytest.fixture
-def node_on_virtual_bus(ros_domain):
+@contextmanager
+def _bridge_node(domain: int, *extra: str):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -29,17 +31,25 @@ def node_on_virtual_bus(ros_domain):
                      PlantSimulator(default_rig(), 1e-3))
     rig.open()
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain, args=[
+    rclpy.init(context=context, domain_id=domain, args=[
         "--ros-args", "-p", "interface:=virtual", "-p", "channel:=nodebus",
-        "-p", f"device_file:={CONFIG / 'can_devices.yaml'}"])
+        "-p", f"device_file:={CONFIG / 'can_devices.yaml'}", *extra])
     node = CanBridgeNode(context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    yield node, executor, rig
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.shutdown(context=context)
-    rig.close()
+    try:
+        yield node, executor, rig
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        rig.close()
+
+
+@pytest.fixture
+def node_on_virtual_bus(ros_domain):
+    with _bridge_node(ros_domain) as made:
+        yield made
 
 
 def _spin(executor, condition, timeout: float) -> bool:
@@ -80,3 +90,26 @@ def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
     assert 0.2 in backoffs and 0.4 in backoffs  # doubled after each failed reopen
     n = bridge.counters.samples
     assert _spin(executor, lambda: bridge.counters.samples > n + 20, 5.0)  # flowing again
+
+
+def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_domain):
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rosgraph_msgs.msg import Clock
+
+    with _bridge_node(ros_domain, "-p", "sync_mode:=free") as (node, _, _):
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert "sync_mode = 'free' must be one of" in node.problem
+    with _bridge_node(ros_domain, "-p", "sync_mode:=lockstep", "-p",
+                      "lockstep_timeout_s:=0.02") as (node, executor, _):
+        clocks = []
+        node.create_subscription(Clock, "/clock", lambda m: clocks.append(
+            m.clock.sec * 10**9 + m.clock.nanosec), 100)
+        node.trigger_configure()
+        node.trigger_activate()
+        bridge = node.bridge
+        # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms
+        assert _spin(executor, lambda: len(clocks) >= 10, 10.0)
+        assert bridge.counters.lockstep_misses >= 9
+        assert bridge.counters.sync <= bridge.counters.lockstep_misses + 2
+        steps = np.diff(clocks[:10])  # ns
+        assert np.all(np.abs(steps - 1_000_000) <= 1), steps
