@@ -50,7 +50,7 @@ def main() -> None:
         latency.append(time.time() - bridge.last_sync_time)
         r = core.step(s.time, s.x_p, None, s.p_b, s.p_t, wall_time=s.time)
         t0 = time.perf_counter()
-        bridge.command(r.i_v)
+        bridge.command(r.i_v, s.stamp_ns)
         command_cost.append(time.perf_counter() - t0)
 
     bridge = CanBridge(devices, bus, on_sample)

@@ -115,6 +115,7 @@ class Counters:
     emcy: int = 0
     command_timeouts: int = 0
     lockstep_misses: int = 0
+    late_answers: int = 0  # periodic: SYNCs sent before the last sample's command came
 
 
 def _frame_audit(bridge: CanBridge):
@@ -176,7 +177,9 @@ class CanBridge:
         self.expected_lengths: dict[int, int] = {}
         self._lock = threading.Lock()
         self._nodes: dict[str, object] = {}
-        self._answered = 0  # lockstep: samples passed on before the last command
+        # samples passed on before the last command: lockstep waits on it, periodic counts
+        # the SYNCs that go out before the last sample was answered
+        self._answered = 0
         self._answer = threading.Event()
 
     # ------------------------------------------------------------ bus
@@ -326,6 +329,8 @@ class CanBridge:
                 time.sleep(remaining)  # no spin: it would hold the GIL from the receivers
             if remaining < -5 * period:  # far behind (a stall): start afresh, no burst
                 deadline = time.perf_counter()
+            if 0 < self._answered < self.counters.samples and not self.fault:
+                self.counters.late_answers += 1  # the valve holds the previous set-point
             if not self._send_sync():
                 time.sleep(period)
 
@@ -366,8 +371,13 @@ class CanBridge:
 
     # ------------------------------------------------------------ cycle
 
-    def command(self, i_v: float) -> bool:
-        """Send the set-point for ``i_v`` [A]; False (and set-point 0) while faulted."""
+    def command(self, i_v: float, stamp_ns: int = 0) -> bool:
+        """Send the set-point for ``i_v`` [A]; False (and set-point 0) while faulted.
+
+        ``stamp_ns``: the stamp of the sample this command answers (the
+        controller copies it), which tells lockstep and the late-answer count
+        which sample is answered; 0 (unknown) stands for the latest sample.
+        """
         if not self.running:
             return False
         self.last_command_time = self.clock()
@@ -380,8 +390,13 @@ class CanBridge:
         self.counters.commands += 1
         self.timed_out = False
         self._send(counts, CW_ACTIVE)
-        self._answered = self.counters.samples
-        self._answer.set()
+        answered = self.counters.samples
+        if stamp_ns:
+            n = round((stamp_ns - self.start_ns) / (self.bus_settings.sync_period_s * 1e9))
+            answered = n + 1 if 0 <= n < answered else 0  # another run's stamp: none
+        if answered > self._answered:
+            self._answered = answered
+            self._answer.set()
         return True
 
     def _on_input_pdo(self, name: str, pdo) -> None:

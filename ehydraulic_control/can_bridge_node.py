@@ -230,7 +230,8 @@ class CanBridgeNode(LifecycleNode):
         if not math.isfinite(i_v):
             self.problem = f"non-finite command {i_v}: set-point 0"
             i_v = 0.0
-        self.bridge.command(i_v)
+        stamp = msg.header.stamp  # the controller copies the sample's stamp it answers
+        self.bridge.command(i_v, stamp.sec * 1_000_000_000 + stamp.nanosec)
 
     def _on_check(self) -> None:
         bridge = self.bridge

@@ -173,6 +173,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
               "bridge": bridge["message"],
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
+              "late_answers": int(bridge.get("late_answers", "0")),
               "sync_frames": int(bridge.get("sync", "0"))}
     log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
         f"namespace, SYNC {sync} at {rate:g} Hz) + controller ({structure}, delay_samples "
@@ -181,8 +182,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         f"RMS e = {m.rms_error * 1e3:.3f} mm, saturated {m.saturated_share * 100:.1f} %")
     log(f"  offline runner as the chain sees the loop: max|e| = "
         f"{offline.max_abs_error * 1e3:.3f} mm, RMS e = {offline.rms_error * 1e3:.3f} mm")
+    late = (f"{result['lockstep_misses']} lockstep misses" if lockstep else
+            f"{result['late_answers']} answered after the next SYNC")
     log(f"  {cycles[0]} cycles in {wall:.1f} s wall; bridge: {bridge['message']} "
-        f"({result['sync_frames']} SYNCs, {result['lockstep_misses']} lockstep misses)")
+        f"({result['sync_frames']} SYNCs, {late})")
     log(f"  exit codes {codes}; bag {bag}")
     return result
 

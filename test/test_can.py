@@ -74,7 +74,7 @@ class Chain:
                 self.core.enable()
                 self.core.start()
             self.rows.append((t, r.values["x_d"], s.x_p, self.core.state))
-        self.bridge.command(i_v)
+        self.bridge.command(i_v, s.stamp_ns)
 
     def close(self) -> None:
         self.bridge.stop()
@@ -155,6 +155,19 @@ def test_lockstep_sync_makes_controller_stalls_harmless(chain, structure):
     # measured: PID 0.2305 vs 0.2309 mm, near-IO 1.154 vs 1.151 mm (16-bit ADC vs 15-bit p)
     assert np.max(np.abs(steady)) == pytest.approx(np.max(np.abs(e_off)), rel=0.02)
     assert np.sqrt(np.mean(steady**2)) == pytest.approx(np.sqrt(np.mean(e_off**2)), rel=0.02)
+
+
+def test_periodic_sync_counts_the_answers_that_come_after_the_next_sync(chain):
+    import threading
+
+    c = chain(structure="pid", delay=1)
+    answer = c.bridge.on_sample
+    c.bridge.on_sample = lambda s: threading.Timer(0.003, answer, (s,)).start()
+    c.bridge.start()
+    assert _wait(lambda: c.bridge.counters.commands >= 200, 10.0)
+    # every answer is three periods late: every SYNC goes out with the last one unanswered
+    assert c.bridge.counters.late_answers > 190, vars(c.bridge.counters)
+    assert c.bridge.counters.lockstep_misses == 0
 
 def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     c = chain(control=False)
