@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -181,6 +182,9 @@ class CanBridge:
         # the SYNCs that go out before the last sample was answered
         self._answered = 0
         self._answer = threading.Event()
+        # when each of the last samples was passed on, to time the controller's answer
+        self._passed_on: list[tuple[int, float]] = [(-1, 0.0)] * 256
+        self.round_trips: deque[float] = deque(maxlen=10_000)  # [s], drained by the node
 
     # ------------------------------------------------------------ bus
 
@@ -394,6 +398,9 @@ class CanBridge:
         if stamp_ns:
             n = round((stamp_ns - self.start_ns) / (self.bus_settings.sync_period_s * 1e9))
             answered = n + 1 if 0 <= n < answered else 0  # another run's stamp: none
+            index, passed_on = self._passed_on[n % len(self._passed_on)]
+            if index == n and answered:
+                self.round_trips.append(time.perf_counter() - passed_on)
         if answered > self._answered:
             self._answered = answered
             self._answer.set()
@@ -424,7 +431,9 @@ class CanBridge:
         # the n-th sample answers the n-th SYNC: stamped on the SYNC grid
         stamp = self.start_ns + round(self.counters.samples * self.bus_settings.sync_period_s
                                       * 1e9)
+        n = self.counters.samples
         self.counters.samples += 1
+        self._passed_on[n % len(self._passed_on)] = (n, time.perf_counter())
         self.on_sample(Sample(stamp, values["piston"], values["p_b"], values["p_t"],
                               tuple(problems)))
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from .processes import NodeProcess, node_group, ros_probe, spin_until
 
-__all__ = ["chain_counterpart", "in_netns", "run_can_demo"]
+__all__ = ["chain_counterpart", "in_netns", "run_can_demo", "simulated_device_file"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
 GROUP = "239.74.163.2"
@@ -73,6 +73,28 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
                            velocity_cutoff_hz=settings.velocity_cutoff_hz)
 
 
+def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0) -> Path:
+    """The packaged device file with a longer heartbeat timeout, for the simulated devices.
+
+    virtual_rig's heartbeat producers are Python threads in a process that
+    also steps the plant; on a shared 2-core machine a heartbeat can come a
+    few hundred ms late, which the rig's 0.3 s would latch as a device fault.
+    The EDS paths are made absolute so that the file works from ``out_dir``.
+    """
+    import yaml
+
+    from .can_bridge_node import default_device_file
+
+    source = default_device_file()
+    config = yaml.safe_load(source.read_text())
+    for device in config.values():
+        device["eds"] = str((source.parent / device["eds"]).resolve())
+        device["heartbeat_timeout_s"] = heartbeat_timeout_s
+    path = out_dir / "can_devices_simulated.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
 def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
                  sync: str = "lockstep", log=print) -> dict[str, object]:
@@ -93,7 +115,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     bag = out / f"demo-can-{stamp}.mcap"
     lockstep = sync == "lockstep"
     bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
-           f"control_rate_hz:={rate!r}"]
+           f"control_rate_hz:={rate!r}", "-p",
+           f"device_file:={simulated_device_file(out)}"]
     # lockstep: nothing the recorder costs can disturb the loop, so it takes every topic;
     # periodic: the controller's status only (x_d, x_p, i_v, F_p), a quarter of the traffic
     topics = "/controller/status, /diagnostics, /parameter_events, /rosout"
@@ -105,6 +128,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
         rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
         bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
+        bridge_reports = [0]
+        trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for s in msg.status:
@@ -112,6 +137,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 if s.name == "virtual_rig":
                     rig_up.append(1)
                 if s.name == "can_bridge":
+                    bridge_reports[0] += 1
+                    if "round_trip_ms_p99" in values:
+                        trips.append(tuple(float(values[f"round_trip_ms_{q}"])
+                                           for q in ("p50", "p99", "max")))
                     bridge.update(values, message=s.message,
                                   fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
@@ -150,7 +179,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
                                f"in 120 s; logs in {logs}")
         wall = time.monotonic() - t_wall
-        spin_until(executor, lambda: False, 1.2, 0.05)  # one more bridge diagnostic
+        # the bridge's next 1 Hz diagnostic: its counts at the end of the run
+        n_diag = bridge_reports[0]
+        spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
         codes = {}
         for name in ("can_bridge", "controller", "virtual_rig", "recorder"):
             if name == "recorder":
@@ -172,6 +203,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "offline_rms_error_mm": offline.rms_error * 1e3, "wall_s": wall,
               "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
               "bridge": bridge["message"],
+              "round_trip_ms": {"p50_median": sorted(t[0] for t in trips)[len(trips) // 2],
+                                "p99_worst": max(t[1] for t in trips),
+                                "max": max(t[2] for t in trips)} if trips else None,
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
               "late_answers": int(bridge.get("late_answers", "0")),
               "sync_frames": int(bridge.get("sync", "0"))}
@@ -186,6 +220,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             f"{result['late_answers']} answered after the next SYNC")
     log(f"  {cycles[0]} cycles in {wall:.1f} s wall; bridge: {bridge['message']} "
         f"({result['sync_frames']} SYNCs, {late})")
+    if trips:
+        rt = result["round_trip_ms"]
+        log(f"  bridge → controller → bridge: {rt['p50_median']:.2f} ms median, p99 up to "
+            f"{rt['p99_worst']:.2f} ms, max {rt['max']:.1f} ms (period {1e3 / rate:g} ms)")
     log(f"  exit codes {codes}; bag {bag}")
     return result
 
