@@ -168,6 +168,9 @@ def test_periodic_sync_counts_the_answers_that_come_after_the_next_sync(chain):
     # every answer is three periods late: every SYNC goes out with the last one unanswered
     assert c.bridge.counters.late_answers > 190, vars(c.bridge.counters)
     assert c.bridge.counters.lockstep_misses == 0
+    # the round trip of each answer is timed from its sample: at least the 3 ms delay
+    trips = list(c.bridge.round_trips)
+    assert len(trips) >= 190 and min(trips) >= 0.003
 
 def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     c = chain(control=False)
