@@ -29,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from .can_bridge_core import SYNC_MODES, BusSettings, CanBridge, Sample
 from .canopen_devices import ConfigError, load_devices
+from .rig import packaged_config
 from .ros_io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -47,14 +48,12 @@ __all__ = ["CanBridgeNode", "default_device_file", "main"]
 
 
 def default_device_file() -> Path:
-    """The packaged config/can_devices.yaml (installed share, else the source tree)."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        path = Path(get_package_share_directory("ehydraulic_control")) / "config"
-    except Exception:  # not installed: the source tree
-        path = Path(__file__).resolve().parent.parent / "config"
-    return path / "can_devices.yaml"
+    """The packaged config/can_devices.yaml (source tree, installed share, ament index)."""
+    path = packaged_config("can_devices.yaml")
+    if path is None:
+        raise ConfigError("the packaged config/can_devices.yaml is not found (is the package "
+                          "installed?)")
+    return path
 
 
 class CanBridgeNode(LifecycleNode):
@@ -119,9 +118,9 @@ class CanBridgeNode(LifecycleNode):
         return TransitionCallbackReturn.FAILURE
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        path = self.get_parameter("device_file").value or str(default_device_file())
         try:
-            devices = load_devices(path)
+            devices = load_devices(self.get_parameter("device_file").value
+                                   or default_device_file())
             bus = self._bus_settings()
         except (ConfigError, ValueError) as exc:
             return self._failed("configure", exc)

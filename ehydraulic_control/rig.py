@@ -260,22 +260,27 @@ def load_rig(path: str | Path, node: str | None = None) -> RigParameters:
     return rig_from_mapping(params["rig"], source=str(path))
 
 
-def default_rig_path() -> Path:
-    """Path of the packaged default ``rig.yaml`` (source tree or installed share)."""
+def packaged_config(name: str) -> Path | None:
+    """A file of the packaged ``config/``: the source tree, this prefix's share, the ament index."""
     here = Path(__file__).resolve().parent
-    candidates = [here.parent / "config" / "rig.yaml",
-                  Path(sys.prefix) / "share" / "ehydraulic_control" / "config" / "rig.yaml"]
+    candidates = [here.parent / "config" / name,
+                  Path(sys.prefix) / "share" / "ehydraulic_control" / "config" / name]
     try:
         from ament_index_python.packages import get_package_share_directory
 
         candidates.append(Path(get_package_share_directory("ehydraulic_control"))
-                          / "config" / "rig.yaml")
-    except Exception:
+                          / "config" / name)
+    except Exception:  # not in an ament index
         pass
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise RigParameterError("default rig.yaml not found (is the package installed?)")
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def default_rig_path() -> Path:
+    """Path of the packaged default ``rig.yaml`` (source tree or installed share)."""
+    path = packaged_config("rig.yaml")
+    if path is None:
+        raise RigParameterError("default rig.yaml not found (is the package installed?)")
+    return path
 
 
 def default_rig() -> RigParameters:

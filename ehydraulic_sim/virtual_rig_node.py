@@ -38,7 +38,7 @@ class VirtualRigNode(Node):
         channel = declare(self, "channel", "239.74.163.2", "python-can channel.",
                           read_only=True)
         device_file = declare(self, "device_file", "", "Device file; empty = packaged.",
-                              read_only=True) or str(default_device_file())
+                              read_only=True)
         rig_file = declare(self, "rig_file", "", "Rig params file; empty = packaged.",
                            read_only=True)
         rate = declare(self, "control_rate_hz", 1000.0, "SYNC rate the plant steps at [Hz].",
@@ -49,7 +49,7 @@ class VirtualRigNode(Node):
         declare(self, "fault.cable_break", "none", "A sensor line broken.", choices=CHANNELS)
         declare(self, "fault.garbage", False, "Unknown and wrong-length frames every SYNC.")
         try:
-            devices = load_devices(device_file)
+            devices = load_devices(device_file or default_device_file())
             rig = rig_or_default(rig_file)
         except (ConfigError, RigParameterError) as exc:
             raise SystemExit(f"virtual_rig: {exc}") from None
