@@ -9,5 +9,7 @@ can_bridge:
     device_file: ""              # empty: the packaged config/can_devices.yaml
     control_rate_hz: 1000.0      # SYNC rate
     command_timeout_s: 0.1       # no command: set-point 0 and HOLD
+    sync_mode: periodic          # lockstep only with a simulated rig (virtual_rig)
+    lockstep_timeout_s: 0.5      # lockstep: longest wait for the answering command
     sdo_timeout_s: 0.5
     autostart: false             # true: configure + activate without a lifecycle manager
