@@ -11,5 +11,6 @@ can_bridge:
     command_timeout_s: 0.1       # no command: set-point 0 and HOLD
     sync_mode: periodic          # lockstep only with a simulated rig (virtual_rig)
     lockstep_timeout_s: 0.5      # lockstep: longest wait for the answering command
+    lockstep_min_subscribers: 1  # lockstep: joint_states subscribers before the first SYNC
     sdo_timeout_s: 0.5
     autostart: false             # true: configure + activate without a lifecycle manager

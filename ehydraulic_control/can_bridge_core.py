@@ -185,6 +185,7 @@ class CanBridge:
         # when each of the last samples was passed on, to time the controller's answer
         self._passed_on: list[tuple[int, float]] = [(-1, 0.0)] * 256
         self.round_trips: deque[float] = deque(maxlen=10_000)  # [s], drained by the node
+        self.ready: Callable[[], bool] | None = None  # lockstep: the first SYNC waits for it
 
     # ------------------------------------------------------------ bus
 
@@ -339,9 +340,15 @@ class CanBridge:
                 time.sleep(period)
 
     def _lockstep_loop(self) -> None:
-        """Simulation: a SYNC once the last sample's command is sent (:class:`BusSettings`)."""
+        """Simulation: a SYNC once the last sample's command is sent (:class:`BusSettings`).
+
+        The first SYNC waits until ``ready()`` (the node: enough subscribers of
+        the measurements, so that a recorder hears the run from its first sample).
+        """
         period = self.bus_settings.sync_period_s
         timeout = self.bus_settings.lockstep_timeout_s
+        while self.running and self.ready is not None and not self.ready():
+            time.sleep(period)
         while self.running:
             if self.fault:  # no samples are passed on: nothing to wait for
                 time.sleep(period)

@@ -79,6 +79,9 @@ class CanBridgeNode(LifecycleNode):
                 "locked to the SYNC, virtual_rig).", choices=SYNC_MODES, read_only=True)
         declare(self, "lockstep_timeout_s", 0.5, "lockstep: longest wait for the answering "
                 "command before the next SYNC [s].", low=0.001, high=60.0, read_only=True)
+        declare(self, "lockstep_min_subscribers", 1, "lockstep: subscribers of joint_states "
+                "to wait for before the first SYNC (2 = controller and recorder).", low=0,
+                high=100, read_only=True)
         declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at activate [s].", low=0.01,
                 high=10.0, read_only=True)
         self.bridge: CanBridge | None = None
@@ -134,6 +137,9 @@ class CanBridgeNode(LifecycleNode):
         self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
         if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
             self._pub_clock = self.create_publisher(Clock, "/clock", 10)
+            wanted = self.get_parameter("lockstep_min_subscribers").value
+            joints = self._pub_joints
+            self.bridge.ready = lambda: joints.get_subscription_count() >= wanted
         self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""

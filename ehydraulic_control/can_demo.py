@@ -164,6 +164,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
                                           "autostart:=true", "-p", f"sync_mode:={sync}",
+                                          "-p", "lockstep_min_subscribers:=2",
                                           domain=domain, log_dir=logs)
 
         def done() -> bool:

@@ -45,7 +45,10 @@ def generate_launch_description() -> LaunchDescription:
                       output="screen",
                       parameters=[PathJoinSubstitution([config, "can_bridge.yaml"]), bus,
                                   {"autostart": True,
-                                   "sync_mode": LaunchConfiguration("sync_mode")}]),
+                                   "sync_mode": LaunchConfiguration("sync_mode"),
+                                   "lockstep_min_subscribers": PythonExpression([
+                                       "2 if '", LaunchConfiguration("record"),
+                                       "'.lower() == 'true' else 1"])}]),
         Node(package=PKG, executable="controller", name="controller", output="screen",
              parameters=[PathJoinSubstitution([config, "controller.yaml"]),
                          {"control_rate_hz": LaunchConfiguration("rate"),

@@ -13,9 +13,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from ehydraulic_control.bag import read_messages
+
 HERE = Path(__file__).resolve().parent
+RUN_TOPICS = ("/ehydraulic/joint_states", "/ehydraulic/pressures",
+              "/ehydraulic/servovalve_current", "/controller/status")
 
 
 def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
@@ -65,7 +70,15 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                                        rel=0.02), result
     assert result["rms_error_mm"] == pytest.approx(result["offline_rms_error_mm"],
                                                    rel=0.02), result
-    assert Path(result["bag"]).is_file()
+    # the first SYNC waited for the recorder: every sample and command is in the bag
+    stamps: dict[str, list[int]] = {}
+    for m in read_messages(result["bag"], topics=list(RUN_TOPICS)):
+        stamps.setdefault(m.topic, []).append(m.message.header.stamp.sec * 10**9
+                                              + m.message.header.stamp.nanosec)
+    counts = {topic: len(v) for topic, v in stamps.items()}
+    assert len(set(counts.values())) == 1 and counts[RUN_TOPICS[0]] > 500, counts
+    for topic, v in stamps.items():
+        assert np.all(np.diff(v) == 1_000_000), topic  # one per SYNC, none missing
 
 
 def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):

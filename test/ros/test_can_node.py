@@ -95,6 +95,7 @@ def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
 def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_domain):
     from rclpy.lifecycle import TransitionCallbackReturn
     from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
 
     with _bridge_node(ros_domain, "-p", "sync_mode:=free") as (node, _, _):
         assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
@@ -107,6 +108,10 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         node.trigger_configure()
         node.trigger_activate()
         bridge = node.bridge
+        # no subscriber of the measurements yet (lockstep_min_subscribers 1): no SYNC
+        _spin(executor, lambda: False, 0.3)
+        assert bridge.running and bridge.counters.sync == 0 and not clocks
+        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: None, 10)
         # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms
         assert _spin(executor, lambda: len(clocks) >= 10, 10.0)
         assert bridge.counters.lockstep_misses >= 9
