@@ -7,7 +7,9 @@ outputs are gathered, with the date and the machine, into
 
     .venv/bin/python benchmarks/run_all.py [--quick] [--out FILE]
 
-``--quick`` shortens the timed ROS runs (5 s instead of 60 s / 20 s).
+``--quick`` shortens the timed ROS runs (5 s instead of 60 s / 20 s, one CAN
+chain run per configuration instead of three). ``--only NAME ...`` runs those
+and updates their entries in the existing file (each entry has its own date).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
         "sample_rate": ["sample_rate.py"],
         "can_bus": ["can_bus.py", "--seconds", "3"],
+        "can_chain": ["can_chain.py", "--repeats", "1" if quick else "3"],
     }
 
 
@@ -48,6 +51,8 @@ def main() -> int:
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": platform.platform(), "processor": platform.processor(),
         "cpus": os.cpu_count(), "python": platform.python_version(), "benchmarks": {}}
+    if args.only and args.out.is_file():  # a partial run updates its entries, keeps the rest
+        results["benchmarks"] = json.loads(args.out.read_text()).get("benchmarks", {})
     failed = []
     for name, command in benchmarks(args.quick).items():
         if args.only and name not in args.only:
@@ -56,7 +61,8 @@ def main() -> int:
         t0 = time.monotonic()
         proc = subprocess.run([sys.executable, str(HERE / command[0]), *command[1:]],
                               capture_output=True, text=True, env=env, timeout=1800)
-        entry: dict[str, object] = {"wall_s": round(time.monotonic() - t0, 1)}
+        entry: dict[str, object] = {"wall_s": round(time.monotonic() - t0, 1),
+                                    "date": results["date"]}
         if proc.returncode != 0:
             entry["error"] = proc.stderr.strip().splitlines()[-5:]
             failed.append(name)

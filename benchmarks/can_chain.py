@@ -1,0 +1,77 @@
+"""The CAN chain across processes: tracking and round trip per SYNC mode and rate.
+
+Runs ``make demo-can`` (virtual_rig + can_bridge + controller + recorder over
+udp_multicast, in a network namespace of its own) ``--repeats`` times for
+each configuration and prints one JSON: per configuration the tracking
+(max |e|, RMS) next to the chain's offline model, the late answers, and the
+round trip bridge → controller → bridge (median and worst p99 of the 1 s
+reports). Timings depend on the machine and its load: they are measured
+here, never asserted in a test.
+
+    .venv/bin/python benchmarks/can_chain.py [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+
+CONFIGURATIONS = {
+    "lockstep 1 kHz, PID": ["--sync", "lockstep"],
+    "lockstep 1 kHz, near-IO + predictor": ["--sync", "lockstep", "--structure",
+                                            "io_linearizing"],
+    "periodic 250 Hz, PID": ["--sync", "periodic", "--rate", "250"],
+    "periodic 500 Hz, PID": ["--sync", "periodic", "--rate", "500"],
+    "periodic 1 kHz, PID": ["--sync", "periodic"],
+}
+
+
+def run(args: list[str], out_dir: str) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+                           "--out-dir", out_dir, *args], capture_output=True, text=True,
+                          timeout=600)
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1:] or ["exit code "
+                                                                   f"{proc.returncode}"]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def summary(runs: list[dict]) -> dict[str, object]:
+    ok = [r for r in runs if "error" not in r]
+    out: dict[str, object] = {"runs": len(runs), "failed": len(runs) - len(ok)}
+    if not ok:
+        return out | {"errors": [r["error"] for r in runs]}
+    trips = [r["round_trip_ms"] for r in ok if r["round_trip_ms"]]
+    out |= {
+        "max_abs_error_mm": [round(r["max_abs_error_mm"], 4) for r in ok],
+        "rms_error_mm": [round(r["rms_error_mm"], 4) for r in ok],
+        "offline_max_abs_error_mm": round(ok[0]["offline_max_abs_error_mm"], 4),
+        "offline_rms_error_mm": round(ok[0]["offline_rms_error_mm"], 4),
+        "late_answer_share": [round(r["late_answers"] / max(r["sync_frames"], 1), 4)
+                              for r in ok],
+        "lockstep_misses": [r["lockstep_misses"] for r in ok],
+        "round_trip_p50_ms": [round(t["p50_median"], 3) for t in trips],
+        "round_trip_p99_ms": [round(t["p99_worst"], 3) for t in trips],
+        "bridge": sorted({r["bridge"] for r in ok}),
+    }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="can-chain-") as out_dir:
+        for name, extra in CONFIGURATIONS.items():
+            print(f"  {name} ...", file=sys.stderr, flush=True)
+            results[name] = summary([run(extra, out_dir) for _ in range(args.repeats)])
+    print(json.dumps(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
