@@ -23,6 +23,11 @@ CONFIGURATIONS = {
     "lockstep 1 kHz, PID": ["--sync", "lockstep"],
     "lockstep 1 kHz, near-IO + predictor": ["--sync", "lockstep", "--structure",
                                             "io_linearizing"],
+    "lockstep 1 kHz, near-IO + predictor + velocity observer": [
+        "--sync", "lockstep", "--structure", "io_linearizing", "--velocity", "observer"],
+    "lockstep 1 kHz, near-IO + predictor + observer + sampled force loop": [
+        "--sync", "lockstep", "--structure", "io_linearizing", "--velocity", "observer",
+        "--sampled"],
     "periodic 250 Hz, PID": ["--sync", "periodic", "--rate", "250"],
     "periodic 500 Hz, PID": ["--sync", "periodic", "--rate", "500"],
     "periodic 1 kHz, PID": ["--sync", "periodic"],

@@ -12,6 +12,11 @@ controller:
     derivative: analytic           # cascade only: analytic | numerical
     cutoff_hz: 200.0
     control_rate_hz: 1000.0
+    # v_p when the position message has no velocity: difference (filtered, cutoff) or
+    # observer (model acceleration from the pressures, corrected by the position)
+    velocity_estimator: difference
+    velocity_cutoff_hz: 200.0
+    velocity_observer_hz: 200.0
     # sample-rate additions (all off = the paper's continuous laws); see README
     delay_samples: 0               # known transport delay the predictor covers
     sampled_force_loop: false      # force loop solved over the hold interval

@@ -348,7 +348,7 @@ class CanBridge:
         period = self.bus_settings.sync_period_s
         timeout = self.bus_settings.lockstep_timeout_s
         while self.running and self.ready is not None and not self.ready():
-            time.sleep(period)
+            time.sleep(0.01)
         while self.running:
             if self.fault:  # no samples are passed on: nothing to wait for
                 time.sleep(period)

@@ -138,8 +138,13 @@ class CanBridgeNode(LifecycleNode):
         if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
             self._pub_clock = self.create_publisher(Clock, "/clock", 10)
             wanted = self.get_parameter("lockstep_min_subscribers").value
-            joints = self._pub_joints
-            self.bridge.ready = lambda: joints.get_subscription_count() >= wanted
+            joints, pressures = self._pub_joints, self._pub_press
+            # the first SYNC once the controller hears both topics and the bridge hears it
+            # (as plant_sim's lockstep): the controller answers the run's first sample
+            self.bridge.ready = lambda: (
+                joints.get_subscription_count() >= wanted
+                and pressures.get_subscription_count() >= min(wanted, 1)
+                and self.count_publishers(SERVOVALVE_TOPIC) >= min(wanted, 1))
         self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""

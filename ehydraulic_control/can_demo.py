@@ -50,13 +50,14 @@ def in_netns(argv: list[str]) -> int | None:
     return subprocess.call([unshare, *flags, "sh", "-c", script, "sh", *argv], env=env)
 
 
-def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float):
+def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
+                      velocity_estimator: str = "difference", sampled: bool = False):
     """The offline runner as the SYNC-locked CAN chain sees the loop (same law and gains).
 
     The controller node's defaults for ``structure`` and ``delay_samples``;
     the command applied one SYNC late (``command_delay`` 1), 16-bit inputs,
-    the velocity estimated from the position as the node does without a
-    velocity channel. Returns the :class:`SimulationResult`.
+    the velocity estimated as the node does without a velocity channel.
+    Returns the :class:`SimulationResult`.
     """
     from ehydraulic_sim.runner import run_closed_loop
     from ehydraulic_sim.sensors import SensorOptions
@@ -66,11 +67,12 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
 
     rig = default_rig()
     settings = ControllerSettings(structure=structure, delay_samples=delay_samples,
-                                  control_rate=rate)
+                                  control_rate=rate, velocity_estimator=velocity_estimator,
+                                  sampled_force_loop=sampled)
     return run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
                            duration=duration, control_rate=rate, command_delay=1,
                            sensor_options=SensorOptions(adc_bits=16),
-                           velocity_cutoff_hz=settings.velocity_cutoff_hz)
+                           velocity_estimator=settings.make_velocity_estimator(rig))
 
 
 def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0) -> Path:
@@ -97,7 +99,8 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0) -> Pa
 
 def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
-                 sync: str = "lockstep", log=print) -> dict[str, object]:
+                 sync: str = "lockstep", velocity: str = "difference", sampled: bool = False,
+                 log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
@@ -156,6 +159,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             "controller", "--ros-args", "-p", "autostart:=true", "-p",
             f"delay_samples:={delay_samples}", "-p", f"structure:={structure}",
             "-p", f"control_rate_hz:={rate!r}", "-p", f"use_sim_time:={str(lockstep).lower()}",
+            "-p", f"velocity_estimator:={velocity}",
+            "-p", f"sampled_force_loop:={str(sampled).lower()}",
             domain=domain, log_dir=logs)
         spin_until(executor, lambda: (
             node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
@@ -196,13 +201,15 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         raise RuntimeError(f"the controller never reached RUN (bridge: {bridge['message']}); "
                            f"logs in {logs}")
     (_, _, m), = segments
-    offline = chain_counterpart(structure, delay_samples, rate, duration).metrics()
+    offline = chain_counterpart(structure, delay_samples, rate, duration, velocity,
+                                sampled).metrics()
     result = {"bag": str(bag), "exit_codes": codes, "samples": len(run.status_t),
               "sync": sync, "max_abs_error_mm": m.max_abs_error * 1e3,
               "rms_error_mm": m.rms_error * 1e3, "saturated_share": m.saturated_share,
               "offline_max_abs_error_mm": offline.max_abs_error * 1e3,
               "offline_rms_error_mm": offline.rms_error * 1e3, "wall_s": wall,
               "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
+              "velocity_estimator": velocity, "sampled_force_loop": sampled,
               "bridge": bridge["message"],
               "round_trip_ms": {"p50_median": sorted(t[0] for t in trips)[len(trips) // 2],
                                 "p99_worst": max(t[1] for t in trips),
@@ -212,7 +219,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "sync_frames": int(bridge.get("sync", "0"))}
     log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
         f"namespace, SYNC {sync} at {rate:g} Hz) + controller ({structure}, delay_samples "
-        f"{delay_samples}) + recorder")
+        f"{delay_samples}, velocity {velocity}{', sampled force loop' if sampled else ''}) + "
+        f"recorder")
     log(f"  tanh step, first {duration:g} s of RUN: max|e| = {m.max_abs_error * 1e3:.3f} mm, "
         f"RMS e = {m.rms_error * 1e3:.3f} mm, saturated {m.saturated_share * 100:.1f} %")
     log(f"  offline runner as the chain sees the loop: max|e| = "
@@ -243,6 +251,10 @@ def main(argv: list[str] | None = None) -> int:
                         "delay_samples (predictor; the chain has one)")
     parser.add_argument("--rate", type=float, default=1000.0, help="SYNC rate [Hz]")
     parser.add_argument("--sync", default="lockstep", choices=("lockstep", "periodic"))
+    parser.add_argument("--velocity", default="difference", choices=("difference", "observer"),
+                        help="the controller's velocity_estimator (no velocity on the bus)")
+    parser.add_argument("--sampled", action="store_true",
+                        help="the controller's sampled_force_loop (near-IO, cascade)")
     parser.add_argument("--duration", type=float, default=0.5, help="s of RUN analysed")
     parser.add_argument("--out-dir", default="runs")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
@@ -252,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         return code
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
                           rate=args.rate, structure=args.structure, sync=args.sync,
+                          velocity=args.velocity, sampled=args.sampled,
                           log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
     if args.json:

@@ -20,6 +20,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from .estimation import ESTIMATORS
 from .laws import CascadeGains, GainError, IOGains, PIDGains
 from .rig import RigParameterError, rig_or_default
 from .ros_io import (
@@ -88,6 +89,7 @@ class ControllerNode(Node):
         self._pressures: dict[str, float] | None = None
         self._pressures_ns = -1
         self._pending: tuple[int, JointState] | None = None
+        self._epoch_ns: int | None = None  # whole second of the first measurement stamp
         self.counters = {"cycles": 0, "bad_messages": 0}
         self.last_problem = ""
         self.create_timer(0.01, self._on_stale_timer)
@@ -134,8 +136,13 @@ class ControllerNode(Node):
                 "Expected measurement rate; the laws' period is 1/rate [Hz].",
                 low=1.0, high=1e6)
         declare(self, "velocity_cutoff_hz", d.velocity_cutoff_hz,
-                "Velocity estimate low-pass when the message has no velocity [Hz].",
-                low=1e-3, high=1e6)
+                "velocity_estimator difference: its low-pass [Hz].", low=1e-3, high=1e6)
+        declare(self, "velocity_estimator", d.velocity_estimator,
+                "v_p when the message has none: the filtered position difference, or an "
+                "observer driven by the model's acceleration from the pressures.",
+                choices=ESTIMATORS)
+        declare(self, "velocity_observer_hz", d.velocity_observer_hz,
+                "velocity_estimator observer: its error poles [Hz].", low=1e-3, high=1e6)
         declare(self, "validate_gains", True,
                 "Refuse gains, rates and delays whose nominal closed loop (linearised at "
                 "rest with ZOH and the delay) is unstable or badly damped.")
@@ -215,7 +222,9 @@ class ControllerNode(Node):
             structure=p("structure", changes), gains=gains, pid=pid,
             sign_rule=p("sign_rule", changes), derivative=p("derivative", changes),
             cutoff_hz=p("cutoff_hz", changes), control_rate=p("control_rate_hz", changes),
-            velocity_cutoff_hz=p("velocity_cutoff_hz", changes), reference=reference,
+            velocity_cutoff_hz=p("velocity_cutoff_hz", changes),
+            velocity_estimator=p("velocity_estimator", changes),
+            velocity_observer_hz=p("velocity_observer_hz", changes), reference=reference,
             limits=limits, delay_samples=p("delay_samples", changes),
             sampled_force_loop=p("sampled_force_loop", changes), k_i=p("k_i", changes),
             integral_limit=p("integral_limit", changes),
@@ -305,13 +314,16 @@ class ControllerNode(Node):
             return
         p = self._pressures
         now = self.get_clock().now().nanoseconds * 1e-9
-        result = self.core.step(ns * 1e-9, x, v, p["p_b"], p["p_t"], p.get("p_s"),
+        if self._epoch_ns is None:  # the core's time counts from the first stamp's second:
+            self._epoch_ns = ns - ns % 1_000_000_000  # epoch seconds would resolve 0.24 µs
+        t = (ns - self._epoch_ns) * 1e-9
+        result = self.core.step(t, x, v, p["p_b"], p["p_t"], p.get("p_s"),
                                 p.get("p_r"), wall_time=now)
         if self.autostart and self.core.state == "DISABLED" and not self.core.fault_cause:
             self.core.enable()
             self.core.start()
             self.autostart = False
-            result = self.core.step(ns * 1e-9, x, v, p["p_b"], p["p_t"], p.get("p_s"),
+            result = self.core.step(t, x, v, p["p_b"], p["p_t"], p.get("p_s"),
                                     p.get("p_r"), wall_time=now)
         self._publish(msg, result.i_v, result.values)
 

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .estimation import ESTIMATORS, VelocityEstimator
 from .laws import (
     CascadeGains,
     ControlOutput,
@@ -29,7 +30,6 @@ from .laws import (
     Measurement,
     PIDGains,
     ReferenceSample,
-    filtered_derivative,
 )
 from .limits import saturate
 from .reference import Hold, ReferenceError, make_reference
@@ -136,6 +136,8 @@ class ControllerSettings:
     cutoff_hz: float = 200.0
     control_rate: float = 1000.0
     velocity_cutoff_hz: float = 200.0
+    velocity_estimator: str = "difference"
+    velocity_observer_hz: float = 200.0
     setpoint_bandwidth_hz: float = 5.0
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
     limits: InterlockLimits = field(default_factory=InterlockLimits)
@@ -145,6 +147,20 @@ class ControllerSettings:
     k_i: float = 0.0
     integral_limit: float = 2000.0
     friction_slope_max: float = math.inf
+
+    def make_velocity_estimator(self, rig: RigParameters | None) -> VelocityEstimator | None:
+        """The estimate of v_p for measurements without one (None: only check the settings)."""
+        if self.velocity_estimator not in ESTIMATORS:
+            raise ValueError(f"velocity_estimator = {self.velocity_estimator!r} must be one "
+                             f"of {ESTIMATORS}")
+        for name in ("velocity_cutoff_hz", "velocity_observer_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} = {value} Hz must be positive")
+        if rig is None:
+            return None
+        return VelocityEstimator(rig, self.velocity_estimator, self.velocity_cutoff_hz,
+                                 self.velocity_observer_hz)
 
     @property
     def uses_sampled(self) -> bool:
@@ -158,9 +174,10 @@ class ControllerSettings:
             raise GainError(f"structure = {self.structure!r} must be one of {STRUCTURES}")
         if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
             raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
-        if not self.velocity_cutoff_hz > 0.0:
-            raise GainError(f"velocity_cutoff_hz = {self.velocity_cutoff_hz} Hz must be "
-                            f"positive")
+        try:
+            self.make_velocity_estimator(None)
+        except ValueError as exc:
+            raise GainError(str(exc)) from None
         try:
             self.reference.build(0.0)
         except ReferenceError as exc:
@@ -279,12 +296,12 @@ class ControllerCore:
         self._hold_position = 0.0
         self._last_x: float | None = None
         self._last_t: float | None = None
-        self._v_est = 0.0
         self._last_F = 0.0
         self._saturated_since: float | None = None
         self.last_measurement_time: float | None = None
         self.settings = settings
         self.law = self._make_law(settings)
+        self.velocity = settings.make_velocity_estimator(rig)
 
     # --------------------------------------------------------------- settings
 
@@ -298,8 +315,15 @@ class ControllerCore:
     def apply(self, settings: ControllerSettings) -> None:
         """Take new settings from the next cycle; gain-only changes keep the law's state."""
         old = self.settings
+        velocity = {name: getattr(settings, name) for name in (
+            "velocity_estimator", "velocity_cutoff_hz", "velocity_observer_hz")}
+        if any(getattr(old, name) != value for name, value in velocity.items()):
+            estimator = settings.make_velocity_estimator(self.rig)
+            estimator.continue_from(self.velocity)
+            self.velocity = estimator
         same_law = replace(old, gains=settings.gains, pid=settings.pid,
-                           reference=settings.reference, limits=settings.limits) == settings
+                           reference=settings.reference, limits=settings.limits,
+                           **velocity) == settings
         if same_law and settings.uses_sampled:
             self.law.gains = settings.gains
         elif same_law:
@@ -426,7 +450,7 @@ class ControllerCore:
         s = self.settings
         lim = s.limits
         self.last_measurement_time = t if wall_time is None else wall_time
-        v = self._velocity(t, x_p, v_p)
+        v = self._velocity(t, x_p, v_p, p_b, p_t)
         F_p = self.rig.A_b * p_b - self.rig.A_t * p_t
         self._last_x, self._last_t, self._last_F = x_p, t, F_p
         if self.state not in ("DISABLED", "FAULT"):
@@ -484,13 +508,9 @@ class ControllerCore:
         }
         return StepResult(i_v, values)
 
-    def _velocity(self, t: float, x: float, v: float | None) -> float:
-        """Measured velocity, else a first-order filtered backward difference."""
+    def _velocity(self, t: float, x: float, v: float | None, p_b: float, p_t: float) -> float:
+        """Measured velocity, else the settings' estimate (:mod:`estimation`)."""
         if v is not None:
-            self._v_est = v
+            self.velocity.v = v  # an estimate taken up later starts from here
             return v
-        if self._last_x is None or self._last_t is None or t <= self._last_t:
-            return self._v_est
-        tau = 1.0 / (2.0 * math.pi * self.settings.velocity_cutoff_hz)
-        self._v_est = filtered_derivative(x, self._last_x, self._v_est, tau, t - self._last_t)
-        return self._v_est
+        return self.velocity.update(t, x, p_b, p_t)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.laws import Measurement, ReferenceSample, filtered_derivative
+from ehydraulic_control.estimation import VelocityEstimator
+from ehydraulic_control.laws import Measurement, ReferenceSample
 from ehydraulic_control.metrics import TrackingMetrics, tracking_metrics
 from ehydraulic_control.model import pressure_force
 from ehydraulic_control.rig import RigParameters
@@ -78,7 +79,8 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                     sensor_options: SensorOptions | None = None,
                     max_step: float = DEFAULT_MAX_STEP,
                     command_delay: int = 0,
-                    velocity_cutoff_hz: float | None = None) -> SimulationResult:
+                    velocity_estimator: VelocityEstimator | None = None
+                    ) -> SimulationResult:
     """Simulate ``law`` tracking ``reference`` on the rig ``plant_rig``.
 
     ``law`` carries its own (nominal) rig; ``plant_rig`` with ``options``
@@ -87,9 +89,9 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     true state at t_k; the law sees the sensor readings. ``command_delay``
     whole periods pass between the law's output and the valve (a synchronous
     CANopen RPDO, applied at the next SYNC: 1); the valve holds 0 A before.
-    ``velocity_cutoff_hz``: None, the law sees the measured velocity; a
-    cutoff, it sees the position's filtered backward difference, as the
-    controller node estimates it when no velocity is measured.
+    ``velocity_estimator``: None, the law sees the measured velocity; else
+    it sees this estimate from the position and pressure readings, as the
+    controller node computes it when no velocity is measured.
     """
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration = {duration!r} s must be positive")
@@ -107,19 +109,14 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     rows = np.empty((n, 13))
     last = None
     pending = deque([0.0] * command_delay)
-    tau = math.inf if velocity_cutoff_hz is None else 1.0 / (2.0 * math.pi * velocity_cutoff_hz)
-    v_est, x_prev = 0.0, math.nan
     for k in range(n):
         t = sim.time
         reading = sim.read()
         if reading.position_valid or last is None:
             last = reading
         ref = reference(t)
-        v_seen = last.v_p
-        if velocity_cutoff_hz is not None:
-            if x_prev == x_prev:  # not the first sample
-                v_est = filtered_derivative(last.x_p, x_prev, v_est, tau, dt)
-            v_seen, x_prev = v_est, last.x_p
+        v_seen = last.v_p if velocity_estimator is None else \
+            velocity_estimator.update(t, last.x_p, last.p_b, last.p_t)
         out = law.update(ref, Measurement(last.x_p, v_seen, last.p_b, last.p_t,
                                           last.p_S, last.p_R))
         x_p, v_p, p_b, p_t = sim.state[:4]

@@ -211,12 +211,13 @@ def test_command_delay_applies_each_current_one_period_late(rig):
 
 
 def test_velocity_estimate_is_the_filtered_backward_difference(rig):
+    from ehydraulic_control.estimation import VelocityEstimator
     from ehydraulic_control.laws import filtered_derivative
 
     dt, n, cutoff = 1e-3, 60, 200.0
     law = _Recording(dt, [0.004] * (n + 1))
     r = run_closed_loop(law, Hold(0.0), rig, duration=n * dt, control_rate=1e3,
-                        velocity_cutoff_hz=cutoff)
+                        velocity_estimator=VelocityEstimator(rig, "difference", cutoff))
     tau = 1.0 / (2.0 * np.pi * cutoff)
     v = 0.0
     expected = [0.0]
@@ -224,5 +225,5 @@ def test_velocity_estimate_is_the_filtered_backward_difference(rig):
         v = filtered_derivative(r.x_p[k], r.x_p[k - 1], v, tau, dt)
         expected.append(v)
     seen = np.array([m.v_p for m in law.seen])
-    np.testing.assert_allclose(seen, expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(seen, expected, rtol=1e-12, atol=1e-15)  # dt from stamps
     assert np.max(np.abs(seen - r.v_p)) > 1e-4  # not the measured velocity

@@ -56,16 +56,20 @@ def test_lifecycle_over_udp_can(netns_ok, ros_domain):
     assert seen["alive_after_invalid"] == "inactive"  # an invalid transition kills nothing
 
 
-@pytest.mark.parametrize("structure", ["pid", "io_linearizing"])
+@pytest.mark.parametrize(("structure", "velocity"), [("pid", "difference"),
+                                                     ("io_linearizing", "difference")])
 def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_domain, tmp_path,
-                                                              structure):
+                                                              structure, velocity):
     """virtual_rig + can_bridge (lockstep) + controller + recorder: the tanh step as offline."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
-                     "--structure", structure, "--out-dir", str(tmp_path)], ros_domain)
+                     "--structure", structure, "--velocity", velocity,
+                     "--out-dir", str(tmp_path)], ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert result["bridge"] == "running", result
-    # measured: PID 0.232 vs 0.231 mm, near-IO with the predictor 1.156 vs 1.151 mm
+    # measured: PID 0.232 vs 0.231 mm, near-IO with the predictor 1.156 vs 1.151 mm (with the
+    # velocity observer 0.825 vs 0.847 mm: that loop is sensitive to the inputs' resolution,
+    # which the offline model matches only roughly, so it is measured in benchmarks/)
     assert result["max_abs_error_mm"] == pytest.approx(result["offline_max_abs_error_mm"],
                                                        rel=0.02), result
     assert result["rms_error_mm"] == pytest.approx(result["offline_rms_error_mm"],

@@ -108,10 +108,13 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         node.trigger_configure()
         node.trigger_activate()
         bridge = node.bridge
-        # no subscriber of the measurements yet (lockstep_min_subscribers 1): no SYNC
+        # no controller yet (a subscriber of both measurements, a publisher of commands):
+        # no SYNC
+        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: None, 10)
+        node.create_subscription(JointState, "/ehydraulic/pressures", lambda m: None, 10)
         _spin(executor, lambda: False, 0.3)
         assert bridge.running and bridge.counters.sync == 0 and not clocks
-        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: None, 10)
+        node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
         # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms
         assert _spin(executor, lambda: len(clocks) >= 10, 10.0)
         assert bridge.counters.lockstep_misses >= 9
