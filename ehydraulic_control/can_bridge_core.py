@@ -16,7 +16,9 @@ timeout → set-point 0 and HOLD; heartbeat lost or an EMCY from a device →
 set-point 0, a latched fault naming the device and the code, samples no
 longer passed on. :meth:`reset` clears it once the devices are back. Frames
 with unknown ids or a wrong length are counted; bus errors are counted and
-reported so that the node can reconnect.
+reported so that the node can reconnect. ``BusSettings.sync_mode`` "lockstep"
+(a simulated rig only) sends each SYNC once the command answering the last
+sample is on the bus; commands name the sample they answer by its stamp.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ fail-safe position), and both devices send their TPDOs (status word and
 actual spool; position and chamber pressures as raw counts). So the chain
 has exactly one sample of delay when the controller answers within a
 period, and one more for each period it is late, whatever the thread
-jitter of the processes.
+jitter of the processes (with the bridge's lockstep SYNC: always one).
 
 Faults: heartbeat stop, an EMCY (the valve goes to FAULT), a broken sensor
 cable (the channel reads 0x7FFF), garbage frames (unknown ids and a
