@@ -40,6 +40,7 @@ from .ros_io import (
     joint_state,
     parse_current,
     run_node,
+    stamp_to_ns,
     time_from_ns,
 )
 from .ros_params import declare, install_int_to_double
@@ -125,7 +126,7 @@ class CanBridgeNode(LifecycleNode):
             devices = load_devices(self.get_parameter("device_file").value
                                    or default_device_file())
             bus = self._bus_settings()
-        except (ConfigError, ValueError) as exc:
+        except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
         self.bridge = CanBridge(devices, bus, self._on_sample)
         try:
@@ -241,8 +242,8 @@ class CanBridgeNode(LifecycleNode):
         if not math.isfinite(i_v):
             self.problem = f"non-finite command {i_v}: set-point 0"
             i_v = 0.0
-        stamp = msg.header.stamp  # the controller copies the sample's stamp it answers
-        self.bridge.command(i_v, stamp.sec * 1_000_000_000 + stamp.nanosec)
+        # the controller copies the stamp of the sample it answers
+        self.bridge.command(i_v, stamp_to_ns(msg.header.stamp))
 
     def _on_check(self) -> None:
         bridge = self.bridge

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .estimation import ESTIMATORS, VelocityEstimator
+from .estimation import VelocityEstimator, check_estimator
 from .laws import (
     CascadeGains,
     ControlOutput,
@@ -148,17 +148,8 @@ class ControllerSettings:
     integral_limit: float = 2000.0
     friction_slope_max: float = math.inf
 
-    def make_velocity_estimator(self, rig: RigParameters | None) -> VelocityEstimator | None:
-        """The estimate of v_p for measurements without one (None: only check the settings)."""
-        if self.velocity_estimator not in ESTIMATORS:
-            raise ValueError(f"velocity_estimator = {self.velocity_estimator!r} must be one "
-                             f"of {ESTIMATORS}")
-        for name in ("velocity_cutoff_hz", "velocity_observer_hz"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} = {value} Hz must be positive")
-        if rig is None:
-            return None
+    def make_velocity_estimator(self, rig: RigParameters) -> VelocityEstimator:
+        """The estimate of v_p for measurements without one (:mod:`estimation`)."""
         return VelocityEstimator(rig, self.velocity_estimator, self.velocity_cutoff_hz,
                                  self.velocity_observer_hz)
 
@@ -175,7 +166,8 @@ class ControllerSettings:
         if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
             raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
         try:
-            self.make_velocity_estimator(None)
+            check_estimator(self.velocity_estimator, self.velocity_cutoff_hz,
+                            self.velocity_observer_hz)
         except ValueError as exc:
             raise GainError(str(exc)) from None
         try:
@@ -511,6 +503,6 @@ class ControllerCore:
     def _velocity(self, t: float, x: float, v: float | None, p_b: float, p_t: float) -> float:
         """Measured velocity, else the settings' estimate (:mod:`estimation`)."""
         if v is not None:
-            self.velocity.v = v  # an estimate taken up later starts from here
+            self.velocity.measured(t, x, v)
             return v
         return self.velocity.update(t, x, p_b, p_t)
