@@ -170,6 +170,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
                                           "autostart:=true", "-p", f"sync_mode:={sync}",
                                           "-p", "lockstep_min_subscribers:=2",
+                                          # a loaded machine can stall a process for 0.5 s:
+                                          # wait for the answer rather than run on without
+                                          "-p", "lockstep_timeout_s:=5.0",
                                           domain=domain, log_dir=logs)
 
         def done() -> bool:

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .estimation import VelocityEstimator, check_estimator
+from .estimation import ESTIMATORS, VelocityEstimator, check_estimator
 from .laws import (
     CascadeGains,
     ControlOutput,
@@ -273,6 +273,10 @@ def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:
         core.start()
         for k in range(1, 4):
             core.step(k / settings.control_rate, 0.0, None, p_b, p_t)
+    for mode in ESTIMATORS:  # either may be chosen live
+        estimator = VelocityEstimator(rig, mode)
+        for k in range(3):
+            estimator.update(k / settings.control_rate, 0.0, p_b, p_t)
 
 
 class ControllerCore:

@@ -67,6 +67,7 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert result["bridge"] == "running", result
+    assert result["lockstep_misses"] == 0, result  # every sample answered before the next SYNC
     # measured: PID 0.232 vs 0.231 mm, near-IO with the predictor 1.156 vs 1.151 mm (with the
     # velocity observer 0.825 vs 0.847 mm: that loop is sensitive to the inputs' resolution,
     # which the offline model matches only roughly, so it is measured in benchmarks/)
