@@ -151,7 +151,8 @@ def segments(run: RunData, i_rated: float | None = None, min_samples: int = 20
     A piece whose reference ends at rest (the last tenth of it has |ẋ_d|
     below 1 % of its peak) after moving is a **step** (rise, overshoot, 2 %
     settling, steady-state error besides the tracking figures); any other
-    piece that moves is **tracking**.
+    piece that moves is **tracking**. A piece whose reference stays within
+    1 µm (the rest after a step, between two gain changes) is no segment.
     """
     s = run.status
     t = run.status_t
@@ -173,6 +174,8 @@ def segments(run: RunData, i_rated: float | None = None, min_samples: int = 20
         i_v = s["i_v"][a:b] if "i_v" in s else None
         if not np.all(np.isfinite(x_d)):
             continue  # the force structure: no position reference
+        if float(np.ptp(x_d)) < 1e-6:
+            continue  # a reference at rest: nothing to measure
         tracking = tracking_metrics(x_d, x_p, dx_d, i_v, i_rated)
         peak = float(np.max(np.abs(dx_d)))
         tail = np.abs(dx_d[int(0.9 * (b - a)):])

@@ -30,24 +30,41 @@ from pathlib import Path
 
 from .processes import NodeProcess, node_group, ros_probe, spin_until
 
-__all__ = ["chain_counterpart", "in_netns", "run_can_demo", "simulated_device_file"]
+__all__ = ["chain_counterpart", "in_netns", "netns_problem", "run_can_demo",
+           "simulated_device_file"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
 GROUP = "239.74.163.2"
 
 
-def in_netns(argv: list[str]) -> int | None:
-    """Re-run ``argv`` inside a fresh network namespace; None when already inside one."""
-    if os.environ.get(NETNS_MARK) == "1":
-        return None
+def _netns_command(argv: list[str]) -> list[str]:
+    """``unshare`` for a fresh network namespace (``-rn`` when not root), lo and multicast up."""
     unshare, ip = shutil.which("unshare"), shutil.which("ip") or "/usr/sbin/ip"
     if unshare is None:
         raise RuntimeError("unshare (util-linux) is needed to keep multicast on this machine")
     script = (f"{ip} link set lo up && {ip} route add 224.0.0.0/4 dev lo && "
               f"exec \"$@\"")
     flags = ["-n"] if os.geteuid() == 0 else ["-r", "-n"]
+    return [unshare, *flags, "sh", "-c", script, "sh", *argv]
+
+
+def netns_problem() -> str:
+    """Why :func:`in_netns` cannot work here (empty when it can): the very same command."""
+    try:
+        probe = subprocess.run(_netns_command(["true"]), capture_output=True, text=True,
+                               timeout=30)
+    except (RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
+        return str(exc)
+    return "" if probe.returncode == 0 else (probe.stderr.strip() or
+                                             f"exit code {probe.returncode}")
+
+
+def in_netns(argv: list[str]) -> int | None:
+    """Re-run ``argv`` inside a fresh network namespace; None when already inside one."""
+    if os.environ.get(NETNS_MARK) == "1":
+        return None
     env = dict(os.environ, **{NETNS_MARK: "1"})
-    return subprocess.call([unshare, *flags, "sh", "-c", script, "sh", *argv], env=env)
+    return subprocess.call(_netns_command(argv), env=env)
 
 
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,

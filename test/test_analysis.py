@@ -165,3 +165,19 @@ def test_sweep_one_gain_around_the_rule(tmp_path, capsys):
     assert k_o == pytest.approx([101.0, 202.0, 303.0, 404.0])
     assert "k_o" in out.splitlines()[0]
     assert cli_main(["sweep", "--pole", "202", "--vary", "k_x"]) == 2
+
+
+def test_a_reference_at_rest_between_two_gain_changes_is_no_segment():
+    """The demo's two parameter sets may land 20+ samples apart while x_d rests."""
+    from ehydraulic_control.analysis import GainChange, RunData, segments
+    from ehydraulic_control.reference import TanhStep
+
+    law = make_position_law("io_linearizing", RIG, 1e-3, cascade=cascade_gains(250.0, RIG.m_p))
+    r = run_closed_loop(law, TanhStep(), RIG, duration=0.6, control_rate=1000.0)
+    status = {"x_d": r.x_d, "dx_d": r.dx_d, "x_p": r.x_p, "i_v": r.i_v,
+              "state": np.full(r.t.size, 2.0)}
+    # the tanh step rests (|dx_d| tiny but not 0) after 0.3 s: cuts at 0.4 and 0.5 s
+    run = RunData("synthetic", r.t, status, r.t, {},
+                  gain_changes=[GainChange(0.4, "k_p", 1.0), GainChange(0.5, "k_v", 1.0)])
+    kinds = [(round(s.t0, 3), s.kind) for s in segments(run, RIG.i_rated)]
+    assert kinds == [(0.0, "step")], kinds

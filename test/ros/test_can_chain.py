@@ -36,9 +36,11 @@ def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
 
 @pytest.fixture(scope="module")
 def netns_ok():
-    probe = subprocess.run(["unshare", "-n", "true"], capture_output=True)
-    if probe.returncode != 0:
-        pytest.skip(f"no network namespaces here: {probe.stderr.decode().strip()}")
+    from ehydraulic_control.can_demo import netns_problem
+
+    problem = netns_problem()  # the same unshare form as the demo's own
+    if problem:
+        pytest.skip(f"no network namespace for multicast CAN here: {problem}")
 
 
 def test_lifecycle_over_udp_can(netns_ok, ros_domain):
