@@ -12,7 +12,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
 
-.PHONY: venv demo demo-can test lint bench clean
+.PHONY: venv demo demo-can test lint bench mutants clean
 
 venv: $(VENV)/.project-installed
 
@@ -39,6 +39,11 @@ demo-can: venv
 test: venv
 	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch
 	cd test && ../$(VENV)/bin/python -m pytest -q
+
+# mutation testing of the safety layer (cosmic-ray); writes docs/mutants.md
+mutants: venv
+	$(VPY) -m pip install --quiet cosmic-ray
+	$(VPY) test/mutation/run.py
 
 bench: venv
 	$(VPY) benchmarks/run_all.py

@@ -32,6 +32,8 @@ __all__ = [
     "BagMessage",
     "BagWriter",
     "RecoveryReport",
+    "SequenceGaps",
+    "TopicCounts",
     "message_definition",
     "qos_profiles_yaml",
     "read_messages",
@@ -137,17 +139,48 @@ def qos_profiles_yaml(profiles: Iterable[Mapping[str, Any]]) -> str:
 
 @dataclass
 class TopicCounts:
-    """What one topic has seen: messages written, bytes, drops detected."""
+    """One topic's account: messages in the file, bytes, publisher gaps, messages lost.
+
+    ``messages`` counts only what reached the OS: a message waits in the
+    chunk in progress until that chunk is written and the file flushed.
+    ``lost`` counts every message handed to the writer that did not reach
+    the file (a failed write, the chunk in progress when it failed, every
+    message after the failure). ``dropped`` counts the messages a publisher
+    sent that never reached the recorder (gaps in its sequence numbers).
+    """
 
     type_name: str
     channel_id: int
     messages: int = 0
     bytes: int = 0
     dropped: int = 0
+    lost: int = 0
+
+
+class SequenceGaps:
+    """Messages a single publisher sent that never arrived, from its sequence numbers."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] = {}
+
+    def observe(self, topic: str, sequence: int | None, publishers: int | None) -> int:
+        """The gap before this message (0 if none or unknowable: several publishers)."""
+        if sequence is None or publishers != 1:
+            self._last.pop(topic, None)
+            return 0
+        last = self._last.get(topic)
+        self._last[topic] = sequence
+        if last is None or sequence <= last:
+            return 0
+        return sequence - last - 1
 
 
 class BagWriter:
-    """One MCAP file in the ros2 profile; every failure is a :class:`BagError`."""
+    """One MCAP file in the ros2 profile; every failure is a :class:`BagError`.
+
+    After the first failed write or flush the file is given up: every later
+    message is refused and counted lost (:class:`TopicCounts`).
+    """
 
     def __init__(self, path: str | os.PathLike, *, compression: str = "zstd",
                  chunk_size: int = 4 * 1024 * 1024, stream: BinaryIO | None = None) -> None:
@@ -163,12 +196,14 @@ class BagWriter:
                               compression=COMPRESSIONS[compression])
         self.topics: dict[str, TopicCounts] = {}
         self._schemas: dict[str, int] = {}
+        self._pending: list[tuple[TopicCounts, int]] = []  # not yet handed to the OS
+        self._sequence = 0
         self.closed = False
         self.error = ""
         self.write_failures = 0
         self.last_flush = time.monotonic()
         self._guard(lambda: (self._writer.start(profile="ros2", library=LIBRARY),
-                             self._writer.flush()))
+                             self._writer.flush(), self._file.flush()))
 
     def _open(self) -> BinaryIO:
         try:
@@ -180,12 +215,27 @@ class BagWriter:
         except OSError as exc:
             raise BagError(f"cannot write {self.path}: {exc.strerror or exc}") from None
 
+    def _fail(self, exc: OSError, verb: str = "write") -> BagError:
+        """The file is given up: what had not reached the OS is lost."""
+        self.write_failures += 1
+        self.error = f"cannot {verb} {self.path}: {exc.strerror or exc}"
+        for counts, _ in self._pending:
+            counts.lost += 1
+        self._pending.clear()
+        return BagError(self.error)
+
+    def _commit(self) -> None:
+        """The pending messages reached the OS."""
+        for counts, size in self._pending:
+            counts.messages += 1
+            counts.bytes += size
+        self._pending.clear()
+
     def _guard(self, action) -> None:
         try:
             action()
         except OSError as exc:
-            self.error = f"cannot write {self.path}: {exc.strerror or exc}"
-            raise BagError(self.error) from None
+            raise self._fail(exc) from None
 
     def add_topic(self, topic: str, type_name: str, definition: str,
                   offered_qos_profiles: str = "") -> None:
@@ -202,24 +252,31 @@ class BagWriter:
 
     def write(self, topic: str, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
-        """Append one serialized message; a failed write is counted and raised."""
+        """Append one serialized message; a refused or failed write is counted lost and raised."""
         counts = self.topics[topic]
+        if self.error or self.closed:
+            counts.lost += 1
+            raise BagError(self.error or f"{self.path} is closed")
+        self._pending.append((counts, len(data)))
         try:
+            before = self._file.tell()
             self._writer.add_message(channel_id=counts.channel_id, log_time=int(log_time_ns),
                                      data=data, publish_time=int(publish_time_ns
                                                                  or log_time_ns),
-                                     sequence=counts.messages)
+                                     sequence=self._sequence)
+            self._sequence += 1
+            if self._file.tell() != before:  # a chunk was written: hand it to the OS
+                self._file.flush()
+                self._commit()
         except OSError as exc:
-            self.write_failures += 1
-            counts.dropped += 1
-            self.error = f"cannot write {self.path}: {exc.strerror or exc}"
-            raise BagError(self.error) from None
-        counts.messages += 1
-        counts.bytes += len(data)
+            raise self._fail(exc) from None
 
     def flush(self) -> None:
         """Close the chunk in progress and push it to the OS (survives SIGKILL)."""
-        self._guard(self._writer.flush)
+        if self.error or self.closed:
+            return
+        self._guard(lambda: (self._writer.flush(), self._file.flush()))
+        self._commit()
         self.last_flush = time.monotonic()
 
     def close(self) -> None:
@@ -227,16 +284,33 @@ class BagWriter:
         if self.closed:
             return
         self.closed = True
+        if self.error:  # given up: leave the cut file for `recover`
+            try:
+                self._file.close()
+            except OSError:
+                pass
+            return
         try:
             self._writer.finish()
             self._file.close()
         except OSError as exc:
-            self.error = f"cannot finish {self.path}: {exc.strerror or exc}"
-            raise BagError(self.error) from None
+            raise self._fail(exc, "finish") from None
+        self._commit()
 
     @property
     def message_count(self) -> int:
+        """Messages that reached the file."""
         return sum(c.messages for c in self.topics.values())
+
+    @property
+    def lost(self) -> int:
+        """Messages handed to the writer that did not reach the file."""
+        return sum(c.lost for c in self.topics.values())
+
+    @property
+    def pending(self) -> int:
+        """Messages in the chunk in progress (in the file after the next flush)."""
+        return len(self._pending)
 
 
 # ------------------------------------------------------------------ reading

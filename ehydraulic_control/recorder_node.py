@@ -23,7 +23,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag import COMPRESSIONS, BagError, BagWriter, message_definition, qos_profiles_yaml
+from .bag import (
+    COMPRESSIONS,
+    BagError,
+    BagWriter,
+    SequenceGaps,
+    message_definition,
+    qos_profiles_yaml,
+)
 from .ros_io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -99,9 +106,8 @@ class RecorderNode(Node):
         self._recorded: dict[str, object] = {}
         self._definitions: dict[str, tuple[str, str]] = {}
         self._publisher_counts: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
+        self._gaps = SequenceGaps()
         self.unsupported: dict[str, str] = {}
-        self.dropped_on_write = 0
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, type_name in KNOWN_TYPES.items():
             if self._wanted(topic):
@@ -165,21 +171,11 @@ class RecorderNode(Node):
         if topic not in self.bag.topics:  # the channel, with the QoS its publishers offer
             self.bag.add_topic(topic, *self._definitions[topic], self._offered_qos(topic)[1])
         counts = self.bag.topics[topic]
-        seq = info.get("publication_sequence_number")
-        if seq is not None and self._publisher_counts.get(topic) == 1:
-            last = self._sequence.get(topic)
-            if last is not None and seq > last + 1:
-                counts.dropped += seq - last - 1  # gaps from a single publisher
-            self._sequence[topic] = seq
-        else:
-            self._sequence.pop(topic, None)
-        if self.bag.error:
-            self.dropped_on_write += 1
-            return
+        counts.dropped += self._gaps.observe(topic, info.get("publication_sequence_number"),
+                                             self._publisher_counts.get(topic))
         try:
             self.bag.write(topic, bytes(data), received, info.get("source_timestamp"))
         except BagError as exc:
-            self.dropped_on_write += 1
             self.get_logger().error(f"{exc}; messages are being lost", throttle_duration_sec=1.0)
 
     def _flush(self) -> None:
@@ -191,29 +187,9 @@ class RecorderNode(Node):
             self.get_logger().error(f"{exc}; messages are being lost")
 
     def _publish_diagnostics(self) -> None:
-        bag = self.bag
-        values: dict[str, object] = {
-            "path": str(bag.path), "messages": bag.message_count,
-            "bytes": sum(c.bytes for c in bag.topics.values()),
-            "dropped": sum(c.dropped for c in bag.topics.values()),
-            "dropped_on_write": self.dropped_on_write, "topics": len(bag.topics),
-            "seconds_since_flush": round(time.monotonic() - bag.last_flush, 3)}
-        for topic, c in sorted(bag.topics.items()):
-            values[f"count {topic}"] = c.messages
-            if c.dropped:
-                values[f"dropped {topic}"] = c.dropped
-        for topic, why in self.unsupported.items():
-            values[f"unsupported {topic}"] = why
-        if bag.error:
-            level, message = "ERROR", f"{bag.error}; {self.dropped_on_write} messages lost"
-        elif self.unsupported or values["dropped"]:
-            level, message = "WARN", (f"recording to {bag.path}; {values['dropped']} dropped, "
-                                      f"{len(self.unsupported)} topic(s) not recordable")
-        else:
-            level, message = "OK", f"recording {bag.message_count} messages to {bag.path}"
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(),
-            [diagnostic_status("recorder", level, message, values)]))
+            [recorder_status(self.bag, self.unsupported)]))
 
     def close(self) -> None:
         """Finish the bag; called on shutdown (SIGINT, SIGTERM)."""
@@ -228,6 +204,33 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
+
+
+def recorder_status(bag: BagWriter, unsupported: dict[str, str]):
+    """The recorder's DiagnosticStatus: what is in the file, what was lost and why."""
+    dropped = sum(c.dropped for c in bag.topics.values())
+    values: dict[str, object] = {
+        "path": str(bag.path), "messages": bag.message_count, "pending": bag.pending,
+        "bytes": sum(c.bytes for c in bag.topics.values()),
+        "dropped": dropped, "lost": bag.lost, "topics": len(bag.topics),
+        "seconds_since_flush": round(time.monotonic() - bag.last_flush, 3)}
+    for topic, c in sorted(bag.topics.items()):
+        values[f"count {topic}"] = c.messages
+        if c.dropped:
+            values[f"dropped {topic}"] = c.dropped
+        if c.lost:
+            values[f"lost {topic}"] = c.lost
+    for topic, why in unsupported.items():
+        values[f"unsupported {topic}"] = why
+    if bag.error:
+        level, message = "ERROR", (f"{bag.error}; {bag.lost} messages lost, "
+                                   f"{bag.message_count} in the file")
+    elif unsupported or dropped:
+        level, message = "WARN", (f"recording to {bag.path}; {dropped} dropped, "
+                                  f"{len(unsupported)} topic(s) not recordable")
+    else:
+        level, message = "OK", f"recording {bag.message_count} messages to {bag.path}"
+    return diagnostic_status("recorder", level, message, values)
 
 
 def main(args: list[str] | None = None) -> None:

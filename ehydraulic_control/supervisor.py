@@ -466,18 +466,22 @@ class ControllerCore:
                                                     and self.fault_action == "hold")
         if active and self._ref is not None:
             ref = self._ref(t - self._ref_t0)
+            # the error interlocks judge the reference before the law runs, so that a
+            # hold action already holds on the sample that trips
+            if self.state == "RUN" and self.force_mode:
+                if abs(F_p - ref.x) > lim.force_error_max:
+                    self.trip(f"force error {abs(F_p - ref.x):.1f} N beyond "
+                              f"{lim.force_error_max:.1f} N", lim.tracking_action)
+            elif self.state == "RUN" and abs(x_p - ref.x) > lim.tracking_error_max:
+                self.trip(f"tracking error {abs(x_p - ref.x) * 1e3:.3f} mm beyond "
+                          f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action)
+                if self.fault_action == "hold":
+                    ref = self._ref(0.0)
             if self.force_mode:
                 force_update = getattr(self.law, "update_force", self.law.update)
                 out = force_update(ref.x, ref.dx, m)
-                if self.state == "RUN" and abs(F_p - ref.x) > lim.force_error_max:
-                    self.trip(f"force error {abs(F_p - ref.x):.1f} N beyond "
-                              f"{lim.force_error_max:.1f} N", lim.tracking_action)
             else:
                 out = self.law.update(ref, m)
-            if self.state == "RUN" and not self.force_mode and \
-                    abs(x_p - ref.x) > lim.tracking_error_max:
-                self.trip(f"tracking error {abs(x_p - ref.x) * 1e3:.3f} mm beyond "
-                          f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action)
             if abs(out.i_unsat) >= self.rig.i_rated:
                 if self._saturated_since is None:
                     self._saturated_since = t

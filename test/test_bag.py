@@ -94,34 +94,167 @@ def test_existing_and_unwritable_outputs_are_refused(tmp_path):
 
 
 class _FullDisk(io.RawIOBase):
-    """A stream that accepts ``room`` bytes, then fails like a full disk."""
+    """A disk that keeps ``room`` bytes, then fails as a full one does."""
 
     def __init__(self, room: int) -> None:
-        self.room, self.written = room, 0
+        self.room, self.data = room, bytearray()
 
     def writable(self) -> bool:
         return True
 
     def write(self, b) -> int:
-        if self.written + len(b) > self.room:
+        if len(self.data) + len(b) > self.room:
             raise OSError(errno.ENOSPC, "No space left on device")
-        self.written += len(b)
+        self.data += bytes(b)
         return len(b)
 
     def tell(self) -> int:
-        return self.written
+        return len(self.data)
 
 
-def test_full_disk_is_a_clear_error_not_a_silent_loss(tmp_path):
-    stream = _FullDisk(room=4000)
+def _file(room: int) -> tuple[io.BufferedWriter, _FullDisk]:
+    """As ``open(path, "xb")`` gives it: a buffered file on that disk."""
+    disk = _FullDisk(room)
+    return io.BufferedWriter(disk), disk
+
+
+def _in_stream(tmp_path, disk: _FullDisk) -> int:
+    """How many messages the bytes that reached the disk hold (read independently)."""
+    cut = tmp_path / "reached.mcap"
+    cut.write_bytes(bytes(disk.data))
+    out = tmp_path / "reached-recovered.mcap"
+    out.unlink(missing_ok=True)
+    return recover(cut, out).messages
+
+
+@pytest.mark.parametrize("room", [4000, 9000, 20000])
+def test_full_disk_counts_every_message_that_did_not_reach_the_file(tmp_path, room):
+    stream, disk = _file(room)
     bag = BagWriter(tmp_path / "full.mcap", compression="none", chunk_size=1000,
                     stream=stream)
     bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    bag.add_topic("/ehydraulic/pressures", JS, message_definition(JS, SHARE))
+    sent = 0
     with pytest.raises(BagError, match="No space left on device"):
         for k in range(1000):
+            topic = "/controller/status" if k % 3 else "/ehydraulic/pressures"
+            sent += 1
+            bag.write(topic, _status(k), k)
+    for k in range(7):  # after the failure: refused, and lost
+        with pytest.raises(BagError, match="No space left"):
             bag.write("/controller/status", _status(k), k)
-    assert bag.error and bag.write_failures == 1
-    assert bag.topics["/controller/status"].dropped == 1
+    sent += 7
+    in_file = _in_stream(tmp_path, disk)
+    assert in_file > 0
+    assert bag.message_count == in_file
+    assert bag.lost == sent - in_file and bag.pending == 0
+    assert sum(c.messages + c.lost for c in bag.topics.values()) == sent
+    assert bag.error.endswith("No space left on device") and bag.write_failures == 1
+    assert all(c.dropped == 0 for c in bag.topics.values())  # lost is not dropped
+    bag.flush()  # a given-up bag neither flushes nor fails again
+    bag.close()
+    assert bag.write_failures == 1 and bag.message_count == in_file
+
+
+def test_messages_count_once_they_reach_the_os(tmp_path):
+    stream, disk = _file(10**9)
+    bag = BagWriter(tmp_path / "b.mcap", compression="none", chunk_size=10**6, stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    for k in range(5):
+        bag.write("/controller/status", _status(k), k)
+    assert bag.message_count == 0 and bag.pending == 5  # in the chunk in progress
+    assert _in_stream(tmp_path, disk) == 0
+    bag.flush()  # pushed to the disk, not only into the file's buffer
+    assert bag.message_count == 5 and bag.pending == 0 and _in_stream(tmp_path, disk) == 5
+    counts = bag.topics["/controller/status"]
+    assert counts.bytes == 5 * len(_status(0))
+    bag.write("/controller/status", _status(5), 5)
+    bag.close()
+    assert bag.message_count == 6 and bag.lost == 0
+    with pytest.raises(BagError, match="closed"):
+        bag.write("/controller/status", _status(6), 6)
+    assert bag.lost == 1 and bag.message_count == 6
+
+
+def test_a_full_chunk_reaches_the_os_without_a_flush(tmp_path):
+    stream, disk = _file(10**9)
+    bag = BagWriter(tmp_path / "c.mcap", compression="none", chunk_size=500, stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    for k in range(20):
+        bag.write("/controller/status", _status(k), k)
+    assert 0 < bag.message_count < 20
+    assert bag.message_count + bag.pending == 20
+    assert _in_stream(tmp_path, disk) == bag.message_count
+
+
+def test_a_failed_flush_loses_the_chunk_in_progress(tmp_path):
+    stream, disk = _file(10**9)
+    bag = BagWriter(tmp_path / "d.mcap", compression="none", chunk_size=10**6, stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    for k in range(3):
+        bag.write("/controller/status", _status(k), k)
+    bag.flush()
+    for k in range(4):
+        bag.write("/controller/status", _status(k), k)
+    disk.room = len(disk.data)  # the disk is full now
+    with pytest.raises(BagError, match="No space left"):
+        bag.flush()
+    assert bag.message_count == 3 and bag.lost == 4 and bag.pending == 0
+
+
+def test_a_failed_finish_loses_the_chunk_in_progress(tmp_path):
+    stream, disk = _file(10**9)
+    bag = BagWriter(tmp_path / "e.mcap", compression="none", chunk_size=10**6, stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    for k in range(2):
+        bag.write("/controller/status", _status(k), k)
+    disk.room = len(disk.data)
+    with pytest.raises(BagError, match="cannot finish"):
+        bag.close()
+    assert bag.message_count == 0 and bag.lost == 2 and bag.closed
+
+
+def test_sequence_gaps_of_a_single_publisher():
+    from ehydraulic_control.bag import SequenceGaps
+
+    gaps = SequenceGaps()
+    assert gaps.observe("/a", 1, 1) == 0  # the first message: nothing before it
+    assert gaps.observe("/a", 2, 1) == 0
+    assert gaps.observe("/a", 5, 1) == 2
+    assert gaps.observe("/a", 6, 1) == 0
+    assert gaps.observe("/b", 10, 1) == 0  # topics are apart
+    assert gaps.observe("/b", 11, 1) == 0
+    assert gaps.observe("/a", 9, 2) == 0  # two publishers: sequences interleave
+    assert gaps.observe("/a", 20, 1) == 0  # the count starts again
+    assert gaps.observe("/a", 22, 1) == 1
+    assert gaps.observe("/a", None, 1) == 0
+    assert gaps.observe("/a", 30, 1) == 0  # no sequence before: no gap known
+    assert gaps.observe("/a", 30, 1) == 0 and gaps.observe("/a", 29, 1) == 0  # repeats
+    assert gaps.observe("/a", 31, None) == 0
+
+
+def test_recorder_status_reports_the_loss(tmp_path):
+    from ehydraulic_control.recorder_node import recorder_status
+
+    stream, _ = _file(3000)
+    bag = BagWriter(tmp_path / "f.mcap", compression="none", chunk_size=500, stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    ok = recorder_status(bag, {})
+    assert ok.level == b"\x00" or ok.level == 0
+    assert ok.message.startswith("recording 0 messages")
+    bag.topics["/controller/status"].dropped = 3
+    warn = recorder_status(bag, {"/x": "several types"})
+    values = {kv.key: kv.value for kv in warn.values}
+    assert values["dropped"] == "3" and values["unsupported /x"] == "several types"
+    assert "3 dropped, 1 topic(s) not recordable" in warn.message
+    with pytest.raises(BagError):
+        for k in range(1000):
+            bag.write("/controller/status", _status(k), k)
+    status = recorder_status(bag, {})
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.message.endswith(f"{bag.lost} messages lost, {bag.message_count} in the file")
+    assert values["lost"] == str(bag.lost) == values["lost /controller/status"]
+    assert values["messages"] == str(bag.message_count) and bag.lost > 1
 
 
 def test_recover_every_cut_of_a_killed_recording(tmp_path):

@@ -57,9 +57,11 @@ def test_unstable_runs_are_flagged_not_raised():
     batch = run_batch("io_linearizing", RIG, TanhStep(), duration=0.3, control_rate=1000.0,
                       cascade=gains)
     assert batch.stable[0] and batch.max_abs_error[0] < 1e-3
-    # poles at -3000 at 1 kHz: the sampled loop blows up or rails the valve
-    assert (not batch.stable[1]) or batch.max_abs_error[1] > 1e-3 \
-        or batch.saturated_share[1] > 0.2
+    assert batch.saturated_share[0] == 0.0
+    # poles at -3000 at 1 kHz: the sampled loop oscillates with the valve railed, which
+    # keeps the state finite ("stable" means finite); the saturation share flags it
+    assert batch.stable[1] and batch.saturated_share[1] > 0.9
+    assert batch.max_abs_error[1] > 1e-3
 
 
 def test_bad_batch_input():

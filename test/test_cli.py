@@ -45,8 +45,13 @@ def test_tune_inverse_and_forward(capsys):
     assert data["k_o"] == pytest.approx(250.0, rel=1e-9)
     assert data["k_p"] == pytest.approx(6.95e5, rel=1e-9)
     code, out, _ = _run(capsys, "tune", "--k-o", "300", "--k-p", "6.95e5", "--k-v", "5560",
-                        "--mass", "11.12")
-    assert code == 0 and "300" in out
+                        "--mass", "11.12", "--json")
+    data = json.loads(out)
+    # (35): k1 = k_o k_p / m, k2 = (k_p + k_o k_v) / m, k3 = k_o + k_v / m
+    assert code == 0
+    assert data["k1"] == pytest.approx(300 * 6.95e5 / 11.12, rel=1e-12)
+    assert data["k2"] == pytest.approx((6.95e5 + 300 * 5560) / 11.12, rel=1e-12)
+    assert data["k3"] == pytest.approx(300 + 5560 / 11.12, rel=1e-12)
 
 
 @pytest.mark.parametrize(("argv", "message"), [

@@ -123,12 +123,15 @@ def test_pid_baseline_tracks_and_saturates_safely(rig):
                         TanhStep(), rig, duration=0.5, control_rate=1000.0)
     m = r.metrics()
     assert m.max_abs_error < 1e-3  # measured 0.23 mm on the 10 mm step
-    assert np.all(np.abs(r.i_v) <= rig.i_rated)
+    assert np.all((-rig.i_rated <= r.i_v) & (r.i_v <= rig.i_rated))
     big = run_closed_loop(make_position_law("pid", rig, 1e-3, pid=default_pid_gains(rig)),
                           TanhStep(amplitude=0.06, rise_time=0.01), rig, duration=0.5,
                           control_rate=1000.0)
     assert big.metrics().saturated_share > 0.0
-    assert np.all(np.abs(big.i_v) <= rig.i_rated)
+    assert np.all((-rig.i_rated <= big.i_v) & (big.i_v <= rig.i_rated))
+    railed = np.abs(big.i_unsat) > rig.i_rated  # each railed sample at its own sign
+    assert (big.i_unsat[railed] > 0).any()
+    np.testing.assert_array_equal(big.i_v[railed], np.sign(big.i_unsat[railed]) * rig.i_rated)
     assert np.all(np.isfinite(big.x_p))
 
 
@@ -138,7 +141,10 @@ def test_saturation_keeps_unsaturated_value(rig):
                         control_rate=1000.0)
     saturated = np.abs(r.i_unsat) > rig.i_rated
     assert saturated.any()
-    np.testing.assert_allclose(np.abs(r.i_v[saturated]), rig.i_rated)
+    np.testing.assert_array_equal(r.i_v[saturated], np.sign(r.i_unsat[saturated]) * rig.i_rated)
+    assert (r.i_unsat[saturated] < 0).any() and (r.i_unsat[saturated] > 0).any()
+    inside = ~saturated
+    np.testing.assert_array_equal(r.i_v[inside], r.i_unsat[inside])
     assert io_gains(cascade_gains(250.0, rig.m_p), rig.m_p).k3 == pytest.approx(750.0)
 
 

@@ -95,10 +95,8 @@ def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert Path(result["bag"]).is_file()
-    if "heartbeat of" in result["bridge"]:
-        # on a loaded machine a device's heartbeat may come late: then the bridge must have
-        # latched the documented fault, naming the device (and stopped the measurements)
-        assert "(node " in result["bridge"], result
-    else:  # the chain ran; the bridge reported no device or bus fault
-        assert not any(w in result["bridge"] for w in ("EMCY", "bus error")), result
-        assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result
+    # the demo's device file gives the simulated devices 1 s heartbeat timeouts, which a
+    # loaded 2-core machine keeps: the bridge must end without any latched fault
+    assert result["bridge_fault"] == "", result
+    assert not any(w in result["bridge"] for w in ("EMCY", "bus error", "heartbeat")), result
+    assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until, trigger
 from sensor_msgs.msg import JointState
@@ -43,41 +43,50 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
                  "-p", "command_timeout_s:=0.2")
     assert spin_until(executor, lambda: len(seen["joints"]) > 100, 60.0), sim.log()
 
-    # Realtime mode follows the wall clock: never ahead of it, and flowing (the rate it
-    # holds on a quiet machine is measured in benchmarks/sim_rate.py, not here).
+    # Realtime mode flows (the rate it holds is measured in benchmarks/sim_rate.py).
     start = len(seen["joints"])
-    t0 = time.monotonic()
-    spin_until(executor, lambda: False, 3.0)
-    rate = (len(seen["joints"]) - start) / (time.monotonic() - t0)
-    assert 200.0 <= rate <= 1050.0, f"{rate:.0f} Hz"
+    assert spin_until(executor, lambda: len(seen["joints"]) > start + 200, 30.0)
 
     # No command at all: the watchdog holds the valve at zero and says so.
     assert spin_until(executor, lambda: "plant_sim" in seen["diag"] and _values(
         seen["diag"]["plant_sim"]).get("watchdog_tripped") == "True", 10.0)
 
-    # A NaN and a huge command are refused with an error on /diagnostics.
+    # Each bad command is refused, one count each, with its reason; a good one is not.
     pub = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
-    for value in (math.nan, 5.0):
-        seen["diag"].clear()
-        stamp = node.get_clock().now().to_msg()
-        pub.publish(joint_state(stamp, ("servovalve",), effort=(value,)))
-        assert spin_until(executor, lambda: "plant_sim" in seen["diag"]
-                          and int(_values(seen["diag"]["plant_sim"])["refused_commands"]) > 0,
-                          10.0)
-    status = seen["diag"]["plant_sim"]
-    assert status.level == 2 or "refused" in status.message or int(
-        _values(status)["refused_commands"]) >= 1
+
+    def refused() -> int:
+        return int(_values(seen["diag"]["plant_sim"])["refused_commands"])
+
+    def send(value: float) -> None:
+        pub.publish(joint_state(node.get_clock().now().to_msg(), ("servovalve",),
+                                effort=(value,)))
+
+    assert refused() == 0
+    for n, (value, words) in enumerate(((math.nan, "non-finite command nan A"),
+                                        (5.0, "command 5 A beyond the hard bound")), 1):
+        send(value)
+        assert spin_until(executor, lambda n=n: refused() == n, 10.0), refused()
+        status = seen["diag"]["plant_sim"]
+        assert status.level == DiagnosticStatus.ERROR and words in status.message, status.message
+
+    def good_command_applied() -> bool:  # within the bound: applied, the watchdog lets go
+        send(1e-3)
+        return _values(seen["diag"]["plant_sim"]).get("watchdog_tripped") == "False"
+
+    assert spin_until(executor, good_command_applied, 10.0)
+    assert refused() == 2
     assert sim.proc.poll() is None  # still running
 
     # Position dropout: joint_states stop while pressures go on.
     results = set_params(node, executor, "/plant_sim",
                          [Parameter("fault.position", value="dropout")])
     assert results[0].successful
-    spin_until(executor, lambda: False, 0.3)
+    # what was in flight when the fault came has arrived once 50 more pressures have
+    n_press = len(seen["pressures"])
+    assert spin_until(executor, lambda: len(seen["pressures"]) > n_press + 50, 10.0)
     n_joints, n_press = len(seen["joints"]), len(seen["pressures"])
-    spin_until(executor, lambda: False, 1.0)
+    assert spin_until(executor, lambda: len(seen["pressures"]) > n_press + 500, 10.0)
     assert len(seen["joints"]) == n_joints
-    assert len(seen["pressures"]) > n_press + 500
 
     # Stuck sensor: the same value over and over.
     set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="stuck")])

@@ -1,0 +1,270 @@
+"""Mutation testing of the safety layer with cosmic-ray (``make mutants``).
+
+For each target of ``scope.toml``: a copy of the tree under
+``build/mutants/<target>/`` (the working tree is never touched), a
+cosmic-ray session of the target's module, every mutant outside the
+target's functions marked skipped, then ``cosmic-ray exec`` with the
+target's tests (``NUMBA_DISABLE_JIT=1``: the kernels run as Python, so a
+mutant needs no compilation). Survivors listed in ``equivalent.toml``
+(module, operator, the mutated line, and why the mutant behaves as the
+original) count as equivalent. Writes ``docs/mutants.md``; exits 1 when a
+target kills fewer than 90 % of its mutants or leaves an unexplained survivor.
+
+    python test/mutation/run.py [--only NAME ...] [--jobs 2] [--out docs/mutants.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+COPIED = ("ehydraulic_control", "ehydraulic_sim", "test", "config", "launch", "resource",
+          "setup.py", "setup.cfg", "package.xml")
+TARGET_SCORE = 0.90
+TIMEOUT_S = 120.0
+
+
+@dataclass
+class Survivor:
+    line: int
+    operator: str
+    source: str
+    diff: str
+    reason: str = ""  # empty: not explained
+
+
+@dataclass
+class Outcome:
+    name: str
+    module: str
+    total: int = 0
+    killed: int = 0
+    incompetent: int = 0
+    survivors: list[Survivor] = field(default_factory=list)
+    seconds: float = 0.0
+    error: str = ""
+
+    @property
+    def equivalent(self) -> int:
+        return sum(1 for s in self.survivors if s.reason)
+
+    @property
+    def unexplained(self) -> list[Survivor]:
+        return [s for s in self.survivors if not s.reason]
+
+    @property
+    def score(self) -> float:
+        """Killed share of the mutants that are not equivalent."""
+        judged = self.total - self.equivalent
+        return self.killed / judged if judged else 1.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.error and self.score >= TARGET_SCORE and not self.unexplained
+
+
+def function_lines(source: str, names: list[str]) -> list[tuple[int, int]]:
+    """Line spans (first, last) of the named functions or classes (``Class.method``)."""
+    if names == ["*"]:
+        return [(1, source.count("\n") + 1)]
+    tree = ast.parse(source)
+    spans = []
+    for name in names:
+        scope: list[ast.AST] = list(tree.body)
+        node = None
+        for part in name.split("."):
+            node = next((n for n in scope if isinstance(
+                n, ast.FunctionDef | ast.ClassDef | ast.AsyncFunctionDef) and n.name == part),
+                None)
+            if node is None:
+                raise SystemExit(f"mutants: {name} is not defined in the module")
+            scope = list(node.body)
+        first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+        spans.append((first, node.end_lineno))
+    return spans
+
+
+def _copy_tree(dest: Path) -> None:
+    if dest.exists():
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", ".pytest_cache", "*.mcap", "mutation")
+    for name in COPIED:
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=ignore)
+        elif src.exists():
+            shutil.copy2(src, dest / name)
+
+
+def _equivalents() -> list[dict]:
+    path = HERE / "equivalent.toml"
+    if not path.is_file():
+        return []
+    return tomllib.loads(path.read_text()).get("mutant", [])
+
+
+def _cr(tool: str) -> str:
+    exe = Path(sys.executable).parent / tool
+    return str(exe) if exe.exists() else tool
+
+
+def run_target(target: dict, work: Path) -> Outcome:
+    """One cosmic-ray session: init, skip outside the functions, exec, read the results."""
+    from cosmic_ray.work_db import use_db
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
+
+    name, module = target["name"], target["module"]
+    out = Outcome(name, module)
+    start = time.monotonic()
+    slug = "".join(c if c.isalnum() else "-" for c in name)
+    tree = work / slug
+    _copy_tree(tree)
+    tests = " ".join(target["tests"])
+    config = tree / "cosmic-ray.toml"
+    config.write_text(
+        "[cosmic-ray]\n"
+        f'module-path = "{module}"\n'
+        f"timeout = {TIMEOUT_S}\n"
+        "excluded-modules = []\n"
+        f'test-command = "{sys.executable} -m pytest -x -q -p no:cacheprovider '
+        f'-c test/pytest.ini --rootdir test {tests}"\n'
+        "[cosmic-ray.distributor]\n"
+        'name = "local"\n')
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(tree))
+    env.pop("EHYDRAULIC_NO_SKIP", None)
+    session = tree / "session.sqlite"
+    baseline = subprocess.run(
+        [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-c",
+         "test/pytest.ini", "--rootdir", "test", *target["tests"]],
+        cwd=tree, env=env, capture_output=True, text=True)
+    if baseline.returncode != 0:
+        out.error = "the unmutated tests fail: " + baseline.stdout[-2000:]
+        return out
+    subprocess.run([_cr("cosmic-ray"), "init", str(config), str(session)], cwd=tree, env=env,
+                   check=True, capture_output=True)
+    source = (tree / module).read_text()
+    lines = source.splitlines()
+    spans = function_lines(source, target["functions"])
+    with use_db(str(session)) as db:
+        for item in list(db.work_items):
+            row = item.mutations[0].start_pos[0]
+            if not any(a <= row <= b for a, b in spans):
+                db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+    run = subprocess.run([_cr("cosmic-ray"), "exec", str(config), str(session)], cwd=tree,
+                         env=env, capture_output=True, text=True)
+    if run.returncode != 0:
+        out.error = f"cosmic-ray exec failed: {run.stderr[-2000:]}"
+        return out
+    equivalents = [e for e in _equivalents() if e["module"] == module]
+    with use_db(str(session)) as db:
+        for item, result in db.completed_work_items:
+            if result.worker_outcome == WorkerOutcome.SKIPPED:
+                continue
+            out.total += 1
+            if result.test_outcome == TestOutcome.INCOMPETENT:
+                out.incompetent += 1  # the mutant cannot even be imported: killed
+            if result.is_killed:
+                out.killed += 1
+                continue
+            spec = item.mutations[0]
+            row = spec.start_pos[0]
+            text = lines[row - 1].strip()
+            reason = next((e["reason"] for e in equivalents if e["operator"] ==
+                           spec.operator_name and e["line"].strip() == text
+                           and e.get("occurrence", spec.occurrence) == spec.occurrence), "")
+            out.survivors.append(Survivor(row, spec.operator_name, text, result.diff or "",
+                                          reason))
+    out.seconds = time.monotonic() - start
+    return out
+
+
+def report(outcomes: list[Outcome], command: str) -> str:
+    total = sum(o.total for o in outcomes)
+    killed = sum(o.killed for o in outcomes)
+    lines = [
+        "# Mutation testing of the safety layer",
+        "",
+        "Each mutant is a one-line change that cosmic-ray makes to the code (an operator,",
+        "a comparison, a constant, a `break`…); the tests named in",
+        "`test/mutation/scope.toml` must then fail. A mutant that survives is either",
+        "killed by a new test or listed in `test/mutation/equivalent.toml` with the",
+        "reason it behaves exactly as the original. Target: at least 90 % killed of the",
+        "mutants that are not equivalent, in every module, and no unexplained survivor.",
+        "",
+        f"Made by `{command}` (cosmic-ray, the kernels as plain Python with",
+        "`NUMBA_DISABLE_JIT=1`).",
+        "",
+        "| target | module | mutants | killed | equivalent | unexplained | score |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for o in outcomes:
+        if o.error:
+            lines.append(f"| {o.name} | `{o.module}` | error: {o.error.splitlines()[0]} |"
+                         " | | | |")
+            continue
+        lines.append(f"| {o.name} | `{o.module}` | {o.total} | {o.killed} | {o.equivalent} "
+                     f"| {len(o.unexplained)} | {o.score * 100:.1f} % |")
+    lines += ["", f"All targets: {killed} of {total} mutants killed.", ""]
+    for o in outcomes:
+        if not o.survivors:
+            continue
+        lines += [f"## Survivors: {o.name}", ""]
+        for s in o.survivors:
+            why = s.reason or "**not explained: a test is missing**"
+            lines.append(f"- line {s.line}, `{s.operator}`: `{s.source}`: {why}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="targets to run")
+    parser.add_argument("--jobs", type=int, default=2, help="targets run side by side")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "mutants.md")
+    parser.add_argument("--work", type=Path, default=ROOT / "build" / "mutants")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs {args.jobs}: must be at least 1")
+    try:
+        import cosmic_ray  # noqa: F401
+    except ImportError:
+        print("mutants: cosmic-ray is not installed (make mutants installs it)",
+              file=sys.stderr)
+        return 2
+    targets = tomllib.loads((HERE / "scope.toml").read_text())["target"]
+    if args.only:
+        unknown = set(args.only) - {t["name"] for t in targets}
+        if unknown:
+            parser.error(f"--only: no target named {', '.join(sorted(unknown))}; the "
+                         f"targets are {', '.join(t['name'] for t in targets)}")
+        targets = [t for t in targets if t["name"] in args.only]
+    with ThreadPoolExecutor(args.jobs) as pool:
+        outcomes = list(pool.map(lambda t: run_target(t, args.work), targets))
+    for o in outcomes:
+        state = "ok" if o.ok else "FAILS"
+        detail = o.error or (f"{o.killed}/{o.total} killed, {o.equivalent} equivalent, "
+                             f"{len(o.unexplained)} unexplained, {o.score * 100:.1f} %, "
+                             f"{o.seconds:.0f} s")
+        print(f"{state:5} {o.name}: {detail}")
+        for s in o.unexplained:
+            print(f"      line {s.line} {s.operator}: {s.source}")
+    if not args.only:
+        args.out.write_text(report(outcomes, "make mutants") + "\n")
+        print(f"wrote {args.out}")
+    return 0 if all(o.ok for o in outcomes) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
