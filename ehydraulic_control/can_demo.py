@@ -92,24 +92,26 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
                            velocity_estimator=settings.make_velocity_estimator(rig))
 
 
-def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0) -> Path:
+def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
+                          source: Path | None = None) -> Path:
     """The packaged device file with a longer heartbeat timeout, for the simulated devices.
 
     virtual_rig's heartbeat producers are Python threads in a process that
     also steps the plant; on a shared 2-core machine a heartbeat can come a
     few hundred ms late, which the rig's 0.3 s would latch as a device fault.
     The EDS paths are made absolute so that the file works from ``out_dir``.
+    ``source``: another device file than the packaged default.
     """
     import yaml
 
     from .can_bridge_node import default_device_file
 
-    source = default_device_file()
+    source = Path(source) if source is not None else default_device_file()
     config = yaml.safe_load(source.read_text())
     for device in config.values():
         device["eds"] = str((source.parent / device["eds"]).resolve())
         device["heartbeat_timeout_s"] = heartbeat_timeout_s
-    path = out_dir / "can_devices_simulated.yaml"
+    path = Path(out_dir) / f"{source.stem}_simulated.yaml"
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import pytest
 import yaml
 
 from ehydraulic_control.can_bridge_core import BusSettings, CanBridge
+from ehydraulic_control.can_demo import simulated_device_file
 from ehydraulic_control.canopen_devices import (
     CW_DISABLED,
     ConfigError,
@@ -25,6 +27,7 @@ from ehydraulic_sim.can_devices import VirtualRig
 from ehydraulic_sim.simulator import PlantSimulator
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
+HEARTBEAT_TIMEOUT_S = 1.0
 RIG = default_rig()
 _channels = itertools.count()
 
@@ -42,8 +45,12 @@ class Chain:
     """Bridge + virtual rig + a controller core answering inside the sample callback."""
 
     def __init__(self, structure: str = "pid", delay: int = 0, control: bool = True,
-                 device_file: str = "can_devices.yaml", sync_mode: str = "periodic") -> None:
-        self.devices = load_devices(CONFIG / device_file)
+                 device_file: str = "can_devices.yaml", sync_mode: str = "periodic",
+                 heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S) -> None:
+        # the virtual devices' heartbeats are Python threads on a loaded 2-core machine
+        self.folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-"))
+        self.devices = load_devices(simulated_device_file(
+            self.folder, heartbeat_timeout_s, CONFIG / device_file))
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
                                command_timeout_s=0.05, sync_mode=sync_mode)
         self.sim = PlantSimulator(RIG, 1e-3)
@@ -80,6 +87,7 @@ class Chain:
         self.bridge.stop()
         self.bridge.close()
         self.rig.close()
+        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 @pytest.fixture
@@ -180,19 +188,19 @@ def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
         time.sleep(0.002)
     assert c.rig.setpoint == current_to_setpoint(1e-3, 0.01)[0]
     c.rig.stop_heartbeat()
-    assert _wait(lambda: bool(c.bridge.check()) and "heartbeat" in c.bridge.fault, 2.0)
+    assert _wait(lambda: bool(c.bridge.check()) and "heartbeat" in c.bridge.fault,
+                 5 * HEARTBEAT_TIMEOUT_S)
     assert "valve (node 1)" in c.bridge.fault
     assert _wait(lambda: c.rig.setpoint == 0 and c.rig.valve_sm.state == "DISABLED")
-    n = c.bridge.counters.samples
-    time.sleep(0.05)
+    n, syncs = c.bridge.counters.samples, c.bridge.counters.sync
+    # 20 more SYNCs answered by the devices: none became a sample while faulted
+    assert _wait(lambda: c.bridge.counters.sync >= syncs + 20)
     assert c.bridge.counters.samples == n  # no stale measurements while faulted
     assert not c.bridge.command(2e-3) and c.rig.setpoint == 0
     ok, message = c.bridge.reset()
     assert not ok and "still silent" in message
     c.rig.stop_heartbeat(False)
-    time.sleep(0.2)
-    ok, message = c.bridge.reset()
-    assert ok, message
+    assert _wait(lambda: c.bridge.reset()[0], 5 * HEARTBEAT_TIMEOUT_S)  # once heard again
     assert c.bridge.command(1e-3)
     assert _wait(lambda: c.rig.valve_sm.state == "ACTIVE" and c.rig.setpoint > 0)
     # EMCY: the valve goes to FAULT, the bridge latches the code
@@ -244,9 +252,11 @@ def test_deactivate_sends_zero_and_disable_last(chain):
                         and int.from_bytes(m.data[0:2], "little") == CW_DISABLED
                         for m in rpdo[-2:])
     assert any(int.from_bytes(m.data[2:4], "little", signed=True) > 0 for m in rpdo)
-    n = len([m for m in frames if m.arbitration_id == 0x080])
-    time.sleep(0.05)
-    assert c.bridge._sync_thread is None and n > 0  # SYNC stopped after the zero set-point
+    # the last frame on the bus is the disable: no SYNC after it (the recv above waited
+    # until 50 ms passed without any frame)
+    assert c.bridge._sync_thread is None
+    assert any(m.arbitration_id == 0x080 for m in frames)
+    assert frames[-1].arbitration_id == 0x201
     assert c.rig.valve_sm.state == "DISABLED" and c.rig.setpoint == 0
 
 

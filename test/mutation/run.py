@@ -54,6 +54,9 @@ class Outcome:
     survivors: list[Survivor] = field(default_factory=list)
     seconds: float = 0.0
     error: str = ""
+    pending: int = 0  # not yet run (a session stopped early)
+    annotations: int = 0  # mutants in type annotations: equivalent by construction
+    messages: int = 0  # mutants inside f-strings: message text, reported apart
 
     @property
     def equivalent(self) -> int:
@@ -71,7 +74,8 @@ class Outcome:
 
     @property
     def ok(self) -> bool:
-        return not self.error and self.score >= TARGET_SCORE and not self.unexplained
+        return (not self.error and not self.pending and self.score >= TARGET_SCORE
+                and not self.unexplained)
 
 
 def function_lines(source: str, names: list[str]) -> list[tuple[int, int]]:
@@ -93,6 +97,29 @@ def function_lines(source: str, names: list[str]) -> list[tuple[int, int]]:
         first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
         spans.append((first, node.end_lineno))
     return spans
+
+
+def _zones(source: str) -> tuple[list[tuple], list[tuple]]:
+    """Spans ((line, col), (end_line, end_col)) of type annotations and of f-strings."""
+    annotations, messages = [], []
+
+    def span(n: ast.AST) -> tuple:
+        return ((n.lineno, n.col_offset), (n.end_lineno, n.end_col_offset))
+
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.arg) and node.annotation is not None:
+            annotations.append(span(node.annotation))
+        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.returns:
+            annotations.append(span(node.returns))
+        elif isinstance(node, ast.AnnAssign):
+            annotations.append(span(node.annotation))
+        elif isinstance(node, ast.JoinedStr):
+            messages.append(span(node))
+    return annotations, messages
+
+
+def _inside(pos: tuple[int, int], spans: list[tuple]) -> bool:
+    return any(a <= tuple(pos) < b for a, b in spans)
 
 
 def _copy_tree(dest: Path) -> None:
@@ -120,16 +147,19 @@ def _cr(tool: str) -> str:
     return str(exe) if exe.exists() else tool
 
 
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "-" for c in name)
+
+
 def run_target(target: dict, work: Path) -> Outcome:
     """One cosmic-ray session: init, skip outside the functions, exec, read the results."""
     from cosmic_ray.work_db import use_db
-    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
     name, module = target["name"], target["module"]
     out = Outcome(name, module)
     start = time.monotonic()
-    slug = "".join(c if c.isalnum() else "-" for c in name)
-    tree = work / slug
+    tree = work / _slug(name)
     _copy_tree(tree)
     tests = " ".join(target["tests"])
     config = tree / "cosmic-ray.toml"
@@ -155,7 +185,6 @@ def run_target(target: dict, work: Path) -> Outcome:
     subprocess.run([_cr("cosmic-ray"), "init", str(config), str(session)], cwd=tree, env=env,
                    check=True, capture_output=True)
     source = (tree / module).read_text()
-    lines = source.splitlines()
     spans = function_lines(source, target["functions"])
     with use_db(str(session)) as db:
         for item in list(db.work_items):
@@ -167,10 +196,32 @@ def run_target(target: dict, work: Path) -> Outcome:
     if run.returncode != 0:
         out.error = f"cosmic-ray exec failed: {run.stderr[-2000:]}"
         return out
+    read_results(target, tree, out)
+    out.seconds = time.monotonic() - start
+    return out
+
+
+def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
+    """Count a session's results into ``out`` (also for a session still running)."""
+    from cosmic_ray.work_db import use_db
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome
+
+    module = target["module"]
+    source = (tree / module).read_text()
+    lines = source.splitlines()
+    annotations, messages = _zones(source)
     equivalents = [e for e in _equivalents() if e["module"] == module]
-    with use_db(str(session)) as db:
+    with use_db(str(tree / "session.sqlite")) as db:
+        out.pending = sum(1 for _ in db.pending_work_items)
         for item, result in db.completed_work_items:
             if result.worker_outcome == WorkerOutcome.SKIPPED:
+                continue
+            position = tuple(item.mutations[0].start_pos)
+            if _inside(position, annotations):
+                out.annotations += 1  # never evaluated (from __future__ import annotations)
+                continue
+            if _inside(position, messages):
+                out.messages += 1  # the text of a message, not a decision
                 continue
             out.total += 1
             if result.test_outcome == TestOutcome.INCOMPETENT:
@@ -186,7 +237,6 @@ def run_target(target: dict, work: Path) -> Outcome:
                            and e.get("occurrence", spec.occurrence) == spec.occurrence), "")
             out.survivors.append(Survivor(row, spec.operator_name, text, result.diff or "",
                                           reason))
-    out.seconds = time.monotonic() - start
     return out
 
 
@@ -206,16 +256,23 @@ def report(outcomes: list[Outcome], command: str) -> str:
         f"Made by `{command}` (cosmic-ray, the kernels as plain Python with",
         "`NUMBA_DISABLE_JIT=1`).",
         "",
-        "| target | module | mutants | killed | equivalent | unexplained | score |",
-        "|---|---|---|---|---|---|---|",
+        "Mutants inside type annotations are equivalent by construction (the modules",
+        "use `from __future__ import annotations`, so annotations are never evaluated);",
+        "mutants inside an f-string change the text of a message, not a decision: both",
+        "are counted apart and left out of the score.",
+        "",
+        "| target | module | mutants run | not run | killed | equivalent | unexplained | score "
+        "| in annotations | in message text |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for o in outcomes:
         if o.error:
             lines.append(f"| {o.name} | `{o.module}` | error: {o.error.splitlines()[0]} |"
                          " | | | |")
             continue
-        lines.append(f"| {o.name} | `{o.module}` | {o.total} | {o.killed} | {o.equivalent} "
-                     f"| {len(o.unexplained)} | {o.score * 100:.1f} % |")
+        lines.append(f"| {o.name} | `{o.module}` | {o.total} | {o.pending} | {o.killed} | "
+                     f"{o.equivalent} | {len(o.unexplained)} | {o.score * 100:.1f} % | "
+                     f"{o.annotations} | {o.messages} |")
     lines += ["", f"All targets: {killed} of {total} mutants killed.", ""]
     for o in outcomes:
         if not o.survivors:
@@ -234,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="targets run side by side")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "mutants.md")
     parser.add_argument("--work", type=Path, default=ROOT / "build" / "mutants")
+    parser.add_argument("--report-only", action="store_true",
+                        help="write the report from the sessions in --work, running nothing")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs {args.jobs}: must be at least 1")
@@ -250,17 +309,26 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--only: no target named {', '.join(sorted(unknown))}; the "
                          f"targets are {', '.join(t['name'] for t in targets)}")
         targets = [t for t in targets if t["name"] in args.only]
-    with ThreadPoolExecutor(args.jobs) as pool:
-        outcomes = list(pool.map(lambda t: run_target(t, args.work), targets))
+    if args.report_only:
+        outcomes = []
+        for t in targets:
+            tree = args.work / _slug(t["name"])
+            if not (tree / "session.sqlite").is_file():
+                parser.error(f"--report-only: no session for {t['name']} in {args.work}")
+            outcomes.append(read_results(t, tree, Outcome(t["name"], t["module"])))
+    else:
+        with ThreadPoolExecutor(args.jobs) as pool:
+            outcomes = list(pool.map(lambda t: run_target(t, args.work), targets))
     for o in outcomes:
         state = "ok" if o.ok else "FAILS"
-        detail = o.error or (f"{o.killed}/{o.total} killed, {o.equivalent} equivalent, "
+        detail = o.error or (f"{o.killed}/{o.total} killed, {o.pending} not run, "
+                             f"{o.equivalent} equivalent, "
                              f"{len(o.unexplained)} unexplained, {o.score * 100:.1f} %, "
                              f"{o.seconds:.0f} s")
         print(f"{state:5} {o.name}: {detail}")
         for s in o.unexplained:
             print(f"      line {s.line} {s.operator}: {s.source}")
-    if not args.only:
+    if not args.only or args.report_only:
         args.out.write_text(report(outcomes, "make mutants") + "\n")
         print(f"wrote {args.out}")
     return 0 if all(o.ok for o in outcomes) else 1

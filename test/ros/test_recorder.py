@@ -93,9 +93,15 @@ def test_sigterm_closes_a_bag_with_every_message(ros, launch, tmp_path):
 def test_sigkill_loses_at_most_the_last_second(ros, launch, tmp_path):
     _node, executor = ros
     path = tmp_path / "killed.mcap"
-    rec, pub_current, pub_extra, _ = _recorder_ready(ros, launch, path)
+    rec, pub_current, pub_extra, diags = _recorder_ready(ros, launch, path)
     _publish(executor, pub_current, pub_extra, range(300))
-    spin_until(executor, lambda: False, 2.5)  # more than one flush period
+
+    def in_the_file() -> int:  # the recorder counts a message once it reached the OS
+        values = [{kv.key: kv.value for kv in s.values} for s in diags]
+        return max((int(v.get(f"count {CURRENT}", 0)) for v in values), default=0)
+
+    # at most one flush period (1 s) after the last message, all 300 are in the file
+    assert spin_until(executor, lambda: in_the_file() >= 300, 10.0), in_the_file()
     _publish(executor, pub_current, pub_extra, range(300, 350))
     rec.signal(signal.SIGKILL)
     rec.proc.wait(10)
