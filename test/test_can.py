@@ -252,11 +252,13 @@ def test_deactivate_sends_zero_and_disable_last(chain):
                         and int.from_bytes(m.data[0:2], "little") == CW_DISABLED
                         for m in rpdo[-2:])
     assert any(int.from_bytes(m.data[2:4], "little", signed=True) > 0 for m in rpdo)
-    # the last frame on the bus is the disable: no SYNC after it (the recv above waited
-    # until 50 ms passed without any frame)
+    # no SYNC after the last disable (the recv above read until 50 ms passed without a
+    # frame; the devices' heartbeats go on)
     assert c.bridge._sync_thread is None
-    assert any(m.arbitration_id == 0x080 for m in frames)
-    assert frames[-1].arbitration_id == 0x201
+    ids = [m.arbitration_id for m in frames]
+    assert 0x080 in ids and 0x201 in ids
+    assert max(i for i, cid in enumerate(ids) if cid == 0x080) < \
+        max(i for i, cid in enumerate(ids) if cid == 0x201)
     assert c.rig.valve_sm.state == "DISABLED" and c.rig.setpoint == 0
 
 
