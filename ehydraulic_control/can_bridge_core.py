@@ -403,6 +403,11 @@ class CanBridge:
         self.counters.commands += 1
         self.timed_out = False
         self._send(counts, CW_ACTIVE)
+        self._note_answer(stamp_ns)
+        return True
+
+    def _note_answer(self, stamp_ns: int) -> None:
+        """Which sample a command answered: lockstep waits on it, the round trip is timed."""
         answered = self.counters.samples
         if stamp_ns:
             n = round((stamp_ns - self.start_ns) / (self.bus_settings.sync_period_s * 1e9))
@@ -413,7 +418,6 @@ class CanBridge:
         if answered > self._answered:
             self._answered = answered
             self._answer.set()
-        return True
 
     def _on_input_pdo(self, name: str, pdo) -> None:
         """An input device's TPDO; a sample once every input device has sent this SYNC's."""

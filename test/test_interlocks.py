@@ -428,3 +428,77 @@ def test_live_gain_change_keeps_the_state_and_a_structure_change_builds_a_new_la
     estimator = rig.core.velocity
     rig.core.apply(replace(rig.core.settings, velocity_estimator="observer"))
     assert rig.core.velocity is not estimator and rig.core.law is cascade
+
+
+def test_a_trip_while_disabled_latches_too():
+    rig = Rig()
+    rig.step()
+    rig.core.trip("node: cannot publish", "hold")
+    assert rig.core.state == "FAULT" and rig.core.fault_cause == "node: cannot publish"
+    assert not rig.core.enable(rig.k * DT)[0]
+
+
+def test_a_current_exactly_at_the_rating_counts_as_saturated():
+    """|i_unsat| ≥ i_rated is saturated: a law answering exactly i_rated trips in time."""
+    from ehydraulic_control.laws import ControlOutput
+
+    class AtTheRating:
+        def update(self, ref, m):
+            return ControlOutput(RIG.i_rated, -RIG.i_rated, 0.0, math.nan, math.nan, 1.0)
+
+        def reset(self) -> None:
+            pass
+
+    rig = Rig(saturation_time_max=8 * DT)
+    rig.enable()
+    rig.core.law = AtTheRating()
+    for _ in range(9):
+        rig.step(rig.core._hold_position)
+    assert rig.core.state == "HOLD"
+    rig.step(rig.core._hold_position)
+    assert rig.core.state == "FAULT" and "saturated" in rig.core.fault_cause
+
+
+def test_setpoints_run_through_the_prefilter_from_the_present_position():
+    from ehydraulic_control.reference import SetpointPrefilter
+
+    rig = Rig()
+    rig.core.set_setpoint(0.005)  # not in RUN: ignored
+    rig.run()
+    rig.step(0.001)
+    rig.core.set_setpoint(0.004)
+    expected = SetpointPrefilter(rig.core.settings.setpoint_bandwidth_hz, DT, 0.001)
+    for _ in range(50):
+        want = expected.step(0.004)
+        r = rig.step(0.001)
+        assert r.values["x_d"] == pytest.approx(want.x, rel=1e-12, abs=1e-15)
+        assert r.values["dx_d"] == pytest.approx(want.dx, rel=1e-12, abs=1e-15)
+    assert 0.001 < r.values["x_d"] < 0.004
+    rig.core.set_setpoint(0.002)  # the same prefilter takes the new target
+    want = expected.step(0.002)
+    assert rig.step(0.001).values["x_d"] == pytest.approx(want.x, rel=1e-12)
+    force = Rig("force")
+    force.run()
+    ref = force.core._ref
+    force.core.set_setpoint(0.004)  # the force structure has no position setpoint
+    assert force.core._ref is ref
+
+
+def test_every_velocity_estimator_change_takes_effect():
+    rig = Rig()
+    rig.run()
+    w = 2 * math.pi
+    for change, attribute, want in (
+            ({"velocity_estimator": "observer"}, "mode", "observer"),
+            ({"velocity_estimator": "difference"}, "mode", "difference"),
+            ({"velocity_cutoff_hz": 100.0}, "tau", 1 / (w * 100.0)),
+            ({"velocity_cutoff_hz": 300.0}, "tau", 1 / (w * 300.0)),
+            ({"velocity_observer_hz": 50.0}, "omega", w * 50.0),
+            ({"velocity_observer_hz": 400.0}, "omega", w * 400.0)):
+        before = rig.core.velocity
+        rig.core.apply(replace(rig.core.settings, **change))
+        assert rig.core.velocity is not before, change
+        assert getattr(rig.core.velocity, attribute) == pytest.approx(want), change
+    same = rig.core.velocity
+    rig.core.apply(replace(rig.core.settings, gains=GAINS))
+    assert rig.core.velocity is same

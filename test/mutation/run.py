@@ -122,6 +122,24 @@ def _inside(pos: tuple[int, int], spans: list[tuple]) -> bool:
     return any(a <= tuple(pos) < b for a, b in spans)
 
 
+class Classifier:
+    """Where a mutant lies: outside the target, in an annotation, in message text, or judged."""
+
+    def __init__(self, source: str, functions: list[str]) -> None:
+        self.spans = function_lines(source, functions)
+        self.annotations, self.messages = _zones(source)
+
+    def __call__(self, item) -> str:
+        position = tuple(item.mutations[0].start_pos)
+        if not any(a <= position[0] <= b for a, b in self.spans):
+            return "outside"
+        if _inside(position, self.annotations):
+            return "annotation"  # never evaluated (from __future__ import annotations)
+        if _inside(position, self.messages):
+            return "message"  # the text of a message, not a decision
+        return "judged"
+
+
 def _copy_tree(dest: Path) -> None:
     if dest.exists():
         shutil.rmtree(dest)
@@ -184,13 +202,11 @@ def run_target(target: dict, work: Path) -> Outcome:
         return out
     subprocess.run([_cr("cosmic-ray"), "init", str(config), str(session)], cwd=tree, env=env,
                    check=True, capture_output=True)
-    source = (tree / module).read_text()
-    spans = function_lines(source, target["functions"])
-    with use_db(str(session)) as db:
-        for item in list(db.work_items):
-            row = item.mutations[0].start_pos[0]
-            if not any(a <= row <= b for a, b in spans):
-                db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+    classify = Classifier((tree / module).read_text(), target["functions"])
+    with use_db(str(session)) as db:  # only the judged mutants run; one commit for the rest
+        db.set_multiple_results(
+            [item.job_id for item in db.work_items if classify(item) != "judged"],
+            WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
     run = subprocess.run([_cr("cosmic-ray"), "exec", str(config), str(session)], cwd=tree,
                          env=env, capture_output=True, text=True)
     if run.returncode != 0:
@@ -204,24 +220,26 @@ def run_target(target: dict, work: Path) -> Outcome:
 def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
     """Count a session's results into ``out`` (also for a session still running)."""
     from cosmic_ray.work_db import use_db
-    from cosmic_ray.work_item import TestOutcome, WorkerOutcome
+    from cosmic_ray.work_item import TestOutcome
 
     module = target["module"]
     source = (tree / module).read_text()
     lines = source.splitlines()
-    annotations, messages = _zones(source)
+    classify = Classifier(source, target["functions"])
     equivalents = [e for e in _equivalents() if e["module"] == module]
     with use_db(str(tree / "session.sqlite")) as db:
-        out.pending = sum(1 for _ in db.pending_work_items)
-        for item, result in db.completed_work_items:
-            if result.worker_outcome == WorkerOutcome.SKIPPED:
+        results = {item.job_id: result for item, result in db.completed_work_items}
+        for item in db.work_items:
+            where = classify(item)
+            if where == "annotation":
+                out.annotations += 1
+            elif where == "message":
+                out.messages += 1
+            if where != "judged":
                 continue
-            position = tuple(item.mutations[0].start_pos)
-            if _inside(position, annotations):
-                out.annotations += 1  # never evaluated (from __future__ import annotations)
-                continue
-            if _inside(position, messages):
-                out.messages += 1  # the text of a message, not a decision
+            result = results.get(item.job_id)
+            if result is None:
+                out.pending += 1
                 continue
             out.total += 1
             if result.test_outcome == TestOutcome.INCOMPETENT:
