@@ -179,9 +179,7 @@ class RecorderNode(Node):
             self.get_logger().error(f"{exc}; messages are being lost", throttle_duration_sec=1.0)
 
     def _flush(self) -> None:
-        if self.bag.error or self.bag.closed:
-            return
-        try:
+        try:  # a given-up or closed bag does nothing
             self.bag.flush()
         except BagError as exc:
             self.get_logger().error(f"{exc}; messages are being lost")

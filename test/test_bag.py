@@ -158,10 +158,8 @@ def test_full_disk_counts_every_message_that_did_not_reach_the_file(tmp_path, ro
 
 def test_messages_count_once_they_reach_the_os(tmp_path):
     stream, disk = _file(10**9)
-    bag = BagWriter(tmp_path / "b.mcap", compression="none", chunk_size=10**6, stream=stream)
-    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
-    for k in range(5):
-        bag.write("/controller/status", _status(k), k)
+    bag = _bag(tmp_path / "b.mcap", 5, compression="none", chunk_size=10**6,
+               stream=stream)
     assert bag.message_count == 0 and bag.pending == 5  # in the chunk in progress
     assert _in_stream(tmp_path, disk) == 0
     bag.flush()  # pushed to the disk, not only into the file's buffer
@@ -178,10 +176,8 @@ def test_messages_count_once_they_reach_the_os(tmp_path):
 
 def test_a_full_chunk_reaches_the_os_without_a_flush(tmp_path):
     stream, disk = _file(10**9)
-    bag = BagWriter(tmp_path / "c.mcap", compression="none", chunk_size=500, stream=stream)
-    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
-    for k in range(20):
-        bag.write("/controller/status", _status(k), k)
+    bag = _bag(tmp_path / "c.mcap", 20, compression="none", chunk_size=500,
+               stream=stream)
     assert 0 < bag.message_count < 20
     assert bag.message_count + bag.pending == 20
     assert _in_stream(tmp_path, disk) == bag.message_count
@@ -189,10 +185,8 @@ def test_a_full_chunk_reaches_the_os_without_a_flush(tmp_path):
 
 def test_a_failed_flush_loses_the_chunk_in_progress(tmp_path):
     stream, disk = _file(10**9)
-    bag = BagWriter(tmp_path / "d.mcap", compression="none", chunk_size=10**6, stream=stream)
-    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
-    for k in range(3):
-        bag.write("/controller/status", _status(k), k)
+    bag = _bag(tmp_path / "d.mcap", 3, compression="none", chunk_size=10**6,
+               stream=stream)
     bag.flush()
     for k in range(4):
         bag.write("/controller/status", _status(k), k)
@@ -204,10 +198,8 @@ def test_a_failed_flush_loses_the_chunk_in_progress(tmp_path):
 
 def test_a_failed_finish_loses_the_chunk_in_progress(tmp_path):
     stream, disk = _file(10**9)
-    bag = BagWriter(tmp_path / "e.mcap", compression="none", chunk_size=10**6, stream=stream)
-    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
-    for k in range(2):
-        bag.write("/controller/status", _status(k), k)
+    bag = _bag(tmp_path / "e.mcap", 2, compression="none", chunk_size=10**6,
+               stream=stream)
     disk.room = len(disk.data)
     with pytest.raises(BagError, match="cannot finish"):
         bag.close()
