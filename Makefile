@@ -37,7 +37,7 @@ demo-can: venv
 	$(VPY) -m ehydraulic_control.can_demo
 
 test: venv
-	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch
+	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch docs
 	cd test && ../$(VENV)/bin/python -m pytest -q
 
 # mutation testing of the safety layer (cosmic-ray); writes docs/mutants.md

@@ -1,4 +1,4 @@
-# Default rig of ehydraulic_control (DESIGN.md section 3).
+# Default rig of ehydraulic_control (docs/design.md, Default rig).
 # An estimate consistent with the paper's m_p = 11.12 kg and a Moog-class
 # servovalve; only m_p is from the paper. SI units throughout.
 # The same file serves `--params-file` (any node: "/**") and the offline CLI.

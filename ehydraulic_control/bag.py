@@ -1,6 +1,6 @@
 """MCAP bags in the rosbag2 ``ros2`` profile: write, recover, read (no rclpy).
 
-What rosbag2 Jazzy, Foxglove and the ``rosbags`` library expect (DESIGN.md §6):
+What rosbag2 Jazzy, Foxglove and the ``rosbags`` library expect (docs/design.md, Bags):
 schema encoding ``ros2msg`` holding the concatenated .msg definition (root
 first, then every dependency after a line of 80 '=' and ``MSG: pkg/Type``),
 message encoding ``cdr`` (the bytes a raw subscription delivers), profile

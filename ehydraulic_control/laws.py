@@ -152,7 +152,7 @@ def linearizing_current(w: float, x_p: float, v_p: float, p_b: float, p_t: float
     """Current i_v that makes Ḟ_p = w: Eq. (18), ī_v = (w − f_F)/g_F.
 
     ``sign_rule`` picks the g_F branch: exact, sgn(ī_v) = sgn(w − f_F)
-    (both branches positive, DESIGN.md §2), or previous, the paper's sign of
+    (both branches positive, docs/design.md, Physics), or previous, the paper's sign of
     the previous sample. Returns (i_v [A], sign of the ī_v computed).
     """
     drift = f_F(x_p, v_p, p_b, p_t, rig)
@@ -364,7 +364,7 @@ class CascadeController(_LinearizingLaw):
     """Cascade: outer position loop (31) feeding the force loop (22).
 
     ``derivative='analytic'`` differentiates F_p,d through the model (ẍ_p from
-    measured pressures, DESIGN.md §2): identical to :class:`NearIOController`
+    measured pressures, docs/design.md, Physics): identical to :class:`NearIOController`
     with gains from Eq. (35). ``'numerical'`` is the paper's practical
     variant: a backward difference of F_p,d through a first-order low-pass
     with cutoff ``cutoff_hz`` (Ḟ_p,d ≈ s/(τ s + 1) F_p,d, τ = 1/(2π f_c),

@@ -4,7 +4,7 @@ Pure, compiled (numba) functions of floats and the rig vector
 (:meth:`RigParameters.vector`), shared by the control laws, the plant
 integrator and the tests. Coordinates: x_p upward, x_p = 0 at mid stroke,
 bottom chamber under the piston. Equation numbers refer to the paper; sign
-corrections are those of DESIGN.md §2.
+corrections are those of docs/design.md, Physics.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def _signed_sqrt(dp: float) -> float:
 def chamber_volumes(x_p: float, rig: np.ndarray) -> tuple[float, float]:
     """Chamber volumes V_b = V_b0 + A_b x_p and V_t = V_t0 − A_t x_p [m³].
 
-    Eqs. (1), (2) with the sign of (14), (16), (17) (DESIGN.md §2).
+    Eqs. (1), (2) with the sign of (14), (16), (17) (docs/design.md, Physics).
     """
     return rig[V_B0] + rig[A_B] * x_p, rig[V_T0] - rig[A_T] * x_p
 
@@ -166,7 +166,7 @@ def g_F(x_p: float, p_b: float, p_t: float, p_S: float, p_R: float, sign: float,
 def friction(v_p: float, rig: np.ndarray) -> float:
     """Friction force F_f(v) [N]: Stribeck + Coulomb (tanh-smoothed) + viscous.
 
-    F_f = (F_c + (F_s − F_c) exp(−(v/v_s)²)) tanh(v/v_ε) + σ v  (DESIGN.md §2).
+    F_f = (F_c + (F_s − F_c) exp(−(v/v_s)²)) tanh(v/v_ε) + σ v  (docs/design.md, Physics).
     """
     stribeck = rig[F_C] + (rig[F_S] - rig[F_C]) * math.exp(-(v_p / rig[V_S]) ** 2)
     return stribeck * math.tanh(v_p / rig[V_EPS]) + rig[SIGMA] * v_p

@@ -90,7 +90,7 @@ class RigParameters:
 
     Symbols follow the paper: areas ``A_b``/``A_t`` (Eq. (7)), chamber volumes
     at mid stroke ``V_b0``/``V_t0`` (Eqs. (1), (2) with the corrected sign of
-    DESIGN.md §2), valve land coefficients ``C_v1..C_v4`` (Eqs. (11)-(13)),
+    docs/design.md, Physics), valve land coefficients ``C_v1..C_v4`` (Eqs. (11)-(13)),
     leakage ``C_L`` (Eq. (3)) and a Stribeck + Coulomb + viscous friction.
     Every rule is checked at construction; a violation raises
     :class:`RigParameterError` naming the key, the rule and the value.
@@ -284,7 +284,7 @@ def default_rig_path() -> Path:
 
 
 def default_rig() -> RigParameters:
-    """The default rig of DESIGN.md §3."""
+    """The default rig of docs/design.md, Default rig."""
     return load_rig(default_rig_path())
 
 

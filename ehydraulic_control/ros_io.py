@@ -1,4 +1,4 @@
-"""Message conversion for the topic contract of DESIGN.md §4 (the nodes' only ROS glue).
+"""Message conversion for the topic contract of docs/design.md, Topics (the nodes' only ROS glue).
 
 Channels are matched by name, never by index. Parsing raises
 :class:`MessageError` with a reason a user can act on.

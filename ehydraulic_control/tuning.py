@@ -4,7 +4,7 @@ Eq. (35): k1 = k_o k_p/m, k2 = (k_p + k_o k_v)/m, k3 = k_o + k_v/m.
 Eq. (36): all poles at −a gives k_o = a, k_p = a² m, k_v = 2 a m.
 The inverse of (35): k_o is a positive real root of s³ − k3 s² + k2 s − k1
 (the magnitude of a real closed-loop pole), k_v = m (k3 − k_o),
-k_p = m k2 − k_o k_v (DESIGN.md §2).
+k_p = m k2 − k_o k_v (docs/design.md, Physics).
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ loss, a stuck spool, end stops at ±stroke and a pressure floor.
 
 Fixed-step classical Runge-Kutta (RK4), compiled with numba, over each
 zero-order-hold interval; the step stays below half of 2.78/|λ| of the
-stiffest mode (the friction slope near v = 0, DESIGN.md §2).
+stiffest mode (the friction slope near v = 0, docs/design.md, Physics).
 """
 
 from __future__ import annotations

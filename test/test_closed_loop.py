@@ -46,7 +46,7 @@ def test_near_io_error_follows_distinct_poles(rig):
 
 
 def test_sampling_degrades_gracefully(rig):
-    """Deviation from the continuous theory shrinks with the control rate (DESIGN §2b)."""
+    """Deviation from the continuous theory shrinks with the control rate (design.md, Sampling)."""
     a = 250.0
     deviations = []
     for rate in (1000.0, 5000.0, 20000.0):

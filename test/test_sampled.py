@@ -68,7 +68,7 @@ def test_continuous_settings_reproduce_the_paper_law():
 
 
 def test_integral_action_removes_a_load_offset_without_windup():
-    # Coulomb/Stribeck friction makes any hold under load hunt (stick-slip, README);
+    # Coulomb/Stribeck friction makes any hold under load hunt (stick-slip, docs/tuning.md);
     # the steady error itself is measured on a rig without it.
     smooth = RIG.replace(F_c=0.0, F_s=0.0)
     loaded = smooth.replace(F_L=500.0)  # a load the nominal model does not know
