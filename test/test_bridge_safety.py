@@ -33,7 +33,7 @@ class Bridge:
     """A running bridge whose clock is ``now`` and whose frames land in ``sent``."""
 
     def __init__(self) -> None:
-        self.now = 100.0
+        self.now = 0.0  # the clock starts at 0: every limit below is hit exactly
         self.sent: list[tuple[int, int]] = []
         self.b = CanBridge(DEVICES, BusSettings(interface="virtual", channel="unused",
                                                 command_timeout_s=TIMEOUT),
@@ -206,6 +206,32 @@ def test_reset_with_a_device_exactly_at_its_timeout_is_allowed(br):
         if d.heartbeat_timeout_s > min(x.heartbeat_timeout_s for x in DEVICES.all):
             b._on_heartbeat(d.name)
     assert b.reset()[0]
+
+
+def test_a_device_silent_since_long_ago_blocks_the_reset(br):
+    b = br.b
+    b._trip("x")
+    br.now = 10.0
+    for d in DEVICES.all:
+        b._on_heartbeat(d.name)
+    b.heartbeat["io"] = 1.0  # silent for 9 s
+    assert b.reset() == (False, f"io (node {DEVICES.io.node_id}) is still silent")
+
+
+def test_the_fault_status_grace_after_a_reset_ends_at_50_ms(br):
+    b = br.b
+    b._trip("cause")
+    assert b.reset()[0] and b._reset_at == 0.0
+    br.now = 0.05  # exactly 50 ms later: no longer the old word
+    b._on_valve_pdo(_Pdo(0x8, 0))
+    assert b.fault.startswith("valve (node")
+
+
+def test_a_command_without_a_stamp_answers_the_latest_sample(br):
+    b = br.b
+    b.counters.samples = 5
+    assert b.command(RATED / 4)
+    assert b._answered == 5 and b._answer.is_set()
 
 
 def test_heartbeat_records_the_clock(br):
