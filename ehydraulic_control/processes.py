@@ -8,6 +8,7 @@ kept on this machine unless the caller chose otherwise.
 from __future__ import annotations
 
 import os
+import resource
 import signal as signals
 import subprocess
 import sys
@@ -37,7 +38,9 @@ class NodeProcess:
     """A node started from the venv's console scripts, its output in ``log_dir``."""
 
     def __init__(self, executable: str, *args: str, domain: int, log_dir: Path,
-                 cwd: Path | None = None) -> None:
+                 cwd: Path | None = None, file_size_limit: int | None = None) -> None:
+        """``file_size_limit`` [bytes]: RLIMIT_FSIZE of the process, so that a write past it
+        fails with EFBIG as on a full disk (Python ignores SIGXFSZ)."""
         # a console script of the venv, or a Python script by its path (benchmarks)
         script = executable.endswith(".py")
         self.name = Path(executable).stem if script else executable
@@ -45,9 +48,13 @@ class NodeProcess:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f"{self.name}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "w")
+        limit = None
+        if file_size_limit is not None:
+            def limit() -> None:
+                resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
         self.proc = subprocess.Popen([*command, *args], env=ros_env(domain),
                                      stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, cwd=cwd)
+                                     start_new_session=True, cwd=cwd, preexec_fn=limit)
 
     @property
     def pid(self) -> int:

@@ -31,8 +31,8 @@ def launch(ros_domain, tmp_path):
     """Start nodes; every one is stopped (by PID) when the test ends."""
     started: list[NodeProcess] = []
 
-    def start(executable: str, *args: str) -> NodeProcess:
-        proc = NodeProcess(executable, *args, domain=ros_domain, log_dir=tmp_path)
+    def start(executable: str, *args: str, **kw) -> NodeProcess:
+        proc = NodeProcess(executable, *args, domain=ros_domain, log_dir=tmp_path, **kw)
         started.append(proc)
         return proc
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosutil import spin_until
@@ -37,14 +37,14 @@ def _publish(executor, pub_current, pub_extra, ks) -> None:
         executor.spin_once(timeout_sec=0.0005)
 
 
-def _recorder_ready(ros, launch, path: Path):
+def _recorder_ready(ros, launch, path: Path, *params: str, **kw):
     node, executor = ros
     pub_current = node.create_publisher(JointState, CURRENT, 1000)
     pub_extra = node.create_publisher(Float64, EXTRA, 1000)
     diags: list = []
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diags.extend(
         s for s in m.status if s.name == "recorder"), 10)
-    rec = launch("recorder", "--ros-args", "-p", f"output:={path}")
+    rec = launch("recorder", "--ros-args", "-p", f"output:={path}", *params, **kw)
     ok = spin_until(executor, lambda: pub_current.get_subscription_count() >= 1
                     and pub_extra.get_subscription_count() >= 1, 30.0)
     assert ok, rec.log()
@@ -132,3 +132,33 @@ def test_unwritable_output_is_a_clear_error(launch, tmp_path):
     rec = launch("recorder", "--ros-args", "-p", f"output:={existing}")
     assert rec.proc.wait(30) != 0
     assert "exists" in rec.log() and existing.read_bytes() == b"precious"
+
+
+def test_a_full_disk_is_reported_with_every_lost_message(ros, launch, tmp_path):
+    """RLIMIT_FSIZE stands in for a full disk: writes past 64 KiB fail with EFBIG."""
+    _node, executor = ros
+    path = tmp_path / "full.mcap"
+    rec, pub_current, pub_extra, diags = _recorder_ready(
+        ros, launch, path, "-p", "compression:=none", "-p", "chunk_size:=4096",
+        file_size_limit=64 * 1024)
+    n = 3000
+    _publish(executor, pub_current, pub_extra, range(n))
+
+    def final():  # the error report once every message of /ehydraulic/servovalve_current
+        for s in reversed(diags):  # is accounted for: in the file, lost or dropped
+            v = {kv.key: kv.value for kv in s.values}
+            done = sum(int(v.get(f"{what} {CURRENT}", 0)) for what in ("count", "lost",
+                                                                         "dropped"))
+            if s.level == DiagnosticStatus.ERROR and done == n:
+                return s, v
+        return None
+
+    assert spin_until(executor, lambda: final() is not None, 20.0), (diags[-1:], rec.log())
+    status, values = final()
+    assert "File too large" in status.message and "messages lost" in status.message
+    in_file, lost = int(values[f"count {CURRENT}"]), int(values[f"lost {CURRENT}"])
+    assert in_file > 0 and lost > 0
+    assert rec.proc.poll() is None  # the node runs on and says so
+    assert rec.stop() == 0
+    seen = [m.message.effort[0] for m in read_messages(path, [CURRENT], RecoveryReport())]
+    assert len(seen) == in_file  # what it counted as in the file is what is there
