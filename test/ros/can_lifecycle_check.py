@@ -85,7 +85,12 @@ def main() -> None:
         spin_until(ex, lambda: len(joints) > 200, 20.0)
         out["joint_states"] = len(joints)
         out["deactivate"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE)
-        time.sleep(0.5)
+        # three more heartbeats of the valve prove the bus ran on after the deactivation
+        beats = sum(1 for cid, _ in list(seen) if cid == 0x701)
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and \
+                sum(1 for cid, _ in list(seen) if cid == 0x701) < beats + 3:
+            time.sleep(0.05)
         frames = [(cid, data) for cid, data in list(seen)
                   if not 0x701 <= cid <= 0x77F]  # heartbeats go on
         out["frames_after_deactivate"] = frames[-20:]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import shutil
+import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,14 +28,19 @@ def _bridge_node(domain: int, *extra: str):
 
     from ehydraulic_control.can_bridge_node import CanBridgeNode
 
-    devices = load_devices(CONFIG / "can_devices.yaml")
+    from ehydraulic_control.can_demo import simulated_device_file
+
+    # 1 s heartbeat timeouts: the virtual devices' threads share a loaded 2-core machine
+    folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-node-"))
+    device_file = simulated_device_file(folder, 1.0, CONFIG / "can_devices.yaml")
+    devices = load_devices(device_file)
     rig = VirtualRig(devices, BusSettings(interface="virtual", channel="nodebus"),
                      PlantSimulator(default_rig(), 1e-3))
     rig.open()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, args=[
         "--ros-args", "-p", "interface:=virtual", "-p", "channel:=nodebus",
-        "-p", f"device_file:={CONFIG / 'can_devices.yaml'}", *extra])
+        "-p", f"device_file:={device_file}", *extra])
     node = CanBridgeNode(context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -44,6 +51,7 @@ def _bridge_node(domain: int, *extra: str):
         node.destroy_node()
         rclpy.shutdown(context=context)
         rig.close()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture
@@ -112,7 +120,9 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         # no SYNC
         node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: None, 10)
         node.create_subscription(JointState, "/ehydraulic/pressures", lambda m: None, 10)
-        _spin(executor, lambda: False, 0.3)
+        # the devices' heartbeats prove the bus ran 0.3 s: still no SYNC
+        t_active = bridge.clock()
+        assert _spin(executor, lambda: min(bridge.heartbeat.values()) > t_active + 0.3, 10.0)
         assert bridge.running and bridge.counters.sync == 0 and not clocks
         node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
         # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms

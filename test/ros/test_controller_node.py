@@ -233,7 +233,10 @@ def test_segments_setpoint_and_force_references(ros, launch):
     setpoint = node.create_publisher(JointState, "/controller/setpoint", 10)
     assert spin_until(executor, lambda: setpoint.get_subscription_count() > 0, 10.0)
     setpoint.publish(joint_state(time_from_ns(0), ("piston",), position=(x0 + 0.004,)))
-    spin_until(executor, lambda: False, 0.3)
+    for _ in range(500):  # samples until x_d leaves x0 upward: the setpoint was taken
+        rig.send(x=x0)  # (the segments before ended at x0 - 2 mm)
+        if rig.status[max(rig.status)]["x_d"] > x0:
+            break
     first = max(rig.status)
     for _ in range(400):
         rig.send(x=x0)
