@@ -27,7 +27,6 @@ def _bridge_node(domain: int, *extra: str):
     from rclpy.executors import SingleThreadedExecutor
 
     from ehydraulic_control.can_bridge_node import CanBridgeNode
-
     from ehydraulic_control.can_demo import simulated_device_file
 
     # 1 s heartbeat timeouts: the virtual devices' threads share a loaded 2-core machine
