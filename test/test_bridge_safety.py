@@ -147,9 +147,11 @@ def test_emcy_trips_unless_it_is_an_error_reset(br):
 
 
 class _Pdo:
-    def __init__(self, word: int, actual: int) -> None:
+    def __init__(self, word: int, actual: int, before: tuple[int, ...] = ()) -> None:
+        """The valve's status TPDO; ``before``: indices mapped ahead of the actual value."""
         self.word = SimpleNamespace(index=0x6041, raw=word)
-        self.map = [self.word, SimpleNamespace(index=0x6301, raw=actual)]
+        self.map = [self.word, *(SimpleNamespace(index=i, raw=12345) for i in before),
+                    SimpleNamespace(index=0x6301, raw=actual)]
 
     def __getitem__(self, index: int):
         assert index == 0x6041
@@ -166,6 +168,11 @@ def test_valve_status_word_and_spool_feedback(br):
     assert b.valve_state == "FAULT"
     assert b.fault == f"valve (node {DEVICES.valve.node_id}) reports FAULT (status word 0x0008)"
     assert br.last() == (0, CW_DISABLED)
+
+
+def test_the_spool_feedback_is_found_by_its_index(br):
+    br.b._on_valve_pdo(_Pdo(CW_ACTIVE, 4096, before=(0x6402, 0x6100)))
+    assert br.b.spool_actual == RATED / 4
 
 
 def test_a_fault_status_right_after_a_reset_is_the_old_word(br):
