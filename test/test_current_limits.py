@@ -158,10 +158,12 @@ def test_valve_state_machine_words_and_fail_safe():
     assert sm.state == "DISABLED" and sm.status_word == CW_DISABLED and sm.fault_code == 0
     fresh = ValveStateMachine()
     fresh.fault(7)
+    fresh.control(CW_FAULT_RESET)  # the first R a fresh device sees is a rising edge
+    assert fresh.state == "DISABLED"
+    fresh.fault(7)
+    fresh.control(0)
     fresh.control(0x10)  # bit 4 is no fault reset
     assert fresh.state == "FAULT"
-    fresh.control(CW_FAULT_RESET)  # the first R of a fresh device is a rising edge
-    assert fresh.state == "DISABLED"
     assert sm.spool_command(FULL_SCALE, I_MAX) == 0.0
     sm.control(CW_HOLD)
     assert sm.state == "HOLD" and sm.status_word == CW_HOLD

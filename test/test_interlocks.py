@@ -32,9 +32,15 @@ P_B, P_T, I_EQ = static_equilibrium(RIG)
 GAINS = CascadeGains(250.0, 6.95e5, 5560.0)
 
 
+def _fresh(value):
+    """A string as a ROS parameter delivers it: equal to the literal, not the same object."""
+    return "".join(value) if isinstance(value, str) else value
+
+
 def _settings(structure: str = "io_linearizing", start_time: float = 0.0,
               **limits) -> ControllerSettings:
-    return ControllerSettings(structure=structure, gains=GAINS, control_rate=RATE,
+    limits = {k: _fresh(v) for k, v in limits.items()}
+    return ControllerSettings(structure=_fresh(structure), gains=GAINS, control_rate=RATE,
                               limits=InterlockLimits(**limits),
                               reference=ReferenceSettings(type="tanh_step", amplitude=0.004,
                                                           start_time=start_time,
@@ -87,6 +93,8 @@ def _assert_latched(rig: Rig, cause: str, action: str, x_hold: float | None = No
         assert r.values["state"] == STATE_CODES["FAULT"]
         if action == "disable":
             assert r.i_v == 0.0 and math.isnan(r.values["F_pd"])
+            if not core.force_mode:  # no reference while the current is zero
+                assert r.values["x_d"] == x and r.values["e"] == 0.0
         else:
             assert r.values["x_d"] == x_hold
             assert r.i_v == pytest.approx(_hold_current(x_hold, x), rel=1e-12, abs=1e-15)
@@ -117,6 +125,8 @@ def test_states_and_their_commands():
     assert not core.start()[0] and not core.hold()[0] and not core.reset()[0]
     r = rig.step(0.001)
     assert r.i_v == 0.0 and r.values["i_unsat"] == 0.0 and math.isnan(r.values["F_pd"])
+    assert r.values["x_d"] == 0.001 and r.values["e"] == 0.0
+    assert r.values["dx_d"] == r.values["ddx_d"] == r.values["dddx_d"] == 0.0
     ok, message = core.enable(rig.k * DT)
     assert ok and core.state == "HOLD" and "0.001000" in message
     assert not core.enable()[0]  # only from DISABLED
@@ -126,8 +136,10 @@ def test_states_and_their_commands():
     assert r.values["x_d"] == 0.001 and r.i_v < _hold_current(0.001, 0.001)
     r = rig.step(0.0005)
     assert r.values["x_d"] == 0.001 and r.i_v > _hold_current(0.001, 0.001)
+    assert not core.reset()[0] and core.state == "HOLD"  # nothing to reset
     assert core.start()[0] and core.state == "RUN"
     assert not core.start()[0]  # only from HOLD
+    assert not core.reset()[0] and core.state == "RUN"
     assert core.hold()[0] and core.state == "HOLD"
     r = rig.step(0.002)
     assert r.values["x_d"] == 0.0005  # held where it was when hold came
@@ -502,3 +514,74 @@ def test_every_velocity_estimator_change_takes_effect():
     same = rig.core.velocity
     rig.core.apply(replace(rig.core.settings, gains=GAINS))
     assert rig.core.velocity is same
+
+
+def test_a_disable_trip_on_a_moving_reference_reports_the_reference_of_its_sample():
+    rig = Rig(tracking_error_max=0.002, tracking_action="disable")  # the step starts at once
+    rig.run()
+    for _ in range(20):
+        rig.step(rig.core._ref(rig.k * DT - rig.core._ref_t0).x)
+    x_d = rig.core._ref(rig.k * DT - rig.core._ref_t0).x
+    assert x_d != rig.core._ref(0.0).x  # it has moved
+    r = rig.step(x_d + 0.0021)
+    assert rig.core.state == "FAULT" and r.i_v == 0.0
+    assert r.values["x_d"] == pytest.approx(x_d, rel=1e-15)
+
+
+def test_live_gains_of_the_force_and_pid_structures():
+    from ehydraulic_control.laws import PIDGains
+
+    force = Rig("force", start_time=10.0)
+    force.run()
+    law = force.core.law
+    force.core.apply(replace(force.core.settings, gains=CascadeGains(300.0, 6.95e5, 5560.0)))
+    assert force.core.law is law and law.k_o == 300.0
+    pid = Rig("pid")
+    pid.run()
+    law = pid.core.law
+    gains = PIDGains(p=2.0, i=10.0, ff=0.01)
+    pid.core.apply(replace(pid.core.settings, pid=gains,
+                           gains=CascadeGains(300.0, 6.95e5, 5560.0)))
+    assert pid.core.law is law and law.gains == gains
+
+
+def test_the_cascade_is_a_position_structure():
+    rig = Rig("cascade")
+    rig.run()
+    r = rig.step(0.0)
+    assert not rig.core.force_mode and math.isfinite(r.values["x_d"])
+
+
+def test_equal_velocity_settings_keep_the_estimator():
+    rig = Rig()
+    rig.run()
+    same = rig.core.velocity
+    s = rig.core.settings
+    rig.core.apply(replace(s, velocity_cutoff_hz=float(str(s.velocity_cutoff_hz)),
+                           velocity_observer_hz=float(str(s.velocity_observer_hz)),
+                           velocity_estimator=_fresh(s.velocity_estimator)))
+    assert rig.core.velocity is same  # equal values, new objects: nothing changed
+
+
+def test_interlock_limits_are_frozen_and_their_defaults_are_the_documented_ones():
+    """docs/nodes.md lists these defaults; config/controller.yaml repeats some of them."""
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+
+    limits = InterlockLimits()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        limits.tracking_error_max = 1.0  # type: ignore[misc]
+    assert (limits.position_min, limits.position_max) == (-0.07, 0.07)
+    assert (limits.pressure_min, limits.pressure_max) == (0.0, 23.0e6)
+    assert limits.tracking_error_max == 0.005 and limits.force_error_max == 2.0e4
+    assert limits.stale_periods == 20 and limits.saturation_time_max == 0.5
+    assert (limits.position_action, limits.pressure_action, limits.tracking_action,
+            limits.stale_action, limits.input_action, limits.saturation_action) == (
+        "hold", "disable", "hold", "disable", "disable", "hold")
+    config = Path(__file__).resolve().parent.parent / "config" / "controller.yaml"
+    params = next(iter(yaml.safe_load(config.read_text()).values()))["ros__parameters"]
+    for key, value in params.items():
+        if key.startswith("limits."):
+            assert getattr(limits, key.removeprefix("limits.")) == value, key
