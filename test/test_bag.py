@@ -292,3 +292,37 @@ def test_load_run_names_missing_topics(tmp_path):
     bag.close()
     with pytest.raises(BagError, match="no /controller/status messages"):
         load_run(path)
+
+
+def test_the_default_chunk_is_4_mib(tmp_path):
+    """Messages wait in a 4 MiB chunk (the recorder's default too) unless flushed."""
+    stream, disk = _file(10**9)
+    bag = BagWriter(tmp_path / "g.mcap", compression="none", stream=stream)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    payload = bytes(64 * 1024)
+    for k in range(62):  # 3.875 MiB
+        bag.write("/controller/status", payload, k)
+    assert bag.message_count == 0 and bag.pending == 62
+    for k in range(62, 66):  # past 4 MiB
+        bag.write("/controller/status", payload, k)
+    assert bag.message_count > 0 and bag.message_count + bag.pending == 66
+
+
+def test_a_bag_in_a_new_folder_makes_the_folder(tmp_path):
+    path = tmp_path / "runs" / "today" / "x.mcap"
+    _bag(path, 3).close()
+    assert path.is_file()
+    _bag(tmp_path / "runs" / "today" / "y.mcap", 1).close()  # the folder exists now
+
+
+def test_sequence_numbers_count_the_messages_of_the_bag(tmp_path):
+    from mcap.reader import make_reader
+
+    path = tmp_path / "s.mcap"
+    bag = _bag(path, 3)
+    bag.add_topic("/ehydraulic/pressures", JS, message_definition(JS, SHARE))
+    bag.write("/ehydraulic/pressures", _status(3), 2000)
+    bag.close()
+    with open(path, "rb") as f:
+        sequences = [m.sequence for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert sequences == [0, 1, 2, 3]
