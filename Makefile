@@ -25,6 +25,7 @@ $(VENV)/.deps-installed: requirements.txt
 # A plain `pip install .` so that data_files (config/, launch/, the ament
 # index marker) land under $(VENV)/share; redone whenever a source changes.
 $(VENV)/.project-installed: $(VENV)/.deps-installed $(SOURCES)
+	rm -rf build/lib build/bdist.*  # setuptools' in-tree build would bring back moved modules
 	$(VPY) -m pip install --quiet --no-deps --force-reinstall .
 	touch $@
 
@@ -34,10 +35,11 @@ demo: venv
 # virtual_rig + can_bridge + controller + recorder over udp_multicast CAN, in a
 # network namespace of its own (unshare -n) so that multicast stays on this machine
 demo-can: venv
-	$(VPY) -m ehydraulic_control.can_demo
+	$(VPY) -m ehydraulic_control.tools.can_demo
 
 test: venv
 	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch docs
+	$(VENV)/bin/lint-imports
 	cd test && ../$(VENV)/bin/python -m pytest -q
 
 # mutation testing of the safety layer (cosmic-ray); writes docs/mutants.md

@@ -2,14 +2,14 @@
 
 from glob import glob
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = "ehydraulic_control"
 
 setup(
     name=package_name,
     version="0.1.0",
-    packages=["ehydraulic_control", "ehydraulic_sim"],
+    packages=find_packages(include=["ehydraulic_control*", "ehydraulic_sim*"]),
     package_data={"ehydraulic_control": ["py.typed"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
@@ -29,12 +29,12 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "ehydraulic = ehydraulic_control.cli:main",
-            "plant_sim = ehydraulic_sim.sim_node:main",
-            "controller = ehydraulic_control.controller_node:main",
-            "recorder = ehydraulic_control.recorder_node:main",
-            "can_bridge = ehydraulic_control.can_bridge_node:main",
-            "virtual_rig = ehydraulic_sim.virtual_rig_node:main",
+            "ehydraulic = ehydraulic_control.tools.cli:main",
+            "plant_sim = ehydraulic_sim.ros.sim_node:main",
+            "controller = ehydraulic_control.ros.controller_node:main",
+            "recorder = ehydraulic_control.ros.recorder_node:main",
+            "can_bridge = ehydraulic_control.ros.can_bridge_node:main",
+            "virtual_rig = ehydraulic_sim.ros.virtual_rig_node:main",
         ],
     },
 )

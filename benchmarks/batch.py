@@ -19,9 +19,9 @@ import time
 import numba
 import numpy as np
 
-from ehydraulic_control.reference import TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.batch import run_batch
 
 

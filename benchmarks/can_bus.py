@@ -23,12 +23,12 @@ from pathlib import Path
 import can
 import numpy as np
 
-from ehydraulic_control.can_bridge_core import BusSettings, CanBridge
-from ehydraulic_control.canopen_devices import load_devices
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.supervisor import ControllerCore, ControllerSettings
-from ehydraulic_sim.can_devices import VirtualRig
+from ehydraulic_control.canopen.devices import load_devices
+from ehydraulic_control.canopen.master import BusSettings, CanBridge
+from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings
+from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
+from ehydraulic_sim.virtual_devices import VirtualRig
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 

@@ -35,7 +35,7 @@ CONFIGURATIONS = {
 
 
 def run(args: list[str], out_dir: str) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                            "--out-dir", out_dir, *args], capture_output=True, text=True,
                           timeout=600)
     if proc.returncode != 0:

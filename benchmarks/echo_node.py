@@ -9,7 +9,7 @@ from __future__ import annotations
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from ehydraulic_control.ros_io import JOINT_STATES_TOPIC, SERVOVALVE_TOPIC, run_node
+from ehydraulic_control.ros.io import JOINT_STATES_TOPIC, SERVOVALVE_TOPIC, run_node
 
 
 class EchoNode(Node):

@@ -17,12 +17,12 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ehydraulic_control.laws import Measurement
-from ehydraulic_control.reference import TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
-from ehydraulic_sim.plant import PlantOptions, plant_rhs
+from ehydraulic_control.core.integrator import PlantOptions, plant_rhs
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.laws import Measurement
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.runner import run_closed_loop
 
 
@@ -31,7 +31,7 @@ def reference_trace(rig, duration: float, rate: float) -> np.ndarray:
     law = make_position_law("io_linearizing", rig, 1.0 / rate,
                             cascade=cascade_gains(250.0, rig.m_p))
     ref = TanhStep()
-    from ehydraulic_control.model import static_equilibrium
+    from ehydraulic_control.core.model import static_equilibrium
 
     p_b, p_t, i_eq = static_equilibrium(rig)
     y = np.array([0.0, 0.0, p_b, p_t, i_eq, 0.0])

@@ -23,11 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.model import static_equilibrium
-from ehydraulic_control.processes import NodeProcess, node_group, ros_probe, spin_until
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.ros_io import joint_state, time_from_ns
-from ehydraulic_control.supervisor import ControllerCore, ControllerSettings, ReferenceSettings
+from ehydraulic_control.controller.supervisor import (
+    ControllerCore,
+    ControllerSettings,
+    ReferenceSettings,
+)
+from ehydraulic_control.core.model import static_equilibrium
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.ros.io import joint_state, time_from_ns
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 HERE = Path(__file__).resolve().parent
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.processes import NodeProcess, node_group, ros_probe, spin_until
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 
 def realtime(seconds: float, domain: int, logs: Path) -> dict[str, float]:

@@ -29,14 +29,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.laws import PIDGains
-from ehydraulic_control.metrics import tracking_metrics
-from ehydraulic_control.reference import Sine, TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.sampled import SampledController
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
-from ehydraulic_sim.plant import PlantOptions
+from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.laws import PIDGains
+from ehydraulic_control.core.metrics import tracking_metrics
+from ehydraulic_control.core.reference import Sine, TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.sample_rate import SampledController
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.runner import run_closed_loop
 from ehydraulic_sim.sensors import SensorOptions
 

@@ -18,28 +18,33 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ehydraulic_control.laws import (
+from ehydraulic_control.core.integrator import (
+    DEFAULT_MAX_STEP,
+    PlantOptions,
+    integrate_hold,
+    substeps_for,
+    supply_pressure,
+)
+from ehydraulic_control.core.integrator import true_rig as make_true_rig
+from ehydraulic_control.core.laws import (
     ANTI_WINDUP_CODES,
     SIGN_EXACT,
     CascadeGains,
     GainError,
     PIDGains,
     ReferenceSample,
-    _g_floor,
     cascade_force_demand,
     filtered_derivative,
     force_rate_target,
+    g_floor,
     io_force_rate_target,
     linearizing_current,
     pid_current,
 )
-from ehydraulic_control.limits import saturate
-from ehydraulic_control.model import F_LOAD, I_RATED, I_V_OFF, P_R, static_equilibrium
-from ehydraulic_control.rig import RigParameters
-from ehydraulic_control.tuning import io_gains
-
-from .plant import DEFAULT_MAX_STEP, PlantOptions, integrate_hold, substeps_for, supply_pressure
-from .plant import true_rig as make_true_rig
+from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.model import F_LOAD, I_RATED, I_V_OFF, P_R, static_equilibrium
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.tuning import io_gains
 
 __all__ = ["BATCH_STRUCTURES", "BatchResult", "run_batch"]
 
@@ -227,7 +232,7 @@ def run_batch(structure: str, nominal: RigParameters,
     metrics = np.zeros((n_runs, N_METRICS))
     tau = 1.0 / (2.0 * math.pi * cutoff_hz)
     _run_all(BATCH_STRUCTURES[structure], gains, nominal.vector(), true, plant, state0, ref,
-             dt, n_sub, _g_floor(nominal), derivative == "numerical", tau, traces,
+             dt, n_sub, g_floor(nominal), derivative == "numerical", tau, traces,
              keep_traces, metrics)
     stable = metrics[:, 5] > 0.5
     rms = np.sqrt(metrics[:, 1] / n)

@@ -2,7 +2,7 @@
 
 The law samples the plant state at t_k = k·dt, its current is held (zero-order
 hold) until t_(k+1), and the plant is integrated in between by
-:func:`ehydraulic_sim.plant.integrate_hold`. This is the loop the tests compare
+:func:`ehydraulic_control.core.integrator.integrate_hold`. This is the loop the tests compare
 with the paper's theory and the ROS nodes with each other.
 """
 
@@ -17,16 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.estimation import VelocityEstimator
-from ehydraulic_control.laws import Measurement, ReferenceSample
-from ehydraulic_control.metrics import TrackingMetrics, tracking_metrics
-from ehydraulic_control.model import pressure_force
-from ehydraulic_control.rig import RigParameters
-from ehydraulic_control.structures import PositionLaw
-
-from .plant import DEFAULT_MAX_STEP, PlantOptions
-from .sensors import SensorOptions
-from .simulator import PlantSimulator
+from ehydraulic_control.core.estimation import VelocityEstimator
+from ehydraulic_control.core.integrator import DEFAULT_MAX_STEP, PlantOptions
+from ehydraulic_control.core.law_registry import PositionLaw
+from ehydraulic_control.core.laws import Measurement, ReferenceSample
+from ehydraulic_control.core.metrics import TrackingMetrics, tracking_metrics
+from ehydraulic_control.core.model import pressure_force
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_sim.sensors import SensorOptions
+from ehydraulic_sim.simulator import PlantSimulator
 
 __all__ = ["CSV_COLUMNS", "SimulationResult", "run_closed_loop"]
 

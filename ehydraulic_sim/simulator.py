@@ -10,10 +10,7 @@ import math
 
 import numpy as np
 
-from ehydraulic_control.model import static_equilibrium
-from ehydraulic_control.rig import RigParameters
-
-from .plant import (
+from ehydraulic_control.core.integrator import (
     DEFAULT_MAX_STEP,
     PlantOptions,
     integrate_hold,
@@ -21,7 +18,9 @@ from .plant import (
     supply_pressure,
     true_rig,
 )
-from .sensors import Reading, SensorOptions, Sensors
+from ehydraulic_control.core.model import static_equilibrium
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_sim.sensors import Reading, SensorOptions, Sensors
 
 __all__ = ["COMMAND_POLICIES", "CommandCheck", "PlantSimulator"]
 

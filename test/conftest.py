@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 os.environ["PYTHONPATH"] = os.pathsep.join(
     [str(ROOT), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))])
 
-from ehydraulic_control.rig import RigParameters, default_rig  # noqa: E402
+from ehydraulic_control.core.rig import RigParameters, default_rig  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from ehydraulic_control.processes import NodeProcess, ros_env, spin_until
+from ehydraulic_control.tools.processes import NodeProcess, ros_env, spin_until
 
 __all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_until",
            "trigger"]

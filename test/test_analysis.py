@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from ehydraulic_control.analysis import load_run, report
-from ehydraulic_control.bag import BagWriter, message_definition
-from ehydraulic_control.cli import main as cli_main
-from ehydraulic_control.metrics import step_metrics
-from ehydraulic_control.reference import Segments
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.metrics import step_metrics
+from ehydraulic_control.core.reference import Segments
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
+from ehydraulic_control.data.analysis import load_run, report
+from ehydraulic_control.data.bag import BagWriter, message_definition
+from ehydraulic_control.tools.cli import main as cli_main
 from ehydraulic_sim.runner import run_closed_loop
 
 SHARE = [Path(sys.prefix) / "share"]
@@ -169,8 +169,8 @@ def test_sweep_one_gain_around_the_rule(tmp_path, capsys):
 
 def test_a_reference_at_rest_between_two_gain_changes_is_no_segment():
     """The demo's two parameter sets may land 20+ samples apart while x_d rests."""
-    from ehydraulic_control.analysis import GainChange, RunData, segments
-    from ehydraulic_control.reference import TanhStep
+    from ehydraulic_control.core.reference import TanhStep
+    from ehydraulic_control.data.analysis import GainChange, RunData, segments
 
     law = make_position_law("io_linearizing", RIG, 1e-3, cascade=cascade_gains(250.0, RIG.m_p))
     r = run_closed_loop(law, TanhStep(), RIG, duration=0.6, control_rate=1000.0)

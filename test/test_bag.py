@@ -12,8 +12,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from ehydraulic_control.analysis import load_run
-from ehydraulic_control.bag import (
+from ehydraulic_control.data.analysis import load_run
+from ehydraulic_control.data.bag import (
     SEPARATOR,
     BagError,
     BagWriter,
@@ -23,7 +23,7 @@ from ehydraulic_control.bag import (
     read_messages,
     recover,
 )
-from ehydraulic_control.cli import main as cli_main
+from ehydraulic_control.tools.cli import main as cli_main
 
 SHARE = [Path(sys.prefix) / "share"]
 JS = "sensor_msgs/msg/JointState"
@@ -207,7 +207,7 @@ def test_a_failed_finish_loses_the_chunk_in_progress(tmp_path):
 
 
 def test_sequence_gaps_of_a_single_publisher():
-    from ehydraulic_control.bag import SequenceGaps
+    from ehydraulic_control.data.bag import SequenceGaps
 
     gaps = SequenceGaps()
     assert gaps.observe("/a", 1, 1) == 0  # the first message: nothing before it
@@ -226,7 +226,7 @@ def test_sequence_gaps_of_a_single_publisher():
 
 
 def test_recorder_status_reports_the_loss(tmp_path):
-    from ehydraulic_control.recorder_node import recorder_status
+    from ehydraulic_control.ros.recorder_node import recorder_status
 
     stream, _ = _file(3000)
     bag = BagWriter(tmp_path / "f.mcap", compression="none", chunk_size=500, stream=stream)

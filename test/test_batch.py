@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehydraulic_control.laws import GainError
-from ehydraulic_control.reference import Sine, TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.structures import default_pid_gains, make_position_law
-from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.law_registry import default_pid_gains, make_position_law
+from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.reference import Sine, TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.batch import run_batch
-from ehydraulic_sim.plant import PlantOptions
 from ehydraulic_sim.runner import run_closed_loop
 
 RIG = default_rig()

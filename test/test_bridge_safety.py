@@ -14,14 +14,14 @@ from types import SimpleNamespace
 
 import pytest
 
-from ehydraulic_control.can_bridge_core import BusSettings, CanBridge
-from ehydraulic_control.canopen_devices import (
+from ehydraulic_control.canopen.devices import (
     CW_ACTIVE,
     CW_DISABLED,
     CW_FAULT_RESET,
     CW_HOLD,
     load_devices,
 )
+from ehydraulic_control.canopen.master import BusSettings, CanBridge
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 DEVICES = load_devices(CONFIG / "can_devices.yaml")

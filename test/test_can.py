@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 import yaml
 
-from ehydraulic_control.can_bridge_core import BusSettings, CanBridge
-from ehydraulic_control.can_demo import simulated_device_file
-from ehydraulic_control.canopen_devices import (
+from ehydraulic_control.canopen.devices import (
     CW_DISABLED,
     ConfigError,
     current_to_setpoint,
     load_devices,
 )
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.supervisor import ControllerCore, ControllerSettings, warm_up
-from ehydraulic_sim.can_devices import VirtualRig
+from ehydraulic_control.canopen.master import BusSettings, CanBridge
+from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings, warm_up
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.tools.can_demo import simulated_device_file
 from ehydraulic_sim.simulator import PlantSimulator
+from ehydraulic_sim.virtual_devices import VirtualRig
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 HEARTBEAT_TIMEOUT_S = 1.0
@@ -107,9 +107,9 @@ def chain():
 @pytest.mark.parametrize(("structure", "delay"), [("pid", 0), ("io_linearizing", 1)])
 def test_chain_tracks_the_tanh_step(chain, structure, delay):
     """The same law and gains as with plant_sim, through CANopen: state how close."""
-    from ehydraulic_control.reference import TanhStep
-    from ehydraulic_control.structures import make_position_law
-    from ehydraulic_control.tuning import cascade_gains
+    from ehydraulic_control.core.law_registry import make_position_law
+    from ehydraulic_control.core.reference import TanhStep
+    from ehydraulic_control.core.tuning import cascade_gains
     from ehydraulic_sim.runner import run_closed_loop
     from ehydraulic_sim.sensors import SensorOptions
 
@@ -122,7 +122,7 @@ def test_chain_tracks_the_tanh_step(chain, structure, delay):
     if structure == "pid":
         law = make_position_law("pid", RIG, 1e-3, pid=c.core.settings.pid)
     else:
-        from ehydraulic_control.sampled import SampledController
+        from ehydraulic_control.core.sample_rate import SampledController
 
         law = SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3,
                                 structure="io_linearizing", delay=1, sampled=False)
@@ -141,7 +141,7 @@ def test_lockstep_sync_makes_controller_stalls_harmless(chain, structure):
     import random
     import threading
 
-    from ehydraulic_control.can_demo import chain_counterpart
+    from ehydraulic_control.tools.can_demo import chain_counterpart
 
     def run(stalls: bool) -> np.ndarray:
         c = chain(structure=structure, delay=1, sync_mode="lockstep")

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from ehydraulic_control.cli import main
+from ehydraulic_control.tools.cli import main
 
 
 def _run(capsys, *argv):
@@ -90,7 +90,7 @@ def test_simulate_writes_csv(capsys, tmp_path):
 
 def test_console_script_exit_code():
     """The installed entry point: a bad value exits 2 with one line."""
-    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.cli", "tune", "--pole",
+    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.cli", "tune", "--pole",
                            "x", "--mass", "1"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().endswith("'x' is not a number")

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from ehydraulic_control.model import pressure_force_rate
-from ehydraulic_control.reference import Hold, TanhStep
-from ehydraulic_control.structures import default_pid_gains, make_position_law
-from ehydraulic_control.tuning import cascade_gains, io_gains, io_gains_from_poles
+from ehydraulic_control.core.law_registry import default_pid_gains, make_position_law
+from ehydraulic_control.core.model import pressure_force_rate
+from ehydraulic_control.core.reference import Hold, TanhStep
+from ehydraulic_control.core.tuning import cascade_gains, io_gains, io_gains_from_poles
 from ehydraulic_sim.runner import run_closed_loop
 
 OFFSET = 0.002  # m
@@ -36,7 +36,7 @@ def test_near_io_error_follows_triple_pole_closed_form(rig):
 def test_near_io_error_follows_distinct_poles(rig):
     rate = 50_000.0
     io = io_gains_from_poles([150.0, 250.0, 400.0])
-    from ehydraulic_control.laws import NearIOController
+    from ehydraulic_control.core.laws import NearIOController
 
     law = NearIOController(rig, io, 1.0 / rate)
     r = run_closed_loop(law, Hold(0.0), rig, duration=0.08, control_rate=rate, x0=-OFFSET)
@@ -150,7 +150,7 @@ def test_saturation_keeps_unsaturated_value(rig):
 
 def test_force_loop_error_decays_at_k_o(rig):
     """Eq. (21): ė_F + k_o e_F = 0 for the force loop (22) alone, at 50 kHz."""
-    from ehydraulic_control.laws import ForceController, Measurement
+    from ehydraulic_control.core.laws import ForceController, Measurement
     from ehydraulic_sim.simulator import PlantSimulator
 
     rate, k_o = 50_000.0, 250.0
@@ -170,7 +170,7 @@ def test_force_loop_error_decays_at_k_o(rig):
 
 
 def test_pid_conditional_integration_does_not_wind_up(rig):
-    from ehydraulic_control.laws import Measurement, PIDController, PIDGains, ReferenceSample
+    from ehydraulic_control.core.laws import Measurement, PIDController, PIDGains, ReferenceSample
 
     m = Measurement(0.0, 0.0, 8e6, 12e6, rig.p_S, rig.p_R)
     far = ReferenceSample(0.05, 0.0, 0.0, 0.0)  # 50 mm error: saturated at once
@@ -194,7 +194,7 @@ class _Recording:
         self.seen = []
 
     def update(self, ref, m):
-        from ehydraulic_control.laws import ControlOutput
+        from ehydraulic_control.core.laws import ControlOutput
 
         self.seen.append(m)
         i_v = self.currents[len(self.seen) - 1]
@@ -217,8 +217,8 @@ def test_command_delay_applies_each_current_one_period_late(rig):
 
 
 def test_velocity_estimate_is_the_filtered_backward_difference(rig):
-    from ehydraulic_control.estimation import VelocityEstimator
-    from ehydraulic_control.laws import filtered_derivative
+    from ehydraulic_control.core.estimation import VelocityEstimator
+    from ehydraulic_control.core.laws import filtered_derivative
 
     dt, n, cutoff = 1e-3, 60, 200.0
     law = _Recording(dt, [0.004] * (n + 1))

@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from ehydraulic_control.canopen_devices import (
+from ehydraulic_control.canopen.devices import (
     CW_ACTIVE,
     CW_DISABLED,
     CW_FAULT_RESET,
@@ -22,8 +22,8 @@ from ehydraulic_control.canopen_devices import (
     setpoint_to_current,
     state_of_status,
 )
-from ehydraulic_control.limits import saturate
-from ehydraulic_control.rig import default_rig
+from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
 
 RIG = default_rig()
@@ -54,10 +54,10 @@ def test_saturate_turns_nan_into_zero():
 
 def test_the_laws_clamp_negative_and_positive_demands():
     """A law asked for far more than i_rated either way answers ±i_rated, keeping i_unsat."""
-    from ehydraulic_control.laws import Measurement, ReferenceSample
-    from ehydraulic_control.model import static_equilibrium
-    from ehydraulic_control.structures import default_pid_gains, make_position_law
-    from ehydraulic_control.tuning import cascade_gains
+    from ehydraulic_control.core.law_registry import default_pid_gains, make_position_law
+    from ehydraulic_control.core.laws import Measurement, ReferenceSample
+    from ehydraulic_control.core.model import static_equilibrium
+    from ehydraulic_control.core.tuning import cascade_gains
 
     p_b, p_t, _ = static_equilibrium(RIG)
     m = Measurement(0.0, 0.0, p_b, p_t, RIG.p_S, RIG.p_R)

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ehydraulic_control.estimation import VelocityEstimator
-from ehydraulic_control.supervisor import ControllerCore, ControllerSettings, GainError
+from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings, GainError
+from ehydraulic_control.core.estimation import VelocityEstimator
 from ehydraulic_sim.simulator import PlantSimulator
 
 

@@ -17,14 +17,14 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
-from ehydraulic_control.discrete import closed_loop_poles
-from ehydraulic_control.laws import Measurement, ReferenceSample
-from ehydraulic_control.model import acceleration, pressure_derivatives, static_equilibrium
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.sampled import predict_state
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
-from ehydraulic_sim.plant import PlantOptions, substeps_for
+from ehydraulic_control.core.integrator import PlantOptions, substeps_for
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.laws import Measurement, ReferenceSample
+from ehydraulic_control.core.loop_poles import closed_loop_poles
+from ehydraulic_control.core.model import acceleration, pressure_derivatives, static_equilibrium
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.sample_rate import predict_state
+from ehydraulic_control.core.tuning import cascade_gains
 
 RIG = default_rig()
 VEC = RIG.vector()
@@ -105,7 +105,7 @@ def test_difference_estimator_is_its_closed_form():
     """The filtered difference s/(τ s + 1), τ = 1/(2π f_c), by backward Euler: on a ramp
     v_k = c (1 − r^k) with r = τ/(τ + dt); on a sine, after the transient, the steady state
     Re[H(e^(jωdt)) A e^(jωt)] with H(z) = (1 − 1/z)/(τ (1 − 1/z) + dt)."""
-    from ehydraulic_control.estimation import VelocityEstimator
+    from ehydraulic_control.core.estimation import VelocityEstimator
 
     dt, f_c = 1e-3, 200.0
     tau = 1.0 / (2 * math.pi * f_c)

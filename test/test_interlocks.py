@@ -13,10 +13,7 @@ from dataclasses import replace
 
 import pytest
 
-from ehydraulic_control.laws import CascadeGains, GainError, Measurement, ReferenceSample
-from ehydraulic_control.model import static_equilibrium
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.supervisor import (
+from ehydraulic_control.controller.supervisor import (
     STATE_CODES,
     ControllerCore,
     ControllerSettings,
@@ -24,6 +21,9 @@ from ehydraulic_control.supervisor import (
     ReferenceSettings,
     make_law,
 )
+from ehydraulic_control.core.laws import CascadeGains, GainError, Measurement, ReferenceSample
+from ehydraulic_control.core.model import static_equilibrium
+from ehydraulic_control.core.rig import default_rig
 
 RIG = default_rig()
 RATE = 1024.0
@@ -428,7 +428,7 @@ def test_live_gain_change_keeps_the_state_and_a_structure_change_builds_a_new_la
     faster = replace(rig.core.settings, gains=CascadeGains(300.0, 9.0e5, 6000.0))
     rig.core.apply(faster)
     assert rig.core.law is law and rig.core.state == "RUN"
-    from ehydraulic_control.tuning import io_gains
+    from ehydraulic_control.core.tuning import io_gains
 
     assert law.gains == io_gains(faster.gains, RIG.m_p)
     assert rig.core.settings is faster
@@ -452,7 +452,7 @@ def test_a_trip_while_disabled_latches_too():
 
 def test_a_current_exactly_at_the_rating_counts_as_saturated():
     """|i_unsat| ≥ i_rated is saturated: a law answering exactly i_rated trips in time."""
-    from ehydraulic_control.laws import ControlOutput
+    from ehydraulic_control.core.laws import ControlOutput
 
     class AtTheRating:
         def update(self, ref, m):
@@ -472,7 +472,7 @@ def test_a_current_exactly_at_the_rating_counts_as_saturated():
 
 
 def test_setpoints_run_through_the_prefilter_from_the_present_position():
-    from ehydraulic_control.reference import SetpointPrefilter
+    from ehydraulic_control.core.reference import SetpointPrefilter
 
     rig = Rig()
     rig.core.set_setpoint(0.005)  # not in RUN: ignored
@@ -529,7 +529,7 @@ def test_a_disable_trip_on_a_moving_reference_reports_the_reference_of_its_sampl
 
 
 def test_live_gains_of_the_force_and_pid_structures():
-    from ehydraulic_control.laws import PIDGains
+    from ehydraulic_control.core.laws import PIDGains
 
     force = Rig("force", start_time=10.0)
     force.run()

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from ehydraulic_control.model import (
+from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, plant_rhs
+from ehydraulic_control.core.model import (
     chamber_volumes,
     f_F,
     friction,
@@ -15,7 +16,6 @@ from ehydraulic_control.model import (
     pressure_force_rate,
     static_equilibrium,
 )
-from ehydraulic_sim.plant import PlantOptions, integrate_hold, plant_rhs
 
 
 def _random_states(rig, n, seed=1):

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ehydraulic_control.model import static_equilibrium
-from ehydraulic_sim.plant import PlantOptionError, PlantOptions
+from ehydraulic_control.core.integrator import PlantOptionError, PlantOptions
+from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_sim.sensors import SensorOptions
 from ehydraulic_sim.simulator import PlantSimulator
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ehydraulic_control.reference import (
+from ehydraulic_control.core.reference import (
     Chirp,
     ReferenceError,
     Segments,

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ehydraulic_control.rig import (
+from ehydraulic_control.core.rig import (
     RIG_VECTOR_FIELDS,
     RigParameterError,
     default_rig_path,

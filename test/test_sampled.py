@@ -7,16 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from ehydraulic_control.discrete import closed_loop_poles, largest_stable_pole, loop_check
-from ehydraulic_control.laws import GainError, Measurement, ReferenceSample
-from ehydraulic_control.model import pressure_force
-from ehydraulic_control.reference import Hold, Sine, TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.sampled import SampledController, predict_state
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.supervisor import ControllerSettings, gain_check
-from ehydraulic_control.tuning import cascade_gains
-from ehydraulic_sim.plant import PlantOptions
+from ehydraulic_control.controller.supervisor import ControllerSettings, gain_check
+from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.laws import GainError, Measurement, ReferenceSample
+from ehydraulic_control.core.loop_poles import closed_loop_poles, largest_stable_pole, loop_check
+from ehydraulic_control.core.model import pressure_force
+from ehydraulic_control.core.reference import Hold, Sine, TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.sample_rate import SampledController, predict_state
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.runner import run_closed_loop
 from ehydraulic_sim.simulator import PlantSimulator
 

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehydraulic_control.laws import CascadeGains
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.supervisor import (
+from ehydraulic_control.controller.supervisor import (
     ControllerCore,
     ControllerSettings,
     InterlockLimits,
     ReferenceSettings,
     gain_check,
 )
+from ehydraulic_control.core.laws import CascadeGains
+from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
 
 RATE = 1000.0

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ehydraulic_control.laws import CascadeGains, GainError, IOGains
-from ehydraulic_control.tuning import (
+from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains
+from ehydraulic_control.core.tuning import (
     TuningError,
     cascade_decompositions,
     cascade_gains,

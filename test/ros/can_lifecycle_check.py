@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from rosutil import call, spin_until
 
-from ehydraulic_control.processes import NodeProcess
+from ehydraulic_control.tools.processes import NodeProcess
 
 GROUP = "239.74.163.2"
 BUS = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}"]

@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rosutil import NodeProcess, domain_id
 
-from ehydraulic_control.processes import ros_probe
+from ehydraulic_control.tools.processes import ros_probe
 
 
 @pytest.fixture(scope="session")

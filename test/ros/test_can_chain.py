@@ -2,7 +2,7 @@
 
 Multicast stays on this machine: each run re-executes itself under
 ``unshare -n`` with loopback up and a multicast route on lo
-(:func:`ehydraulic_control.can_demo.in_netns`).
+(:func:`ehydraulic_control.tools.can_demo.in_netns`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehydraulic_control.bag import read_messages
+from ehydraulic_control.data.bag import read_messages
 
 HERE = Path(__file__).resolve().parent
 RUN_TOPICS = ("/ehydraulic/joint_states", "/ehydraulic/pressures",
@@ -27,7 +27,7 @@ def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = subprocess.run([sys.executable, "-c",
-                          "import sys; from ehydraulic_control.can_demo import in_netns; "
+                          "import sys; from ehydraulic_control.tools.can_demo import in_netns; "
                           "sys.exit(in_netns(sys.argv[1:]) or 0)", *args],
                          capture_output=True, text=True, env=env, timeout=timeout)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -36,7 +36,7 @@ def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
 
 @pytest.fixture(scope="module")
 def netns_ok():
-    from ehydraulic_control.can_demo import netns_problem
+    from ehydraulic_control.tools.can_demo import netns_problem
 
     problem = netns_problem()  # the same unshare form as the demo's own
     if problem:
@@ -63,7 +63,7 @@ def test_lifecycle_over_udp_can(netns_ok, ros_domain):
 def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_domain, tmp_path,
                                                               structure, velocity):
     """virtual_rig + can_bridge (lockstep) + controller + recorder: the tanh step as offline."""
-    result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+    result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                      "--structure", structure, "--velocity", velocity,
                      "--out-dir", str(tmp_path)], ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
@@ -90,7 +90,7 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
 
 def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     """The rig's real-time SYNC: the chain runs; its tracking depends on this machine."""
-    result = _netns([sys.executable, "-m", "ehydraulic_control.can_demo", "--json",
+    result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                      "--sync", "periodic", "--out-dir", str(tmp_path)], ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehydraulic_control.can_bridge_core import BusSettings
-from ehydraulic_control.canopen_devices import load_devices
-from ehydraulic_control.rig import default_rig
-from ehydraulic_sim.can_devices import VirtualRig
+from ehydraulic_control.canopen.devices import load_devices
+from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
+from ehydraulic_sim.virtual_devices import VirtualRig
 
 CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 
@@ -26,8 +26,8 @@ def _bridge_node(domain: int, *extra: str):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from ehydraulic_control.can_bridge_node import CanBridgeNode
-    from ehydraulic_control.can_demo import simulated_device_file
+    from ehydraulic_control.ros.can_bridge_node import CanBridgeNode
+    from ehydraulic_control.tools.can_demo import simulated_device_file
 
     # 1 s heartbeat timeouts: the virtual devices' threads share a loaded 2-core machine
     folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-node-"))

@@ -11,9 +11,9 @@ from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until
 from sensor_msgs.msg import JointState
 
-from ehydraulic_control.model import static_equilibrium
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.ros_io import joint_state, time_from_ns
+from ehydraulic_control.core.model import static_equilibrium
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.ros.io import joint_state, time_from_ns
 
 RIG = default_rig()
 P_B, P_T, _ = static_equilibrium(RIG)

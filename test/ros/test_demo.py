@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehydraulic_control.reference import TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.ros_demo import run_ros_demo
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
+from ehydraulic_control.tools.ros_demo import run_ros_demo
 from ehydraulic_sim.runner import run_closed_loop
 
 
@@ -36,7 +36,7 @@ def test_ros_demo(ros_domain, tmp_path):
     assert after.rms_error > 1.2 * before.rms_error  # the softer k_p tracks worse
     assert any(str(result.bag) in line for line in lines)
     # analyze on the recorder's bag: the two steps, the gain change
-    from ehydraulic_control.analysis import report
+    from ehydraulic_control.data.analysis import report
 
     data = report(result.run, rig.i_rated)
     assert [seg["kind"] for seg in data["segments"]] == ["step", "step"]

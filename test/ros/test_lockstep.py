@@ -7,10 +7,10 @@ import pytest
 from rosutil import spin_until
 from sensor_msgs.msg import JointState
 
-from ehydraulic_control.reference import TanhStep
-from ehydraulic_control.rig import default_rig
-from ehydraulic_control.structures import make_position_law
-from ehydraulic_control.tuning import cascade_gains
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.runner import run_closed_loop
 
 DURATION = 0.4

@@ -10,7 +10,7 @@ from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until, trigger
 from sensor_msgs.msg import JointState
 
-from ehydraulic_control.ros_io import joint_state
+from ehydraulic_control.ros.io import joint_state
 
 
 def _watch(node):

@@ -16,7 +16,7 @@ from rosutil import spin_until
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from ehydraulic_control.bag import RecoveryReport, read_messages, recover
+from ehydraulic_control.data.bag import RecoveryReport, read_messages, recover
 
 CURRENT = "/ehydraulic/servovalve_current"
 EXTRA = "/ehydraulic/extra_gauge"  # found by discovery through the /ehydraulic/* pattern

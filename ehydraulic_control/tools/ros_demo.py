@@ -17,8 +17,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .analysis import RunData, load_run, segment_metrics
-from .processes import NodeProcess, node_group, ros_probe, spin_until
+from ehydraulic_control.data.analysis import RunData, load_run, segment_metrics
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 __all__ = ["DemoError", "DemoResult", "run_ros_demo"]
 
@@ -51,8 +51,8 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = No
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import Trigger
 
-    from .rig import default_rig
-    from .tuning import cascade_gains
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.core.tuning import cascade_gains
 
     rig = default_rig()
     gains = cascade_gains(pole, rig.m_p)

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import math
 
-from .laws import filtered_derivative
-from .model import acceleration
-from .rig import RigParameters
+from ehydraulic_control.core.laws import filtered_derivative
+from ehydraulic_control.core.model import acceleration
+from ehydraulic_control.core.rig import RigParameters
 
 __all__ = ["ESTIMATORS", "VelocityEstimator", "check_estimator"]
 

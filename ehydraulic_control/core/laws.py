@@ -15,8 +15,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .limits import saturate
-from .model import (
+from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.model import (
     GRAVITY,
     I_V_OFF,
     M_P,
@@ -27,7 +27,7 @@ from .model import (
     g_F_branches,
     pressure_force,
 )
-from .rig import RigParameters
+from ehydraulic_control.core.rig import RigParameters
 
 __all__ = [
     "SIGN_RULES",
@@ -64,7 +64,7 @@ class GainError(ValueError):
     """A controller gain or setting breaks its rule."""
 
 
-def _check_positive(name: str, value: float, unit: str) -> float:
+def check_positive(name: str, value: float, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise GainError(f"{name} = {value!r} must be a number in {unit}")
     value = float(value)
@@ -82,9 +82,9 @@ class CascadeGains:
     k_v: float
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k_o", _check_positive("k_o", self.k_o, "1/s"))
-        object.__setattr__(self, "k_p", _check_positive("k_p", self.k_p, "N/m"))
-        object.__setattr__(self, "k_v", _check_positive("k_v", self.k_v, "N·s/m"))
+        object.__setattr__(self, "k_o", check_positive("k_o", self.k_o, "1/s"))
+        object.__setattr__(self, "k_p", check_positive("k_p", self.k_p, "N/m"))
+        object.__setattr__(self, "k_v", check_positive("k_v", self.k_v, "N·s/m"))
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ class IOGains:
 
     def __post_init__(self) -> None:
         for name, unit in (("k1", "1/s³"), ("k2", "1/s²"), ("k3", "1/s")):
-            object.__setattr__(self, name, _check_positive(name, getattr(self, name), unit))
+            object.__setattr__(self, name, check_positive(name, getattr(self, name), unit))
         if self.k3 * self.k2 <= self.k1:
             raise GainError(
                 f"k1 = {self.k1:.4g}, k2 = {self.k2:.4g}, k3 = {self.k3:.4g}: "
@@ -270,7 +270,7 @@ def _sign_rule_code(sign_rule: str) -> int:
     return SIGN_RULES[sign_rule]
 
 
-def _g_floor(rig: RigParameters) -> float:
+def g_floor(rig: RigParameters) -> float:
     mid = 0.5 * (rig.p_S + rig.p_R)
     g_pos, g_neg = g_F_branches(0.0, mid, mid, rig.p_S, rig.p_R, rig.vector())
     return G_F_FLOOR_SHARE * min(g_pos, g_neg)
@@ -291,7 +291,7 @@ class _LinearizingLaw:
         self._rig_vector = rig.vector()
         self._sign_rule = _sign_rule_code(sign_rule)
         self.sign_rule = sign_rule
-        self._g_min = _g_floor(rig)
+        self._g_min = g_floor(rig)
         self._prev_sign = math.nan
 
     def reset(self) -> None:
@@ -325,7 +325,7 @@ class ForceController(_LinearizingLaw):
     def __init__(self, rig: RigParameters, k_o: float, dt: float,
                  sign_rule: str = "exact") -> None:
         super().__init__(rig, dt, sign_rule)
-        self.k_o = _check_positive("k_o", k_o, "1/s")
+        self.k_o = check_positive("k_o", k_o, "1/s")
 
     def update(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:
         """Current for the desired force F_p,d [N] and its rate Ḟ_p,d [N/s]."""
@@ -338,7 +338,7 @@ class NearIOController(_LinearizingLaw):
     """Near input-output linearising position controller, Eq. (30).
 
     The error obeys e''' + k3 ë + k2 ė + k1 e = 0 (Eq. (29)). Gains are best
-    set from cascade gains by Eq. (35) (:func:`ehydraulic_control.tuning.io_gains`).
+    set from cascade gains by Eq. (35) (:func:`ehydraulic_control.core.tuning.io_gains`).
     """
 
     def __init__(self, rig: RigParameters, gains: IOGains, dt: float,
@@ -379,7 +379,7 @@ class CascadeController(_LinearizingLaw):
             raise GainError(f"derivative = {derivative!r} must be one of {DERIVATIVES}")
         self.gains = gains
         self.derivative = derivative
-        self.cutoff_hz = _check_positive("cutoff_hz", cutoff_hz, "Hz")
+        self.cutoff_hz = check_positive("cutoff_hz", cutoff_hz, "Hz")
         self._tau = 1.0 / (2.0 * math.pi * self.cutoff_hz)
         self._F_pd_prev = math.nan
         self._dF_pd_filtered = 0.0
@@ -450,9 +450,9 @@ class PIDGains:
                 raise GainError(f"PID gain {name} = {value!r} must be finite and ≥ 0")
             object.__setattr__(self, name, float(value))
         object.__setattr__(self, "d_filter_hz",
-                           _check_positive("d_filter_hz", self.d_filter_hz, "Hz"))
+                           check_positive("d_filter_hz", self.d_filter_hz, "Hz"))
         object.__setattr__(self, "tracking_time_s",
-                           _check_positive("tracking_time_s", self.tracking_time_s, "s"))
+                           check_positive("tracking_time_s", self.tracking_time_s, "s"))
         if self.anti_windup not in ANTI_WINDUP:
             raise GainError(f"anti_windup = {self.anti_windup!r} must be one of {ANTI_WINDUP}")
 

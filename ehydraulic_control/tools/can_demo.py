@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from .processes import NodeProcess, node_group, ros_probe, spin_until
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 __all__ = ["chain_counterpart", "in_netns", "netns_problem", "run_can_demo",
            "simulated_device_file"]
@@ -76,11 +76,10 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
     the velocity estimated as the node does without a velocity channel.
     Returns the :class:`SimulationResult`.
     """
+    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.core.rig import default_rig
     from ehydraulic_sim.runner import run_closed_loop
     from ehydraulic_sim.sensors import SensorOptions
-
-    from .rig import default_rig
-    from .supervisor import ControllerSettings, make_law
 
     rig = default_rig()
     settings = ControllerSettings(structure=structure, delay_samples=delay_samples,
@@ -104,7 +103,7 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
     """
     import yaml
 
-    from .can_bridge_node import default_device_file
+    from ehydraulic_control.canopen.devices import default_device_file
 
     source = Path(source) if source is not None else default_device_file()
     config = yaml.safe_load(source.read_text())
@@ -123,8 +122,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from .analysis import load_run, segment_metrics
-    from .rig import default_rig
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.data.analysis import load_run, segment_metrics
 
     domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
     # Four Python processes at 1 kHz on a small machine: the EventsExecutor keeps the
@@ -260,11 +259,11 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m ehydraulic_control.can_demo`` (``--help`` for the options)."""
+    """``python -m ehydraulic_control.tools.can_demo`` (``--help`` for the options)."""
     import argparse
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="python -m ehydraulic_control.can_demo",
+    parser = argparse.ArgumentParser(prog="python -m ehydraulic_control.tools.can_demo",
                                      description="The controller over a simulated CANopen "
                                      "rig (virtual_rig + can_bridge), in its own netns.")
     parser.add_argument("--structure", default="pid", choices=("pid", "io_linearizing",
@@ -281,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", default="runs")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     args = parser.parse_args(argv)  # before the netns: a bad option fails at once
-    code = in_netns([sys.executable, "-m", "ehydraulic_control.can_demo", *argv])
+    code = in_netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", *argv])
     if code is not None:
         return code
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,

@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from .canopen_devices import (
+from ehydraulic_control.canopen.devices import (
     CW_ACTIVE,
     CW_DISABLED,
     CW_FAULT_RESET,

@@ -12,15 +12,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from ehydraulic_control.can_bridge_core import BusSettings
-from ehydraulic_control.can_bridge_node import default_device_file
-from ehydraulic_control.canopen_devices import ConfigError, load_devices
-from ehydraulic_control.rig import RigParameterError, rig_or_default
-from ehydraulic_control.ros_io import diagnostic_array, diagnostic_status, run_node
-from ehydraulic_control.ros_params import declare, install_int_to_double
-
-from .can_devices import VirtualRig
-from .simulator import PlantSimulator
+from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
+from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.ros.io import diagnostic_array, diagnostic_status, run_node
+from ehydraulic_control.ros.params import declare, install_int_to_double
+from ehydraulic_sim.simulator import PlantSimulator
+from ehydraulic_sim.virtual_devices import VirtualRig
 
 __all__ = ["VirtualRigNode", "main"]
 

@@ -170,7 +170,7 @@ class RigParameters:
     def vector(self) -> np.ndarray:
         """The parameters as a float array in :data:`RIG_VECTOR_FIELDS` order.
 
-        The compiled model kernels (:mod:`ehydraulic_control.model`) take this.
+        The compiled model kernels (:mod:`ehydraulic_control.core.model`) take this.
         """
         return np.array([getattr(self, name) for name in RIG_VECTOR_FIELDS])
 
@@ -262,8 +262,8 @@ def load_rig(path: str | Path, node: str | None = None) -> RigParameters:
 
 def packaged_config(name: str) -> Path | None:
     """A file of the packaged ``config/``: the source tree, this prefix's share, the ament index."""
-    here = Path(__file__).resolve().parent
-    candidates = [here.parent / "config" / name,
+    source_tree = Path(__file__).resolve().parents[2]  # ehydraulic_control/core/rig.py
+    candidates = [source_tree / "config" / name,
                   Path(sys.prefix) / "share" / "ehydraulic_control" / "config" / name]
     try:
         from ament_index_python.packages import get_package_share_directory

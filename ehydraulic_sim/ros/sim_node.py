@@ -19,8 +19,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.rig import RigParameterError, rig_or_default
-from ehydraulic_control.ros_io import (
+from ehydraulic_control.core.integrator import PlantOptionError, PlantOptions
+from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -33,11 +34,9 @@ from ehydraulic_control.ros_io import (
     stamp_to_ns,
     time_from_ns,
 )
-from ehydraulic_control.ros_params import declare, install_int_to_double
-
-from .plant import PlantOptionError, PlantOptions
-from .sensors import POSITION_FAULTS, PRESSURE_FAULTS, SensorOptions
-from .simulator import COMMAND_POLICIES, PlantSimulator
+from ehydraulic_control.ros.params import declare, install_int_to_double
+from ehydraulic_sim.sensors import POSITION_FAULTS, PRESSURE_FAULTS, SensorOptions
+from ehydraulic_sim.simulator import COMMAND_POLICIES, PlantSimulator
 
 __all__ = ["PlantSimNode", "main"]
 
@@ -197,7 +196,7 @@ class PlantSimNode(Node):
             self.sim.set_options(self._plant_options())
         if any(n.startswith(SENSOR_PREFIX) for n in names):
             faults = (self.sim.sensors.position_fault, self.sim.sensors.pressure_fault)
-            from .sensors import Sensors
+            from ehydraulic_sim.sensors import Sensors
 
             self.sim.sensors = Sensors(self._sensor_options())
             self.sim.sensors.position_fault, self.sim.sensors.pressure_fault = faults

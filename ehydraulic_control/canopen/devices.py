@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ehydraulic_control.core.rig import packaged_config, read_yaml
+
 __all__ = [
     "CW_ACTIVE",
     "CW_DISABLED",
@@ -35,6 +37,7 @@ __all__ = [
     "PdoConfig",
     "ValveStateMachine",
     "current_to_setpoint",
+    "default_device_file",
     "load_devices",
     "parse_object",
     "setpoint_to_current",
@@ -247,8 +250,6 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
 
 def load_devices(path: str | Path) -> BridgeDevices:
     """Read and check the device file (module docstring); EDS paths are relative to it."""
-    from .rig import read_yaml
-
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"device file {path} does not exist")
@@ -288,6 +289,15 @@ def load_devices(path: str | Path) -> BridgeDevices:
             raise ConfigError(f"valve.rpdo: must map {need[0]:#06x}.{need[1]} (control word "
                               f"and set-point)")
     return BridgeDevices(valve, io, path, encoder)
+
+
+def default_device_file() -> Path:
+    """The packaged config/can_devices.yaml (source tree, installed share, ament index)."""
+    path = packaged_config("can_devices.yaml")
+    if path is None:
+        raise ConfigError("the packaged config/can_devices.yaml is not found (is the package "
+                          "installed?)")
+    return path
 
 
 def current_to_setpoint(i_v: float, rated: float) -> tuple[int, bool]:

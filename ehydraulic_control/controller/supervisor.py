@@ -21,8 +21,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .estimation import ESTIMATORS, VelocityEstimator, check_estimator
-from .laws import (
+from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator, check_estimator
+from ehydraulic_control.core.law_registry import POSITION_STRUCTURES, make_position_law
+from ehydraulic_control.core.laws import (
     CascadeGains,
     ControlOutput,
     ForceController,
@@ -31,12 +32,11 @@ from .laws import (
     PIDGains,
     ReferenceSample,
 )
-from .limits import saturate
-from .reference import Hold, ReferenceError, make_reference
-from .rig import RigParameters
-from .sampled import SampledController
-from .structures import POSITION_STRUCTURES, make_position_law
-from .tuning import io_gains
+from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.reference import Hold, ReferenceError, make_reference
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.sample_rate import SampledController
+from ehydraulic_control.core.tuning import io_gains
 
 __all__ = [
     "ACTIONS",
@@ -228,8 +228,8 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
     that passes at this rate and delay. Force structure: the sampled pole of
     (21), 1 − k_o/rate, must stay in [0.5, 1).
     """
-    from .discrete import largest_stable_pole, loop_check
-    from .tuning import cascade_gains
+    from ehydraulic_control.core.loop_poles import largest_stable_pole, loop_check
+    from ehydraulic_control.core.tuning import cascade_gains
 
     rate = settings.control_rate
     if settings.structure == "force":
@@ -263,7 +263,7 @@ def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:
     A node calls this before it subscribes: the first real cycle must not
     stall for the compiler (a stall trips the stale-data interlock).
     """
-    from .model import static_equilibrium
+    from ehydraulic_control.core.model import static_equilibrium
 
     p_b, p_t, _ = static_equilibrium(rig)
     for structure in {settings.structure, "io_linearizing"}:
@@ -391,7 +391,7 @@ class ControllerCore:
 
     def set_setpoint(self, x: float) -> None:
         """Track setpoints through the 4th-order prefilter (RUN, from the present position)."""
-        from .reference import SetpointPrefilter
+        from ehydraulic_control.core.reference import SetpointPrefilter
 
         if self.state != "RUN" or self.force_mode:
             return

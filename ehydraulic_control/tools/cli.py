@@ -14,12 +14,15 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from .bag import BagError
-from .laws import CascadeGains, GainError, IOGains, PIDGains
-from .reference import REFERENCE_TYPES, ReferenceError, make_reference
-from .rig import RigParameterError, RigParameters, load_rig, rig_or_default
-from .structures import POSITION_STRUCTURES, default_pid_gains, make_position_law
-from .tuning import (
+from ehydraulic_control.core.law_registry import (
+    POSITION_STRUCTURES,
+    default_pid_gains,
+    make_position_law,
+)
+from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
+from ehydraulic_control.core.reference import REFERENCE_TYPES, ReferenceError, make_reference
+from ehydraulic_control.core.rig import RigParameterError, RigParameters, load_rig, rig_or_default
+from ehydraulic_control.core.tuning import (
     Decomposition,
     TuningError,
     cascade_decompositions,
@@ -27,6 +30,7 @@ from .tuning import (
     describe,
     io_gains_from_poles,
 )
+from ehydraulic_control.data.bag import BagError
 
 __all__ = ["main"]
 
@@ -133,8 +137,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, object]:
     """The controller's discrete-time check for the first decomposition (issue: sample rate)."""
-    from .discrete import largest_stable_pole
-    from .supervisor import ControllerSettings, make_law
+    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.core.loop_poles import largest_stable_pole
 
     rig = rig_or_default(args.rig)
     if args.mass is not None:
@@ -145,7 +149,7 @@ def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, 
                                   control_rate=args.rate,
                                   delay_samples=0 if args.no_predictor else args.delay,
                                   sampled_force_loop=args.sampled, k_i=args.k_i)
-    from .discrete import loop_check
+    from ehydraulic_control.core.loop_poles import loop_check
 
     poles = loop_check(lambda r: make_law(r, settings), rig, args.rate, args.delay)
     best = largest_stable_pole(
@@ -240,7 +244,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .ros_demo import DemoError, run_ros_demo
+    from ehydraulic_control.tools.ros_demo import DemoError, run_ros_demo
 
     try:
         run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
@@ -252,7 +256,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from .analysis import load_run, plot, report
+    from ehydraulic_control.data.analysis import load_run, plot, report
 
     rig = rig_or_default(args.rig)
     run = load_run(args.bag, progress=not args.json)
@@ -293,7 +297,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from .paper import reproduce
+    from ehydraulic_control.tools.paper import reproduce
 
     result = reproduce(args.out, rate=args.rate, duration=args.duration, rig=_rig(args))
     print("\n".join(result["table"]))
@@ -303,7 +307,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .sweep import parse_range, sweep
+    from ehydraulic_control.tools.sweep import parse_range, sweep
 
     poles = parse_range(args.pole) if ":" in args.pole else [_positive(args.pole)]
     factors = parse_range(args.factors) if args.vary else None
@@ -333,7 +337,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
-    from .bag import recover
+    from ehydraulic_control.data.bag import recover
 
     out = args.out or args.bag.with_name(args.bag.stem + "-recovered.mcap")
     report = recover(args.bag, out)

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from numba import njit
 
-from ehydraulic_control.model import (
+from ehydraulic_control.core.model import (
     M_P,
     P_R,
     P_S,
@@ -30,7 +30,7 @@ from ehydraulic_control.model import (
     acceleration,
     pressure_derivatives,
 )
-from ehydraulic_control.rig import RigParameters
+from ehydraulic_control.core.rig import RigParameters
 
 __all__ = [
     "DEFAULT_MAX_STEP",

@@ -20,10 +20,21 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from .estimation import ESTIMATORS
-from .laws import CascadeGains, GainError, IOGains, PIDGains
-from .rig import RigParameterError, rig_or_default
-from .ros_io import (
+from ehydraulic_control.controller.supervisor import (
+    ACTIONS,
+    STRUCTURES,
+    ControllerCore,
+    ControllerSettings,
+    InterlockLimits,
+    ReferenceSettings,
+    gain_check,
+    warm_up,
+)
+from ehydraulic_control.core.estimation import ESTIMATORS
+from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
+from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.core.tuning import TuningError, cascade_decompositions, io_gains, io_poles
+from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -36,18 +47,7 @@ from .ros_io import (
     run_node,
     stamp_to_ns,
 )
-from .ros_params import declare, install_int_to_double
-from .supervisor import (
-    ACTIONS,
-    STRUCTURES,
-    ControllerCore,
-    ControllerSettings,
-    InterlockLimits,
-    ReferenceSettings,
-    gain_check,
-    warm_up,
-)
-from .tuning import TuningError, cascade_decompositions, io_gains, io_poles
+from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .laws import CascadeGains, IOGains
+from ehydraulic_control.core.laws import CascadeGains, IOGains
 
 __all__ = [
     "Decomposition",

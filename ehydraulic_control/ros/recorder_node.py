@@ -23,7 +23,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag import (
+from ehydraulic_control.data.bag import (
     COMPRESSIONS,
     BagError,
     BagWriter,
@@ -31,7 +31,7 @@ from .bag import (
     message_definition,
     qos_profiles_yaml,
 )
-from .ros_io import (
+from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -39,7 +39,7 @@ from .ros_io import (
     diagnostic_status,
     run_node,
 )
-from .ros_params import declare
+from ehydraulic_control.ros.params import declare
 
 __all__ = ["DEFAULT_TOPICS", "RecorderNode", "main"]
 

@@ -15,8 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import BagError, RecoveryReport, read_messages
-from .metrics import StepMetrics, TrackingMetrics, step_metrics, tracking_metrics
+from ehydraulic_control.core.metrics import (
+    StepMetrics,
+    TrackingMetrics,
+    step_metrics,
+    tracking_metrics,
+)
+from ehydraulic_control.data.bag import BagError, RecoveryReport, read_messages
 
 __all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "report",
            "segment_metrics", "segments"]

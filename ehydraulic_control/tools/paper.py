@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .laws import CascadeGains
-from .reference import TanhStep
-from .rig import RigParameters, default_rig
-from .structures import make_position_law
-from .tuning import cascade_gains
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.laws import CascadeGains
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import RigParameters, default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = ["reproduce"]
 

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .reference import TanhStep
-from .rig import RigParameters, default_rig
-from .tuning import cascade_gains
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import RigParameters, default_rig
+from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = ["parse_range", "sweep"]
 
@@ -46,11 +46,10 @@ def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
     With ``vary`` (k_o, k_p or k_v) the first pole is the base and that one gain
     is multiplied by each of ``factors``, the other two kept on the rule.
     """
+    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.core.integrator import PlantOptions
+    from ehydraulic_control.core.loop_poles import loop_check
     from ehydraulic_sim.batch import run_batch
-    from ehydraulic_sim.plant import PlantOptions
-
-    from .discrete import loop_check
-    from .supervisor import ControllerSettings, make_law
 
     rig = rig or default_rig()
     options = PlantOptions(**REALISTIC) if realistic else PlantOptions()

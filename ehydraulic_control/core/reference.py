@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import expm
 
-from .laws import ReferenceSample
+from ehydraulic_control.core.laws import ReferenceSample
 
 __all__ = [
     "Chirp",

@@ -23,10 +23,9 @@ from __future__ import annotations
 import struct
 import threading
 
-from ehydraulic_control.can_bridge_core import BusSettings
-from ehydraulic_control.canopen_devices import BridgeDevices, ValveStateMachine
-
-from .simulator import PlantSimulator
+from ehydraulic_control.canopen.devices import BridgeDevices, ValveStateMachine
+from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_sim.simulator import PlantSimulator
 
 __all__ = ["VirtualRig"]
 

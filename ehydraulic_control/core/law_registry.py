@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .laws import (
+from ehydraulic_control.core.laws import (
     CascadeController,
     CascadeGains,
     GainError,
@@ -10,8 +10,8 @@ from .laws import (
     PIDController,
     PIDGains,
 )
-from .rig import RigParameters
-from .tuning import io_gains
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.tuning import io_gains
 
 __all__ = ["POSITION_STRUCTURES", "PositionLaw", "default_pid_gains", "make_position_law"]
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -27,10 +26,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from .can_bridge_core import SYNC_MODES, BusSettings, CanBridge, Sample
-from .canopen_devices import ConfigError, load_devices
-from .rig import packaged_config
-from .ros_io import (
+from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
+from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
+from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -43,18 +41,9 @@ from .ros_io import (
     stamp_to_ns,
     time_from_ns,
 )
-from .ros_params import declare, install_int_to_double
+from ehydraulic_control.ros.params import declare, install_int_to_double
 
-__all__ = ["CanBridgeNode", "default_device_file", "main"]
-
-
-def default_device_file() -> Path:
-    """The packaged config/can_devices.yaml (source tree, installed share, ament index)."""
-    path = packaged_config("can_devices.yaml")
-    if path is None:
-        raise ConfigError("the packaged config/can_devices.yaml is not found (is the package "
-                          "installed?)")
-    return path
+__all__ = ["CanBridgeNode", "main"]
 
 
 class CanBridgeNode(LifecycleNode):

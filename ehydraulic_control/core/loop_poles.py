@@ -32,9 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .laws import Measurement, ReferenceSample
-from .model import static_equilibrium
-from .rig import RigParameters
+from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, substeps_for
+from ehydraulic_control.core.laws import Measurement, ReferenceSample
+from ehydraulic_control.core.model import static_equilibrium
+from ehydraulic_control.core.rig import RigParameters
 
 __all__ = ["LoopPoles", "closed_loop_poles", "judge", "largest_stable_pole", "loop_check"]
 
@@ -95,8 +96,6 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     left out: ``law_factory(rig)`` gets the rig with a 10⁶ times larger
     rated current, so that nothing clamps near the operating point.
     """
-    from ehydraulic_sim.plant import PlantOptions, integrate_hold, substeps_for
-
     if not (math.isfinite(rate) and rate > 0.0):
         raise ValueError(f"rate = {rate!r} Hz must be positive")
     if not (isinstance(delay, int) and 0 <= delay <= 20):

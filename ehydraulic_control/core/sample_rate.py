@@ -29,7 +29,8 @@ from collections import deque
 
 import numpy as np
 
-from .laws import (
+from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, substeps_for
+from ehydraulic_control.core.laws import (
     SIGN_EXACT,
     CascadeGains,
     ControlOutput,
@@ -37,15 +38,15 @@ from .laws import (
     IOGains,
     Measurement,
     ReferenceSample,
-    _check_positive,
-    _g_floor,
     cascade_force_demand,
+    check_positive,
+    g_floor,
     io_force_rate_target,
     linearizing_current,
 )
-from .limits import saturate
-from .model import F_LOAD, P_R, P_S, pressure_force
-from .rig import RigParameters
+from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.model import F_LOAD, P_R, P_S, pressure_force
+from ehydraulic_control.core.rig import RigParameters
 
 __all__ = ["SAMPLED_STRUCTURES", "SampledController", "predict_state",
            "sampled_force_current"]
@@ -54,15 +55,10 @@ SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
 
 
 @functools.cache
-def _plant(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7):
-    """The plant integrator and the nominal model's options (valve lag or ideal).
-
-    Cached: the predictor and the sampled force loop ask for it every cycle.
-    """
-    from ehydraulic_sim.plant import PlantOptions, integrate_hold, substeps_for
-
-    options = PlantOptions(valve_bandwidth_hz=valve_bandwidth_hz, valve_damping=valve_damping)
-    return integrate_hold, substeps_for, options
+def _nominal_options(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7
+                     ) -> PlantOptions:
+    """The nominal model's options (valve lag or ideal), made once per valve."""
+    return PlantOptions(valve_bandwidth_hz=valve_bandwidth_hz, valve_damping=valve_damping)
 
 
 def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig: np.ndarray,
@@ -72,10 +68,9 @@ def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig: np.ndarr
     ``spool`` is the spool state at the measurement (used when the nominal
     valve has dynamics).
     """
-    integrate, _, _ = _plant()
     y = np.array([m.x_p, m.v_p, m.p_b, m.p_t, spool[0], spool[1]])
     for k, i_v in enumerate(commands):
-        y = integrate(y, k * dt, float(i_v), rig[F_LOAD], dt, n_sub, rig, plant)
+        y = integrate_hold(y, k * dt, float(i_v), rig[F_LOAD], dt, n_sub, rig, plant)
     return y
 
 
@@ -90,11 +85,10 @@ def sampled_force_current(y: np.ndarray, F_target: float, i_start: float, i_limi
     |G| < ``tolerance`` N or after ``iterations`` model integrations beyond
     the first. Returns (current [A], final |G| [N], integrations used).
     """
-    integrate, _, _ = _plant()
     F_L = rig[F_LOAD]
 
     def G(i: float) -> float:
-        z = integrate(y, 0.0, i, F_L, dt, n_sub, rig, plant)
+        z = integrate_hold(y, 0.0, i, F_L, dt, n_sub, rig, plant)
         return float(pressure_force(z[2], z[3], rig)) - F_target
 
     i0 = min(max(i_start, -i_limit), i_limit)
@@ -142,29 +136,29 @@ class SampledController:
             raise GainError(f"k_i = {k_i} N/(m·s) must be finite and ≥ 0")
         if not friction_slope_max > 0.0:
             raise GainError(f"friction_slope_max = {friction_slope_max} N·s/m must be > 0")
-        _, substeps_for, options = _plant(valve_bandwidth_hz, valve_damping)
+        options = _nominal_options(valve_bandwidth_hz, valve_damping)
         self.rig = rig
         self.gains = gains
-        self.dt = _check_positive("dt", dt, "s")
+        self.dt = check_positive("dt", dt, "s")
         self.structure = structure
         self.delay = delay
         self.sampled = bool(sampled)
         self.k_i = float(k_i)
-        self.integral_limit = _check_positive("integral_limit", integral_limit, "N")
+        self.integral_limit = check_positive("integral_limit", integral_limit, "N")
         self.friction_slope_max = float(friction_slope_max)
         self.iterations = int(iterations)
         self._rig_vector = rig.vector()
         self._plant = options.vector()
         self.valve_bandwidth_hz = float(valve_bandwidth_hz)
         self._n_sub = substeps_for(self.dt, rig, options)
-        self._g_min = _g_floor(rig)
+        self._g_min = g_floor(rig)
         self.last_residual = 0.0
         self.last_F_target = math.nan
         self.reset()
 
     @property
     def io(self) -> IOGains:
-        from .tuning import io_gains
+        from ehydraulic_control.core.tuning import io_gains
 
         return io_gains(self.gains, self.rig.m_p)
 
@@ -208,9 +202,8 @@ class SampledController:
         if self.delay > 0:
             self._commands.append(i_v)
         if self.valve_bandwidth_hz > 0.0:  # advance the nominal spool with the command
-            integrate, _, _ = _plant()
-            z = integrate(self._y, 0.0, i_v, self.rig.F_L, self.dt, self._n_sub,
-                          self._pred_rig, self._plant)
+            z = integrate_hold(self._y, 0.0, i_v, self.rig.F_L, self.dt, self._n_sub,
+                               self._pred_rig, self._plant)
             self._spools.append((float(z[4]), float(z[5])))
         return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .rig import RIG_VECTOR_FIELDS, RigParameters
+from ehydraulic_control.core.rig import RIG_VECTOR_FIELDS, RigParameters
 
 __all__ = [
     "acceleration",

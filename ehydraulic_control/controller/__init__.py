@@ -1,0 +1,1 @@
+"""The controller: its state machine, interlocks and settings (no rclpy)."""

@@ -1,0 +1,1 @@
+"""Runs as data: MCAP bags and their analysis (no rclpy)."""

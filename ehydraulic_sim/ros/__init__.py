@@ -1,0 +1,1 @@
+"""The simulator's ROS nodes: plant_sim and virtual_rig."""
