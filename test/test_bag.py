@@ -296,6 +296,9 @@ def test_load_run_names_missing_topics(tmp_path):
 
 def test_the_default_chunk_is_4_mib(tmp_path):
     """Messages wait in a 4 MiB chunk (the recorder's default too) unless flushed."""
+    from ehydraulic_control.data.bag import DEFAULT_CHUNK_SIZE
+
+    assert DEFAULT_CHUNK_SIZE == 4 * 1024 * 1024
     stream, _ = _file(10**9)
     bag = BagWriter(tmp_path / "g.mcap", compression="none", stream=stream)
     bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))

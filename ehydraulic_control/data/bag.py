@@ -28,6 +28,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 __all__ = [
+    "DEFAULT_CHUNK_SIZE",
     "BagError",
     "BagMessage",
     "BagWriter",
@@ -48,6 +49,7 @@ PRIMITIVES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
     "int32", "uint32", "int64", "uint64", "string", "wstring"})
 INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
+DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024  # [bytes] uncompressed, before a chunk is written
 
 
 class BagError(RuntimeError):
@@ -183,7 +185,7 @@ class BagWriter:
     """
 
     def __init__(self, path: str | os.PathLike, *, compression: str = "zstd",
-                 chunk_size: int = 4 * 1024 * 1024, stream: BinaryIO | None = None) -> None:
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, stream: BinaryIO | None = None) -> None:
         if compression not in COMPRESSIONS:
             raise BagError(f"compression = {compression!r} must be one of "
                            f"{', '.join(COMPRESSIONS)}")

@@ -25,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ehydraulic_control.data.bag import (
     COMPRESSIONS,
+    DEFAULT_CHUNK_SIZE,
     BagError,
     BagWriter,
     SequenceGaps,
@@ -86,7 +87,7 @@ class RecorderNode(Node):
                                      read_only=True))
         compression = declare(self, "compression", "zstd", "Chunk compression.",
                               choices=tuple(COMPRESSIONS), read_only=True)
-        chunk_size = declare(self, "chunk_size", 4 * 1024 * 1024,
+        chunk_size = declare(self, "chunk_size", DEFAULT_CHUNK_SIZE,
                              "Largest uncompressed chunk [bytes].", low=1024,
                              high=1 << 30, read_only=True)
         self.flush_period = declare(self, "flush_period_s", 1.0,
