@@ -146,6 +146,7 @@ def test_states_and_their_commands():
     assert core.disable()[0] and core.state == "DISABLED"
     assert rig.step(0.002).i_v == 0.0
     assert not core.hold()[0]
+    assert core.disable()[0] and core.state == "DISABLED"  # disable is always allowed
 
 
 def test_enable_needs_fresh_data():
@@ -227,7 +228,8 @@ def test_pressure_limit_trips_on_either_chamber_and_either_side(name, low):
 
 def test_tracking_error_trips_in_run_only_and_holds_where_it_tripped():
     limit, x0 = 2.0**-9, 2.0**-8  # exact in binary: |x - x_d| == limit exactly
-    rig = Rig(tracking_error_max=limit, start_time=10.0)  # x_d rests at x0 until 10 s
+    rig = Rig(tracking_error_max=limit, start_time=10.0,  # x_d rests at x0 until 10 s
+              tracking_action="hold")
     rig.enable()
     rig.step(x0)  # HOLD: the tracking interlock is not armed
     assert rig.core.state == "HOLD"
@@ -309,6 +311,7 @@ def test_stale_data_trips_beyond_its_limit(action):
     rig = Rig(stale_periods=5, stale_action=action)
     rig.run()
     last = (rig.k - 1) * DT
+    rig.core.check_stale(last + 3 * DT)
     rig.core.check_stale(last + 5 * DT)
     assert rig.core.state == "RUN"
     rig.core.check_stale(last + 6 * DT)
@@ -370,11 +373,20 @@ def test_force_mode_fault_always_zeroes():
     _assert_latched(rig, rig.core.fault_cause, "disable")
 
 
+def test_the_force_error_is_judged_in_run_only():
+    rig = Rig("force", start_time=10.0, force_error_max=100.0)
+    rig.enable()
+    F_pd = rig.step().values["F_pd"]
+    rig.step(p_b=_p_b_for(F_pd + 500.0))
+    assert rig.core.state == "HOLD"
+
+
 def test_force_error_on_the_limit_does_not_trip():
     rig = Rig("force", start_time=10.0, force_error_max=100.0)
     rig.run()
     F_pd = rig.step().values["F_pd"]
-    rig.step(p_b=_p_b_for(F_pd - 99.0))
+    r = rig.step(p_b=_p_b_for(F_pd - 99.0))
+    assert r.values["e_F"] == pytest.approx(-99.0, abs=1e-6)
     rig.step(p_b=_p_b_for(F_pd + 99.0))
     assert rig.core.state == "RUN"
     rig.step(p_b=_p_b_for(F_pd + 101.0))  # above it, too
@@ -405,8 +417,12 @@ def test_current_never_leaves_the_rated_range_in_either_direction():
     ("input_action", None, "input_action"),
     ("saturation_action", "off", "saturation_action"),
     ("position_min", 0.07, "position_min"),
+    ("position_min", 0.1, "position_min"),
     ("pressure_min", 23.0e6, "pressure_min"),
+    ("pressure_min", 30.0e6, "pressure_min"),
     ("tracking_error_max", 0.0, "tracking_error_max"),
+    ("tracking_error_max", -0.001, "tracking_error_max"),
+    ("saturation_time_max", -1.0, "saturation_time_max"),
     ("stale_periods", 0, "stale_periods"),
     ("stale_periods", 2.0, "stale_periods"),
     ("saturation_time_max", 0.0, "saturation_time_max"),
@@ -432,7 +448,7 @@ def test_live_gain_change_keeps_the_state_and_a_structure_change_builds_a_new_la
 
     assert law.gains == io_gains(faster.gains, RIG.m_p)
     assert rig.core.settings is faster
-    rig.core.apply(replace(faster, structure="cascade"))
+    rig.core.apply(replace(faster, structure=_fresh("cascade")))
     assert rig.core.law is not law and type(rig.core.law).__name__ == "CascadeController"
     cascade = rig.core.law
     rig.core.apply(replace(rig.core.settings, gains=GAINS))
@@ -476,6 +492,11 @@ def test_setpoints_run_through_the_prefilter_from_the_present_position():
 
     rig = Rig()
     rig.core.set_setpoint(0.005)  # not in RUN: ignored
+    rig.enable()
+    held = rig.core._hold_position
+    rig.core.set_setpoint(0.005)  # HOLD holds
+    assert rig.step(held).values["x_d"] == held
+    rig.core.disable()
     rig.run()
     rig.step(0.001)
     rig.core.set_setpoint(0.004)
@@ -585,3 +606,13 @@ def test_interlock_limits_are_frozen_and_their_defaults_are_the_documented_ones(
     for key, value in params.items():
         if key.startswith("limits."):
             assert getattr(limits, key.removeprefix("limits.")) == value, key
+
+
+def test_live_gains_of_the_sample_rate_law_keep_its_state():
+    core = ControllerCore(RIG, replace(_settings("cascade"), delay_samples=1))
+    law = core.law
+    gains = CascadeGains(300.0, 9.0e5, 6000.0)
+    core.apply(replace(core.settings, gains=gains))
+    assert core.law is law and law.gains == gains
+    core.apply(replace(core.settings, delay_samples=2))
+    assert core.law is not law
