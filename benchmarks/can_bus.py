@@ -25,10 +25,11 @@ import numpy as np
 
 from ehydraulic_control.canopen.devices import load_devices
 from ehydraulic_control.canopen.master import BusSettings, CanBridge
-from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
-from ehydraulic_sim.virtual_devices import VirtualRig
+from ehydraulic_sim.virtual_devices import VirtualDevices
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 
@@ -40,7 +41,7 @@ def main() -> None:
     devices = load_devices(CONFIG / "can_devices.yaml")
     bus = BusSettings(interface="virtual", channel="bench")
     rig = default_rig()
-    vr = VirtualRig(devices, bus, PlantSimulator(rig, 1e-3))
+    vr = VirtualDevices(devices, bus, PlantSimulator(rig, 1e-3))
     vr.open()
     core = ControllerCore(rig, ControllerSettings(structure="pid"))
     latency: list[float] = []

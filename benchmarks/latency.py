@@ -23,11 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.controller.supervisor import (
-    ControllerCore,
-    ControllerSettings,
-    ReferenceSettings,
-)
+from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.ros.io import joint_state, time_from_ns

@@ -27,7 +27,7 @@ from ehydraulic_control.canopen.devices import BridgeDevices, ValveStateMachine
 from ehydraulic_control.canopen.master import BusSettings
 from ehydraulic_sim.simulator import PlantSimulator
 
-__all__ = ["VirtualRig"]
+__all__ = ["VirtualDevices"]
 
 FORMATS = {8: "b", 16: "h", 32: "i"}
 UNSIGNED = {(0x6040, 0), (0x6041, 0)}
@@ -52,7 +52,7 @@ def _pack(entries, values: dict[tuple[int, int], int]) -> bytes:
     return data
 
 
-class VirtualRig:
+class VirtualDevices:
     """The two devices on a python-can bus, the plant behind them (module docstring)."""
 
     def __init__(self, devices: BridgeDevices, bus: BusSettings, sim: PlantSimulator) -> None:

@@ -20,11 +20,13 @@ from ehydraulic_control.canopen.devices import (
     load_devices,
 )
 from ehydraulic_control.canopen.master import BusSettings, CanBridge
-from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings, warm_up
+from ehydraulic_control.controller.checks import warm_up
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.tools.can_demo import simulated_device_file
 from ehydraulic_sim.simulator import PlantSimulator
-from ehydraulic_sim.virtual_devices import VirtualRig
+from ehydraulic_sim.virtual_devices import VirtualDevices
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 HEARTBEAT_TIMEOUT_S = 1.0
@@ -54,7 +56,7 @@ class Chain:
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
                                command_timeout_s=0.05, sync_mode=sync_mode)
         self.sim = PlantSimulator(RIG, 1e-3)
-        self.rig = VirtualRig(self.devices, self.bus, self.sim)
+        self.rig = VirtualDevices(self.devices, self.bus, self.sim)
         self.rig.open()
         settings = ControllerSettings(structure=structure, delay_samples=delay)
         warm_up(RIG, settings)  # as the node does: no compiler stall in the first cycles

@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from ehydraulic_control.controller.supervisor import ControllerCore, ControllerSettings, GainError
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import VelocityEstimator
+from ehydraulic_control.core.laws import GainError
 from ehydraulic_sim.simulator import PlantSimulator
 
 

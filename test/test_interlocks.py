@@ -13,14 +13,13 @@ from dataclasses import replace
 
 import pytest
 
-from ehydraulic_control.controller.supervisor import (
-    STATE_CODES,
-    ControllerCore,
+from ehydraulic_control.controller.settings import (
     ControllerSettings,
     InterlockLimits,
     ReferenceSettings,
     make_law,
 )
+from ehydraulic_control.controller.supervisor import STATE_CODES, ControllerCore
 from ehydraulic_control.core.laws import CascadeGains, GainError, Measurement, ReferenceSample
 from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import default_rig

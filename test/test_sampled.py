@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ehydraulic_control.controller.supervisor import ControllerSettings, gain_check
+from ehydraulic_control.controller.checks import gain_check
+from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import make_position_law
 from ehydraulic_control.core.laws import GainError, Measurement, ReferenceSample

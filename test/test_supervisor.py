@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ehydraulic_control.controller.supervisor import (
-    ControllerCore,
+from ehydraulic_control.controller.checks import gain_check
+from ehydraulic_control.controller.settings import (
     ControllerSettings,
     InterlockLimits,
     ReferenceSettings,
-    gain_check,
 )
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.laws import CascadeGains
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator

@@ -38,6 +38,7 @@ from ehydraulic_control.canopen.devices import (
     BridgeDevices,
     ConfigError,
     current_to_setpoint,
+    setpoint_to_current,
     state_of_status,
 )
 
@@ -454,7 +455,7 @@ class CanBridge:
         word = int(pdo[0x6041].raw)
         self.valve_state = state_of_status(word)
         actual = next(int(v.raw) for v in pdo.map if v.index == 0x6301)
-        self.spool_actual = actual * self.devices.valve.rated_current / 16384
+        self.spool_actual = setpoint_to_current(actual, self.devices.valve.rated_current)
         # a status word sent before the valve saw the fault reset may still say FAULT
         recent_reset = self.clock() - self._reset_at < 0.05
         if self.valve_state == "FAULT" and not self.fault and not recent_reset:

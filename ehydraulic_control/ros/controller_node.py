@@ -20,16 +20,15 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.controller.supervisor import (
+from ehydraulic_control.controller.checks import gain_check, warm_up
+from ehydraulic_control.controller.settings import (
     ACTIONS,
     STRUCTURES,
-    ControllerCore,
     ControllerSettings,
     InterlockLimits,
     ReferenceSettings,
-    gain_check,
-    warm_up,
 )
+from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS
 from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default

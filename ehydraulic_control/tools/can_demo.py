@@ -76,7 +76,7 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
     the velocity estimated as the node does without a velocity channel.
     Returns the :class:`SimulationResult`.
     """
-    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_sim.runner import run_closed_loop
     from ehydraulic_sim.sensors import SensorOptions

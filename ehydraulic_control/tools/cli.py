@@ -137,7 +137,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, object]:
     """The controller's discrete-time check for the first decomposition (issue: sample rate)."""
-    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_control.core.loop_poles import largest_stable_pole
 
     rig = rig_or_default(args.rig)

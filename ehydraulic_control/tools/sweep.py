@@ -46,7 +46,7 @@ def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
     With ``vary`` (k_o, k_p or k_v) the first pole is the base and that one gain
     is multiplied by each of ``factors``, the other two kept on the rule.
     """
-    from ehydraulic_control.controller.supervisor import ControllerSettings, make_law
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_control.core.integrator import PlantOptions
     from ehydraulic_control.core.loop_poles import loop_check
     from ehydraulic_sim.batch import run_batch

@@ -1,6 +1,6 @@
 """The ``virtual_rig`` executable: the simulated rig as CANopen devices on a python-can bus.
 
-A CiA 408 valve amplifier and a CiA 401 input module (:class:`can_devices.VirtualRig`)
+A CiA 408 valve amplifier and a CiA 401 input module (:class:`can_devices.VirtualDevices`)
 with the plant behind them, so that controller ↔ can_bridge ↔ CAN ↔ virtual_rig
 runs with no hardware. It publishes no measurement topics (the bridge does);
 its parameters inject faults live and /diagnostics reports its state.
@@ -18,7 +18,7 @@ from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros.io import diagnostic_array, diagnostic_status, run_node
 from ehydraulic_control.ros.params import declare, install_int_to_double
 from ehydraulic_sim.simulator import PlantSimulator
-from ehydraulic_sim.virtual_devices import VirtualRig
+from ehydraulic_sim.virtual_devices import VirtualDevices
 
 __all__ = ["VirtualRigNode", "main"]
 
@@ -51,7 +51,7 @@ class VirtualRigNode(Node):
             rig = rig_or_default(rig_file)
         except (ConfigError, RigParameterError) as exc:
             raise SystemExit(f"virtual_rig: {exc}") from None
-        self.rig = VirtualRig(devices, BusSettings(interface=interface, channel=channel),
+        self.rig = VirtualDevices(devices, BusSettings(interface=interface, channel=channel),
                               PlantSimulator(rig, 1.0 / rate))
         try:
             self.rig.open()

@@ -16,7 +16,7 @@ from ehydraulic_control.canopen.devices import load_devices
 from ehydraulic_control.canopen.master import BusSettings
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
-from ehydraulic_sim.virtual_devices import VirtualRig
+from ehydraulic_sim.virtual_devices import VirtualDevices
 
 CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 
@@ -33,7 +33,7 @@ def _bridge_node(domain: int, *extra: str):
     folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-node-"))
     device_file = simulated_device_file(folder, 1.0, CONFIG / "can_devices.yaml")
     devices = load_devices(device_file)
-    rig = VirtualRig(devices, BusSettings(interface="virtual", channel="nodebus"),
+    rig = VirtualDevices(devices, BusSettings(interface="virtual", channel="nodebus"),
                      PlantSimulator(default_rig(), 1e-3))
     rig.open()
     context = rclpy.Context()

@@ -81,9 +81,13 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
     results = set_params(node, executor, "/plant_sim",
                          [Parameter("fault.position", value="dropout")])
     assert results[0].successful
-    # what was in flight when the fault came has arrived once 50 more pressures have
-    n_press = len(seen["pressures"])
-    assert spin_until(executor, lambda: len(seen["pressures"]) > n_press + 50, 10.0)
+    # what was in flight when the fault came has arrived once 200 pressures in a row
+    # come without a joint state (a loaded executor may still drain a backlog)
+    for _ in range(30):
+        n_joints, n_press = len(seen["joints"]), len(seen["pressures"])
+        assert spin_until(executor, lambda n=n_press: len(seen["pressures"]) > n + 200, 10.0)
+        if len(seen["joints"]) == n_joints:
+            break
     n_joints, n_press = len(seen["joints"]), len(seen["pressures"])
     assert spin_until(executor, lambda: len(seen["pressures"]) > n_press + 500, 10.0)
     assert len(seen["joints"]) == n_joints

@@ -1,0 +1,77 @@
+"""Checks of the controller's settings before they run: the discrete loop, the compilers."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ehydraulic_control.controller.settings import ControllerSettings, make_law
+from ehydraulic_control.controller.supervisor import ControllerCore
+from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
+from ehydraulic_control.core.rig import RigParameters
+
+__all__ = ["gain_check", "warm_up"]
+
+
+def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
+    """Why the settings would make a bad loop at their rate and delay; empty when fine.
+
+    Position structures: the closed-loop poles of the nominal model linearised
+    at rest and moving, with ZOH, the delay and the law's states
+    (:mod:`discrete`); a
+    refusal names the bad pole and the largest a (all poles at −a by (36))
+    that passes at this rate and delay. Force structure: the sampled pole of
+    (21), 1 − k_o/rate, must stay in [0.5, 1).
+    """
+    from ehydraulic_control.core.loop_poles import largest_stable_pole, loop_check
+    from ehydraulic_control.core.tuning import cascade_gains
+
+    rate = settings.control_rate
+    if settings.structure == "force":
+        if settings.gains.k_o / rate > 0.5:
+            return (f"k_o = {settings.gains.k_o:g} 1/s is too fast for {rate:g}"
+                    f" Hz: the sampled force loop pole 1 - k_o/rate = "
+                    f"{1 - settings.gains.k_o / rate:.2f} must be >= 0.5 "
+                    f"(k_o <= {0.5 * rate:g} 1/s)")
+        return ""
+    delay = settings.delay_samples
+    try:
+        poles = loop_check(lambda r: make_law(r, settings), rig, rate, delay)
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        return f"cannot linearise the loop: {exc}"
+    if poles.ok:
+        return ""
+    if settings.structure == "pid":
+        return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay"
+    best = largest_stable_pole(
+        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
+        rig, rate, delay)
+    hint = (f"; the largest a that passes here is {best:.0f} rad/s (all poles at -a by "
+            f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
+            if best > 0 else "; no a on the rule (36) passes here")
+    return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{hint}"
+
+
+def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:
+    """Run a throw-away core through a few cycles so that numba compiles (or loads) its kernels.
+
+    A node calls this before it subscribes: the first real cycle must not
+    stall for the compiler (a stall trips the stale-data interlock).
+    """
+    from ehydraulic_control.core.model import static_equilibrium
+
+    p_b, p_t, _ = static_equilibrium(rig)
+    for structure in {settings.structure, "io_linearizing"}:
+        core = ControllerCore(rig, replace(settings, structure=structure))
+        core.step(0.0, 0.0, 0.0, p_b, p_t)
+        core.enable()
+        core.start()
+        for k in range(1, 4):
+            core.step(k / settings.control_rate, 0.0, None, p_b, p_t)
+    for mode in ESTIMATORS:  # either may be chosen live
+        estimator = VelocityEstimator(rig, mode)
+        for k in range(3):
+            estimator.update(k / settings.control_rate, 0.0, p_b, p_t)
+
+

@@ -1,0 +1,168 @@
+"""The controller's settings: one frozen object per change, validated on construction (no rclpy).
+
+A live change builds a new :class:`ControllerSettings` (refused with a
+:class:`GainError` naming the value) and hands it to the supervisor whole.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
+from ehydraulic_control.core.law_registry import POSITION_STRUCTURES, make_position_law
+from ehydraulic_control.core.laws import CascadeGains, ForceController, GainError, PIDGains
+from ehydraulic_control.core.reference import ReferenceError, make_reference
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.sample_rate import SampledController
+
+__all__ = ["ACTIONS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
+           "ReferenceSettings", "make_law"]
+
+ACTIONS = ("hold", "disable")
+STRUCTURES = (*POSITION_STRUCTURES, "force")
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Reference generator settings; the offset is the position at ``start``."""
+
+    type: str = "tanh_step"
+    amplitude: float = 0.01
+    start_time: float = 0.1
+    rise_time: float = 0.05
+    frequency: float = 2.0
+    f1: float = 10.0
+    duration: float = 5.0
+    segments: tuple[tuple[float, float], ...] = ()
+    force_amplitude: float = 1000.0
+
+    def build(self, offset: float, force: bool = False):
+        """The generator, starting at ``offset`` [m]; in newtons when ``force``.
+
+        For the force structure the amplitude is ``force_amplitude`` [N] and
+        segment targets are read in newtons.
+        """
+        segments = tuple((offset + target, d) for target, d in self.segments)
+        amplitude = self.force_amplitude if force else self.amplitude
+        return make_reference(self.type, amplitude=amplitude, offset=offset,
+                              start_time=self.start_time, rise_time=self.rise_time,
+                              frequency=self.frequency, f1=self.f1, duration=self.duration,
+                              segments=segments)
+
+
+@dataclass(frozen=True)
+class InterlockLimits:
+    """Interlock thresholds and actions (``hold`` or ``disable``), SI units."""
+
+    position_min: float = -0.07
+    position_max: float = 0.07
+    position_action: str = "hold"
+    pressure_min: float = 0.0
+    pressure_max: float = 23.0e6
+    pressure_action: str = "disable"
+    tracking_error_max: float = 0.005
+    force_error_max: float = 20000.0
+    tracking_action: str = "hold"
+    stale_periods: int = 20
+    stale_action: str = "disable"
+    input_action: str = "disable"
+    saturation_time_max: float = 0.5
+    saturation_action: str = "hold"
+
+    def __post_init__(self) -> None:
+        for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
+                     "input_action", "saturation_action"):
+            if getattr(self, name) not in ACTIONS:
+                raise GainError(f"{name} = {getattr(self, name)!r} must be one of {ACTIONS}")
+        if not self.position_min < self.position_max:
+            raise GainError(f"position_min = {self.position_min} m must be below "
+                            f"position_max = {self.position_max} m")
+        if not self.pressure_min < self.pressure_max:
+            raise GainError(f"pressure_min = {self.pressure_min} Pa must be below "
+                            f"pressure_max = {self.pressure_max} Pa")
+        if not self.tracking_error_max > 0.0:
+            raise GainError(f"tracking_error_max = {self.tracking_error_max} m must be positive")
+        if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
+            raise GainError(f"stale_periods = {self.stale_periods!r} must be an integer ≥ 1")
+        if not self.saturation_time_max > 0.0:
+            raise GainError(f"saturation_time_max = {self.saturation_time_max} s must be "
+                            f"positive")
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Everything the controller needs besides the rig (one atomic unit for live tuning)."""
+
+    structure: str = "io_linearizing"
+    gains: CascadeGains = field(default_factory=lambda: CascadeGains(250.0, 6.95e5, 5560.0))
+    pid: PIDGains = field(default_factory=lambda: PIDGains(p=3.0, i=30.0, ff=0.018))
+    sign_rule: str = "exact"
+    derivative: str = "analytic"
+    cutoff_hz: float = 200.0
+    control_rate: float = 1000.0
+    velocity_cutoff_hz: float = 200.0
+    velocity_estimator: str = "difference"
+    velocity_observer_hz: float = 200.0
+    setpoint_bandwidth_hz: float = 5.0
+    reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+    limits: InterlockLimits = field(default_factory=InterlockLimits)
+    # the sample-rate additions (sampled.py); all off = the paper's continuous laws
+    delay_samples: int = 0
+    sampled_force_loop: bool = False
+    k_i: float = 0.0
+    integral_limit: float = 2000.0
+    friction_slope_max: float = math.inf
+
+    def make_velocity_estimator(self, rig: RigParameters) -> VelocityEstimator:
+        """The estimate of v_p for measurements without one (:mod:`estimation`)."""
+        return VelocityEstimator(rig, self.velocity_estimator, self.velocity_cutoff_hz,
+                                 self.velocity_observer_hz)
+
+    @property
+    def uses_sampled(self) -> bool:
+        """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
+        return self.structure != "pid" and (
+            self.delay_samples > 0 or self.sampled_force_loop or self.k_i > 0.0
+            or math.isfinite(self.friction_slope_max))
+
+    def __post_init__(self) -> None:
+        if self.structure not in STRUCTURES:
+            raise GainError(f"structure = {self.structure!r} must be one of {STRUCTURES}")
+        if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
+            raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
+        try:
+            check_estimator(self.velocity_estimator, self.velocity_cutoff_hz,
+                            self.velocity_observer_hz)
+        except ValueError as exc:
+            raise GainError(str(exc)) from None
+        try:
+            self.reference.build(0.0)
+        except ReferenceError as exc:
+            raise GainError(f"reference: {exc}") from None
+        if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 20):
+            raise GainError(f"delay_samples = {self.delay_samples!r} must be 0..20")
+        if not (math.isfinite(self.k_i) and self.k_i >= 0.0):
+            raise GainError(f"k_i = {self.k_i} N/(m·s) must be finite and ≥ 0")
+        if not self.integral_limit > 0.0:
+            raise GainError(f"integral_limit = {self.integral_limit} N must be positive")
+        if not self.friction_slope_max > 0.0:
+            raise GainError(f"friction_slope_max = {self.friction_slope_max} N·s/m must be "
+                            f"positive (inf = no bound)")
+
+
+def make_law(rig: RigParameters, s: ControllerSettings):
+    """The law the settings name: a continuous law of :mod:`laws`, or the sampled variant."""
+    dt = 1.0 / s.control_rate
+    if s.uses_sampled:
+        return SampledController(rig, s.gains, dt, structure=s.structure,
+                                 delay=s.delay_samples, sampled=s.sampled_force_loop,
+                                 k_i=s.k_i, integral_limit=s.integral_limit,
+                                 friction_slope_max=s.friction_slope_max)
+    if s.structure == "force":
+        return ForceController(rig, s.gains.k_o, dt, sign_rule=s.sign_rule)
+    return make_position_law(s.structure, rig, dt, cascade=s.gains, pid=s.pid,
+                             sign_rule=s.sign_rule, derivative=s.derivative,
+                             cutoff_hz=s.cutoff_hz)
+
+
