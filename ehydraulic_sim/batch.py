@@ -26,6 +26,7 @@ from ehydraulic_control.core.integrator import (
     supply_pressure,
 )
 from ehydraulic_control.core.integrator import true_rig as make_true_rig
+from ehydraulic_control.core.law_registry import POSITION_STRUCTURES
 from ehydraulic_control.core.laws import (
     ANTI_WINDUP_CODES,
     SIGN_EXACT,
@@ -34,7 +35,7 @@ from ehydraulic_control.core.laws import (
     PIDGains,
     ReferenceSample,
     cascade_force_demand,
-    filtered_derivative,
+    first_sample_derivative,
     force_rate_target,
     g_floor,
     io_force_rate_target,
@@ -48,7 +49,7 @@ from ehydraulic_control.core.tuning import io_gains
 
 __all__ = ["BATCH_STRUCTURES", "BatchResult", "run_batch"]
 
-BATCH_STRUCTURES = {"io_linearizing": 0, "cascade": 1, "pid": 2}
+BATCH_STRUCTURES = {name: code for code, name in enumerate(POSITION_STRUCTURES)}  # kernel codes
 N_METRICS = 6  # max|e|, sum e², saturated samples, overshoot, final |e|, finite
 
 
@@ -99,8 +100,6 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
         p_S = supply_pressure(t, true, plant)
         if code == 2:
             pe = x_d - x_p
-            if e_prev != e_prev:
-                e_prev = pe
             i_v, u, integral, d_term = pid_current(
                 pe, e_prev, ref[k, 1], integral, d_term, gains[0], gains[1], gains[2],
                 gains[3], gains[4], dt, nominal[I_V_OFF], i_rated, int(gains[5]), gains[6])
@@ -115,9 +114,7 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
                                                    ref[k, 2], ref[k, 3], x_p, v_p, p_b,
                                                    p_t, nominal[F_LOAD], 0.0, nominal)
                 if numerical:
-                    if F_prev != F_prev:
-                        F_prev = F_pd
-                    dF_filtered = filtered_derivative(F_pd, F_prev, dF_filtered, tau, dt)
+                    dF_filtered = first_sample_derivative(F_pd, F_prev, dF_filtered, tau, dt)
                     F_prev = F_pd
                     dF_pd = dF_filtered
                 w = force_rate_target(F_pd, dF_pd, gains[0], p_b, p_t, nominal)

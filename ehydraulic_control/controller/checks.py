@@ -11,7 +11,27 @@ from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
 from ehydraulic_control.core.rig import RigParameters
 
-__all__ = ["gain_check", "warm_up"]
+__all__ = ["gain_check", "largest_stable_a", "loop_poles", "warm_up"]
+
+
+def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
+                     delay: int | None = None) -> float:
+    """The largest a (all poles at −a by (36)) whose loop passes at the settings' rate."""
+    from ehydraulic_control.core.loop_poles import largest_stable_pole
+    from ehydraulic_control.core.tuning import cascade_gains
+
+    return largest_stable_pole(
+        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
+        rig, settings.control_rate, settings.delay_samples if delay is None else delay)
+
+
+def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None):
+    """:func:`loop_poles.loop_check` of the settings' law; ``delay``: the loop's transport
+    delay when it differs from the one the law predicts (``delay_samples``)."""
+    from ehydraulic_control.core.loop_poles import loop_check
+
+    return loop_check(lambda r: make_law(r, settings), rig, settings.control_rate,
+                      settings.delay_samples if delay is None else delay)
 
 
 def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
@@ -19,14 +39,10 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
 
     Position structures: the closed-loop poles of the nominal model linearised
     at rest and moving, with ZOH, the delay and the law's states
-    (:mod:`discrete`); a
-    refusal names the bad pole and the largest a (all poles at −a by (36))
-    that passes at this rate and delay. Force structure: the sampled pole of
-    (21), 1 − k_o/rate, must stay in [0.5, 1).
+    (:mod:`loop_poles`); a refusal names the bad pole and the largest a (all
+    poles at −a by (36)) that passes at this rate and delay. Force structure:
+    the sampled pole of (21), 1 − k_o/rate, must stay in [0.5, 1).
     """
-    from ehydraulic_control.core.loop_poles import largest_stable_pole, loop_check
-    from ehydraulic_control.core.tuning import cascade_gains
-
     rate = settings.control_rate
     if settings.structure == "force":
         if settings.gains.k_o / rate > 0.5:
@@ -37,16 +53,14 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
         return ""
     delay = settings.delay_samples
     try:
-        poles = loop_check(lambda r: make_law(r, settings), rig, rate, delay)
+        poles = loop_poles(rig, settings)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return f"cannot linearise the loop: {exc}"
     if poles.ok:
         return ""
     if settings.structure == "pid":
         return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay"
-    best = largest_stable_pole(
-        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
-        rig, rate, delay)
+    best = largest_stable_a(rig, settings)
     hint = (f"; the largest a that passes here is {best:.0f} rad/s (all poles at -a by "
             f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
             if best > 0 else "; no a on the rule (36) passes here")

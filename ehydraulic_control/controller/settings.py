@@ -10,17 +10,16 @@ import math
 from dataclasses import dataclass, field
 
 from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
-from ehydraulic_control.core.law_registry import POSITION_STRUCTURES, make_position_law
-from ehydraulic_control.core.laws import CascadeGains, ForceController, GainError, PIDGains
+from ehydraulic_control.core.law_registry import STRUCTURES, uses_sample_rate_law
+from ehydraulic_control.core.law_registry import make_law as registry_make_law
+from ehydraulic_control.core.laws import CascadeGains, GainError, PIDGains
 from ehydraulic_control.core.reference import ReferenceError, make_reference
 from ehydraulic_control.core.rig import RigParameters
-from ehydraulic_control.core.sample_rate import SampledController
 
 __all__ = ["ACTIONS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
            "ReferenceSettings", "make_law"]
 
 ACTIONS = ("hold", "disable")
-STRUCTURES = (*POSITION_STRUCTURES, "force")
 
 
 @dataclass(frozen=True)
@@ -122,9 +121,9 @@ class ControllerSettings:
     @property
     def uses_sampled(self) -> bool:
         """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
-        return self.structure != "pid" and (
-            self.delay_samples > 0 or self.sampled_force_loop or self.k_i > 0.0
-            or math.isfinite(self.friction_slope_max))
+        return uses_sample_rate_law(self.structure, self.delay_samples,
+                                    self.sampled_force_loop, self.k_i,
+                                    self.friction_slope_max)
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -152,17 +151,10 @@ class ControllerSettings:
 
 
 def make_law(rig: RigParameters, s: ControllerSettings):
-    """The law the settings name: a continuous law of :mod:`laws`, or the sampled variant."""
-    dt = 1.0 / s.control_rate
-    if s.uses_sampled:
-        return SampledController(rig, s.gains, dt, structure=s.structure,
-                                 delay=s.delay_samples, sampled=s.sampled_force_loop,
-                                 k_i=s.k_i, integral_limit=s.integral_limit,
-                                 friction_slope_max=s.friction_slope_max)
-    if s.structure == "force":
-        return ForceController(rig, s.gains.k_o, dt, sign_rule=s.sign_rule)
-    return make_position_law(s.structure, rig, dt, cascade=s.gains, pid=s.pid,
+    """The law the settings name (:func:`law_registry.make_law`)."""
+    return registry_make_law(s.structure, rig, 1.0 / s.control_rate, cascade=s.gains, pid=s.pid,
                              sign_rule=s.sign_rule, derivative=s.derivative,
-                             cutoff_hz=s.cutoff_hz)
-
-
+                             cutoff_hz=s.cutoff_hz, delay_samples=s.delay_samples,
+                             sampled_force_loop=s.sampled_force_loop, k_i=s.k_i,
+                             integral_limit=s.integral_limit,
+                             friction_slope_max=s.friction_slope_max)

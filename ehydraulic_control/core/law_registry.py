@@ -1,21 +1,32 @@
-"""Controller structures by name: the one factory the CLI, runner and nodes share."""
+"""Controller structures by name: the one list and the one factory of laws.
+
+:func:`make_law` builds every law the project runs (the node, the runner,
+batch, the CLI and the loop check): the paper's continuous laws, the force
+loop alone, or the sample-rate variant when one of its additions is on.
+"""
 
 from __future__ import annotations
+
+import math
 
 from ehydraulic_control.core.laws import (
     CascadeController,
     CascadeGains,
+    ForceController,
     GainError,
     NearIOController,
     PIDController,
     PIDGains,
 )
 from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.sample_rate import SampledController
 from ehydraulic_control.core.tuning import io_gains
 
-__all__ = ["POSITION_STRUCTURES", "PositionLaw", "default_pid_gains", "make_position_law"]
+__all__ = ["POSITION_STRUCTURES", "STRUCTURES", "PositionLaw", "default_pid_gains", "make_law",
+           "make_position_law", "uses_sample_rate_law"]
 
 POSITION_STRUCTURES = ("io_linearizing", "cascade", "pid")
+STRUCTURES = (*POSITION_STRUCTURES, "force")  # force: the inner loop (22) alone
 
 PositionLaw = NearIOController | CascadeController | PIDController
 
@@ -43,6 +54,37 @@ def make_position_law(structure: str, rig: RigParameters, dt: float, *,
             raise GainError("pid needs PID gains")
         return PIDController(rig, pid, dt)
     raise GainError(f"structure = {structure!r} must be one of {POSITION_STRUCTURES}")
+
+
+def uses_sample_rate_law(structure: str, delay_samples: int = 0,
+                         sampled_force_loop: bool = False, k_i: float = 0.0,
+                         friction_slope_max: float = math.inf) -> bool:
+    """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
+    return structure != "pid" and (delay_samples > 0 or sampled_force_loop or k_i > 0.0
+                                   or math.isfinite(friction_slope_max))
+
+
+def make_law(structure: str, rig: RigParameters, dt: float, *,
+             cascade: CascadeGains | None = None, pid: PIDGains | None = None,
+             sign_rule: str = "exact", derivative: str = "analytic", cutoff_hz: float = 200.0,
+             delay_samples: int = 0, sampled_force_loop: bool = False, k_i: float = 0.0,
+             integral_limit: float = 2000.0, friction_slope_max: float = math.inf):
+    """Any law by name: the sample-rate variant when an addition is on, else the
+    continuous law (:func:`make_position_law`, or the force loop (22) alone)."""
+    if uses_sample_rate_law(structure, delay_samples, sampled_force_loop, k_i,
+                            friction_slope_max):
+        if cascade is None:
+            raise GainError(f"{structure} needs cascade gains k_o, k_p, k_v")
+        return SampledController(rig, cascade, dt, structure=structure, delay=delay_samples,
+                                 sampled=sampled_force_loop, k_i=k_i,
+                                 integral_limit=integral_limit,
+                                 friction_slope_max=friction_slope_max)
+    if structure == "force":
+        if cascade is None:
+            raise GainError("force needs the gain k_o")
+        return ForceController(rig, cascade.k_o, dt, sign_rule=sign_rule)
+    return make_position_law(structure, rig, dt, cascade=cascade, pid=pid, sign_rule=sign_rule,
+                             derivative=derivative, cutoff_hz=cutoff_hz)
 
 
 def default_pid_gains(rig: RigParameters) -> PIDGains:

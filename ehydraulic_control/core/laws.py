@@ -44,6 +44,7 @@ __all__ = [
     "ReferenceSample",
     "cascade_force_demand",
     "filtered_derivative",
+    "first_sample_derivative",
     "force_rate_target",
     "friction_rate",
     "io_force_rate_target",
@@ -235,6 +236,15 @@ def filtered_derivative(value: float, previous: float, filtered: float, tau: flo
     return (tau * filtered + value - previous) / (tau + dt)
 
 
+@njit(cache=True)
+def first_sample_derivative(value: float, previous: float, filtered: float, tau: float,
+                            dt: float) -> float:
+    """:func:`filtered_derivative` whose first sample (``previous`` NaN) gives no kick."""
+    if previous != previous:
+        previous = value
+    return filtered_derivative(value, previous, filtered, tau, dt)
+
+
 ANTI_WINDUP_CODES = {"back_calculation": 0, "conditional": 1, "none": 2}
 
 
@@ -247,7 +257,10 @@ def pid_current(e: float, e_prev: float, dx_d: float, integral: float, d_term: f
 
     u = p e + ∫ + D + ff ẋ_d + i_v,off with e = x_d − x_p and the D term
     filtered by τ; anti-windup 0 back-calculation, 1 conditional, 2 none.
+    ``e_prev`` NaN (the first sample) is taken as ``e``: no derivative kick.
     """
+    if e_prev != e_prev:
+        e_prev = e
     d_term = (tau * d_term + d * (e - e_prev)) / (tau + dt)
     u = p * e + integral + d_term + ff * dx_d + i_off
     i_v = saturate(u, i_rated)
@@ -406,11 +419,9 @@ class CascadeController(_LinearizingLaw):
                                            m.x_p, m.v_p, m.p_b, m.p_t, rig.F_L, 0.0,
                                            self._rig_vector)
         if self.derivative == "numerical":
-            if self._F_pd_prev != self._F_pd_prev:  # first sample: no kick
-                self._F_pd_prev = F_pd
-            self._dF_pd_filtered = filtered_derivative(F_pd, self._F_pd_prev,
-                                                       self._dF_pd_filtered, self._tau,
-                                                       self.dt)
+            self._dF_pd_filtered = first_sample_derivative(F_pd, self._F_pd_prev,
+                                                           self._dF_pd_filtered, self._tau,
+                                                           self.dt)
             self._F_pd_prev = F_pd
             dF_pd = self._dF_pd_filtered
         w = force_rate_target(F_pd, dF_pd, g.k_o, m.p_b, m.p_t, self._rig_vector)
@@ -483,8 +494,6 @@ class PIDController:
         """Current for the reference sample and the measurement."""
         g = self.gains
         e = ref.x - m.x_p
-        if self._e_prev != self._e_prev:
-            self._e_prev = e
         i_v, u, self.integral, self._d_term = pid_current(
             e, self._e_prev, ref.dx, self.integral, self._d_term, g.p, g.i, g.d, g.ff,
             1.0 / (2.0 * math.pi * g.d_filter_hz), self.dt, self.rig.i_v_off,

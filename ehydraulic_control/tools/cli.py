@@ -11,7 +11,6 @@ import json
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 
 from ehydraulic_control.core.law_registry import (
@@ -137,8 +136,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, object]:
     """The controller's discrete-time check for the first decomposition (issue: sample rate)."""
-    from ehydraulic_control.controller.settings import ControllerSettings, make_law
-    from ehydraulic_control.core.loop_poles import largest_stable_pole
+    from ehydraulic_control.controller.checks import largest_stable_a, loop_poles
+    from ehydraulic_control.controller.settings import ControllerSettings
 
     rig = rig_or_default(args.rig)
     if args.mass is not None:
@@ -149,12 +148,8 @@ def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, 
                                   control_rate=args.rate,
                                   delay_samples=0 if args.no_predictor else args.delay,
                                   sampled_force_loop=args.sampled, k_i=args.k_i)
-    from ehydraulic_control.core.loop_poles import loop_check
-
-    poles = loop_check(lambda r: make_law(r, settings), rig, args.rate, args.delay)
-    best = largest_stable_pole(
-        lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
-        rig, args.rate, args.delay)
+    poles = loop_poles(rig, settings, delay=args.delay)
+    best = largest_stable_a(rig, settings, delay=args.delay)
     law = args.structure + (", sampled-data force loop" if args.sampled else "") + \
         (f", predictor over {args.delay}" if settings.delay_samples else "") + \
         (f", k_i = {args.k_i:g}" if args.k_i else "")
