@@ -17,7 +17,7 @@ controller:
     velocity_estimator: difference
     velocity_cutoff_hz: 200.0
     velocity_observer_hz: 200.0
-    # sample-rate additions (all off = the paper's continuous laws); see README
+    # sample-rate additions (all off = the paper's continuous laws); see docs/tuning.md
     delay_samples: 0               # known transport delay the predictor covers
     sampled_force_loop: false      # force loop solved over the hold interval
     k_i: 0.0                       # integral gain, outer loop [N/(m s)]

@@ -584,11 +584,8 @@ def test_equal_velocity_settings_keep_the_estimator():
 
 
 def test_interlock_limits_are_frozen_and_their_defaults_are_the_documented_ones():
-    """docs/nodes.md lists these defaults; config/controller.yaml repeats some of them."""
+    """docs/nodes.md lists these defaults (config/controller.yaml: test_config.py)."""
     import dataclasses
-    from pathlib import Path
-
-    import yaml
 
     limits = InterlockLimits()
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -600,11 +597,6 @@ def test_interlock_limits_are_frozen_and_their_defaults_are_the_documented_ones(
     assert (limits.position_action, limits.pressure_action, limits.tracking_action,
             limits.stale_action, limits.input_action, limits.saturation_action) == (
         "hold", "disable", "hold", "disable", "disable", "hold")
-    config = Path(__file__).resolve().parent.parent / "config" / "controller.yaml"
-    params = next(iter(yaml.safe_load(config.read_text()).values()))["ros__parameters"]
-    for key, value in params.items():
-        if key.startswith("limits."):
-            assert getattr(limits, key.removeprefix("limits.")) == value, key
 
 
 def test_live_gains_of_the_sample_rate_law_keep_its_state():

@@ -62,12 +62,13 @@ class ControllerNode(Node):
         install_int_to_double(self)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._declare_parameters()
-        rig_file = self.get_parameter("rig_file").value
+        declare(self, "rig_file", "", "Nominal rig params file; empty = packaged default.",
+                read_only=True)
         try:
-            self.rig = rig_or_default(rig_file)
+            self.rig = rig_or_default(self.get_parameter("rig_file").value)
         except RigParameterError as exc:
             raise SystemExit(f"controller: {exc}") from None
+        self._declare_parameters()
         try:
             settings = self._settings({})
         except (GainError, TuningError, ValueError) as exc:
@@ -99,8 +100,6 @@ class ControllerNode(Node):
 
     def _declare_parameters(self) -> None:
         d = ControllerSettings()
-        declare(self, "rig_file", "", "Nominal rig params file; empty = packaged default.",
-                read_only=True)
         declare(self, "structure", d.structure, "Control structure (force: the inner "
                 "loop (22) alone, tracking a force reference).", choices=STRUCTURES)
         declare(self, "gains_source", "cascade",
@@ -109,7 +108,7 @@ class ControllerNode(Node):
         declare(self, "k_o", d.gains.k_o, "Force loop gain k_o [1/s].", low=1e-3, high=1e6)
         declare(self, "k_p", d.gains.k_p, "Position gain k_p [N/m].", low=1e-3, high=1e12)
         declare(self, "k_v", d.gains.k_v, "Velocity gain k_v [N·s/m].", low=1e-3, high=1e9)
-        io = io_gains(d.gains, 11.12)
+        io = io_gains(d.gains, self.rig.m_p)  # the defaults' near-IO gains on this rig
         declare(self, "k1", io.k1, "Near-IO gain k1 [1/s³] (gains_source io).",
                 low=1e-3, high=1e15)
         declare(self, "k2", io.k2, "Near-IO gain k2 [1/s²] (gains_source io).",
@@ -155,7 +154,8 @@ class ControllerNode(Node):
                 "loop [N/(m·s)]; 0 = none.", low=0.0, high=1e12)
         declare(self, "integral_limit", d.integral_limit,
                 "Clamp of the integral force |k_i ∫e| [N].", low=1e-3, high=1e7)
-        declare(self, "friction_slope_max", 0.0,
+        declare(self, "friction_slope_max",
+                0.0 if math.isinf(d.friction_slope_max) else d.friction_slope_max,
                 "Bound on dF_f/dv in the friction feedforward [N·s/m]; 0 = no bound "
                 "(the paper).", low=0.0, high=1e9)
         r = d.reference
@@ -193,7 +193,7 @@ class ControllerNode(Node):
 
     def _settings(self, changes: dict[str, object]) -> ControllerSettings:
         p = self._p
-        m_p = self.rig.m_p if hasattr(self, "rig") else 11.12
+        m_p = self.rig.m_p
         if p("gains_source", changes) == "io":
             io = IOGains(p("k1", changes), p("k2", changes), p("k3", changes))
             gains = cascade_decompositions(io, m_p)[0].gains
