@@ -311,6 +311,11 @@ def test_the_default_chunk_is_4_mib(tmp_path):
     assert bag.message_count > 0 and bag.message_count + bag.pending == 66
 
 
+def test_writer_options_are_keywords(tmp_path):
+    with pytest.raises(TypeError):
+        BagWriter(tmp_path / "k.mcap", "none")  # type: ignore[misc]
+
+
 def test_a_bag_in_a_new_folder_makes_the_folder(tmp_path):
     path = tmp_path / "runs" / "today" / "x.mcap"
     _bag(path, 3).close()

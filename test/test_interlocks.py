@@ -380,6 +380,19 @@ def test_the_force_error_is_judged_in_run_only():
     assert rig.core.state == "HOLD"
 
 
+def test_a_force_error_exactly_at_its_limit_does_not_trip():
+    F0 = RIG.A_b * P_B - RIG.A_t * P_T  # the force reference rests here until 10 s
+    p_b = _p_b_for(F0 + 100.0)
+    limit = abs(RIG.A_b * p_b - RIG.A_t * P_T - F0)  # the error as the supervisor computes it
+    rig = Rig("force", start_time=10.0, force_error_max=limit)
+    rig.run()
+    assert rig.step().values["F_pd"] == F0
+    rig.step(p_b=p_b)
+    assert rig.core.state == "RUN"
+    rig.step(p_b=math.nextafter(p_b, math.inf) * (1 + 1e-9))
+    assert rig.core.state == "FAULT"
+
+
 def test_force_error_on_the_limit_does_not_trip():
     rig = Rig("force", start_time=10.0, force_error_max=100.0)
     rig.run()
