@@ -152,9 +152,9 @@ def true_rig(nominal: RigParameters, options: PlantOptions) -> RigParameters:
 
 
 @njit(cache=True)
-def supply_pressure(t: float, rig: np.ndarray, plant: np.ndarray) -> float:
+def supply_pressure(t: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
     """Supply pressure at the valve p_S(t) [Pa]: dip, ripple and supply loss."""
-    p_S = rig[P_S]
+    p_S = rig_vec[P_S]
     depth = plant[DIP_DEPTH]
     if depth > 0.0:
         u = (t - plant[DIP_START]) / plant[DIP_DURATION]
@@ -162,11 +162,11 @@ def supply_pressure(t: float, rig: np.ndarray, plant: np.ndarray) -> float:
             p_S -= depth * 0.5 * (1.0 - math.cos(2.0 * math.pi * u))
     if plant[RIPPLE_AMP] > 0.0:
         p_S += plant[RIPPLE_AMP] * math.sin(2.0 * math.pi * plant[RIPPLE_HZ] * t)
-    return rig[P_R] + plant[SUPPLY_SCALE] * (p_S - rig[P_R])
+    return rig_vec[P_R] + plant[SUPPLY_SCALE] * (p_S - rig_vec[P_R])
 
 
 @njit(cache=True)
-def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig: np.ndarray,
+def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.ndarray,
               plant: np.ndarray, out: np.ndarray) -> None:
     """Right-hand side d/dt [x_p, v_p, p_b, p_t, i_s, di_s] written into ``out``.
 
@@ -181,22 +181,22 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig: np.ndarr
     ideal = plant[VALVE_BW] <= 0.0
     stuck = plant[VALVE_STUCK] != 0.0
     i_spool = i_v + plant[NULL_OFFSET] if (ideal and not stuck) else state[4]
-    p_S = supply_pressure(t, rig, plant)
-    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_spool, p_S, rig[P_R], rig)
+    p_S = supply_pressure(t, rig_vec, plant)
+    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_spool, p_S, rig_vec[P_R], rig_vec)
     if p_b <= plant[P_FLOOR] and dp_b < 0.0:
         dp_b = 0.0
     if p_t <= plant[P_FLOOR] and dp_t < 0.0:
         dp_t = 0.0
-    accel = acceleration(v_p, p_b, p_t, F_L, rig)
-    stroke = rig[STROKE]
+    accel = acceleration(v_p, p_b, p_t, F_L, rig_vec)
+    stroke = rig_vec[STROKE]
     if x_p > stroke:
         contact = plant[STOP_K] * (x_p - stroke) + plant[STOP_C] * v_p
         if contact > 0.0:
-            accel -= contact / rig[M_P]
+            accel -= contact / rig_vec[M_P]
     elif x_p < -stroke:
         contact = plant[STOP_K] * (x_p + stroke) + plant[STOP_C] * v_p
         if contact < 0.0:
-            accel -= contact / rig[M_P]
+            accel -= contact / rig_vec[M_P]
     out[0] = v_p
     out[1] = accel
     out[2] = dp_b
@@ -213,7 +213,7 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig: np.ndarr
 
 @njit(cache=True)
 def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
-                   n_sub: int, rig: np.ndarray, plant: np.ndarray) -> np.ndarray:
+                   n_sub: int, rig_vec: np.ndarray, plant: np.ndarray) -> np.ndarray:
     """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps."""
     n = state.shape[0]
     y = state.copy()
@@ -230,16 +230,16 @@ def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: floa
     floor = plant[P_FLOOR]
     for step in range(n_sub):
         ts = t + step * h
-        plant_rhs(ts, y, i_v, F_L, rig, plant, k1)
+        plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
         for j in range(n):
             tmp[j] = y[j] + 0.5 * h * k1[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig, plant, k2)
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k2)
         for j in range(n):
             tmp[j] = y[j] + 0.5 * h * k2[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig, plant, k3)
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k3)
         for j in range(n):
             tmp[j] = y[j] + h * k3[j]
-        plant_rhs(ts + h, tmp, i_v, F_L, rig, plant, k4)
+        plant_rhs(ts + h, tmp, i_v, F_L, rig_vec, plant, k4)
         for j in range(n):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         if y[2] < floor:

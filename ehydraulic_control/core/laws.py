@@ -149,15 +149,15 @@ class ControlOutput(NamedTuple):
 @njit(cache=True)
 def linearizing_current(w: float, x_p: float, v_p: float, p_b: float, p_t: float,
                         p_S: float, p_R: float, sign_rule: int, prev_sign: float,
-                        g_min: float, rig: np.ndarray) -> tuple[float, float]:
+                        g_min: float, rig_vec: np.ndarray) -> tuple[float, float]:
     """Current i_v that makes Ḟ_p = w: Eq. (18), ī_v = (w − f_F)/g_F.
 
     ``sign_rule`` picks the g_F branch: exact, sgn(ī_v) = sgn(w − f_F)
     (both branches positive, docs/design.md, Physics), or previous, the paper's sign of
     the previous sample. Returns (i_v [A], sign of the ī_v computed).
     """
-    drift = f_F(x_p, v_p, p_b, p_t, rig)
-    g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, rig)
+    drift = f_F(x_p, v_p, p_b, p_t, rig_vec)
+    g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, rig_vec)
     if sign_rule == SIGN_EXACT:
         branch = 1.0 if w - drift >= 0.0 else -1.0
     else:
@@ -166,25 +166,25 @@ def linearizing_current(w: float, x_p: float, v_p: float, p_b: float, p_t: float
     if g < g_min:
         g = g_min
     ibar = (w - drift) / g
-    return ibar + rig[I_V_OFF], (1.0 if ibar >= 0.0 else -1.0)
+    return ibar + rig_vec[I_V_OFF], (1.0 if ibar >= 0.0 else -1.0)
 
 
 @njit(cache=True)
 def force_rate_target(F_pd: float, dF_pd: float, k_o: float, p_b: float, p_t: float,
-                      rig: np.ndarray) -> float:
+                      rig_vec: np.ndarray) -> float:
     """Force loop, Eq. (20): v = Ḟ_p,d − k_o (F_p − F_p,d) [N/s]."""
-    return dF_pd - k_o * (pressure_force(p_b, p_t, rig) - F_pd)
+    return dF_pd - k_o * (pressure_force(p_b, p_t, rig_vec) - F_pd)
 
 
 @njit(cache=True)
-def friction_rate(v_p: float, a_p: float, slope_max: float, rig: np.ndarray) -> float:
+def friction_rate(v_p: float, a_p: float, slope_max: float, rig_vec: np.ndarray) -> float:
     """Ḟ_f = (dF_f/dv) ẍ_p with the slope bounded by ``slope_max`` [N·s/m] (inf: the paper).
 
     The smooth Coulomb/Stribeck term has the slope F_s/v_ε + σ at v = 0
-    (1.5e5 N·s/m on the default rig); bounded, it no longer injects a huge
+    (1.5e5 N·s/m on the default rig_vec); bounded, it no longer injects a huge
     feedforward from a sampled or noisy ẍ_p near a velocity reversal.
     """
-    slope = friction_slope(v_p, rig)
+    slope = friction_slope(v_p, rig_vec)
     if slope > slope_max:
         slope = slope_max
     return slope * a_p
@@ -193,7 +193,7 @@ def friction_rate(v_p: float, a_p: float, slope_max: float, rig: np.ndarray) -> 
 @njit(cache=True)
 def io_force_rate_target(k1: float, k2: float, k3: float, x_d: float, dx_d: float,
                          ddx_d: float, dddx_d: float, x_p: float, v_p: float, p_b: float,
-                         p_t: float, F_L: float, dF_L: float, rig: np.ndarray,
+                         p_t: float, F_L: float, dF_L: float, rig_vec: np.ndarray,
                          slope_max: float = math.inf) -> float:
     """Near-IO position law, Eqs. (28), (30), as a force-rate target [N/s].
 
@@ -201,31 +201,31 @@ def io_force_rate_target(k1: float, k2: float, k3: float, x_d: float, dx_d: floa
     Eq. (30). ẍ_p comes from the measured pressures (Eq. (9)) and
     Ḟ_f = (dF_f/dv) ẍ_p.
     """
-    a_p = acceleration(v_p, p_b, p_t, F_L, rig)
+    a_p = acceleration(v_p, p_b, p_t, F_L, rig_vec)
     e = x_p - x_d
     de = v_p - dx_d
     dde = a_p - ddx_d
-    dF_f = friction_rate(v_p, a_p, slope_max, rig)
-    return rig[M_P] * (dddx_d - k3 * dde - k2 * de - k1 * e) + dF_f + dF_L
+    dF_f = friction_rate(v_p, a_p, slope_max, rig_vec)
+    return rig_vec[M_P] * (dddx_d - k3 * dde - k2 * de - k1 * e) + dF_f + dF_L
 
 
 @njit(cache=True)
 def cascade_force_demand(k_p: float, k_v: float, x_d: float, dx_d: float, ddx_d: float,
                          dddx_d: float, x_p: float, v_p: float, p_b: float, p_t: float,
-                         F_L: float, dF_L: float, rig: np.ndarray,
+                         F_L: float, dF_L: float, rig_vec: np.ndarray,
                          slope_max: float = math.inf) -> tuple[float, float]:
     """Outer loop, Eq. (31): F_p,d [N] and its analytic rate Ḟ_p,d [N/s].
 
     F_p,d = m_p ẍ_d − k_v ė − k_p e + F_L + F_f + m_p g;
     Ḟ_p,d = m_p x_d''' − k_v ë − k_p ė + Ḟ_L + Ḟ_f with ẍ_p from the pressures.
     """
-    m = rig[M_P]
-    a_p = acceleration(v_p, p_b, p_t, F_L, rig)
+    m = rig_vec[M_P]
+    a_p = acceleration(v_p, p_b, p_t, F_L, rig_vec)
     e = x_p - x_d
     de = v_p - dx_d
     dde = a_p - ddx_d
-    F_pd = m * ddx_d - k_v * de - k_p * e + F_L + friction(v_p, rig) + m * rig[GRAVITY]
-    dF_pd = m * dddx_d - k_v * dde - k_p * de + dF_L + friction_rate(v_p, a_p, slope_max, rig)
+    F_pd = m * ddx_d - k_v * de - k_p * e + F_L + friction(v_p, rig_vec) + m * rig_vec[GRAVITY]
+    dF_pd = m * dddx_d - k_v * dde - k_p * de + dF_L + friction_rate(v_p, a_p, slope_max, rig_vec)
     return F_pd, dF_pd
 
 

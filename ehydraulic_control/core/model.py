@@ -67,128 +67,130 @@ def _signed_sqrt(dp: float) -> float:
 
 
 @njit(cache=True)
-def chamber_volumes(x_p: float, rig: np.ndarray) -> tuple[float, float]:
+def chamber_volumes(x_p: float, rig_vec: np.ndarray) -> tuple[float, float]:
     """Chamber volumes V_b = V_b0 + A_b x_p and V_t = V_t0 − A_t x_p [m³].
 
     Eqs. (1), (2) with the sign of (14), (16), (17) (docs/design.md, Physics).
     """
-    return rig[V_B0] + rig[A_B] * x_p, rig[V_T0] - rig[A_T] * x_p
+    return rig_vec[V_B0] + rig_vec[A_B] * x_p, rig_vec[V_T0] - rig_vec[A_T] * x_p
 
 
 @njit(cache=True)
-def leakage_flow(p_b: float, p_t: float, rig: np.ndarray) -> float:
+def leakage_flow(p_b: float, p_t: float, rig_vec: np.ndarray) -> float:
     """Internal leakage q_i = C_L (p_t − p_b) from top to bottom [m³/s], Eq. (3)."""
-    return rig[C_LEAK] * (p_t - p_b)
+    return rig_vec[C_LEAK] * (p_t - p_b)
 
 
 @njit(cache=True)
 def orifice_flows(i_v: float, p_b: float, p_t: float, p_S: float, p_R: float,
-                  rig: np.ndarray) -> tuple[float, float]:
+                  rig_vec: np.ndarray) -> tuple[float, float]:
     """Valve flows q_b (into bottom) and q_t (out of top) [m³/s], Eqs. (11), (12).
 
     ``i_v`` is the servovalve current [A]; ī_v = i_v − i_v,off selects the lands.
     """
-    ibar = i_v - rig[I_V_OFF]
+    ibar = i_v - rig_vec[I_V_OFF]
     if ibar >= 0.0:
-        q_b = rig[C_V1] * ibar * _signed_sqrt(p_S - p_b)
-        q_t = rig[C_V3] * ibar * _signed_sqrt(p_t - p_R)
+        q_b = rig_vec[C_V1] * ibar * _signed_sqrt(p_S - p_b)
+        q_t = rig_vec[C_V3] * ibar * _signed_sqrt(p_t - p_R)
     else:
-        q_b = rig[C_V2] * ibar * _signed_sqrt(p_b - p_R)
-        q_t = rig[C_V4] * ibar * _signed_sqrt(p_S - p_t)
+        q_b = rig_vec[C_V2] * ibar * _signed_sqrt(p_b - p_R)
+        q_t = rig_vec[C_V4] * ibar * _signed_sqrt(p_S - p_t)
     return q_b, q_t
 
 
 @njit(cache=True)
 def pressure_derivatives(x_p: float, v_p: float, p_b: float, p_t: float, i_v: float,
-                         p_S: float, p_R: float, rig: np.ndarray) -> tuple[float, float]:
+                         p_S: float, p_R: float, rig_vec: np.ndarray) -> tuple[float, float]:
     """Chamber pressure rates ṗ_b, ṗ_t [Pa/s], Eqs. (1), (2) (corrected V_t).
 
     ṗ_b = β_e/V_b (q_b − A_b v + q_i),  ṗ_t = β_e/V_t (−q_t + A_t v − q_i).
     """
-    V_b, V_t = chamber_volumes(x_p, rig)
-    q_b, q_t = orifice_flows(i_v, p_b, p_t, p_S, p_R, rig)
-    q_i = leakage_flow(p_b, p_t, rig)
-    dp_b = rig[BETA_E] / V_b * (q_b - rig[A_B] * v_p + q_i)
-    dp_t = rig[BETA_E] / V_t * (-q_t + rig[A_T] * v_p - q_i)
+    V_b, V_t = chamber_volumes(x_p, rig_vec)
+    q_b, q_t = orifice_flows(i_v, p_b, p_t, p_S, p_R, rig_vec)
+    q_i = leakage_flow(p_b, p_t, rig_vec)
+    dp_b = rig_vec[BETA_E] / V_b * (q_b - rig_vec[A_B] * v_p + q_i)
+    dp_t = rig_vec[BETA_E] / V_t * (-q_t + rig_vec[A_T] * v_p - q_i)
     return dp_b, dp_t
 
 
 @njit(cache=True)
-def pressure_force(p_b: float, p_t: float, rig: np.ndarray) -> float:
+def pressure_force(p_b: float, p_t: float, rig_vec: np.ndarray) -> float:
     """Pressure force F_p = A_b p_b − A_t p_t [N], Eq. (7)."""
-    return rig[A_B] * p_b - rig[A_T] * p_t
+    return rig_vec[A_B] * p_b - rig_vec[A_T] * p_t
 
 
 @njit(cache=True)
 def pressure_force_rate(x_p: float, v_p: float, p_b: float, p_t: float, i_v: float,
-                        p_S: float, p_R: float, rig: np.ndarray) -> float:
+                        p_S: float, p_R: float, rig_vec: np.ndarray) -> float:
     """Ḟ_p = A_b ṗ_b − A_t ṗ_t [N/s] through the pressure dynamics, Eq. (14)."""
-    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_v, p_S, p_R, rig)
-    return rig[A_B] * dp_b - rig[A_T] * dp_t
+    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_v, p_S, p_R, rig_vec)
+    return rig_vec[A_B] * dp_b - rig_vec[A_T] * dp_t
 
 
 @njit(cache=True)
-def f_F(x_p: float, v_p: float, p_b: float, p_t: float, rig: np.ndarray) -> float:
+def f_F(x_p: float, v_p: float, p_b: float, p_t: float, rig_vec: np.ndarray) -> float:
     """Drift term f_F of Ḟ_p = f_F + g_F ī_v [N/s], Eq. (16) (corrected V_t)."""
-    V_b, V_t = chamber_volumes(x_p, rig)
-    beta = rig[BETA_E]
-    A_b = rig[A_B]
-    A_t = rig[A_T]
+    V_b, V_t = chamber_volumes(x_p, rig_vec)
+    beta = rig_vec[BETA_E]
+    A_b = rig_vec[A_B]
+    A_t = rig_vec[A_T]
     return (-v_p * beta * (A_b * A_b / V_b + A_t * A_t / V_t)
-            + beta * rig[C_LEAK] * (p_t - p_b) * (A_b / V_b + A_t / V_t))
+            + beta * rig_vec[C_LEAK] * (p_t - p_b) * (A_b / V_b + A_t / V_t))
 
 
 @njit(cache=True)
 def g_F_branches(x_p: float, p_b: float, p_t: float, p_S: float, p_R: float,
-                 rig: np.ndarray) -> tuple[float, float]:
+                 rig_vec: np.ndarray) -> tuple[float, float]:
     """Input gains g_F for ī_v ≥ 0 and for ī_v < 0 [N/(s·A)], Eq. (17).
 
     Per-land coefficients: C_v1, C_v3 open for ī_v ≥ 0; C_v2, C_v4 for ī_v < 0.
     Both are positive while p_R < p_b, p_t < p_S.
     """
-    V_b, V_t = chamber_volumes(x_p, rig)
-    kb = rig[A_B] * rig[BETA_E] / V_b
-    kt = rig[A_T] * rig[BETA_E] / V_t
-    g_pos = kb * rig[C_V1] * _signed_sqrt(p_S - p_b) + kt * rig[C_V3] * _signed_sqrt(p_t - p_R)
-    g_neg = kb * rig[C_V2] * _signed_sqrt(p_b - p_R) + kt * rig[C_V4] * _signed_sqrt(p_S - p_t)
+    V_b, V_t = chamber_volumes(x_p, rig_vec)
+    kb = rig_vec[A_B] * rig_vec[BETA_E] / V_b
+    kt = rig_vec[A_T] * rig_vec[BETA_E] / V_t
+    g_pos = (kb * rig_vec[C_V1] * _signed_sqrt(p_S - p_b)
+             + kt * rig_vec[C_V3] * _signed_sqrt(p_t - p_R))
+    g_neg = (kb * rig_vec[C_V2] * _signed_sqrt(p_b - p_R)
+             + kt * rig_vec[C_V4] * _signed_sqrt(p_S - p_t))
     return g_pos, g_neg
 
 
 @njit(cache=True)
 def g_F(x_p: float, p_b: float, p_t: float, p_S: float, p_R: float, sign: float,
-        rig: np.ndarray) -> float:
+        rig_vec: np.ndarray) -> float:
     """g_F(x_p, p_b, p_t, sgn ī_v) of Eq. (17) for the branch ``sign`` (±1)."""
-    g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, rig)
+    g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, rig_vec)
     return g_pos if sign >= 0.0 else g_neg
 
 
 @njit(cache=True)
-def friction(v_p: float, rig: np.ndarray) -> float:
+def friction(v_p: float, rig_vec: np.ndarray) -> float:
     """Friction force F_f(v) [N]: Stribeck + Coulomb (tanh-smoothed) + viscous.
 
     F_f = (F_c + (F_s − F_c) exp(−(v/v_s)²)) tanh(v/v_ε) + σ v  (docs/design.md, Physics).
     """
-    stribeck = rig[F_C] + (rig[F_S] - rig[F_C]) * math.exp(-(v_p / rig[V_S]) ** 2)
-    return stribeck * math.tanh(v_p / rig[V_EPS]) + rig[SIGMA] * v_p
+    stribeck = rig_vec[F_C] + (rig_vec[F_S] - rig_vec[F_C]) * math.exp(-(v_p / rig_vec[V_S]) ** 2)
+    return stribeck * math.tanh(v_p / rig_vec[V_EPS]) + rig_vec[SIGMA] * v_p
 
 
 @njit(cache=True)
-def friction_slope(v_p: float, rig: np.ndarray) -> float:
+def friction_slope(v_p: float, rig_vec: np.ndarray) -> float:
     """dF_f/dv [N·s/m]; Ḟ_f = (dF_f/dv)·v̇ enters Eqs. (24), (31), (34)."""
-    v_s = rig[V_S]
-    v_eps = rig[V_EPS]
+    v_s = rig_vec[V_S]
+    v_eps = rig_vec[V_EPS]
     decay = math.exp(-(v_p / v_s) ** 2)
-    stribeck = rig[F_C] + (rig[F_S] - rig[F_C]) * decay
-    dstribeck = (rig[F_S] - rig[F_C]) * decay * (-2.0 * v_p / (v_s * v_s))
+    stribeck = rig_vec[F_C] + (rig_vec[F_S] - rig_vec[F_C]) * decay
+    dstribeck = (rig_vec[F_S] - rig_vec[F_C]) * decay * (-2.0 * v_p / (v_s * v_s))
     th = math.tanh(v_p / v_eps)
-    return dstribeck * th + stribeck * (1.0 - th * th) / v_eps + rig[SIGMA]
+    return dstribeck * th + stribeck * (1.0 - th * th) / v_eps + rig_vec[SIGMA]
 
 
 @njit(cache=True)
-def acceleration(v_p: float, p_b: float, p_t: float, F_L: float, rig: np.ndarray) -> float:
+def acceleration(v_p: float, p_b: float, p_t: float, F_L: float, rig_vec: np.ndarray) -> float:
     """Piston acceleration v̇ = (F_p − F_L − F_f − m_p g)/m_p [m/s²], Eq. (9)."""
-    return (pressure_force(p_b, p_t, rig) - F_L - friction(v_p, rig)
-            - rig[M_P] * rig[GRAVITY]) / rig[M_P]
+    return (pressure_force(p_b, p_t, rig_vec) - F_L - friction(v_p, rig_vec)
+            - rig_vec[M_P] * rig_vec[GRAVITY]) / rig_vec[M_P]
 
 
 def static_equilibrium(rig: RigParameters, F_L: float | None = None,

@@ -61,7 +61,7 @@ def _nominal_options(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7
     return PlantOptions(valve_bandwidth_hz=valve_bandwidth_hz, valve_damping=valve_damping)
 
 
-def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig: np.ndarray,
+def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig_vec: np.ndarray,
                   plant: np.ndarray, spool: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """The nominal state [x_p, v_p, p_b, p_t, i_s, di_s] after ``commands``, one per period.
 
@@ -70,12 +70,12 @@ def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig: np.ndarr
     """
     y = np.array([m.x_p, m.v_p, m.p_b, m.p_t, spool[0], spool[1]])
     for k, i_v in enumerate(commands):
-        y = integrate_hold(y, k * dt, float(i_v), rig[F_LOAD], dt, n_sub, rig, plant)
+        y = integrate_hold(y, k * dt, float(i_v), rig_vec[F_LOAD], dt, n_sub, rig_vec, plant)
     return y
 
 
 def sampled_force_current(y: np.ndarray, F_target: float, i_start: float, i_limit: float,
-                          dt: float, n_sub: int, rig: np.ndarray, plant: np.ndarray,
+                          dt: float, n_sub: int, rig_vec: np.ndarray, plant: np.ndarray,
                           iterations: int = 4, tolerance: float = 1e-6
                           ) -> tuple[float, float, int]:
     """Current held over ``dt`` that brings the nominal F_p to ``F_target`` [N].
@@ -85,11 +85,11 @@ def sampled_force_current(y: np.ndarray, F_target: float, i_start: float, i_limi
     |G| < ``tolerance`` N or after ``iterations`` model integrations beyond
     the first. Returns (current [A], final |G| [N], integrations used).
     """
-    F_L = rig[F_LOAD]
+    F_L = rig_vec[F_LOAD]
 
     def G(i: float) -> float:
-        z = integrate_hold(y, 0.0, i, F_L, dt, n_sub, rig, plant)
-        return float(pressure_force(z[2], z[3], rig)) - F_target
+        z = integrate_hold(y, 0.0, i, F_L, dt, n_sub, rig_vec, plant)
+        return float(pressure_force(z[2], z[3], rig_vec)) - F_target
 
     i0 = min(max(i_start, -i_limit), i_limit)
     g0 = G(i0)
@@ -183,15 +183,15 @@ class SampledController:
             self.integral = float(values[self.delay])
 
     def _predicted(self, m: Measurement) -> tuple[Measurement, np.ndarray]:
-        rig = self._rig_vector.copy()
-        rig[P_S], rig[P_R] = m.p_S, m.p_R
+        rig_vec = self._rig_vector.copy()
+        rig_vec[P_S], rig_vec[P_R] = m.p_S, m.p_R
         self._y = predict_state(m, list(self._commands)[:self.delay], self.dt, self._n_sub,
-                                rig, self._plant, self._spools[0])
+                                rig_vec, self._plant, self._spools[0])
         if self.delay == 0:
-            return m, rig
+            return m, rig_vec
         y = self._y
         return Measurement(float(y[0]), float(y[1]), float(y[2]), float(y[3]), m.p_S,
-                           m.p_R), rig
+                           m.p_R), rig_vec
 
     def _finish(self, i_unsat: float, w: float, F_pd: float, dF_pd: float, sign: float,
                 e: float) -> ControlOutput:
@@ -207,16 +207,16 @@ class SampledController:
             self._spools.append((float(z[4]), float(z[5])))
         return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
 
-    def _current(self, m: Measurement, rig: np.ndarray, w: float, F_target: float
+    def _current(self, m: Measurement, rig_vec: np.ndarray, w: float, F_target: float
                  ) -> tuple[float, float]:
         i0, sign = linearizing_current(w, m.x_p, m.v_p, m.p_b, m.p_t, m.p_S, m.p_R,
-                                       SIGN_EXACT, 1.0, self._g_min, rig)
+                                       SIGN_EXACT, 1.0, self._g_min, rig_vec)
         if not self.sampled:
             return i0, sign
         y = self._y
         self.last_F_target = F_target
         i, self.last_residual, _ = sampled_force_current(
-            y, F_target, i0, 2.0 * self.rig.i_rated, self.dt, self._n_sub, rig,
+            y, F_target, i0, 2.0 * self.rig.i_rated, self.dt, self._n_sub, rig_vec,
             self._plant, self.iterations)
         return i, (1.0 if i - self.rig.i_v_off >= 0.0 else -1.0)
 
@@ -224,37 +224,37 @@ class SampledController:
         """Current for the reference sample and the (delayed) measurement."""
         if self.structure == "force":
             raise GainError("the force structure takes update_force(F_pd, dF_pd, m)")
-        p, rig = self._predicted(m)
-        self._pred_rig = rig
+        p, rig_vec = self._predicted(m)
+        self._pred_rig = rig_vec
         g = self.gains
         e = p.x_p - ref.x
-        F_p = float(pressure_force(p.p_b, p.p_t, rig))
+        F_p = float(pressure_force(p.p_b, p.p_t, rig_vec))
         if self.structure == "io_linearizing" and self.k_i == 0.0:
             io = self.io
             w = io_force_rate_target(io.k1, io.k2, io.k3, ref.x, ref.dx, ref.ddx, ref.dddx,
-                                     p.x_p, p.v_p, p.p_b, p.p_t, self.rig.F_L, 0.0, rig,
+                                     p.x_p, p.v_p, p.p_b, p.p_t, self.rig.F_L, 0.0, rig_vec,
                                      self.friction_slope_max)
             F_target = F_p + w * self.dt
             F_pd = dF_pd = math.nan
         else:  # cascade (and near-IO with integral action, in its cascade form)
             F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx,
                                                ref.dddx, p.x_p, p.v_p, p.p_b, p.p_t,
-                                               self.rig.F_L, 0.0, rig,
+                                               self.rig.F_L, 0.0, rig_vec,
                                                self.friction_slope_max)
             F_pd -= self.k_i * self.integral
             dF_pd -= self.k_i * e
             w = dF_pd - g.k_o * (F_p - F_pd)
             decay = math.exp(-g.k_o * self.dt)
             F_target = F_pd + dF_pd * self.dt + decay * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig, w, F_target)
+        i_unsat, sign = self._current(p, rig_vec, w, F_target)
         return self._finish(i_unsat, w, F_pd, dF_pd, sign, e)
 
     def update_force(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:
         """Force structure: current for the desired force F_p,d [N] and its rate [N/s]."""
-        p, rig = self._predicted(m)
-        self._pred_rig = rig
-        F_p = float(pressure_force(p.p_b, p.p_t, rig))
+        p, rig_vec = self._predicted(m)
+        self._pred_rig = rig_vec
+        F_p = float(pressure_force(p.p_b, p.p_t, rig_vec))
         w = dF_pd - self.gains.k_o * (F_p - F_pd)
         F_target = F_pd + dF_pd * self.dt + math.exp(-self.gains.k_o * self.dt) * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig, w, F_target)
+        i_unsat, sign = self._current(p, rig_vec, w, F_target)
         return self._finish(i_unsat, w, F_pd, dF_pd, sign, 0.0)
