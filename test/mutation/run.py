@@ -272,7 +272,8 @@ def report(outcomes: list[Outcome], command: str) -> str:
         "mutants that are not equivalent, in every module, and no unexplained survivor.",
         "",
         f"Made by `{command}` (cosmic-ray, the kernels as plain Python with",
-        "`NUMBA_DISABLE_JIT=1`).",
+        "`NUMBA_DISABLE_JIT=1`; about 25 min on 2 cores). The score is the killed share of",
+        "the mutants that are not equivalent; the share of all mutants run stands beside it.",
         "",
         "Mutants inside type annotations are equivalent by construction (the modules",
         "use `from __future__ import annotations`, so annotations are never evaluated);",
@@ -280,8 +281,8 @@ def report(outcomes: list[Outcome], command: str) -> str:
         "are counted apart and left out of the score.",
         "",
         "| target | module | mutants run | not run | killed | equivalent | unexplained | score "
-        "| in annotations | in message text |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| killed of all run | in annotations | in message text |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for o in outcomes:
         if o.error:
@@ -290,6 +291,7 @@ def report(outcomes: list[Outcome], command: str) -> str:
             continue
         lines.append(f"| {o.name} | `{o.module}` | {o.total} | {o.pending} | {o.killed} | "
                      f"{o.equivalent} | {len(o.unexplained)} | {o.score * 100:.1f} % | "
+                     f"{o.killed / o.total * 100 if o.total else 100:.1f} % | "
                      f"{o.annotations} | {o.messages} |")
     lines += ["", f"All targets: {killed} of {total} mutants killed.", ""]
     for o in outcomes:
