@@ -1,35 +1,52 @@
-"""config/controller.yaml states the settings' own defaults, key by key."""
+"""The controller's parameters come from its settings; config/controller.yaml states them."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import yaml
 
+from ehydraulic_control.controller.parameters import (
+    INFO,
+    parameter_specs,
+    settings_from_parameters,
+)
 from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.core.rig import default_rig
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "controller.yaml"
-NODE_ONLY = {"gains_source"}  # a parameter of the node, not of the settings
-RENAMED = {"control_rate_hz": "control_rate"}
-
-
-def _default(key: str, settings: ControllerSettings) -> object:
-    if key in ("k_o", "k_p", "k_v"):
-        return getattr(settings.gains, key)
-    group, _, name = key.partition(".")
-    if name:
-        return getattr(getattr(settings, group), name)
-    value = getattr(settings, RENAMED.get(key, key))
-    if key == "friction_slope_max" and math.isinf(value):
-        return 0.0  # the node's 0 = no bound
-    return value
+M_P = default_rig().m_p
 
 
 def test_every_key_of_the_controller_file_is_the_settings_default():
     params = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
-    defaults = ControllerSettings()
-    keys = [k for k in params if k not in NODE_ONLY]
-    assert len(keys) > 25
-    for key in keys:
-        assert params[key] == _default(key, defaults), key
+    defaults = {s.name: s.default for s in parameter_specs(M_P)}
+    assert len(params) > 25
+    for key, value in params.items():
+        assert key in defaults, f"{key} is no controller parameter"
+        assert value == defaults[key], key
+
+
+def test_the_parameters_round_trip_to_the_settings():
+    specs = parameter_specs(M_P)
+    values = {s.name: s.default for s in specs}
+    assert settings_from_parameters(values.__getitem__, M_P) == ControllerSettings()
+    assert len(specs) == len(INFO)
+    for s in specs:
+        assert s.description.strip(), s.name
+        if isinstance(s.default, str):
+            assert s.default in s.choices, s.name  # every text parameter has its choices
+    changed = dict(values, **{"k_p": 3.0e5, "limits.stale_periods": 7,
+                               "reference.segments": [0.002, 0.1, 0.0, 0.2],
+                               "friction_slope_max": 2000.0, "control_rate_hz": 2000.0})
+    s = settings_from_parameters(changed.__getitem__, M_P)
+    assert s.gains.k_p == 3.0e5 and s.limits.stale_periods == 7
+    assert s.reference.segments == ((0.002, 0.1), (0.0, 0.2))
+    assert s.friction_slope_max == 2000.0 and s.control_rate == 2000.0
+
+
+def test_io_gains_as_the_source():
+    values = {s.name: s.default for s in parameter_specs(M_P)}
+    values["gains_source"] = "io"
+    s = settings_from_parameters(values.__getitem__, M_P)
+    assert s.gains.k_o == __import__("pytest").approx(250.0, rel=1e-9)

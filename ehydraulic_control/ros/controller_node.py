@@ -21,18 +21,14 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.checks import gain_check, warm_up
+from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
 from ehydraulic_control.controller.settings import (
-    ACTIONS,
-    STRUCTURES,
     ControllerSettings,
-    InterlockLimits,
-    ReferenceSettings,
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
-from ehydraulic_control.core.estimation import ESTIMATORS
-from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
+from ehydraulic_control.core.laws import GainError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
-from ehydraulic_control.core.tuning import TuningError, cascade_decompositions, io_gains, io_poles
+from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -50,7 +46,6 @@ from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
 
-GAIN_SOURCES = ("cascade", "io")
 REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
 
 
@@ -99,135 +94,20 @@ class ControllerNode(Node):
     # ------------------------------------------------------------ parameters
 
     def _declare_parameters(self) -> None:
-        d = ControllerSettings()
-        declare(self, "structure", d.structure, "Control structure (force: the inner "
-                "loop (22) alone, tracking a force reference).", choices=STRUCTURES)
-        declare(self, "gains_source", "cascade",
-                "Which gains are the truth: cascade (k_o, k_p, k_v; k1..k3 by Eq. (35)) or "
-                "io (k1, k2, k3; cascade gains by the inverse).", choices=GAIN_SOURCES)
-        declare(self, "k_o", d.gains.k_o, "Force loop gain k_o [1/s].", low=1e-3, high=1e6)
-        declare(self, "k_p", d.gains.k_p, "Position gain k_p [N/m].", low=1e-3, high=1e12)
-        declare(self, "k_v", d.gains.k_v, "Velocity gain k_v [N·s/m].", low=1e-3, high=1e9)
-        io = io_gains(d.gains, self.rig.m_p)  # the defaults' near-IO gains on this rig
-        declare(self, "k1", io.k1, "Near-IO gain k1 [1/s³] (gains_source io).",
-                low=1e-3, high=1e15)
-        declare(self, "k2", io.k2, "Near-IO gain k2 [1/s²] (gains_source io).",
-                low=1e-3, high=1e12)
-        declare(self, "k3", io.k3, "Near-IO gain k3 [1/s] (gains_source io).",
-                low=1e-3, high=1e6)
-        declare(self, "pid.p", d.pid.p, "PID P [A/m].", low=0.0, high=1e4)
-        declare(self, "pid.i", d.pid.i, "PID I [A/(m·s)].", low=0.0, high=1e6)
-        declare(self, "pid.d", d.pid.d, "PID D [A·s/m].", low=0.0, high=1e3)
-        declare(self, "pid.ff", d.pid.ff, "PID velocity feedforward [A·s/m].",
-                low=0.0, high=1e3)
-        declare(self, "pid.d_filter_hz", d.pid.d_filter_hz, "PID derivative filter [Hz].",
-                low=1e-3, high=1e6)
-        declare(self, "pid.anti_windup", d.pid.anti_windup, "PID anti-windup.",
-                choices=("back_calculation", "conditional", "none"))
-        declare(self, "sign_rule", d.sign_rule, "g_F branch rule.", choices=("exact",
-                                                                              "previous"))
-        declare(self, "derivative", d.derivative, "Cascade F_p,d derivative.",
-                choices=("analytic", "numerical"))
-        declare(self, "cutoff_hz", d.cutoff_hz, "Numerical derivative cutoff [Hz].",
-                low=1e-3, high=1e6)
-        declare(self, "control_rate_hz", d.control_rate,
-                "Expected measurement rate; the laws' period is 1/rate [Hz].",
-                low=1.0, high=1e6)
-        declare(self, "velocity_cutoff_hz", d.velocity_cutoff_hz,
-                "velocity_estimator difference: its low-pass [Hz].", low=1e-3, high=1e6)
-        declare(self, "velocity_estimator", d.velocity_estimator,
-                "v_p when the message has none: the filtered position difference, or an "
-                "observer driven by the model's acceleration from the pressures.",
-                choices=ESTIMATORS)
-        declare(self, "velocity_observer_hz", d.velocity_observer_hz,
-                "velocity_estimator observer: its error poles [Hz].", low=1e-3, high=1e6)
+        """The settings' parameters (:mod:`controller.parameters`), then the node's own."""
+        for spec in parameter_specs(self.rig.m_p):
+            declare(self, spec.name, spec.default, spec.description, low=spec.low,
+                    high=spec.high, choices=spec.choices)
         declare(self, "validate_gains", True,
                 "Refuse gains, rates and delays whose nominal closed loop (linearised at "
                 "rest with ZOH and the delay) is unstable or badly damped.")
-        declare(self, "delay_samples", d.delay_samples,
-                "Known transport delay the predictor covers [samples]; 0 = no predictor.",
-                low=0, high=20)
-        declare(self, "sampled_force_loop", d.sampled_force_loop,
-                "Sampled-data force loop: the current that makes the nominal model reach "
-                "the force target at the next sample (io_linearizing, cascade, force).")
-        declare(self, "k_i", d.k_i, "Integral gain on the position error in the outer "
-                "loop [N/(m·s)]; 0 = none.", low=0.0, high=1e12)
-        declare(self, "integral_limit", d.integral_limit,
-                "Clamp of the integral force |k_i ∫e| [N].", low=1e-3, high=1e7)
-        declare(self, "friction_slope_max",
-                0.0 if math.isinf(d.friction_slope_max) else d.friction_slope_max,
-                "Bound on dF_f/dv in the friction feedforward [N·s/m]; 0 = no bound "
-                "(the paper).", low=0.0, high=1e9)
-        r = d.reference
-        declare(self, "reference.type", r.type, "Reference generator.",
-                choices=REFERENCE_TYPES)
-        declare(self, "reference.amplitude", r.amplitude, "Amplitude [m].", low=-0.2, high=0.2)
-        declare(self, "reference.start_time", r.start_time, "Tanh step centre after start [s].",
-                low=0.0, high=1e4)
-        declare(self, "reference.rise_time", r.rise_time, "Tanh step 10-90 % rise [s].",
-                low=1e-4, high=1e3)
-        declare(self, "reference.frequency", r.frequency, "Sine / chirp start frequency [Hz].",
-                low=1e-4, high=1e3)
-        declare(self, "reference.f1", r.f1, "Chirp end frequency [Hz].", low=1e-4, high=1e3)
-        declare(self, "reference.duration", r.duration, "Chirp duration [s].",
-                low=1e-3, high=1e5)
-        declare(self, "reference.segments", [0.0], "Segments as a flat list "
-                "[target_m, duration_s, ...] relative to the start position (newtons "
-                "relative to the start force for the force structure).")
-        declare(self, "reference.force_amplitude", r.force_amplitude,
-                "Force structure: step / sine amplitude [N].", low=-1e6, high=1e6)
-        lim = d.limits
-        for name in ("position_min", "position_max", "pressure_min", "pressure_max",
-                     "tracking_error_max", "force_error_max", "saturation_time_max"):
-            declare(self, f"limits.{name}", float(getattr(lim, name)), f"Interlock {name}.")
-        declare(self, "limits.stale_periods", lim.stale_periods,
-                "Stale-data interlock: periods without a measurement.", low=1, high=100000)
-        for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
-                     "input_action", "saturation_action"):
-            declare(self, f"limits.{name}", getattr(lim, name), f"Interlock {name}.",
-                    choices=ACTIONS)
         declare(self, "autostart", False, "Enable and start at the first measurement.")
 
     def _p(self, name: str, changes: dict[str, object]) -> object:
         return changes[name] if name in changes else self.get_parameter(name).value
 
     def _settings(self, changes: dict[str, object]) -> ControllerSettings:
-        p = self._p
-        m_p = self.rig.m_p
-        if p("gains_source", changes) == "io":
-            io = IOGains(p("k1", changes), p("k2", changes), p("k3", changes))
-            gains = cascade_decompositions(io, m_p)[0].gains
-        else:
-            gains = CascadeGains(p("k_o", changes), p("k_p", changes), p("k_v", changes))
-        pid = PIDGains(p=p("pid.p", changes), i=p("pid.i", changes), d=p("pid.d", changes),
-                       ff=p("pid.ff", changes), d_filter_hz=p("pid.d_filter_hz", changes),
-                       anti_windup=p("pid.anti_windup", changes))
-        flat = list(p("reference.segments", changes))
-        if len(flat) % 2 == 1 and flat != [0.0]:
-            raise GainError("reference.segments must hold pairs [target_m, duration_s, ...]")
-        segments = tuple((float(flat[i]), float(flat[i + 1]))
-                         for i in range(0, len(flat) - 1, 2))
-        reference = ReferenceSettings(
-            type=p("reference.type", changes), amplitude=p("reference.amplitude", changes),
-            start_time=p("reference.start_time", changes),
-            rise_time=p("reference.rise_time", changes),
-            frequency=p("reference.frequency", changes), f1=p("reference.f1", changes),
-            duration=p("reference.duration", changes), segments=segments,
-            force_amplitude=p("reference.force_amplitude", changes))
-        limits = InterlockLimits(**{
-            name: p(f"limits.{name}", changes)
-            for name in InterlockLimits.__dataclass_fields__})
-        return ControllerSettings(
-            structure=p("structure", changes), gains=gains, pid=pid,
-            sign_rule=p("sign_rule", changes), derivative=p("derivative", changes),
-            cutoff_hz=p("cutoff_hz", changes), control_rate=p("control_rate_hz", changes),
-            velocity_cutoff_hz=p("velocity_cutoff_hz", changes),
-            velocity_estimator=p("velocity_estimator", changes),
-            velocity_observer_hz=p("velocity_observer_hz", changes), reference=reference,
-            limits=limits, delay_samples=p("delay_samples", changes),
-            sampled_force_loop=p("sampled_force_loop", changes), k_i=p("k_i", changes),
-            integral_limit=p("integral_limit", changes),
-            friction_slope_max=p("friction_slope_max", changes) or math.inf)
+        return settings_from_parameters(lambda name: self._p(name, changes), self.rig.m_p)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         if not hasattr(self, "core"):

@@ -1,0 +1,194 @@
+"""The controller's ROS parameters, made from the settings dataclasses (no rclpy).
+
+Names and defaults come from the fields of :class:`ControllerSettings` and
+of its parts (``pid.*``, ``reference.*``, ``limits.*``; the cascade gains
+k_o, k_p, k_v without prefix); the units, ranges and descriptions from
+:data:`INFO`, one line per parameter; the choices from the lists that
+validate them. :func:`settings_from_parameters` is the way back. A field
+without an INFO line, or an INFO line without a field, is an error at import.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+
+from ehydraulic_control.controller.settings import (
+    ACTIONS,
+    STRUCTURES,
+    ControllerSettings,
+    InterlockLimits,
+    ReferenceSettings,
+)
+from ehydraulic_control.core.estimation import ESTIMATORS
+from ehydraulic_control.core.laws import (
+    ANTI_WINDUP,
+    DERIVATIVES,
+    SIGN_RULES,
+    CascadeGains,
+    GainError,
+    IOGains,
+    PIDGains,
+)
+from ehydraulic_control.core.reference import REFERENCE_TYPES
+from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
+
+__all__ = ["GAIN_SOURCES", "INFO", "ParamSpec", "parameter_specs", "settings_from_parameters"]
+
+GAIN_SOURCES = ("cascade", "io")
+RENAMED = {"control_rate": "control_rate_hz"}  # field → parameter, where the unit is named
+GROUPS = {"pid": PIDGains, "reference": ReferenceSettings, "limits": InterlockLimits}
+
+#: parameter → (description with its unit, low, high); None: no range
+INFO: dict[str, tuple[str, float | None, float | None]] = {
+    "structure": ("Control structure (force: the inner loop (22) alone, tracking a force "
+                  "reference).", None, None),
+    "gains_source": ("Which gains are the truth: cascade (k_o, k_p, k_v; k1..k3 by Eq. (35)) "
+                     "or io (k1, k2, k3; cascade gains by the inverse).", None, None),
+    "k_o": ("Force loop gain k_o [1/s].", 1e-3, 1e6),
+    "k_p": ("Position gain k_p [N/m].", 1e-3, 1e12),
+    "k_v": ("Velocity gain k_v [N·s/m].", 1e-3, 1e9),
+    "k1": ("Near-IO gain k1 [1/s³] (gains_source io).", 1e-3, 1e15),
+    "k2": ("Near-IO gain k2 [1/s²] (gains_source io).", 1e-3, 1e12),
+    "k3": ("Near-IO gain k3 [1/s] (gains_source io).", 1e-3, 1e6),
+    "pid.p": ("PID P [A/m].", 0.0, 1e4),
+    "pid.i": ("PID I [A/(m·s)].", 0.0, 1e6),
+    "pid.d": ("PID D [A·s/m].", 0.0, 1e3),
+    "pid.ff": ("PID velocity feedforward [A·s/m].", 0.0, 1e3),
+    "pid.d_filter_hz": ("PID derivative filter [Hz].", 1e-3, 1e6),
+    "pid.anti_windup": ("PID anti-windup.", None, None),
+    "pid.tracking_time_s": ("PID back-calculation tracking time [s].", 1e-6, 1e3),
+    "sign_rule": ("g_F branch rule.", None, None),
+    "derivative": ("Cascade F_p,d derivative.", None, None),
+    "cutoff_hz": ("Numerical derivative cutoff [Hz].", 1e-3, 1e6),
+    "control_rate_hz": ("Expected measurement rate; the laws' period is 1/rate [Hz].",
+                        1.0, 1e6),
+    "velocity_cutoff_hz": ("velocity_estimator difference: its low-pass [Hz].", 1e-3, 1e6),
+    "velocity_estimator": ("v_p when the message has none: the filtered position "
+                           "difference, or an observer driven by the model's acceleration "
+                           "from the pressures.", None, None),
+    "velocity_observer_hz": ("velocity_estimator observer: its error poles [Hz].",
+                             1e-3, 1e6),
+    "setpoint_bandwidth_hz": ("/controller/setpoint prefilter bandwidth [Hz].", 1e-3, 1e3),
+    "delay_samples": ("Known transport delay the predictor covers [samples]; 0 = no "
+                      "predictor.", 0, 20),
+    "sampled_force_loop": ("Sampled-data force loop: the current that makes the nominal "
+                           "model reach the force target at the next sample "
+                           "(io_linearizing, cascade, force).", None, None),
+    "k_i": ("Integral gain on the position error in the outer loop [N/(m·s)]; 0 = none.",
+            0.0, 1e12),
+    "integral_limit": ("Clamp of the integral force |k_i ∫e| [N].", 1e-3, 1e7),
+    "friction_slope_max": ("Bound on dF_f/dv in the friction feedforward [N·s/m]; 0 = no "
+                           "bound (the paper).", 0.0, 1e9),
+    "reference.type": ("Reference generator.", None, None),
+    "reference.amplitude": ("Amplitude [m].", -0.2, 0.2),
+    "reference.start_time": ("Tanh step centre after start [s].", 0.0, 1e4),
+    "reference.rise_time": ("Tanh step 10-90 % rise [s].", 1e-4, 1e3),
+    "reference.frequency": ("Sine / chirp start frequency [Hz].", 1e-4, 1e3),
+    "reference.f1": ("Chirp end frequency [Hz].", 1e-4, 1e3),
+    "reference.duration": ("Chirp duration [s].", 1e-3, 1e5),
+    "reference.segments": ("Segments as a flat list [target_m, duration_s, ...] relative to "
+                           "the start position (newtons relative to the start force for the "
+                           "force structure).", None, None),
+    "reference.force_amplitude": ("Force structure: step / sine amplitude [N].", -1e6, 1e6),
+    "limits.position_min": ("Interlock: lowest position [m].", None, None),
+    "limits.position_max": ("Interlock: highest position [m].", None, None),
+    "limits.position_action": ("Interlock action beyond the position limits.", None, None),
+    "limits.pressure_min": ("Interlock: lowest chamber pressure [Pa].", None, None),
+    "limits.pressure_max": ("Interlock: highest chamber pressure [Pa].", None, None),
+    "limits.pressure_action": ("Interlock action beyond the pressure limits.", None, None),
+    "limits.tracking_error_max": ("Interlock: largest |x_p − x_d| in RUN [m].", None, None),
+    "limits.force_error_max": ("Interlock, force structure: largest |F_p − F_p,d| in RUN [N].",
+                               None, None),
+    "limits.tracking_action": ("Interlock action on a tracking or force error.", None, None),
+    "limits.stale_periods": ("Stale-data interlock: periods without a measurement.", 1, 100000),
+    "limits.stale_action": ("Interlock action on stale data.", None, None),
+    "limits.input_action": ("Interlock action on malformed or non-finite input.", None, None),
+    "limits.saturation_time_max": ("Interlock: longest time at the current limit [s].",
+                                   None, None),
+    "limits.saturation_action": ("Interlock action on a long saturation.", None, None),
+}
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "structure": STRUCTURES, "gains_source": GAIN_SOURCES, "sign_rule": tuple(SIGN_RULES),
+    "derivative": DERIVATIVES, "velocity_estimator": ESTIMATORS,
+    "pid.anti_windup": ANTI_WINDUP, "reference.type": REFERENCE_TYPES,
+    **{f"limits.{f.name}": ACTIONS for f in fields(InterlockLimits) if f.name.endswith("_action")},
+}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, default, description, range and choices."""
+
+    name: str
+    default: object
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+
+
+def _to_parameter(name: str, value: object) -> object:
+    """A settings value as a ROS parameter holds it."""
+    if name == "friction_slope_max" and math.isinf(value):
+        return 0.0  # 0 = no bound
+    if name == "reference.segments":
+        return [float(x) for pair in value for x in pair] or [0.0]
+    return value
+
+
+def _defaults(m_p: float) -> dict[str, object]:
+    """Every parameter's default, from ``ControllerSettings()``, in declaration order."""
+    d = ControllerSettings()
+    out: dict[str, object] = {}
+    for f in fields(ControllerSettings):
+        if f.name == "gains":
+            out["gains_source"] = "cascade"
+            out |= {g.name: getattr(d.gains, g.name) for g in fields(CascadeGains)}
+            io = io_gains(d.gains, m_p)  # the default gains' near-IO reading on this rig
+            out |= {"k1": io.k1, "k2": io.k2, "k3": io.k3}
+        elif f.name in GROUPS:
+            part = getattr(d, f.name)
+            out |= {f"{f.name}.{g.name}": getattr(part, g.name) for g in fields(GROUPS[f.name])}
+        else:
+            out[RENAMED.get(f.name, f.name)] = getattr(d, f.name)
+    return {name: _to_parameter(name, value) for name, value in out.items()}
+
+
+def parameter_specs(m_p: float) -> list[ParamSpec]:
+    """The controller's parameters for a rig of mass ``m_p`` (the k1..k3 defaults)."""
+    specs = []
+    for name, default in _defaults(m_p).items():
+        description, low, high = INFO[name]
+        specs.append(ParamSpec(name, default, description, low, high, CHOICES.get(name, ())))
+    return specs
+
+
+def settings_from_parameters(value: Callable[[str], object], m_p: float) -> ControllerSettings:
+    """The settings the parameters describe (``value(name)``); a bad one raises GainError."""
+    if value("gains_source") == "io":
+        io = IOGains(value("k1"), value("k2"), value("k3"))
+        gains = cascade_decompositions(io, m_p)[0].gains
+    else:
+        gains = CascadeGains(*(value(g.name) for g in fields(CascadeGains)))
+    parts: dict[str, object] = {}
+    for group, cls in GROUPS.items():
+        kwargs = {g.name: value(f"{group}.{g.name}") for g in fields(cls)}
+        if group == "reference":
+            flat = list(kwargs["segments"])
+            if len(flat) % 2 == 1 and flat != [0.0]:
+                raise GainError("reference.segments must hold pairs [target_m, duration_s, ...]")
+            kwargs["segments"] = tuple((float(flat[i]), float(flat[i + 1]))
+                                       for i in range(0, len(flat) - 1, 2))
+        parts[group] = cls(**kwargs)
+    plain = {f.name: value(RENAMED.get(f.name, f.name)) for f in fields(ControllerSettings)
+             if f.name != "gains" and f.name not in GROUPS}
+    plain["friction_slope_max"] = plain["friction_slope_max"] or math.inf
+    return ControllerSettings(gains=gains, **parts, **plain)
+
+
+_missing = set(_defaults(1.0)) ^ set(INFO)
+if _missing:  # a field without its line, or a line without its field
+    raise RuntimeError(f"controller parameters without INFO or field: {sorted(_missing)}")
