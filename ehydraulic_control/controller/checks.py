@@ -9,7 +9,10 @@ import numpy as np
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
+from ehydraulic_control.core.loop_poles import largest_stable_pole, loop_check
+from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = ["gain_check", "largest_stable_a", "loop_poles", "warm_up"]
 
@@ -17,9 +20,6 @@ __all__ = ["gain_check", "largest_stable_a", "loop_poles", "warm_up"]
 def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
                      delay: int | None = None) -> float:
     """The largest a (all poles at −a by (36)) whose loop passes at the settings' rate."""
-    from ehydraulic_control.core.loop_poles import largest_stable_pole
-    from ehydraulic_control.core.tuning import cascade_gains
-
     return largest_stable_pole(
         lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
         rig, settings.control_rate, settings.delay_samples if delay is None else delay)
@@ -28,8 +28,6 @@ def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
 def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None):
     """:func:`loop_poles.loop_check` of the settings' law; ``delay``: the loop's transport
     delay when it differs from the one the law predicts (``delay_samples``)."""
-    from ehydraulic_control.core.loop_poles import loop_check
-
     return loop_check(lambda r: make_law(r, settings), rig, settings.control_rate,
                       settings.delay_samples if delay is None else delay)
 
@@ -73,8 +71,6 @@ def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:
     A node calls this before it subscribes: the first real cycle must not
     stall for the compiler (a stall trips the stale-data interlock).
     """
-    from ehydraulic_control.core.model import static_equilibrium
-
     p_b, p_t, _ = static_equilibrium(rig)
     for structure in {settings.structure, "io_linearizing"}:
         core = ControllerCore(rig, replace(settings, structure=structure))

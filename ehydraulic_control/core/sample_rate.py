@@ -47,6 +47,7 @@ from ehydraulic_control.core.laws import (
 from ehydraulic_control.core.limits import saturate
 from ehydraulic_control.core.model import F_LOAD, P_R, P_S, pressure_force
 from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.tuning import io_gains
 
 __all__ = ["SAMPLED_STRUCTURES", "SampledController", "predict_state",
            "sampled_force_current"]
@@ -158,8 +159,6 @@ class SampledController:
 
     @property
     def io(self) -> IOGains:
-        from ehydraulic_control.core.tuning import io_gains
-
         return io_gains(self.gains, self.rig.m_p)
 
     def reset(self) -> None:
