@@ -1,6 +1,6 @@
 """The ``virtual_rig`` executable: the simulated rig as CANopen devices on a python-can bus.
 
-A CiA 408 valve amplifier and a CiA 401 input module (:class:`can_devices.VirtualDevices`)
+A CiA 408 valve amplifier and a CiA 401 input module (:class:`virtual_devices.VirtualDevices`)
 with the plant behind them, so that controller ↔ can_bridge ↔ CAN ↔ virtual_rig
 runs with no hardware. It publishes no measurement topics (the bridge does);
 its parameters inject faults live and /diagnostics reports its state.
@@ -51,10 +51,10 @@ class VirtualRigNode(Node):
             rig = rig_or_default(rig_file)
         except (ConfigError, RigParameterError) as exc:
             raise SystemExit(f"virtual_rig: {exc}") from None
-        self.rig = VirtualDevices(devices, BusSettings(interface=interface, channel=channel),
+        self.devices = VirtualDevices(devices, BusSettings(interface=interface, channel=channel),
                               PlantSimulator(rig, 1.0 / rate))
         try:
-            self.rig.open()
+            self.devices.open()
         except Exception as exc:
             raise SystemExit(f"virtual_rig: cannot open {interface}:{channel}: {exc}") \
                 from None
@@ -67,21 +67,21 @@ class VirtualRigNode(Node):
     def _on_parameters(self, parameters) -> SetParametersResult:
         for p in parameters:
             if p.name == "fault.heartbeat_stop":
-                self.rig.stop_heartbeat(bool(p.value))
+                self.devices.stop_heartbeat(bool(p.value))
             elif p.name == "fault.emcy_code" and p.value:
-                self.rig.emcy(int(p.value))
+                self.devices.emcy(int(p.value))
             elif p.name == "fault.cable_break":
                 if p.value not in CHANNELS:
                     return SetParametersResult(successful=False,
                                                reason=f"fault.cable_break must be one of "
                                                       f"{CHANNELS}")
-                self.rig.cable_break = set() if p.value == "none" else {p.value}
+                self.devices.cable_break = set() if p.value == "none" else {p.value}
             elif p.name == "fault.garbage":
-                self.rig.garbage = bool(p.value)
+                self.devices.garbage = bool(p.value)
         return SetParametersResult(successful=True)
 
     def _publish_diagnostics(self) -> None:
-        r = self.rig
+        r = self.devices
         faults = [n for n, on in (("heartbeat_stop", r.heartbeat_stopped),
                                   ("garbage", r.garbage)) if on] + \
             [f"cable_break {c}" for c in sorted(r.cable_break)]
@@ -93,7 +93,7 @@ class VirtualRigNode(Node):
             diagnostic_status("virtual_rig", level, f"valve {r.valve_sm.state}", values)]))
 
     def destroy_node(self) -> None:
-        self.rig.close()
+        self.devices.close()
         super().destroy_node()
 
 
