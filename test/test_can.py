@@ -56,8 +56,8 @@ class Chain:
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
                                command_timeout_s=0.05, sync_mode=sync_mode)
         self.sim = PlantSimulator(RIG, 1e-3)
-        self.rig = VirtualDevices(self.devices, self.bus, self.sim)
-        self.rig.open()
+        self.virtual = VirtualDevices(self.devices, self.bus, self.sim)
+        self.virtual.open()
         settings = ControllerSettings(structure=structure, delay_samples=delay)
         warm_up(RIG, settings)  # as the node does: no compiler stall in the first cycles
         self.core = ControllerCore(RIG, settings)
@@ -88,7 +88,7 @@ class Chain:
     def close(self) -> None:
         self.bridge.stop()
         self.bridge.close()
-        self.rig.close()
+        self.virtual.close()
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
@@ -188,31 +188,31 @@ def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     for _ in range(50):
         c.bridge.command(1e-3)
         time.sleep(0.002)
-    assert c.rig.setpoint == current_to_setpoint(1e-3, 0.01)[0]
-    c.rig.stop_heartbeat()
+    assert c.virtual.setpoint == current_to_setpoint(1e-3, 0.01)[0]
+    c.virtual.stop_heartbeat()
     assert _wait(lambda: bool(c.bridge.check()) and "heartbeat" in c.bridge.fault,
                  5 * HEARTBEAT_TIMEOUT_S)
     assert "valve (node 1)" in c.bridge.fault
-    assert _wait(lambda: c.rig.setpoint == 0 and c.rig.valve_sm.state == "DISABLED")
+    assert _wait(lambda: c.virtual.setpoint == 0 and c.virtual.valve_sm.state == "DISABLED")
     n, syncs = c.bridge.counters.samples, c.bridge.counters.sync
     # 20 more SYNCs answered by the devices: none became a sample while faulted
     assert _wait(lambda: c.bridge.counters.sync >= syncs + 20)
     assert c.bridge.counters.samples == n  # no stale measurements while faulted
-    assert not c.bridge.command(2e-3) and c.rig.setpoint == 0
+    assert not c.bridge.command(2e-3) and c.virtual.setpoint == 0
     ok, message = c.bridge.reset()
     assert not ok and "still silent" in message
-    c.rig.stop_heartbeat(False)
+    c.virtual.stop_heartbeat(False)
     assert _wait(lambda: c.bridge.reset()[0], 5 * HEARTBEAT_TIMEOUT_S)  # once heard again
     assert c.bridge.command(1e-3)
-    assert _wait(lambda: c.rig.valve_sm.state == "ACTIVE" and c.rig.setpoint > 0)
+    assert _wait(lambda: c.virtual.valve_sm.state == "ACTIVE" and c.virtual.setpoint > 0)
     # EMCY: the valve goes to FAULT, the bridge latches the code
-    c.rig.emcy(0x5030)
+    c.virtual.emcy(0x5030)
     assert _wait(lambda: "EMCY" in c.bridge.fault)
     assert "code 0x5030" in c.bridge.fault and "valve (node 1)" in c.bridge.fault
-    assert c.rig.valve_sm.state == "FAULT" and c.rig.command == 0.0  # fail-safe spool
+    assert c.virtual.valve_sm.state == "FAULT" and c.virtual.command == 0.0  # fail-safe spool
     assert c.bridge.reset()[0]
     c.bridge.command(1e-3)
-    assert _wait(lambda: c.rig.valve_sm.state == "ACTIVE")
+    assert _wait(lambda: c.virtual.valve_sm.state == "ACTIVE")
 
 
 def test_command_timeout_clamp_cable_break_and_garbage(chain):
@@ -220,20 +220,20 @@ def test_command_timeout_clamp_cable_break_and_garbage(chain):
     c.bridge.start()
     c.bridge.command(0.5)  # 50 times the rated current
     assert c.bridge.counters.clamped == 1
-    assert _wait(lambda: c.rig.setpoint == 16384)
+    assert _wait(lambda: c.virtual.setpoint == 16384)
     assert _wait(lambda: any("no command" in e for e in c.bridge.check()), 1.0)
-    assert _wait(lambda: c.rig.valve_sm.state == "HOLD" and c.rig.setpoint == 0)
-    assert c.rig.command == 0.0  # HOLD: null spool
-    c.rig.cable_break = {"p_b"}
+    assert _wait(lambda: c.virtual.valve_sm.state == "HOLD" and c.virtual.setpoint == 0)
+    assert c.virtual.command == 0.0  # HOLD: null spool
+    c.virtual.cable_break = {"p_b"}
     assert _wait(lambda: c.samples and c.samples[-1].problems, 1.0)
     last = c.samples[-1]
     assert np.isnan(last.p_b) and "p_b: cable break" in last.problems[0]
     assert np.isfinite(last.x_p)
-    c.rig.cable_break = set()
-    c.rig.garbage = True
+    c.virtual.cable_break = set()
+    c.virtual.garbage = True
     assert _wait(lambda: c.bridge.counters.unknown_frames > 5
                  and c.bridge.counters.wrong_length > 5, 2.0)
-    c.rig.garbage = False
+    c.virtual.garbage = False
     assert not c.bridge.fault  # ignored, only counted
 
 
@@ -261,7 +261,7 @@ def test_deactivate_sends_zero_and_disable_last(chain):
     assert 0x080 in ids and 0x201 in ids
     assert max(i for i, cid in enumerate(ids) if cid == 0x080) < \
         max(i for i, cid in enumerate(ids) if cid == 0x201)
-    assert c.rig.valve_sm.state == "DISABLED" and c.rig.setpoint == 0
+    assert c.virtual.valve_sm.state == "DISABLED" and c.virtual.setpoint == 0
 
 
 def _broken(tmp_path, edit) -> Path:
@@ -322,7 +322,7 @@ def test_bus_errors_are_reported_and_the_bus_reopens(chain):
     c.bridge.start()
     n = c.bridge.counters.samples
     assert _wait(lambda: c.bridge.counters.samples > n + 20)
-    assert c.bridge.command(1e-3) and _wait(lambda: c.rig.setpoint > 0)
+    assert c.bridge.command(1e-3) and _wait(lambda: c.virtual.setpoint > 0)
 
 
 def test_position_from_a_cia406_encoder(chain):
@@ -336,8 +336,8 @@ def test_position_from_a_cia406_encoder(chain):
     assert np.max(np.abs(e)) < 1e-3  # the PID tracks the step through the encoder
     assert c.bridge.counters.samples >= 300 and not c.bridge.fault
     assert abs(c.samples[-1].x_p - c.sim.read().x_p) < 5e-4  # µm counts, one SYNC behind
-    assert c.rig.encoder is not None
-    c.rig.encoder.nmt.stop_heartbeat()
+    assert c.virtual.encoder is not None
+    c.virtual.encoder.nmt.stop_heartbeat()
     assert _wait(lambda: bool(c.bridge.check()) and "encoder (node 3)" in c.bridge.fault, 2.0)
 
 

@@ -33,9 +33,9 @@ def _bridge_node(domain: int, *extra: str):
     folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-node-"))
     device_file = simulated_device_file(folder, 1.0, CONFIG / "can_devices.yaml")
     devices = load_devices(device_file)
-    rig = VirtualDevices(devices, BusSettings(interface="virtual", channel="nodebus"),
+    virtual = VirtualDevices(devices, BusSettings(interface="virtual", channel="nodebus"),
                      PlantSimulator(default_rig(), 1e-3))
-    rig.open()
+    virtual.open()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, args=[
         "--ros-args", "-p", "interface:=virtual", "-p", "channel:=nodebus",
@@ -44,12 +44,12 @@ def _bridge_node(domain: int, *extra: str):
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:
-        yield node, executor, rig
+        yield node, executor, virtual
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
-        rig.close()
+        virtual.close()
         shutil.rmtree(folder, ignore_errors=True)
 
 
