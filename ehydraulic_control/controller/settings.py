@@ -106,7 +106,7 @@ class ControllerSettings:
     setpoint_bandwidth_hz: float = 5.0
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
     limits: InterlockLimits = field(default_factory=InterlockLimits)
-    # the sample-rate additions (sampled.py); all off = the paper's continuous laws
+    # the sample-rate additions (core.sample_rate); all off = the paper's continuous laws
     delay_samples: int = 0
     sampled_force_loop: bool = False
     k_i: float = 0.0

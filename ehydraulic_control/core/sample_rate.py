@@ -169,7 +169,7 @@ class SampledController:
                                                          maxlen=self.delay + 1)
         self.integral = 0.0
 
-    # the closed-loop linearisation of discrete.py perturbs these
+    # the closed-loop linearisation of loop_poles.py perturbs these
     def law_state(self) -> np.ndarray:
         """Commands in flight (the predictor's) and the integral when k_i > 0."""
         integral = [self.integral] if self.k_i > 0.0 else []

@@ -3,7 +3,7 @@
 A managed (rclpy.lifecycle) node. configure: load and check the device file
 (its errors fail the transition, naming the entry) and open the python-can
 bus. activate: SDO set-up, PDO mappings, NMT start, SYNC at the control
-rate, valve DISABLED → HOLD → ACTIVE (:class:`can_bridge_core.CanBridge`).
+rate, valve DISABLED → HOLD → ACTIVE (:class:`canopen.master.CanBridge`).
 deactivate and shutdown: set-point 0 and DISABLED on the bus before the
 SYNC stops and the bus closes. ``sync_mode: lockstep`` (a simulated rig
 only) waits for each sample's answer before the next SYNC and publishes
