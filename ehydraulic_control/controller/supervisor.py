@@ -26,10 +26,14 @@ from ehydraulic_control.core.reference import Hold
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
-__all__ = ["STATES", "STATE_CODES", "ControllerCore", "StepResult"]
+__all__ = ["CAUSE_CODES", "FAULT_CAUSES", "STATES", "STATE_CODES", "ControllerCore", "StepResult"]
 
 STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
 STATE_CODES = {name: n for n, name in enumerate(STATES)}
+#: what latched FAULT; its index is the ``cause`` value of /controller/status
+FAULT_CAUSES = ("none", "position", "pressure", "tracking_error", "force_error", "saturation",
+                "stale_data", "bad_input", "external")
+CAUSE_CODES = {name: n for n, name in enumerate(FAULT_CAUSES)}
 
 
 class _PrefilteredSetpoint:
@@ -58,6 +62,7 @@ class ControllerCore:
         self.state = "DISABLED"
         self.fault_cause = ""
         self.fault_action = ""
+        self.fault_code = 0  # CAUSE_CODES
         self._ref = None
         self._ref_t0 = 0.0
         self._hold_position = 0.0
@@ -157,8 +162,17 @@ class ControllerCore:
         self.state = "DISABLED"
         self.fault_cause = ""
         self.fault_action = ""
+        self.fault_code = 0
         self._saturated_since = None
         return True, f"fault cleared ({cause}): DISABLED"
+
+    def status_values(self) -> dict[str, float]:
+        """The status between measurements (a state change, or no input): state, cause,
+        the last position, and the current the state allows without a new sample."""
+        idle = self.state == "DISABLED" or self.state == "FAULT"
+        return {"state": float(STATE_CODES[self.state]), "cause": float(self.fault_code),
+                "x_p": math.nan if self._last_x is None else self._last_x,
+                "i_v": 0.0 if idle else math.nan}
 
     def set_setpoint(self, x: float) -> None:
         """Track setpoints through the 4th-order prefilter (RUN, from the present position)."""
@@ -180,11 +194,13 @@ class ControllerCore:
         self.law.reset()
         self.state = "HOLD"
 
-    def trip(self, cause: str, action: str) -> None:
-        """Latch FAULT with ``action`` (hold the position or zero current)."""
+    def trip(self, cause: str, action: str, kind: str = "external") -> None:
+        """Latch FAULT with ``action`` (hold the position or zero current); ``kind`` is one
+        of :data:`FAULT_CAUSES`."""
         if self.state == "FAULT":
             return
         self.fault_cause = cause
+        self.fault_code = CAUSE_CODES[kind]
         self.fault_action = "disable" if self.force_mode else action
         if self.fault_action == "hold" and self._last_x is not None:
             self._hold_position = self._last_x
@@ -202,12 +218,13 @@ class ControllerCore:
         age = now - self.last_measurement_time
         if age > limit:
             self.trip(f"stale sensor data: no measurement for {age * 1e3:.1f} ms "
-                      f"(limit {limit * 1e3:.1f} ms)", self.settings.limits.stale_action)
+                      f"(limit {limit * 1e3:.1f} ms)", self.settings.limits.stale_action,
+                      "stale_data")
 
     def bad_input(self, reason: str) -> float:
         """A malformed or non-finite message: trip (unless disabled); current to output."""
         if self.state not in ("DISABLED", "FAULT"):
-            self.trip(f"bad input: {reason}", self.settings.limits.input_action)
+            self.trip(f"bad input: {reason}", self.settings.limits.input_action, "bad_input")
         return 0.0
 
     def step(self, t: float, x_p: float, v_p: float | None, p_b: float, p_t: float,
@@ -223,12 +240,13 @@ class ControllerCore:
         if self.state not in ("DISABLED", "FAULT"):
             if not lim.position_min <= x_p <= lim.position_max:
                 self.trip(f"position {x_p:.6f} m outside soft limits "
-                          f"[{lim.position_min}, {lim.position_max}] m", lim.position_action)
+                          f"[{lim.position_min}, {lim.position_max}] m", lim.position_action,
+                          "position")
             for name, p in (("p_b", p_b), ("p_t", p_t)):
                 if not lim.pressure_min <= p <= lim.pressure_max:
                     self.trip(f"pressure {name} = {p:.4g} Pa outside "
                               f"[{lim.pressure_min:.4g}, {lim.pressure_max:.4g}] Pa",
-                              lim.pressure_action)
+                              lim.pressure_action, "pressure")
         m = Measurement(x_p, v, p_b, p_t, self.rig.p_S if p_S is None else p_S,
                         self.rig.p_R if p_R is None else p_R)
         ref = ReferenceSample(x_p, 0.0, 0.0, 0.0)
@@ -242,10 +260,12 @@ class ControllerCore:
             if self.state == "RUN" and self.force_mode:
                 if abs(F_p - ref.x) > lim.force_error_max:
                     self.trip(f"force error {abs(F_p - ref.x):.1f} N beyond "
-                              f"{lim.force_error_max:.1f} N", lim.tracking_action)
+                              f"{lim.force_error_max:.1f} N", lim.tracking_action,
+                              "force_error")
             elif self.state == "RUN" and abs(x_p - ref.x) > lim.tracking_error_max:
                 self.trip(f"tracking error {abs(x_p - ref.x) * 1e3:.3f} mm beyond "
-                          f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action)
+                          f"{lim.tracking_error_max * 1e3:.3f} mm", lim.tracking_action,
+                          "tracking_error")
                 if self.fault_action == "hold":
                     ref = self._ref(0.0)
             if self.force_mode:
@@ -258,7 +278,8 @@ class ControllerCore:
                     self._saturated_since = t
                 elif t - self._saturated_since > lim.saturation_time_max:
                     self.trip(f"current saturated for {t - self._saturated_since:.3f} s "
-                              f"(limit {lim.saturation_time_max} s)", lim.saturation_action)
+                              f"(limit {lim.saturation_time_max} s)", lim.saturation_action,
+                              "saturation")
             else:
                 self._saturated_since = None
         if self.state == "FAULT" and self.fault_action == "disable":
@@ -275,7 +296,7 @@ class ControllerCore:
             "F_p": F_p,
             "F_pd": out.F_pd if out is not None else math.nan,
             "i_unsat": out.i_unsat if out is not None else 0.0, "i_v": i_v,
-            "state": float(STATE_CODES[self.state]),
+            "state": float(STATE_CODES[self.state]), "cause": float(self.fault_code),
         }
         return StepResult(i_v, values)
 

@@ -8,6 +8,7 @@ Times are the messages' header stamps (simulated time in a lockstep run).
 from __future__ import annotations
 
 import itertools
+import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -56,6 +57,8 @@ class RunData:
     counts: dict[str, int] = field(default_factory=dict)
     truncated: bool = False
     truncation_reason: str = ""
+    #: status between cycles (a state change, or no input): (t [s], state, cause code)
+    events: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 def _stamp(msg) -> float:
@@ -82,6 +85,7 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
     status_rows: list[tuple[float, dict[str, float]]] = []
     pressure_rows: list[tuple[float, dict[str, float]]] = []
     changes: list[GainChange] = []
+    events: list[tuple[float, float, float]] = []
     counts: dict[str, int] = {}
     topics = (STATUS_TOPIC, PRESSURES_TOPIC, PARAMETER_EVENTS_TOPIC, JOINT_STATES_TOPIC)
     items = read_messages(path, topics, report)
@@ -93,7 +97,12 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
         counts[item.topic] = counts.get(item.topic, 0) + 1
         msg = item.message
         if item.topic == STATUS_TOPIC:
-            status_rows.append((_stamp(msg), dict(zip(msg.name, msg.position, strict=False))))
+            values = dict(zip(msg.name, msg.position, strict=False))
+            if "x_d" in values:  # a control cycle
+                status_rows.append((_stamp(msg), values))
+            else:  # announced between cycles
+                events.append((_stamp(msg), values.get("state", math.nan),
+                               values.get("cause", math.nan)))
         elif item.topic == PRESSURES_TOPIC:
             pressure_rows.append((_stamp(msg), dict(zip(msg.name, msg.effort, strict=False))))
         elif item.topic == PARAMETER_EVENTS_TOPIC and msg.node == node_name:
@@ -110,7 +119,7 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
     status_t, status = _series(status_rows)
     pressures_t, pressures = _series(pressure_rows) if pressure_rows else (np.empty(0), {})
     return RunData(str(path), status_t, status, pressures_t, pressures, changes, counts,
-                   report.truncated, report.reason)
+                   report.truncated, report.reason, sorted(events))
 
 
 def segment_metrics(run: RunData, boundaries: Iterable[float], i_rated: float | None = None,

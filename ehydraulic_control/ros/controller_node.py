@@ -11,6 +11,7 @@ next cycle, all together.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -87,6 +88,10 @@ class ControllerNode(Node):
         self._epoch_ns: int | None = None  # whole second of the first measurement stamp
         self.counters = {"cycles": 0, "bad_messages": 0}
         self.last_problem = ""
+        self._announced = self.core.state  # the state the last status said
+        self._last_status = 0.0  # monotonic time of the last status
+        self._idle_period = 1.0 / self.get_parameter("status_idle_hz").value
+        self.create_timer(self._idle_period, self._on_idle_timer)
         self.create_timer(0.01, self._on_stale_timer)
         self.create_timer(1.0, self._publish_diagnostics)
         self._log_gains()
@@ -102,6 +107,9 @@ class ControllerNode(Node):
                 "Refuse gains, rates and delays whose nominal closed loop (linearised at "
                 "rest with ZOH and the delay) is unstable or badly damped.")
         declare(self, "autostart", False, "Enable and start at the first measurement.")
+        declare(self, "status_idle_hz", 10.0, "Status rate while no measurement arrives "
+                "[Hz], so that a viewer never reads a stale state.", low=0.1, high=1000.0,
+                read_only=True)
 
     def _p(self, name: str, changes: dict[str, object]) -> object:
         return changes[name] if name in changes else self.get_parameter(name).value
@@ -212,16 +220,39 @@ class ControllerNode(Node):
         self.get_logger().error(reason, throttle_duration_sec=1.0)
         i_v = self.core.bad_input(reason)
         if msg is not None:
-            self._publish(msg, i_v, {"i_v": i_v, "state": float(
-                ("DISABLED", "HOLD", "RUN", "FAULT").index(self.core.state))})
+            self._publish(msg, i_v, self.core.status_values() | {"i_v": i_v, "x_d": math.nan})
+        else:
+            self._announce()
 
     def _publish(self, msg: JointState, i_v: float, values: dict[str, float]) -> None:
         self.pub_current.publish(joint_state(msg.header.stamp, ("servovalve",),
                                              effort=(i_v,)))
         self.counters["cycles"] += 1
+        self._status(msg.header.stamp, values)
+
+    def _status(self, stamp, values: dict[str, float]) -> None:
         values = {**values, **self._gain_values}
-        self.pub_status.publish(joint_state(msg.header.stamp, values.keys(),
-                                            position=values.values()))
+        self.pub_status.publish(joint_state(stamp, values.keys(), position=values.values()))
+        self._announced = self.core.state
+        self._last_status = time.monotonic()
+
+    def _announce(self) -> None:
+        """A state change outside a cycle (a timer, a service): say it at once, with the
+        node's clock; in FAULT or DISABLED command zero current too."""
+        if self.core.state == self._announced:
+            return
+        if self.core.state == "FAULT":
+            self.get_logger().error(f"FAULT: {self.core.fault_cause}")
+        stamp = self.get_clock().now().to_msg()
+        values = self.core.status_values()
+        if values["i_v"] == 0.0:
+            self.pub_current.publish(joint_state(stamp, ("servovalve",), effort=(0.0,)))
+        self._status(stamp, values)
+
+    def _on_idle_timer(self) -> None:
+        """No measurement for a while: the status goes on at status_idle_hz."""
+        if time.monotonic() - self._last_status >= self._idle_period:
+            self._status(self.get_clock().now().to_msg(), self.core.status_values())
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
@@ -232,12 +263,8 @@ class ControllerNode(Node):
         self.core.set_setpoint(x)
 
     def _on_stale_timer(self) -> None:
-        before = self.core.state
         self.core.check_stale(self.get_clock().now().nanoseconds * 1e-9)
-        if self.core.state == "FAULT" and before != "FAULT":
-            self.get_logger().error(f"FAULT: {self.core.fault_cause}")
-            self.pub_current.publish(joint_state(self.get_clock().now().to_msg(),
-                                                 ("servovalve",), effort=(0.0,)))
+        self._announce()
 
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -247,6 +274,7 @@ class ControllerNode(Node):
                 ok, message = getattr(self.core, name)()
             response.success = ok
             response.message = message
+            self._announce()
             (self.get_logger().info if ok else self.get_logger().warning)(f"{name}: {message}")
             return response
         return handler

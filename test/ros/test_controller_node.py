@@ -28,6 +28,7 @@ class Rig:
         self.pub_press = node.create_publisher(JointState, "/ehydraulic/pressures", 10)
         self.commands: dict[int, float] = {}
         self.status: dict[int, dict[str, float]] = {}
+        self.events: list[tuple[int, dict[str, float]]] = []
         self.diag: dict[str, object] = {}
         self.k = 0
         node.create_subscription(JointState, "/ehydraulic/servovalve_current",
@@ -40,7 +41,11 @@ class Rig:
 
     def _on_status(self, msg):
         ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        self.status[ns] = dict(zip(msg.name, msg.position, strict=True))
+        values = dict(zip(msg.name, msg.position, strict=True))
+        if "x_d" in values:  # a control cycle
+            self.status[ns] = values
+        else:  # announced between cycles: a state change, or the idle status
+            self.events.append((ns, values))
 
     def _on_diag(self, msg):
         for s in msg.status:

@@ -1,0 +1,89 @@
+"""A trip without input still tells the truth: plant_sim + controller + recorder over DDS.
+
+A position dropout and a stopped plant_sim (SIGSTOP) trip the stale-data
+interlock with no measurement arriving: the controller announces FAULT with
+its cause on /controller/status and commands 0 A at once, stamped with its own
+clock; the status goes on while nothing arrives; reset → enable → start runs
+again; the bag holds the announcement.
+"""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+from rclpy.parameter import Parameter
+from rosutil import set_params, spin_until, trigger
+from sensor_msgs.msg import JointState
+
+from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
+from ehydraulic_control.data.analysis import load_run
+
+FAULT, RUN = float(STATE_CODES["FAULT"]), float(STATE_CODES["RUN"])
+STALE = float(CAUSE_CODES["stale_data"])
+
+
+def _watch(node):
+    seen = {"cycles": [], "events": [], "currents": []}
+
+    def on_status(msg):
+        values = dict(zip(msg.name, msg.position, strict=True))
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        seen["cycles" if "x_d" in values else "events"].append((ns, values))
+
+    def on_current(msg):
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        seen["currents"].append((ns, msg.effort[0]))
+
+    node.create_subscription(JointState, "/controller/status", on_status, 5000)
+    node.create_subscription(JointState, "/ehydraulic/servovalve_current", on_current, 5000)
+    return seen
+
+
+def _announced_fault(seen, since: int):
+    return next(((ns, v) for ns, v in seen["events"] if ns > since and v["state"] == FAULT),
+                None)
+
+
+@pytest.mark.parametrize("fault", ["dropout", "sigstop"])
+def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, fault):
+    node, executor = ros
+    seen = _watch(node)
+    bag = tmp_path / "trip.mcap"
+    rec = launch("recorder", "--ros-args", "-p", f"output:={bag}")
+    sim = launch("plant_sim", "--ros-args", "-p", "command_timeout_s:=5.0")
+    # PID: the realtime loop through DDS has a varying delay the near-IO law does not take
+    launch("controller", "--ros-args", "-p", "autostart:=true", "-p", "structure:=pid",
+           "-p", "reference.amplitude:=0.0", "-p", "limits.stale_periods:=50")
+    assert spin_until(executor, lambda: any(v["state"] == RUN for _, v in seen["cycles"][-5:]),
+                      60.0), [(v["state"], v["cause"]) for _, v in seen["cycles"][-3:]]
+    t_trip = seen["cycles"][-1][0]
+    if fault == "dropout":
+        assert set_params(node, executor, "/plant_sim",
+                          [Parameter("fault.position", value="dropout")])[0].successful
+    else:
+        sim.signal(signal.SIGSTOP)
+    try:
+        assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None, 20.0)
+        ns, values = _announced_fault(seen, t_trip)
+        assert values["cause"] == STALE and values["i_v"] == 0.0
+        # the zero current is commanded with the announcement, stamped alike
+        assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
+        # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
+        n = len(seen["events"])
+        assert spin_until(executor, lambda: len(seen["events"]) >= n + 3, 10.0)
+        assert all(v["state"] == FAULT and v["cause"] == STALE for _, v in seen["events"][n:])
+    finally:
+        if fault == "sigstop":
+            sim.signal(signal.SIGCONT)
+        else:
+            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none")])
+
+    for name in ("reset", "enable", "start"):
+        assert spin_until(executor, lambda name=name: trigger(node, executor,
+                                                              f"/controller/{name}").success,
+                          10.0, 0.2), name
+    assert spin_until(executor, lambda: seen["cycles"][-1][1]["state"] == RUN, 20.0)
+    rec.stop(sig=signal.SIGINT)
+    run = load_run(bag)
+    assert any(state == FAULT and cause == STALE for _, state, cause in run.events)
