@@ -19,7 +19,12 @@ from ehydraulic_control.controller.settings import (
     ReferenceSettings,
     make_law,
 )
-from ehydraulic_control.controller.supervisor import STATE_CODES, ControllerCore
+from ehydraulic_control.controller.supervisor import (
+    CAUSE_CODES,
+    FAULT_CAUSES,
+    STATE_CODES,
+    ControllerCore,
+)
 from ehydraulic_control.core.laws import CascadeGains, GainError, Measurement, ReferenceSample
 from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import default_rig
@@ -620,3 +625,53 @@ def test_live_gains_of_the_sample_rate_law_keep_its_state():
     assert core.law is law and law.gains == gains
     core.apply(replace(core.settings, delay_samples=2))
     assert core.law is not law
+
+
+def test_every_interlock_names_its_cause_code():
+    """/controller/status carries the cause as a code: FAULT_CAUSES' index."""
+    assert FAULT_CAUSES[0] == "none" and len(set(FAULT_CAUSES)) == len(FAULT_CAUSES)
+    cases = {
+        "position": lambda r: r.step(0.2),
+        "pressure": lambda r: r.step(p_b=30e6),
+        "stale_data": lambda r: r.core.check_stale(r.k * DT + 1.0),
+        "bad_input": lambda r: r.core.bad_input("x"),
+        "external": lambda r: r.core.trip("operator", "disable"),
+        "tracking_error": lambda r: r.step(r.core._ref(r.k * DT - r.core._ref_t0).x + 0.006),
+    }
+    for kind, make_trip in cases.items():
+        rig = Rig()
+        rig.run()
+        assert rig.step().values["cause"] == 0.0 and rig.core.fault_code == 0
+        make_trip(rig)
+        assert rig.core.state == "FAULT" and rig.core.fault_code == CAUSE_CODES[kind], kind
+        assert rig.step().values["cause"] == CAUSE_CODES[kind]
+        assert rig.core.status_values()["cause"] == CAUSE_CODES[kind]
+        rig.core.reset()
+        assert rig.core.fault_code == 0 and rig.step().values["cause"] == 0.0
+    sat = Rig(saturation_time_max=2 * DT)
+    sat.enable()
+    for _ in range(4):
+        sat.step(sat.core._hold_position, v=2.0)
+    assert sat.core.fault_code == CAUSE_CODES["saturation"]
+    force = Rig("force", start_time=10.0, force_error_max=10.0)
+    force.run()
+    F_pd = force.step().values["F_pd"]
+    force.step(p_b=_p_b_for(F_pd + 50.0))
+    assert force.core.fault_code == CAUSE_CODES["force_error"]
+
+
+def test_status_between_cycles():
+    rig = Rig()
+    v = rig.core.status_values()
+    assert v["state"] == STATE_CODES["DISABLED"] and math.isnan(v["x_p"]) and v["i_v"] == 0.0
+    rig.step(0.002)
+    assert rig.core.status_values()["x_p"] == 0.002
+    rig.core.enable(rig.k * DT)
+    v = rig.core.status_values()
+    assert v["state"] == STATE_CODES["HOLD"] and math.isnan(v["i_v"])  # held by the next cycle
+    rig.core.start()
+    assert math.isnan(rig.core.status_values()["i_v"])
+    rig.core.trip("operator", "hold")
+    v = rig.core.status_values()
+    assert v["state"] == STATE_CODES["FAULT"] and v["i_v"] == 0.0
+    assert v["cause"] == CAUSE_CODES["external"]
