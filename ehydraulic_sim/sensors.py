@@ -12,14 +12,15 @@ import numpy as np
 __all__ = ["POSITION_FAULTS", "PRESSURE_FAULTS", "Reading", "SensorOptions", "Sensors"]
 
 POSITION_FAULTS = ("none", "stuck", "dropout", "noise_burst")
-PRESSURE_FAULTS = ("none", "fail")
+PRESSURE_FAULTS = ("none", "fail", "dropout")
 
 
 class Reading(NamedTuple):
     """What the sensors report for one sample (SI units).
 
-    ``position_valid`` is False while the position sensor drops out (the node
-    then publishes nothing); a failed pressure sensor reads NaN.
+    ``position_valid`` (``pressures_valid``) is False while the position (the
+    pressure) sensors drop out: the node then publishes nothing for them; a
+    failed pressure sensor reads NaN.
     """
 
     x_p: float
@@ -29,6 +30,7 @@ class Reading(NamedTuple):
     p_S: float
     p_R: float
     position_valid: bool
+    pressures_valid: bool = True
 
 
 @dataclass(frozen=True)
@@ -133,4 +135,6 @@ class Sensors:
                                * self._rng.standard_normal())
         if self.pressure_fault == "fail":
             r = r._replace(p_b=math.nan, p_t=math.nan)
+        elif self.pressure_fault == "dropout":
+            r = r._replace(pressures_valid=False)
         return r

@@ -201,6 +201,13 @@ class ControllerNode(Node):
             return
         p = self._pressures
         now = self.get_clock().now().nanoseconds * 1e-9
+        s = self.core.settings
+        limit_ns = s.limits.stale_periods / s.control_rate * 1e9
+        if ns - self._pressures_ns > limit_ns and self.core.state not in ("DISABLED", "FAULT"):
+            # positions go on, pressures do not: the law would run on old pressures
+            self.core.trip(f"stale sensor data: no pressure measurement for "
+                           f"{(ns - self._pressures_ns) * 1e-6:.1f} ms (limit "
+                           f"{limit_ns * 1e-6:.1f} ms)", s.limits.stale_action, "stale_data")
         if self._epoch_ns is None:  # the core's time counts from the first stamp's second:
             self._epoch_ns = ns - ns % 1_000_000_000  # epoch seconds would resolve 0.24 µs
         t = (ns - self._epoch_ns) * 1e-9

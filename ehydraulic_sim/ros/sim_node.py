@@ -269,8 +269,9 @@ class PlantSimNode(Node):
         r = self.sim.read()
         if self.mode == "lockstep":
             self.pub_clock.publish(Clock(clock=stamp))
-        self.pub_pressures.publish(joint_state(
-            stamp, ("p_b", "p_t", "p_s", "p_r"), effort=(r.p_b, r.p_t, r.p_S, r.p_R)))
+        if r.pressures_valid:
+            self.pub_pressures.publish(joint_state(
+                stamp, ("p_b", "p_t", "p_s", "p_r"), effort=(r.p_b, r.p_t, r.p_S, r.p_R)))
         if r.position_valid:
             self.pub_joints.publish(joint_state(
                 stamp, ("piston",), position=(r.x_p,),

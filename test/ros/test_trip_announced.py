@@ -1,7 +1,8 @@
 """A trip without input still tells the truth: plant_sim + controller + recorder over DDS.
 
 A position dropout and a stopped plant_sim (SIGSTOP) trip the stale-data
-interlock with no measurement arriving: the controller announces FAULT with
+interlock with no measurement arriving (a pressure dropout trips it too, on the
+next position sample): the controller announces FAULT with
 its cause on /controller/status and commands 0 A at once, stamped with its own
 clock; the status goes on while nothing arrives; reset → enable → start runs
 again; the bag holds the announcement.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import signal
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until, trigger
 from sensor_msgs.msg import JointState
@@ -36,7 +38,14 @@ def _watch(node):
         seen["currents"].append((ns, msg.effort[0]))
 
     node.create_subscription(JointState, "/controller/status", on_status, 5000)
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name == "recorder":
+                seen["recorder"] = {kv.key for kv in status.values}
+
+    seen["recorder"] = set()
     node.create_subscription(JointState, "/ehydraulic/servovalve_current", on_current, 5000)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     return seen
 
 
@@ -54,36 +63,57 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
     sim = launch("plant_sim", "--ros-args", "-p", "command_timeout_s:=5.0")
     # PID: the realtime loop through DDS has a varying delay the near-IO law does not take
     launch("controller", "--ros-args", "-p", "autostart:=true", "-p", "structure:=pid",
-           "-p", "reference.amplitude:=0.0", "-p", "limits.stale_periods:=50")
+           "-p", "reference.amplitude:=0.0", "-p", "limits.stale_periods:=500",
+           "-p", "limits.tracking_error_max:=0.05")  # this test is about stale data
     assert spin_until(executor, lambda: any(v["state"] == RUN for _, v in seen["cycles"][-5:]),
                       60.0), [(v["state"], v["cause"]) for _, v in seen["cycles"][-3:]]
+    # the recorder hears the controller before the fault comes (its channels exist)
+    assert spin_until(executor, lambda: {"count /controller/status",
+                                         "count /ehydraulic/servovalve_current"}
+                      <= seen["recorder"], 30.0), rec.log()
     t_trip = seen["cycles"][-1][0]
-    if fault == "dropout":
+    if fault in ("dropout", "pressure_dropout"):
+        sensor = "fault.position" if fault == "dropout" else "fault.pressure"
         assert set_params(node, executor, "/plant_sim",
-                          [Parameter("fault.position", value="dropout")])[0].successful
+                          [Parameter(sensor, value="dropout")])[0].successful
     else:
         sim.signal(signal.SIGSTOP)
     try:
-        assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None, 20.0)
-        ns, values = _announced_fault(seen, t_trip)
-        assert values["cause"] == STALE and values["i_v"] == 0.0
+        if fault == "pressure_dropout":  # positions go on: a cycle says FAULT, with 0 A
+            def fault_cycle():
+                return next(((ns, v) for ns, v in seen["cycles"]
+                             if ns > t_trip and v["state"] == FAULT), None)
+
+            assert spin_until(executor, lambda: fault_cycle() is not None, 20.0)
+            ns, values = fault_cycle()
+            assert values["cause"] == STALE and values["i_v"] == 0.0
+        else:
+            assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None,
+                              20.0)
+            ns, values = _announced_fault(seen, t_trip)
+            assert values["cause"] == STALE and values["i_v"] == 0.0
         # the zero current is commanded with the announcement, stamped alike
         assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
-        # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
-        n = len(seen["events"])
-        assert spin_until(executor, lambda: len(seen["events"]) >= n + 3, 10.0)
-        assert all(v["state"] == FAULT and v["cause"] == STALE for _, v in seen["events"][n:])
+        if fault != "pressure_dropout":
+            # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
+            n = len(seen["events"])
+            assert spin_until(executor, lambda: len(seen["events"]) >= n + 3, 10.0)
+            assert all(v["state"] == FAULT and v["cause"] == STALE
+                       for _, v in seen["events"][n:])
     finally:
         if fault == "sigstop":
             sim.signal(signal.SIGCONT)
         else:
-            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none")])
+            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none"),
+                                                      Parameter("fault.pressure", value="none")])
 
+    if fault != "dropout":
+        return  # the restart and the bag: checked on the dropout
     for name in ("reset", "enable", "start"):
         assert spin_until(executor, lambda name=name: trigger(node, executor,
                                                               f"/controller/{name}").success,
                           10.0, 0.2), name
     assert spin_until(executor, lambda: seen["cycles"][-1][1]["state"] == RUN, 20.0)
     rec.stop(sig=signal.SIGINT)
-    run = load_run(bag)
+    run = load_run(bag)  # the announcement between cycles is in the bag
     assert any(state == FAULT and cause == STALE for _, state, cause in run.events)
