@@ -52,13 +52,14 @@ class Rig:
             self.diag[s.name] = s
 
     def send(self, x=0.0, v=0.0, p_b=P_B, p_t=P_T, *, joints=None, pressures=None,
-             wait=True) -> float | None:
+             wait=True, with_pressures=True) -> float | None:
         """One sample at t = k ms; returns the command that answers it."""
         self.k += 1
         ns = self.k * 1_000_000
         stamp = time_from_ns(ns)
-        self.pub_press.publish(pressures or joint_state(stamp, ("p_b", "p_t"),
-                                                        effort=(p_b, p_t)))
+        if with_pressures:
+            self.pub_press.publish(pressures or joint_state(stamp, ("p_b", "p_t"),
+                                                            effort=(p_b, p_t)))
         msg = joints or joint_state(stamp, ("piston",), position=(x,), velocity=(v,))
         msg.header.stamp = stamp
         self.pub_joints.publish(msg)
@@ -103,6 +104,26 @@ def controller(ros, launch):
 
 def _set(rig, *params, atomically=False):
     return set_params(rig.node, rig.executor, "/controller", list(params), atomically)
+
+
+def test_positions_without_pressures_trip_as_stale_data(controller):
+    """Positions go on, pressures stop: after stale_periods (1000) the controller trips."""
+    from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
+
+    _, rig = controller
+    assert rig.service("enable").success
+    for _ in range(1100):
+        rig.send(x=0.0, wait=False, with_pressures=False)
+        rig.executor.spin_once(timeout_sec=0.0)
+
+    def faulted() -> bool:
+        return bool(rig.status) and rig.status[max(rig.status)]["state"] == STATE_CODES["FAULT"]
+
+    assert spin_until(rig.executor, faulted, 20.0)
+    last = rig.status[max(rig.status)]
+    assert last["cause"] == CAUSE_CODES["stale_data"] and last["i_v"] == 0.0
+    assert spin_until(rig.executor, lambda: "controller" in rig.diag and "no pressure "
+                      "measurement" in rig.diag["controller"].message, 10.0)
 
 
 def test_live_tuning(controller):

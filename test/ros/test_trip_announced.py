@@ -1,8 +1,7 @@
 """A trip without input still tells the truth: plant_sim + controller + recorder over DDS.
 
 A position dropout and a stopped plant_sim (SIGSTOP) trip the stale-data
-interlock with no measurement arriving (a pressure dropout trips it too, on the
-next position sample): the controller announces FAULT with
+interlock with no measurement arriving: the controller announces FAULT with
 its cause on /controller/status and commands 0 A at once, stamped with its own
 clock; the status goes on while nothing arrives; reset → enable → start runs
 again; the bag holds the announcement.
@@ -72,40 +71,26 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
                                          "count /ehydraulic/servovalve_current"}
                       <= seen["recorder"], 30.0), rec.log()
     t_trip = seen["cycles"][-1][0]
-    if fault in ("dropout", "pressure_dropout"):
-        sensor = "fault.position" if fault == "dropout" else "fault.pressure"
+    if fault == "dropout":
         assert set_params(node, executor, "/plant_sim",
-                          [Parameter(sensor, value="dropout")])[0].successful
+                          [Parameter("fault.position", value="dropout")])[0].successful
     else:
         sim.signal(signal.SIGSTOP)
     try:
-        if fault == "pressure_dropout":  # positions go on: a cycle says FAULT, with 0 A
-            def fault_cycle():
-                return next(((ns, v) for ns, v in seen["cycles"]
-                             if ns > t_trip and v["state"] == FAULT), None)
-
-            assert spin_until(executor, lambda: fault_cycle() is not None, 20.0)
-            ns, values = fault_cycle()
-            assert values["cause"] == STALE and values["i_v"] == 0.0
-        else:
-            assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None,
-                              20.0)
-            ns, values = _announced_fault(seen, t_trip)
-            assert values["cause"] == STALE and values["i_v"] == 0.0
+        assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None, 20.0)
+        ns, values = _announced_fault(seen, t_trip)
+        assert values["cause"] == STALE and values["i_v"] == 0.0
         # the zero current is commanded with the announcement, stamped alike
         assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
-        if fault != "pressure_dropout":
-            # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
-            n = len(seen["events"])
-            assert spin_until(executor, lambda: len(seen["events"]) >= n + 3, 10.0)
-            assert all(v["state"] == FAULT and v["cause"] == STALE
-                       for _, v in seen["events"][n:])
+        # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
+        n = len(seen["events"])
+        assert spin_until(executor, lambda: len(seen["events"]) >= n + 3, 10.0)
+        assert all(v["state"] == FAULT and v["cause"] == STALE for _, v in seen["events"][n:])
     finally:
         if fault == "sigstop":
             sim.signal(signal.SIGCONT)
         else:
-            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none"),
-                                                      Parameter("fault.pressure", value="none")])
+            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none")])
 
     if fault != "dropout":
         return  # the restart and the bag: checked on the dropout
