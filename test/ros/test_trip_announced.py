@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
 from ehydraulic_control.data.analysis import load_run
+from ehydraulic_control.data.bag import read_messages
 
 FAULT, RUN = float(STATE_CODES["FAULT"]), float(STATE_CODES["RUN"])
 STALE = float(CAUSE_CODES["stale_data"])
@@ -100,5 +101,8 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
                           10.0, 0.2), name
     assert spin_until(executor, lambda: seen["cycles"][-1][1]["state"] == RUN, 20.0)
     rec.stop(sig=signal.SIGINT)
-    run = load_run(bag)  # the announcement between cycles is in the bag
+    run = load_run(bag)  # the announcement between cycles is in the bag, with its 0 A
     assert any(state == FAULT and cause == STALE for _, state, cause in run.events)
+    zero = [m for m in read_messages(bag, ["/ehydraulic/servovalve_current"])
+            if m.message.header.stamp.sec * 10**9 + m.message.header.stamp.nanosec == ns]
+    assert zero and zero[0].message.effort[0] == 0.0
