@@ -11,7 +11,6 @@ next cycle, all together.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -89,7 +88,10 @@ class ControllerNode(Node):
         self.counters = {"cycles": 0, "bad_messages": 0}
         self.last_problem = ""
         self._announced = self.core.state  # the state the last status said
-        self._last_status = 0.0  # monotonic time of the last status
+        # the node clock's time of the last status [ns]: under use_sim_time a stalled
+        # lockstep loop stops the clock too, and a status between two SYNCs would be
+        # a sample the bag does not have
+        self._last_status_ns = 0
         self._idle_period = 1.0 / self.get_parameter("status_idle_hz").value
         self.create_timer(self._idle_period, self._on_idle_timer)
         self.create_timer(0.01, self._on_stale_timer)
@@ -241,7 +243,7 @@ class ControllerNode(Node):
         values = {**values, **self._gain_values}
         self.pub_status.publish(joint_state(stamp, values.keys(), position=values.values()))
         self._announced = self.core.state
-        self._last_status = time.monotonic()
+        self._last_status_ns = self.get_clock().now().nanoseconds
 
     def _announce(self) -> None:
         """A state change outside a cycle (a timer, a service): say it at once, with the
@@ -258,8 +260,9 @@ class ControllerNode(Node):
 
     def _on_idle_timer(self) -> None:
         """No measurement for a while: the status goes on at status_idle_hz."""
-        if time.monotonic() - self._last_status >= self._idle_period:
-            self._status(self.get_clock().now().to_msg(), self.core.status_values())
+        now = self.get_clock().now()
+        if (now.nanoseconds - self._last_status_ns) * 1e-9 >= self._idle_period:
+            self._status(now.to_msg(), self.core.status_values())
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
