@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehydraulic_control.controller.supervisor import STATE_CODES
 from ehydraulic_control.data.bag import read_messages
 
 HERE = Path(__file__).resolve().parent
@@ -79,9 +80,16 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                                    rel=0.02), result
     # the first SYNC waited for the recorder: every sample and command is in the bag
     stamps: dict[str, list[int]] = {}
+    between: list[float] = []  # statuses announced between cycles: their states
     for m in read_messages(result["bag"], topics=list(RUN_TOPICS)):
+        if m.topic == "/controller/status" and "x_d" not in m.message.name:
+            # the idle status fires as the sim clock's first tick arrives, which can come
+            # before the first sample: the DISABLED state before the run, never a cycle
+            between.append(dict(zip(m.message.name, m.message.position))["state"])
+            continue
         stamps.setdefault(m.topic, []).append(m.message.header.stamp.sec * 10**9
                                               + m.message.header.stamp.nanosec)
+    assert set(between) <= {STATE_CODES["DISABLED"]}, between  # no trip, no stop
     counts = {topic: len(v) for topic, v in stamps.items()}
     assert len(set(counts.values())) == 1 and counts[RUN_TOPICS[0]] > 500, counts
     for topic, v in stamps.items():
