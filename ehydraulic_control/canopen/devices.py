@@ -2,18 +2,23 @@
 
 The device file (``config/can_devices.yaml``; ``can_devices_encoder.yaml``
 takes the position from a CiA 406 encoder instead) names, per device, its node
-id, EDS file, the SDO writes made at activation, the PDO mappings, and for
-the analogue inputs the scaling raw int16 → SI of each channel with its
-range. :func:`load_devices` checks everything against the EDS and raises
-:class:`ConfigError` naming the entry.
+id, EDS file and identity, the SDO writes made at activation, the PDO
+mappings, and for the analogue inputs the scaling raw int16 → SI of each
+channel with its plausible range and its live range (a reading outside it
+is a broken line). :func:`load_devices` checks everything against the EDS
+and raises :class:`ConfigError` naming the entry.
 
-CiA 408 subset used on both sides of the bus. Device control word 0x6040:
-bit 0 D (power stage on), bit 1 H (hold), bit 2 M (device mode active),
-bit 3 R (fault reset, on its rising edge). States: DISABLED (fail-safe
-spool position), HOLD (hold set-point), ACTIVE (follow the set-point 0x6300),
-FAULT (fail-safe, left only by R). Status word 0x6041: bits 0-2 echo the
-D, H, M of the state, bit 3 FAULT. Set-point 0x6300.1 and actual value
-0x6301.1 are int16 with 16384 = 100 % = rated current.
+CiA 408 on both sides of the bus (docs/can.md has the tables and their
+sources). Device control word 0x6040: bit 0 D, bit 1 H (hold enable), bit 2
+M (device mode active enable), bit 3 R (fault reset, on its rising edge,
+with D, or D and H). Status word 0x6041 bits 3..0 R M H D: bit 3 is Ready,
+0 in the fault states (:data:`STATUS_WORDS`). A synchronous RPDO is applied
+at the SYNC, the last word received before it; a device takes one step per
+applied word (:class:`ValveStateMachine`), and the master confirms each
+step in the status word before the next (:func:`path_to_active`).
+Set-point 0x6300.1 and actual value 0x6301.1 are int16 with the reference
+value 0x6311.1 (default 16384) = 100 %; what 100 % is (rated current or the
+spool stroke) is the vendor's, stated in the device file.
 """
 
 from __future__ import annotations
@@ -25,32 +30,59 @@ from pathlib import Path
 from ehydraulic_control.core.rig import packaged_config, read_yaml
 
 __all__ = [
+    "ACTIVE",
+    "CONSUMER_HEARTBEAT",
     "CW_ACTIVE",
+    "CW_D",
     "CW_DISABLED",
-    "CW_FAULT_RESET",
+    "CW_H",
     "CW_HOLD",
-    "FULL_SCALE",
+    "CW_M",
+    "CW_R",
+    "CYCLE_PERIOD",
+    "DEFAULT_FULL_SCALE",
+    "FAULT_REACTIONS",
+    "FAULT_STATES",
+    "HOLD_SETPOINT",
+    "NMT_NAMES",
+    "REFERENCE_VALUE",
+    "SETPOINT_MEANINGS",
+    "STATUS_WORDS",
     "BridgeDevices",
     "Channel",
     "ConfigError",
     "DeviceConfig",
+    "Identity",
+    "Master",
     "PdoConfig",
     "ValveStateMachine",
     "current_to_setpoint",
     "default_device_file",
     "load_devices",
     "parse_object",
+    "path_to_active",
     "setpoint_to_current",
+    "state_of_status",
 ]
 
-FULL_SCALE = 16384  # set-point counts at 100 % (rated current)
+DEFAULT_FULL_SCALE = 16384  # the profile's default reference value 0x6311.1: 100 %
 CW_D, CW_H, CW_M, CW_R = 0x1, 0x2, 0x4, 0x8
 CW_DISABLED = CW_D
 CW_HOLD = CW_D | CW_H
 CW_ACTIVE = CW_D | CW_H | CW_M
-CW_FAULT_RESET = CW_R
-SW_FAULT = 0x8
-CABLE_BREAK_CODES = (0x7FFF, -0x8000)  # CiA 401 over/under-range: a broken sensor line
+ACTIVE = "DEVICE_MODE_ACTIVE"
+# CiA 408 device status word 0x6041, bits 3..0 R M H D (bit 3 Ready)
+STATUS_WORDS = {"INIT": 0x8, "DISABLED": 0x9, "HOLD": 0xB, ACTIVE: 0xF,
+                "FAULT_DISABLED": 0x1, "FAULT_HOLD": 0x3, "FAULT_REACTION": 0x7}
+FAULT_STATES = ("FAULT_REACTION", "FAULT_HOLD", "FAULT_DISABLED")
+FAULT_REACTIONS = {"disable": "FAULT_DISABLED", "hold": "FAULT_HOLD"}
+SETPOINT_MEANINGS = ("current", "spool_stroke")  # what 100 % of 0x6300 is (the vendor's)
+REFERENCE_VALUE = (0x6311, 1)  # the set-point at 100 %
+HOLD_SETPOINT = (0x6314, 1)  # HOLD and FAULT_HOLD regulate to it
+CYCLE_PERIOD = (0x1006, 0)  # CiA 301 communication cycle period [µs]
+CONSUMER_HEARTBEAT = (0x1016, 1)  # CiA 301: master node id << 16 | time [ms]
+NMT_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational",
+             0x7F: "pre-operational"}
 
 
 class ConfigError(ValueError):
@@ -83,7 +115,12 @@ class PdoConfig:
 
 @dataclass(frozen=True)
 class Channel:
-    """An analogue input channel: value = offset + scale · raw, valid within [low, high]."""
+    """An analogue input: value = offset + scale · raw, plausible within [low, high].
+
+    ``live``: the raw counts a connected sensor can give (e.g. 4–20 mA with
+    a live zero: below about 3.6 mA the line is broken); a reading outside
+    is a cable break. Full-scale codes are readings like any other.
+    """
 
     name: str
     index: int
@@ -93,21 +130,40 @@ class Channel:
     low: float
     high: float
     bits: int = 16
+    live: tuple[int, int] | None = None
 
     def to_si(self, raw: int) -> tuple[float, str]:
         """(value, problem): problem is empty for a valid reading, else the reason."""
-        if self.bits == 16 and raw in CABLE_BREAK_CODES:
-            return math.nan, f"{self.name}: cable break (raw {raw:#06x})"
+        if self.live is not None and not self.live[0] <= raw <= self.live[1]:
+            return math.nan, (f"{self.name}: cable break (raw {raw} outside the live range "
+                              f"{self.live[0]}..{self.live[1]})")
         value = self.offset + self.scale * raw
         if not self.low <= value <= self.high:
             return math.nan, f"{self.name}: {value:.6g} outside [{self.low:g}, {self.high:g}]"
         return value, ""
 
     def to_raw(self, value: float) -> int:
-        """The raw count of an SI value (the virtual rig's side), clamped to int16."""
+        """The raw count of an SI value (the virtual rig's side), clamped to the live range."""
         raw = round((value - self.offset) / self.scale)
-        top = (1 << (self.bits - 1)) - 2
-        return max(-top, min(top, raw))
+        top = (1 << (self.bits - 1)) - 1
+        low, high = self.live if self.live is not None else (-top, top)
+        return max(low, min(high, raw))
+
+
+@dataclass(frozen=True)
+class Identity:
+    """CiA 301 identity: device type 0x1000, vendor id 0x1018.1, product code 0x1018.2."""
+
+    device_type: int
+    vendor_id: int
+    product_code: int
+
+    def mismatch(self, seen: Identity) -> str:
+        """What differs from ``seen`` (empty when nothing does)."""
+        return "; ".join(f"{name.replace('_', ' ')} {getattr(seen, name):#010x}, the device "
+                         f"file expects {getattr(self, name):#010x}"
+                         for name in ("device_type", "vendor_id", "product_code")
+                         if getattr(seen, name) != getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -118,11 +174,29 @@ class DeviceConfig:
     node_id: int
     eds: Path
     heartbeat_timeout_s: float
+    identity: Identity
     sdo: tuple[tuple[int, int, int], ...] = ()
     rpdo: tuple[PdoConfig, ...] = ()
     tpdo: tuple[PdoConfig, ...] = ()
     channels: tuple[Channel, ...] = ()
     rated_current: float = math.nan
+    full_scale: int | None = DEFAULT_FULL_SCALE  # None: read 0x6311.1 at set-up
+    setpoint_meaning: str = "current"
+    hold_setpoint: int = 0
+    fault_reaction: str = "disable"
+    objects: frozenset[tuple[int, int]] = frozenset()  # what the EDS has
+
+    def has(self, obj: tuple[int, int]) -> bool:
+        return obj in self.objects
+
+
+@dataclass(frozen=True)
+class Master:
+    """The bridge on the bus: its node id, heartbeat, and the devices' watch on it."""
+
+    node_id: int = 127
+    heartbeat_ms: int = 100
+    consumer_timeout_ms: int = 400  # written to each device's 0x1016.1
 
 
 @dataclass(frozen=True)
@@ -137,6 +211,7 @@ class BridgeDevices:
     io: DeviceConfig
     path: Path = field(default=Path("."))
     encoder: DeviceConfig | None = None
+    master: Master = field(default_factory=Master)
 
     @property
     def all(self) -> tuple[DeviceConfig, ...]:
@@ -206,6 +281,78 @@ def _pdos(raw: object, od, where: str) -> tuple[PdoConfig, ...]:
     return tuple(out)
 
 
+def _int(raw: dict, key: str, where: str, low: int, high: int, default: int | None = None
+         ) -> int:
+    value = raw.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ConfigError(f"{where}.{key}: {value!r} must be an integer in {low}..{high}")
+    return value
+
+
+def _choice(raw: dict, key: str, where: str, choices, default: str | None = None) -> str:
+    value = raw.get(key, default)
+    if value not in choices:
+        raise ConfigError(f"{where}.{key}: {value!r} must be one of {', '.join(choices)}")
+    return value
+
+
+def _objects(od) -> frozenset[tuple[int, int]]:
+    out = set()
+    for index in od:
+        entry = od[index]
+        if hasattr(entry, "subindices"):
+            out |= {(index, sub) for sub in entry.subindices}
+        else:
+            out.add((index, 0))
+    return frozenset(out)
+
+
+def _identity(raw: dict, od, where: str) -> Identity:
+    """The identity the device must report: the device file's, else the EDS defaults."""
+    given = raw.get("identity") or {}
+    if not isinstance(given, dict):
+        raise ConfigError(f"{where}.identity: must map device_type, vendor_id, product_code")
+    values = {}
+    for key, (index, sub) in (("device_type", (0x1000, 0)), ("vendor_id", (0x1018, 1)),
+                              ("product_code", (0x1018, 2))):
+        if key in given:
+            values[key] = _int(given, key, f"{where}.identity", 0, 0xFFFFFFFF)
+            continue
+        var = _od_variable(od, index, sub, f"{where}.identity.{key}")
+        if var.default is None:
+            raise ConfigError(f"{where}.identity.{key}: not in the device file, and the EDS "
+                              f"gives {index:#06x}.{sub} no default")
+        values[key] = int(var.default)
+    return Identity(**values)
+
+
+def _channel(cname: str, spec: object, od, where: str) -> Channel:
+    w = f"{where}.channels.{cname}"
+    if not isinstance(spec, dict) or "object" not in spec or "scale" not in spec:
+        raise ConfigError(f"{w}: needs object and scale")
+    if "min" not in spec or "max" not in spec:
+        raise ConfigError(f"{w}: a scaling needs its range (min and max)")
+    index, sub = parse_object(spec["object"], f"{w}.object")
+    var = _od_variable(od, index, sub, f"{w}.object")
+    bits = len(var) if hasattr(var, "__len__") else 16
+    scale = float(spec["scale"])
+    if not (math.isfinite(scale) and scale != 0.0):
+        raise ConfigError(f"{w}.scale: {scale} must be finite and nonzero")
+    if not float(spec["min"]) < float(spec["max"]):
+        raise ConfigError(f"{w}: min {spec['min']} must be below max {spec['max']}")
+    live = spec.get("live")
+    if live is not None:
+        top = (1 << (bits - 1)) - 1
+        if not (isinstance(live, list) and len(live) == 2
+                and all(isinstance(v, int) and -top - 1 <= v <= top for v in live)
+                and live[0] < live[1]):
+            raise ConfigError(f"{w}.live: {live!r} must be [low, high] raw counts, "
+                              f"low < high, within the {bits}-bit range")
+        live = (live[0], live[1])
+    return Channel(cname, index, sub, scale, float(spec.get("offset", 0.0)),
+                   float(spec["min"]), float(spec["max"]), bits, live)
+
+
 def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
     if not isinstance(raw, dict):
         raise ConfigError(f"{name}: missing or not a mapping")
@@ -225,27 +372,47 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
     timeout = float(raw.get("heartbeat_timeout_s", 0.3))
     if not timeout > 0.0:
         raise ConfigError(f"{name}.heartbeat_timeout_s: {timeout} must be positive")
-    channels = []
-    for cname, spec in (raw.get("channels") or {}).items():
-        w = f"{name}.channels.{cname}"
-        if not isinstance(spec, dict) or "object" not in spec or "scale" not in spec:
-            raise ConfigError(f"{w}: needs object and scale")
-        if "min" not in spec or "max" not in spec:
-            raise ConfigError(f"{w}: a scaling needs its range (min and max)")
-        index, sub = parse_object(spec["object"], f"{w}.object")
-        var = _od_variable(od, index, sub, f"{w}.object")
-        bits = len(var) if hasattr(var, "__len__") else 16
-        scale = float(spec["scale"])
-        if not (math.isfinite(scale) and scale != 0.0):
-            raise ConfigError(f"{w}.scale: {scale} must be finite and nonzero")
-        if not float(spec["min"]) < float(spec["max"]):
-            raise ConfigError(f"{w}: min {spec['min']} must be below max {spec['max']}")
-        channels.append(Channel(cname, index, sub, scale, float(spec.get("offset", 0.0)),
-                                float(spec["min"]), float(spec["max"]), bits))
-    return DeviceConfig(name, node_id, eds, timeout, tuple(sdo),
+    channels = tuple(_channel(c, spec, od, name) for c, spec in
+                     (raw.get("channels") or {}).items())
+    valve: dict[str, object] = {}
+    if name == "valve":
+        full_scale = raw.get("full_scale", "read")
+        if full_scale == "read":
+            if REFERENCE_VALUE not in _objects(od):
+                raise ConfigError("valve.full_scale: read needs the reference value 0x6311.1,"
+                                  " which the EDS lacks; state the counts at 100 %")
+            valve["full_scale"] = None
+        else:
+            valve["full_scale"] = _int(raw, "full_scale", name, 1, 32767)
+        if "setpoint_meaning" not in raw:
+            raise ConfigError(f"valve.setpoint_meaning: missing; say what 100 % of 0x6300 "
+                              f"is for this amplifier: {', '.join(SETPOINT_MEANINGS)}")
+        valve["setpoint_meaning"] = _choice(raw, "setpoint_meaning", name, SETPOINT_MEANINGS)
+        valve["hold_setpoint"] = _int(raw, "hold_setpoint", name, -32768, 32767, 0)
+        if HOLD_SETPOINT not in _objects(od):
+            raise ConfigError("valve.eds: no hold set-point 0x6314.1 (HOLD regulates to it)")
+        valve["fault_reaction"] = _choice(raw, "fault_reaction", name, FAULT_REACTIONS,
+                                          "disable")
+        valve["rated_current"] = float(raw.get("rated_current", math.nan))
+    return DeviceConfig(name, node_id, eds, timeout, _identity(raw, od, name), tuple(sdo),
                         _pdos(raw.get("rpdo"), od, f"{name}.rpdo"),
-                        _pdos(raw.get("tpdo"), od, f"{name}.tpdo"), tuple(channels),
-                        float(raw.get("rated_current", math.nan)))
+                        _pdos(raw.get("tpdo"), od, f"{name}.tpdo"), channels,
+                        objects=_objects(od), **valve)
+
+
+def _master(raw: object) -> Master:
+    if raw is None:
+        return Master()
+    if not isinstance(raw, dict):
+        raise ConfigError("master: must map node_id, heartbeat_ms, consumer_timeout_ms")
+    master = Master(_int(raw, "node_id", "master", 1, 127, Master.node_id),
+                    _int(raw, "heartbeat_ms", "master", 1, 65535, Master.heartbeat_ms),
+                    _int(raw, "consumer_timeout_ms", "master", 1, 65535,
+                         Master.consumer_timeout_ms))
+    if master.consumer_timeout_ms <= master.heartbeat_ms:
+        raise ConfigError(f"master.consumer_timeout_ms: {master.consumer_timeout_ms} must "
+                          f"exceed heartbeat_ms {master.heartbeat_ms}, or every device trips")
+    return master
 
 
 def load_devices(path: str | Path) -> BridgeDevices:
@@ -262,12 +429,19 @@ def load_devices(path: str | Path) -> BridgeDevices:
     valve = _device("valve", raw.get("valve"), path.parent)
     io = _device("io", raw.get("io"), path.parent)
     encoder = _device("encoder", raw["encoder"], path.parent) if raw.get("encoder") else None
+    master = _master(raw.get("master"))
+    ids = [d.node_id for d in (valve, io, encoder) if d is not None]
     if valve.node_id == io.node_id:
         raise ConfigError(f"io.node_id: {io.node_id} is the valve's node id too")
     if encoder is not None and encoder.node_id in (valve.node_id, io.node_id):
         raise ConfigError(f"encoder.node_id: {encoder.node_id} is taken by another device")
+    if master.node_id in ids:
+        raise ConfigError(f"master.node_id: {master.node_id} is a device's node id too")
     if not (math.isfinite(valve.rated_current) and valve.rated_current > 0.0):
         raise ConfigError("valve.rated_current: must be a positive current [A]")
+    if not valve.has(CONSUMER_HEARTBEAT):
+        raise ConfigError("valve.eds: no consumer heartbeat 0x1016.1, so the valve could "
+                          "not notice a dead master")
     names: list[str] = []
     for dev in (io, encoder) if encoder else (io,):
         mapped = {(i, s) for pdo in dev.tpdo for i, s, _ in pdo.entries}
@@ -288,7 +462,12 @@ def load_devices(path: str | Path) -> BridgeDevices:
         if need not in valve_objects:
             raise ConfigError(f"valve.rpdo: must map {need[0]:#06x}.{need[1]} (control word "
                               f"and set-point)")
-    return BridgeDevices(valve, io, path, encoder)
+    valve_status = {(i, s) for pdo in valve.tpdo for i, s, _ in pdo.entries}
+    for need in ((0x6041, 0), (0x6301, 1)):
+        if need not in valve_status:
+            raise ConfigError(f"valve.tpdo: must map {need[0]:#06x}.{need[1]} (status word "
+                              f"and actual value)")
+    return BridgeDevices(valve, io, path, encoder, master)
 
 
 def default_device_file() -> Path:
@@ -300,64 +479,123 @@ def default_device_file() -> Path:
     return path
 
 
-def current_to_setpoint(i_v: float, rated: float) -> tuple[int, bool]:
-    """Current [A] → set-point counts, clamped to ±100 %; (counts, clamped)."""
+def current_to_setpoint(i_v: float, rated: float, full_scale: int = DEFAULT_FULL_SCALE
+                        ) -> tuple[int, bool]:
+    """Current [A] → set-point counts (``full_scale`` = 100 %), clamped to ±100 %."""
     if not math.isfinite(i_v):
         return 0, True
-    counts = round(i_v / rated * FULL_SCALE)
-    if counts > FULL_SCALE:
-        return FULL_SCALE, True
-    if counts < -FULL_SCALE:
-        return -FULL_SCALE, True
+    counts = round(i_v / rated * full_scale)
+    if counts > full_scale:
+        return full_scale, True
+    if counts < -full_scale:
+        return -full_scale, True
     return counts, False
 
 
-def setpoint_to_current(counts: int, rated: float) -> float:
-    return counts * rated / FULL_SCALE
-
-
-class ValveStateMachine:
-    """The CiA 408 device states of the valve amplifier (the virtual rig's side)."""
-
-    def __init__(self) -> None:
-        self.state = "DISABLED"
-        self.fault_code = 0
-        self._last_reset = False
-
-    def control(self, word: int) -> None:
-        reset = bool(word & CW_R)
-        if self.state == "FAULT":
-            if reset and not self._last_reset:
-                self.state = "DISABLED"
-                self.fault_code = 0
-        elif (word & CW_ACTIVE) == CW_ACTIVE:
-            self.state = "ACTIVE"
-        elif (word & CW_HOLD) == CW_HOLD:
-            self.state = "HOLD"
-        else:
-            self.state = "DISABLED"
-        self._last_reset = reset
-
-    def fault(self, code: int) -> None:
-        self.state = "FAULT"
-        self.fault_code = code
-
-    @property
-    def status_word(self) -> int:
-        return {"DISABLED": CW_D, "HOLD": CW_HOLD, "ACTIVE": CW_ACTIVE,
-                "FAULT": SW_FAULT}[self.state]
-
-    def spool_command(self, setpoint: int, rated: float) -> float:
-        """Current at the spool: the set-point when ACTIVE, null (fail-safe) otherwise."""
-        return setpoint_to_current(setpoint, rated) if self.state == "ACTIVE" else 0.0
+def setpoint_to_current(counts: int, rated: float, full_scale: int = DEFAULT_FULL_SCALE
+                        ) -> float:
+    return counts * rated / full_scale
 
 
 def state_of_status(word: int) -> str:
-    """The device state a status word reports."""
-    if word & SW_FAULT:
-        return "FAULT"
-    if (word & CW_ACTIVE) == CW_ACTIVE:
-        return "ACTIVE"
-    if (word & CW_HOLD) == CW_HOLD:
-        return "HOLD"
-    return "DISABLED"
+    """The CiA 408 device state a status word 0x6041 reports (bits 3..0 R M H D)."""
+    low = word & 0xF
+    return next((state for state, code in STATUS_WORDS.items() if code == low),
+                f"UNKNOWN ({low:#x})")
+
+
+def path_to_active(state: str) -> tuple[tuple[int, str], ...]:
+    """The control words, one per SYNC, from ``state`` to DEVICE_MODE_ACTIVE, each with
+    the state that confirms it. A fault state is left by R with D (FAULT_DISABLED) or
+    with D and H (FAULT_HOLD); INIT and FAULT_REACTION end by themselves: ValueError."""
+    if state == "FAULT_DISABLED":
+        return ((CW_DISABLED | CW_R, "DISABLED"), *path_to_active("DISABLED"))
+    if state == "FAULT_HOLD":
+        return ((CW_HOLD | CW_R, "HOLD"), *path_to_active("HOLD"))
+    if state == "DISABLED":
+        return ((CW_HOLD, "HOLD"), *path_to_active("HOLD"))
+    if state == "HOLD":
+        return ((CW_ACTIVE, ACTIVE),)
+    if state == ACTIVE:
+        return ()
+    raise ValueError(f"no control word leaves {state}: wait for the device")
+
+
+class ValveStateMachine:
+    """A CiA 408 valve amplifier's device states (the virtual rig's side).
+
+    :meth:`receive` stores a control word from the RPDO; :meth:`sync` applies
+    the last one received (a synchronous RPDO) and takes at most one step:
+    INIT → DISABLED once initialised; DISABLED → HOLD on D+H; HOLD → ACTIVE
+    on D+H+M; a word without D, or without H, to DISABLED; without M, from
+    ACTIVE to HOLD. A word that asks for two steps is refused (the state
+    stays). A fault (:meth:`fault`) goes to FAULT_REACTION and at the next
+    SYNC to the device file's fault reaction (FAULT_DISABLED or FAULT_HOLD).
+    FAULT_DISABLED is left by a rising R with D only, FAULT_HOLD by a rising
+    R with D and H; FAULT_HOLD without D+H falls to FAULT_DISABLED. R alone,
+    or R still high from the word before, does nothing.
+    """
+
+    def __init__(self, fault_reaction: str = "disable") -> None:
+        if fault_reaction not in FAULT_REACTIONS:
+            raise ValueError(f"fault_reaction {fault_reaction!r} must be one of "
+                             f"{', '.join(FAULT_REACTIONS)}")
+        self.fault_reaction = fault_reaction
+        self.state = "INIT"
+        self.fault_code = 0
+        self.word = 0  # the control word applied at the last SYNC
+        self._received: int | None = None
+
+    def receive(self, word: int) -> None:
+        self._received = word
+
+    def sync(self) -> None:
+        """A SYNC: apply the last control word received, one step at most."""
+        word = self.word if self._received is None else self._received
+        self._received = None
+        rising_r = bool(word & CW_R) and not self.word & CW_R
+        self.word = word
+        bits = word & CW_ACTIVE
+        state = self.state
+        if state == "INIT":
+            self.state = "DISABLED"
+        elif state == "FAULT_REACTION":
+            self.state = FAULT_REACTIONS[self.fault_reaction]
+        elif state == "FAULT_DISABLED":
+            if rising_r and bits == CW_DISABLED:
+                self.state, self.fault_code = "DISABLED", 0
+        elif state == "FAULT_HOLD":
+            if rising_r and bits == CW_HOLD:
+                self.state, self.fault_code = "HOLD", 0
+            elif bits & CW_HOLD != CW_HOLD:
+                self.state = "FAULT_DISABLED"
+        elif bits & CW_HOLD != CW_HOLD:
+            self.state = "DISABLED"
+        elif state == "DISABLED":
+            if bits == CW_HOLD:
+                self.state = "HOLD"
+        elif state == "HOLD":
+            if bits == CW_ACTIVE:
+                self.state = ACTIVE
+        elif bits == CW_HOLD:  # ACTIVE without M
+            self.state = "HOLD"
+
+    def fault(self, code: int) -> None:
+        """The device detects a fault: its fault reaction starts (kept: the first code)."""
+        if self.state not in FAULT_STATES:
+            self.state = "FAULT_REACTION"
+            self.fault_code = code
+
+    @property
+    def status_word(self) -> int:
+        return STATUS_WORDS[self.state]
+
+    def spool_command(self, setpoint: int, hold_setpoint: int, rated: float,
+                      full_scale: int = DEFAULT_FULL_SCALE) -> float:
+        """The spool's command: the set-point when ACTIVE, the hold set-point in HOLD and
+        FAULT_HOLD, else the fail-safe position (null)."""
+        if self.state == ACTIVE:
+            return setpoint_to_current(setpoint, rated, full_scale)
+        if self.state in ("HOLD", "FAULT_HOLD"):
+            return setpoint_to_current(hold_setpoint, rated, full_scale)
+        return 0.0

@@ -1,24 +1,34 @@
 """CANopen master of the rig: valve amplifier (CiA 408), inputs (CiA 401, CiA 406); no rclpy.
 
 Built on the ``canopen`` library over a python-can bus. :meth:`CanBridge.open`
-opens the bus; :meth:`start` writes the SDO set-up and the PDO mappings of
-the device file, starts the nodes (NMT), the SYNC producer and brings the
-valve DISABLED → HOLD → ACTIVE; :meth:`stop` sends set-point 0 and DISABLED
+opens the bus; :meth:`identify` checks each device's identity (0x1000,
+0x1018) against the device file; :meth:`start` writes the SDO set-up (the
+device file's, each device's consumer heartbeat 0x1016 for the bridge's own
+heartbeat, the SYNC period 0x1006, the valve's hold set-point 0x6314, and
+reads its reference value 0x6311 when asked to), the PDO mappings, starts
+the nodes (NMT), the heartbeat and the SYNC producer, and brings the valve
+DISABLED → HOLD → DEVICE_MODE_ACTIVE one control word per SYNC, each step
+confirmed in the status word before the next (:func:`devices.path_to_active`)
+within ``state_timeout_s``; :meth:`stop` sends set-point 0 and DISABLED
 before the SYNC stops; :meth:`close` closes the bus.
 
-Every SYNC the devices answer with their TPDOs. The input module's TPDO (and
-the encoder's, when the position comes from a CiA 406 encoder: the sample
-waits for both of the same SYNC) becomes a :class:`Sample` (SI values, a NaN
-and a reason for an invalid channel) passed to ``on_sample``.
-:meth:`command` turns a current into the set-point RPDO (clamped to
-±100 %). :meth:`check` (call it at ~100 Hz) runs the watchdogs: command
-timeout → set-point 0 and HOLD; heartbeat lost or an EMCY from a device →
-set-point 0, a latched fault naming the device and the code, samples no
-longer passed on. :meth:`reset` clears it once the devices are back. Frames
-with unknown ids or a wrong length are counted; bus errors are counted and
-reported so that the node can reconnect. ``BusSettings.sync_mode`` "lockstep"
-(a simulated rig only) sends each SYNC once the command answering the last
-sample is on the bus; commands name the sample they answer by its stamp.
+Once the valve is ACTIVE, every SYNC's TPDOs of the input module (and of the
+encoder, when the position comes from a CiA 406 encoder: the sample waits
+for both of the same SYNC) become a :class:`Sample` (SI values, a NaN and a
+reason for an invalid channel) passed to ``on_sample``. :meth:`command`
+turns a current into the set-point RPDO (clamped to ±100 %). :meth:`check`
+(call it at ~100 Hz) runs the watchdogs: command timeout → set-point 0 and
+HOLD; a device's heartbeat lost, a heartbeat that is not OPERATIONAL (the
+device was reset and lost its PDOs), an EMCY, a fault or not-ready status
+word, or a state not confirmed in time → set-point 0, a latched fault naming
+the device and the cause, samples no longer passed on. :meth:`reset` takes
+the valve out of its fault state (R with D from FAULT_DISABLED, R with D and
+H from FAULT_HOLD) and back to ACTIVE, each step confirmed; the fault clears
+once the valve is ACTIVE. Frames with unknown ids or a wrong length are
+counted; bus errors are counted and reported so that the node can reconnect.
+``BusSettings.sync_mode`` "lockstep" (a simulated rig only) sends each SYNC
+once the command answering the last sample is on the bus; commands name the
+sample they answer by its stamp.
 """
 
 from __future__ import annotations
@@ -31,13 +41,22 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from ehydraulic_control.canopen.devices import (
+    ACTIVE,
+    CONSUMER_HEARTBEAT,
     CW_ACTIVE,
     CW_DISABLED,
-    CW_FAULT_RESET,
     CW_HOLD,
+    CYCLE_PERIOD,
+    DEFAULT_FULL_SCALE,
+    FAULT_STATES,
+    HOLD_SETPOINT,
+    NMT_NAMES,
+    REFERENCE_VALUE,
     BridgeDevices,
     ConfigError,
+    Identity,
     current_to_setpoint,
+    path_to_active,
     setpoint_to_current,
     state_of_status,
 )
@@ -65,8 +84,11 @@ class BusSettings:
     command_timeout_s: float = 0.1
     sync_mode: str = "periodic"
     lockstep_timeout_s: float = 0.5
+    state_timeout_s: float = 0.5  # a valve state requested and not confirmed: a fault
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.state_timeout_s) and self.state_timeout_s > 0.0):
+            raise ValueError(f"state_timeout_s = {self.state_timeout_s!r} s must be positive")
         if self.sync_mode not in SYNC_MODES:
             raise ValueError(f"sync_mode = {self.sync_mode!r} must be one of {SYNC_MODES}")
         if not (math.isfinite(self.lockstep_timeout_s) and self.lockstep_timeout_s > 0.0):
@@ -120,6 +142,7 @@ class Counters:
     command_timeouts: int = 0
     lockstep_misses: int = 0
     late_answers: int = 0  # periodic: SYNCs sent before the last sample's command came
+    not_operational: int = 0  # heartbeats that said another NMT state than OPERATIONAL
 
 
 def _frame_audit(bridge: CanBridge):
@@ -151,7 +174,7 @@ def _audit(b: CanBridge, msg) -> None:
 
 
 class CanBridge:
-    """Master of the two devices (module docstring)."""
+    """Master of the devices (module docstring)."""
 
     def __init__(self, devices: BridgeDevices, bus: BusSettings,
                  on_sample: Callable[[Sample], None],
@@ -165,22 +188,35 @@ class CanBridge:
         self.fault = ""  # latched: device, cause, code
         self.last_bus_error = ""
         self.valve_state = "UNKNOWN"
+        self.status_word = -1
         self.spool_actual = 0.0
         self.setpoint = 0
         self.control_word = CW_DISABLED
-        self.running = False
+        self.full_scale = devices.valve.full_scale or DEFAULT_FULL_SCALE
+        self.running = False  # SYNC, heartbeat and watchdogs on
+        self.active = False  # the valve confirmed ACTIVE: samples are passed on
         self.last_sync_time = 0.0
         self.start_ns = 0
         self.last_command_time = -math.inf
         self.timed_out = False
-        self.heartbeat: dict[str, float] = {}
+        self.heartbeat: dict[str, float] = {}  # the last OPERATIONAL heartbeat [clock s]
+        self.nmt_state: dict[str, int] = {}  # the last heartbeat's NMT state
+        self.needs_setup = ""  # a device reset: its PDOs are lost until start() again
+        # the valve's state sequence: the control words still to send, each with the state
+        # that confirms it; what it is for ("start", "reset"), since when the step waits
+        self._steps: list[tuple[int, str]] = []
+        self._sequence = ""
+        self._step_since = 0.0
+        self._expect: tuple[str, float] | None = None  # a state asked for outside a sequence
+        self.last_sequence = ""  # how the last start or reset ended, for the node's log
+        self._sequence_done = threading.Event()
         self._inputs: dict[str, dict[tuple[int, int], int]] = {}
         self._input_counts: dict[str, int] = {}
         self._emitted = 0
-        self._reset_at = -math.inf
         self.expected_lengths: dict[int, int] = {}
         self._lock = threading.Lock()
         self._nodes: dict[str, object] = {}
+        self._heartbeat_task = None
         # samples passed on before the last command: lockstep waits on it, periodic counts
         # the SYNCs that go out before the last sample was answered
         self._answered = 0
@@ -193,7 +229,7 @@ class CanBridge:
     # ------------------------------------------------------------ bus
 
     def known_id(self, cid: int) -> bool:
-        ids = {0x000, 0x080}
+        ids = {0x000, 0x080, 0x700 + self.devices.master.node_id}
         for dev in self.devices.all:
             n = dev.node_id
             ids |= {0x080 + n, 0x580 + n, 0x600 + n, 0x700 + n}
@@ -216,7 +252,7 @@ class CanBridge:
             self._nodes[dev.name] = node
             node.emcy.add_callback(lambda err, d=dev.name: self._on_emcy(d, err))
             self.network.subscribe(0x700 + dev.node_id,
-                                   lambda cid, data, ts, d=dev.name: self._on_heartbeat(d))
+                                   lambda cid, data, ts, d=dev.name: self._on_heartbeat(d, data))
         for dev in self.devices.all:
             for pdo in dev.tpdo:
                 self.expected_lengths[pdo.cob_id] = pdo.bits // 8
@@ -224,6 +260,7 @@ class CanBridge:
             self.expected_lengths[pdo.cob_id] = pdo.bits // 8
 
     def close(self) -> None:
+        self._stop_heartbeat()
         if self.network is not None:
             try:
                 self.network.disconnect()
@@ -233,17 +270,74 @@ class CanBridge:
         self._nodes = {}
         self.expected_lengths = {}
 
+    def _stop_heartbeat(self) -> None:
+        if self._heartbeat_task is not None:
+            try:
+                self._heartbeat_task.stop()
+            except Exception:  # a broken bus
+                pass
+            self._heartbeat_task = None
+
     # ------------------------------------------------------------ devices
 
-    def _setup_pdos(self, name: str, node, sdo_timeout: float) -> None:
+    def _label(self, name: str) -> str:
+        return f"{name} (node {getattr(self.devices, name).node_id})"
+
+    def identify(self, sdo_timeout: float = 0.5) -> None:
+        """Check each device's 0x1000 and 0x1018.1/.2 against the device file.
+
+        ConnectionError when a device does not answer, ConfigError on a
+        mismatch; both name the device.
+        """
+        if self.network is None:
+            raise ConnectionError("the CAN bus is not open")
+        for name, node in self._nodes.items():
+            node.sdo.RESPONSE_TIMEOUT = sdo_timeout
+            try:
+                seen = Identity(*(int.from_bytes(node.sdo.upload(index, sub)[:4], "little")
+                                  for index, sub in ((0x1000, 0), (0x1018, 1), (0x1018, 2))))
+            except Exception as exc:  # SdoCommunicationError, SdoAbortedError, bus errors
+                raise ConnectionError(f"{self._label(name)} identity not read: "
+                                      f"{type(exc).__name__}: {exc}") from None
+            wrong = getattr(self.devices, name).identity.mismatch(seen)
+            if wrong:
+                raise ConfigError(f"{self._label(name)} is not the device of the device "
+                                  f"file: {wrong}")
+
+    def _setup(self, name: str, node, sdo_timeout: float) -> None:
+        """The SDO set-up and the PDO mappings of one device (module docstring)."""
         dev = getattr(self.devices, name)
         node.sdo.RESPONSE_TIMEOUT = sdo_timeout
-        for index, sub, value in dev.sdo:
+        master = self.devices.master
+        writes = list(dev.sdo)
+        if dev.has(CONSUMER_HEARTBEAT):
+            writes.append((*CONSUMER_HEARTBEAT,
+                           master.node_id << 16 | master.consumer_timeout_ms))
+        if dev.has(CYCLE_PERIOD):  # a lockstep SYNC has no period: 0, not watched
+            period_us = 0 if self.bus_settings.sync_mode == "lockstep" else \
+                round(self.bus_settings.sync_period_s * 1e6)
+            writes.append((*CYCLE_PERIOD, period_us))
+        if name == "valve":
+            writes.append((*HOLD_SETPOINT, dev.hold_setpoint))
+        for index, sub, value in writes:
             target = node.sdo[index] if sub == 0 else node.sdo[index][sub]
             target.raw = value
-        for kind, pdos in (("rpdo", dev.rpdo), ("tpdo", dev.tpdo)):
+        if name == "valve":
+            if dev.full_scale is None:
+                self.full_scale = int(node.sdo[REFERENCE_VALUE[0]][REFERENCE_VALUE[1]].raw)
+                if not 0 < self.full_scale <= 32767:
+                    raise ConfigError(f"{self._label(name)}: reference value 0x6311.1 = "
+                                      f"{self.full_scale}, not a positive count")
+            else:
+                self.full_scale = dev.full_scale
+        for kind, pdos, base in (("rpdo", dev.rpdo, 0x1400), ("tpdo", dev.tpdo, 0x1800)):
             maps = getattr(node, kind)
             maps.read(from_od=True)
+            used = {pdo.number for pdo in pdos}
+            for number in range(1, 513):  # the EDS's other PDOs: off
+                if number not in used and dev.has((base + number - 1, 1)):
+                    record = node.sdo[base + number - 1][1]
+                    record.raw = record.od.default | 0x80000000
             for pdo in pdos:
                 m = maps[pdo.number]
                 m.clear()
@@ -260,22 +354,37 @@ class CanBridge:
                 lambda pdo, n=name: self._on_input_pdo(n, pdo))
 
     def start(self, sdo_timeout: float = 0.5) -> None:
-        """SDO set-up, PDO mappings, NMT start, SYNC, valve to ACTIVE (module docstring)."""
+        """Set-up, NMT start, heartbeat, SYNC, valve to ACTIVE (module docstring).
+
+        Returns once the SYNC runs; the valve's start sequence goes on with the
+        SYNCs (:meth:`wait_sequence`).
+        """
         if self.network is None:
             raise ConnectionError("the CAN bus is not open")
         for name, node in self._nodes.items():
             try:
                 node.nmt.state = "PRE-OPERATIONAL"
-                self._setup_pdos(name, node, sdo_timeout)
+                self._setup(name, node, sdo_timeout)
             except ConfigError:
                 raise
             except Exception as exc:
-                dev = getattr(self.devices, name)
-                raise ConnectionError(f"{name} (node {dev.node_id}) set-up failed: "
+                raise ConnectionError(f"{self._label(name)} set-up failed: "
                                       f"{type(exc).__name__}: {exc}") from None
         now = self.clock()
+        self.fault = ""
+        self.needs_setup = ""
+        self.valve_state, self.status_word = "UNKNOWN", -1
+        self.active = False
         for name in self._nodes:
             self.heartbeat[name] = now  # grace: the first heartbeats are on their way
+            self.nmt_state[name] = -1
+        self._stop_heartbeat()
+        master = self.devices.master
+        try:
+            self._heartbeat_task = self.network.send_periodic(
+                0x700 + master.node_id, [0x05], master.heartbeat_ms * 1e-3)
+        except Exception as exc:
+            raise ConnectionError(f"the bridge's heartbeat does not start: {exc}") from None
         for node in self._nodes.values():
             node.nmt.state = "OPERATIONAL"
         self.running = True
@@ -283,22 +392,27 @@ class CanBridge:
         self.counters.samples = 0
         self._answered = 0
         self._inputs, self._input_counts, self._emitted = {}, {}, 0
+        self.last_command_time = now
+        # DISABLED until the valve says where it is; then one step per SYNC
+        self._begin("start", [])
+        self._send(0, CW_DISABLED)
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
-        self.last_command_time = now
-        self._send(0, CW_HOLD)
-        self._send(0, CW_ACTIVE)
 
     def stop(self) -> None:
         """Stop the SYNC loop; set-point 0 and DISABLED, one SYNC, and again as the last frame.
 
         The SYNC in between makes a device with synchronous RPDOs apply the
-        zero set-point; the final frame leaves no SYNC after the disable.
+        zero set-point; the final frame leaves no SYNC after the disable. The
+        heartbeat goes on until :meth:`close`: the valve is DISABLED, so its
+        watch on the bridge has nothing left to do.
         """
         if self.network is None:
             return
         was_running = self.running
         self.running = False
+        self.active = False
+        self._steps, self._sequence = [], ""
         thread = getattr(self, "_sync_thread", None)
         if thread is not None:
             thread.join(1.0)
@@ -337,23 +451,31 @@ class CanBridge:
                 time.sleep(remaining)  # no spin: it would hold the GIL from the receivers
             if remaining < -5 * period:  # far behind (a stall): start afresh, no burst
                 deadline = time.perf_counter()
-            if 0 < self._answered < self.counters.samples and not self.fault:
+            if 0 < self._answered < self.counters.samples and self.passing_on:
                 self.counters.late_answers += 1  # the valve holds the previous set-point
             if not self._send_sync():
                 time.sleep(period)
+
+    @property
+    def passing_on(self) -> bool:
+        """Samples go to ``on_sample``: the valve is ACTIVE and nothing is latched."""
+        return self.active and not self.fault
 
     def _lockstep_loop(self) -> None:
         """Simulation: a SYNC once the last sample's command is sent (:class:`BusSettings`).
 
         The first SYNC waits until ``ready()`` (the node: enough subscribers of
-        the measurements, so that a recorder hears the run from its first sample).
+        the measurements, so that a recorder hears the run from its first
+        sample). While no sample is passed on (the valve's start sequence, a
+        fault) the SYNC runs at the period.
         """
         period = self.bus_settings.sync_period_s
         timeout = self.bus_settings.lockstep_timeout_s
         while self.running and self.ready is not None and not self.ready():
             time.sleep(0.01)
+        self._step_since = self.clock()  # the start sequence's time runs from the 1st SYNC
         while self.running:
-            if self.fault:  # no samples are passed on: nothing to wait for
+            if not self.passing_on:  # nothing to wait for
                 time.sleep(period)
                 self._send_sync()
                 continue
@@ -383,26 +505,77 @@ class CanBridge:
                 self.counters.bus_errors += 1
                 self.last_bus_error = f"{type(exc).__name__}: {exc}"
 
+    # ------------------------------------------------------------ valve states
+
+    def _begin(self, sequence: str, steps: list[tuple[int, str]]) -> None:
+        """A state sequence: its first word goes out now, the rest as each is confirmed."""
+        self._sequence_done.clear()
+        self._sequence, self._steps = sequence, list(steps)
+        self._step_since = self.clock()
+        self._expect = None
+        if self._steps:
+            self._send(0, self._steps[0][0])
+
+    def _advance(self, state: str) -> None:
+        """The valve reported ``state``: confirm the waiting step, send the next word."""
+        if self._sequence == "start" and not self._steps:
+            try:
+                self._begin("start", list(path_to_active(state)))
+            except ValueError:  # INIT: the device initialises by itself
+                return
+            if not self._steps:
+                self._end("valve ACTIVE", ok=True)
+            return
+        if not self._steps or state != self._steps[0][1]:
+            return
+        self._steps.pop(0)
+        self._step_since = self.clock()
+        if self._steps:
+            self._send(0, self._steps[0][0])
+            return
+        if self._sequence == "reset":
+            self._end(f"cleared: {self.fault}", ok=True)
+            self.fault = ""
+        else:
+            self._end("valve ACTIVE", ok=True)
+
+    def _end(self, how: str, ok: bool) -> None:
+        self._sequence, self._steps = "", []
+        self.last_sequence = how
+        if ok:
+            self.active = True
+            self.timed_out = False
+            self.last_command_time = self.clock()
+        self._sequence_done.set()
+
+    def wait_sequence(self, timeout: float) -> bool:
+        """Wait until the running start or reset sequence has ended; True if it has."""
+        return not self._sequence or self._sequence_done.wait(timeout)
+
     # ------------------------------------------------------------ cycle
 
     def command(self, i_v: float, stamp_ns: int = 0) -> bool:
-        """Send the set-point for ``i_v`` [A]; False (and set-point 0) while faulted.
+        """Send the set-point for ``i_v`` [A]; False (and nothing sent) unless ACTIVE.
 
-        ``stamp_ns``: the stamp of the sample this command answers (the
-        controller copies it), which tells lockstep and the late-answer count
-        which sample is answered; 0 (unknown) stands for the latest sample.
+        While faulted the trip's set-point 0 stands; during a start or reset the
+        sequence owns the control word. ``stamp_ns``: the stamp of the sample
+        this command answers (the controller copies it), which tells lockstep
+        and the late-answer count which sample is answered; 0 (unknown) stands
+        for the latest sample.
         """
         if not self.running:
             return False
         self.last_command_time = self.clock()
-        if self.fault:
-            self._send(0, CW_DISABLED)
+        if not self.passing_on:
             return False
-        counts, clamped = current_to_setpoint(i_v, self.devices.valve.rated_current)
+        counts, clamped = current_to_setpoint(i_v, self.devices.valve.rated_current,
+                                              self.full_scale)
         if clamped:
             self.counters.clamped += 1
         self.counters.commands += 1
-        self.timed_out = False
+        if self.timed_out:  # from HOLD: one step back to ACTIVE, to be confirmed
+            self.timed_out = False
+            self._expect = (ACTIVE, self.clock())
         self._send(counts, CW_ACTIVE)
         self._note_answer(stamp_ns)
         return True
@@ -422,8 +595,8 @@ class CanBridge:
 
     def _on_input_pdo(self, name: str, pdo) -> None:
         """An input device's TPDO; a sample once every input device has sent this SYNC's."""
-        if self.fault or not self.running:
-            return  # no stale or untrusted measurements while faulted
+        if not self.passing_on or not self.running:
+            return  # no stale or untrusted measurements while faulted or not ACTIVE
         with self._lock:
             self._inputs[name] = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
             self._input_counts[name] = self._input_counts.get(name, 0) + 1
@@ -453,31 +626,64 @@ class CanBridge:
 
     def _on_valve_pdo(self, pdo) -> None:
         word = int(pdo[0x6041].raw)
-        self.valve_state = state_of_status(word)
+        state = state_of_status(word)
+        self.valve_state, self.status_word = state, word
         actual = next(int(v.raw) for v in pdo.map if v.index == 0x6301)
-        self.spool_actual = setpoint_to_current(actual, self.devices.valve.rated_current)
-        # a status word sent before the valve saw the fault reset may still say FAULT
-        recent_reset = self.clock() - self._reset_at < 0.05
-        if self.valve_state == "FAULT" and not self.fault and not recent_reset:
-            self._trip(f"valve (node {self.devices.valve.node_id}) reports FAULT "
-                       f"(status word {word:#06x})")
+        self.spool_actual = setpoint_to_current(actual, self.devices.valve.rated_current,
+                                                self.full_scale)
+        if not self.running:
+            return
+        if self._expect is not None and state == self._expect[0]:
+            self._expect = None
+        if self.fault:
+            if self._sequence == "reset":
+                self._advance(state)
+            return
+        if state in FAULT_STATES:  # during a start: a fault from before it, reset it
+            self._trip(f"{self._label('valve')} reports {state} (status word {word:#06x})"
+                       + (": reset it" if self._sequence == "start" else ""), CW_HOLD)
+        elif self._sequence:
+            self._advance(state)
+        elif self.active and self._expect is None and \
+                state != ("HOLD" if self.control_word == CW_HOLD else ACTIVE):
+            # nothing asked for it: an enable input dropped, the device re-initialised …
+            self._trip(f"{self._label('valve')} left "
+                       f"{'HOLD' if self.control_word == CW_HOLD else ACTIVE} by itself: "
+                       f"status word {word:#06x} ({state})")
 
-    def _on_heartbeat(self, name: str) -> None:
-        self.heartbeat[name] = self.clock()
+    def _on_heartbeat(self, name: str, data: bytes | bytearray = b"\x05") -> None:
+        state = data[0] & 0x7F if data else -1
+        previous = self.nmt_state.get(name, -1)
+        self.nmt_state[name] = state
+        if state == 0x05:
+            self.heartbeat[name] = self.clock()
+            return
+        self.counters.not_operational += 1
+        # once a device was OPERATIONAL, anything else means it was reset or stopped: its
+        # PDO mapping (held in RAM) may be gone, and its outputs left their set-points
+        if self.running and previous == 0x05:
+            self.needs_setup = name
+            self._trip(f"{self._label(name)} was reset or left OPERATIONAL: heartbeat says "
+                       f"{NMT_NAMES.get(state, hex(state))} ({state:#04x})", CW_DISABLED)
 
     def _on_emcy(self, name: str, err) -> None:
         self.counters.emcy += 1
-        dev = getattr(self.devices, name)
         if err.code == 0:  # "error reset / no error"
             return
-        self._trip(f"EMCY from {name} (node {dev.node_id}): code {err.code:#06x}, "
-                   f"register {err.register:#04x}")
+        # the valve's EMCY: it is in its own fault reaction; keep H, as it does
+        self._trip(f"EMCY from {self._label(name)}: code {err.code:#06x}, register "
+                   f"{err.register:#04x}", CW_HOLD if name == "valve" else CW_DISABLED)
 
-    def _trip(self, cause: str) -> None:
+    def _trip(self, cause: str, word: int = CW_DISABLED) -> None:
+        """Latch the first cause; set-point 0. ``word``: DISABLED for a cause outside the
+        valve, D+H for the valve's own fault (its fault reaction, HOLD or DISABLED, stays)."""
         if not self.fault:
             self.fault = cause
+        self._expect = None
+        if self._sequence:
+            self._end(f"{self._sequence} failed: {cause}", ok=False)
         if self.running:
-            self._send(0, CW_DISABLED)
+            self._send(0, word)
 
     def check(self) -> list[str]:
         """Watchdogs (module docstring); returns the events of this call for logging."""
@@ -489,34 +695,65 @@ class CanBridge:
             dev = getattr(self.devices, name)
             if now - seen > dev.heartbeat_timeout_s and "heartbeat" not in self.fault:
                 self.counters.heartbeat_losses += 1
-                self._trip(f"heartbeat of {name} (node {dev.node_id}) lost: none for "
+                state = self.nmt_state.get(name, -1)
+                last = "" if state in (-1, 0x05) else \
+                    f"; its last said {NMT_NAMES.get(state, hex(state))}"
+                self._trip(f"heartbeat of {self._label(name)} lost: no OPERATIONAL one for "
                            f"{(now - seen) * 1e3:.0f} ms (timeout "
-                           f"{dev.heartbeat_timeout_s * 1e3:.0f} ms)")
+                           f"{dev.heartbeat_timeout_s * 1e3:.0f} ms){last}")
                 events.append(self.fault)
-        if not self.fault and not self.timed_out and \
+        timeout = self.bus_settings.state_timeout_s
+        waiting = self._steps[0][1] if self._steps else \
+            "a known state" if self._sequence == "start" else ""
+        if waiting and now - self._step_since > timeout:
+            cause = (f"{self._label('valve')} did not reach {waiting} within "
+                     f"{timeout * 1e3:.0f} ms ({self._sequence}; status word "
+                     f"{self.status_word:#06x}: {self.valve_state})")
+            self._trip(cause)
+            events.append(cause)
+        if self._expect is not None and now - self._expect[1] > timeout:
+            cause = (f"{self._label('valve')} did not reach {self._expect[0]} within "
+                     f"{timeout * 1e3:.0f} ms (status word {self.status_word:#06x}: "
+                     f"{self.valve_state})")
+            self._trip(cause)
+            events.append(cause)
+        if self.passing_on and not self.timed_out and \
                 now - self.last_command_time > self.bus_settings.command_timeout_s:
             self.timed_out = True
             self.counters.command_timeouts += 1
             self._send(0, CW_HOLD)
+            self._expect = ("HOLD", now)
             events.append(f"no command for {self.bus_settings.command_timeout_s * 1e3:.0f} ms:"
                           f" set-point 0, valve HOLD")
         return events
 
     def reset(self) -> tuple[bool, str]:
-        """Clear a latched fault once the devices are heard again; fault reset to the valve."""
+        """Start the way out of a latched fault (module docstring); (started, why).
+
+        The fault clears when the valve confirms ACTIVE (:meth:`wait_sequence`,
+        :attr:`last_sequence`).
+        """
         if not self.fault:
             return False, "no fault to reset"
+        if not self.running:
+            return False, "not running: activate the bridge"
+        if self.needs_setup:
+            return False, (f"{self._label(self.needs_setup)} was reset and lost its set-up: "
+                           f"deactivate and activate the bridge to set it up again")
+        if self._sequence:
+            return False, f"a {self._sequence} is in progress"
         now = self.clock()
         for name, seen in self.heartbeat.items():
             dev = getattr(self.devices, name)
             if now - seen > dev.heartbeat_timeout_s:
-                return False, f"{name} (node {dev.node_id}) is still silent"
-        cause = self.fault
-        self._reset_at = now
-        self._send(0, CW_FAULT_RESET)
-        self._send(0, CW_DISABLED)
-        self._send(0, CW_HOLD)
-        self.fault = ""
-        self.last_command_time = now
-        self._send(0, CW_ACTIVE)
-        return True, f"cleared: {cause}"
+                return False, f"{self._label(name)} is still silent"
+        state = self.valve_state
+        try:
+            steps = path_to_active(state)
+        except ValueError as exc:
+            return False, f"{self._label('valve')}: {exc}"
+        if not steps:  # every trip sends the valve out of ACTIVE: this status is old
+            return False, f"{self._label('valve')} still reports {state}: try again"
+        self.active = False
+        self._begin("reset", list(steps))
+        return True, " → ".join([state, *(s for _, s in steps)])

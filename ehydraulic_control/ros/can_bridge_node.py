@@ -1,15 +1,18 @@
 """The ``can_bridge`` node: the real rig over CANopen, behind the same topics as plant_sim.
 
 A managed (rclpy.lifecycle) node. configure: load and check the device file
-(its errors fail the transition, naming the entry) and open the python-can
-bus. activate: SDO set-up, PDO mappings, NMT start, SYNC at the control
-rate, valve DISABLED → HOLD → ACTIVE (:class:`canopen.master.CanBridge`).
+(its errors fail the transition, naming the entry), open the python-can bus
+and check each device's identity (0x1000, 0x1018; a mismatch fails the
+transition, naming the node). activate: SDO set-up, PDO mappings, NMT
+start, the bridge's heartbeat, SYNC at the control rate, and the valve
+DISABLED → HOLD → ACTIVE, each step confirmed (:class:`canopen.master.CanBridge`).
 deactivate and shutdown: set-point 0 and DISABLED on the bus before the
 SYNC stops and the bus closes. ``sync_mode: lockstep`` (a simulated rig
 only) waits for each sample's answer before the next SYNC and publishes
 /clock with the sample stamps (run the controller with use_sim_time).
-``~/reset`` (std_srvs/Trigger) clears a
-latched device fault once the devices are heard again. Bus errors are
+``~/reset`` (std_srvs/Trigger) takes the valve out of its fault state
+and back to ACTIVE, and answers once the valve has confirmed it (or why
+not); a device that was reset needs deactivate and activate instead. Bus errors are
 reported and the bus reopened with back-off (0.1 s doubling to 5 s).
 """
 
@@ -72,9 +75,13 @@ class CanBridgeNode(LifecycleNode):
         declare(self, "lockstep_min_subscribers", 1, "lockstep: subscribers of joint_states "
                 "to wait for before the first SYNC (2 = controller and recorder).", low=0,
                 high=100, read_only=True)
-        declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at activate [s].", low=0.01,
-                high=10.0, read_only=True)
+        declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at configure and activate "
+                "[s].", low=0.01, high=10.0, read_only=True)
+        declare(self, "state_timeout_s", 0.5, "Longest wait for the valve to confirm a "
+                "requested state in its status word [s].", low=0.005, high=10.0,
+                read_only=True)
         self.bridge: CanBridge | None = None
+        self._retry = False  # the last configure failed for a device that did not answer
         self.problem = ""
         self._backoff = 0.1
         self._reopen_at = math.inf
@@ -94,7 +101,11 @@ class CanBridgeNode(LifecycleNode):
         if self.bridge is None:
             self.trigger_configure()
         if self.bridge is None:
-            self.destroy_timer(self._autostart)  # a configuration error: no retry
+            if self._retry:  # the devices did not answer yet: they may boot after us
+                self.get_logger().warning("autostart: configure failed, retrying in 1 s")
+                self._autostart.timer_period_ns = 1_000_000_000
+            else:  # a configuration error: no retry
+                self.destroy_timer(self._autostart)
             return
         self.trigger_activate()
         if self.bridge.running:
@@ -118,9 +129,13 @@ class CanBridgeNode(LifecycleNode):
         except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
         self.bridge = CanBridge(devices, bus, self._on_sample)
+        self._retry = False
         try:
             self.bridge.open()
-        except ConnectionError as exc:
+            self.bridge.identify(self.get_parameter("sdo_timeout_s").value)
+        except (ConnectionError, ConfigError) as exc:
+            self._retry = isinstance(exc, ConnectionError)
+            self.bridge.close()
             self.bridge = None
             return self._failed("configure", exc)
         self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
@@ -150,15 +165,16 @@ class CanBridgeNode(LifecycleNode):
             sync_period_s=1.0 / self.get_parameter("control_rate_hz").value,
             command_timeout_s=self.get_parameter("command_timeout_s").value,
             sync_mode=self.get_parameter("sync_mode").value,
-            lockstep_timeout_s=self.get_parameter("lockstep_timeout_s").value)
+            lockstep_timeout_s=self.get_parameter("lockstep_timeout_s").value,
+            state_timeout_s=self.get_parameter("state_timeout_s").value)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             self.bridge.start(self.get_parameter("sdo_timeout_s").value)
         except (ConnectionError, ConfigError) as exc:
             return self._failed("activate", exc)
-        self.get_logger().info(f"active: SYNC running ({self.bridge.bus_settings.sync_mode}),"
-                               f" valve ACTIVE")
+        self.get_logger().info(f"active: SYNC running ({self.bridge.bus_settings.sync_mode});"
+                               f" the valve goes DISABLED → HOLD → ACTIVE, each confirmed")
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -270,7 +286,18 @@ class CanBridgeNode(LifecycleNode):
         if self.bridge is None:
             response.success, response.message = False, "not configured"
         else:
-            response.success, response.message = self.bridge.reset()
+            ok, message = self.bridge.reset()
+            if ok:  # the valve confirms each step at a SYNC: a few periods
+                steps = message
+                timeout = 4 * self.bridge.bus_settings.state_timeout_s
+                if not self.bridge.wait_sequence(timeout):
+                    ok, message = False, f"reset ({steps}) not done within {timeout:.1f} s"
+                else:
+                    ok = not self.bridge.fault
+                    message = f"{self.bridge.last_sequence} ({steps})" if ok else \
+                        self.bridge.last_sequence
+            (self.get_logger().info if ok else self.get_logger().error)(f"reset: {message}")
+            response.success, response.message = ok, message
         return response
 
     def _publish_diagnostics(self) -> None:
@@ -282,6 +309,8 @@ class CanBridgeNode(LifecycleNode):
         else:
             c = bridge.counters
             values = {"valve_state": bridge.valve_state, "running": bridge.running,
+                      "valve_active": bridge.active, "status_word": f"{bridge.status_word:#06x}",
+                      "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
                       **vars(c)}
             if bridge.fault:

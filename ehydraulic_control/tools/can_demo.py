@@ -72,7 +72,8 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
     """The offline runner as the SYNC-locked CAN chain sees the loop (same law and gains).
 
     The controller node's defaults for ``structure`` and ``delay_samples``;
-    the command applied one SYNC late (``command_delay`` 1), 16-bit inputs,
+    the command applied one SYNC late (``command_delay`` 1), 15-bit inputs (the
+    device file's 4–20 mA channels: 0..32767 over each range),
     the velocity estimated as the node does without a velocity channel.
     Returns the :class:`SimulationResult`.
     """
@@ -87,17 +88,18 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
                                   sampled_force_loop=sampled)
     return run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
                            duration=duration, control_rate=rate, command_delay=1,
-                           sensor_options=SensorOptions(adc_bits=16),
+                           sensor_options=SensorOptions(adc_bits=15),
                            velocity_estimator=settings.make_velocity_estimator(rig))
 
 
 def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
                           source: Path | None = None) -> Path:
-    """The packaged device file with a longer heartbeat timeout, for the simulated devices.
+    """The packaged device file with longer heartbeat timeouts, for the simulated devices.
 
     virtual_rig's heartbeat producers are Python threads in a process that
-    also steps the plant; on a shared 2-core machine a heartbeat can come a
-    few hundred ms late, which the rig's 0.3 s would latch as a device fault.
+    also steps the plant, and so is the bridge's; on a shared 2-core machine a
+    heartbeat can come a few hundred ms late, which the rig's 0.3 s (and the
+    valve's 0.4 s watch on the bridge) would latch as a device fault.
     The EDS paths are made absolute so that the file works from ``out_dir``.
     ``source``: another device file than the packaged default.
     """
@@ -107,7 +109,10 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
 
     source = Path(source) if source is not None else default_device_file()
     config = yaml.safe_load(source.read_text())
-    for device in config.values():
+    for name, device in config.items():
+        if name == "master":  # the valve's watch on the bridge's heartbeat, as long
+            device["consumer_timeout_ms"] = round(heartbeat_timeout_s * 1e3)
+            continue
         device["eds"] = str((source.parent / device["eds"]).resolve())
         device["heartbeat_timeout_s"] = heartbeat_timeout_s
     path = Path(out_dir) / f"{source.stem}_simulated.yaml"
@@ -171,7 +176,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["recorder"] = NodeProcess(
             "recorder", "--ros-args", "-p", f"output:={bag}", "-p", f"topics:=[{topics}]",
             domain=domain, log_dir=logs)
-        procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus,
+        # periodic: the valve's SYNC watch (0x1006 = 1 ms) at 1 s, not 10 ms: a loaded
+        # machine stalls the bridge's SYNC thread for longer than a real master may
+        procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
+                                           f"sync_loss_periods:={rate:.1f}",
                                            domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "-p", "autostart:=true", "-p",

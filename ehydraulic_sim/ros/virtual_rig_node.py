@@ -23,6 +23,7 @@ from ehydraulic_sim.virtual_devices import VirtualDevices
 __all__ = ["VirtualRigNode", "main"]
 
 CHANNELS = ("none", "piston", "p_b", "p_t")
+DEVICES = ("none", "valve", "io", "encoder")
 
 
 class VirtualRigNode(Node):
@@ -41,18 +42,25 @@ class VirtualRigNode(Node):
                            read_only=True)
         rate = declare(self, "control_rate_hz", 1000.0, "SYNC rate the plant steps at [Hz].",
                        low=1.0, high=10000.0, read_only=True)
+        sync_loss = declare(self, "sync_loss_periods", 10.0, "The valve's fault reaction "
+                            "after no SYNC for this many periods of 0x1006 [1].", low=1.0,
+                            high=1e6, read_only=True)
         declare(self, "fault.heartbeat_stop", False, "The valve stops its heartbeat.")
         declare(self, "fault.emcy_code", 0, "Nonzero: the valve sends this EMCY code and "
-                "goes to FAULT.", low=0, high=0xFFFF)
-        declare(self, "fault.cable_break", "none", "A sensor line broken.", choices=CHANNELS)
+                "starts its fault reaction.", low=0, high=0xFFFF)
+        declare(self, "fault.cable_break", "none", "A sensor line broken (an analogue "
+                "channel reads 0 mA).", choices=CHANNELS)
+        declare(self, "fault.device_reset", "none", "This device resets now: it forgets "
+                "its set-up and boots again.", choices=DEVICES)
         declare(self, "fault.garbage", False, "Unknown and wrong-length frames every SYNC.")
         try:
             devices = load_devices(device_file or default_device_file())
             rig = rig_or_default(rig_file)
         except (ConfigError, RigParameterError) as exc:
             raise SystemExit(f"virtual_rig: {exc}") from None
-        self.devices = VirtualDevices(devices, BusSettings(interface=interface, channel=channel),
-                              PlantSimulator(rig, 1.0 / rate))
+        self.devices = VirtualDevices(devices, BusSettings(interface=interface,
+                                                           channel=channel),
+                                      PlantSimulator(rig, 1.0 / rate), sync_loss)
         try:
             self.devices.open()
         except Exception as exc:
@@ -76,6 +84,11 @@ class VirtualRigNode(Node):
                                                reason=f"fault.cable_break must be one of "
                                                       f"{CHANNELS}")
                 self.devices.cable_break = set() if p.value == "none" else {p.value}
+            elif p.name == "fault.device_reset" and p.value != "none":
+                try:
+                    self.devices.reset_device(str(p.value))
+                except ValueError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
             elif p.name == "fault.garbage":
                 self.devices.garbage = bool(p.value)
         return SetParametersResult(successful=True)
@@ -86,9 +99,9 @@ class VirtualRigNode(Node):
                                   ("garbage", r.garbage)) if on] + \
             [f"cable_break {c}" for c in sorted(r.cable_break)]
         values = {"valve_state": r.valve_sm.state, "setpoint": r.setpoint,
-                  "x_p": float(r.sim.state[0]), **r.counters,
-                  "faults": ", ".join(faults) or "none"}
-        level = "WARN" if faults or r.valve_sm.state == "FAULT" else "OK"
+                  "spool_command_A": r.command, "x_p": float(r.sim.state[0]), **r.counters,
+                  "master_loss": r.master_loss or "none", "faults": ", ".join(faults) or "none"}
+        level = "WARN" if faults or r.valve_sm.state.startswith("FAULT") else "OK"
         self.pub_diag.publish(diagnostic_array(self.get_clock().now().to_msg(), [
             diagnostic_status("virtual_rig", level, f"valve {r.valve_sm.state}", values)]))
 
