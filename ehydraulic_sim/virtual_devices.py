@@ -12,7 +12,8 @@ follows it; HOLD and FAULT_HOLD the hold set-point 0x6314.1; the other
 states the fail-safe null), and every OPERATIONAL device sends its TPDOs
 (status word and actual spool; position and chamber pressures as raw
 counts). So the chain has exactly one sample of delay when the controller
-answers within a period.
+answers within a period. The plant rests in its initial state until the
+valve is first ACTIVE.
 
 The valve watches its master as CiA 301 asks: with a consumer heartbeat time
 0x1016.1 and once it has heard the master's heartbeat, none for that long
@@ -201,14 +202,17 @@ class VirtualDevices:
             self._subscribe()
         if not (valve_on or self._plant_started):
             return
-        self._plant_started = True
         rated = self.devices.valve.rated_current
         with self._lock:
             self.counters["sync"] += 1
-            self.sim.step(self.command)  # one SYNC period of plant time
-            self.counters["steps"] += 1
+            if self._plant_started:
+                self.sim.step(self.command)  # one SYNC period of plant time
+                self.counters["steps"] += 1
             if valve_on:
                 self.valve_sm.sync()
+            # the rig rests in its initial state until the valve first drives it: the
+            # start sequence's SYNCs (three or more) leave the run's first sample alike
+            self._plant_started = self._plant_started or self.valve_sm.state == ACTIVE
             self.command = self.valve_sm.spool_command(self.setpoint, self._hold, rated,
                                                        self._full_scale)
             status = self.valve_sm.status_word

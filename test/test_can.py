@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from ehydraulic_control.canopen.devices import (
+    ACTIVE,
     CW_DISABLED,
     ConfigError,
     current_to_setpoint,
@@ -56,7 +57,10 @@ class Chain:
         self.bus = BusSettings(interface="virtual", channel=f"test{next(_channels)}",
                                command_timeout_s=0.05, sync_mode=sync_mode)
         self.sim = PlantSimulator(RIG, 1e-3)
-        self.virtual = VirtualDevices(self.devices, self.bus, self.sim)
+        # the valve's SYNC watch (0x1006 = 1 ms) at 10 s: a loaded machine stalls the
+        # SYNC thread far longer than a real master may (the watch: test_cia408.py)
+        self.virtual = VirtualDevices(self.devices, self.bus, self.sim,
+                                      sync_loss_periods=10_000)
         self.virtual.open()
         settings = ControllerSettings(structure=structure, delay_samples=delay)
         warm_up(RIG, settings)  # as the node does: no compiler stall in the first cycles
@@ -84,6 +88,12 @@ class Chain:
                 self.core.start()
             self.rows.append((t, r.values["x_d"], s.x_p, self.core.state))
         self.bridge.command(i_v, s.stamp_ns)
+
+    def start(self) -> None:
+        """Start, and wait for the valve's DISABLED → HOLD → ACTIVE (a few SYNCs)."""
+        self.bridge.start()
+        assert _wait(lambda: self.bridge.active or bool(self.bridge.fault), 5.0)
+        assert self.bridge.active and not self.bridge.fault, self.bridge.fault
 
     def close(self) -> None:
         self.bridge.stop()
@@ -133,7 +143,7 @@ def test_chain_tracks_the_tanh_step(chain, structure, delay):
     assert c.core.state == "RUN"
     assert np.max(np.abs(e)) < 3.0 * offline.metrics().max_abs_error + 0.1e-3
     assert np.sqrt(np.mean(e * e)) < 3.0 * offline.metrics().rms_error + 0.05e-3
-    assert c.bridge.counters.samples >= 500 and c.bridge.valve_state == "ACTIVE"
+    assert c.bridge.counters.samples >= 500 and c.bridge.valve_state == ACTIVE
 
 
 
@@ -184,7 +194,7 @@ def test_periodic_sync_counts_the_answers_that_come_after_the_next_sync(chain):
 
 def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     c = chain(control=False)
-    c.bridge.start()
+    c.start()
     for _ in range(50):
         c.bridge.command(1e-3)
         time.sleep(0.002)
@@ -203,21 +213,27 @@ def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     assert not ok and "still silent" in message
     c.virtual.stop_heartbeat(False)
     assert _wait(lambda: c.bridge.reset()[0], 5 * HEARTBEAT_TIMEOUT_S)  # once heard again
+    # DISABLED → HOLD → ACTIVE, each confirmed at a SYNC; the fault clears at the end
+    assert c.bridge.wait_sequence(2.0) and not c.bridge.fault, c.bridge.last_sequence
+    assert c.bridge.last_sequence.startswith("cleared: heartbeat of valve (node 1) lost")
     assert c.bridge.command(1e-3)
-    assert _wait(lambda: c.virtual.valve_sm.state == "ACTIVE" and c.virtual.setpoint > 0)
+    assert _wait(lambda: c.virtual.valve_sm.state == ACTIVE and c.virtual.setpoint > 0)
     # EMCY: the valve goes to FAULT, the bridge latches the code
     c.virtual.emcy(0x5030)
     assert _wait(lambda: "EMCY" in c.bridge.fault)
     assert "code 0x5030" in c.bridge.fault and "valve (node 1)" in c.bridge.fault
-    assert c.virtual.valve_sm.state == "FAULT" and c.virtual.command == 0.0  # fail-safe spool
-    assert c.bridge.reset()[0]
+    # the fault reaction of the device file (disable): FAULT_DISABLED, fail-safe spool
+    assert _wait(lambda: c.virtual.valve_sm.state == "FAULT_DISABLED")
+    assert c.virtual.command == 0.0 and c.bridge.valve_state == "FAULT_DISABLED"
+    assert c.bridge.reset() == (True, "FAULT_DISABLED → DISABLED → HOLD → DEVICE_MODE_ACTIVE")
+    assert c.bridge.wait_sequence(2.0) and not c.bridge.fault, c.bridge.last_sequence
     c.bridge.command(1e-3)
-    assert _wait(lambda: c.virtual.valve_sm.state == "ACTIVE")
+    assert _wait(lambda: c.virtual.valve_sm.state == ACTIVE and c.virtual.command > 0.0)
 
 
 def test_command_timeout_clamp_cable_break_and_garbage(chain):
     c = chain(control=False)
-    c.bridge.start()
+    c.start()
     c.bridge.command(0.5)  # 50 times the rated current
     assert c.bridge.counters.clamped == 1
     assert _wait(lambda: c.virtual.setpoint == 16384)
@@ -240,7 +256,7 @@ def test_command_timeout_clamp_cable_break_and_garbage(chain):
 def test_deactivate_sends_zero_and_disable_last(chain):
     c = chain(control=False)
     spy = can.Bus(interface="virtual", channel=c.bus.channel)
-    c.bridge.start()
+    c.start()
     for _ in range(20):
         c.bridge.command(2e-3)
         time.sleep(0.002)
@@ -277,8 +293,8 @@ def _broken(tmp_path, edit) -> Path:
 @pytest.mark.parametrize(("edit", "words"), [
     (lambda d: d["valve"]["tpdo"][1]["map"].append("0x6302.1"),
      "valve.tpdo.1.map[2]: object 0x6302 is not in the EDS"),
-    (lambda d: d["io"]["tpdo"][1]["map"].extend(["0x6401.4"] * 2),
-     "io.tpdo.1: 80 bits mapped do not fit in a CAN frame (64)"),
+    (lambda d: d["io"]["tpdo"][2]["map"].extend(["0x6401.4"] * 2),
+     "io.tpdo.2: 80 bits mapped do not fit in a CAN frame (64)"),
     (lambda d: d["io"]["channels"]["p_b"].pop("max"),
      "io.channels.p_b: a scaling needs its range (min and max)"),
     (lambda d: d["io"].__setitem__("node_id", 1), "io.node_id: 1 is the valve's node id"),
@@ -294,16 +310,23 @@ def test_config_errors_name_the_entry(tmp_path, edit, words):
 def test_packaged_device_file_loads():
     devices = load_devices(CONFIG / "can_devices.yaml")
     assert devices.valve.rpdo[0].bits == 32 and devices.io.tpdo[0].bits == 48
-    assert devices.channel("p_b").to_si(0x7FFF)[1].endswith("cable break (raw 0x7fff)")
-    value, problem = devices.channel("piston").to_si(-40000 // 2)
-    assert problem == "" and value == pytest.approx(-20000 * 3.0519e-6)
+    # CiA 401: the analogue inputs on TPDO2, 0x280 + node id
+    assert devices.io.tpdo[0].number == 2 and devices.io.tpdo[0].cob_id == 0x282
+    p_b = devices.channel("p_b")
+    assert p_b.to_si(0x7FFF) == (pytest.approx(25.0e6, rel=1e-5), "")  # full scale: a reading
+    assert p_b.to_si(-8192)[1].startswith("p_b: cable break (raw -8192")  # 0 mA
+    # the live range's low end is a live line: a value, here below the plausible range
+    assert p_b.to_si(-819)[1] == "p_b: -624864 outside [0, 2.5e+07]"
+    assert p_b.to_si(-820)[1].startswith("p_b: cable break")
+    value, problem = devices.channel("piston").to_si(0)  # 4 mA: one end of the stroke
+    assert problem == "" and value == pytest.approx(-0.1)
 
 
 def test_bus_errors_are_reported_and_the_bus_reopens(chain):
     import errno
 
     c = chain(control=False)
-    c.bridge.start()
+    c.start()
     assert _wait(lambda: c.bridge.counters.samples > 20)
     real_send = c.bridge.network.send_message
 

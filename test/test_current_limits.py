@@ -10,17 +10,11 @@ import math
 
 import pytest
 
+from ehydraulic_control.canopen.devices import DEFAULT_FULL_SCALE as FULL_SCALE
 from ehydraulic_control.canopen.devices import (
-    CW_ACTIVE,
-    CW_DISABLED,
-    CW_FAULT_RESET,
-    CW_HOLD,
-    FULL_SCALE,
     Channel,
-    ValveStateMachine,
     current_to_setpoint,
     setpoint_to_current,
-    state_of_status,
 )
 from ehydraulic_control.core.limits import saturate
 from ehydraulic_control.core.rig import default_rig
@@ -128,81 +122,51 @@ def test_channel_scaling_and_its_range():
     assert edge.to_si(20_000) == (2.0e7, "") and edge.to_si(-1000) == (-1.0e6, "")
 
 
-@pytest.mark.parametrize("raw", [0x7FFF, -0x8000])
-def test_channel_cable_break_codes(raw):
-    value, problem = _channel(low=-1e12, high=1e12).to_si(raw)
-    assert math.isnan(value) and problem == f"p_b: cable break (raw {raw:#06x})"
-    wide = _channel(low=-1e12, high=1e12, bits=32)  # a 32-bit channel has no such codes
-    assert wide.to_si(raw) == (5.0 + 1000.0 * raw, "")
-    assert _channel(low=-1e12, high=1e12).to_si(0x7FFE)[1] == ""
-    assert _channel(low=-1e12, high=1e12).to_si(-0x7FFF)[1] == ""
+def test_full_scale_codes_are_readings():
+    """CiA 401: 0x7FFF and -0x8000 are readings (over- and under-range), not a break."""
+    wide = _channel(low=-1e12, high=1e12)
+    assert wide.to_si(0x7FFF) == (5.0 + 1000.0 * 0x7FFF, "")
+    assert wide.to_si(-0x8000) == (5.0 - 1000.0 * 0x8000, "")
 
 
-def test_channel_to_raw_rounds_and_stays_off_the_break_codes():
+def test_live_range_flags_a_broken_line_at_both_ends():
+    c = _channel(low=-1e12, high=1e12, live=(-819, 32767))
+    assert c.to_si(-819) == (5.0 - 819_000.0, "") and c.to_si(32767)[1] == ""
+    for raw in (-820, -8192, -0x8000):
+        value, problem = c.to_si(raw)
+        assert math.isnan(value)
+        assert problem == f"p_b: cable break (raw {raw} outside the live range -819..32767)"
+    high = _channel(low=-1e12, high=1e12, live=(0, 30000))
+    assert high.to_si(30001)[1].startswith("p_b: cable break (raw 30001")
+    assert high.to_si(30000)[1] == "" and high.to_si(0)[1] == ""
+
+
+def test_a_break_is_told_before_the_range():
+    """A broken line reads far out of range too: it is named as a break."""
+    c = _channel(live=(0, 20000))
+    assert c.to_si(-1)[1].startswith("p_b: cable break")
+
+
+def test_current_to_setpoint_follows_the_reference_value():
+    """0x6311.1 other than 16384: 100 % is that many counts, both ways."""
+    assert current_to_setpoint(I_MAX / 2, I_MAX, 10000) == (5000, False)
+    assert current_to_setpoint(-I_MAX, I_MAX, 10000) == (-10000, False)
+    assert current_to_setpoint(2 * I_MAX, I_MAX, 10000) == (10000, True)
+    assert current_to_setpoint(-2 * I_MAX, I_MAX, 10000) == (-10000, True)
+    assert setpoint_to_current(2500, I_MAX, 10000) == I_MAX / 4
+
+
+def test_channel_to_raw_rounds_and_stays_in_the_live_range():
     c = _channel()
     assert c.to_raw(1_000_005.0) == 1000
     assert c.to_raw(1_000_505.0) == 1000  # round half to even
     assert c.to_raw(1_000_506.0) == 1001
     assert c.to_raw(-999_995.0) == -1000
-    assert c.to_raw(1e12) == 0x7FFE and c.to_raw(-1e12) == -0x7FFE
-    assert c.to_raw(5.0 + 1000.0 * 0x7FFE) == 0x7FFE
-    assert _channel(bits=32).to_raw(1e15) == (1 << 31) - 2
-    assert _channel(bits=32).to_raw(-1e15) == -(1 << 31) + 2
-
-
-# ------------------------------------------------------------------ valve states
-
-
-def test_valve_state_machine_words_and_fail_safe():
-    sm = ValveStateMachine()
-    assert sm.state == "DISABLED" and sm.status_word == CW_DISABLED and sm.fault_code == 0
-    fresh = ValveStateMachine()
-    fresh.fault(7)
-    fresh.control(CW_FAULT_RESET)  # the first R a fresh device sees is a rising edge
-    assert fresh.state == "DISABLED"
-    fresh.fault(7)
-    fresh.control(0)
-    fresh.control(0x10)  # bit 4 is no fault reset
-    assert fresh.state == "FAULT"
-    assert sm.spool_command(FULL_SCALE, I_MAX) == 0.0
-    sm.control(CW_HOLD)
-    assert sm.state == "HOLD" and sm.status_word == CW_HOLD
-    assert sm.spool_command(FULL_SCALE, I_MAX) == 0.0
-    sm.control(CW_ACTIVE)
-    assert sm.state == "ACTIVE" and sm.status_word == CW_ACTIVE
-    assert sm.spool_command(-FULL_SCALE // 2, I_MAX) == -I_MAX / 2
-    sm.control(CW_DISABLED)
-    assert sm.state == "DISABLED"
-    sm.control(0)
-    assert sm.state == "DISABLED"
-    sm.control(CW_ACTIVE)
-    sm.fault(0x5030)
-    assert sm.state == "FAULT" and sm.fault_code == 0x5030
-    assert sm.spool_command(FULL_SCALE, I_MAX) == 0.0
-    sm.control(CW_ACTIVE)  # only a fault reset leaves FAULT
-    assert sm.state == "FAULT"
-    sm.control(CW_FAULT_RESET)
-    assert sm.state == "DISABLED" and sm.fault_code == 0
-    sm.fault(1)
-    sm.control(CW_FAULT_RESET | CW_ACTIVE)  # R still high from before: no rising edge
-    assert sm.state == "FAULT"
-    sm.control(0)
-    sm.control(CW_FAULT_RESET | CW_ACTIVE)  # the edge: to DISABLED, not ACTIVE
-    assert sm.state == "DISABLED"
-    sm.control(CW_FAULT_RESET | CW_ACTIVE)
-    assert sm.state == "ACTIVE"
-
-
-def test_status_words_decode():
-    assert state_of_status(CW_DISABLED) == "DISABLED"
-    assert state_of_status(CW_HOLD) == "HOLD"
-    assert state_of_status(CW_ACTIVE) == "ACTIVE"
-    assert state_of_status(0) == "DISABLED"
-    assert state_of_status(0x8) == "FAULT"
-    assert state_of_status(0x8 | CW_ACTIVE) == "FAULT"
-    assert state_of_status(0x4) == "DISABLED"  # M without D and H
-    assert state_of_status(0x2 | 0x4) == "DISABLED"
-    assert state_of_status(0x10) == "DISABLED"  # bit 4 is no fault bit
+    assert c.to_raw(1e12) == 0x7FFF and c.to_raw(-1e12) == -0x7FFF
+    assert _channel(bits=32).to_raw(1e15) == (1 << 31) - 1
+    assert _channel(bits=32).to_raw(-1e15) == -(1 << 31) + 1
+    live = _channel(live=(-819, 32767))
+    assert live.to_raw(-1e12) == -819 and live.to_raw(1e12) == 32767
 
 
 # ------------------------------------------------------------------ plant_sim screening

@@ -393,9 +393,7 @@ class CanBridge:
         self._answered = 0
         self._inputs, self._input_counts, self._emitted = {}, {}, 0
         self.last_command_time = now
-        # DISABLED until the valve says where it is; then one step per SYNC
-        self._begin("start", [])
-        self._send(0, CW_DISABLED)
+        self._start_sequence()
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
 
@@ -493,19 +491,28 @@ class CanBridge:
                 self._answer.clear()
 
     def _send(self, setpoint: int, word: int) -> None:
-        node = self._nodes["valve"]
-        pdo = node.rpdo[self.devices.valve.rpdo[0].number]
+        """The valve's RPDO: set-point and control word (kept as the last ones sent)."""
         with self._lock:
             self.setpoint, self.control_word = setpoint, word
-            pdo[0x6040].raw = word
-            pdo[0x6300].raw = setpoint
-            try:
-                pdo.transmit()
-            except Exception as exc:  # CanError, OSError (ENOBUFS) …
-                self.counters.bus_errors += 1
-                self.last_bus_error = f"{type(exc).__name__}: {exc}"
+            self._transmit(setpoint, word)
+
+    def _transmit(self, setpoint: int, word: int) -> None:
+        pdo = self._nodes["valve"].rpdo[self.devices.valve.rpdo[0].number]
+        pdo[0x6040].raw = word
+        pdo[0x6300].raw = setpoint
+        try:
+            pdo.transmit()
+        except Exception as exc:  # CanError, OSError (ENOBUFS) …
+            self.counters.bus_errors += 1
+            self.last_bus_error = f"{type(exc).__name__}: {exc}"
 
     # ------------------------------------------------------------ valve states
+
+    def _start_sequence(self) -> None:
+        """DISABLED until the valve says where it is; then one step per SYNC to ACTIVE."""
+        self.active = False
+        self._begin("start", [])
+        self._send(0, CW_DISABLED)
 
     def _begin(self, sequence: str, steps: list[tuple[int, str]]) -> None:
         """A state sequence: its first word goes out now, the rest as each is confirmed."""
@@ -659,9 +666,10 @@ class CanBridge:
             self.heartbeat[name] = self.clock()
             return
         self.counters.not_operational += 1
-        # once a device was OPERATIONAL, anything else means it was reset or stopped: its
-        # PDO mapping (held in RAM) may be gone, and its outputs left their set-points
-        if self.running and previous == 0x05:
+        # a boot-up after the start, or anything else once a device was OPERATIONAL: it was
+        # reset or stopped, its PDO mapping (held in RAM) may be gone, its outputs left
+        # their set-points. (Before, a pre-operational heartbeat may still be in flight.)
+        if self.running and (previous == 0x05 or state == 0x00):
             self.needs_setup = name
             self._trip(f"{self._label(name)} was reset or left OPERATIONAL: heartbeat says "
                        f"{NMT_NAMES.get(state, hex(state))} ({state:#04x})", CW_DISABLED)
