@@ -476,6 +476,6 @@ def test_heartbeat_records_the_clock(br):
 
 
 def test_bus_settings_refuse_a_bad_state_timeout():
-    with pytest.raises(ValueError, match="state_timeout_s = 0.0 s must be positive"):
+    with pytest.raises(ValueError, match=r"state_timeout_s = 0\.0 s must be positive"):
         BusSettings(state_timeout_s=0.0)
     assert replace(BusSettings(), state_timeout_s=1.0).state_timeout_s == 1.0

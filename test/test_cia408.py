@@ -10,6 +10,7 @@ object, as a CAN analyser would.
 
 from __future__ import annotations
 
+import itertools
 import struct
 import time
 from pathlib import Path
@@ -18,9 +19,9 @@ import can
 import canopen
 import pytest
 import yaml
+from test_can import CONFIG, Chain, _wait
 
 from ehydraulic_control.canopen.devices import ConfigError, ValveStateMachine, load_devices
-from test_can import CONFIG, Chain, _wait
 
 # the profile's tables (docs/can.md)
 STATUS = {"INIT": 0x8, "DISABLED": 0x9, "HOLD": 0xB, "DEVICE_MODE_ACTIVE": 0xF,
@@ -103,7 +104,8 @@ TRANSITIONS = [
     ("DEVICE_MODE_ACTIVE", D | H, "HOLD"), ("DEVICE_MODE_ACTIVE", D, "DISABLED"),
     ("DEVICE_MODE_ACTIVE", 0, "DISABLED"), ("DEVICE_MODE_ACTIVE", D | H | M, "DEVICE_MODE_ACTIVE"),
     ("FAULT_DISABLED", D | R, "DISABLED"), ("FAULT_DISABLED", R, "FAULT_DISABLED"),
-    ("FAULT_DISABLED", D | H | R, "FAULT_DISABLED"), ("FAULT_DISABLED", D | H | M, "FAULT_DISABLED"),
+    ("FAULT_DISABLED", D | H | R, "FAULT_DISABLED"),
+    ("FAULT_DISABLED", D | H | M, "FAULT_DISABLED"),
     ("FAULT_HOLD", D | H | R, "HOLD"), ("FAULT_HOLD", R, "FAULT_DISABLED"),
     ("FAULT_HOLD", D | R, "FAULT_DISABLED"), ("FAULT_HOLD", D | H, "FAULT_HOLD"),
     ("FAULT_HOLD", D | H | M, "FAULT_HOLD"),
@@ -222,8 +224,7 @@ def test_start_up_sequence_on_the_bus(chain):
     # a SYNC between every two words: one word per SYNC period
     rpdo_or_sync = [m.arbitration_id for m in frames if m.arbitration_id in (RPDO1, 0x080)]
     first_words = [i for i, cid in enumerate(rpdo_or_sync) if cid == RPDO1][:3]
-    assert all(0x080 in rpdo_or_sync[a:b] for a, b in zip(first_words, first_words[1:],
-                                                           strict=False))
+    assert all(0x080 in rpdo_or_sync[a:b] for a, b in itertools.pairwise(first_words))
 
 
 def test_lockstep_writes_no_sync_period(chain):
@@ -473,7 +474,7 @@ def test_eds_sections_are_cia306(path):
     assert all(0x2000 <= i <= 0x5FFF for i in sections["ManufacturerObjects"])
     assert not any(0x2000 <= i <= 0x5FFF for i in sections["OptionalObjects"])
     od = canopen.import_od(str(path), 1)
-    assert sorted(od.keys()) == sorted(sum(sections.values(), []))
+    assert sorted(od.keys()) == sorted(itertools.chain(*sections.values()))
     assert [od[0x1018][sub].name for sub in range(1, 5)] == \
         ["Vendor-ID", "Product code", "Revision number", "Serial number"]
 
