@@ -199,6 +199,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                                           # a loaded machine can stall a process for 0.5 s:
                                           # wait for the answer rather than run on without
                                           "-p", "lockstep_timeout_s:=5.0",
+                                          # and for the valve to confirm each state
+                                          "-p", "state_timeout_s:=5.0",
                                           domain=domain, log_dir=logs)
 
         def done() -> bool:

@@ -95,8 +95,16 @@ def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
                  or (failures["left"] == 0 and node._backoff == 0.1
                      and bridge.running and not bridge.last_bus_error), 10.0)
     assert 0.2 in backoffs and 0.4 in backoffs  # doubled after each failed reopen
-    n = bridge.counters.samples
-    assert _spin(executor, lambda: bridge.counters.samples > n + 20, 5.0)  # flowing again
+    # the SYNC stopped for the outage: the valve went to its fault reaction, and the
+    # restarted bridge asks for a reset instead of driving it again by itself
+    assert _spin(executor, lambda: "FAULT_DISABLED" in bridge.fault, 5.0), bridge.fault
+    assert bridge.fault.endswith("reset it") and bridge.counters.samples == 0
+    from std_srvs.srv import Trigger
+
+    response = node._on_reset(Trigger.Request(), Trigger.Response())
+    assert response.success, response.message
+    assert response.message.endswith("(FAULT_DISABLED → DISABLED → HOLD → DEVICE_MODE_ACTIVE)")
+    assert _spin(executor, lambda: bridge.counters.samples > 20, 5.0)  # flowing again
 
 
 def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_domain):
@@ -126,7 +134,10 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
         # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms
         assert _spin(executor, lambda: len(clocks) >= 10, 10.0)
-        assert bridge.counters.lockstep_misses >= 9
-        assert bridge.counters.sync <= bridge.counters.lockstep_misses + 2
+        assert _spin(executor, lambda: bridge.counters.lockstep_misses >= 9, 5.0)
+        # the SYNCs that did not wait: the valve's start sequence (one step per SYNC,
+        # three steps), and the one in flight
+        c = bridge.counters
+        assert c.sync - c.lockstep_misses <= 3 + 3, vars(c)
         steps = np.diff(clocks[:10])  # ns
         assert np.all(np.abs(steps - 1_000_000) <= 1), steps
