@@ -108,3 +108,20 @@ def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     assert result["bridge_fault"] == "", result
     assert not any(w in result["bridge"] for w in ("EMCY", "bus error", "heartbeat")), result
     assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result
+
+
+def test_sigkill_of_the_bridge_fails_the_valve_safe(netns_ok, ros_domain):
+    """The bridge's process dies: the valve's consumer heartbeat (0x1016.1) notices."""
+    seen = _netns([sys.executable, str(HERE / "master_loss_check.py")], ros_domain)
+    assert seen["rig_up"] and seen["driven"], seen
+    assert seen["state_before"] in ("HOLD", "DEVICE_MODE_ACTIVE"), seen
+    assert seen["bridge_exit"] == -9, seen  # killed, so no orderly DISABLED was sent
+    assert seen["reacted"] and seen["state_after"] == "FAULT_DISABLED", seen
+    assert seen["spool_command_A"] == 0.0  # the fail-safe null
+    # the valve's own measure: from the last heartbeat it heard to its reaction, at least
+    # the consumer time (not earlier); how much later is a timing claim (benchmarks/)
+    loss = seen["master_loss"]
+    assert loss.startswith("heartbeat of the master (node 127) lost: FAULT_DISABLED after ")
+    assert int(loss.rsplit(" ", 2)[1]) >= seen["consumer_ms"], loss
+    # CiA 301 EMCY 0x8130 (heartbeat error), little-endian, from the valve
+    assert any(data.startswith("3081") for data in seen["emcy"]), seen["emcy"]

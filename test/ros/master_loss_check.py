@@ -1,0 +1,95 @@
+"""Run inside a network namespace (test_can_chain.py): SIGKILL the bridge, watch the valve.
+
+virtual_rig + can_bridge (autostart) over UDP CAN; once the valve is driven (HOLD or
+ACTIVE), the bridge's process is killed, and the valve's own watch on the bridge's
+heartbeat (0x1016.1) must take it to its fault reaction. Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import can
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ehydraulic_control.tools.can_demo import simulated_device_file
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+
+GROUP = "239.74.163.2"
+CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+
+
+def main() -> None:
+    domain = int(os.environ["ROS_DOMAIN_ID"])
+    logs = Path(tempfile.mkdtemp(prefix="can-master-loss-"))
+    device_file = simulated_device_file(logs, 1.0, CONFIG / "can_devices.yaml")
+    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
+           f"device_file:={device_file}"]
+    out: dict[str, object] = {"consumer_ms": 1000}
+    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
+    emcy: list[tuple[float, str]] = []
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = spy.recv(0.05)
+            if msg is not None and msg.arbitration_id == 0x081:
+                emcy.append((time.monotonic(), bytes(msg.data).hex()))
+
+    reader = threading.Thread(target=listen, daemon=True)
+    reader.start()
+    rig: dict[str, str] = {}
+    bridge: dict[str, str] = {}
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            values = {kv.key: kv.value for kv in s.values}
+            if s.name == "virtual_rig":
+                rig.update(values)
+            elif s.name == "can_bridge":
+                bridge.update(values, message=s.message)
+
+    with ros_probe(domain, "master_loss_probe") as (node, executor), node_group() as procs:
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+        # the plant, and the valve's SYNC watch off: this is the heartbeat's test
+        procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
+                                           "sync_loss_periods:=1000000.0", domain=domain,
+                                           log_dir=logs)
+        out["rig_up"] = spin_until(executor, lambda: bool(rig), 60.0, 0.05)
+        procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
+                                          "autostart:=true", "-p", "state_timeout_s:=5.0",
+                                          domain=domain, log_dir=logs)
+        # no controller: ACTIVE, then HOLD after the command timeout; both are driven
+        out["driven"] = spin_until(executor, lambda: bridge.get("valve_active") == "True"
+                                   and rig.get("valve_state") in ("HOLD",
+                                                                  "DEVICE_MODE_ACTIVE"),
+                                   60.0, 0.05)
+        time.sleep(0.5)  # the valve has heard several of the bridge's heartbeats
+        out["state_before"] = rig.get("valve_state")
+        procs["can_bridge"].signal(signal.SIGKILL)
+        killed = time.monotonic()
+        out["bridge_exit"] = procs["can_bridge"].stop(timeout=10.0)
+        out["reacted"] = spin_until(executor,
+                                    lambda: rig.get("valve_state") == "FAULT_DISABLED",
+                                    30.0, 0.05)
+        out["seen_after_s"] = time.monotonic() - killed
+        out["state_after"] = rig.get("valve_state")
+        out["spool_command_A"] = float(rig.get("spool_command_A", "nan"))
+        out["master_loss"] = rig.get("master_loss")
+        out["emcy"] = [data for t, data in emcy if t >= killed]
+        procs["virtual_rig"].stop()
+    stop.set()
+    reader.join(1.0)
+    spy.shutdown()
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
