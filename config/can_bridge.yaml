@@ -12,5 +12,6 @@ can_bridge:
     sync_mode: periodic          # lockstep only with a simulated rig (virtual_rig)
     lockstep_timeout_s: 0.5      # lockstep: longest wait for the answering command
     lockstep_min_subscribers: 1  # lockstep: joint_states subscribers before the first SYNC
-    sdo_timeout_s: 0.5
+    sdo_timeout_s: 0.5           # SDO answers at configure (identity) and activate
+    state_timeout_s: 0.5         # longest wait for the valve to confirm a requested state
     autostart: false             # true: configure + activate without a lifecycle manager

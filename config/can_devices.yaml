@@ -37,9 +37,9 @@ io:                           # analogue input module, CiA 401
     # 4-20 mA transmitters; the module reads 4 mA as 0 and 20 mA as 32767 (2048 counts
     # per mA). live: the counts of a connected line, 3.6 mA (-819) up: a broken line
     # reads 0 mA (-8192). value = offset + scale * raw
-    piston: {object: "0x6401.1", scale: 6.1037e-6, offset: -0.1, min: -0.1, max: 0.1,
+    piston: {object: "0x6401.1", scale: 6.1037018e-6, offset: -0.1, min: -0.1, max: 0.1,
              live: [-819, 32767]}
-    p_b: {object: "0x6401.2", scale: 762.96, offset: 0.0, min: 0.0, max: 25.0e+6,
+    p_b: {object: "0x6401.2", scale: 762.96273, offset: 0.0, min: 0.0, max: 25.0e+6,
           live: [-819, 32767]}
-    p_t: {object: "0x6401.3", scale: 762.96, offset: 0.0, min: 0.0, max: 25.0e+6,
+    p_t: {object: "0x6401.3", scale: 762.96273, offset: 0.0, min: 0.0, max: 25.0e+6,
           live: [-819, 32767]}

@@ -23,9 +23,9 @@ io:
   tpdo:
     2: {cob_id: 0x282, transmission: 1, map: ["0x6401.2", "0x6401.3"]}
   channels:                   # 4-20 mA as in can_devices.yaml
-    p_b: {object: "0x6401.2", scale: 762.96, offset: 0.0, min: 0.0, max: 25.0e+6,
+    p_b: {object: "0x6401.2", scale: 762.96273, offset: 0.0, min: 0.0, max: 25.0e+6,
           live: [-819, 32767]}
-    p_t: {object: "0x6401.3", scale: 762.96, offset: 0.0, min: 0.0, max: 25.0e+6,
+    p_t: {object: "0x6401.3", scale: 762.96273, offset: 0.0, min: 0.0, max: 25.0e+6,
           live: [-819, 32767]}
 encoder:                      # CiA 406: position value 0x6004, int32, 1 µm per count
   node_id: 3

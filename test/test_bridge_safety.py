@@ -17,6 +17,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from cia408_tables import STATUS, D, H, M, R
 
 from ehydraulic_control.canopen.devices import load_devices
 from ehydraulic_control.canopen.master import BusSettings, CanBridge
@@ -26,11 +27,11 @@ DEVICES = load_devices(CONFIG / "can_devices.yaml")
 RATED = DEVICES.valve.rated_current
 TIMEOUT = 0.05  # command timeout [s]
 STATE_TIMEOUT = 0.2  # [s]
-# CiA 408 status word 0x6041, bits 3..0 R M H D (docs/can.md, from the profile's table)
-INIT, DISABLED, HOLD, ACTIVE = 0x8, 0x9, 0xB, 0xF
-FAULT_DISABLED, FAULT_HOLD, FAULT_REACTION = 0x1, 0x3, 0x7
-# control word 0x6040: bit 0 D, 1 H, 2 M, 3 R
-D, H, M, R = 0x1, 0x2, 0x4, 0x8
+INIT, DISABLED, HOLD, ACTIVE = (STATUS[s] for s in ("INIT", "DISABLED", "HOLD",
+                                                     "DEVICE_MODE_ACTIVE"))
+FAULT_DISABLED, FAULT_HOLD, FAULT_REACTION = (STATUS[s] for s in ("FAULT_DISABLED",
+                                                                  "FAULT_HOLD",
+                                                                  "FAULT_REACTION"))
 VALVE = f"valve (node {DEVICES.valve.node_id})"
 
 

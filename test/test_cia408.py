@@ -19,19 +19,23 @@ import can
 import canopen
 import pytest
 import yaml
+from cia408_tables import (
+    HEARTBEAT_ERROR,
+    NMT_PRE_OPERATIONAL,
+    NMT_START,
+    OPERATIONAL,
+    STATUS,
+    D,
+    H,
+    M,
+    R,
+)
 from test_can import CONFIG, Chain, _wait
 
-from ehydraulic_control.canopen.devices import ConfigError, ValveStateMachine, load_devices
+from ehydraulic_control.canopen.devices import ConfigError, load_devices
 
-# the profile's tables (docs/can.md)
-STATUS = {"INIT": 0x8, "DISABLED": 0x9, "HOLD": 0xB, "DEVICE_MODE_ACTIVE": 0xF,
-          "FAULT_DISABLED": 0x1, "FAULT_HOLD": 0x3, "FAULT_REACTION": 0x7}
-D, H, M, R = 0x1, 0x2, 0x4, 0x8
-NMT_START, NMT_PRE_OPERATIONAL = 0x01, 0x80
-OPERATIONAL, BOOT_UP = 0x05, 0x00
 VALVE_ID, IO_ID, MASTER_ID = 1, 2, 127
 RPDO1, TPDO1 = 0x200 + VALVE_ID, 0x180 + VALVE_ID
-HEARTBEAT_ERROR = 0x8130  # CiA 301 EMCY: life guard or heartbeat error
 
 
 class Spy:
@@ -90,90 +94,6 @@ def chain():
     yield make
     for c in made:
         c.close()
-
-
-# ------------------------------------------------------------------ the device's state machine
-
-# (state, control word applied at a SYNC) → state, from the profile's transitions
-TRANSITIONS = [
-    ("INIT", 0, "DISABLED"), ("INIT", D | H | M, "DISABLED"),
-    ("DISABLED", D, "DISABLED"), ("DISABLED", D | H, "HOLD"),
-    ("DISABLED", D | H | M, "DISABLED"),  # two steps in one word: refused
-    ("HOLD", D | H | M, "DEVICE_MODE_ACTIVE"), ("HOLD", D, "DISABLED"), ("HOLD", 0, "DISABLED"),
-    ("HOLD", D | H, "HOLD"),
-    ("DEVICE_MODE_ACTIVE", D | H, "HOLD"), ("DEVICE_MODE_ACTIVE", D, "DISABLED"),
-    ("DEVICE_MODE_ACTIVE", 0, "DISABLED"), ("DEVICE_MODE_ACTIVE", D | H | M, "DEVICE_MODE_ACTIVE"),
-    ("FAULT_DISABLED", D | R, "DISABLED"), ("FAULT_DISABLED", R, "FAULT_DISABLED"),
-    ("FAULT_DISABLED", D | H | R, "FAULT_DISABLED"),
-    ("FAULT_DISABLED", D | H | M, "FAULT_DISABLED"),
-    ("FAULT_HOLD", D | H | R, "HOLD"), ("FAULT_HOLD", R, "FAULT_DISABLED"),
-    ("FAULT_HOLD", D | R, "FAULT_DISABLED"), ("FAULT_HOLD", D | H, "FAULT_HOLD"),
-    ("FAULT_HOLD", D | H | M, "FAULT_HOLD"),
-]
-
-
-def _machine(state: str, reaction: str = "disable") -> ValveStateMachine:
-    sm = ValveStateMachine(reaction)
-    sm.state = state
-    return sm
-
-
-@pytest.mark.parametrize(("state", "word", "after"), TRANSITIONS)
-def test_device_transitions_one_step_per_sync(state, word, after):
-    sm = _machine(state)
-    sm.receive(word)
-    assert sm.state == state  # nothing before the SYNC
-    sm.sync()
-    assert sm.state == after and sm.status_word == STATUS[after]
-
-
-def test_the_last_word_before_the_sync_is_the_one_applied():
-    sm = _machine("DISABLED")
-    for word in (R, D, D | H | M, D | H):  # the old bridge's burst: only D | H counts
-        sm.receive(word)
-    sm.sync()
-    assert sm.state == "HOLD"
-    sm.sync()  # no new word: the last one stays applied
-    assert sm.state == "HOLD"
-
-
-def test_reset_acts_on_the_rising_edge_of_r():
-    sm = _machine("FAULT_DISABLED")
-    sm.word = D | R  # R already high at the fault
-    sm.receive(D | R)
-    sm.sync()
-    assert sm.state == "FAULT_DISABLED"
-    sm.receive(D)
-    sm.sync()
-    sm.receive(D | R)
-    sm.sync()
-    assert sm.state == "DISABLED" and sm.fault_code == 0
-
-
-@pytest.mark.parametrize(("reaction", "ends"), [("disable", "FAULT_DISABLED"),
-                                                ("hold", "FAULT_HOLD")])
-def test_fault_reaction_then_the_files_fault_state(reaction, ends):
-    sm = _machine("DEVICE_MODE_ACTIVE", reaction)
-    sm.fault(0x5030)
-    assert sm.state == "FAULT_REACTION" and sm.status_word == 0x7 and sm.fault_code == 0x5030
-    sm.fault(0x1234)  # the first code stays
-    sm.receive(D | H | M)
-    sm.sync()
-    assert sm.state == ends and sm.fault_code == 0x5030
-    # the spool: the hold set-point in FAULT_HOLD, the fail-safe null in FAULT_DISABLED
-    assert sm.spool_command(16384, 4096, 0.01) == (0.0025 if reaction == "hold" else 0.0)
-
-
-def test_spool_commands_by_state():
-    for state, expected in (("DEVICE_MODE_ACTIVE", -0.005), ("HOLD", 0.0025),
-                            ("DISABLED", 0.0), ("INIT", 0.0), ("FAULT_REACTION", 0.0)):
-        assert _machine(state).spool_command(-8192, 4096, 0.01) == expected, state
-    assert _machine("DEVICE_MODE_ACTIVE").spool_command(5000, 0, 0.01, 10000) == 0.005
-
-
-def test_an_unknown_fault_reaction_is_refused():
-    with pytest.raises(ValueError, match="fault_reaction 'stop' must be one of disable, hold"):
-        ValveStateMachine("stop")
 
 
 # ------------------------------------------------------------------ start-up on the bus

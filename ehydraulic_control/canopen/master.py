@@ -195,6 +195,8 @@ class CanBridge:
         self.full_scale = devices.valve.full_scale or DEFAULT_FULL_SCALE
         self.running = False  # SYNC, heartbeat and watchdogs on
         self.active = False  # the valve confirmed ACTIVE: samples are passed on
+        self._activating = False  # lockstep: ACTIVE confirmed, on at the next SYNC
+        self._tpdos_seen = 0  # the devices' TPDOs read, passed on or not
         self.last_sync_time = 0.0
         self.start_ns = 0
         self.last_command_time = -math.inf
@@ -409,7 +411,7 @@ class CanBridge:
             return
         was_running = self.running
         self.running = False
-        self.active = False
+        self.active = self._activating = False
         self._steps, self._sequence = [], ""
         thread = getattr(self, "_sync_thread", None)
         if thread is not None:
@@ -473,9 +475,20 @@ class CanBridge:
             time.sleep(0.01)
         self._step_since = self.clock()  # the start sequence's time runs from the 1st SYNC
         while self.running:
+            if self._activating:  # between two SYNCs, every TPDO of the last one read
+                self._activating = False
+                self.active = True
             if not self.passing_on:  # nothing to wait for
                 time.sleep(period)
-                self._send_sync()
+                seen = self._tpdos_seen
+                if self._send_sync() and self._sequence:
+                    # a sequence step: this SYNC's TPDOs are read before the next SYNC, so
+                    # the valve turns ACTIVE between two SYNCs and the run's first sample
+                    # is always the next SYNC's
+                    deadline = time.perf_counter() + timeout
+                    while self._tpdos_seen < seen + 1 + len(self.devices.inputs) and \
+                            time.perf_counter() < deadline and self.running:
+                        time.sleep(0.0001)
                 continue
             target = self.counters.samples + 1
             self._answer.clear()
@@ -510,7 +523,7 @@ class CanBridge:
 
     def _start_sequence(self) -> None:
         """DISABLED until the valve says where it is; then one step per SYNC to ACTIVE."""
-        self.active = False
+        self.active = self._activating = False
         self._begin("start", [])
         self._send(0, CW_DISABLED)
 
@@ -550,7 +563,11 @@ class CanBridge:
         self._sequence, self._steps = "", []
         self.last_sequence = how
         if ok:
-            self.active = True
+            # lockstep: the SYNC loop turns it on between two SYNCs (_lockstep_loop)
+            if self.bus_settings.sync_mode == "lockstep" and self.running:
+                self._activating = True
+            else:
+                self.active = True
             self.timed_out = False
             self.last_command_time = self.clock()
         self._sequence_done.set()
@@ -602,6 +619,7 @@ class CanBridge:
 
     def _on_input_pdo(self, name: str, pdo) -> None:
         """An input device's TPDO; a sample once every input device has sent this SYNC's."""
+        self._tpdos_seen += 1
         if not self.passing_on or not self.running:
             return  # no stale or untrusted measurements while faulted or not ACTIVE
         with self._lock:
@@ -632,6 +650,7 @@ class CanBridge:
                               tuple(problems)))
 
     def _on_valve_pdo(self, pdo) -> None:
+        self._tpdos_seen += 1
         word = int(pdo[0x6041].raw)
         state = state_of_status(word)
         self.valve_state, self.status_word = state, word
@@ -762,6 +781,6 @@ class CanBridge:
             return False, f"{self._label('valve')}: {exc}"
         if not steps:  # every trip sends the valve out of ACTIVE: this status is old
             return False, f"{self._label('valve')} still reports {state}: try again"
-        self.active = False
+        self.active = self._activating = False
         self._begin("reset", list(steps))
         return True, " → ".join([state, *(s for _, s in steps)])

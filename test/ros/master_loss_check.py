@@ -47,6 +47,7 @@ def main() -> None:
     reader.start()
     rig: dict[str, str] = {}
     bridge: dict[str, str] = {}
+    history: list[str] = []  # what the diagnostics said, for a failure's message
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for s in msg.status:
@@ -55,6 +56,8 @@ def main() -> None:
                 rig.update(values)
             elif s.name == "can_bridge":
                 bridge.update(values, message=s.message)
+            history.append(f"{s.name}: {s.message} {values.get('valve_state')} "
+                           f"{values.get('status_word', '')} {values.get('sync', '')}")
 
     with ros_probe(domain, "master_loss_probe") as (node, executor), node_group() as procs:
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
@@ -73,6 +76,8 @@ def main() -> None:
                                    60.0, 0.05)
         time.sleep(0.5)  # the valve has heard several of the bridge's heartbeats
         out["state_before"] = rig.get("valve_state")
+        if not out["driven"]:
+            out["history"] = history[-12:]
         procs["can_bridge"].signal(signal.SIGKILL)
         killed = time.monotonic()
         out["bridge_exit"] = procs["can_bridge"].stop(timeout=10.0)

@@ -22,7 +22,7 @@ CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 
 
 @contextmanager
-def _bridge_node(domain: int, *extra: str):
+def _bridge_node(domain: int, *extra: str, edit=None):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -33,6 +33,13 @@ def _bridge_node(domain: int, *extra: str):
     folder = Path(tempfile.mkdtemp(prefix="ehydraulic-can-node-"))
     device_file = simulated_device_file(folder, 1.0, CONFIG / "can_devices.yaml")
     devices = load_devices(device_file)
+    if edit is not None:  # the bridge reads an edited file, the devices stay as they are
+        import yaml
+
+        data = yaml.safe_load(device_file.read_text())
+        edit(data)
+        device_file = folder / "edited.yaml"
+        device_file.write_text(yaml.safe_dump(data))
     virtual = VirtualDevices(devices, BusSettings(interface="virtual", channel="nodebus"),
                      PlantSimulator(default_rig(), 1e-3))
     virtual.open()
@@ -141,3 +148,17 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         assert c.sync - c.lockstep_misses <= 3 + 3, vars(c)
         steps = np.diff(clocks[:10])  # ns
         assert np.all(np.abs(steps - 1_000_000) <= 1), steps
+
+
+def test_a_wrong_identity_fails_configure_naming_the_node(ros_domain):
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    def edit(data):
+        data["io"]["identity"] = {"product_code": 0x406}
+
+    with _bridge_node(ros_domain, edit=edit) as (node, _, _):
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert node.problem == ("configure failed: io (node 2) is not the device of the "
+                                "device file: product code 0x00000401, the device file "
+                                "expects 0x00000406")
+        assert node.bridge is None and not node._retry  # a mismatch is not retried
