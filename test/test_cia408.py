@@ -123,6 +123,8 @@ def test_start_up_sequence_on_the_bus(chain):
     # the analogue inputs' TPDO2 (0x280 + id) on, the digital inputs' TPDO1 off
     io = _sdo_downloads(frames, IO_ID)
     assert io[(0x1800, 1)] & 0x80000000 and io[(0x1801, 1)] == 0x282
+    # every device watches the bridge and the SYNC, not the valve only
+    assert io[(0x1016, 1)] == valve[(0x1016, 1)] and io[(0x1006, 0)] == 1000
     # the bridge's heartbeat: OPERATIONAL on 0x700 + its node id
     beats = [bytes(m.data) for m in frames if m.arbitration_id == 0x700 + MASTER_ID]
     assert beats and set(beats) == {bytes([OPERATIONAL])}
