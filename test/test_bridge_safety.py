@@ -208,7 +208,7 @@ def test_heartbeat_loss_latches_zero_and_names_the_device(br, device):
 def test_a_pre_operational_heartbeat_is_no_sign_of_life(br):
     """Only OPERATIONAL heartbeats keep a device alive (CiA 301 byte 0x05)."""
     b = br.b
-    b.nmt_state["io"] = -1  # as at start: nothing heard yet
+    del b.nmt_state["io"]  # as at start: nothing heard yet
     for _ in range(10):
         br.now += 0.1
         b._on_heartbeat("valve", b"\x05")
@@ -234,7 +234,7 @@ def test_a_device_that_leaves_operational_trips_and_needs_a_set_up(br, byte, nam
 
 
 def test_a_boot_up_after_the_start_is_a_reset_even_before_operational(br):
-    br.b.nmt_state["valve"] = -1  # as at start: nothing heard yet
+    del br.b.nmt_state["valve"]  # as at start: nothing heard yet
     br.b._on_heartbeat("valve", b"\x00")
     assert br.b.fault.startswith("valve (node 1) was reset or left OPERATIONAL: heartbeat "
                                  "says boot-up (0x00)") and br.b.needs_setup == "valve"
@@ -480,3 +480,124 @@ def test_bus_settings_refuse_a_bad_state_timeout():
     with pytest.raises(ValueError, match=r"state_timeout_s = 0\.0 s must be positive"):
         BusSettings(state_timeout_s=0.0)
     assert replace(BusSettings(), state_timeout_s=1.0).state_timeout_s == 1.0
+
+
+# ------------------------------------------------------------------ edges the mutants found
+
+
+def test_heartbeat_counts_and_a_malformed_one():
+    br = Bridge()
+    b = br.b
+    n = b.counters.not_operational
+    seen = b.heartbeat["io"]
+    br.now += 0.1
+    b._on_heartbeat("io", b"")  # no state byte
+    assert b.counters.not_operational == n + 1 and b.heartbeat["io"] == seen
+    assert not b.fault and b.nmt_state["io"] == 0x05  # not a state change either
+    b._on_heartbeat("io", b"\x7f")
+    assert b.counters.not_operational == n + 2 and b.fault  # after OPERATIONAL: a trip
+
+
+def test_states_other_than_operational_before_it_do_not_trip():
+    """Stopped, then pre-operational, before the device was ever OPERATIONAL."""
+    br = Bridge()
+    b = br.b
+    del b.nmt_state["io"]
+    b._on_heartbeat("io", b"\x04")
+    b._on_heartbeat("io", b"\x7f")
+    assert not b.fault and b.counters.not_operational == 2
+    br.advance(0.0)
+    assert not b.fault  # OPERATIONAL now; what it says next counts
+
+
+def test_the_last_nmt_state_is_named_in_a_heartbeat_loss():
+    br = Bridge()
+    b = br.b
+    br.now += 10.0
+    for name in ("valve", "io"):
+        b._on_heartbeat(name, b"\x05") if name == "valve" else None
+    assert b.check() and b.fault.endswith("(timeout 300 ms)")  # the last said operational
+
+
+def test_timeouts_count_from_their_start_not_from_zero():
+    br = Bridge(active=False)
+    br.advance(100.0)  # the clock far from 0
+    b = br.b
+    b._start_sequence()
+    assert b.check() == []  # the sequence has just begun
+    br.status(DISABLED)
+    br.advance(STATE_TIMEOUT - 1e-3)  # (100.2 - 100 is not exactly 0.2 in binary)
+    assert b.check() == [] and not b.fault
+    br.advance(2e-3)
+    assert b.check() and b.fault.startswith(f"{VALVE} did not reach HOLD")
+
+
+def test_an_expected_state_is_not_checked_before_its_time(br):
+    b = br.b
+    br.advance(100.0)
+    b.command(RATED / 4)
+    br.advance(TIMEOUT + 1e-3)
+    b.check()  # HOLD asked for
+    assert b.check() == [] and not b.fault  # and at once: not late
+    br.status(HOLD)
+    assert b.command(RATED / 4)  # ACTIVE asked for
+    assert b.check() == [] and not b.fault
+
+
+def test_the_start_ends_with_the_command_timeout_armed():
+    br = Bridge(active=False)
+    b = br.b
+    b._start_sequence()
+    for word in (DISABLED, HOLD, ACTIVE):
+        br.status(word)
+    assert b.active and not b.timed_out
+    br.advance(TIMEOUT + 1e-3)
+    assert b.check() == ["no command for 50 ms: set-point 0, valve HOLD"]
+
+
+def test_lockstep_turns_active_between_two_syncs():
+    br = Bridge(active=False)
+    b = br.b
+    b.bus_settings = BusSettings(interface="virtual", channel="unused", sync_mode="lockstep",
+                                 state_timeout_s=STATE_TIMEOUT)
+    b._start_sequence()
+    for word in (DISABLED, HOLD, ACTIVE):
+        br.status(word)
+    assert b._activating and not b.active  # the SYNC loop turns it on
+    periodic = Bridge(active=False)
+    periodic.b._start_sequence()
+    for word in (DISABLED, HOLD, ACTIVE):
+        periodic.status(word)
+    assert periodic.b.active and not periodic.b._activating
+
+
+def test_wait_sequence_tells_running_from_done():
+    br = Bridge(active=False)
+    assert br.b.wait_sequence(0.0)  # nothing ever started: nothing to wait for
+    br.b._start_sequence()
+    assert not br.b.wait_sequence(0.0)
+    for word in (DISABLED, HOLD, ACTIVE):
+        br.status(word)
+    assert br.b.wait_sequence(0.0)
+
+
+def test_reset_needs_a_running_bridge(br):
+    br.b._trip("x")
+    br.b.running = False
+    assert br.b.reset() == (False, "not running: activate the bridge")
+
+
+def test_a_valve_that_leaves_hold_by_itself_trips(br):
+    b = br.b
+    br.advance(TIMEOUT + 1e-3)
+    b.check()
+    br.status(HOLD)  # HOLD asked for and confirmed
+    assert not b.fault
+    br.status(DISABLED)  # an enable input dropped
+    assert b.fault == f"{VALVE} left HOLD by itself: status word 0x0009 (DISABLED)"
+
+
+def test_each_tpdo_read_is_counted(br):
+    n = br.b._tpdos_seen
+    br.status(ACTIVE)
+    assert br.b._tpdos_seen == n + 1

@@ -132,3 +132,45 @@ def test_identity_mismatch_names_each_difference():
     assert want.mismatch(Identity(0x198, 0x1, 0x2)) == (
         "vendor id 0x00000001, the device file expects 0x00000e4c; "
         "product code 0x00000002, the device file expects 0x00000408")
+
+
+
+def test_identity_mismatch_compares_values_not_objects():
+    want = Identity(int("198", 16), int("e4c", 16), int("408", 16))
+    seen = Identity(int("198", 16), int("e4c", 16), int("408", 16))
+    assert want.mismatch(seen) == ""
+    assert want.mismatch(Identity(0x199, 0xE4D, 0x409)) == (
+        "device type 0x00000199, the device file expects 0x00000198; "
+        "vendor id 0x00000e4d, the device file expects 0x00000e4c; "
+        "product code 0x00000409, the device file expects 0x00000408")
+
+
+def test_a_fresh_device_and_its_first_reset():
+    sm = ValveStateMachine()
+    assert sm.state == "INIT" and sm.fault_code == 0 and sm.word == 0
+    sm.sync()
+    sm.fault(0x5030)
+    sm.sync()
+    sm.receive(D | R)  # the first R this device sees rises
+    sm.sync()
+    assert sm.state == "DISABLED" and sm.fault_code == 0
+
+
+def test_fault_hold_reset_clears_the_code():
+    sm = _machine("DEVICE_MODE_ACTIVE", "hold")
+    sm.fault(0x5030)
+    sm.sync()
+    sm.receive(D | H | R)
+    sm.sync()
+    assert sm.state == "HOLD" and sm.fault_code == 0
+
+
+def test_r_is_bit_3_only():
+    """Bits above R are not R: 0x10 | D neither resets nor counts as R high before."""
+    sm = _machine("FAULT_DISABLED")
+    sm.receive(0x10 | D)
+    sm.sync()
+    assert sm.state == "FAULT_DISABLED"
+    sm.receive(D | R)  # the word before had no R: this one rises
+    sm.sync()
+    assert sm.state == "DISABLED"

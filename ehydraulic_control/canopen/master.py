@@ -377,9 +377,9 @@ class CanBridge:
         self.needs_setup = ""
         self.valve_state, self.status_word = "UNKNOWN", -1
         self.active = False
+        self.nmt_state.clear()  # what each device said since this start
         for name in self._nodes:
             self.heartbeat[name] = now  # grace: the first heartbeats are on their way
-            self.nmt_state[name] = -1
         self._stop_heartbeat()
         master = self.devices.master
         try:
@@ -678,8 +678,11 @@ class CanBridge:
                        f"status word {word:#06x} ({state})")
 
     def _on_heartbeat(self, name: str, data: bytes | bytearray = b"\x05") -> None:
-        state = data[0] & 0x7F if data else -1
-        previous = self.nmt_state.get(name, -1)
+        if not data:  # no state byte: a malformed heartbeat, no sign of life
+            self.counters.not_operational += 1
+            return
+        state = data[0] & 0x7F  # bit 7: node guarding's toggle bit
+        previous = self.nmt_state.get(name)
         self.nmt_state[name] = state
         if state == 0x05:
             self.heartbeat[name] = self.clock()
@@ -722,8 +725,8 @@ class CanBridge:
             dev = getattr(self.devices, name)
             if now - seen > dev.heartbeat_timeout_s and "heartbeat" not in self.fault:
                 self.counters.heartbeat_losses += 1
-                state = self.nmt_state.get(name, -1)
-                last = "" if state in (-1, 0x05) else \
+                state = self.nmt_state.get(name)
+                last = "" if state is None or state == 0x05 else \
                     f"; its last said {NMT_NAMES.get(state, hex(state))}"
                 self._trip(f"heartbeat of {self._label(name)} lost: no OPERATIONAL one for "
                            f"{(now - seen) * 1e3:.0f} ms (timeout "
