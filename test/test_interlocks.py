@@ -636,6 +636,7 @@ def test_every_interlock_names_its_cause_code():
         "stale_data": lambda r: r.core.check_stale(r.k * DT + 1.0),
         "bad_input": lambda r: r.core.bad_input("x"),
         "external": lambda r: r.core.trip("operator", "disable"),
+        "overrun": lambda r: r.core.trip("late", "disable", "overrun"),
         "tracking_error": lambda r: r.step(r.core._ref(r.k * DT - r.core._ref_t0).x + 0.006),
     }
     for kind, make_trip in cases.items():

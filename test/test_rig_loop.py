@@ -1,0 +1,213 @@
+"""The rig loop: the controller core inside the bridge's sample callback, one thread.
+
+Requests at a cycle boundary, monitoring that never blocks the loop, overruns
+tripping the core, bad samples; then the loop on the virtual bus with the
+bridge and the virtual rig.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.canopen.master import Sample
+from ehydraulic_control.controller.rig_loop import RigLoop
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.supervisor import CAUSE_CODES, ControllerCore
+from ehydraulic_control.core.rig import default_rig
+
+RIG = default_rig()
+T0 = 1_797_000_000_000_000_000  # a stamp on a whole second [ns]
+
+
+class Loop:
+    """A loop whose commands land in ``sent`` and whose late count is ``late``."""
+
+    def __init__(self, late_limit: int = 3, buffer: int = 8) -> None:
+        self.sent: list[tuple[float, int]] = []
+        self.late = 0
+        self.now = 0.0
+        self.core = ControllerCore(RIG, ControllerSettings(structure="pid"))
+        self.loop = RigLoop(self.core, lambda i, ns: self.sent.append((i, ns)),
+                            late_answers=lambda: self.late, late_limit=late_limit,
+                            buffer=buffer, clock=lambda: self.now)
+        self.k = 0
+
+    def cycle(self, x: float = 0.0, problems: tuple[str, ...] = ()) -> None:
+        self.loop.on_sample(Sample(T0 + self.k * 1_000_000, x, 10e6, 10e6, problems))
+        self.k += 1
+        self.now += 0.001
+
+    def run(self) -> None:
+        """A first sample (enable holds the present position), then enable and start."""
+        self.cycle()
+        assert self.core.enable()[0] and self.core.start()[0], self.core.state
+
+
+def test_each_sample_is_answered_with_its_stamp():
+    lp = Loop()
+    lp.run()
+    for _ in range(5):
+        lp.cycle()
+    assert [ns for _, ns in lp.sent] == [T0 + k * 1_000_000 for k in range(6)]
+    assert lp.core.state == "RUN" and lp.loop.cycles == 6
+    assert all(math.isfinite(i) for i, _ in lp.sent)
+    # the core counts from the first stamp's second: t = 0, 1 ms, …
+    assert lp.core.last_measurement_time == pytest.approx(0.005)
+
+
+def test_requests_run_at_a_cycle_boundary_while_cycles_run():
+    lp = Loop()
+    lp.run()
+    lp.cycle()
+    assert lp.loop.running  # a cycle within idle_s
+    done = threading.Event()
+    result = []
+
+    def ask() -> None:
+        result.append(lp.loop.call(lambda: (lp.loop.cycles, lp.core.hold()), timeout=5.0))
+        done.set()
+
+    caller = threading.Thread(target=ask)
+    caller.start()
+    time.sleep(0.05)  # the caller waits: nothing runs it between cycles
+    assert not done.is_set() and lp.core.state == "RUN"
+    lp.cycle()  # the boundary: the request runs before this cycle's step
+    assert done.wait(2.0)
+    caller.join()
+    (cycles, (ok, _)), = result
+    assert cycles == 2 and ok and lp.core.state == "HOLD"
+
+
+def test_requests_run_at_once_while_no_cycle_runs():
+    lp = Loop()
+    assert not lp.loop.running
+    lp.cycle()
+    lp.now += 1.0  # no cycle since
+    assert lp.loop.call(lp.core.enable)[0] and lp.core.state == "HOLD"
+    lp.cycle()
+    lp.now += 1.0  # the loop stopped a second ago
+    assert lp.loop.call(lambda: 42) == 42
+
+
+def test_a_request_that_raises_hands_the_error_back():
+    lp = Loop()
+
+    def bad() -> None:
+        raise ValueError("refused")
+
+    with pytest.raises(ValueError, match="refused"):
+        lp.loop.call(bad)
+
+
+def test_new_settings_reach_the_law_between_two_steps():
+    lp = Loop()
+    lp.run()
+    lp.cycle()
+    law = lp.core.law
+    settings = replace(lp.core.settings, delay_samples=2)
+    threading.Timer(0.02, lp.cycle).start()  # the loop's next cycle, from its own thread
+    lp.loop.call(lambda: lp.core.apply(settings), timeout=5.0)
+    assert lp.core.law is not law and lp.core.settings.delay_samples == 2
+
+
+def test_monitoring_drops_the_oldest_and_counts():
+    lp = Loop(buffer=4)
+    for k in range(6):
+        lp.cycle(x=k * 1e-6)
+    assert lp.loop.dropped == 2
+    kept = lp.loop.drain()
+    assert [c.x_p for c in kept] == [k * 1e-6 for k in range(2, 6)]  # the newest, in order
+    assert all(c.stamp_ns == T0 + (k + 2) * 1_000_000 for k, c in enumerate(kept))
+    assert [c.i_v for c in kept] == [i for i, _ in lp.sent[2:]]
+    assert lp.loop.drain() == [] and lp.loop.dropped == 2
+    lp.cycle()
+    assert len(lp.loop.drain()) == 1 and lp.loop.dropped == 2  # room again: none dropped
+
+
+def test_late_limit_lates_in_a_row_trip_the_core():
+    lp = Loop(late_limit=3)
+    lp.run()
+    lp.cycle()
+    for _ in range(2):
+        lp.late += 1
+        lp.cycle()
+    assert lp.core.state == "RUN" and lp.loop.late_in_a_row == 2
+    lp.cycle()  # on time: the run starts again
+    assert lp.loop.late_in_a_row == 0
+    for _ in range(2):
+        lp.late += 1
+        lp.cycle()
+    assert lp.core.state == "RUN"
+    lp.late += 1
+    lp.cycle()
+    assert lp.core.state == "FAULT" and lp.core.fault_code == CAUSE_CODES["overrun"]
+    assert lp.core.fault_cause == ("overrun: 3 cycles in a row answered after the next SYNC "
+                                   "(late_limit 3)")
+    assert lp.sent[-1][0] == 0.0  # the trip's zero goes out in the same cycle
+
+
+def test_lates_while_disabled_do_not_trip():
+    lp = Loop(late_limit=2)
+    for _ in range(5):
+        lp.late += 1
+        lp.cycle()
+    assert lp.core.state == "DISABLED" and not lp.core.fault_cause
+
+
+def test_a_bad_sample_trips_the_core_and_commands_zero():
+    lp = Loop()
+    lp.run()
+    lp.cycle()
+    lp.cycle(x=math.nan, problems=("p_b: cable break (raw -8192 outside the live range "
+                                   "-819..32767)",))
+    assert lp.core.state == "FAULT" and lp.core.fault_code == CAUSE_CODES["bad_input"]
+    assert "p_b: cable break" in lp.core.fault_cause and lp.sent[-1][0] == 0.0
+    assert math.isnan(lp.loop.drain()[-1].status["x_d"])
+
+
+def test_a_late_limit_below_one_is_refused():
+    with pytest.raises(ValueError, match="late_limit = 0 must be at least 1"):
+        RigLoop(ControllerCore(RIG, ControllerSettings()), lambda i, ns: None, late_limit=0)
+
+
+def test_latency_is_kept_per_cycle():
+    lp = Loop()
+    lp.cycle()
+    assert list(lp.loop.latencies) == [0.0]  # the fake clock does not move within a cycle
+
+
+# ------------------------------------------------------------------ on the virtual bus
+
+
+def test_the_loop_tracks_the_tanh_step_through_the_bridge():
+    """Bridge + loop in the CAN thread + virtual rig, periodic SYNC at 1 kHz."""
+    from test_can import Chain, _wait
+
+    c = Chain(structure="pid", control=False)
+    try:
+        loop = RigLoop(c.core, c.bridge.command,
+                       late_answers=lambda: c.bridge.counters.late_answers, late_limit=50)
+        c.bridge.on_sample = loop.on_sample
+        c.start()
+        assert loop.call(c.core.enable, timeout=5.0)[0]
+        assert loop.call(c.core.start, timeout=5.0)[0]
+        rows: list = []
+
+        def monitor() -> bool:
+            rows.extend(loop.drain())
+            return sum(r.status.get("state") == 2.0 for r in rows) >= 500
+
+        assert _wait(monitor, 15.0), (c.core.state, c.core.fault_cause)
+        run = [r for r in rows if r.status.get("state") == 2.0][:500]
+        e = np.array([r.status["e"] for r in run])
+        assert np.max(np.abs(e)) < 1e-3 and c.core.state == "RUN"
+        assert not c.bridge.fault and loop.cycles >= 500
+        assert np.all(np.diff([r.stamp_ns for r in run]) == 1_000_000)  # every cycle kept
+    finally:
+        c.close()
