@@ -222,6 +222,7 @@ def test_a_pre_operational_heartbeat_is_no_sign_of_life(br):
                                             (0x04, "stopped"), (0x85, "operational")])
 def test_a_device_that_leaves_operational_trips_and_needs_a_set_up(br, byte, name):
     b = br.b
+    br.now += 0.1
     b._on_heartbeat("io", bytes([byte]))
     if byte == 0x85:  # bit 7 is the toggle bit of node guarding: still OPERATIONAL
         assert not b.fault and b.heartbeat["io"] == br.now
@@ -601,3 +602,14 @@ def test_each_tpdo_read_is_counted(br):
     n = br.b._tpdos_seen
     br.status(ACTIVE)
     assert br.b._tpdos_seen == n + 1
+
+
+def test_a_heartbeat_loss_names_the_last_state_heard():
+    br = Bridge()
+    b = br.b
+    del b.nmt_state["io"]
+    b._on_heartbeat("io", b"\x04")  # stopped, before it was ever OPERATIONAL: no trip
+    br.now += DEVICES.io.heartbeat_timeout_s + 1e-3
+    b._on_heartbeat("valve", b"\x05")
+    assert b.check() and b.fault.startswith("heartbeat of io (node 2) lost")
+    assert b.fault.endswith("; its last said stopped")

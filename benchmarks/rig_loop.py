@@ -1,0 +1,148 @@
+"""The rig loop (controller inside the bridge's cycle) against the real-time SYNC.
+
+virtual_rig runs in its own process (python-can udp_multicast, in a network
+namespace of its own); this process holds the CAN bridge (periodic SYNC, the
+rig's real-time mode) and the controller core, which answers each sample in
+the thread that received it (:class:`ehydraulic_control.controller.rig_loop.RigLoop`).
+No ROS in the loop. Per rate it measures the share of SYNCs answered late,
+the time from a sample's arrival to its command on the bus, the tracking of
+the tanh step against the chain's offline model (``can_demo.chain_counterpart``:
+the same law and gains, one SYNC of command delay) and the CPU this process
+used (from /proc). Timings depend on the machine and its load: measured here,
+never asserted in a test.
+
+    .venv/bin/python benchmarks/rig_loop.py [--rates 1000 2000] [--seconds 10] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def _cpu_seconds() -> float:
+    fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ehydraulic_control.canopen.devices import load_devices
+    from ehydraulic_control.canopen.master import BusSettings, CanBridge
+    from ehydraulic_control.controller.checks import warm_up
+    from ehydraulic_control.controller.rig_loop import RigLoop
+    from ehydraulic_control.controller.settings import ControllerSettings
+    from ehydraulic_control.controller.supervisor import ControllerCore
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.tools.can_demo import GROUP, chain_counterpart, simulated_device_file
+    from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+
+    rig = default_rig()
+    device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
+    settings = ControllerSettings(structure="pid", delay_samples=1, control_rate=rate)
+    warm_up(rig, settings)
+    core = ControllerCore(rig, settings)
+    bus = BusSettings(interface="udp_multicast", channel=GROUP, sync_period_s=1.0 / rate,
+                      command_timeout_s=0.1, state_timeout_s=5.0)
+    rows = []
+    with ros_probe(domain, "rig_loop_bench") as (node, executor), node_group() as procs:
+        seen: list[int] = []
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.append(1), 10)
+        procs["virtual_rig"] = NodeProcess(
+            "virtual_rig", "--ros-args", "-p", "interface:=udp_multicast", "-p",
+            f"channel:={GROUP}", "-p", f"device_file:={device_file}", "-p",
+            f"control_rate_hz:={rate!r}", "-p", "sync_loss_periods:=1000.0",
+            domain=domain, log_dir=folder)
+        if not spin_until(executor, lambda: bool(seen), 60.0, 0.05):
+            raise RuntimeError("virtual_rig did not come up")
+        bridge = CanBridge(load_devices(device_file), bus, lambda s: None)
+        loop = RigLoop(core, bridge.command, late_answers=lambda: bridge.counters.late_answers,
+                       late_limit=1_000_000)  # measured here, not tripped on
+        bridge.on_sample = loop.on_sample
+        bridge.open()
+        bridge.identify()
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again
+        gc.disable()  # no collection in the loop's thread
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)
+        try:
+            bridge.start()
+            if not bridge.wait_sequence(10.0) or not bridge.active:
+                raise RuntimeError(f"the valve did not become ACTIVE: {bridge.fault}")
+            time.sleep(0.05)
+            loop.call(core.enable, timeout=5.0)
+            late0, sync0 = bridge.counters.late_answers, bridge.counters.sync
+            cpu0, wall0 = _cpu_seconds(), time.monotonic()
+            loop.call(core.start, timeout=5.0)
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:  # the monitoring side: drain, keep
+                time.sleep(0.05)
+                rows.extend(loop.drain())
+            cpu, wall = _cpu_seconds() - cpu0, time.monotonic() - wall0
+            late, syncs = bridge.counters.late_answers - late0, bridge.counters.sync - sync0
+            fault = bridge.fault or core.fault_cause
+        finally:
+            sys.setswitchinterval(switch)
+            gc.enable()
+            gc.unfreeze()
+            bridge.stop()
+            bridge.close()
+        procs["virtual_rig"].stop()
+    running = [r for r in rows if r.status.get("state") == 2.0]
+    t = np.array([(r.stamp_ns - running[0].stamp_ns) * 1e-9 for r in running])
+    e = np.array([r.status["e"] for r in running])
+    window = t <= 0.5
+    offline = chain_counterpart("pid", 1, rate, 0.5).metrics()
+    lat = np.array(loop.latencies) * 1e3
+    return {"rate_hz": rate, "seconds": wall, "syncs": syncs, "late": late,
+            "late_share": late / max(syncs, 1), "fault": fault,
+            "sample_to_command_ms": {"p50": float(np.percentile(lat, 50)),
+                                     "p99": float(np.percentile(lat, 99)),
+                                     "max": float(lat.max())},
+            "cpu_share_of_a_core": cpu / wall,
+            "cycles_kept": len(rows), "dropped": loop.dropped,
+            "max_abs_error_mm": float(np.max(np.abs(e[window]))) * 1e3,
+            "offline_max_abs_error_mm": offline.max_abs_error * 1e3}
+
+
+def main() -> int:
+    from ehydraulic_control.tools.can_demo import in_netns
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
+    if code is not None:
+        return code
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
+    os.environ["ROS_DOMAIN_ID"] = str(domain)
+    results = {}
+    for rate in args.rates:
+        runs = []
+        for _ in range(args.repeats):
+            with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
+                runs.append(run_once(rate, args.seconds, Path(folder), domain))
+            print(json.dumps(runs[-1]), file=sys.stderr)
+        results[f"{rate:g} Hz"] = runs
+    print(json.dumps(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
