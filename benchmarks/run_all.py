@@ -35,6 +35,8 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "sample_rate": ["sample_rate.py"],
         "can_bus": ["can_bus.py", "--seconds", "3"],
         "can_chain": ["can_chain.py", "--repeats", "1" if quick else "3"],
+        "rig_loop": ["rig_loop.py", "--seconds", "3" if quick else "10", "--repeats",
+                     "1" if quick else "3"],
     }
 
 

@@ -613,3 +613,10 @@ def test_a_heartbeat_loss_names_the_last_state_heard():
     b._on_heartbeat("valve", b"\x05")
     assert b.check() and b.fault.startswith("heartbeat of io (node 2) lost")
     assert b.fault.endswith("; its last said stopped")
+
+
+def test_the_state_is_the_heartbeats_first_byte(br):
+    """CiA 301: one byte; a longer frame is read by its first (a device adding bytes)."""
+    br.now += 0.1
+    br.b._on_heartbeat("io", b"\x05\x00")
+    assert not br.b.fault and br.b.heartbeat["io"] == br.now
