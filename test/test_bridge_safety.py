@@ -66,6 +66,12 @@ class Bridge:
         """The valve's status TPDO arrives."""
         self.b._on_valve_pdo(_Pdo(word, actual))
 
+    def confirm(self, word: int) -> None:
+        """Two status TPDOs: the first after a new control word may be the SYNC's before
+        the word was applied, so the bridge takes a step on the second."""
+        self.status(word)
+        self.status(word)
+
     def last(self) -> tuple[int, int]:
         return self.sent[-1]
 
@@ -333,11 +339,13 @@ def test_start_takes_one_confirmed_step_per_status():
 def test_start_from_hold_or_active_skips_what_is_done():
     br = Bridge(active=False)
     br.b._start_sequence()
+    br.status(DISABLED)  # the status of the SYNC before D: not yet an answer
+    assert br.sent == [(0, D)]
     br.status(HOLD)
     assert br.sent == [(0, D), (0, D | H | M)]
     again = Bridge(active=False)
     again.b._start_sequence()
-    again.status(ACTIVE)
+    again.confirm(ACTIVE)
     assert again.b.active and again.sent == [(0, D)]
 
 
@@ -345,7 +353,7 @@ def test_start_times_out_naming_the_state_it_waits_for():
     br = Bridge(active=False)
     b = br.b
     b._start_sequence()
-    br.status(DISABLED)
+    br.confirm(DISABLED)
     br.advance(STATE_TIMEOUT)
     br.status(DISABLED)
     assert b.check() == [] and not b.fault
@@ -526,7 +534,7 @@ def test_timeouts_count_from_their_start_not_from_zero():
     b = br.b
     b._start_sequence()
     assert b.check() == []  # the sequence has just begun
-    br.status(DISABLED)
+    br.confirm(DISABLED)
     br.advance(STATE_TIMEOUT - 1e-3)  # (100.2 - 100 is not exactly 0.2 in binary)
     assert b.check() == [] and not b.fault
     br.advance(2e-3)
@@ -550,7 +558,7 @@ def test_the_start_ends_with_the_command_timeout_armed():
     b = br.b
     b._start_sequence()
     for word in (DISABLED, HOLD, ACTIVE):
-        br.status(word)
+        br.confirm(word)
     assert b.active and not b.timed_out
     br.advance(TIMEOUT + 1e-3)
     assert b.check() == ["no command for 50 ms: set-point 0, valve HOLD"]
@@ -562,13 +570,13 @@ def test_lockstep_turns_active_between_two_syncs():
     b.bus_settings = BusSettings(interface="virtual", channel="unused", sync_mode="lockstep",
                                  state_timeout_s=STATE_TIMEOUT)
     b._start_sequence()
-    for word in (DISABLED, HOLD, ACTIVE):
-        br.status(word)
+    for word in (DISABLED, HOLD, ACTIVE):  # lockstep: the first status after a word
+        br.status(word)                     # answers it (every TPDO read between SYNCs)
     assert b._activating and not b.active  # the SYNC loop turns it on
     periodic = Bridge(active=False)
     periodic.b._start_sequence()
     for word in (DISABLED, HOLD, ACTIVE):
-        periodic.status(word)
+        periodic.confirm(word)
     assert periodic.b.active and not periodic.b._activating
 
 
@@ -578,7 +586,7 @@ def test_wait_sequence_tells_running_from_done():
     br.b._start_sequence()
     assert not br.b.wait_sequence(0.0)
     for word in (DISABLED, HOLD, ACTIVE):
-        br.status(word)
+        br.confirm(word)
     assert br.b.wait_sequence(0.0)
 
 
@@ -592,7 +600,7 @@ def test_a_valve_that_leaves_hold_by_itself_trips(br):
     b = br.b
     br.advance(TIMEOUT + 1e-3)
     b.check()
-    br.status(HOLD)  # HOLD asked for and confirmed
+    br.confirm(HOLD)  # HOLD asked for and confirmed
     assert not b.fault
     br.status(DISABLED)  # an enable input dropped
     assert b.fault == f"{VALVE} left HOLD by itself: status word 0x0009 (DISABLED)"
@@ -620,3 +628,29 @@ def test_the_state_is_the_heartbeats_first_byte(br):
     br.now += 0.1
     br.b._on_heartbeat("io", b"\x05\x00")
     assert not br.b.fault and br.b.heartbeat["io"] == br.now
+
+
+def test_an_old_status_does_not_confirm_a_return_to_active(br):
+    """The race the benchmark found: HOLD asked, then ACTIVE again, and the status of the
+    SYNC before the HOLD (ACTIVE) arrives: it confirms nothing; the HOLD that follows
+    is the device catching up, not a valve leaving ACTIVE by itself."""
+    b = br.b
+    br.advance(TIMEOUT + 1e-3)
+    b.check()  # HOLD asked for
+    assert b.command(RATED / 4)  # and ACTIVE again before any status came
+    br.status(ACTIVE)  # the SYNC before the HOLD word: old
+    br.status(HOLD)  # the HOLD word applied at a SYNC before the ACTIVE word came
+    assert not b.fault
+    br.status(ACTIVE)
+    br.status(HOLD)  # now fresh: HOLD while ACTIVE was confirmed → a real trip
+    assert b.fault == f"{VALVE} left DEVICE_MODE_ACTIVE by itself: status word 0x000b (HOLD)"
+
+
+def test_a_start_after_hold_waits_for_the_disable_to_land():
+    """The valve still HOLD from before: the first status after D is the old one."""
+    br = Bridge(active=False)
+    br.b._start_sequence()
+    br.status(HOLD)  # old
+    assert br.sent == [(0, D)]  # no plan from it
+    br.status(DISABLED)
+    assert br.sent == [(0, D), (0, D | H)]

@@ -197,6 +197,8 @@ class CanBridge:
         self.active = False  # the valve confirmed ACTIVE: samples are passed on
         self._activating = False  # lockstep: ACTIVE confirmed, on at the next SYNC
         self._tpdos_seen = 0  # the devices' TPDOs read, passed on or not
+        self._statuses = 0  # the valve's status TPDOs read while running
+        self._word_statuses = 0  # _statuses when the last new control word went out
         self.last_sync_time = 0.0
         self.start_ns = 0
         self.last_command_time = -math.inf
@@ -506,6 +508,8 @@ class CanBridge:
     def _send(self, setpoint: int, word: int) -> None:
         """The valve's RPDO: set-point and control word (kept as the last ones sent)."""
         with self._lock:
+            if word != self.control_word:
+                self._word_statuses = self._statuses
             self.setpoint, self.control_word = setpoint, word
             self._transmit(setpoint, word)
 
@@ -526,6 +530,7 @@ class CanBridge:
         self.active = self._activating = False
         self._begin("start", [])
         self._send(0, CW_DISABLED)
+        self._word_statuses = self._statuses  # even if D was the last word already
 
     def _begin(self, sequence: str, steps: list[tuple[int, str]]) -> None:
         """A state sequence: its first word goes out now, the rest as each is confirmed."""
@@ -659,18 +664,25 @@ class CanBridge:
                                                 self.full_scale)
         if not self.running:
             return
-        if self._expect is not None and state == self._expect[0]:
+        self._statuses += 1
+        # periodic: the first status after a new word may be the SYNC's before it was
+        # applied, only the second one on tells what the word did; lockstep reads every
+        # TPDO of a SYNC before the next goes out, so its first is the answer already
+        fresh = self._statuses - self._word_statuses >= \
+            (1 if self.bus_settings.sync_mode == "lockstep" else 2)
+        if fresh and self._expect is not None and state == self._expect[0]:
             self._expect = None
         if self.fault:
-            if self._sequence == "reset":
+            if self._sequence == "reset" and fresh:
                 self._advance(state)
             return
         if state in FAULT_STATES:  # during a start: a fault from before it, reset it
             self._trip(f"{self._label('valve')} reports {state} (status word {word:#06x})"
                        + (": reset it" if self._sequence == "start" else ""), CW_HOLD)
         elif self._sequence:
-            self._advance(state)
-        elif self.active and self._expect is None and \
+            if fresh:
+                self._advance(state)
+        elif fresh and self.active and self._expect is None and \
                 state != ("HOLD" if self.control_word == CW_HOLD else ACTIVE):
             # nothing asked for it: an enable input dropped, the device re-initialised …
             self._trip(f"{self._label('valve')} left "

@@ -142,8 +142,8 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         # nobody answers: each SYNC waits its lockstep timeout, and the clock steps 1 ms
         assert _spin(executor, lambda: len(clocks) >= 10, 10.0)
         assert _spin(executor, lambda: bridge.counters.lockstep_misses >= 9, 5.0)
-        # the SYNCs that did not wait: the valve's start sequence (one step per SYNC,
-        # three steps), and the one in flight
+        # the SYNCs that did not wait: the valve's start sequence (three steps, one per
+        # SYNC in lockstep), and the one in flight
         c = bridge.counters
         assert c.sync - c.lockstep_misses <= 3 + 3, vars(c)
         steps = np.diff(clocks[:10])  # ns
