@@ -34,6 +34,7 @@ setup(
             "controller = ehydraulic_control.ros.controller_node:main",
             "recorder = ehydraulic_control.ros.recorder_node:main",
             "can_bridge = ehydraulic_control.ros.can_bridge_node:main",
+            "rig_controller = ehydraulic_control.ros.rig_node:main",
             "virtual_rig = ehydraulic_sim.ros.virtual_rig_node:main",
         ],
     },

@@ -35,7 +35,7 @@ class Loop:
         self.core = ControllerCore(RIG, ControllerSettings(structure="pid"))
         self.loop = RigLoop(self.core, lambda i, ns: self.sent.append((i, ns)),
                             late_answers=lambda: self.late, late_limit=late_limit,
-                            buffer=buffer, clock=lambda: self.now)
+                            buffer=buffer, clock=lambda: self.now, wall=lambda: self.now)
         self.k = 0
 
     def cycle(self, x: float = 0.0, problems: tuple[str, ...] = ()) -> None:

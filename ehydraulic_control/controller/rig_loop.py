@@ -56,13 +56,15 @@ class RigLoop:
     """The controller core driven by the bridge's samples (module docstring).
 
     ``command(i_v, stamp_ns)`` puts the current on the bus (the bridge's);
-    ``late_answers()`` reads the bridge's late count; ``clock`` gives seconds.
+    ``late_answers()`` reads the bridge's late count; ``clock`` gives seconds for the
+    loop's own timing, ``wall`` those of the core's stale check.
     """
 
     def __init__(self, core: ControllerCore, command: Callable[[float, int], Any],
                  late_answers: Callable[[], int] = lambda: 0, late_limit: int = 10,
                  buffer: int = 4096, idle_s: float = 0.05,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 wall: Callable[[], float] = time.time) -> None:
         if late_limit < 1:
             raise ValueError(f"late_limit = {late_limit} must be at least 1")
         self.core = core
@@ -71,6 +73,7 @@ class RigLoop:
         self.late_limit = late_limit
         self.idle_s = idle_s
         self.clock = clock
+        self.wall = wall  # the time base of the core's stale check (the node's clock)
         self._lock = threading.Lock()
         self._requests: queue.SimpleQueue[tuple[Callable[[], Any], Future]] = \
             queue.SimpleQueue()
@@ -108,7 +111,8 @@ class RigLoop:
                 i_v = core.bad_input("; ".join(sample.problems))
                 values = core.status_values() | {"i_v": i_v, "x_d": math.nan}
             else:
-                result = core.step(t, sample.x_p, None, sample.p_b, sample.p_t, wall_time=t)
+                result = core.step(t, sample.x_p, None, sample.p_b, sample.p_t,
+                                   wall_time=self.wall())
                 i_v, values = result.i_v, result.values
             self._command(i_v, sample.stamp_ns)
             self.latencies.append(self.clock() - arrived)

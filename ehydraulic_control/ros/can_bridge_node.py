@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -52,8 +53,13 @@ __all__ = ["CanBridgeNode", "main"]
 class CanBridgeNode(LifecycleNode):
     """CANopen master node (module docstring)."""
 
-    def __init__(self, **node_kwargs) -> None:
+    def __init__(self, sample_hook: Callable[[Sample], None] | None = None,
+                 **node_kwargs) -> None:
+        """``sample_hook``: the rig loop's (rig_controller), called in the CAN thread for
+        each sample instead of handing it to this node's executor; the measurements are
+        then published through :meth:`publish_sample`."""
         super().__init__("can_bridge", **node_kwargs)  # e.g. context= in tests
+        self._sample_hook = sample_hook
         install_int_to_double(self)
         declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
                 "udp_multicast or virtual without hardware).", read_only=True)
@@ -128,7 +134,7 @@ class CanBridgeNode(LifecycleNode):
             bus = self._bus_settings()
         except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
-        self.bridge = CanBridge(devices, bus, self._on_sample)
+        self.bridge = CanBridge(devices, bus, self._sample_hook or self._on_sample)
         self._retry = False
         try:
             self.bridge.open()
@@ -150,7 +156,9 @@ class CanBridgeNode(LifecycleNode):
                 joints.get_subscription_count() >= wanted
                 and pressures.get_subscription_count() >= min(wanted, 1)
                 and self.count_publishers(SERVOVALVE_TOPIC) >= min(wanted, 1))
-        self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
+        if self._sample_hook is None:  # rig_controller: the loop commands, not a topic
+            self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
+                                                 self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""
         self.get_logger().info(f"configured: {bus.interface}:{bus.channel}, valve node "
@@ -225,16 +233,19 @@ class CanBridgeNode(LifecycleNode):
         """In the executor: publish what the CAN thread received (invalid channels NaN)."""
         for _ in range(len(self._samples)):  # what is there now: services get their turn
             sample = self._samples.popleft()
-            if self._pub_joints is None:
-                continue
-            stamp = time_from_ns(sample.stamp_ns)
-            if self._pub_clock is not None:
-                self._pub_clock.publish(Clock(clock=stamp))
-            self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"),
-                                                effort=(sample.p_b, sample.p_t)))
-            self._pub_joints.publish(joint_state(stamp, ("piston",), position=(sample.x_p,)))
+            self.publish_sample(sample.stamp_ns, sample.x_p, sample.p_b, sample.p_t)
             if sample.problems:
                 self.problem = "; ".join(sample.problems)
+
+    def publish_sample(self, stamp_ns: int, x_p: float, p_b: float, p_t: float) -> None:
+        """The measurement topics (and /clock in lockstep) of one sample."""
+        if self._pub_joints is None:
+            return
+        stamp = time_from_ns(stamp_ns)
+        if self._pub_clock is not None:
+            self._pub_clock.publish(Clock(clock=stamp))
+        self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"), effort=(p_b, p_t)))
+        self._pub_joints.publish(joint_state(stamp, ("piston",), position=(x_p,)))
 
     def _on_command(self, msg: JointState) -> None:
         if self.bridge is None or not self.bridge.running:

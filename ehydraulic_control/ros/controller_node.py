@@ -6,6 +6,14 @@ the same stamp (or the newest, if they come later). Gains and settings are
 parameters, validated in the on-set callback and applied in the post-set
 callback, so ``ros2 param set`` and ``set_parameters_atomically`` act from the
 next cycle, all together.
+
+``loop_mode`` (the ``rig_controller`` executable, :mod:`ros.rig_node`): the
+same node around a :class:`controller.rig_loop.RigLoop` that the CAN bridge
+drives from its own thread. The node then subscribes to no measurement;
+every change to the core (parameters, services, the set-point, the stale
+check) runs at a cycle boundary through the loop, and a 100 Hz timer
+publishes every cycle's current and status (and, through the bridge node,
+its measurements) from the loop's buffer.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.checks import gain_check, warm_up
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
+from ehydraulic_control.controller.rig_loop import RigLoop
 from ehydraulic_control.controller.settings import (
     ControllerSettings,
 )
@@ -41,6 +50,7 @@ from ehydraulic_control.ros.io import (
     parse_pressures,
     run_node,
     stamp_to_ns,
+    time_from_ns,
 )
 from ehydraulic_control.ros.params import declare, install_int_to_double
 
@@ -52,7 +62,7 @@ REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
 class ControllerNode(Node):
     """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
 
-    def __init__(self) -> None:
+    def __init__(self, loop_mode: bool = False) -> None:
         super().__init__("controller")
         install_int_to_double(self)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -75,8 +85,16 @@ class ControllerNode(Node):
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
         self.pub_status = self.create_publisher(JointState, "/controller/status", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 10)
-        self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
+        self.loop: RigLoop | None = None
+        self._bridge_node = None
+        if loop_mode:
+            self.loop = RigLoop(self.core, self._loop_command, late_answers=self._late_answers,
+                                late_limit=self.get_parameter("late_limit").value)
+            self.create_timer(0.01, self._publish_cycles)
+        else:
+            self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
+                                     10)
+            self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
         self.create_subscription(JointState, "/controller/setpoint", self._on_setpoint, 10)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
@@ -109,6 +127,8 @@ class ControllerNode(Node):
                 "Refuse gains, rates and delays whose nominal closed loop (linearised at "
                 "rest with ZOH and the delay) is unstable or badly damped.")
         declare(self, "autostart", False, "Enable and start at the first measurement.")
+        declare(self, "late_limit", 10, "rig_controller: SYNCs in a row answered too late "
+                "before the loop trips (overrun).", low=1, high=100000, read_only=True)
         declare(self, "status_idle_hz", 10.0, "Status rate while no measurement arrives "
                 "[Hz], so that a viewer never reads a stale state.", low=0.1, high=1000.0,
                 read_only=True)
@@ -149,7 +169,8 @@ class ControllerNode(Node):
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not hasattr(self, "core") or not hasattr(self, "_candidate"):
             return
-        self.core.apply(self._candidate)
+        candidate = self._candidate
+        self._core(lambda: self.core.apply(candidate))
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
         self.get_logger().info("parameters set: " + ", ".join(
@@ -270,24 +291,61 @@ class ControllerNode(Node):
         except MessageError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=1.0)
             return
-        self.core.set_setpoint(x)
+        self._core(lambda: self.core.set_setpoint(x))
 
     def _on_stale_timer(self) -> None:
-        self.core.check_stale(self.get_clock().now().nanoseconds * 1e-9)
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self._core(lambda: self.core.check_stale(now))
         self._announce()
 
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
             if name == "enable":
-                ok, message = self.core.enable(self.get_clock().now().nanoseconds * 1e-9)
+                now = self.get_clock().now().nanoseconds * 1e-9
+                ok, message = self._core(lambda: self.core.enable(now))
             else:
-                ok, message = getattr(self.core, name)()
+                ok, message = self._core(getattr(self.core, name))
             response.success = ok
             response.message = message
             self._announce()
             (self.get_logger().info if ok else self.get_logger().warning)(f"{name}: {message}")
             return response
         return handler
+
+    # ------------------------------------------------------------ loop mode
+
+    def _core(self, fn):
+        """Run ``fn`` on the core: at the loop's next cycle boundary in loop mode."""
+        return fn() if self.loop is None else self.loop.call(fn)
+
+    def attach(self, bridge_node) -> None:
+        """The can_bridge node whose bridge the loop commands (rig_controller)."""
+        self._bridge_node = bridge_node
+
+    def _loop_command(self, i_v: float, stamp_ns: int) -> None:
+        bridge = getattr(self._bridge_node, "bridge", None)
+        if bridge is not None:
+            bridge.command(i_v, stamp_ns)
+
+    def _late_answers(self) -> int:
+        bridge = getattr(self._bridge_node, "bridge", None)
+        return bridge.counters.late_answers if bridge is not None else 0
+
+    def _publish_cycles(self) -> None:
+        """The loop's cycles since the last call: measurements, current, status."""
+        for c in self.loop.drain():
+            if self._bridge_node is not None:
+                self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
+            stamp = time_from_ns(c.stamp_ns)
+            self.pub_current.publish(joint_state(stamp, ("servovalve",), effort=(c.i_v,)))
+            self.counters["cycles"] += 1
+            self._status(stamp, c.status)
+        if self.autostart and self.loop.cycles and self.core.state == "DISABLED" and \
+                not self.core.fault_cause:
+            now = self.get_clock().now().nanoseconds * 1e-9
+            if self._core(lambda: self.core.enable(now))[0]:
+                self._core(self.core.start)
+                self.autostart = False
 
     def _publish_diagnostics(self) -> None:
         core = self.core
@@ -298,6 +356,15 @@ class ControllerNode(Node):
         values = {"state": core.state, "structure": core.settings.structure,
                   "fault_cause": core.fault_cause or "none",
                   "fault_action": core.fault_action or "none", **self.counters}
+        if self.loop is not None:
+            lat = sorted(self.loop.latencies.popleft() for _ in range(len(self.loop.latencies)))
+            values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": self.loop.dropped,
+                       "late_in_a_row": self.loop.late_in_a_row}
+            if lat:
+                values |= {"sample_to_command_ms_p50": f"{lat[len(lat) // 2] * 1e3:.3f}",
+                           "sample_to_command_ms_p99":
+                               f"{lat[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3:.3f}",
+                           "sample_to_command_ms_max": f"{lat[-1] * 1e3:.3f}"}
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(), [diagnostic_status("controller", level, message,
                                                                 values)]))

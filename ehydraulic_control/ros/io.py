@@ -164,7 +164,8 @@ def make_executor(context=None, choice: str | None = None):
 
 
 def run_node(factory, args: list[str] | None = None, executor: str | None = None) -> None:
-    """Init rclpy, spin the node ``factory()`` returns, shut down cleanly on SIGINT/SIGTERM.
+    """Init rclpy, spin the node (or nodes) ``factory()`` returns, shut down cleanly on
+    SIGINT/SIGTERM.
 
     Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
     before the try so that ``finally`` only touches what exists. The executor
@@ -175,7 +176,7 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
 
     rclpy.init(args=args)
     try:
-        node = factory()
+        made = factory()  # a node, or several spun by one executor
     except SystemExit as exc:
         rclpy.try_shutdown()
         raise SystemExit(str(exc)) from None
@@ -185,9 +186,12 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
 
     gc.collect()
     gc.freeze()
+    nodes = list(made) if isinstance(made, (list, tuple)) else [made]
+    node = nodes[0]
     try:
         spinner = make_executor(choice=executor)
-        spinner.add_node(node)
+        for each in nodes:
+            spinner.add_node(each)
         # spin_once in a loop, not spin(): the EventsExecutor's spin() blocks in C++
         # and never sees SIGINT/SIGTERM; between calls the signal handlers run.
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -205,5 +209,6 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
         if rclpy.ok():
             raise
     finally:
-        node.destroy_node()
+        for each in nodes:
+            each.destroy_node()
         rclpy.try_shutdown()

@@ -127,3 +127,20 @@ def test_sigkill_of_the_bridge_fails_the_valve_safe(netns_ok, ros_domain):
     assert int(loss.rsplit(" ", 2)[1]) >= seen["consumer_ms"], loss
     # CiA 301 EMCY 0x8130 (heartbeat error), little-endian, from the valve
     assert any(data.startswith("3081") for data in seen["emcy"]), seen["emcy"]
+
+
+def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
+    """/can_bridge and /controller in one process, the law in the CAN thread: it tracks,
+    takes a parameter at a cycle boundary, refuses a bad one, answers a service, and
+    publishes every cycle with its sample's stamp."""
+    seen = _netns([sys.executable, str(HERE / "rig_controller_check.py")], ros_domain)
+    assert seen["ran"], seen
+    assert seen["set_ok"] and seen["applied"], seen
+    assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
+    assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
+    assert seen["hold"][0] and seen["held"], seen
+    counts = seen["counts"]
+    assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, counts
+    # every cycle's status carries its sample's stamp (a few more: state changes between)
+    assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
+    assert seen["exit"] == 0, seen

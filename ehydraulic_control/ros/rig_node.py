@@ -1,0 +1,41 @@
+"""The ``rig_controller`` executable: /can_bridge and /controller in one process.
+
+The controller's core runs inside the CAN bridge's cycle
+(:class:`controller.rig_loop.RigLoop`): each SYNC's sample goes straight to
+the law and its current straight to the valve's RPDO, in the bridge's receive
+thread, with no ROS message in between. The two nodes keep their names,
+parameters, services and topics:
+
+    ros2 run ehydraulic_control rig_controller --ros-args \\
+        --params-file config/can_bridge.yaml --params-file config/controller.yaml
+
+Use it on a rig (``sync_mode: periodic``); the separate ``controller`` node
+on topics stays for plant_sim, lockstep and distributed set-ups.
+"""
+
+from __future__ import annotations
+
+from ehydraulic_control.ros.can_bridge_node import CanBridgeNode
+from ehydraulic_control.ros.controller_node import ControllerNode
+from ehydraulic_control.ros.io import run_node
+
+__all__ = ["main", "make_nodes"]
+
+
+def make_nodes() -> list:
+    """The two nodes, wired: the bridge's samples drive the controller's loop."""
+    controller = ControllerNode(loop_mode=True)
+    bridge = CanBridgeNode(sample_hook=controller.loop.on_sample)
+    controller.attach(bridge)
+    return [bridge, controller]
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ehydraulic_control rig_controller``."""
+    # the bridge wakes nothing in the executor from the CAN thread in this mode, but keeps
+    # the standard executor as can_bridge does
+    run_node(make_nodes, args, executor="single")
+
+
+if __name__ == "__main__":
+    main()

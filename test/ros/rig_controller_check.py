@@ -1,0 +1,89 @@
+"""Run inside a network namespace (test_can_chain.py): rig_controller against virtual_rig.
+
+One process holds /can_bridge and /controller, the loop in the CAN thread;
+the probe watches the topics, sets parameters as ``ros2 param set`` does and
+calls the services. Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from rosutil import set_params, trigger
+
+from ehydraulic_control.tools.can_demo import GROUP, simulated_device_file
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+
+CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+
+
+def main() -> None:
+    domain = int(os.environ["ROS_DOMAIN_ID"])
+    logs = Path(tempfile.mkdtemp(prefix="rig-controller-"))
+    device_file = simulated_device_file(logs, 1.0, CONFIG / "can_devices.yaml")
+    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
+           f"device_file:={device_file}"]
+    out: dict[str, object] = {}
+    status: list[dict[str, float]] = []
+    stamps: dict[str, list[int]] = {"status": [], "current": [], "joints": []}
+
+    def keep(name):
+        def on(msg: JointState) -> None:
+            stamps[name].append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+            if name == "status":
+                status.append(dict(zip(msg.name, msg.position, strict=False)))
+        return on
+
+    with ros_probe(domain, "rig_probe") as (node, executor), node_group() as procs:
+        node.create_subscription(JointState, "/controller/status", keep("status"), 1000)
+        node.create_subscription(JointState, "/ehydraulic/servovalve_current",
+                                 keep("current"), 1000)
+        node.create_subscription(JointState, "/ehydraulic/joint_states", keep("joints"), 1000)
+        procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
+                                           "sync_loss_periods:=1000.0", domain=domain,
+                                           log_dir=logs)
+        procs["rig_controller"] = NodeProcess(
+            "rig_controller", "--ros-args", *bus, "-p", "autostart:=true", "-p",
+            "state_timeout_s:=5.0", "-p", "sync_mode:=periodic", "-p", "structure:=pid",
+            "-p", "delay_samples:=1", domain=domain,
+            log_dir=logs)
+
+        def running() -> bool:
+            if not procs["rig_controller"].running():
+                raise RuntimeError(procs["rig_controller"].log())
+            return sum(s.get("state") == 2.0 for s in status) >= 300
+
+        out["ran"] = spin_until(executor, running, 90.0, 0.05)
+        k_p = [s["k_p"] for s in status if "k_p" in s][-1]  # the PID reports its own
+        ok = set_params(node, executor, "/controller", [Parameter("k_p", value=k_p * 0.5)])
+        out["set_ok"] = ok[0].successful
+        n = len(status)
+        out["applied"] = spin_until(executor, lambda: any(
+            s.get("k_p") == k_p * 0.5 for s in status[n:]), 10.0, 0.05)
+        bad = set_params(node, executor, "/controller", [Parameter("k_p", value=-1.0)])
+        out["bad_ok"], out["bad_reason"] = bad[0].successful, bad[0].reason
+        n = len(status)
+        spin_until(executor, lambda: len(status) > n + 200, 10.0, 0.05)
+        out["k_p_after_bad"] = sorted({s.get("k_p") for s in status[n:]})
+        hold = trigger(node, executor, "/controller/hold")
+        out["hold"] = (hold.success, hold.message)
+        n = len(status)
+        out["held"] = spin_until(executor, lambda: any(s.get("state") == 1.0
+                                                       for s in status[n:]), 10.0, 0.05)
+        out["counts"] = {k: len(v) for k, v in stamps.items()}
+        out["status_on_sample_stamps"] = len(set(stamps["status"]) & set(stamps["joints"]))
+        out["exit"] = procs["rig_controller"].stop()
+        procs["virtual_rig"].stop()
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
