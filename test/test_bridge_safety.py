@@ -654,3 +654,32 @@ def test_a_start_after_hold_waits_for_the_disable_to_land():
     assert br.sent == [(0, D)]  # no plan from it
     br.status(DISABLED)
     assert br.sent == [(0, D), (0, D | H)]
+
+
+def test_a_refused_step_is_waited_for_not_taken():
+    """Fresh statuses that are not the step's state (the valve refused, or re-initialised)
+    take no step and re-plan nothing: the step times out, naming the state."""
+    br = Bridge(active=False)
+    b = br.b
+    b._start_sequence()
+    br.confirm(INIT)  # initialising: no plan yet, and no error
+    assert br.sent == [(0, D)] and not b.fault
+    br.confirm(DISABLED)
+    assert br.sent == [(0, D), (0, D | H)]
+    for word in (DISABLED, INIT, DISABLED):  # fresh, but not HOLD
+        br.confirm(word)
+    assert br.sent == [(0, D), (0, D | H)] and not b.active
+    br.advance(STATE_TIMEOUT + 1e-3)
+    assert b.check() == [f"{VALVE} did not reach HOLD within 200 ms (start; status word "
+                         f"0x0009: DISABLED)"]
+
+
+def test_a_valve_that_stays_active_when_hold_is_asked_times_out(br):
+    b = br.b
+    br.advance(TIMEOUT + 1e-3)
+    b.check()  # HOLD asked for
+    br.confirm(ACTIVE)  # fresh: it did not go
+    assert not b.fault  # waiting, not "left HOLD by itself"
+    br.advance(STATE_TIMEOUT + 1e-3)
+    assert b.check() == [f"{VALVE} did not reach HOLD within 200 ms (status word 0x000f: "
+                         f"DEVICE_MODE_ACTIVE)"]
