@@ -122,9 +122,10 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
     response = trigger(node, executor, "/plant_sim/reset")
     t_reset = time.monotonic()
     assert response.success and "reset" in response.message
-    spin_until(executor, lambda: False, 0.2)
-    after = [x for t, x in seen["joints"] if t > t_reset]
-    # back at x = 0 (the piston then drifts slowly: leakage, valve at zero current)
-    # (a sample already in flight may still show the old position)
-    assert min(abs(x) for x in after[:50]) < 2e-5 < abs(before)
+    # back at x = 0 (the piston then drifts slowly: leakage, valve at zero current); the
+    # samples queued before the reset may still arrive after it on a loaded machine, so
+    # wait for the first at rest rather than look at a fixed number of them
+    assert 2e-5 < abs(before)
+    assert spin_until(executor, lambda: any(abs(x) < 2e-5 for t, x in seen["joints"]
+                                            if t > t_reset), 10.0), seen["joints"][-3:]
     assert sim.proc.poll() is None
