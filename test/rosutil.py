@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from ehydraulic_control.tools.processes import NodeProcess, ros_env, spin_until
 
 __all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_until",
-           "trigger"]
+           "trigger", "udp_can_rig"]
 
 
 def domain_id() -> int:
@@ -42,3 +43,18 @@ def trigger(node, executor, service: str):
     if not client.wait_for_service(timeout_sec=20.0):
         raise TimeoutError(f"{service} not available")
     return call(executor, client.call_async(Trigger.Request()))
+
+
+def udp_can_rig(prefix: str) -> tuple[Path, list[str]]:
+    """A log folder and the ``--ros-args`` of the simulated devices' UDP CAN bus: the
+    packaged device file with 1 s heartbeat timeouts, for processes in one netns."""
+    import tempfile
+
+    from ehydraulic_control.tools.can_demo import GROUP, simulated_device_file
+
+    logs = Path(tempfile.mkdtemp(prefix=prefix))
+    config = Path(__file__).resolve().parent.parent / "config"
+    device_file = simulated_device_file(logs, 1.0, config / "can_devices.yaml")
+    return logs, ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
+                  f"device_file:={device_file}"]
+

@@ -364,6 +364,7 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
         raise ConfigError(f"{name}.node_id: {node_id!r} must be 1..127")
     eds = folder / str(raw["eds"])
     od = _od(eds, node_id, name)
+    objects = _objects(od)
     sdo = []
     for text, value in (raw.get("sdo") or {}).items():
         index, sub = parse_object(text, f"{name}.sdo")
@@ -378,7 +379,7 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
     if name == "valve":
         full_scale = raw.get("full_scale", "read")
         if full_scale == "read":
-            if REFERENCE_VALUE not in _objects(od):
+            if REFERENCE_VALUE not in objects:
                 raise ConfigError("valve.full_scale: read needs the reference value 0x6311.1,"
                                   " which the EDS lacks; state the counts at 100 %")
             valve["full_scale"] = None
@@ -389,7 +390,7 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
                               f"is for this amplifier: {', '.join(SETPOINT_MEANINGS)}")
         valve["setpoint_meaning"] = _choice(raw, "setpoint_meaning", name, SETPOINT_MEANINGS)
         valve["hold_setpoint"] = _int(raw, "hold_setpoint", name, -32768, 32767, 0)
-        if HOLD_SETPOINT not in _objects(od):
+        if HOLD_SETPOINT not in objects:
             raise ConfigError("valve.eds: no hold set-point 0x6314.1 (HOLD regulates to it)")
         valve["fault_reaction"] = _choice(raw, "fault_reaction", name, FAULT_REACTIONS,
                                           "disable")
@@ -397,7 +398,7 @@ def _device(name: str, raw: dict, folder: Path) -> DeviceConfig:
     return DeviceConfig(name, node_id, eds, timeout, _identity(raw, od, name), tuple(sdo),
                         _pdos(raw.get("rpdo"), od, f"{name}.rpdo"),
                         _pdos(raw.get("tpdo"), od, f"{name}.tpdo"), channels,
-                        objects=_objects(od), **valve)
+                        objects=objects, **valve)
 
 
 def _master(raw: object) -> Master:

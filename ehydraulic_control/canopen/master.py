@@ -689,7 +689,7 @@ class CanBridge:
                        f"{'HOLD' if self.control_word == CW_HOLD else ACTIVE} by itself: "
                        f"status word {word:#06x} ({state})")
 
-    def _on_heartbeat(self, name: str, data: bytes | bytearray = b"\x05") -> None:
+    def _on_heartbeat(self, name: str, data: bytes | bytearray) -> None:
         if not data:  # no state byte: a malformed heartbeat, no sign of life
             self.counters.not_operational += 1
             return

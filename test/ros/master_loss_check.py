@@ -11,7 +11,6 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -19,19 +18,16 @@ from pathlib import Path
 import can
 from diagnostic_msgs.msg import DiagnosticArray
 
-from ehydraulic_control.tools.can_demo import simulated_device_file
-from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from rosutil import udp_can_rig
 
-GROUP = "239.74.163.2"
-CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+from ehydraulic_control.tools.can_demo import GROUP
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 
 def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
-    logs = Path(tempfile.mkdtemp(prefix="can-master-loss-"))
-    device_file = simulated_device_file(logs, 1.0, CONFIG / "can_devices.yaml")
-    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
-           f"device_file:={device_file}"]
+    logs, bus = udp_can_rig("can-master-loss-")
     out: dict[str, object] = {"consumer_ms": 1000}
     spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
     emcy: list[tuple[float, str]] = []

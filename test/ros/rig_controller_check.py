@@ -10,27 +10,20 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from rosutil import set_params, trigger
+from rosutil import set_params, trigger, udp_can_rig
 
-from ehydraulic_control.tools.can_demo import GROUP, simulated_device_file
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
-
-CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
 
 
 def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
-    logs = Path(tempfile.mkdtemp(prefix="rig-controller-"))
-    device_file = simulated_device_file(logs, 1.0, CONFIG / "can_devices.yaml")
-    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
-           f"device_file:={device_file}"]
+    logs, bus = udp_can_rig("rig-controller-")
     out: dict[str, object] = {}
     status: list[dict[str, float]] = []
     stamps: dict[str, list[int]] = {"status": [], "current": [], "joints": []}
