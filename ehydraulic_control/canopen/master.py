@@ -141,7 +141,10 @@ class Counters:
     emcy: int = 0
     command_timeouts: int = 0
     lockstep_misses: int = 0
-    late_answers: int = 0  # periodic: SYNCs sent before the last sample's command came
+    # periodic: SYNCs sent before the last sample's command came; lockstep: answers that
+    # came after their wait had ended (a miss that was late, not lost)
+    late_answers: int = 0
+    longest_wait_ms: int = 0  # lockstep: the longest wait for an answer that came in time
     not_operational: int = 0  # heartbeats that said another NMT state than OPERATIONAL
 
 
@@ -497,13 +500,17 @@ class CanBridge:
             if not self._send_sync():
                 time.sleep(period)
                 continue
-            deadline = time.perf_counter() + timeout
+            sent = time.perf_counter()
+            deadline = sent + timeout
             while self.running and self._answered < target:
                 left = deadline - time.perf_counter()
                 if left <= 0.0 or not self._answer.wait(left):
                     self.counters.lockstep_misses += 1
                     break
                 self._answer.clear()
+            else:
+                waited = round((time.perf_counter() - sent) * 1e3)
+                self.counters.longest_wait_ms = max(self.counters.longest_wait_ms, waited)
 
     def _send(self, setpoint: int, word: int) -> None:
         """The valve's RPDO: set-point and control word (kept as the last ones sent)."""
@@ -619,6 +626,8 @@ class CanBridge:
             if index == n and answered:
                 self.round_trips.append(time.perf_counter() - passed_on)
         if answered > self._answered:
+            if self.bus_settings.sync_mode == "lockstep" and answered < self.counters.samples:
+                self.counters.late_answers += 1  # its SYNC's wait had ended already
             self._answered = answered
             self._answer.set()
 

@@ -196,9 +196,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
                                           "autostart:=true", "-p", f"sync_mode:={sync}",
                                           "-p", "lockstep_min_subscribers:=2",
-                                          # a loaded machine can stall a process for 0.5 s:
-                                          # wait for the answer rather than run on without
-                                          "-p", "lockstep_timeout_s:=5.0",
+                                          # a loaded machine can stall a process for seconds
+                                          # (and a lost DDS sample waits for the writer's
+                                          # heartbeat): wait for the answer, not run on
+                                          "-p", "lockstep_timeout_s:=20.0",
                                           # and for the valve to confirm each state
                                           "-p", "state_timeout_s:=5.0",
                                           domain=domain, log_dir=logs)
@@ -247,6 +248,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                                 "max": max(t[2] for t in trips)} if trips else None,
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
               "late_answers": int(bridge.get("late_answers", "0")),
+              "longest_wait_ms": int(bridge.get("longest_wait_ms", "0")),
               "sync_frames": int(bridge.get("sync", "0"))}
     log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
         f"namespace, SYNC {sync} at {rate:g} Hz) + controller ({structure}, delay_samples "
