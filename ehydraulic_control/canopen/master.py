@@ -205,6 +205,7 @@ class CanBridge:
         self.last_sync_time = 0.0
         self.start_ns = 0
         self.last_command_time = -math.inf
+        self._command_sync = 0  # the SYNC count at the last command (lockstep's clock)
         self.timed_out = False
         self.heartbeat: dict[str, float] = {}  # the last OPERATIONAL heartbeat [clock s]
         self.nmt_state: dict[str, int] = {}  # the last heartbeat's NMT state
@@ -400,6 +401,7 @@ class CanBridge:
         self._answered = 0
         self._inputs, self._input_counts, self._emitted = {}, {}, 0
         self.last_command_time = now
+        self._command_sync = self.counters.sync
         self._start_sequence()
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
@@ -460,6 +462,11 @@ class CanBridge:
                 self.counters.late_answers += 1  # the valve holds the previous set-point
             if not self._send_sync():
                 time.sleep(period)
+
+    @property
+    def unanswered(self) -> bool:
+        """The last sample passed on has had no command yet."""
+        return self.passing_on and self._answered < self.counters.samples
 
     @property
     def passing_on(self) -> bool:
@@ -582,6 +589,7 @@ class CanBridge:
                 self.active = True
             self.timed_out = False
             self.last_command_time = self.clock()
+            self._command_sync = self.counters.sync
         self._sequence_done.set()
 
     def wait_sequence(self, timeout: float) -> bool:
@@ -602,6 +610,7 @@ class CanBridge:
         if not self.running:
             return False
         self.last_command_time = self.clock()
+        self._command_sync = self.counters.sync
         if not self.passing_on:
             return False
         counts, clamped = current_to_setpoint(i_v, self.devices.valve.rated_current,
@@ -736,6 +745,13 @@ class CanBridge:
         if self.running:
             self._send(0, word)
 
+    def _since_command(self, now: float) -> float:
+        """Time since the last command [s]: lockstep counts the simulated time, the SYNCs
+        since (a wait for a stalled controller is no time for the rig)."""
+        if self.bus_settings.sync_mode == "lockstep":
+            return (self.counters.sync - self._command_sync) * self.bus_settings.sync_period_s
+        return now - self.last_command_time
+
     def check(self) -> list[str]:
         """Watchdogs (module docstring); returns the events of this call for logging."""
         events = []
@@ -769,7 +785,7 @@ class CanBridge:
             self._trip(cause)
             events.append(cause)
         if self.passing_on and not self.timed_out and \
-                now - self.last_command_time > self.bus_settings.command_timeout_s:
+                self._since_command(now) > self.bus_settings.command_timeout_s:
             self.timed_out = True
             self.counters.command_timeouts += 1
             self._send(0, CW_HOLD)

@@ -49,6 +49,8 @@ from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["CanBridgeNode", "main"]
 
+RESEND_S = 0.5  # lockstep: a sample unanswered this long is published again [s]
+
 
 class CanBridgeNode(LifecycleNode):
     """CANopen master node (module docstring)."""
@@ -95,6 +97,9 @@ class CanBridgeNode(LifecycleNode):
         self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._samples: deque[Sample] = deque(maxlen=100)
+        # lockstep: the last sample published, when; how often one went out again
+        self._last_sample: tuple[Sample, float] | None = None
+        self.resent = 0
         self._wake = self.create_guard_condition(self._publish_samples)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -234,6 +239,7 @@ class CanBridgeNode(LifecycleNode):
         for _ in range(len(self._samples)):  # what is there now: services get their turn
             sample = self._samples.popleft()
             self.publish_sample(sample.stamp_ns, sample.x_p, sample.p_b, sample.p_t)
+            self._last_sample = (sample, time.monotonic())
             if sample.problems:
                 self.problem = "; ".join(sample.problems)
 
@@ -267,6 +273,7 @@ class CanBridgeNode(LifecycleNode):
             return
         for event in bridge.check():
             self.get_logger().error(event)
+        self._resend_unanswered(bridge)
         if bridge.last_bus_error and self._reopen_at == math.inf:
             self.get_logger().error(f"bus error: {bridge.last_bus_error}; reopening in "
                                     f"{self._backoff:.1f} s")
@@ -274,6 +281,27 @@ class CanBridgeNode(LifecycleNode):
             self._resume = bridge.running  # running again once the bus is back
         if time.monotonic() >= self._reopen_at:
             self._reopen(bridge)
+
+    def _resend_unanswered(self, bridge: CanBridge) -> None:
+        """Lockstep: a sample unanswered for RESEND_S goes out again, with its stamp.
+
+        A message published before the controller's writer has matched this
+        node's reader is lost (volatile durability), and so is a measurement the
+        controller's reader had not matched yet: the chain would wait out
+        ``lockstep_timeout_s``. The controller answers a stamp it has answered
+        already with the same command, so that a sample that did arrive is not
+        stepped twice.
+        """
+        last = self._last_sample
+        if bridge.bus_settings.sync_mode != "lockstep" or last is None or \
+                not bridge.unanswered or time.monotonic() - last[1] < RESEND_S:
+            return
+        sample = last[0]
+        if sample.stamp_ns < bridge.start_ns:  # the last run's: this one's is on its way
+            return
+        self.publish_sample(sample.stamp_ns, sample.x_p, sample.p_b, sample.p_t)
+        self._last_sample = (sample, time.monotonic())
+        self.resent += 1
 
     def _reopen(self, bridge: CanBridge) -> None:
         bridge.stop()
@@ -323,7 +351,7 @@ class CanBridgeNode(LifecycleNode):
                       "valve_active": bridge.active, "status_word": f"{bridge.status_word:#06x}",
                       "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
-                      **vars(c)}
+                      **vars(c), "resent": self.resent}
             if bridge.fault:
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:

@@ -103,7 +103,8 @@ class ControllerNode(Node):
         self._pressures_ns = -1
         self._pending: tuple[int, JointState] | None = None
         self._epoch_ns: int | None = None  # whole second of the first measurement stamp
-        self.counters = {"cycles": 0, "bad_messages": 0}
+        self.counters = {"cycles": 0, "bad_messages": 0, "repeated": 0}
+        self._answered: tuple[int, float] | None = None  # the last sample's stamp, current
         self.last_problem = ""
         self._announced = self.core.state  # the state the last status said
         # the node clock's time of the last status [ns]: under use_sim_time a stalled
@@ -206,6 +207,13 @@ class ControllerNode(Node):
 
     def _on_joint_states(self, msg: JointState) -> None:
         ns = stamp_to_ns(msg.header.stamp)
+        if self._answered is not None and ns == self._answered[0]:
+            # a measurement sent again (lockstep after a lost message): the same answer,
+            # the law is not stepped twice on one sample
+            self.pub_current.publish(joint_state(msg.header.stamp, ("servovalve",),
+                                                 effort=(self._answered[1],)))
+            self.counters["repeated"] += 1
+            return
         if self._pressures is not None and self._pressures_ns >= ns:
             self._control(msg)
         else:
@@ -257,6 +265,7 @@ class ControllerNode(Node):
     def _publish(self, msg: JointState, i_v: float, values: dict[str, float]) -> None:
         self.pub_current.publish(joint_state(msg.header.stamp, ("servovalve",),
                                              effort=(i_v,)))
+        self._answered = (stamp_to_ns(msg.header.stamp), i_v)
         self.counters["cycles"] += 1
         self._status(msg.header.stamp, values)
 

@@ -150,6 +150,36 @@ def test_lockstep_publishes_the_sample_clock_and_a_bad_mode_fails_configure(ros_
         assert np.all(np.abs(steps - 1_000_000) <= 1), steps
 
 
+def test_lockstep_sends_an_unanswered_sample_again_with_its_stamp(ros_domain):
+    """A lost first answer (a writer not yet matched) must not cost lockstep_timeout_s."""
+    from sensor_msgs.msg import JointState
+
+    with _bridge_node(ros_domain, "-p", "sync_mode:=lockstep", "-p",
+                      "lockstep_timeout_s:=30.0") as (node, executor, _):
+        stamps: list[int] = []
+        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: stamps.append(
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), 100)
+        node.create_subscription(JointState, "/ehydraulic/pressures", lambda m: None, 10)
+        answer = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
+        node.trigger_configure()
+        node.trigger_activate()
+        bridge = node.bridge
+        assert _spin(executor, lambda: len(stamps) >= 1, 10.0)
+        t_first = time.monotonic()
+        # unanswered: the same sample again after 0.5 s, and again; no new SYNC
+        assert _spin(executor, lambda: len(stamps) >= 3, 5.0), stamps
+        assert time.monotonic() - t_first >= 0.9
+        assert len(set(stamps)) == 1 and node.resent >= 2 and bridge.counters.samples == 1
+        assert bridge.counters.lockstep_misses == 0
+        from ehydraulic_control.ros.io import joint_state, time_from_ns
+
+        answer.publish(joint_state(time_from_ns(stamps[0]), ("servovalve",), effort=(0.0,)))
+        # answered: the next SYNC's sample follows at once, one period on
+        assert _spin(executor, lambda: len(set(stamps)) >= 2, 5.0), stamps
+        assert sorted(set(stamps))[1] - stamps[0] == 1_000_000
+        assert bridge.counters.lockstep_misses == 0
+
+
 def test_a_wrong_identity_fails_configure_naming_the_node(ros_domain):
     from rclpy.lifecycle import TransitionCallbackReturn
 

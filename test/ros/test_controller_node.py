@@ -179,6 +179,31 @@ def test_live_tuning(controller):
     assert proc.proc.poll() is None
 
 
+def test_a_repeated_sample_gets_the_same_answer_without_a_second_cycle(controller):
+    """The bridge sends an unanswered lockstep sample again: the law steps once on it."""
+    _, rig = controller
+    assert rig.service("enable").success
+    assert rig.service("start").success
+    rig.send(x=0.001)
+    answers: list[float] = []
+    rig.node.create_subscription(JointState, "/ehydraulic/servovalve_current",
+                                 lambda m: answers.append(m.effort[0]), 100)
+    first = rig.send(x=0.002)
+    ns = rig.k * 1_000_000
+    cycles = len(rig.status)
+    statuses = [rig.status[ns]]
+    rig.k -= 1  # the same stamp again, with another position (a repeat is not re-read)
+    del rig.commands[ns]
+    again = rig.send(x=0.003)
+    assert again == first and first != 0.0
+    assert len(rig.status) == cycles and rig.status[ns] == statuses[0]  # no second status
+    # the next stamp is a cycle of its own again
+    assert rig.send(x=0.003) != first and len(rig.status) == cycles + 1
+    assert spin_until(rig.executor, lambda: "controller" in rig.diag and any(
+        kv.key == "repeated" and int(kv.value) >= 1
+        for kv in rig.diag["controller"].values), 10.0)
+
+
 @pytest.mark.parametrize(("kind", "cause"), [
     ("nan_position", "is nan"),
     ("missing_pressure", "no channel named 'p_t'"),
