@@ -1,7 +1,7 @@
 """The CAN chain across processes: tracking and round trip per SYNC mode and rate.
 
-Runs ``make demo-can`` (virtual_rig + can_bridge + controller + recorder over
-udp_multicast, in a network namespace of its own) ``--repeats`` times for
+Runs ``make demo-can`` (virtual_rig + the rig loop, or can_bridge + controller
+on topics, + recorder over udp_multicast, in a network namespace of its own) ``--repeats`` times for
 each configuration and prints one JSON: per configuration the tracking
 (max |e|, RMS) next to the chain's offline model, the late answers, and the
 round trip bridge → controller → bridge (median and worst p99 of the 1 s
@@ -20,17 +20,20 @@ import sys
 import tempfile
 
 CONFIGURATIONS = {
-    "lockstep 1 kHz, PID": ["--sync", "lockstep"],
-    "lockstep 1 kHz, near-IO + predictor": ["--sync", "lockstep", "--structure",
-                                            "io_linearizing"],
+    "lockstep 1 kHz, PID": ["--loop", "topics", "--sync", "lockstep"],
+    "lockstep 1 kHz, near-IO + predictor": ["--loop", "topics", "--sync", "lockstep",
+                                            "--structure", "io_linearizing"],
     "lockstep 1 kHz, near-IO + predictor + velocity observer": [
-        "--sync", "lockstep", "--structure", "io_linearizing", "--velocity", "observer"],
+        "--loop", "topics", "--sync", "lockstep", "--structure", "io_linearizing",
+        "--velocity", "observer"],
     "lockstep 1 kHz, near-IO + predictor + observer + sampled force loop": [
-        "--sync", "lockstep", "--structure", "io_linearizing", "--velocity", "observer",
-        "--sampled"],
-    "periodic 250 Hz, PID": ["--sync", "periodic", "--rate", "250"],
-    "periodic 500 Hz, PID": ["--sync", "periodic", "--rate", "500"],
-    "periodic 1 kHz, PID": ["--sync", "periodic"],
+        "--loop", "topics", "--sync", "lockstep", "--structure", "io_linearizing",
+        "--velocity", "observer", "--sampled"],
+    "periodic 250 Hz, PID": ["--loop", "topics", "--sync", "periodic", "--rate", "250"],
+    "periodic 500 Hz, PID": ["--loop", "topics", "--sync", "periodic", "--rate", "500"],
+    "periodic 1 kHz, PID": ["--loop", "topics", "--sync", "periodic"],
+    "rig loop, periodic 1 kHz, PID": ["--loop", "rig"],
+    "rig loop, periodic 2 kHz, PID": ["--loop", "rig", "--rate", "2000"],
 }
 
 
@@ -60,6 +63,10 @@ def summary(runs: list[dict]) -> dict[str, object]:
         "lockstep_misses": [r["lockstep_misses"] for r in ok],
         "round_trip_p50_ms": [round(t["p50_median"], 3) for t in trips],
         "round_trip_p99_ms": [round(t["p99_worst"], 3) for t in trips],
+        "sample_to_command_p50_ms": [round(r["sample_to_command_ms"]["p50_median"], 3)
+                                     for r in ok if r.get("sample_to_command_ms")],
+        "sample_to_command_p99_ms": [round(r["sample_to_command_ms"]["p99_worst"], 3)
+                                     for r in ok if r.get("sample_to_command_ms")],
         "bridge": sorted({r["bridge"] for r in ok}),
     }
     return out

@@ -1,8 +1,13 @@
-"""The real rig: can_bridge (managed) + controller + recorder (a full ROS 2 Jazzy install).
+"""The real rig: /can_bridge (managed) + /controller + recorder (a full ROS 2 Jazzy install).
 
     ros2 launch ehydraulic_control rig.launch.py
     ros2 launch ehydraulic_control rig.launch.py bag:=run.mcap
+    ros2 launch ehydraulic_control rig.launch.py loop:=topics
 
+``loop:=rig`` (the default) runs both nodes in the ``rig_controller`` process,
+the law inside the bridge's CAN thread: the cycle never passes through DDS.
+``loop:=topics`` runs ``can_bridge`` and ``controller`` as two processes on
+topics (a distributed set-up; at 1 kHz most SYNCs are answered late there).
 The bridge is configured and activated at start (``autostart``); drive it by
 hand instead with ``ros2 lifecycle set /can_bridge configure|activate|deactivate``
 after ``autostart:=false``. The controller starts DISABLED: enable and start
@@ -12,7 +17,7 @@ it with its services once the rig is ready.
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.substitutions import FindPackageShare
 
@@ -21,18 +26,30 @@ PKG = "ehydraulic_control"
 
 def generate_launch_description() -> LaunchDescription:
     config = PathJoinSubstitution([FindPackageShare(PKG), "config"])
+    files = [PathJoinSubstitution([config, "can_bridge.yaml"]),
+             PathJoinSubstitution([config, "controller.yaml"])]
+    rig = IfCondition(PythonExpression(["'", LaunchConfiguration("loop"), "' == 'rig'"]))
+    topics = IfCondition(PythonExpression(["'", LaunchConfiguration("loop"), "' == 'topics'"]))
     return LaunchDescription([
+        DeclareLaunchArgument("loop", default_value="rig", choices=["rig", "topics"],
+                              description="rig: one process, the law in the CAN thread; "
+                              "topics: can_bridge and controller processes"),
         DeclareLaunchArgument("bag", default_value="",
                               description="MCAP output; empty = ehydraulic_<UTC time>.mcap"),
         DeclareLaunchArgument("record", default_value="true"),
         DeclareLaunchArgument("autostart", default_value="true",
                               description="configure + activate the bridge at start"),
+        # two nodes in one process: no name= (it would rename both); the bridge's
+        # autostart by a node-scoped argument (a dict would reach the controller too)
+        Node(package=PKG, executable="rig_controller", output="screen", condition=rig,
+             parameters=files,
+             ros_arguments=["-p", ["can_bridge:autostart:=",
+                                   LaunchConfiguration("autostart")]]),
         LifecycleNode(package=PKG, executable="can_bridge", name="can_bridge", namespace="",
-                      output="screen",
-                      parameters=[PathJoinSubstitution([config, "can_bridge.yaml"]),
-                                  {"autostart": LaunchConfiguration("autostart")}]),
+                      output="screen", condition=topics,
+                      parameters=[files[0], {"autostart": LaunchConfiguration("autostart")}]),
         Node(package=PKG, executable="controller", name="controller", output="screen",
-             parameters=[PathJoinSubstitution([config, "controller.yaml"])]),
+             condition=topics, parameters=[files[1]]),
         Node(package=PKG, executable="recorder", name="recorder", output="screen",
              condition=IfCondition(LaunchConfiguration("record")),
              parameters=[{"output": LaunchConfiguration("bag")}]),

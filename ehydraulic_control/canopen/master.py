@@ -185,6 +185,7 @@ class CanBridge:
         self.devices = devices
         self.bus_settings = bus
         self.on_sample = on_sample
+        self.thread_setup: Callable[[str], object] | None = None  # run by the SYNC thread
         self.clock = clock
         self.counters = Counters()
         self.network = None
@@ -446,6 +447,8 @@ class CanBridge:
 
     def _sync_loop(self) -> None:
         """The SYNC producer: a deadline loop at the period (absolute deadlines, no drift)."""
+        if self.thread_setup is not None:  # its priority and CPUs (the rig loop's)
+            self.thread_setup("sync")
         if self.bus_settings.sync_mode == "lockstep":
             self._lockstep_loop()
             return

@@ -57,14 +57,17 @@ class RigLoop:
 
     ``command(i_v, stamp_ns)`` puts the current on the bus (the bridge's);
     ``late_answers()`` reads the bridge's late count; ``clock`` gives seconds for the
-    loop's own timing, ``wall`` those of the core's stale check.
+    loop's own timing, ``wall`` those of the core's stale check; ``thread_setup("loop")``
+    runs in the loop's thread before its first cycle (priority, CPUs:
+    :class:`controller.timing.Timing`).
     """
 
     def __init__(self, core: ControllerCore, command: Callable[[float, int], Any],
                  late_answers: Callable[[], int] = lambda: 0, late_limit: int = 10,
                  buffer: int = 4096, idle_s: float = 0.05,
                  clock: Callable[[], float] = time.perf_counter,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time,
+                 thread_setup: Callable[[str], Any] | None = None) -> None:
         if late_limit < 1:
             raise ValueError(f"late_limit = {late_limit} must be at least 1")
         self.core = core
@@ -85,12 +88,18 @@ class RigLoop:
         self._late_seen = 0
         self._epoch_ns: int | None = None
         self._last_cycle = -math.inf
+        self.thread_setup = thread_setup  # run in the loop's thread at its first cycle
+        self._thread: int | None = None
 
     # ------------------------------------------------------------ the loop's thread
 
     def on_sample(self, sample) -> None:
         """One cycle: requests, the law, the command; then the monitoring entry."""
         arrived = self.clock()
+        if self._thread != threading.get_ident():  # a new receive thread (a bus reopened)
+            self._thread = threading.get_ident()
+            if self.thread_setup is not None:
+                self.thread_setup("loop")
         with self._lock:
             self._run_requests()
             core = self.core

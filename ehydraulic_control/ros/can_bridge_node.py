@@ -56,12 +56,15 @@ class CanBridgeNode(LifecycleNode):
     """CANopen master node (module docstring)."""
 
     def __init__(self, sample_hook: Callable[[Sample], None] | None = None,
+                 thread_setup: Callable[[str], object] | None = None,
                  **node_kwargs) -> None:
         """``sample_hook``: the rig loop's (rig_controller), called in the CAN thread for
         each sample instead of handing it to this node's executor; the measurements are
-        then published through :meth:`publish_sample`."""
+        then published through :meth:`publish_sample`. ``thread_setup``: run by the
+        SYNC thread as it starts (the rig loop's priority and CPUs)."""
         super().__init__("can_bridge", **node_kwargs)  # e.g. context= in tests
         self._sample_hook = sample_hook
+        self._thread_setup = thread_setup
         install_int_to_double(self)
         declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
                 "udp_multicast or virtual without hardware).", read_only=True)
@@ -140,6 +143,7 @@ class CanBridgeNode(LifecycleNode):
         except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
         self.bridge = CanBridge(devices, bus, self._sample_hook or self._on_sample)
+        self.bridge.thread_setup = self._thread_setup
         self._retry = False
         try:
             self.bridge.open()

@@ -22,7 +22,8 @@ import math
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -35,6 +36,7 @@ from ehydraulic_control.controller.settings import (
     ControllerSettings,
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
+from ehydraulic_control.controller.timing import Timing, TimingSettings
 from ehydraulic_control.core.laws import GainError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
@@ -62,8 +64,8 @@ REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
 class ControllerNode(Node):
     """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
 
-    def __init__(self, loop_mode: bool = False) -> None:
-        super().__init__("controller")
+    def __init__(self, loop_mode: bool = False, **node_kwargs) -> None:
+        super().__init__("controller", **node_kwargs)  # e.g. context= in tests
         install_int_to_double(self)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -73,7 +75,7 @@ class ControllerNode(Node):
             self.rig = rig_or_default(self.get_parameter("rig_file").value)
         except RigParameterError as exc:
             raise SystemExit(f"controller: {exc}") from None
-        self._declare_parameters()
+        self._declare_parameters(loop_mode)
         try:
             settings = self._settings({})
         except (GainError, TuningError, ValueError) as exc:
@@ -86,10 +88,13 @@ class ControllerNode(Node):
         self.pub_status = self.create_publisher(JointState, "/controller/status", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.loop: RigLoop | None = None
+        self.timing: Timing | None = None
         self._bridge_node = None
         if loop_mode:
+            self.timing = Timing(self._timing_settings())
             self.loop = RigLoop(self.core, self._loop_command, late_answers=self._late_answers,
-                                late_limit=self.get_parameter("late_limit").value)
+                                late_limit=self.get_parameter("late_limit").value,
+                                thread_setup=self.timing.prepare_thread)
             self.create_timer(0.01, self._publish_cycles)
         else:
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
@@ -119,7 +124,7 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------ parameters
 
-    def _declare_parameters(self) -> None:
+    def _declare_parameters(self, loop_mode: bool) -> None:
         """The settings' parameters (:mod:`controller.parameters`), then the node's own."""
         for spec in parameter_specs(self.rig.m_p):
             declare(self, spec.name, spec.default, spec.description, low=spec.low,
@@ -130,9 +135,35 @@ class ControllerNode(Node):
         declare(self, "autostart", False, "Enable and start at the first measurement.")
         declare(self, "late_limit", 10, "rig_controller: SYNCs in a row answered too late "
                 "before the loop trips (overrun).", low=1, high=100000, read_only=True)
+        if loop_mode:
+            declare(self, "loop_switch_interval_s", 0.0005, "rig_controller: the GIL switch "
+                    "interval, the longest the loop waits for the interpreter [s].",
+                    low=1e-6, high=0.1, read_only=True)
+            declare(self, "loop_fifo_priority", 0, "rig_controller: SCHED_FIFO priority of "
+                    "the loop's and the SYNC thread (0 = off).", low=0, high=98,
+                    read_only=True)
+            declare(self, "loop_lock_memory", False, "rig_controller: mlockall (no page "
+                    "faults in the loop).", read_only=True)
+            self.declare_parameter("loop_cpus", Parameter.Type.INTEGER_ARRAY,
+                                   ParameterDescriptor(description="rig_controller: CPUs "
+                                                       "of the loop's and the SYNC thread "
+                                                       "(unset = any).", read_only=True))
         declare(self, "status_idle_hz", 10.0, "Status rate while no measurement arrives "
                 "[Hz], so that a viewer never reads a stale state.", low=0.1, high=1000.0,
                 read_only=True)
+
+    def _timing_settings(self) -> TimingSettings:
+        p = self.get_parameter
+        try:
+            cpus = tuple(p("loop_cpus").value)
+        except ParameterUninitializedException:  # not set: any CPU
+            cpus = ()
+        try:
+            return TimingSettings(p("loop_switch_interval_s").value,
+                                  p("loop_fifo_priority").value, p("loop_lock_memory").value,
+                                  cpus)
+        except ValueError as exc:
+            raise SystemExit(f"controller: {exc}") from None
 
     def _p(self, name: str, changes: dict[str, object]) -> object:
         return changes[name] if name in changes else self.get_parameter(name).value
@@ -365,6 +396,14 @@ class ControllerNode(Node):
         values = {"state": core.state, "structure": core.settings.structure,
                   "fault_cause": core.fault_cause or "none",
                   "fault_action": core.fault_action or "none", **self.counters}
+        if self.timing is not None:
+            self.timing.collect()  # off the loop: the young generations, timed
+            values |= {f"timing_{k}": v for k, v in self.timing.report.items()}
+            values["gc_ms_max"] = f"{self.timing.gc_ms_max:.3f}"
+            refused = self.timing.refused
+            if refused and level == "OK":
+                level, message = "WARN", f"{core.state}; the loop runs without " + \
+                    "; ".join(f"{k}: {v}" for k, v in refused.items())
         if self.loop is not None:
             lat = sorted(self.loop.latencies.popleft() for _ in range(len(self.loop.latencies)))
             values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": self.loop.dropped,

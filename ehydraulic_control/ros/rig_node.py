@@ -22,19 +22,26 @@ from ehydraulic_control.ros.io import run_node
 __all__ = ["main", "make_nodes"]
 
 
-def make_nodes() -> list:
+def make_nodes(**node_kwargs) -> list:
     """The two nodes, wired: the bridge's samples drive the controller's loop."""
-    controller = ControllerNode(loop_mode=True)
-    bridge = CanBridgeNode(sample_hook=controller.loop.on_sample)
+    controller = ControllerNode(loop_mode=True, **node_kwargs)
+    bridge = CanBridgeNode(sample_hook=controller.loop.on_sample,
+                           thread_setup=controller.timing.prepare_thread, **node_kwargs)
     controller.attach(bridge)
     return [bridge, controller]
+
+
+def _prepared() -> list:
+    nodes = make_nodes()
+    nodes[1].timing.prepare_process()  # everything exists now: freeze it, no automatic gc
+    return nodes
 
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control rig_controller``."""
     # the bridge wakes nothing in the executor from the CAN thread in this mode, but keeps
     # the standard executor as can_bridge does
-    run_node(make_nodes, args, executor="single")
+    run_node(_prepared, args, executor="single")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,13 @@ import sys
 import time
 from pathlib import Path
 
-from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+from ehydraulic_control.tools.processes import (
+    NodeProcess,
+    lifecycle_transitions,
+    node_group,
+    ros_probe,
+    spin_until,
+)
 
 __all__ = ["chain_counterpart", "in_netns", "netns_problem", "run_can_demo",
            "simulated_device_file"]
@@ -122,9 +128,19 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
 
 def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
-                 sync: str = "lockstep", velocity: str = "difference", sampled: bool = False,
-                 log=print) -> dict[str, object]:
-    """Run the chain for ``duration`` s of the step; return the metrics (inside the netns)."""
+                 sync: str = "periodic", velocity: str = "difference", sampled: bool = False,
+                 loop: str = "rig", log=print) -> dict[str, object]:
+    """Run the chain for ``duration`` s of the step; return the metrics (inside the netns).
+
+    ``loop`` "rig": the ``rig_controller`` process (bridge and controller in one, the
+    law in the CAN thread; periodic SYNC only); "topics": ``can_bridge`` and
+    ``controller`` as two processes on topics (lockstep or periodic).
+    """
+    if loop not in ("rig", "topics"):
+        raise ValueError(f"loop = {loop!r} must be rig or topics")
+    if loop == "rig" and sync != "periodic":
+        raise ValueError("the rig loop runs on the rig's periodic SYNC; lockstep is for "
+                         "the controller on topics (--loop topics)")
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     from ehydraulic_control.core.rig import default_rig
@@ -143,10 +159,11 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
            f"control_rate_hz:={rate!r}", "-p",
            f"device_file:={simulated_device_file(out)}"]
-    # lockstep: nothing the recorder costs can disturb the loop, so it takes every topic;
-    # periodic: the controller's status only (x_d, x_p, i_v, F_p), a quarter of the traffic
+    # lockstep and the rig loop: nothing the recorder costs can disturb the loop, so it
+    # takes every topic; periodic on topics: the controller's status only (x_d, x_p, i_v,
+    # F_p), a quarter of the traffic
     topics = "/controller/status, /diagnostics, /parameter_events, /rosout"
-    if lockstep:
+    if lockstep or loop == "rig":
         topics += (", /ehydraulic/joint_states, /ehydraulic/pressures, "
                    "/ehydraulic/servovalve_current, /clock")
     cycles_needed = round((duration + 0.3) * rate)
@@ -156,6 +173,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
         bridge_reports = [0]
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
+        loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for s in msg.status:
@@ -171,6 +189,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                                   fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
+                    if "sample_to_command_ms_p99" in values:
+                        loop_times.append(tuple(float(values[f"sample_to_command_ms_{q}"])
+                                                for q in ("p50", "p99", "max")))
 
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         procs["recorder"] = NodeProcess(
@@ -181,28 +202,44 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
                                            f"sync_loss_periods:={rate:.1f}",
                                            domain=domain, log_dir=logs)
-        procs["controller"] = NodeProcess(
-            "controller", "--ros-args", "-p", "autostart:=true", "-p",
-            f"delay_samples:={delay_samples}", "-p", f"structure:={structure}",
-            "-p", f"control_rate_hz:={rate!r}", "-p", f"use_sim_time:={str(lockstep).lower()}",
-            "-p", f"velocity_estimator:={velocity}",
-            "-p", f"sampled_force_loop:={str(sampled).lower()}",
-            domain=domain, log_dir=logs)
-        spin_until(executor, lambda: (
-            node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
-            and node.count_subscribers("/controller/status") >= 1  # the recorder
-            and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
-        spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
-        procs["can_bridge"] = NodeProcess("can_bridge", "--ros-args", *bus, "-p",
-                                          "autostart:=true", "-p", f"sync_mode:={sync}",
-                                          "-p", "lockstep_min_subscribers:=2",
-                                          # a loaded machine can stall a process for seconds
-                                          # (and a lost DDS sample waits for the writer's
-                                          # heartbeat): wait for the answer, not run on
-                                          "-p", "lockstep_timeout_s:=20.0",
-                                          # and for the valve to confirm each state
-                                          "-p", "state_timeout_s:=5.0",
-                                          domain=domain, log_dir=logs)
+        law = ["-p", f"delay_samples:={delay_samples}",
+               "-p", f"structure:={structure}", "-p", f"velocity_estimator:={velocity}",
+               "-p", f"sampled_force_loop:={str(sampled).lower()}"]
+        if loop == "rig":
+            spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
+            # the valve confirms each state at a SYNC (state_timeout_s): a loaded machine;
+            # autostart for the controller only (node-scoped): the bridge starts once the
+            # recorder hears every topic, so that the bag holds the run from its 1st cycle
+            procs["rig_controller"] = NodeProcess(
+                "rig_controller", "--ros-args", *bus, *law, "-p", "controller:autostart:=true",
+                "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
+                log_dir=logs)
+            recorded = ("/controller/status", "/ehydraulic/joint_states",
+                        "/ehydraulic/pressures", "/ehydraulic/servovalve_current")
+            spin_until(executor, lambda: all(node.count_subscribers(t) >= 1 for t in recorded)
+                       or not procs["rig_controller"].running(), 60.0, 0.05)
+            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure",
+                                            "activate")
+            if problem:
+                raise RuntimeError(f"{problem}:\n{procs['rig_controller'].log()}")
+        else:
+            procs["controller"] = NodeProcess(
+                "controller", "--ros-args", *law, "-p", "autostart:=true",
+                "-p", f"control_rate_hz:={rate!r}",
+                "-p", f"use_sim_time:={str(lockstep).lower()}", domain=domain, log_dir=logs)
+            spin_until(executor, lambda: (
+                node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
+                and node.count_subscribers("/controller/status") >= 1  # the recorder
+                and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
+            spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
+            procs["can_bridge"] = NodeProcess(
+                "can_bridge", "--ros-args", *bus, "-p", "autostart:=true",
+                "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",
+                # a loaded machine can stall a process for seconds (and a lost DDS sample
+                # waits for the writer's heartbeat): wait for the answer, not run on
+                "-p", "lockstep_timeout_s:=20.0",
+                # and for the valve to confirm each state
+                "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
 
         def done() -> bool:
             for name, p in procs.items():
@@ -221,7 +258,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         n_diag = bridge_reports[0]
         spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
         codes = {}
-        for name in ("can_bridge", "controller", "virtual_rig", "recorder"):
+        order = ("rig_controller",) if loop == "rig" else ("can_bridge", "controller")
+        for name in (*order, "virtual_rig", "recorder"):
             if name == "recorder":
                 time.sleep(0.3)
             codes[name] = procs[name].stop()
@@ -249,11 +287,17 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
               "late_answers": int(bridge.get("late_answers", "0")),
               "longest_wait_ms": int(bridge.get("longest_wait_ms", "0")),
-              "sync_frames": int(bridge.get("sync", "0"))}
-    log(f"CAN demo: virtual_rig + can_bridge (udp_multicast {GROUP}, in its own network "
-        f"namespace, SYNC {sync} at {rate:g} Hz) + controller ({structure}, delay_samples "
-        f"{delay_samples}, velocity {velocity}{', sampled force loop' if sampled else ''}) + "
-        f"recorder")
+              "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
+              "sample_to_command_ms": {
+                  "p50_median": sorted(t[0] for t in loop_times)[len(loop_times) // 2],
+                  "p99_worst": max(t[1] for t in loop_times),
+                  "max": max(t[2] for t in loop_times)} if loop_times else None}
+    law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
+           f"{', sampled force loop' if sampled else ''}")
+    chain = (f"rig_controller (can_bridge and controller in one process, the law in the CAN "
+             f"thread: {law})" if loop == "rig" else f"can_bridge + controller ({law})")
+    log(f"CAN demo: virtual_rig + {chain} + recorder; udp_multicast {GROUP} in its own "
+        f"network namespace, SYNC {sync} at {rate:g} Hz")
     log(f"  tanh step, first {duration:g} s of RUN: max|e| = {m.max_abs_error * 1e3:.3f} mm, "
         f"RMS e = {m.rms_error * 1e3:.3f} mm, saturated {m.saturated_share * 100:.1f} %")
     log(f"  offline runner as the chain sees the loop: max|e| = "
@@ -266,6 +310,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         rt = result["round_trip_ms"]
         log(f"  bridge → controller → bridge: {rt['p50_median']:.2f} ms median, p99 up to "
             f"{rt['p99_worst']:.2f} ms, max {rt['max']:.1f} ms (period {1e3 / rate:g} ms)")
+    if loop_times:
+        rt = result["sample_to_command_ms"]
+        log(f"  sample → command on the bus (in the loop): {rt['p50_median']:.3f} ms median, "
+            f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms")
     log(f"  exit codes {codes}; bag {bag}")
     return result
 
@@ -283,7 +331,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--delay", type=int, default=1, help="the controller's "
                         "delay_samples (predictor; the chain has one)")
     parser.add_argument("--rate", type=float, default=1000.0, help="SYNC rate [Hz]")
-    parser.add_argument("--sync", default="lockstep", choices=("lockstep", "periodic"))
+    parser.add_argument("--loop", default="rig", choices=("rig", "topics"),
+                        help="rig: rig_controller, the law in the bridge's CAN thread (a "
+                        "rig's set-up); topics: can_bridge and controller processes")
+    parser.add_argument("--sync", default=None, choices=("lockstep", "periodic"),
+                        help="periodic (the rig loop's, the default) or lockstep (topics "
+                        "only, the default there)")
     parser.add_argument("--velocity", default="difference", choices=("difference", "observer"),
                         help="the controller's velocity_estimator (no velocity on the bus)")
     parser.add_argument("--sampled", action="store_true",
@@ -292,12 +345,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out-dir", default="runs")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     args = parser.parse_args(argv)  # before the netns: a bad option fails at once
+    if args.sync is None:
+        args.sync = "periodic" if args.loop == "rig" else "lockstep"
+    if args.loop == "rig" and args.sync != "periodic":
+        parser.error("--sync lockstep needs --loop topics: the rig loop runs on the rig's "
+                     "periodic SYNC")
     code = in_netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", *argv])
     if code is not None:
         return code
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
                           rate=args.rate, structure=args.structure, sync=args.sync,
-                          velocity=args.velocity, sampled=args.sampled,
+                          velocity=args.velocity, sampled=args.sampled, loop=args.loop,
                           log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
     if args.json:

@@ -38,9 +38,11 @@ class NodeProcess:
     """A node started from the venv's console scripts, its output in ``log_dir``."""
 
     def __init__(self, executable: str, *args: str, domain: int, log_dir: Path,
-                 cwd: Path | None = None, file_size_limit: int | None = None) -> None:
+                 cwd: Path | None = None, file_size_limit: int | None = None,
+                 prefix: tuple[str, ...] = ()) -> None:
         """``file_size_limit`` [bytes]: RLIMIT_FSIZE of the process, so that a write past it
-        fails with EFBIG as on a full disk (Python ignores SIGXFSZ)."""
+        fails with EFBIG as on a full disk (Python ignores SIGXFSZ). ``prefix``: a command
+        that runs the node (``setpriv …`` to take privileges away)."""
         # a console script of the venv, or a Python script by its path (benchmarks)
         script = executable.endswith(".py")
         self.name = Path(executable).stem if script else executable
@@ -52,7 +54,7 @@ class NodeProcess:
         if file_size_limit is not None:
             def limit() -> None:
                 resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
-        self.proc = subprocess.Popen([*command, *args], env=ros_env(domain),
+        self.proc = subprocess.Popen([*prefix, *command, *args], env=ros_env(domain),
                                      stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True, cwd=cwd, preexec_fn=limit)
 
@@ -113,6 +115,28 @@ def ros_probe(domain: int, name: str = "probe"):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def lifecycle_transitions(node, executor, target: str, *transitions: str,
+                          timeout: float = 30.0) -> str:
+    """Drive the lifecycle node ``target`` (``configure``, ``activate`` …) as ``ros2
+    lifecycle set`` does; "" when each succeeded, else what failed."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    client = node.create_client(ChangeState, f"{target}/change_state")
+    try:
+        if not spin_until(executor, client.service_is_ready, timeout):
+            return f"{target}/change_state is not available"
+        for name in transitions:
+            request = ChangeState.Request()
+            request.transition.id = getattr(Transition, f"TRANSITION_{name.upper()}")
+            future = client.call_async(request)
+            if not spin_until(executor, future.done, timeout) or not future.result().success:
+                return f"{target}: {name} failed"
+        return ""
+    finally:
+        node.destroy_client(client)
 
 
 def spin_until(executor, condition: Callable[[], bool], timeout: float,

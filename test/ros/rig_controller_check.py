@@ -9,16 +9,26 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
+import threading
+import time
 from pathlib import Path
 
+import can
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from rosutil import set_params, trigger, udp_can_rig
 
+from ehydraulic_control.tools.can_demo import GROUP
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+
+# the OS refuses what the loop asks for: no CAP_SYS_NICE (SCHED_FIFO), no CAP_IPC_LOCK
+# (mlockall past RLIMIT_MEMLOCK)
+REFUSING = ("setpriv", "--bounding-set=-sys_nice,-ipc_lock", "--")
 
 
 def main() -> None:
@@ -35,7 +45,29 @@ def main() -> None:
                 status.append(dict(zip(msg.name, msg.position, strict=False)))
         return on
 
+    diagnostics: dict[str, dict[str, str]] = {}
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            diagnostics[s.name] = {kv.key: kv.value for kv in s.values} | {
+                "level": str(int.from_bytes(s.level, "little") if isinstance(s.level, bytes)
+                             else s.level), "message": s.message}
+
+    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
+    rpdo: list[tuple[float, str]] = []  # the valve's RPDO frames: time, data
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = spy.recv(0.05)
+            if msg is not None and msg.arbitration_id == 0x201:
+                rpdo.append((time.monotonic(), bytes(msg.data).hex()))
+                del rpdo[:-200]
+
+    reader = threading.Thread(target=listen, daemon=True)
+    reader.start()
     with ros_probe(domain, "rig_probe") as (node, executor), node_group() as procs:
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         node.create_subscription(JointState, "/controller/status", keep("status"), 1000)
         node.create_subscription(JointState, "/ehydraulic/servovalve_current",
                                  keep("current"), 1000)
@@ -46,8 +78,8 @@ def main() -> None:
         procs["rig_controller"] = NodeProcess(
             "rig_controller", "--ros-args", *bus, "-p", "autostart:=true", "-p",
             "state_timeout_s:=5.0", "-p", "sync_mode:=periodic", "-p", "structure:=pid",
-            "-p", "delay_samples:=1", domain=domain,
-            log_dir=logs)
+            "-p", "delay_samples:=1", "-p", "loop_fifo_priority:=50",
+            "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
             if not procs["rig_controller"].running():
@@ -73,8 +105,26 @@ def main() -> None:
                                                        for s in status[n:]), 10.0, 0.05)
         out["counts"] = {k: len(v) for k, v in stamps.items()}
         out["status_on_sample_stamps"] = len(set(stamps["status"]) & set(stamps["joints"]))
+        spin_until(executor, lambda: "timing_fifo_loop" in diagnostics.get("controller", {}),
+                   5.0, 0.05)
+        out["controller_diagnostics"] = diagnostics.get("controller", {})
+        # the rig dies: the bridge's heartbeat watch zeroes and disables the valve
+        procs["virtual_rig"].signal(signal.SIGKILL)
+        killed = time.monotonic()
+        out["rig_exit"] = procs["virtual_rig"].stop(timeout=10.0)
+        out["heartbeat_trip"] = spin_until(executor, lambda: "heartbeat" in diagnostics.get(
+            "can_bridge", {}).get("message", ""), 10.0, 0.05)
+        out["bridge_message"] = diagnostics.get("can_bridge", {}).get("message", "")
+        zero = [t for t, data in rpdo if t >= killed and data == "01000000"]
+        out["zeroed_after_s"] = zero[0] - killed if zero else None
+        out["last_rpdo"] = rpdo[-1][1] if rpdo else None
+        out["controller_after"] = spin_until(executor, lambda: diagnostics.get(
+            "controller", {}).get("state") == "FAULT", 10.0, 0.05) and \
+            diagnostics["controller"]["fault_cause"]
         out["exit"] = procs["rig_controller"].stop()
-        procs["virtual_rig"].stop()
+    stop.set()
+    reader.join(1.0)
+    spy.shutdown()
     print(json.dumps(out))
 
 

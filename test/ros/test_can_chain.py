@@ -65,7 +65,7 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                                               structure, velocity):
     """virtual_rig + can_bridge (lockstep) + controller + recorder: the tanh step as offline."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
-                     "--structure", structure, "--velocity", velocity,
+                     "--loop", "topics", "--structure", structure, "--velocity", velocity,
                      "--out-dir", str(tmp_path)], ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
@@ -104,7 +104,8 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
 def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     """The rig's real-time SYNC: the chain runs; its tracking depends on this machine."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
-                     "--sync", "periodic", "--out-dir", str(tmp_path)], ros_domain)
+                     "--loop", "topics", "--sync", "periodic", "--out-dir", str(tmp_path)],
+                    ros_domain)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert Path(result["bag"]).is_file()
@@ -113,6 +114,31 @@ def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     assert result["bridge_fault"] == "", result
     assert not any(w in result["bridge"] for w in ("EMCY", "bus error", "heartbeat")), result
     assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result
+
+
+def test_demo_can_runs_the_rig_loop_and_records_every_cycle(netns_ok, ros_domain, tmp_path):
+    """``make demo-can``'s default: virtual_rig + rig_controller (periodic SYNC) + recorder.
+    The bag holds every cycle's four messages on the SYNC grid; how well it tracks depends
+    on this machine's load (benchmarks/can_chain.py), here only that it does."""
+    result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
+                     "--out-dir", str(tmp_path)], ros_domain)
+    assert result["loop"] == "rig" and result["sync"] == "periodic", result
+    assert result["exit_codes"] == {"rig_controller": 0, "virtual_rig": 0, "recorder": 0}
+    assert result["bridge_fault"] == "", result
+    assert result["sample_to_command_ms"] is not None, result
+    # a broken loop ends at several mm (the tracking interlock); the model says 0.23 mm
+    assert result["max_abs_error_mm"] < 3 * result["offline_max_abs_error_mm"], result
+    stamps: dict[str, list[int]] = {}
+    for m in read_messages(result["bag"], topics=list(RUN_TOPICS)):
+        if m.topic == "/controller/status" and "x_d" not in m.message.name:
+            continue  # announced between cycles
+        stamps.setdefault(m.topic, []).append(m.message.header.stamp.sec * 10**9
+                                              + m.message.header.stamp.nanosec)
+    counts = {topic: len(v) for topic, v in stamps.items()}
+    assert len(counts) == 4 and len(set(counts.values())) == 1, counts
+    assert counts[RUN_TOPICS[0]] > 500, counts
+    for topic, v in stamps.items():
+        assert np.all(np.diff(v) == 1_000_000), topic  # one per SYNC, none missing
 
 
 def test_sigkill_of_the_bridge_fails_the_valve_safe(netns_ok, ros_domain):
@@ -146,4 +172,16 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, counts
     # every cycle's status carries its sample's stamp (a few more: state changes between)
     assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
+    # the OS refused SCHED_FIFO and mlockall (setpriv): named, WARN, and the loop ran on
+    diag = seen["controller_diagnostics"]
+    for item in ("fifo_loop", "fifo_sync", "mlockall"):
+        assert diag[f"timing_{item}"].startswith("refused:"), diag
+    assert diag["level"] == "1" and "the loop runs without" in diag["message"], diag
+    assert diag["timing_gc"].startswith("frozen"), diag
+    # the rig killed: the heartbeat watch trips the bridge (1 s timeout in this device
+    # file), which sends set-point 0 and DISABLED; the controller trips as stale
+    assert seen["heartbeat_trip"] and "heartbeat" in seen["bridge_message"], seen
+    assert seen["zeroed_after_s"] is not None and seen["zeroed_after_s"] < 5.0, seen
+    assert seen["last_rpdo"] == "01000000", seen
+    assert seen["controller_after"] and "stale" in seen["controller_after"], seen
     assert seen["exit"] == 0, seen

@@ -1,0 +1,174 @@
+"""rig_controller's two nodes in one process on python-can's virtual bus: the loop in the
+CAN thread, the executor stalled, the bus broken, the interlocks from inside the loop."""
+
+from __future__ import annotations
+
+import errno
+import shutil
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from ehydraulic_control.canopen.devices import load_devices
+from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_control.controller.supervisor import CAUSE_CODES
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_sim.simulator import PlantSimulator
+from ehydraulic_sim.virtual_devices import VirtualDevices
+
+CONFIG = Path(__file__).resolve().parent.parent.parent / "config"
+
+
+@contextmanager
+def _rig(domain: int, *extra: str, sync_loss_periods: float = 1000.0):
+    """virtual devices + /can_bridge and /controller of rig_controller, one executor."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ehydraulic_control.ros.rig_node import make_nodes
+    from ehydraulic_control.tools.can_demo import simulated_device_file
+
+    folder = Path(tempfile.mkdtemp(prefix="ehydraulic-rig-node-"))
+    device_file = simulated_device_file(folder, 1.0, CONFIG / "can_devices.yaml")
+    channel = f"rigbus{domain}"
+    # the valve's SYNC watch at 1 s: a loaded 2-core machine stalls threads for longer
+    virtual = VirtualDevices(load_devices(device_file),
+                             BusSettings(interface="virtual", channel=channel),
+                             PlantSimulator(default_rig(), 1e-3),
+                             sync_loss_periods=sync_loss_periods)
+    virtual.open()
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain, args=[
+        "--ros-args", "-p", "interface:=virtual", "-p", f"channel:={channel}",
+        "-p", f"device_file:={device_file}", "-p", "autostart:=true",
+        "-p", "state_timeout_s:=5.0", "-p", "structure:=pid", *extra])
+    bridge, controller = make_nodes(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(bridge)
+    executor.add_node(controller)
+    try:
+        yield bridge, controller, executor, virtual
+    finally:
+        executor.shutdown()
+        bridge.destroy_node()
+        controller.destroy_node()
+        rclpy.shutdown(context=context)
+        virtual.close()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _spin(executor, condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        executor.spin_once(timeout_sec=0.01)
+    return condition()
+
+
+def _running(bridge, controller, executor) -> None:
+    assert _spin(executor, lambda: controller.core.state == "RUN"
+                 and controller.loop.cycles > 100, 30.0), (controller.core.state,
+                                                           controller.core.fault_cause,
+                                                           bridge.problem)
+
+
+def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain):
+    """200 ms without the executor (a callback that holds the interpreter): the loop goes
+    on in the CAN thread, and every cycle is published afterwards or counted as dropped."""
+    with _rig(ros_domain) as (bridge, controller, executor, _):
+        _running(bridge, controller, executor)
+        loop = controller.loop
+        before = loop.cycles
+        t_end = time.perf_counter() + 0.2
+        while time.perf_counter() < t_end:  # busy in Python: the GIL is contended
+            sum(range(1000))
+        during = loop.cycles - before
+        assert during > 20, during  # about 200 at 1 kHz; the loop did not wait for us
+        assert controller.core.state == "RUN", controller.core.fault_cause
+        bridge.bridge.stop()  # no more cycles: what was buffered is published
+        assert _spin(executor, lambda: not loop._buffer, 5.0)
+        assert controller.counters["cycles"] + loop.dropped == loop.cycles, (
+            controller.counters, loop.dropped, loop.cycles)
+
+
+def test_interlocks_trip_from_inside_the_loop(ros_domain):
+    """A broken pressure line (NaN), then on a new run a tracking error, trip in the loop;
+    the valve gets zero current on the trip's own cycle."""
+    with _rig(ros_domain) as (bridge, controller, executor, virtual):
+        _running(bridge, controller, executor)
+        virtual.cable_break.add("p_b")
+        assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+        assert "p_b" in controller.core.fault_cause, controller.core.fault_cause
+        assert controller.core.status_values()["cause"] == CAUSE_CODES["bad_input"]
+        assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0), bridge.bridge.setpoint
+    with _rig(ros_domain, "-p", "limits.tracking_error_max:=1e-6") as (
+            bridge, controller, executor, _):
+        assert _spin(executor, lambda: controller.core.state == "FAULT", 30.0)
+        assert controller.core.status_values()["cause"] == CAUSE_CODES["tracking_error"], \
+            controller.core.fault_cause
+        assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0)
+
+
+def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
+    """The devices stop answering the SYNC (their thread blocked): no sample reaches the
+    loop, and the controller's stale check trips it from the executor."""
+    with _rig(ros_domain) as (bridge, controller, executor, virtual):
+        _running(bridge, controller, executor)
+        with virtual._lock:  # the devices' SYNC handler waits: no TPDO goes out
+            assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+        assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"], \
+            controller.core.fault_cause
+
+
+def test_a_bus_error_reopens_the_bus_under_the_loop(ros_domain):
+    """ENOBUFS on every send: the bridge reopens with back-off; the loop's samples stop,
+    the controller trips as stale, and after the valve's reset the samples flow again."""
+    from std_srvs.srv import Trigger
+
+    # the valve's SYNC watch at 100 ms: the outage (two failed reopens) is longer
+    with _rig(ros_domain, sync_loss_periods=100.0) as (bridge, controller, executor, _):
+        _running(bridge, controller, executor)
+        can_bridge = bridge.bridge
+
+        def enobufs(*args, **kwargs):
+            raise OSError(errno.ENOBUFS, "No buffer space available")
+
+        failures = {"left": 2}
+        real_open = can_bridge.open
+
+        def flaky_open():
+            if failures["left"] > 0:
+                failures["left"] -= 1
+                raise ConnectionError("cannot open CAN bus: (test) adapter gone")
+            real_open()
+
+        can_bridge.open = flaky_open
+        can_bridge.network.send_message = enobufs
+        assert _spin(executor, lambda: can_bridge.last_bus_error != "", 2.0)
+        assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+        assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"]
+        assert _spin(executor, lambda: "FAULT_DISABLED" in can_bridge.fault, 10.0), \
+            can_bridge.fault
+        response = bridge._on_reset(Trigger.Request(), Trigger.Response())
+        assert response.success, response.message
+        samples = can_bridge.counters.samples
+        assert _spin(executor, lambda: can_bridge.counters.samples > samples + 20, 5.0)
+        cycles = controller.loop.cycles
+        assert _spin(executor, lambda: controller.loop.cycles > cycles + 20, 5.0)
+
+
+@pytest.mark.parametrize(("params", "refused"), [
+    (("-p", "loop_cpus:=[63]"), "cpus_loop"),
+])
+def test_an_os_refusal_is_reported_and_the_loop_runs_on(ros_domain, params, refused):
+    """A CPU that is not there: /diagnostics names the refusal (WARN), the loop runs."""
+    with _rig(ros_domain, *params) as (bridge, controller, executor, _):
+        _running(bridge, controller, executor)
+        assert controller.timing.refused.get(refused, "").startswith("refused:"), \
+            controller.timing.report
+        cycles = controller.loop.cycles
+        assert _spin(executor, lambda: controller.loop.cycles > cycles + 100, 5.0)
