@@ -73,8 +73,18 @@ def in_netns(argv: list[str]) -> int | None:
     return subprocess.call(_netns_command(argv), env=env)
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
-                      velocity_estimator: str = "difference", sampled: bool = False):
+                      velocity_estimator: str = "difference", sampled: bool = False,
+                      reference: str = "tanh_step"):
     """The offline runner as the SYNC-locked CAN chain sees the loop (same law and gains).
 
     The controller node's defaults for ``structure`` and ``delay_samples``;
@@ -83,7 +93,11 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
     the velocity estimated as the node does without a velocity channel.
     Returns the :class:`SimulationResult`.
     """
-    from ehydraulic_control.controller.settings import ControllerSettings, make_law
+    from ehydraulic_control.controller.settings import (
+        ControllerSettings,
+        ReferenceSettings,
+        make_law,
+    )
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_sim.runner import run_closed_loop
     from ehydraulic_sim.sensors import SensorOptions
@@ -91,7 +105,8 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
     rig = default_rig()
     settings = ControllerSettings(structure=structure, delay_samples=delay_samples,
                                   control_rate=rate, velocity_estimator=velocity_estimator,
-                                  sampled_force_loop=sampled)
+                                  sampled_force_loop=sampled,
+                                  reference=ReferenceSettings(type=reference))
     return run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
                            duration=duration, control_rate=rate, command_delay=1,
                            sensor_options=SensorOptions(adc_bits=15),
@@ -129,7 +144,8 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
 def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
                  sync: str = "periodic", velocity: str = "difference", sampled: bool = False,
-                 loop: str = "rig", log=print) -> dict[str, object]:
+                 loop: str = "rig", reference: str = "tanh_step",
+                 log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns).
 
     ``loop`` "rig": the ``rig_controller`` process (bridge and controller in one, the
@@ -174,6 +190,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         bridge_reports = [0]
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
         loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
+        dropped = [0]  # the rig loop's monitoring entries that found no room
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for s in msg.status:
@@ -189,6 +206,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                                   fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
+                    dropped[0] = int(values.get("monitoring_dropped", "0"))
                     if "sample_to_command_ms_p99" in values:
                         loop_times.append(tuple(float(values[f"sample_to_command_ms_{q}"])
                                                 for q in ("p50", "p99", "max")))
@@ -202,7 +220,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
                                            f"sync_loss_periods:={rate:.1f}",
                                            domain=domain, log_dir=logs)
-        law = ["-p", f"delay_samples:={delay_samples}",
+        law = ["-p", f"delay_samples:={delay_samples}", "-p", f"reference.type:={reference}",
                "-p", f"structure:={structure}", "-p", f"velocity_estimator:={velocity}",
                "-p", f"sampled_force_loop:={str(sampled).lower()}"]
         if loop == "rig":
@@ -249,11 +267,15 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
 
         t_wall = time.monotonic()
+        cpu0 = {name: _cpu_seconds(p.pid) for name, p in procs.items()}
         # diagnostics come at 1 Hz: this process stays off the 1 kHz path
-        if not spin_until(executor, done, 120.0, 0.05):
+        limit = max(120.0, 3.0 * duration + 60.0)
+        if not spin_until(executor, done, limit, 0.05):
             raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
-                               f"in 120 s; logs in {logs}")
+                               f"in {limit:.0f} s; logs in {logs}")
         wall = time.monotonic() - t_wall
+        cpu = {name: round((_cpu_seconds(p.pid) - cpu0[name]) / wall, 3)
+               for name, p in procs.items()}
         # the bridge's next 1 Hz diagnostic: its counts at the end of the run
         n_diag = bridge_reports[0]
         spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
@@ -272,7 +294,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                            f"logs in {logs}")
     (_, _, m), = segments
     offline = chain_counterpart(structure, delay_samples, rate, duration, velocity,
-                                sampled).metrics()
+                                sampled, reference).metrics()
     result = {"bag": str(bag), "exit_codes": codes, "samples": len(run.status_t),
               "sync": sync, "max_abs_error_mm": m.max_abs_error * 1e3,
               "rms_error_mm": m.rms_error * 1e3, "saturated_share": m.saturated_share,
@@ -288,6 +310,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "late_answers": int(bridge.get("late_answers", "0")),
               "longest_wait_ms": int(bridge.get("longest_wait_ms", "0")),
               "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
+              "reference": reference, "cpu_share_of_a_core": cpu,
+              "monitoring_dropped": dropped[0],
               "sample_to_command_ms": {
                   "p50_median": sorted(t[0] for t in loop_times)[len(loop_times) // 2],
                   "p99_worst": max(t[1] for t in loop_times),
@@ -298,8 +322,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
              f"thread: {law})" if loop == "rig" else f"can_bridge + controller ({law})")
     log(f"CAN demo: virtual_rig + {chain} + recorder; udp_multicast {GROUP} in its own "
         f"network namespace, SYNC {sync} at {rate:g} Hz")
-    log(f"  tanh step, first {duration:g} s of RUN: max|e| = {m.max_abs_error * 1e3:.3f} mm, "
-        f"RMS e = {m.rms_error * 1e3:.3f} mm, saturated {m.saturated_share * 100:.1f} %")
+    log(f"  {reference.replace('_', ' ')}, first {duration:g} s of RUN: max|e| = "
+        f"{m.max_abs_error * 1e3:.3f} mm, RMS e = {m.rms_error * 1e3:.3f} mm, "
+        f"saturated {m.saturated_share * 100:.1f} %")
     log(f"  offline runner as the chain sees the loop: max|e| = "
         f"{offline.max_abs_error * 1e3:.3f} mm, RMS e = {offline.rms_error * 1e3:.3f} mm")
     late = (f"{result['lockstep_misses']} lockstep misses" if lockstep else
@@ -342,6 +367,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sampled", action="store_true",
                         help="the controller's sampled_force_loop (near-IO, cascade)")
     parser.add_argument("--duration", type=float, default=0.5, help="s of RUN analysed")
+    parser.add_argument("--reference", default="tanh_step", choices=("tanh_step", "sine"),
+                        help="the controller's reference.type (2 Hz, 10 mm for the sine)")
     parser.add_argument("--out-dir", default="runs")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     args = parser.parse_args(argv)  # before the netns: a bad option fails at once
@@ -356,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
                           rate=args.rate, structure=args.structure, sync=args.sync,
                           velocity=args.velocity, sampled=args.sampled, loop=args.loop,
+                          reference=args.reference,
                           log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
     if args.json:

@@ -1,0 +1,89 @@
+"""The rig_controller executable against today's two processes, in one run.
+
+virtual_rig (python-can udp_multicast, in a network namespace of its own) + the
+controller + the recorder taking every cycle's four messages, on the rig's
+periodic SYNC: ``make demo-can`` (``--loop rig``: ``rig_controller``, the law in
+the bridge's CAN thread) against ``--loop topics`` (``can_bridge`` and
+``controller`` as two processes, the cycle through DDS), for the tanh step and
+the 2 Hz sine. Per run: the share of SYNCs answered late, sample → command on
+the bus (the loop's p50 and p99) or the round trip (topics), the tracking
+beside the chain's offline model (``can_demo.chain_counterpart``, one SYNC of
+command delay), whether the bag holds every cycle, and the CPU each process
+used over the run (from /proc), as a share of one core. Timings depend on the
+machine and its load: measured here, never asserted in a test.
+
+    .venv/bin/python benchmarks/rig_controller.py [--seconds 60] [--repeats 5]
+        [--baseline-repeats 1] [--rate 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+
+
+def run(args: list[str], out_dir: str, seconds: float) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
+                           "--out-dir", out_dir, "--duration", str(seconds), *args],
+                          capture_output=True, text=True, timeout=3 * seconds + 300)
+    if proc.returncode != 0:
+        return {"error": (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def summary(runs: list[dict]) -> dict[str, object]:
+    ok = [r for r in runs if "error" not in r]
+    out: dict[str, object] = {"runs": len(runs), "failed": len(runs) - len(ok)}
+    if not ok:
+        return out | {"errors": [r["error"] for r in runs]}
+    timing = [r.get("sample_to_command_ms") or r.get("round_trip_ms") for r in ok]
+    offline = ok[0]["offline_max_abs_error_mm"]
+    out |= {
+        "late_share": [round(r["late_answers"] / max(r["sync_frames"], 1), 5) for r in ok],
+        "p50_ms": [t and round(t["p50_median"], 3) for t in timing],
+        "p99_ms": [t and round(t["p99_worst"], 3) for t in timing],
+        "max_abs_error_mm": [round(r["max_abs_error_mm"], 4) for r in ok],
+        "offline_max_abs_error_mm": round(offline, 4),
+        "within_2_percent_of_offline": sum(
+            abs(r["max_abs_error_mm"] - offline) <= 0.02 * offline for r in ok),
+        "rms_error_mm": [round(r["rms_error_mm"], 4) for r in ok],
+        "offline_rms_error_mm": round(ok[0]["offline_rms_error_mm"], 4),
+        "rms_within_2_percent_of_offline": sum(
+            abs(r["rms_error_mm"] - r["offline_rms_error_mm"]) <= 0.02 * r["offline_rms_error_mm"]
+            for r in ok),
+        "bag_cycles_vs_syncs": [(r["samples"], r["sync_frames"]) for r in ok],
+        "monitoring_dropped": [r.get("monitoring_dropped", 0) for r in ok],
+        "cpu_share_of_a_core": [r["cpu_share_of_a_core"] for r in ok],
+        "bridge_fault": [r["bridge_fault"] for r in ok if r["bridge_fault"]],
+    }
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--repeats", type=int, default=5, help="runs of rig_controller")
+    parser.add_argument("--baseline-repeats", type=int, default=1,
+                        help="runs of today's two processes, in the same run")
+    parser.add_argument("--rate", type=float, default=1000.0)
+    args = parser.parse_args()
+    results: dict[str, object] = {"seconds": args.seconds, "rate_hz": args.rate}
+    rate = ["--rate", str(args.rate)]
+    with tempfile.TemporaryDirectory(prefix="rig-controller-bench-") as out:
+        for reference in ("tanh_step", "sine"):
+            for name, loop, repeats in (("rig_controller", "rig", args.repeats),
+                                        ("can_bridge + controller", "topics",
+                                         args.baseline_repeats)):
+                runs = [run(["--loop", loop, "--sync", "periodic", "--reference", reference,
+                             *rate], out, args.seconds) for _ in range(repeats)]
+                results[f"{reference}, {name}"] = summary(runs)
+                print(f"{reference}, {name}: done", file=sys.stderr)
+    print(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
