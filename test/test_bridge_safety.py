@@ -683,3 +683,23 @@ def test_a_valve_that_stays_active_when_hold_is_asked_times_out(br):
     br.advance(STATE_TIMEOUT + 1e-3)
     assert b.check() == [f"{VALVE} did not reach HOLD within 200 ms (status word 0x000f: "
                          f"DEVICE_MODE_ACTIVE)"]
+
+
+def test_lockstep_counts_the_command_timeout_in_sync_periods(br):
+    """Lockstep's time is the SYNCs': a wait for a stalled controller is no time for the rig,
+    and SYNCs without a command are, whatever the wall clock says."""
+    b = br.b
+    b.bus_settings = BusSettings(interface="virtual", channel="unused", sync_mode="lockstep",
+                                 sync_period_s=0.001, command_timeout_s=TIMEOUT,
+                                 state_timeout_s=STATE_TIMEOUT)
+    b.command(RATED / 4)
+    br.advance(10.0)  # ten seconds of wall time, no SYNC: no timeout
+    assert b.check() == [] and not b.timed_out
+    b.counters.sync += 50  # 50 ms of simulated time: on the limit
+    assert b.check() == [] and not b.timed_out
+    b.counters.sync += 1
+    assert b.check() == ["no command for 50 ms: set-point 0, valve HOLD"]
+    assert br.last() == (0, D | H) and b.timed_out
+    b.command(RATED / 4)  # a command restarts the count from the SYNC it came at
+    b.counters.sync += 50
+    assert b.check() == [] and br.last() == (4096, D | H | M)

@@ -211,3 +211,20 @@ def test_the_loop_tracks_the_tanh_step_through_the_bridge():
         assert np.all(np.diff([r.stamp_ns for r in run]) == 1_000_000)  # every cycle kept
     finally:
         c.close()
+
+
+def test_thread_setup_runs_once_in_each_thread_that_drives_the_loop():
+    """Priority and CPUs go to the thread that runs the cycles, before its first one; a
+    new receive thread (the bus reopened) gets them too."""
+    lp = Loop()
+    seen: list[tuple[str, int, int]] = []  # name, thread, cycles before the call
+    lp.loop.thread_setup = lambda name: seen.append((name, threading.get_ident(),
+                                                     lp.loop.cycles))
+    lp.cycle()
+    lp.cycle()
+    assert seen == [("loop", threading.get_ident(), 0)]
+    other = threading.Thread(target=lp.cycle)
+    other.start()
+    other.join()
+    assert len(seen) == 2 and seen[1][0] == "loop" and seen[1][1] == other.ident
+    assert seen[1][2] == 2  # before that thread's first cycle
