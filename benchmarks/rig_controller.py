@@ -56,6 +56,7 @@ def summary(runs: list[dict]) -> dict[str, object]:
             for r in ok),
         "bag_cycles_vs_syncs": [(r["samples"], r["sync_frames"]) for r in ok],
         "monitoring_dropped": [r.get("monitoring_dropped", 0) for r in ok],
+        "gc_ms_max": [r.get("gc_ms_max", 0.0) for r in ok],
         "cpu_share_of_a_core": [r["cpu_share_of_a_core"] for r in ok],
         "bridge_fault": [r["bridge_fault"] for r in ok if r["bridge_fault"]],
     }

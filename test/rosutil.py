@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 
@@ -11,9 +12,17 @@ __all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_un
            "trigger", "udp_can_rig"]
 
 
+_DOMAINS = itertools.count()
+
+
 def domain_id() -> int:
-    """A ROS_DOMAIN_ID for this test run (1..100), unless the caller set one."""
-    return int(os.environ.get("EHYDRAULIC_TEST_DOMAIN", 1 + os.getpid() % 100))
+    """A ROS_DOMAIN_ID of its own for each test (1..100, from the run's PID on), unless the
+    caller set one: a test's nodes never meet the last test's, which may still be going
+    away (Fast DDS's shared-memory transport does not stop at a network namespace)."""
+    fixed = os.environ.get("EHYDRAULIC_TEST_DOMAIN")
+    if fixed is not None:
+        return int(fixed)
+    return 1 + (os.getpid() + next(_DOMAINS)) % 100
 
 
 def call(executor, future, timeout: float = 20.0):

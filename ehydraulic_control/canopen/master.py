@@ -186,6 +186,7 @@ class CanBridge:
         self.bus_settings = bus
         self.on_sample = on_sample
         self.thread_setup: Callable[[str], object] | None = None  # run by the SYNC thread
+        self.last_miss = ""  # lockstep: what the last miss was
         self.clock = clock
         self.counters = Counters()
         self.network = None
@@ -223,7 +224,9 @@ class CanBridge:
         self._input_counts: dict[str, int] = {}
         self._emitted = 0
         self.expected_lengths: dict[int, int] = {}
-        self._lock = threading.Lock()
+        # RLock: a status handler that trips sends under it, and a word and the state it
+        # expects change together (the CAN thread reads both)
+        self._lock = threading.RLock()
         self._nodes: dict[str, object] = {}
         self._heartbeat_task = None
         # samples passed on before the last command: lockstep waits on it, periodic counts
@@ -512,10 +515,17 @@ class CanBridge:
                 continue
             sent = time.perf_counter()
             deadline = sent + timeout
+            tpdos = self._tpdos_seen
             while self.running and self._answered < target:
                 left = deadline - time.perf_counter()
                 if left <= 0.0 or not self._answer.wait(left):
                     self.counters.lockstep_misses += 1
+                    # what the miss was: no sample (a SYNC or TPDO lost), or no answer
+                    self.last_miss = (
+                        f"SYNC {self.counters.sync}: sample {target - 1} "
+                        f"{'formed' if self.counters.samples >= target else 'not formed'}, "
+                        f"{self._tpdos_seen - tpdos} TPDOs after it, answered up to "
+                        f"{self._answered}")
                     break
                 self._answer.clear()
             else:
@@ -621,10 +631,11 @@ class CanBridge:
         if clamped:
             self.counters.clamped += 1
         self.counters.commands += 1
-        if self.timed_out:  # from HOLD: one step back to ACTIVE, to be confirmed
-            self.timed_out = False
-            self._expect = (ACTIVE, self.clock())
-        self._send(counts, CW_ACTIVE)
+        with self._lock:
+            if self.timed_out:  # from HOLD: one step back to ACTIVE, to be confirmed
+                self.timed_out = False
+                self._expect = (ACTIVE, self.clock())
+            self._send(counts, CW_ACTIVE)
         self._note_answer(stamp_ns)
         return True
 
@@ -685,6 +696,10 @@ class CanBridge:
                                                 self.full_scale)
         if not self.running:
             return
+        with self._lock:  # the word sent, the state expected and this status: one view
+            self._on_valve_status(state, word)
+
+    def _on_valve_status(self, state: str, word: int) -> None:
         self._statuses += 1
         # periodic: the first status after a new word may be the SYNC's before it was
         # applied, only the second one on tells what the word did; lockstep reads every
@@ -787,12 +802,15 @@ class CanBridge:
                      f"{self.valve_state})")
             self._trip(cause)
             events.append(cause)
-        if self.passing_on and not self.timed_out and \
-                self._since_command(now) > self.bus_settings.command_timeout_s:
-            self.timed_out = True
-            self.counters.command_timeouts += 1
-            self._send(0, CW_HOLD)
-            self._expect = ("HOLD", now)
+        with self._lock:
+            timed_out = self.passing_on and not self.timed_out and \
+                self._since_command(now) > self.bus_settings.command_timeout_s
+            if timed_out:
+                self.timed_out = True
+                self.counters.command_timeouts += 1
+                self._send(0, CW_HOLD)
+                self._expect = ("HOLD", now)
+        if timed_out:
             events.append(f"no command for {self.bus_settings.command_timeout_s * 1e3:.0f} ms:"
                           f" set-point 0, valve HOLD")
         return events

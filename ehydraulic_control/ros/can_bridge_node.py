@@ -36,10 +36,10 @@ from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    JointStateBytes,
     MessageError,
     diagnostic_array,
     diagnostic_status,
-    joint_state,
     parse_current,
     run_node,
     stamp_to_ns,
@@ -100,6 +100,8 @@ class CanBridgeNode(LifecycleNode):
         self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._samples: deque[Sample] = deque(maxlen=100)
+        self._pressures_bytes = JointStateBytes(("p_b", "p_t"), "effort")
+        self._joints_bytes = JointStateBytes(("piston",), "position")
         # lockstep: the last sample published, when; how often one went out again
         self._last_sample: tuple[Sample, float] | None = None
         self.resent = 0
@@ -251,11 +253,10 @@ class CanBridgeNode(LifecycleNode):
         """The measurement topics (and /clock in lockstep) of one sample."""
         if self._pub_joints is None:
             return
-        stamp = time_from_ns(stamp_ns)
         if self._pub_clock is not None:
-            self._pub_clock.publish(Clock(clock=stamp))
-        self._pub_press.publish(joint_state(stamp, ("p_b", "p_t"), effort=(p_b, p_t)))
-        self._pub_joints.publish(joint_state(stamp, ("piston",), position=(x_p,)))
+            self._pub_clock.publish(Clock(clock=time_from_ns(stamp_ns)))
+        self._pub_press.publish(self._pressures_bytes(stamp_ns, (p_b, p_t)))
+        self._pub_joints.publish(self._joints_bytes(stamp_ns, (x_p,)))
 
     def _on_command(self, msg: JointState) -> None:
         if self.bridge is None or not self.bridge.running:
@@ -355,7 +356,7 @@ class CanBridgeNode(LifecycleNode):
                       "valve_active": bridge.active, "status_word": f"{bridge.status_word:#06x}",
                       "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
-                      **vars(c), "resent": self.resent}
+                      **vars(c), "resent": self.resent, "last_miss": bridge.last_miss}
             if bridge.fault:
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:

@@ -19,6 +19,7 @@ its measurements) from the loop's buffer.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -44,6 +45,7 @@ from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    JointStateBytes,
     MessageError,
     diagnostic_array,
     diagnostic_status,
@@ -52,7 +54,6 @@ from ehydraulic_control.ros.io import (
     parse_pressures,
     run_node,
     stamp_to_ns,
-    time_from_ns,
 )
 from ehydraulic_control.ros.params import declare, install_int_to_double
 
@@ -96,6 +97,8 @@ class ControllerNode(Node):
                                 late_limit=self.get_parameter("late_limit").value,
                                 thread_setup=self.timing.prepare_thread)
             self.create_timer(0.01, self._publish_cycles)
+            self._current_bytes = JointStateBytes(("servovalve",), "effort")
+            self._status_bytes: dict[tuple[str, ...], JointStateBytes] = {}
         else:
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
                                      10)
@@ -317,6 +320,8 @@ class ControllerNode(Node):
         values = self.core.status_values()
         if values["i_v"] == 0.0:
             self.pub_current.publish(joint_state(stamp, ("servovalve",), effort=(0.0,)))
+            if self.loop is not None:  # the rig loop: the valve itself, not a topic
+                self._loop_command(0.0, 0)
         self._status(stamp, values)
 
     def _on_idle_timer(self) -> None:
@@ -373,13 +378,24 @@ class ControllerNode(Node):
 
     def _publish_cycles(self) -> None:
         """The loop's cycles since the last call: measurements, current, status."""
-        for c in self.loop.drain():
+        cycles = self.loop.drain()
+        for c in cycles:
             if self._bridge_node is not None:
                 self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
-            stamp = time_from_ns(c.stamp_ns)
-            self.pub_current.publish(joint_state(stamp, ("servovalve",), effort=(c.i_v,)))
+            self.pub_current.publish(self._current_bytes(c.stamp_ns, (c.i_v,)))
             self.counters["cycles"] += 1
-            self._status(stamp, c.status)
+            values = {**c.status, **self._gain_values}
+            names = tuple(values)
+            template = self._status_bytes.get(names)
+            if template is None:  # a new set of names (another structure): made once
+                template = self._status_bytes[names] = JointStateBytes(names)
+            self.pub_status.publish(template(c.stamp_ns, values.values()))
+            # hand the interpreter over between two cycles' messages: a sample waiting
+            # in the loop's thread gets it now, not at the end of the switch interval
+            time.sleep(0)
+        if cycles:
+            self._announced = self.core.state  # as _status does
+            self._last_status_ns = self.get_clock().now().nanoseconds
         if self.autostart and self.loop.cycles and self.core.state == "DISABLED" and \
                 not self.core.fault_cause:
             now = self.get_clock().now().nanoseconds * 1e-9

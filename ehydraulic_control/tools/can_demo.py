@@ -191,6 +191,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
         loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
         dropped = [0]  # the rig loop's monitoring entries that found no room
+        gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
             for s in msg.status:
@@ -207,6 +208,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
                     dropped[0] = int(values.get("monitoring_dropped", "0"))
+                    gc_ms[0] = float(values.get("gc_ms_max", "0"))
                     if "sample_to_command_ms_p99" in values:
                         loop_times.append(tuple(float(values[f"sample_to_command_ms_{q}"])
                                                 for q in ("p50", "p99", "max")))
@@ -309,9 +311,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
               "late_answers": int(bridge.get("late_answers", "0")),
               "longest_wait_ms": int(bridge.get("longest_wait_ms", "0")),
+              "last_miss": bridge.get("last_miss", ""), "resent": int(bridge.get("resent", "0")),
               "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
               "reference": reference, "cpu_share_of_a_core": cpu,
-              "monitoring_dropped": dropped[0],
+              "monitoring_dropped": dropped[0], "gc_ms_max": gc_ms[0],
               "sample_to_command_ms": {
                   "p50_median": sorted(t[0] for t in loop_times)[len(loop_times) // 2],
                   "p99_worst": max(t[1] for t in loop_times),

@@ -14,8 +14,9 @@ from rosutil import NodeProcess, domain_id
 from ehydraulic_control.tools.processes import ros_probe
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture
 def ros_domain() -> int:
+    """Each test's own ROS_DOMAIN_ID."""
     return domain_id()
 
 

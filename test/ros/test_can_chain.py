@@ -73,7 +73,7 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
     # every sample answered before the next SYNC (late_answers: misses answered later)
     assert result["lockstep_misses"] == 0, {k: result[k] for k in (
         "lockstep_misses", "late_answers", "longest_wait_ms", "wall_s", "samples",
-        "sync_frames")}
+        "sync_frames", "last_miss", "resent")}
     # measured: PID max 0.231 vs 0.231 mm; near-IO with the predictor max 1.15 vs 1.15 mm,
     # RMS 0.358 vs 0.368 mm (its RMS moves by 1 % offline for a 4 ppm change of an input's
     # scale: held to 4 %; the velocity observer's loop is more sensitive still, so it is

@@ -116,10 +116,18 @@ def test_interlocks_trip_from_inside_the_loop(ros_domain):
 def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
     """The devices stop answering the SYNC (their thread blocked): no sample reaches the
     loop, and the controller's stale check trips it from the executor."""
-    with _rig(ros_domain) as (bridge, controller, executor, virtual):
+    # the bridge's own command timeout far off: the zero set-point is the trip's
+    with _rig(ros_domain, "-p", "command_timeout_s:=30.0") as (
+            bridge, controller, executor, virtual):
         _running(bridge, controller, executor)
         with virtual._lock:  # the devices' SYNC handler waits: no TPDO goes out
+            can = bridge.bridge  # a set-point that is not zero: no cycle overwrites it now
+            assert can.command(can.devices.valve.rated_current / 2) and can.setpoint != 0
             assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+            # announced at once: the valve gets 0 A from the controller, not a watchdog
+            assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0), \
+                bridge.bridge.setpoint
+            assert not bridge.bridge.timed_out
         assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"], \
             controller.core.fault_cause
 

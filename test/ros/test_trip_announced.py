@@ -54,7 +54,7 @@ def _announced_fault(seen, since: int):
                 None)
 
 
-@pytest.mark.parametrize("fault", ["dropout", "sigstop"])
+@pytest.mark.parametrize("fault", ["dropout", "pressure_dropout", "sigstop"])
 def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, fault):
     node, executor = ros
     seen = _watch(node)
@@ -75,9 +75,23 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
     if fault == "dropout":
         assert set_params(node, executor, "/plant_sim",
                           [Parameter("fault.position", value="dropout")])[0].successful
+    elif fault == "pressure_dropout":  # the positions go on: the cycle's own check trips
+        assert set_params(node, executor, "/plant_sim",
+                          [Parameter("fault.pressure", value="dropout")])[0].successful
     else:
         sim.signal(signal.SIGSTOP)
     try:
+        if fault == "pressure_dropout":
+            # a cycle says it: FAULT on the position sample that found the pressures stale
+            assert spin_until(executor, lambda: any(
+                v["state"] == FAULT for ns, v in seen["cycles"] if ns > t_trip), 20.0)
+            ns, values = next((ns, v) for ns, v in seen["cycles"]
+                              if ns > t_trip and v["state"] == FAULT)
+            assert values["cause"] == STALE and values["i_v"] == 0.0
+            assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
+            # within two stale periods (500 ms each) of the last pressure before it
+            assert ns - t_trip <= 2 * 500 * 1_000_000 + 100 * 1_000_000, (ns - t_trip)
+            return
         assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None, 20.0)
         ns, values = _announced_fault(seen, t_trip)
         assert values["cause"] == STALE and values["i_v"] == 0.0
@@ -91,7 +105,8 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
         if fault == "sigstop":
             sim.signal(signal.SIGCONT)
         else:
-            set_params(node, executor, "/plant_sim", [Parameter("fault.position", value="none")])
+            name = "fault.position" if fault == "dropout" else "fault.pressure"
+            set_params(node, executor, "/plant_sim", [Parameter(name, value="none")])
 
     if fault != "dropout":
         return  # the restart and the bag: checked on the dropout
