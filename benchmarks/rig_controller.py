@@ -13,7 +13,8 @@ used over the run (from /proc), as a share of one core. Timings depend on the
 machine and its load: measured here, never asserted in a test.
 
     .venv/bin/python benchmarks/rig_controller.py [--seconds 60] [--repeats 5]
-        [--baseline-repeats 1] [--rate 1000]
+        [--baseline-repeats 1] [--rate 1000] [--references tanh_step sine]
+        [--param loop_fifo_priority:=50 ...]
 """
 
 from __future__ import annotations
@@ -70,16 +71,24 @@ def main() -> int:
     parser.add_argument("--baseline-repeats", type=int, default=1,
                         help="runs of today's two processes, in the same run")
     parser.add_argument("--rate", type=float, default=1000.0)
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a parameter for rig_controller (as can_demo --param)")
+    parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
     args = parser.parse_args()
     results: dict[str, object] = {"seconds": args.seconds, "rate_hz": args.rate}
     rate = ["--rate", str(args.rate)]
+    params = [arg for p in args.param for arg in ("--param", p)]
+    results["params"] = args.param
     with tempfile.TemporaryDirectory(prefix="rig-controller-bench-") as out:
-        for reference in ("tanh_step", "sine"):
+        for reference in args.references:
             for name, loop, repeats in (("rig_controller", "rig", args.repeats),
                                         ("can_bridge + controller", "topics",
                                          args.baseline_repeats)):
+                if not repeats:
+                    continue
                 runs = [run(["--loop", loop, "--sync", "periodic", "--reference", reference,
-                             *rate], out, args.seconds) for _ in range(repeats)]
+                             *rate, *(params if loop == "rig" else [])], out, args.seconds)
+                        for _ in range(repeats)]
                 results[f"{reference}, {name}"] = summary(runs)
                 print(f"{reference}, {name}: done", file=sys.stderr)
     print(json.dumps(results, indent=1))

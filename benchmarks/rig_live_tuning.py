@@ -8,9 +8,9 @@ the SYNCs answered late in each phase, from the bridge's counters on
 /diagnostics, beside a quiet phase of the same length in the same run:
 
 - quiet: nothing asked;
-- param set: ``k_p`` set every 0.5 s, alternately two values (each runs the
-  gain check);
-- refused set: ``k_p`` set to a value the gain check refuses, every 0.5 s;
+- param set: the PID's ``pid.p`` set every 0.5 s, alternately two values (each runs
+  the gain check);
+- refused set: ``pid.p`` set to a value the gain check refuses, every 0.5 s;
 - services: ``~/hold``, ``~/disable``, ``~/enable``, ``~/start`` in turn, one every 0.5 s.
 
 Timings depend on the machine and its load: measured here, never asserted in
@@ -74,7 +74,6 @@ def run_once(phase_s: float, folder: Path, domain: int) -> dict:
         spin_until(executor, params.services_are_ready, 30.0)
         clients = {name: node.create_client(Trigger, f"/controller/{name}")
                    for name in ("hold", "disable", "enable", "start")}
-        k_p = float(controller.get("k_p", "nan")) if "k_p" in controller else None
 
         def counts() -> tuple[int, int]:
             n = reports[0]
@@ -85,15 +84,13 @@ def run_once(phase_s: float, folder: Path, domain: int) -> dict:
             spin_until(executor, future.done, 10.0, 0.005)
             return future.result()
 
-        if k_p is None:  # the PID's k_p as the node holds it
-            got = wait(params.get_parameters(["k_p"]))
-            k_p = got.values[0].double_value
+        p = wait(params.get_parameters(["pid.p"])).values[0].double_value  # the PID's
         actions = {
             "quiet": lambda i: None,
             "param set": lambda i: wait(params.set_parameters(
-                [Parameter("k_p", value=k_p * (0.8 if i % 2 else 1.0))])),
+                [Parameter("pid.p", value=p * (0.8 if i % 2 else 1.0))])),
             "refused set": lambda i: wait(params.set_parameters(
-                [Parameter("k_p", value=k_p * 1e4)])),
+                [Parameter("pid.p", value=p * 1e3)])),
             "services": lambda i: wait(clients[("hold", "disable", "enable", "start")[i % 4]]
                                        .call_async(Trigger.Request())),
         }

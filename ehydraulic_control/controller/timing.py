@@ -5,7 +5,7 @@ executor. What keeps its cycle short, each optional and each reported:
 
 - **garbage collection**: everything made before the loop starts is frozen
   (never scanned again) and the automatic collector is off; the node collects
-  the young generations itself, off the loop, at 1 Hz (:meth:`Timing.collect`,
+  the youngest generation itself, off the loop, at 1 Hz (:meth:`Timing.collect`,
   timed);
 - **GIL switch interval** (``sys.setswitchinterval``): how long the loop's
   thread may wait for the interpreter when a sample arrives;
@@ -79,7 +79,7 @@ class Timing:
         gc.collect()
         gc.freeze()
         gc.disable()
-        self.report["gc"] = "frozen at start, automatic collection off (young ones at 1 Hz)"
+        self.report["gc"] = "frozen at start, automatic collection off (generation 0 at 1 Hz)"
         sys.setswitchinterval(self.settings.switch_interval_s)
         self.report["switch_interval"] = f"{sys.getswitchinterval() * 1e3:.3g} ms"
         if not self.settings.lock_memory:
@@ -114,9 +114,14 @@ class Timing:
                 self.report.setdefault(f"cpus_{name}", "any")
 
     def collect(self) -> float:
-        """A collection of the young generations (call it off the loop); its time [ms]."""
+        """A collection of the youngest generation (call it off the loop); its time [ms].
+
+        Generation 0 only: what the loop and rclpy make and drop is freed by reference
+        counting; a collection of the older generations holds the interpreter for
+        milliseconds (4–14 ms measured in rig_controller), which the loop would wait.
+        """
         t0 = time.perf_counter()
-        gc.collect(1)
+        gc.collect(0)
         ms = (time.perf_counter() - t0) * 1e3
         self.gc_ms_max = max(self.gc_ms_max, ms)
         return ms

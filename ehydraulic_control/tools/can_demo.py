@@ -145,7 +145,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
                  sync: str = "periodic", velocity: str = "difference", sampled: bool = False,
                  loop: str = "rig", reference: str = "tanh_step",
-                 log=print) -> dict[str, object]:
+                 params: tuple[str, ...] = (), log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns).
 
     ``loop`` "rig": the ``rig_controller`` process (bridge and controller in one, the
@@ -222,9 +222,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
                                            f"sync_loss_periods:={rate:.1f}",
                                            domain=domain, log_dir=logs)
+        extra = [arg for p in params for arg in ("-p", p)]  # the user's, on the controller
         law = ["-p", f"delay_samples:={delay_samples}", "-p", f"reference.type:={reference}",
                "-p", f"structure:={structure}", "-p", f"velocity_estimator:={velocity}",
-               "-p", f"sampled_force_loop:={str(sampled).lower()}"]
+               "-p", f"sampled_force_loop:={str(sampled).lower()}", *extra]  # the last wins
         if loop == "rig":
             spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
             # the valve confirms each state at a SYNC (state_timeout_s): a loaded machine;
@@ -373,8 +374,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reference", default="tanh_step", choices=("tanh_step", "sine"),
                         help="the controller's reference.type (2 Hz, 10 mm for the sine)")
     parser.add_argument("--out-dir", default="runs")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a parameter for the controller's process (rig_controller or "
+                        "controller), as --ros-args -p; repeatable")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     args = parser.parse_args(argv)  # before the netns: a bad option fails at once
+    bad = [p for p in args.param if ":=" not in p or not p.split(":=", 1)[0]]
+    if bad:
+        parser.error(f"--param {bad[0]!r}: expected NAME:=VALUE")
     if args.sync is None:
         args.sync = "periodic" if args.loop == "rig" else "lockstep"
     if args.loop == "rig" and args.sync != "periodic":
@@ -386,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
                           rate=args.rate, structure=args.structure, sync=args.sync,
                           velocity=args.velocity, sampled=args.sampled, loop=args.loop,
-                          reference=args.reference,
+                          reference=args.reference, params=tuple(args.param),
                           log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
     if args.json:
