@@ -8,7 +8,7 @@ outputs are gathered, with the date and the machine, into
     .venv/bin/python benchmarks/run_all.py [--quick] [--out FILE]
 
 ``--quick`` shortens the timed ROS runs (5 s instead of 60 s / 20 s, one CAN
-chain run per configuration instead of three). ``--only NAME ...`` runs those
+chain run per configuration instead of three or five). ``--only NAME ...`` runs those
 and updates their entries in the existing file (each entry has its own date).
 """
 
@@ -37,6 +37,10 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "can_chain": ["can_chain.py", "--repeats", "1" if quick else "3"],
         "rig_loop": ["rig_loop.py", "--seconds", "3" if quick else "10", "--repeats",
                      "1" if quick else "3"],
+        "rig_controller": ["rig_controller.py", "--seconds", "5" if quick else "60",
+                           "--repeats", "1" if quick else "5"],
+        "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
+                            "--repeats", "1" if quick else "3"],
     }
 
 

@@ -186,6 +186,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
         cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
         rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
+        recorder_keys: set[str] = set()  # what the recorder's /diagnostics count
         bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
         bridge_reports = [0]
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
@@ -198,6 +199,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 values = {kv.key: kv.value for kv in s.values}
                 if s.name == "virtual_rig":
                     rig_up.append(1)
+                if s.name == "recorder":
+                    recorder_keys.update(values)
                 if s.name == "can_bridge":
                     bridge_reports[0] += 1
                     if "round_trip_ms_p99" in values:
@@ -239,6 +242,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                         "/ehydraulic/pressures", "/ehydraulic/servovalve_current")
             spin_until(executor, lambda: all(node.count_subscribers(t) >= 1 for t in recorded)
                        or not procs["rig_controller"].running(), 60.0, 0.05)
+            # and it writes the idle status already: that channel is matched both ways
+            spin_until(executor, lambda: "count /controller/status" in recorder_keys
+                       or not procs["rig_controller"].running(), 30.0, 0.05)
             problem = lifecycle_transitions(node, executor, "/can_bridge", "configure",
                                             "activate")
             if problem:

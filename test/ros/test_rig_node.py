@@ -116,9 +116,17 @@ def test_interlocks_trip_from_inside_the_loop(ros_domain):
 def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
     """The devices stop answering the SYNC (their thread blocked): no sample reaches the
     loop, and the controller's stale check trips it from the executor."""
+    from sensor_msgs.msg import JointState
+
+    from ehydraulic_control.controller.supervisor import STATE_CODES
+
     # the bridge's own command timeout far off: the zero set-point is the trip's
     with _rig(ros_domain, "-p", "command_timeout_s:=30.0") as (
             bridge, controller, executor, virtual):
+        events: list[dict[str, float]] = []  # statuses between cycles (no x_d)
+        bridge.create_subscription(JointState, "/controller/status", lambda m: (
+            None if "x_d" in m.name else events.append(dict(zip(m.name, m.position,
+                                                                strict=True)))), 100)
         _running(bridge, controller, executor)
         with virtual._lock:  # the devices' SYNC handler waits: no TPDO goes out
             can = bridge.bridge  # a set-point that is not zero: no cycle overwrites it now
@@ -130,6 +138,10 @@ def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
             assert not bridge.bridge.timed_out
         assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"], \
             controller.core.fault_cause
+        # and announced on /controller/status, with the cause, as the node does off the loop
+        assert _spin(executor, lambda: any(
+            e["state"] == STATE_CODES["FAULT"] and e["cause"] == CAUSE_CODES["stale_data"]
+            and e["i_v"] == 0.0 for e in events), 5.0), events[-3:]
 
 
 def test_a_bus_error_reopens_the_bus_under_the_loop(ros_domain):
