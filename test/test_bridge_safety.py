@@ -703,3 +703,16 @@ def test_lockstep_counts_the_command_timeout_in_sync_periods(br):
     b.command(RATED / 4)  # a command restarts the count from the SYNC it came at
     b.counters.sync += 50
     assert b.check() == [] and br.last() == (4096, D | H | M)
+
+
+def test_hold_sends_zero_and_hold_once_and_a_command_returns_to_active(br):
+    """The rig loop's overrun: set-point 0 and HOLD at once, confirmed like a timeout's."""
+    b = br.b
+    b.command(RATED / 4)
+    assert b.hold() and br.last() == (0, D | H) and b.timed_out
+    assert not b.hold() and len([f for f in br.sent if f == (0, D | H)]) == 1  # once
+    br.confirm(HOLD)
+    assert not b.fault and b._expect is None
+    assert b.command(RATED / 4) and br.last() == (4096, D | H | M)
+    stopped = Bridge(active=False)
+    assert not stopped.b.hold() and stopped.sent == []  # not ACTIVE: nothing sent

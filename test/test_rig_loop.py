@@ -33,10 +33,15 @@ class Loop:
         self.late = 0
         self.now = 0.0
         self.core = ControllerCore(RIG, ControllerSettings(structure="pid"))
+        self.holds = 0
         self.loop = RigLoop(self.core, lambda i, ns: self.sent.append((i, ns)),
                             late_answers=lambda: self.late, late_limit=late_limit,
-                            buffer=buffer, clock=lambda: self.now, wall=lambda: self.now)
+                            buffer=buffer, clock=lambda: self.now, wall=lambda: self.now,
+                            hold=self._hold)
         self.k = 0
+
+    def _hold(self) -> None:
+        self.holds += 1
 
     def cycle(self, x: float = 0.0, problems: tuple[str, ...] = ()) -> None:
         self.loop.on_sample(Sample(T0 + self.k * 1_000_000, x, 10e6, 10e6, problems))
@@ -149,7 +154,15 @@ def test_late_limit_lates_in_a_row_trip_the_core():
     assert lp.core.state == "FAULT" and lp.core.fault_code == CAUSE_CODES["overrun"]
     assert lp.core.fault_cause == ("overrun: 3 cycles in a row answered after the next SYNC "
                                    "(late_limit 3)")
-    assert lp.sent[-1][0] == 0.0  # the trip's zero goes out in the same cycle
+    # the valve to zero and HOLD in the same cycle, and no command after it while FAULT
+    assert lp.holds == 1 and lp.loop.held
+    n = len(lp.sent)
+    for _ in range(3):
+        lp.cycle()
+    assert len(lp.sent) == n and lp.holds == 1
+    assert lp.core.reset()[0]  # reset: commands go out again (zero, DISABLED)
+    lp.cycle()
+    assert len(lp.sent) == n + 1 and lp.sent[-1][0] == 0.0 and not lp.loop.held
 
 
 def test_lates_while_disabled_do_not_trip():

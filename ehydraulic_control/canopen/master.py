@@ -763,6 +763,21 @@ class CanBridge:
         if self.running:
             self._send(0, word)
 
+    def _to_hold(self, now: float) -> None:
+        """Set-point 0 and HOLD, to be confirmed; the next command returns to ACTIVE."""
+        self.timed_out = True
+        self._send(0, CW_HOLD)
+        self._expect = ("HOLD", now)
+
+    def hold(self) -> bool:
+        """Set-point 0 and HOLD now (the rig loop's overrun), as after a command timeout;
+        False (nothing sent) unless ACTIVE."""
+        with self._lock:
+            if not (self.running and self.passing_on) or self.timed_out:
+                return False
+            self._to_hold(self.clock())
+            return True
+
     def _since_command(self, now: float) -> float:
         """Time since the last command [s]: lockstep counts the simulated time, the SYNCs
         since (a wait for a stalled controller is no time for the rig)."""
@@ -806,10 +821,8 @@ class CanBridge:
             timed_out = self.passing_on and not self.timed_out and \
                 self._since_command(now) > self.bus_settings.command_timeout_s
             if timed_out:
-                self.timed_out = True
                 self.counters.command_timeouts += 1
-                self._send(0, CW_HOLD)
-                self._expect = ("HOLD", now)
+                self._to_hold(now)
         if timed_out:
             events.append(f"no command for {self.bus_settings.command_timeout_s * 1e3:.0f} ms:"
                           f" set-point 0, valve HOLD")

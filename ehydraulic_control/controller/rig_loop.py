@@ -17,7 +17,8 @@ at a cycle boundary or leaves it without blocking:
   its readers.
 - **Overruns**: the bridge counts the SYNCs that went out before the last
   sample was answered (``late_answers``). ``late_limit`` such cycles in a row
-  trip the core (zero current, latched) with a named cause.
+  trip the core (latched, with a named cause) and send the valve to zero and
+  HOLD (``hold``); no command goes out until the core is reset.
 
 The time from a sample's arrival to its command on the bus is kept per cycle
 (:attr:`latencies`, seconds) for the node's diagnostics.
@@ -59,7 +60,7 @@ class RigLoop:
     ``late_answers()`` reads the bridge's late count; ``clock`` gives seconds for the
     loop's own timing, ``wall`` those of the core's stale check; ``thread_setup("loop")``
     runs in the loop's thread before its first cycle (priority, CPUs:
-    :class:`controller.timing.Timing`).
+    :class:`controller.timing.Timing`); ``hold()`` sends the valve to zero and HOLD.
     """
 
     def __init__(self, core: ControllerCore, command: Callable[[float, int], Any],
@@ -67,7 +68,8 @@ class RigLoop:
                  buffer: int = 4096, idle_s: float = 0.05,
                  clock: Callable[[], float] = time.perf_counter,
                  wall: Callable[[], float] = time.time,
-                 thread_setup: Callable[[str], Any] | None = None) -> None:
+                 thread_setup: Callable[[str], Any] | None = None,
+                 hold: Callable[[], Any] = lambda: None) -> None:
         if late_limit < 1:
             raise ValueError(f"late_limit = {late_limit} must be at least 1")
         self.core = core
@@ -89,6 +91,8 @@ class RigLoop:
         self._epoch_ns: int | None = None
         self._last_cycle = -math.inf
         self.thread_setup = thread_setup  # run in the loop's thread at its first cycle
+        self._hold = hold  # the valve to zero and HOLD (the overrun's reaction)
+        self.held = False  # after an overrun: no command until the core leaves FAULT
         self._thread: int | None = None
 
     # ------------------------------------------------------------ the loop's thread
@@ -116,6 +120,10 @@ class RigLoop:
                                                                              "DISABLED"):
                 core.trip(f"overrun: {self.late_in_a_row} cycles in a row answered after the "
                           f"next SYNC (late_limit {self.late_limit})", "disable", "overrun")
+                self.held = True
+                self._hold()  # zero and HOLD at once: the loop cannot be trusted to answer
+            elif self.held and core.state != "FAULT":  # reset: commands go out again
+                self.held = False
             if sample.problems:
                 i_v = core.bad_input("; ".join(sample.problems))
                 values = core.status_values() | {"i_v": i_v, "x_d": math.nan}
@@ -123,7 +131,8 @@ class RigLoop:
                 result = core.step(t, sample.x_p, None, sample.p_b, sample.p_t,
                                    wall_time=self.wall())
                 i_v, values = result.i_v, result.values
-            self._command(i_v, sample.stamp_ns)
+            if not self.held:
+                self._command(i_v, sample.stamp_ns)
             self.latencies.append(self.clock() - arrived)
             self.cycles += 1
             self._last_cycle = arrived

@@ -95,7 +95,8 @@ class ControllerNode(Node):
             self.timing = Timing(self._timing_settings())
             self.loop = RigLoop(self.core, self._loop_command, late_answers=self._late_answers,
                                 late_limit=self.get_parameter("late_limit").value,
-                                thread_setup=self.timing.prepare_thread)
+                                thread_setup=self.timing.prepare_thread,
+                                hold=self._loop_hold)
             self.create_timer(0.01, self._publish_cycles)
             self._current_bytes = JointStateBytes(("servovalve",), "effort")
             self._status_bytes: dict[tuple[str, ...], JointStateBytes] = {}
@@ -371,6 +372,11 @@ class ControllerNode(Node):
         bridge = getattr(self._bridge_node, "bridge", None)
         if bridge is not None:
             bridge.command(i_v, stamp_ns)
+
+    def _loop_hold(self) -> None:
+        bridge = getattr(self._bridge_node, "bridge", None)
+        if bridge is not None:
+            bridge.hold()
 
     def _late_answers(self) -> int:
         bridge = getattr(self._bridge_node, "bridge", None)
