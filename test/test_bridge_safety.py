@@ -689,9 +689,11 @@ def test_lockstep_counts_the_command_timeout_in_sync_periods(br):
     """Lockstep's time is the SYNCs': a wait for a stalled controller is no time for the rig,
     and SYNCs without a command are, whatever the wall clock says."""
     b = br.b
-    b.bus_settings = BusSettings(interface="virtual", channel="unused", sync_mode="lockstep",
-                                 sync_period_s=0.001, command_timeout_s=TIMEOUT,
-                                 state_timeout_s=STATE_TIMEOUT)
+    # the mode as a parameter gives it: a string of its own, not the literal
+    b.bus_settings = BusSettings(interface="virtual", channel="unused",
+                                 sync_mode="".join(["lock", "step"]), sync_period_s=0.001,
+                                 command_timeout_s=TIMEOUT, state_timeout_s=STATE_TIMEOUT)
+    b.counters.sync = 1000  # SYNCs before this command: the count is a difference
     b.command(RATED / 4)
     br.advance(10.0)  # ten seconds of wall time, no SYNC: no timeout
     assert b.check() == [] and not b.timed_out

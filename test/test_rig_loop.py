@@ -241,3 +241,103 @@ def test_thread_setup_runs_once_in_each_thread_that_drives_the_loop():
     other.join()
     assert len(seen) == 2 and seen[1][0] == "loop" and seen[1][1] == other.ident
     assert seen[1][2] == 2  # before that thread's first cycle
+
+
+def test_stamps_of_today_give_the_reference_the_precision_of_stamps_near_zero():
+    """The core counts from the first stamp's whole second: epoch nanoseconds as seconds
+    would resolve 0.24 µs. The same 2 Hz sine, from a stamp of today and from one near
+    zero (both 0.25 s past a second), to 1e-12 m."""
+    from ehydraulic_control.controller.settings import ReferenceSettings
+
+    def x_d(first_ns: int) -> list[float]:
+        core = ControllerCore(RIG, ControllerSettings(
+            structure="pid", reference=ReferenceSettings(type="sine", frequency=2.0)))
+        loop = RigLoop(core, lambda i, ns: None, clock=lambda: 0.0, wall=lambda: 0.0)
+        loop.on_sample(Sample(first_ns, 0.0, 10e6, 10e6, ()))
+        assert core.enable()[0] and core.start()[0]
+        for k in range(1, 40):
+            loop.on_sample(Sample(first_ns + k * 1_000_000, 0.0, 10e6, 10e6, ()))
+        return [c.status["x_d"] for c in loop.drain()[1:]]
+
+    today, near_zero = x_d(T0 + 250_000_000), x_d(1_250_000_000)
+    assert today == pytest.approx(near_zero, abs=1e-12, rel=0)
+    assert len(set(today)) == len(today)  # the sine moves every cycle
+
+
+def test_latency_is_the_time_from_arrival_to_the_command():
+    lp = Loop()
+    ticks = iter([10.0, 10.25, 11.0, 11.5])  # arrival, after the command; twice
+    lp.loop.clock = lambda: next(ticks)
+    lp.cycle()
+    lp.cycle()
+    assert list(lp.loop.latencies) == [0.25, 0.5]
+
+
+def test_a_large_buffer_counts_a_drop_only_when_full():
+    """A buffer longer than the small integers Python keeps alike (a test by identity
+    would never see it full)."""
+    lp = Loop(buffer=300)
+    for _ in range(301):
+        lp.cycle()
+    assert lp.loop.dropped == 1 and len(lp.loop.drain()) == 300
+
+
+def test_a_late_limit_of_one_is_allowed():
+    loop = RigLoop(ControllerCore(RIG, ControllerSettings()), lambda i, ns: None, late_limit=1)
+    assert loop.late_limit == 1
+
+
+def test_the_defaults_are_the_documented_ones():
+    loop = RigLoop(ControllerCore(RIG, ControllerSettings()), lambda i, ns: None)
+    assert (loop.late_limit, loop._buffer.maxlen, loop.idle_s, loop.latencies.maxlen) == \
+        (10, 4096, 0.05, 10_000)
+    assert (loop.late_in_a_row, loop._late_seen, loop.cycles, loop.dropped) == (0, 0, 0, 0)
+
+
+def test_running_means_a_cycle_within_idle_s_not_on_it():
+    lp = Loop()
+    lp.loop.idle_s = 0.5
+    lp.now = 1.0
+    lp.cycle()  # the cycle at 1.0; the fake clock moves on to 1.001
+    lp.now = 1.25
+    assert lp.loop.running
+    lp.now = 1.5  # exactly idle_s after it
+    assert not lp.loop.running
+
+
+def test_a_late_count_that_starts_again_is_no_late_answer():
+    """A new bridge (configured again) counts from zero: not a late cycle."""
+    lp = Loop(late_limit=2)
+    lp.run()
+    lp.late = 5
+    lp.cycle()
+    assert lp.loop.late_in_a_row == 1
+    lp.late = 0  # the new bridge's count
+    lp.cycle()
+    assert lp.loop.late_in_a_row == 0 and lp.core.state == "RUN"
+
+
+def test_lates_that_ran_on_while_disabled_trip_at_the_first_late_once_running():
+    lp = Loop(late_limit=2)
+    lp.cycle()
+    for _ in range(4):  # late while DISABLED: counted, no trip
+        lp.late += 1
+        lp.cycle()
+    assert lp.loop.late_in_a_row == 4 and lp.core.state == "DISABLED"
+    assert lp.core.enable()[0] and lp.core.start()[0]
+    lp.late += 1
+    lp.cycle()
+    assert lp.core.state == "FAULT" and lp.core.fault_code == CAUSE_CODES["overrun"]
+
+
+def test_a_request_that_raises_at_a_cycle_boundary_hands_the_error_back():
+    lp = Loop()
+    lp.run()
+    lp.cycle()  # cycles run: the request waits for the next one, in the loop's thread
+
+    def bad() -> None:
+        raise ValueError("refused at the boundary")
+
+    threading.Timer(0.02, lp.cycle).start()
+    with pytest.raises(ValueError, match="refused at the boundary"):
+        lp.loop.call(bad, timeout=5.0)

@@ -80,6 +80,7 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
                           [Parameter("fault.pressure", value="dropout")])[0].successful
     else:
         sim.signal(signal.SIGSTOP)
+    t_fault = node.get_clock().now().nanoseconds  # the fault is in effect from here on
     try:
         if fault == "pressure_dropout":
             # a cycle says it: FAULT on the position sample that found the pressures stale
@@ -89,12 +90,15 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
                               if ns > t_trip and v["state"] == FAULT)
             assert values["cause"] == STALE and values["i_v"] == 0.0
             assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
-            # within two stale periods (500 ms each) of the last pressure before it
-            assert ns - t_trip <= 2 * 500 * 1_000_000 + 100 * 1_000_000, (ns - t_trip)
+            # within two stale periods (500 ms each) of the fault (0.2 s more for the
+            # answer of the parameter call that made it to come back)
+            assert ns - t_fault <= 2 * 500 * 1_000_000 + 200 * 1_000_000, (ns - t_fault)
             return
         assert spin_until(executor, lambda: _announced_fault(seen, t_trip) is not None, 20.0)
         ns, values = _announced_fault(seen, t_trip)
         assert values["cause"] == STALE and values["i_v"] == 0.0
+        # within two stale periods (500 ms each) of the fault
+        assert ns - t_fault <= 2 * 500 * 1_000_000 + 200 * 1_000_000, (ns - t_fault)
         # the zero current is commanded with the announcement, stamped alike
         assert spin_until(executor, lambda: (ns, 0.0) in seen["currents"], 10.0)
         # nothing arrives, and the status goes on (status_idle_hz): never a stale RUN
