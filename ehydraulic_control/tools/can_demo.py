@@ -262,9 +262,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             procs["can_bridge"] = NodeProcess(
                 "can_bridge", "--ros-args", *bus, "-p", "autostart:=true",
                 "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",
-                # a loaded machine can stall a process for seconds (and a lost DDS sample
-                # waits for the writer's heartbeat): wait for the answer, not run on
-                "-p", "lockstep_timeout_s:=20.0",
+                # a loaded machine can stall a process for seconds, and on a cold numba
+                # cache the controller compiled a path mid-run for about 20 s (CI): wait
+                # for the answer, not run on
+                "-p", "lockstep_timeout_s:=90.0",
                 # and for the valve to confirm each state
                 "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
 
