@@ -265,7 +265,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 # a loaded machine can stall a process for seconds, and on a cold numba
                 # cache the controller compiled a path mid-run for about 20 s (CI): wait
                 # for the answer, not run on
-                "-p", "lockstep_timeout_s:=90.0",
+                "-p", "lockstep_timeout_s:=60.0",
                 # and for the valve to confirm each state
                 "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
 
