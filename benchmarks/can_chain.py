@@ -37,10 +37,11 @@ CONFIGURATIONS = {
 }
 
 
-def run(args: list[str], out_dir: str) -> dict:
+def run(args: list[str], out_dir: str, timeout: float = 600.0) -> dict:
+    """One ``can_demo --json`` run: its result, or {"error": its last line}."""
     proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                            "--out-dir", out_dir, *args], capture_output=True, text=True,
-                          timeout=600)
+                          timeout=timeout)
     if proc.returncode != 0:
         return {"error": proc.stderr.strip().splitlines()[-1:] or ["exit code "
                                                                    f"{proc.returncode}"]}

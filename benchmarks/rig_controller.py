@@ -21,18 +21,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 
+import can_chain  # benchmarks/, the script's own folder
+
 
 def run(args: list[str], out_dir: str, seconds: float) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
-                           "--out-dir", out_dir, "--duration", str(seconds), *args],
-                          capture_output=True, text=True, timeout=3 * seconds + 300)
-    if proc.returncode != 0:
-        return {"error": (proc.stderr.strip().splitlines() or [f"exit {proc.returncode}"])[-1]}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    """One ``can_demo`` run of ``seconds`` (can_chain.py's runner)."""
+    return can_chain.run(["--duration", str(seconds), *args], out_dir,
+                         timeout=3 * seconds + 300)
 
 
 def summary(runs: list[dict]) -> dict[str, object]:

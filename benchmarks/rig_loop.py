@@ -31,11 +31,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def _cpu_seconds() -> float:
-    fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -47,7 +42,13 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
     from ehydraulic_control.controller.supervisor import ControllerCore
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.tools.can_demo import GROUP, chain_counterpart, simulated_device_file
-    from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+    from ehydraulic_control.tools.processes import (
+        NodeProcess,
+        cpu_seconds,
+        node_group,
+        ros_probe,
+        spin_until,
+    )
 
     rig = default_rig()
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
@@ -85,13 +86,13 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
             time.sleep(0.05)
             loop.call(core.enable, timeout=5.0)
             late0, sync0 = bridge.counters.late_answers, bridge.counters.sync
-            cpu0, wall0 = _cpu_seconds(), time.monotonic()
+            cpu0, wall0 = cpu_seconds(os.getpid()), time.monotonic()
             loop.call(core.start, timeout=5.0)
             deadline = time.monotonic() + seconds
             while time.monotonic() < deadline:  # the monitoring side: drain, keep
                 time.sleep(0.05)
                 rows.extend(loop.drain())
-            cpu, wall = _cpu_seconds() - cpu0, time.monotonic() - wall0
+            cpu, wall = cpu_seconds(os.getpid()) - cpu0, time.monotonic() - wall0
             late, syncs = bridge.counters.late_answers - late0, bridge.counters.sync - sync0
             fault = bridge.fault or core.fault_cause
         finally:

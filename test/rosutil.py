@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import itertools
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 from ehydraulic_control.tools.processes import NodeProcess, ros_env, spin_until
 
-__all__ = ["NodeProcess", "call", "domain_id", "ros_env", "set_params", "spin_until",
-           "trigger", "udp_can_rig"]
+__all__ = ["NodeProcess", "break_bus", "bus_spy", "call", "domain_id", "ros_env",
+           "set_params", "spin_until", "trigger", "udp_can_rig"]
 
 
 _DOMAINS = itertools.count()
@@ -67,3 +68,58 @@ def udp_can_rig(prefix: str) -> tuple[Path, list[str]]:
     return logs, ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
                   f"device_file:={device_file}"]
 
+
+
+@contextmanager
+def bus_spy(cob_id: int, keep: int = 1000):
+    """A listener on the simulated devices' UDP CAN bus (inside their netns): yields the
+    list of (monotonic time, data as hex) of the frames with ``cob_id``, the last
+    ``keep`` of them, filled by a thread until the block ends."""
+    import threading
+    import time
+
+    import can
+
+    from ehydraulic_control.tools.can_demo import GROUP
+
+    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
+    frames: list[tuple[float, str]] = []
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = spy.recv(0.05)
+            if msg is not None and msg.arbitration_id == cob_id:
+                frames.append((time.monotonic(), bytes(msg.data).hex()))
+                del frames[:-keep]
+
+    reader = threading.Thread(target=listen, daemon=True)
+    reader.start()
+    try:
+        yield frames
+    finally:
+        stop.set()
+        reader.join(1.0)
+        spy.shutdown()
+
+
+def break_bus(bridge, failed_opens: int = 2) -> dict[str, int]:
+    """A CanBridge's bus breaks: every send raises ENOBUFS, and the next ``failed_opens``
+    reopens fail as an adapter that is gone. Returns {"left": reopens still to fail}."""
+    import errno
+
+    failures = {"left": failed_opens}
+    real_open = bridge.open
+
+    def enobufs(*args, **kwargs):
+        raise OSError(errno.ENOBUFS, "No buffer space available")
+
+    def flaky_open():
+        if failures["left"] > 0:
+            failures["left"] -= 1
+            raise ConnectionError("cannot open CAN bus: (test) adapter gone")
+        real_open()
+
+    bridge.network.send_message = enobufs
+    bridge.open = flaky_open
+    return failures

@@ -100,8 +100,8 @@ class RigLoop:
     def on_sample(self, sample) -> None:
         """One cycle: requests, the law, the command; then the monitoring entry."""
         arrived = self.clock()
-        if self._thread != threading.get_ident():  # a new receive thread (a bus reopened)
-            self._thread = threading.get_ident()
+        if self._thread != (ident := threading.get_ident()):  # a new thread (bus reopened)
+            self._thread = ident
             if self.thread_setup is not None:
                 self.thread_setup("loop")
         with self._lock:

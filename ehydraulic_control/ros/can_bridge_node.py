@@ -23,7 +23,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rosgraph_msgs.msg import Clock
@@ -40,6 +39,7 @@ from ehydraulic_control.ros.io import (
     MessageError,
     diagnostic_array,
     diagnostic_status,
+    durations_ms,
     parse_current,
     run_node,
     stamp_to_ns,
@@ -366,11 +366,8 @@ class CanBridgeNode(LifecycleNode):
                 message = self.problem or f"{c.clamped} set-points clamped to ±100 %"
             else:
                 level, message = "OK", "running" if bridge.running else "inactive"
-            trips = [bridge.round_trips.popleft() for _ in range(len(bridge.round_trips))]
-            if trips:  # sample passed on → the command answering it, since the last report
-                p50, p99 = np.percentile(trips, [50.0, 99.0]) * 1e3
-                values |= {"round_trip_ms_p50": f"{p50:.3f}", "round_trip_ms_p99": f"{p99:.3f}",
-                           "round_trip_ms_max": f"{max(trips) * 1e3:.3f}"}
+            # sample passed on → the command answering it, since the last report
+            values |= durations_ms("round_trip", bridge.round_trips)
             if c.unknown_frames or c.wrong_length:
                 values["ignored_frames"] = c.unknown_frames + c.wrong_length
         self._pub_diag.publish(diagnostic_array(

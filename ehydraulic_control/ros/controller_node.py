@@ -49,6 +49,7 @@ from ehydraulic_control.ros.io import (
     MessageError,
     diagnostic_array,
     diagnostic_status,
+    durations_ms,
     joint_state,
     parse_position,
     parse_pressures,
@@ -368,18 +369,21 @@ class ControllerNode(Node):
         """The can_bridge node whose bridge the loop commands (rig_controller)."""
         self._bridge_node = bridge_node
 
+    @property
+    def _bridge(self):
+        """The attached can_bridge node's CanBridge, None while it is not configured."""
+        return getattr(self._bridge_node, "bridge", None)
+
     def _loop_command(self, i_v: float, stamp_ns: int) -> None:
-        bridge = getattr(self._bridge_node, "bridge", None)
-        if bridge is not None:
+        if (bridge := self._bridge) is not None:
             bridge.command(i_v, stamp_ns)
 
     def _loop_hold(self) -> None:
-        bridge = getattr(self._bridge_node, "bridge", None)
-        if bridge is not None:
+        if (bridge := self._bridge) is not None:
             bridge.hold()
 
     def _late_answers(self) -> int:
-        bridge = getattr(self._bridge_node, "bridge", None)
+        bridge = self._bridge
         return bridge.counters.late_answers if bridge is not None else 0
 
     def _publish_cycles(self) -> None:
@@ -427,14 +431,9 @@ class ControllerNode(Node):
                 level, message = "WARN", f"{core.state}; the loop runs without " + \
                     "; ".join(f"{k}: {v}" for k, v in refused.items())
         if self.loop is not None:
-            lat = sorted(self.loop.latencies.popleft() for _ in range(len(self.loop.latencies)))
             values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": self.loop.dropped,
-                       "late_in_a_row": self.loop.late_in_a_row}
-            if lat:
-                values |= {"sample_to_command_ms_p50": f"{lat[len(lat) // 2] * 1e3:.3f}",
-                           "sample_to_command_ms_p99":
-                               f"{lat[min(len(lat) - 1, int(0.99 * len(lat)))] * 1e3:.3f}",
-                           "sample_to_command_ms_max": f"{lat[-1] * 1e3:.3f}"}
+                       "late_in_a_row": self.loop.late_in_a_row,
+                       **durations_ms("sample_to_command", self.loop.latencies)}
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(), [diagnostic_status("controller", level, message,
                                                                 values)]))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 
+import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
@@ -21,6 +22,7 @@ __all__ = [
     "MessageError",
     "diagnostic_array",
     "diagnostic_status",
+    "durations_ms",
     "joint_state",
     "make_executor",
     "parse_current",
@@ -175,6 +177,18 @@ def diagnostic_status(name: str, level: str, message: str, values: Mapping[str, 
     status.hardware_id = hardware_id
     status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
     return status
+
+
+def durations_ms(name: str, seconds) -> dict[str, str]:
+    """``{name}_ms_p50``, ``_p99`` and ``_max`` of the durations [s] queued in ``seconds``
+    (a deque another thread appends to, emptied here), as /diagnostics values; {} when
+    none came since the last report."""
+    taken = [seconds.popleft() for _ in range(len(seconds))]
+    if not taken:
+        return {}
+    p50, p99 = np.percentile(taken, [50.0, 99.0]) * 1e3
+    return {f"{name}_ms_p50": f"{p50:.3f}", f"{name}_ms_p99": f"{p99:.3f}",
+            f"{name}_ms_max": f"{max(taken) * 1e3:.3f}"}
 
 
 def diagnostic_array(stamp: Time, statuses: Iterable[DiagnosticStatus]) -> DiagnosticArray:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ehydraulic_control.tools.processes import (
     NodeProcess,
+    cpu_seconds,
     lifecycle_transitions,
     node_group,
     ros_probe,
@@ -73,13 +74,19 @@ def in_netns(argv: list[str]) -> int | None:
     return subprocess.call(_netns_command(argv), env=env)
 
 
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+def _durations(values: dict[str, str], name: str) -> tuple[float, float, float] | None:
+    """A /diagnostics report's ``{name}_ms_p50/_p99/_max`` (``ros.io.durations_ms``)."""
+    if f"{name}_ms_p99" not in values:
+        return None
+    return tuple(float(values[f"{name}_ms_{q}"]) for q in ("p50", "p99", "max"))
+
+
+def _over_reports(reports: list[tuple[float, float, float]]) -> dict[str, float] | None:
+    """The 1 s reports of a run: the median p50, the worst p99 and the max [ms]."""
+    if not reports:
+        return None
+    return {"p50_median": sorted(r[0] for r in reports)[len(reports) // 2],
+            "p99_worst": max(r[1] for r in reports), "max": max(r[2] for r in reports)}
 
 
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
@@ -203,18 +210,16 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                     recorder_keys.update(values)
                 if s.name == "can_bridge":
                     bridge_reports[0] += 1
-                    if "round_trip_ms_p99" in values:
-                        trips.append(tuple(float(values[f"round_trip_ms_{q}"])
-                                           for q in ("p50", "p99", "max")))
+                    if (reported := _durations(values, "round_trip")) is not None:
+                        trips.append(reported)
                     bridge.update(values, message=s.message,
                                   fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
                     dropped[0] = int(values.get("monitoring_dropped", "0"))
                     gc_ms[0] = float(values.get("gc_ms_max", "0"))
-                    if "sample_to_command_ms_p99" in values:
-                        loop_times.append(tuple(float(values[f"sample_to_command_ms_{q}"])
-                                                for q in ("p50", "p99", "max")))
+                    if (reported := _durations(values, "sample_to_command")) is not None:
+                        loop_times.append(reported)
 
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         procs["recorder"] = NodeProcess(
@@ -277,14 +282,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
 
         t_wall = time.monotonic()
-        cpu0 = {name: _cpu_seconds(p.pid) for name, p in procs.items()}
+        cpu0 = {name: cpu_seconds(p.pid) for name, p in procs.items()}
         # diagnostics come at 1 Hz: this process stays off the 1 kHz path
         limit = max(120.0, 3.0 * duration + 60.0)
         if not spin_until(executor, done, limit, 0.05):
             raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
                                f"in {limit:.0f} s; logs in {logs}")
         wall = time.monotonic() - t_wall
-        cpu = {name: round((_cpu_seconds(p.pid) - cpu0[name]) / wall, 3)
+        cpu = {name: round((cpu_seconds(p.pid) - cpu0[name]) / wall, 3)
                for name, p in procs.items()}
         # the bridge's next 1 Hz diagnostic: its counts at the end of the run
         n_diag = bridge_reports[0]
@@ -313,9 +318,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "delay_samples": delay_samples, "rate_hz": rate, "structure": structure,
               "velocity_estimator": velocity, "sampled_force_loop": sampled,
               "bridge": bridge["message"], "bridge_fault": bridge.get("fault", ""),
-              "round_trip_ms": {"p50_median": sorted(t[0] for t in trips)[len(trips) // 2],
-                                "p99_worst": max(t[1] for t in trips),
-                                "max": max(t[2] for t in trips)} if trips else None,
+              "round_trip_ms": _over_reports(trips),
               "lockstep_misses": int(bridge.get("lockstep_misses", "0")),
               "late_answers": int(bridge.get("late_answers", "0")),
               "longest_wait_ms": int(bridge.get("longest_wait_ms", "0")),
@@ -323,10 +326,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
               "reference": reference, "cpu_share_of_a_core": cpu,
               "monitoring_dropped": dropped[0], "gc_ms_max": gc_ms[0],
-              "sample_to_command_ms": {
-                  "p50_median": sorted(t[0] for t in loop_times)[len(loop_times) // 2],
-                  "p99_worst": max(t[1] for t in loop_times),
-                  "max": max(t[2] for t in loop_times)} if loop_times else None}
+              "sample_to_command_ms": _over_reports(loop_times)}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
     chain = (f"rig_controller (can_bridge and controller in one process, the law in the CAN "

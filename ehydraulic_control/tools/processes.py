@@ -17,7 +17,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["NodeProcess", "node_group", "ros_env", "ros_probe", "spin_until"]
+__all__ = ["NodeProcess", "cpu_seconds", "lifecycle_transitions", "node_group", "ros_env",
+           "ros_probe", "spin_until"]
 
 BIN = Path(sys.executable).parent
 
@@ -115,6 +116,15 @@ def ros_probe(domain: int, name: str = "probe"):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (/proc/PID/stat); 0 once gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def lifecycle_transitions(node, executor, target: str, *transitions: str,

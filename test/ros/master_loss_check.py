@@ -11,17 +11,14 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
-import can
 from diagnostic_msgs.msg import DiagnosticArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from rosutil import udp_can_rig
+from rosutil import bus_spy, udp_can_rig
 
-from ehydraulic_control.tools.can_demo import GROUP
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 
@@ -29,18 +26,6 @@ def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
     logs, bus = udp_can_rig("can-master-loss-")
     out: dict[str, object] = {"consumer_ms": 1000}
-    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
-    emcy: list[tuple[float, str]] = []
-    stop = threading.Event()
-
-    def listen() -> None:
-        while not stop.is_set():
-            msg = spy.recv(0.05)
-            if msg is not None and msg.arbitration_id == 0x081:
-                emcy.append((time.monotonic(), bytes(msg.data).hex()))
-
-    reader = threading.Thread(target=listen, daemon=True)
-    reader.start()
     rig: dict[str, str] = {}
     bridge: dict[str, str] = {}
     history: list[str] = []  # what the diagnostics said, for a failure's message
@@ -55,7 +40,8 @@ def main() -> None:
             history.append(f"{s.name}: {s.message} {values.get('valve_state')} "
                            f"{values.get('status_word', '')} {values.get('sync', '')}")
 
-    with ros_probe(domain, "master_loss_probe") as (node, executor), node_group() as procs:
+    with bus_spy(0x081) as emcy, ros_probe(domain, "master_loss_probe") as (node, executor), \
+            node_group() as procs:  # emcy: the valve's EMCY frames
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         # the plant, and the valve's SYNC watch off: this is the heartbeat's test
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
@@ -86,9 +72,6 @@ def main() -> None:
         out["master_loss"] = rig.get("master_loss")
         out["emcy"] = [data for t, data in emcy if t >= killed]
         procs["virtual_rig"].stop()
-    stop.set()
-    reader.join(1.0)
-    spy.shutdown()
     print(json.dumps(out))
 
 

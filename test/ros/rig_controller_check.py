@@ -11,19 +11,16 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
-import can
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from rosutil import set_params, trigger, udp_can_rig
+from rosutil import bus_spy, set_params, trigger, udp_can_rig
 
-from ehydraulic_control.tools.can_demo import GROUP
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 # the OS refuses what the loop asks for: no CAP_SYS_NICE (SCHED_FIFO), no CAP_IPC_LOCK
@@ -53,20 +50,8 @@ def main() -> None:
                 "level": str(int.from_bytes(s.level, "little") if isinstance(s.level, bytes)
                              else s.level), "message": s.message}
 
-    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
-    rpdo: list[tuple[float, str]] = []  # the valve's RPDO frames: time, data
-    stop = threading.Event()
-
-    def listen() -> None:
-        while not stop.is_set():
-            msg = spy.recv(0.05)
-            if msg is not None and msg.arbitration_id == 0x201:
-                rpdo.append((time.monotonic(), bytes(msg.data).hex()))
-                del rpdo[:-200]
-
-    reader = threading.Thread(target=listen, daemon=True)
-    reader.start()
-    with ros_probe(domain, "rig_probe") as (node, executor), node_group() as procs:
+    with bus_spy(0x201, keep=200) as rpdo, ros_probe(domain, "rig_probe") as (node, executor), \
+            node_group() as procs:  # rpdo: the valve's RPDO frames
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         node.create_subscription(JointState, "/controller/status", keep("status"), 1000)
         node.create_subscription(JointState, "/ehydraulic/servovalve_current",
@@ -122,9 +107,6 @@ def main() -> None:
             "controller", {}).get("state") == "FAULT", 10.0, 0.05) and \
             diagnostics["controller"]["fault_cause"]
         out["exit"] = procs["rig_controller"].stop()
-    stop.set()
-    reader.join(1.0)
-    spy.shutdown()
     print(json.dumps(out))
 
 

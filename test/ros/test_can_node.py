@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import errno
 import shutil
 import tempfile
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rosutil import break_bus
 
 from ehydraulic_control.canopen.devices import load_devices
 from ehydraulic_control.canopen.master import BusSettings
@@ -83,20 +83,7 @@ def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
     assert bridge is not None and bridge.running
     assert _spin(executor, lambda: bridge.counters.samples > 20, 5.0)
 
-    def enobufs(*args, **kwargs):
-        raise OSError(errno.ENOBUFS, "No buffer space available")
-
-    failures = {"left": 2}
-    real_open = bridge.open
-
-    def flaky_open():
-        if failures["left"] > 0:
-            failures["left"] -= 1
-            raise ConnectionError("cannot open CAN bus virtual:nodebus: (test) adapter gone")
-        real_open()
-
-    bridge.network.send_message = enobufs
-    bridge.open = flaky_open
+    failures = break_bus(bridge, failed_opens=2)
     backoffs = []
     assert _spin(executor, lambda: (backoffs.append(node._backoff) or False)
                  or (failures["left"] == 0 and node._backoff == 0.1

@@ -3,7 +3,6 @@ CAN thread, the executor stalled, the bus broken, the interlocks from inside the
 
 from __future__ import annotations
 
-import errno
 import shutil
 import tempfile
 import time
@@ -11,6 +10,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from rosutil import break_bus, spin_until
 
 from ehydraulic_control.canopen.devices import load_devices
 from ehydraulic_control.canopen.master import BusSettings
@@ -60,17 +60,8 @@ def _rig(domain: int, *extra: str, sync_loss_periods: float = 1000.0):
         shutil.rmtree(folder, ignore_errors=True)
 
 
-def _spin(executor, condition, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        executor.spin_once(timeout_sec=0.01)
-    return condition()
-
-
 def _running(bridge, controller, executor) -> None:
-    assert _spin(executor, lambda: controller.core.state == "RUN"
+    assert spin_until(executor, lambda: controller.core.state == "RUN"
                  and controller.loop.cycles > 100, 30.0), (controller.core.state,
                                                            controller.core.fault_cause,
                                                            bridge.problem)
@@ -90,7 +81,7 @@ def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain
         assert during > 20, during  # about 200 at 1 kHz; the loop did not wait for us
         assert controller.core.state == "RUN", controller.core.fault_cause
         bridge.bridge.stop()  # no more cycles: what was buffered is published
-        assert _spin(executor, lambda: not loop._buffer, 5.0)
+        assert spin_until(executor, lambda: not loop._buffer, 5.0)
         assert controller.counters["cycles"] + loop.dropped == loop.cycles, (
             controller.counters, loop.dropped, loop.cycles)
 
@@ -101,16 +92,17 @@ def test_interlocks_trip_from_inside_the_loop(ros_domain):
     with _rig(ros_domain) as (bridge, controller, executor, virtual):
         _running(bridge, controller, executor)
         virtual.cable_break.add("p_b")
-        assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+        assert spin_until(executor, lambda: controller.core.state == "FAULT", 5.0)
         assert "p_b" in controller.core.fault_cause, controller.core.fault_cause
         assert controller.core.status_values()["cause"] == CAUSE_CODES["bad_input"]
-        assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0), bridge.bridge.setpoint
+        assert spin_until(executor, lambda: bridge.bridge.setpoint == 0, 1.0), \
+            bridge.bridge.setpoint
     with _rig(ros_domain, "-p", "limits.tracking_error_max:=1e-6") as (
             bridge, controller, executor, _):
-        assert _spin(executor, lambda: controller.core.state == "FAULT", 30.0)
+        assert spin_until(executor, lambda: controller.core.state == "FAULT", 30.0)
         assert controller.core.status_values()["cause"] == CAUSE_CODES["tracking_error"], \
             controller.core.fault_cause
-        assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0)
+        assert spin_until(executor, lambda: bridge.bridge.setpoint == 0, 1.0)
 
 
 def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
@@ -131,15 +123,15 @@ def test_sensors_that_stop_trip_the_loop_as_stale_data(ros_domain):
         with virtual._lock:  # the devices' SYNC handler waits: no TPDO goes out
             can = bridge.bridge  # a set-point that is not zero: no cycle overwrites it now
             assert can.command(can.devices.valve.rated_current / 2) and can.setpoint != 0
-            assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+            assert spin_until(executor, lambda: controller.core.state == "FAULT", 5.0)
             # announced at once: the valve gets 0 A from the controller, not a watchdog
-            assert _spin(executor, lambda: bridge.bridge.setpoint == 0, 1.0), \
+            assert spin_until(executor, lambda: bridge.bridge.setpoint == 0, 1.0), \
                 bridge.bridge.setpoint
             assert not bridge.bridge.timed_out
         assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"], \
             controller.core.fault_cause
         # and announced on /controller/status, with the cause, as the node does off the loop
-        assert _spin(executor, lambda: any(
+        assert spin_until(executor, lambda: any(
             e["state"] == STATE_CODES["FAULT"] and e["cause"] == CAUSE_CODES["stale_data"]
             and e["i_v"] == 0.0 for e in events), 5.0), events[-3:]
 
@@ -153,32 +145,18 @@ def test_a_bus_error_reopens_the_bus_under_the_loop(ros_domain):
     with _rig(ros_domain, sync_loss_periods=100.0) as (bridge, controller, executor, _):
         _running(bridge, controller, executor)
         can_bridge = bridge.bridge
-
-        def enobufs(*args, **kwargs):
-            raise OSError(errno.ENOBUFS, "No buffer space available")
-
-        failures = {"left": 2}
-        real_open = can_bridge.open
-
-        def flaky_open():
-            if failures["left"] > 0:
-                failures["left"] -= 1
-                raise ConnectionError("cannot open CAN bus: (test) adapter gone")
-            real_open()
-
-        can_bridge.open = flaky_open
-        can_bridge.network.send_message = enobufs
-        assert _spin(executor, lambda: can_bridge.last_bus_error != "", 2.0)
-        assert _spin(executor, lambda: controller.core.state == "FAULT", 5.0)
+        break_bus(can_bridge, failed_opens=2)
+        assert spin_until(executor, lambda: can_bridge.last_bus_error != "", 2.0)
+        assert spin_until(executor, lambda: controller.core.state == "FAULT", 5.0)
         assert controller.core.status_values()["cause"] == CAUSE_CODES["stale_data"]
-        assert _spin(executor, lambda: "FAULT_DISABLED" in can_bridge.fault, 10.0), \
+        assert spin_until(executor, lambda: "FAULT_DISABLED" in can_bridge.fault, 10.0), \
             can_bridge.fault
         response = bridge._on_reset(Trigger.Request(), Trigger.Response())
         assert response.success, response.message
         samples = can_bridge.counters.samples
-        assert _spin(executor, lambda: can_bridge.counters.samples > samples + 20, 5.0)
+        assert spin_until(executor, lambda: can_bridge.counters.samples > samples + 20, 5.0)
         cycles = controller.loop.cycles
-        assert _spin(executor, lambda: controller.loop.cycles > cycles + 20, 5.0)
+        assert spin_until(executor, lambda: controller.loop.cycles > cycles + 20, 5.0)
 
 
 @pytest.mark.parametrize(("params", "refused"), [
@@ -191,4 +169,4 @@ def test_an_os_refusal_is_reported_and_the_loop_runs_on(ros_domain, params, refu
         assert controller.timing.refused.get(refused, "").startswith("refused:"), \
             controller.timing.report
         cycles = controller.loop.cycles
-        assert _spin(executor, lambda: controller.loop.cycles > cycles + 100, 5.0)
+        assert spin_until(executor, lambda: controller.loop.cycles > cycles + 100, 5.0)
