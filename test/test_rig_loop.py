@@ -341,3 +341,65 @@ def test_a_request_that_raises_at_a_cycle_boundary_hands_the_error_back():
     threading.Timer(0.02, lp.cycle).start()
     with pytest.raises(ValueError, match="refused at the boundary"):
         lp.loop.call(bad, timeout=5.0)
+
+
+def _real_clock_loop(idle_s: float) -> tuple[RigLoop, ControllerCore]:
+    core = ControllerCore(RIG, ControllerSettings(structure="pid"))
+    return RigLoop(core, lambda i, ns: None, idle_s=idle_s), core
+
+
+def _sample(k: int) -> Sample:
+    return Sample(T0 + k * 1_000_000, 0.0, 10e6, 10e6, ())
+
+
+def test_a_request_runs_in_the_loops_thread_while_it_cycles_and_in_the_callers_else():
+    loop, _ = _real_clock_loop(idle_s=0.5)
+    here = threading.get_ident()
+    assert loop.call(threading.get_ident) == here  # no cycle yet: at once, in this thread
+    stop = threading.Event()
+
+    def cycles() -> None:
+        k = 0
+        while not stop.is_set():
+            loop.on_sample(_sample(k))
+            k += 1
+            time.sleep(0.005)
+
+    cycler = threading.Thread(target=cycles)
+    cycler.start()
+    try:
+        assert spin_wait(lambda: loop.running, 5.0)
+        assert loop.call(threading.get_ident, timeout=5.0) == cycler.ident
+    finally:
+        stop.set()
+        cycler.join()
+
+
+def test_a_request_waiting_for_a_loop_that_stops_runs_in_the_callers_thread():
+    loop, _ = _real_clock_loop(idle_s=0.05)
+    loop.on_sample(_sample(0))  # running now, and no cycle after it
+    t0 = time.perf_counter()
+    assert loop.call(threading.get_ident, timeout=5.0) == threading.get_ident()
+    assert time.perf_counter() - t0 < 4.0  # once idle, not at the timeout
+
+
+def test_a_request_the_running_loop_never_reaches_times_out():
+    """A loop that counts as running (idle_s longer than the wait) but takes no cycle."""
+    loop, _ = _real_clock_loop(idle_s=5.0)
+    loop.on_sample(_sample(0))
+    ran = []
+    t0 = time.perf_counter()
+    with pytest.raises(TimeoutError, match=r"did not run the request within 0\.2 s"):
+        loop.call(lambda: ran.append(1), timeout=0.2)
+    assert 0.15 <= time.perf_counter() - t0 < 3.0 and ran == []
+    loop.on_sample(_sample(1))  # the cancelled request does not run later either
+    assert ran == []
+
+
+def spin_wait(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.001)
+    return condition()
