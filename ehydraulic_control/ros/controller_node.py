@@ -24,6 +24,7 @@ from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -123,6 +124,11 @@ class ControllerNode(Node):
         self._last_status_ns = 0
         self._idle_period = 1.0 / self.get_parameter("status_idle_hz").value
         self.create_timer(self._idle_period, self._on_idle_timer)
+        # under use_sim_time the node's timers wait for /clock, which a lockstep bridge
+        # starts only once its subscribers are there: a status in wall time until then
+        # lets a recorder match /controller/status before the run's first cycle
+        self.create_timer(self._idle_period, self._on_before_clock_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(0.01, self._on_stale_timer)
         self.create_timer(1.0, self._publish_diagnostics)
         self._log_gains()
@@ -331,6 +337,11 @@ class ControllerNode(Node):
         now = self.get_clock().now()
         if (now.nanoseconds - self._last_status_ns) * 1e-9 >= self._idle_period:
             self._status(now.to_msg(), self.core.status_values())
+
+    def _on_before_clock_timer(self) -> None:
+        """No sim time yet and no cycle: the idle status, stamped 0 (before the run)."""
+        if self.get_clock().now().nanoseconds == 0 and self.counters["cycles"] == 0:
+            self._status(self.get_clock().now().to_msg(), self.core.status_values())
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:

@@ -264,6 +264,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 and node.count_subscribers("/controller/status") >= 1  # the recorder
                 and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
             spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
+            # the recorder has heard the controller's status (its idle status, in wall time
+            # before the sim clock): the run's first status is not lost to DDS matching
+            spin_until(executor, lambda: "count /controller/status" in recorder_keys
+                       or not procs["controller"].running(), 30.0, 0.05)
             procs["can_bridge"] = NodeProcess(
                 "can_bridge", "--ros-args", *bus, "-p", "autostart:=true",
                 "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",

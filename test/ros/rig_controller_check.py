@@ -72,6 +72,10 @@ def main() -> None:
             return sum(s.get("state") == 2.0 for s in status) >= 300
 
         out["ran"] = spin_until(executor, running, 90.0, 0.05)
+        if not out["ran"]:  # what it did instead: its states, and what it said
+            out["states"] = sorted({s.get("state") for s in status} - {None})
+            out["controller_then"] = diagnostics.get("controller", {}).get("message", "")
+            out["bridge_then"] = diagnostics.get("can_bridge", {}).get("message", "")
         k_p = [s["k_p"] for s in status if "k_p" in s][-1]  # the PID reports its own
         ok = set_params(node, executor, "/controller", [Parameter("k_p", value=k_p * 0.5)])
         out["set_ok"] = ok[0].successful

@@ -74,16 +74,8 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
     assert result["lockstep_misses"] == 0, {k: result[k] for k in (
         "lockstep_misses", "late_answers", "longest_wait_ms", "wall_s", "samples",
         "sync_frames", "last_miss", "resent")}
-    # measured: PID max 0.231 vs 0.231 mm; near-IO with the predictor max 1.15 vs 1.15 mm,
-    # RMS 0.358 vs 0.368 mm (its RMS moves by 1 % offline for a 4 ppm change of an input's
-    # scale: held to 4 %; the velocity observer's loop is more sensitive still, so it is
-    # measured in benchmarks/)
-    rms_rel = 0.04 if structure == "io_linearizing" else 0.02
-    assert result["max_abs_error_mm"] == pytest.approx(result["offline_max_abs_error_mm"],
-                                                       rel=0.02), result
-    assert result["rms_error_mm"] == pytest.approx(result["offline_rms_error_mm"],
-                                                   rel=rms_rel), result
     # the first SYNC waited for the recorder: every sample and command is in the bag
+    # (checked first: a lost message would also move the metrics below)
     stamps: dict[str, list[int]] = {}
     between: list[float] = []  # statuses announced between cycles: their states
     for m in read_messages(result["bag"], topics=list(RUN_TOPICS)):
@@ -96,9 +88,19 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                               + m.message.header.stamp.nanosec)
     assert set(between) <= {STATE_CODES["DISABLED"]}, between  # no trip, no stop
     counts = {topic: len(v) for topic, v in stamps.items()}
-    assert len(set(counts.values())) == 1 and counts[RUN_TOPICS[0]] > 500, counts
+    first = {topic: v[0] for topic, v in stamps.items()}
+    assert len(set(counts.values())) == 1 and counts[RUN_TOPICS[0]] > 500, (counts, first)
     for topic, v in stamps.items():
         assert np.all(np.diff(v) == 1_000_000), topic  # one per SYNC, none missing
+    # measured: PID max 0.231 vs 0.231 mm; near-IO with the predictor max 1.15 vs 1.15 mm,
+    # RMS 0.358 vs 0.368 mm (its RMS moves by 1 % offline for a 4 ppm change of an input's
+    # scale: held to 4 %; the velocity observer's loop is more sensitive still, so it is
+    # measured in benchmarks/)
+    rms_rel = 0.04 if structure == "io_linearizing" else 0.02
+    assert result["max_abs_error_mm"] == pytest.approx(result["offline_max_abs_error_mm"],
+                                                       rel=0.02), result
+    assert result["rms_error_mm"] == pytest.approx(result["offline_rms_error_mm"],
+                                                   rel=rms_rel), result
 
 
 def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
@@ -163,7 +165,7 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     takes a parameter at a cycle boundary, refuses a bad one, answers a service, and
     publishes every cycle with its sample's stamp."""
     seen = _netns([sys.executable, str(HERE / "rig_controller_check.py")], ros_domain)
-    assert seen["ran"], seen
+    assert seen["ran"], {k: seen.get(k) for k in ("states", "controller_then", "bridge_then")}
     assert seen["set_ok"] and seen["applied"], seen
     assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
     assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
