@@ -55,14 +55,14 @@ def test_tune_inverse_and_forward(capsys):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["tune", "--pole", "-250", "--mass", "11.12"], "'-250' must be positive"),
-    (["tune", "--pole", "0", "--mass", "11.12"], "'0' must be positive"),
+    (["tune", "--pole", "-250", "--mass", "11.12"], "'-250' must be > 0 and <= 100000 rad/s"),
+    (["tune", "--pole", "0", "--mass", "11.12"], "'0' must be > 0"),
     (["tune", "--pole", "abc", "--mass", "11.12"], "'abc' is not a number"),
-    (["tune", "--pole", "250"], "missing --mass"),
     (["tune", "--mass", "11.12"], "give exactly one of"),
     (["tune", "--k1", "1", "--k2", "1", "--mass", "2"], "--k1, --k2 and --k3 go together"),
     (["tune", "--k1", "1e9", "--k2", "1", "--k3", "1", "--mass", "2"], "unstable"),
-    (["simulate", "--control-rate", "-5"], "'-5' must be positive"),
+    (["simulate", "--control-rate", "-5"], "'-5' must be >= 10 and <= 20000 Hz"),
+    (["simulate", "--control-rate=-5"], "'-5' must be >= 10 and <= 20000 Hz"),
     (["simulate", "--rig", "/nonexistent/rig.yaml"], "cannot read"),
     (["simulate", "--structure", "fuzzy"], "invalid choice: 'fuzzy'"),
 ])
@@ -110,3 +110,143 @@ def test_tune_at_a_rate_and_delay(capsys):
     code, _, err = _run(capsys, "tune", "--pole", "250", "--mass", "11.12", "--rate", "1000",
                         "--delay", "-3")
     assert code == 2 and "--delay" in err
+
+
+def test_tune_takes_the_packaged_rigs_mass_as_its_help_says(capsys):
+    code, out, _ = _run(capsys, "tune", "--pole", "250")
+    assert code == 0 and out.startswith("m_p = 11.12 kg")
+    _, helptext, _ = _run_help(capsys, "tune")
+    assert "the rig file's" in helptext and "config/rig.yaml" in helptext
+
+
+def _run_help(capsys, *argv):
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "--help"])
+    out, err = capsys.readouterr()
+    return exit_info.value.code, out, err
+
+
+# the bad input of a first contact (issue: first contact): each one line, exit 2, and
+# the line names the option, the value and the rule
+@pytest.mark.parametrize(("argv", "message"), [
+    (["sweep", "--pole", "abc"], "argument --pole: 'abc' is not a number"),
+    (["sweep", "--pole", "0"], "argument --pole: '0' must be positive"),
+    (["sweep", "--pole=-250"], "argument --pole: '-250' must be positive"),
+    (["sweep", "--vary", "k_o", "--factors", "abc"], "argument --factors: 'abc' is not a"),
+    (["sweep", "--pole", "-100:200:50"], "goes after '=': --pole=-100:200:50"),
+    (["sweep", "--pole=-100:200:50"], "'-100:200:50' needs 0 < START <= STOP"),
+    (["sweep", "--vary", "k_o", "--pole", "100:200:50"], "not a range (3 poles)"),
+    (["sweep", "--factors", "1:2:1"], "--factors only acts with --vary"),
+    (["sweep", "--pole", "1:1e9:1"], "at most 1001"),
+    (["demo", "--domain", "500"], "--domain 500 is outside 0..232"),
+    (["demo", "--domain", "x"], "--domain 'x' is not an integer"),
+    (["simulate", "--amplitude", "10"], "x_d reaches 10 m, beyond the soft limits [-0.07, "
+     "0.07] m; positions are in metres (10 mm is 0.01 m)"),
+    (["simulate", "--offset", "0.2"], "--offset 0.2): x_d reaches 0.21 m, beyond the soft"),
+    (["simulate", "--reference", "sine", "--amplitude", "-0.08"], "x_d reaches 0.08 m"),
+    (["simulate", "--initial-position", "0.5"], "--initial-position 0.5 m is outside"),
+    (["simulate", "--reference", "segments"], "needs --segments TARGET:DURATION"),
+    (["simulate", "--reference", "segments", "--segments", "0.01"], "must be TARGET:DURATION"),
+    (["simulate", "--reference", "segments", "--segments", "0.1:0.2"], "x_d reaches 0.1 m"),
+    (["simulate", "--frequency", "3"], "--frequency does not act on --reference tanh_step"),
+    (["simulate", "--reference", "sine", "--frequency", "600"], "below half the control"),
+    (["simulate", "--reference", "chirp", "--rise-time", "0.1"], "--rise-time does not act"),
+    (["simulate", "--structure", "pid", "--pole", "100"], "--pole sets the model-based laws"),
+    (["simulate", "--pid-p", "3"], "--pid-p only acts with --structure pid"),
+    (["simulate", "--structure", "cascade", "--cutoff-hz", "50"], "only acts with "
+     "--derivative numerical"),
+    (["simulate", "--derivative", "numerical"], "only acts with --structure cascade"),
+    (["simulate", "--duration", "1e9"], "'1e9' must be > 0 and <= 60 s"),
+    (["simulate", "--dur", "1"], "unrecognized arguments: --dur"),  # no abbreviations
+    (["tune", "--pole", "250", "--delay", "1"], "--delay only acts with --rate"),
+    (["tune", "--pole", "250", "--sampled"], "--sampled only acts with --rate"),
+    (["tune", "--pole", "250", "--rate", "1e9"], "'1e9' must be >= 10 and <= 20000 Hz"),
+    (["tune", "--pole", "250", "--rate", "1000", "--delay", "30"], "'30' must be 0..20"),
+    (["paper", "--rate", "1e6"], "must be >= 1000 and <= 20000 Hz"),
+    (["param", "set", "/controller", "k_p"], "param set takes NODE NAME VALUE"),
+    (["param", "list", "/controller", "k_p"], "param list takes NODE only"),
+    (["param", "get", "/controller", "k_p", "--domain", "999"], "--domain 999 is outside"),
+    (["param", "set", "/controller", "k_p", "{a: 1}"], "is a mapping"),
+])
+def test_first_contact_mistakes_are_one_line_exit_2(capsys, argv, message):
+    code, _, err = _run(capsys, *argv)
+    assert code == 2, err
+    assert message in err, err
+    assert err.count("\n") == 1 and err.startswith(f"ehydraulic {argv[0]}: error:"), err
+
+
+def test_version_bare_command_and_help(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == "ehydraulic 0.1.0"
+    code, out, err = _run(capsys)  # bare: the help, not an error
+    assert code == 0 and err == "" and out.startswith("usage: ehydraulic")
+    from ehydraulic_control.tools.cli import build_parser
+
+    names = next(a for a in build_parser()._actions if a.dest == "command").choices
+    assert set(names) == {"tune", "simulate", "compare", "demo", "analyze", "paper", "sweep",
+                          "recover", "param"}
+    for name in names:  # every subcommand listed with its help line, each help works
+        assert f"    {name}" in out, name
+        code, text, _ = _run_help(capsys, name)
+        assert code == 0 and text.startswith(f"usage: ehydraulic {name}")
+    _, text, _ = _run_help(capsys, "simulate")
+    assert "--control-rate CONTROL_RATE" in text and "(default: 1000.0)" in text
+    assert "(default: tanh_step)" in text and "(default: None)" not in text
+
+
+def test_files_are_named_for_what_they_are(capsys, tmp_path):
+    from mcap.writer import Writer
+
+    text = tmp_path / "notes.txt"
+    text.write_text("hello\n")
+    yaml_file = tmp_path / "rig.yaml"
+    yaml_file.write_text("m_p: 11.12\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    json_bag = tmp_path / "json.mcap"
+    with open(json_bag, "wb") as f:  # an MCAP file, but not ROS 2's
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("s", "jsonschema", b"{}")
+        channel = w.register_channel("/x", "json", schema)
+        w.add_message(channel, 1, b"{}", 1)
+        w.finish()
+    cases = [(tmp_path, "is a directory: give one .mcap file"),
+             (text, "is not an MCAP bag: it is a text file"),
+             (yaml_file, "is not an MCAP bag: it is a YAML file"),
+             (empty, "is not an MCAP bag: it is an empty file"),
+             (json_bag, "is an MCAP file with no ROS 2 channels (message encodings: json")]
+    for path, message in cases:
+        code, _, err = _run(capsys, "analyze", str(path))
+        assert code == 2 and message in err and err.count("\n") == 1, (path, err)
+    out = tmp_path / "recovered.mcap"
+    for path in (text, yaml_file, tmp_path):
+        code, _, err = _run(capsys, "recover", str(path), "-o", str(out))
+        assert code == 2 and ("MCAP" in err or "directory" in err), err
+        assert not out.exists()  # nothing written
+
+
+def test_compare_plot_overlays_the_structures(capsys, tmp_path):
+    png = tmp_path / "compare.png"
+    code, out, _ = _run(capsys, "compare", "--duration", "0.05", "--out-dir", str(tmp_path),
+                        "--plot", str(png))
+    assert code == 0 and f"plot: {png}" in out
+    assert png.stat().st_size > 20_000
+
+
+def test_param_value_is_read_as_ros2_param_set_reads_it():
+    from rclpy.parameter import Parameter
+
+    from ehydraulic_control.tools.param import parameter_from_text
+
+    cases = {"0.5": (Parameter.Type.DOUBLE, 0.5), "3": (Parameter.Type.INTEGER, 3),
+             "1e5": (Parameter.Type.DOUBLE, 1e5), "true": (Parameter.Type.BOOL, True),
+             "io_linearizing": (Parameter.Type.STRING, "io_linearizing"),
+             "[1, 2.5]": (Parameter.Type.DOUBLE_ARRAY, [1.0, 2.5])}
+    for text, (kind, value) in cases.items():
+        p = parameter_from_text("x", text)
+        assert p.type_ == kind and p.value == value, text
+    for bad in ("[1, a]", "{a: 1}", ""):
+        with pytest.raises(ValueError):
+            parameter_from_text("x", bad)

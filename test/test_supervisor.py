@@ -12,7 +12,7 @@ from ehydraulic_control.controller.settings import (
     ReferenceSettings,
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
-from ehydraulic_control.core.laws import CascadeGains
+from ehydraulic_control.core.laws import CascadeGains, GainError
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
 
@@ -79,3 +79,27 @@ def test_force_gain_check_judges_the_sampled_pole():
     fast = ControllerSettings(structure="force", gains=CascadeGains(900.0, 6.95e5, 5560.0),
                               control_rate=RATE)
     assert "k_o <= 500" in gain_check(rig, fast)
+
+
+def test_a_reference_beyond_the_soft_limits_is_refused_where_it_would_start():
+    """The command line's reach check (core.reference.reach_problem), on the controller:
+    settings refuse a move wider than the limits; start refuses one that would leave them
+    from where the piston is, and stays in HOLD with the valve held."""
+    with pytest.raises(GainError, match=r"x_d moves over 0\.2 m, more than the soft limits"):
+        ControllerSettings(reference=ReferenceSettings(amplitude=0.2))
+    with pytest.raises(GainError, match=r"moves over 0\.16 m"):  # a sine: 2 |A|
+        ControllerSettings(reference=ReferenceSettings(type="sine", amplitude=0.08))
+    ControllerSettings(structure="force", reference=ReferenceSettings(amplitude=0.2))  # N
+    rig = default_rig()
+    settings = ControllerSettings(reference=ReferenceSettings(amplitude=0.05))
+    core = ControllerCore(rig, settings)
+    sim = PlantSimulator(rig, 1.0 / RATE, initial_position=0.03)
+    _loop(core, sim, 2)
+    assert core.enable()[0]
+    ok, message = core.start()  # 0.03 + 0.05 m > 0.07 m
+    assert not ok and "start refused from x_p = 0.03" in message, message
+    assert "x_d reaches 0.08" in message and "beyond the soft limits [-0.07, 0.07] m" in message
+    assert core.state == "HOLD"
+    core.apply(ControllerSettings(reference=ReferenceSettings(amplitude=-0.05)))
+    ok, message = core.start()  # 0.03 − 0.05 m: inside
+    assert ok and core.state == "RUN", message

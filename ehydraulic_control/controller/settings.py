@@ -136,9 +136,14 @@ class ControllerSettings:
         except ValueError as exc:
             raise GainError(str(exc)) from None
         try:
-            self.reference.build(0.0)
+            low, high = self.reference.build(0.0).span()
         except ReferenceError as exc:
             raise GainError(f"reference: {exc}") from None
+        width = self.limits.position_max - self.limits.position_min
+        if self.structure != "force" and high - low > width:  # from any start: start() checks
+            raise GainError(f"reference: x_d moves over {high - low:g} m, more than the soft "
+                            f"limits allow ({self.limits.position_min:g} to "
+                            f"{self.limits.position_max:g} m); positions are in metres")
         if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 20):
             raise GainError(f"delay_samples = {self.delay_samples!r} must be 0..20")
         if not (math.isfinite(self.k_i) and self.k_i >= 0.0):

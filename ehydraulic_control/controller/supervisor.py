@@ -22,7 +22,7 @@ from typing import NamedTuple
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.core.laws import ControlOutput, Measurement, ReferenceSample
 from ehydraulic_control.core.limits import saturate
-from ehydraulic_control.core.reference import Hold
+from ehydraulic_control.core.reference import Hold, reach_problem
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
@@ -136,8 +136,12 @@ class ControllerCore:
             self._ref = self.settings.reference.build(self._last_F, force=True)
             where = f"F_p = {self._last_F:.1f} N"
         else:
-            self._ref = self.settings.reference.build(self._last_x)
+            reference = self.settings.reference.build(self._last_x)
+            lim = self.settings.limits
             where = f"x_p = {self._last_x:.6f} m"
+            if problem := reach_problem(reference, lim.position_min, lim.position_max):
+                return False, f"start refused from {where}: {problem}"
+            self._ref = reference
         self._ref_t0 = self._last_t
         self.state = "RUN"
         return True, f"RUN {self.settings.reference.type} from {where}"

@@ -24,6 +24,7 @@ __all__ = [
     "Sine",
     "TanhStep",
     "make_reference",
+    "reach_problem",
 ]
 
 #: 10–90 % rise time of ½(1 + tanh(u)) in units of its time constant: 2 artanh(0.8).
@@ -60,6 +61,10 @@ class Hold:
     def __call__(self, t: float) -> ReferenceSample:
         return ReferenceSample(self.offset, 0.0, 0.0, 0.0)
 
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]."""
+        return self.offset, self.offset
+
 
 @dataclass(frozen=True)
 class TanhStep:
@@ -90,6 +95,11 @@ class TanhStep:
             half * (-2.0 * s * c) / tau**2,
             half * c * (6.0 * s * s - 2.0) / tau**3,
         )
+
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]: the offset and offset + A."""
+        return min(self.offset, self.offset + self.amplitude), \
+            max(self.offset, self.offset + self.amplitude)
 
 
 @dataclass(frozen=True)
@@ -138,6 +148,10 @@ class Chirp:
             -a * c * dphi**3 - 3.0 * a * s * dphi * ddphi,
         )
 
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]: offset ± |A|."""
+        return self.offset - abs(self.amplitude), self.offset + abs(self.amplitude)
+
 
 @dataclass(frozen=True)
 class Sine:
@@ -156,6 +170,10 @@ class Sine:
 
     def __call__(self, t: float) -> ReferenceSample:
         return self._chirp(t)  # type: ignore[attr-defined]
+
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]: offset ± |A|."""
+        return self._chirp.span()  # type: ignore[attr-defined]
 
 
 def _septic(u: float) -> tuple[float, float, float, float]:
@@ -209,6 +227,11 @@ class Segments:
                                        delta * dds / duration**2, delta * ddds / duration**3)
             previous = target
         return ReferenceSample(previous, 0.0, 0.0, 0.0)
+
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]: the smoothstep never passes its ends."""
+        points = [self.offset, *(target for target, _ in self.segments)]
+        return min(points), max(points)
 
 
 class SetpointPrefilter:
@@ -271,3 +294,22 @@ def make_reference(kind: str, *, amplitude: float = 0.01, offset: float = 0.0,
     if kind == "segments":
         return Segments(tuple(segments), offset) if segments else Segments(offset=offset)
     raise ReferenceError(f"reference type {kind!r} must be one of {REFERENCE_TYPES}")
+
+
+def reach_problem(reference: Hold | TanhStep | Sine | Chirp | Segments, low: float,
+                  high: float, what: str = "the soft limits") -> str:
+    """Why ``reference`` would leave [low, high] [m]; empty when it stays inside.
+
+    The one check of a reference's reach, for the command line and the
+    controller; a value far out that fits once read as millimetres gets that
+    hint.
+    """
+    lowest, highest = reference.span()
+    if low <= lowest and highest <= high:
+        return ""
+    worst = highest if highest > high else lowest
+    hint = ""
+    if abs(worst) > 5.0 * max(abs(low), abs(high)) and low <= lowest * 1e-3 \
+            and highest * 1e-3 <= high:  # far out, and it fits as millimetres
+        hint = f"; positions are in metres ({worst:g} mm is {worst * 1e-3:g} m)"
+    return (f"x_d reaches {worst:g} m, beyond {what} [{low:g}, {high:g}] m{hint}")

@@ -22,9 +22,9 @@ from ehydraulic_control.core.metrics import (
     step_metrics,
     tracking_metrics,
 )
-from ehydraulic_control.data.bag import BagError, RecoveryReport, read_messages
+from ehydraulic_control.data.bag import BagError, RecoveryReport, check_bag_file, read_messages
 
-__all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "report",
+__all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "plot_overlay", "report",
            "segment_metrics", "segments"]
 
 STATUS_TOPIC = "/controller/status"
@@ -79,8 +79,7 @@ def _series(rows: list[tuple[float, dict[str, float]]]) -> tuple[np.ndarray, dic
 def load_run(path: str | os.PathLike, node_name: str = "/controller",
              progress: bool = False) -> RunData:
     """Load the controller status, pressures and gain changes of the bag at ``path``."""
-    if not Path(path).is_file():
-        raise BagError(f"{path}: no such file")
+    check_bag_file(path)  # a directory, a text file: said as such
     report = RecoveryReport()
     status_rows: list[tuple[float, dict[str, float]]] = []
     pressure_rows: list[tuple[float, dict[str, float]]] = []
@@ -261,6 +260,43 @@ def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None) ->
         if a.get_legend_handles_labels()[0]:
             a.legend(loc="upper right", fontsize=8)
     title = Path(run.path).name + (" (truncated: the readable part)" if run.truncated else "")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_overlay(traces: dict[str, dict[str, np.ndarray]], path: str | os.PathLike,
+                 i_rated: float | None = None, title: str = "") -> None:
+    """Several runs of one reference overlaid: x_d and each x_p, e, i_v, F_p.
+
+    ``traces`` maps a label (a structure) to arrays ``t``, ``x_d``, ``x_p``,
+    ``i_v`` and ``F_p`` (SI units).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    first = next(iter(traces.values()))
+    ax[0].plot(first["t"], first["x_d"] * 1e3, color="k", lw=1.0, ls="--", label="x_d")
+    for n, (label, tr) in enumerate(traces.items()):
+        # equivalent laws draw the same curve: a wide solid line under a dashed one
+        style = {"color": f"C{n}", "lw": (3.0, 1.4, 1.0)[n % 3], "ls": ("-", "--", "-")[n % 3]}
+        ax[0].plot(tr["t"], tr["x_p"] * 1e3, label=f"x_p {label}", **style)
+        ax[1].plot(tr["t"], (tr["x_p"] - tr["x_d"]) * 1e3, label=label, **style)
+        ax[2].plot(tr["t"], tr["i_v"] * 1e3, label=label, **style)
+        ax[3].plot(tr["t"], tr["F_p"] * 1e-3, label=label, **style)
+    if i_rated:
+        for sign in (1, -1):
+            ax[2].axhline(sign * i_rated * 1e3, color="k", lw=0.5, ls=":")
+    for a, unit in zip(ax, ("position [mm]", "e = x_p − x_d [mm]", "i_v [mA] (±i_rated)",
+                            "F_p [kN]"), strict=True):
+        a.set_ylabel(unit)
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
+    ax[-1].set_xlabel("time [s]")
     ax[0].set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -29,12 +29,14 @@ from mcap.writer import CompressionType, Writer
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE",
+    "MCAP_MAGIC",
     "BagError",
     "BagMessage",
     "BagWriter",
     "RecoveryReport",
     "SequenceGaps",
     "TopicCounts",
+    "check_bag_file",
     "message_definition",
     "qos_profiles_yaml",
     "read_messages",
@@ -329,6 +331,37 @@ class RecoveryReport:
     per_topic: dict[str, int] = field(default_factory=dict)
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_bag_file(path: str | os.PathLike) -> Path:
+    """``path`` as a Path when it is an MCAP file; else a BagError that says what it is."""
+    path = Path(path)
+    if path.is_dir():
+        inside = sorted(path.glob("*.mcap"))
+        hint = f" (it holds {len(inside)}: e.g. {inside[-1]})" if inside else ""
+        raise BagError(f"{path} is a directory: give one .mcap file{hint}")
+    if not path.is_file():
+        raise BagError(f"{path}: no such file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise BagError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if head != MCAP_MAGIC:
+        if not head:
+            what = "an empty file"
+        elif path.suffix.lower() in (".yaml", ".yml"):
+            what = "a YAML file"
+        elif head.isascii() and all(c >= 9 for c in head):
+            what = "a text file"
+        else:
+            what = f"a file that begins {head!r}"
+        raise BagError(f"{path} is not an MCAP bag: it is {what} (an MCAP file begins "
+                       f"with the bytes {MCAP_MAGIC!r})")
+    return path
+
+
 def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
     """Records of ``path`` up to the first damaged one (noted in ``report``)."""
     try:
@@ -350,9 +383,7 @@ def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
 
 def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoveryReport:
     """Copy every readable message of ``src`` (e.g. after SIGKILL) into a valid bag ``dst``."""
-    src, dst = Path(src), Path(dst)
-    if not src.is_file():
-        raise BagError(f"{src}: no such file")
+    src, dst = check_bag_file(src), Path(dst)
     report = RecoveryReport()
     try:
         out_file = open(dst, "xb")
@@ -403,9 +434,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None,
     """
     from mcap_ros2.decoder import DecoderFactory
 
-    path = Path(path)
-    if not path.is_file():
-        raise BagError(f"{path}: no such file")
+    path = check_bag_file(path)
     wanted = set(topics) if topics is not None else None
     report = report if report is not None else RecoveryReport()
     factory = DecoderFactory()
@@ -431,3 +460,7 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | None = None,
             report.messages += 1
             yield BagMessage(channel.topic, record.log_time,
                              decoders[record.channel_id](record.data))
+    if channels and not any(c.message_encoding == "cdr" for c in channels.values()):
+        encodings = sorted({c.message_encoding for c in channels.values()})
+        raise BagError(f"{path} is an MCAP file with no ROS 2 channels (message encodings: "
+                       f"{', '.join(encodings)}; ROS 2 writes cdr)")

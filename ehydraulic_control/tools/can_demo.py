@@ -31,6 +31,7 @@ from pathlib import Path
 from ehydraulic_control.tools.processes import (
     NodeProcess,
     cpu_seconds,
+    domain_id,
     lifecycle_transitions,
     node_group,
     ros_probe,
@@ -169,7 +170,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.data.analysis import load_run, segment_metrics
 
-    domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
+    domain = domain_id(None)
     # Four Python processes at 1 kHz on a small machine: the EventsExecutor keeps the
     # controller answering sooner (the bridge and the recorder keep their own).
     os.environ.setdefault("EHYDRAULIC_EXECUTOR", "events")
@@ -398,6 +399,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.loop == "rig" and args.sync != "periodic":
         parser.error("--sync lockstep needs --loop topics: the rig loop runs on the rig's "
                      "periodic SYNC")
+    if os.environ.get(NETNS_MARK) != "1":  # checked once, before the namespace
+        try:
+            domain_id(None)
+        except ValueError as exc:
+            parser.error(str(exc))
     code = in_netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", *argv])
     if code is not None:
         return code

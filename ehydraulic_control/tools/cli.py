@@ -1,7 +1,8 @@
 """The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, sweep,
-recover.
+recover, param.
 
-Bad input gives one line on stderr and exit code 2.
+Bad input gives one line on stderr, naming the option, the value and the rule, and
+exit code 2 (docs/cli.md).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ehydraulic_control.core.law_registry import (
@@ -19,7 +20,12 @@ from ehydraulic_control.core.law_registry import (
     make_position_law,
 )
 from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
-from ehydraulic_control.core.reference import REFERENCE_TYPES, ReferenceError, make_reference
+from ehydraulic_control.core.reference import (
+    REFERENCE_TYPES,
+    ReferenceError,
+    make_reference,
+    reach_problem,
+)
 from ehydraulic_control.core.rig import RigParameterError, RigParameters, load_rig, rig_or_default
 from ehydraulic_control.core.tuning import (
     Decomposition,
@@ -31,17 +37,54 @@ from ehydraulic_control.core.tuning import (
 )
 from ehydraulic_control.data.bag import BagError
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
+
+VERSION = "0.1.0"  # as setup.py and package.xml
+DESCRIPTION = ("Nonlinear position control of a servo-hydraulic rig: tuning, offline "
+               "simulation, the ROS demo, analysis of recorded runs, live parameters.")
+
+# the bounds of the command line's numbers (docs/cli.md): beyond them a run is either
+# meaningless or takes longer than anyone waits for
+RATE_HZ = (10.0, 20000.0)
+DURATION_S = 60.0
+POLE_MAX = 1e5  # rad/s
 
 
 class UsageError(Exception):
     """Bad command-line input: printed as one line, exit code 2."""
 
 
+class _Help(argparse.HelpFormatter):
+    """Help with each option's default, where it has one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("%(default)" not in text and action.default not in (None, False,
+                                                                argparse.SUPPRESS)
+                and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
+_ARGV: list[str] = []  # this call's argv: the hint for a value that begins with '-'
+
+
 class _Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line and exit 2."""
+    """ArgumentParser whose errors are one line and exit 2; no abbreviated options."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
+        if message.endswith("expected one argument") or "expected 3 arguments" in message:
+            option = message.split(":")[0].removeprefix("argument ").split("/")[-1]
+            if option in _ARGV:
+                after = _ARGV[_ARGV.index(option) + 1:][:1]
+                if after and after[0].startswith("-") and after[0][1:2].isdigit():
+                    message += (f" (a value that begins with '-' goes after '=': "
+                                f"{option}={after[0]})")
         raise UsageError(message)
 
 
@@ -60,6 +103,97 @@ def _positive(text: str) -> float:
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} must be positive")
     return value
+
+
+def _bounded(low: float, high: float, unit: str, *, above: bool = False
+             ) -> Callable[[str], float]:
+    """A converter to a number in [low, high] (``above``: in (low, high])."""
+    def convert(text: str) -> float:
+        value = _number(text)
+        if value > high or value < low or (above and value == low):
+            rule = f"> {low:g}" if above else f">= {low:g}"
+            raise argparse.ArgumentTypeError(f"{text!r} must be {rule} and <= {high:g} {unit}")
+        return value
+    convert.__name__ = "number"
+    return convert
+
+
+def _integer(low: int, high: int, unit: str) -> Callable[[str], int]:
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r} must be {low}..{high} {unit}")
+        return value
+    convert.__name__ = "integer"
+    return convert
+
+
+_rate = _bounded(*RATE_HZ, "Hz")
+_duration = _bounded(0.0, DURATION_S, "s", above=True)
+_pole = _bounded(0.0, POLE_MAX, "rad/s", above=True)
+
+
+def _range(text: str):
+    """START:STOP:STEP, or one positive number."""
+    from ehydraulic_control.tools.sweep import parse_range
+
+    if ":" not in text:
+        return [_positive(text)]
+    try:
+        return parse_range(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _segments(text: str) -> tuple[tuple[float, float], ...]:
+    """TARGET:DURATION,... [m, s], the targets from the start position."""
+    out = []
+    for n, item in enumerate(text.split(",")):
+        parts = item.split(":")
+        if len(parts) != 2:
+            raise argparse.ArgumentTypeError(
+                f"segment {n} {item!r} must be TARGET:DURATION (m:s), e.g. 0.01:0.2")
+        try:
+            target, duration = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"segment {n} {item!r}: not numbers") from None
+        if not (math.isfinite(target) and math.isfinite(duration) and duration > 0.0):
+            raise argparse.ArgumentTypeError(
+                f"segment {n} {item!r}: a finite target and a positive duration")
+        out.append((target, duration))
+    return tuple(out)
+
+
+def _given(args: argparse.Namespace) -> set[str]:
+    """The options this call's argv gave (by their dest), not defaulted."""
+    actions = args.parser._option_string_actions  # argparse keeps no other record
+    given = set()
+    for token in _ARGV:
+        if token == "--":
+            break
+        action = actions.get(token.split("=", 1)[0]) if token.startswith("-") else None
+        if action is not None:
+            given.add(action.dest)
+    return given
+
+
+def _option(args: argparse.Namespace, dest: str) -> str:
+    """The option string of ``dest`` (its long form)."""
+    for action in args.parser._actions:
+        if action.dest == dest and action.option_strings:
+            return action.option_strings[-1]
+    return dest
+
+
+def _refuse_unused(args: argparse.Namespace, unused: dict[str, str]) -> None:
+    """Options given that this call would ignore: refused, with what to add."""
+    given = _given(args)
+    for dest, why in unused.items():
+        if dest in given:
+            raise UsageError(f"{_option(args, dest)} {why}")
 
 
 # ------------------------------------------------------------------ tune
@@ -87,14 +221,17 @@ def _print_table(decompositions: list[Decomposition], m_p: float) -> None:
 
 
 def _mass(args: argparse.Namespace) -> float:
+    """--mass, else the rig file's m_p (the packaged rig without --rig)."""
     if args.mass is not None:
         return args.mass
-    if args.rig is not None:
-        return load_rig(args.rig).m_p
-    raise UsageError("missing --mass M (kg) or --rig FILE")
+    return load_rig(args.rig).m_p if args.rig is not None else rig_or_default(None).m_p
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
+    if args.rate is None:
+        _refuse_unused(args, {d: "only acts with --rate: add --rate HZ to check the gains "
+                              "at a control rate" for d in ("delay", "structure", "sampled",
+                                                            "no_predictor", "k_i")})
     modes = [args.pole is not None, args.poles is not None,
              any(v is not None for v in (args.k1, args.k2, args.k3)),
              any(v is not None for v in (args.k_o, args.k_p, args.k_v))]
@@ -142,8 +279,6 @@ def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, 
     rig = rig_or_default(args.rig)
     if args.mass is not None:
         rig = rig.replace(m_p=args.mass)
-    if not 0 <= args.delay <= 20:
-        raise UsageError(f"--delay {args.delay} must be 0..20 samples")
     settings = ControllerSettings(structure=args.structure, gains=gains,
                                   control_rate=args.rate,
                                   delay_samples=0 if args.no_predictor else args.delay,
@@ -187,11 +322,64 @@ def _pid_from_args(args: argparse.Namespace, rig: RigParameters) -> PIDGains:
     )
 
 
+#: the reference options each reference type uses
+REFERENCE_OPTIONS = {
+    "tanh_step": ("amplitude", "offset", "start_time", "rise_time"),
+    "sine": ("amplitude", "offset", "frequency"),
+    "chirp": ("amplitude", "offset", "frequency", "f1", "chirp_duration"),
+    "hold": ("offset",),
+    "segments": ("offset", "segments"),
+}
+PID_OPTIONS = ("pid_p", "pid_i", "pid_d", "pid_ff", "anti_windup")
+MODEL_OPTIONS = ("pole", "k_o", "k_p", "k_v", "sign_rule", "derivative", "cutoff_hz")
+
+
 def _reference_from_args(args: argparse.Namespace):
+    segments = tuple((args.offset + target, d) for target, d in args.segments or ())
     return make_reference(args.reference, amplitude=args.amplitude, offset=args.offset,
                           start_time=args.start_time, rise_time=args.rise_time,
                           frequency=args.frequency, f1=args.f1,
-                          duration=args.chirp_duration)
+                          duration=args.chirp_duration, segments=segments)
+
+
+def _check_sim_options(args: argparse.Namespace, structure: str | None) -> None:
+    """Refuse what the run would ignore or what no rig can do (``structure`` None: all)."""
+    from ehydraulic_control.controller.settings import InterlockLimits
+
+    kind = args.reference
+    users = {d: [k for k, used in REFERENCE_OPTIONS.items() if d in used]
+             for used in REFERENCE_OPTIONS.values() for d in used}
+    _refuse_unused(args, {d: f"does not act on --reference {kind} (it acts on "
+                          f"{', '.join(users[d])})"
+                          for d in users if d not in REFERENCE_OPTIONS[kind]})
+    if kind == "segments" and args.segments is None:
+        raise UsageError("--reference segments needs --segments TARGET:DURATION,... "
+                         "(targets [m] from --offset, durations [s]), e.g. 0.01:0.2,0:0.2")
+    if structure == "pid":
+        _refuse_unused(args, {d: "sets the model-based laws; --structure pid takes "
+                              "--pid-p, --pid-i, --pid-d, --pid-ff" for d in MODEL_OPTIONS})
+    elif structure is not None:
+        _refuse_unused(args, {d: f"only acts with --structure pid (this is {structure})"
+                              for d in PID_OPTIONS})
+    if structure not in (None, "cascade"):
+        _refuse_unused(args, {"derivative": "only acts with --structure cascade (its F_p,d "
+                                            "derivative)"})
+    if args.derivative != "numerical":
+        _refuse_unused(args, {"cutoff_hz": "only acts with --derivative numerical"})
+    nyquist = 0.5 * args.control_rate
+    for dest in ("frequency", "f1"):
+        if dest in REFERENCE_OPTIONS[kind] and getattr(args, dest) >= nyquist:
+            raise UsageError(f"{_option(args, dest)} {getattr(args, dest):g} Hz must be "
+                             f"below half the control rate ({nyquist:g} Hz)")
+    limits = InterlockLimits()
+    low, high = limits.position_min, limits.position_max
+    if not low <= args.initial_position <= high:
+        raise UsageError(f"--initial-position {args.initial_position:g} m is outside the "
+                         f"soft limits [{low:g}, {high:g}] m")
+    if problem := reach_problem(_reference_from_args(args), low, high):
+        values = ", ".join(f"{_option(args, d)} {getattr(args, d)!r}"
+                           for d in ("amplitude", "offset") if d in REFERENCE_OPTIONS[kind])
+        raise UsageError(f"--reference {kind} ({values}): {problem}")
 
 
 def _simulate(structure: str, args: argparse.Namespace, rig: RigParameters):
@@ -213,6 +401,7 @@ def _print_metrics(label: str, result) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    _check_sim_options(args, args.structure)
     rig = _rig(args)
     result = _simulate(args.structure, args, rig)
     if args.out:
@@ -223,18 +412,28 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    _check_sim_options(args, None)
     rig = _rig(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     print(f"Offline closed loop, default rig (m_p = {rig.m_p} kg): tanh step "
           f"{args.amplitude * 1e3:g} mm, rise {args.rise_time * 1e3:g} ms, "
           f"poles -{args.pole if args.pole else 250:g}, {args.control_rate:g} Hz control")
+    traces = {}
     for structure in POSITION_STRUCTURES:
         result = _simulate(structure, args, rig)
         path = out / f"demo_{structure}.csv"
         result.write_csv(path)
         _print_metrics(structure, result)
+        traces[structure] = {k: getattr(result, k) for k in ("t", "x_d", "x_p", "i_v", "F_p")}
     print(f"traces in {out}/demo_*.csv")
+    if args.plot:
+        from ehydraulic_control.data.analysis import plot_overlay
+
+        plot_overlay(traces, args.plot, rig.i_rated,
+                     f"{args.reference.replace('_', ' ')}, {args.control_rate:g} Hz: "
+                     + ", ".join(POSITION_STRUCTURES))
+        print(f"plot: {args.plot}")
     return 0
 
 
@@ -302,10 +501,15 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from ehydraulic_control.tools.sweep import parse_range, sweep
+    from ehydraulic_control.tools.sweep import sweep
 
-    poles = parse_range(args.pole) if ":" in args.pole else [_positive(args.pole)]
-    factors = parse_range(args.factors) if args.vary else None
+    if args.vary is None:
+        _refuse_unused(args, {"factors": "only acts with --vary k_o|k_p|k_v"})
+    elif len(args.pole) > 1:
+        raise UsageError(f"--vary {args.vary} sweeps one gain around one pole: give --pole "
+                         f"A, not a range ({len(args.pole)} poles)")
+    poles = args.pole
+    factors = args.factors if args.vary else None
     rows = sweep(poles, rate=args.rate, realistic=args.realistic, structure=args.structure,
                  duration=args.duration, rig=_rig(args), out=args.out, vary=args.vary,
                  factors=factors)
@@ -349,47 +553,69 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def _add_rig(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rig", type=Path, help="rig params file (default: config/rig.yaml)")
+    p.add_argument("--rig", type=Path, help="rig params file (default: the packaged "
+                   "config/rig.yaml)")
 
 
 def _add_sim_options(p: argparse.ArgumentParser) -> None:
     _add_rig(p)
-    p.add_argument("--pole", type=_positive, help="all three poles at -A [rad/s] (36)")
+    p.add_argument("--pole", type=_pole, help="all three poles at -A [rad/s] (36); "
+                   "default 250 unless --k-o/--k-p/--k-v")
     p.add_argument("--k-o", dest="k_o", type=_positive, help="force loop gain [1/s]")
     p.add_argument("--k-p", dest="k_p", type=_positive, help="position gain [N/m]")
     p.add_argument("--k-v", dest="k_v", type=_positive, help="velocity gain [N·s/m]")
-    p.add_argument("--pid-p", type=_number, help="PID P gain [A/m]")
+    p.add_argument("--pid-p", type=_number, help="PID P gain [A/m] (default: the rig's)")
     p.add_argument("--pid-i", type=_number, help="PID I gain [A/(m·s)]")
     p.add_argument("--pid-d", type=_number, help="PID D gain [A·s/m]")
     p.add_argument("--pid-ff", type=_number, help="PID velocity feedforward [A·s/m]")
     p.add_argument("--anti-windup", default="back_calculation",
-                   choices=("back_calculation", "conditional", "none"))
-    p.add_argument("--sign-rule", default="exact", choices=("exact", "previous"))
+                   choices=("back_calculation", "conditional", "none"), help="PID windup")
+    p.add_argument("--sign-rule", default="exact", choices=("exact", "previous"),
+                   help="the valve opening's sign in g_F (Eq. (28))")
     p.add_argument("--derivative", default="analytic", choices=("analytic", "numerical"),
                    help="cascade F_p,d derivative")
     p.add_argument("--cutoff-hz", type=_positive, default=200.0,
                    help="numerical derivative low-pass cutoff [Hz]")
-    p.add_argument("--reference", default="tanh_step", choices=REFERENCE_TYPES)
-    p.add_argument("--amplitude", type=_number, default=0.01, help="[m]")
-    p.add_argument("--offset", type=_number, default=0.0, help="[m]")
-    p.add_argument("--start-time", type=_number, default=0.1, help="tanh step centre [s]")
-    p.add_argument("--rise-time", type=_positive, default=0.05, help="10-90 %% [s]")
+    p.add_argument("--reference", default="tanh_step", choices=REFERENCE_TYPES,
+                   help="x_d(t)")
+    p.add_argument("--amplitude", type=_number, default=0.01,
+                   help="step height / sine amplitude [m]")
+    p.add_argument("--offset", type=_number, default=0.0, help="start position of x_d [m]")
+    p.add_argument("--start-time", type=_bounded(0.0, DURATION_S, "s"), default=0.1,
+                   help="tanh step centre [s]")
+    p.add_argument("--rise-time", type=_bounded(0.0, DURATION_S, "s", above=True),
+                   default=0.05, help="tanh step 10-90 %% rise [s]")
     p.add_argument("--frequency", type=_positive, default=2.0, help="sine / chirp f0 [Hz]")
     p.add_argument("--f1", type=_positive, default=10.0, help="chirp end frequency [Hz]")
-    p.add_argument("--chirp-duration", type=_positive, default=5.0, help="[s]")
+    p.add_argument("--chirp-duration", type=_bounded(0.0, 600.0, "s", above=True),
+                   default=5.0, help="chirp sweep time [s]")
+    p.add_argument("--segments", type=_segments, metavar="T:D,...",
+                   help="--reference segments: targets [m] from --offset and durations [s], "
+                   "e.g. 0.01:0.2,0:0.2")
     p.add_argument("--initial-position", type=_number, default=0.0, help="x_p(0) [m]")
-    p.add_argument("--duration", type=_positive, default=0.5, help="[s]")
-    p.add_argument("--control-rate", type=_positive, default=1000.0, help="[Hz]")
+    p.add_argument("--duration", type=_duration, default=0.5,
+                   help=f"simulated time [s], at most {DURATION_S:g}")
+    p.add_argument("--control-rate", type=_rate, default=1000.0,
+                   help=f"[Hz], {RATE_HZ[0]:g}..{RATE_HZ[1]:g}")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``ehydraulic``."""
-    parser = _Parser(prog="ehydraulic", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = _Parser(prog="ehydraulic", description=DESCRIPTION,
+                     epilog="ehydraulic COMMAND --help: that command's options. "
+                     "Reference: docs/cli.md.")
+    parser.add_argument("--version", action="version", version=f"ehydraulic {VERSION}")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND",
+                                title="commands")
 
-    tune = sub.add_parser("tune", help="poles -> gains and back (Eqs. (35), (36))")
-    tune.add_argument("--pole", type=_positive, help="all three poles at -A [rad/s]")
-    tune.add_argument("--poles", type=_positive, nargs=3, metavar="P",
+    def command(name: str, helptext: str, func) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=helptext, description=helptext)
+        p.set_defaults(func=func, parser=p)
+        return p
+
+    tune = command("tune", "poles -> gains and back (Eqs. (35), (36))", _cmd_tune)
+    tune.add_argument("--pole", type=_pole, help="all three poles at -A [rad/s]")
+    tune.add_argument("--poles", type=_pole, nargs=3, metavar="P",
                       help="three pole magnitudes [rad/s]")
     tune.add_argument("--k1", type=_positive, help="[1/s³]")
     tune.add_argument("--k2", type=_positive, help="[1/s²]")
@@ -397,13 +623,16 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--k-o", dest="k_o", type=_positive, help="[1/s]")
     tune.add_argument("--k-p", dest="k_p", type=_positive, help="[N/m]")
     tune.add_argument("--k-v", dest="k_v", type=_positive, help="[N·s/m]")
-    tune.add_argument("--mass", type=_positive, help="moving mass m_p [kg]")
+    tune.add_argument("--mass", type=_positive, help="moving mass m_p [kg] (default: the "
+                      "rig file's)")
     _add_rig(tune)
-    tune.add_argument("--rate", type=_positive, help="check the gains at this control rate "
-                      "[Hz]: discrete closed-loop poles and the largest stable a")
-    tune.add_argument("--delay", type=int, default=0, help="transport delay [samples]")
+    tune.add_argument("--rate", type=_rate, help="check the gains at this control rate "
+                      f"[Hz, {RATE_HZ[0]:g}..{RATE_HZ[1]:g}]: discrete closed-loop poles "
+                      "and the largest stable a")
+    tune.add_argument("--delay", type=_integer(0, 20, "samples"), default=0,
+                      help="with --rate: transport delay [samples]")
     tune.add_argument("--structure", default="io_linearizing",
-                      choices=("io_linearizing", "cascade"), help="law for --rate")
+                      choices=("io_linearizing", "cascade"), help="with --rate: the law")
     tune.add_argument("--sampled", action="store_true",
                       help="with --rate: the sampled-data force loop (and the predictor "
                       "over --delay)")
@@ -412,79 +641,98 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--k-i", dest="k_i", type=_number, default=0.0,
                       help="with --rate: integral gain [N/(m·s)]")
     tune.add_argument("--json", action="store_true", help="machine-readable output")
-    tune.set_defaults(func=_cmd_tune)
 
-    sim = sub.add_parser("simulate", help="offline closed loop to CSV")
-    sim.add_argument("--structure", default="io_linearizing", choices=POSITION_STRUCTURES)
+    sim = command("simulate", "offline closed loop, metrics and a CSV", _cmd_simulate)
+    sim.add_argument("--structure", default="io_linearizing", choices=POSITION_STRUCTURES,
+                     help="the law")
     _add_sim_options(sim)
     sim.add_argument("--out", type=Path, help="CSV file to write")
-    sim.set_defaults(func=_cmd_simulate)
 
-    compare = sub.add_parser("compare", help="offline comparison of the three structures")
+    compare = command("compare", "offline comparison of the three structures", _cmd_compare)
     _add_sim_options(compare)
     compare.add_argument("--out-dir", default="runs", help="folder for the CSV traces")
-    compare.set_defaults(func=_cmd_compare)
+    compare.add_argument("--plot", type=Path, help="write a PNG overlaying the structures")
 
-    demo = sub.add_parser("demo", help="the ROS demo: plant_sim + controller + recorder")
+    demo = command("demo", "the ROS demo: plant_sim + controller + recorder", _cmd_demo)
     demo.add_argument("--out-dir", default="runs", help="folder for the bag and the logs")
-    demo.add_argument("--domain", type=int, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, "
-                      "else 100 + PID mod 100)")
-    demo.add_argument("--pole", type=_positive, default=250.0,
+    demo.add_argument("--domain", help="ROS_DOMAIN_ID, 0..101 (default: $ROS_DOMAIN_ID, "
+                      "else 1 + PID mod 100)")
+    demo.add_argument("--pole", type=_pole, default=250.0,
                       help="all three poles at -A [rad/s]")
-    demo.add_argument("--k-p-factor", type=_positive, default=0.5,
+    demo.add_argument("--k-p-factor", type=_bounded(0.0, 100.0, "", above=True), default=0.5,
                       help="k_p is multiplied by this mid-run")
-    demo.set_defaults(func=_cmd_demo)
 
-    ana = sub.add_parser("analyze", help="metrics and plots of a recorded run (MCAP)")
+    ana = command("analyze", "metrics and plots of a recorded run (MCAP)", _cmd_analyze)
     ana.add_argument("bag", type=Path, help="the .mcap (ours or ros2 bag record -s mcap)")
     ana.add_argument("--plot", type=Path, help="write a PNG of the run")
     ana.add_argument("--json", action="store_true", help="machine-readable output")
     _add_rig(ana)
-    ana.set_defaults(func=_cmd_analyze)
 
-    pap = sub.add_parser("paper", help="the paper's Figs. 3-5 in simulation (PNG + table)")
+    pap = command("paper", "the paper's Figs. 3-5 in simulation (PNG + table)", _cmd_paper)
     pap.add_argument("--out", default="runs/paper", help="folder for the figures")
-    pap.add_argument("--rate", type=_positive, default=10000.0, help="control rate [Hz]")
-    pap.add_argument("--duration", type=_positive, default=0.4, help="[s]")
+    pap.add_argument("--rate", type=_bounded(1000.0, RATE_HZ[1], "Hz"), default=10000.0,
+                     help="control rate [Hz]")
+    pap.add_argument("--duration", type=_bounded(0.0, 2.0, "s", above=True), default=0.4,
+                     help="[s]")
     _add_rig(pap)
-    pap.set_defaults(func=_cmd_paper)
 
-    swp = sub.add_parser("sweep", help="error, overshoot, saturation, stability vs pole")
-    swp.add_argument("--pole", default="100:400:25",
-                     help="START:STOP:STEP [rad/s], or one pole with --vary")
+    swp = command("sweep", "error, overshoot, saturation, stability vs pole", _cmd_sweep)
+    swp.add_argument("--pole", type=_range, default="100:400:25",
+                     help="START:STOP:STEP [rad/s], or one pole (with --vary: one)")
     swp.add_argument("--vary", choices=("k_o", "k_p", "k_v"),
                      help="sweep this gain by --factors around the rule at --pole")
-    swp.add_argument("--factors", default="0.5:4:0.5", help="START:STOP:STEP (with --vary)")
-    swp.add_argument("--rate", type=_positive, default=1000.0, help="control rate [Hz]")
+    swp.add_argument("--factors", type=_range, default="0.5:4:0.5",
+                     help="START:STOP:STEP (with --vary)")
+    swp.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
     swp.add_argument("--realistic", action="store_true",
                      help="150 Hz valve, β_e −20 %%, friction +30 %%")
     swp.add_argument("--structure", default="io_linearizing",
-                     choices=("io_linearizing", "cascade"))
-    swp.add_argument("--duration", type=_positive, default=0.4, help="[s]")
+                     choices=("io_linearizing", "cascade"), help="the law")
+    swp.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.4,
+                     help="[s]")
     swp.add_argument("--out", help="folder for sweep.csv and sweep.png")
     _add_rig(swp)
-    swp.set_defaults(func=_cmd_sweep)
 
-    rec = sub.add_parser("recover", help="a valid bag from one a killed recorder left")
+    rec = command("recover", "a valid bag from one a killed recorder left", _cmd_recover)
     rec.add_argument("bag", type=Path, help="the .mcap to recover")
     rec.add_argument("-o", "--out", type=Path, help="output (default: NAME-recovered.mcap)")
-    rec.set_defaults(func=_cmd_recover)
+
+    from ehydraulic_control.tools.param import add_param_command
+
+    add_param_command(command("param", "list, get or set a running node's parameters "
+                              "(as ros2 param)", _cmd_param))
     return parser
+
+
+def _cmd_param(args: argparse.Namespace) -> int:
+    from ehydraulic_control.tools.param import run_param
+
+    return run_param(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ehydraulic`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    _ARGV[:] = argv
+    command = "ehydraulic" + (f" {argv[0]}" if argv and not argv[0].startswith("-") else "")
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 0
         return int(args.func(args))
     except (UsageError, GainError, TuningError, RigParameterError, ReferenceError,
             BagError, ValueError, OSError) as exc:
-        command = f"ehydraulic {argv[0]}" if argv else "ehydraulic"
-        if argv is None and len(sys.argv) > 1:
-            command = f"ehydraulic {sys.argv[1]}"
         print(f"{command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line, not a traceback; exit 1, not 2
+        print(f"{command}: internal error: {type(exc).__name__}: {exc} (please report it)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

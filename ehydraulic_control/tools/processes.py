@@ -17,10 +17,40 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["NodeProcess", "cpu_seconds", "lifecycle_transitions", "node_group", "ros_env",
-           "ros_probe", "spin_until"]
+__all__ = ["DOMAIN_MAX", "NodeProcess", "cpu_seconds", "domain_id", "lifecycle_transitions",
+           "node_group", "ros_env", "ros_probe", "spin_until"]
+
+#: The largest ROS_DOMAIN_ID DDS can map to ports (a larger one fails in Fast DDS's port
+#: arithmetic); above 101 a domain's ports can meet Linux's ephemeral range (32768+).
+DOMAIN_MAX = 232
+DOMAIN_SAFE_MAX = 101
 
 BIN = Path(sys.executable).parent
+
+
+def domain_id(value: str | int | None, source: str = "--domain") -> int:
+    """The ROS domain ID ``value`` (None: $ROS_DOMAIN_ID, else 1 + PID mod 100), checked.
+
+    Raises ValueError naming ``source``, the value and the rule; above the safe
+    range it warns on stderr.
+    """
+    if value is None:
+        value = os.environ.get("ROS_DOMAIN_ID")
+        source = "ROS_DOMAIN_ID"
+        if value is None or not str(value).strip():
+            return 1 + os.getpid() % 100
+    try:
+        domain = int(str(value).strip())
+    except ValueError:
+        raise ValueError(f"{source} {value!r} is not an integer (a ROS domain ID is "
+                         f"0..{DOMAIN_SAFE_MAX})") from None
+    if not 0 <= domain <= DOMAIN_MAX:
+        raise ValueError(f"{source} {domain} is outside 0..{DOMAIN_MAX}, the domain IDs DDS "
+                         f"can map to ports (0..{DOMAIN_SAFE_MAX} are safe on Linux)")
+    if domain > DOMAIN_SAFE_MAX:
+        print(f"warning: {source} {domain} is above {DOMAIN_SAFE_MAX}: its ports can meet "
+              f"Linux's ephemeral range (0..{DOMAIN_SAFE_MAX} are safe)", file=sys.stderr)
+    return domain
 
 
 def ros_env(domain: int) -> dict[str, str]:

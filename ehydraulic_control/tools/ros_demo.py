@@ -18,7 +18,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ehydraulic_control.data.analysis import RunData, load_run, segment_metrics
-from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+from ehydraulic_control.tools.processes import (
+    NodeProcess,
+    domain_id,
+    node_group,
+    ros_probe,
+    spin_until,
+)
 
 __all__ = ["DemoError", "DemoResult", "run_ros_demo"]
 
@@ -42,7 +48,7 @@ def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
 
 
-def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = None,
+def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, log=print) -> DemoResult:
     """Run the demo; returns the bag, its metrics per segment and the exit codes."""
@@ -57,8 +63,7 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | None = No
     rig = default_rig()
     gains = cascade_gains(pole, rig.m_p)
     k_p_after = gains.k_p * k_p_factor
-    if domain is None:
-        domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
+    domain = domain_id(domain, "--domain")
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     out = Path(out_dir).resolve()
     logs = out / f"demo-{stamp}-logs"

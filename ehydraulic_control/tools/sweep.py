@@ -10,6 +10,7 @@ discrete-time verdict of the controller's gain check at the rate. With
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -30,9 +31,11 @@ def parse_range(text: str) -> np.ndarray:
     try:
         start, stop, step = (float(v) for v in text.split(":"))
     except ValueError:
-        raise ValueError(f"--pole {text!r} must be START:STOP:STEP") from None
-    if not (0 < start <= stop and step > 0):
-        raise ValueError(f"--pole {text!r}: needs 0 < START <= STOP and STEP > 0")
+        raise ValueError(f"{text!r} must be START:STOP:STEP") from None
+    if not (0 < start <= stop < math.inf and step > 0):
+        raise ValueError(f"{text!r} needs 0 < START <= STOP and STEP > 0")
+    if (stop - start) / step > 1000:
+        raise ValueError(f"{text!r} has {int((stop - start) / step) + 1} points; at most 1001")
     return np.arange(start, stop + 0.5 * step, step)
 
 
