@@ -53,10 +53,10 @@ def _describe(value) -> str:
     """A ParameterValue as ``ros2 param get`` prints it."""
     from rcl_interfaces.msg import ParameterType
 
-    kinds = {ParameterType.PARAMETER_BOOL: ("Boolean", "bool_value"),
-             ParameterType.PARAMETER_INTEGER: ("Integer", "integer_value"),
-             ParameterType.PARAMETER_DOUBLE: ("Double", "double_value"),
-             ParameterType.PARAMETER_STRING: ("String", "string_value"),
+    kinds = {ParameterType.PARAMETER_BOOL: ("Boolean value", "bool_value"),
+             ParameterType.PARAMETER_INTEGER: ("Integer value", "integer_value"),
+             ParameterType.PARAMETER_DOUBLE: ("Double value", "double_value"),
+             ParameterType.PARAMETER_STRING: ("String value", "string_value"),
              ParameterType.PARAMETER_BYTE_ARRAY: ("Byte values", "byte_array_value"),
              ParameterType.PARAMETER_BOOL_ARRAY: ("Boolean values", "bool_array_value"),
              ParameterType.PARAMETER_INTEGER_ARRAY: ("Integer values", "integer_array_value"),
