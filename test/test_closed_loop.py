@@ -68,6 +68,9 @@ def test_cascade_analytic_equals_near_io(rig, rate):
                          TanhStep(), rig, duration=0.5, control_rate=rate)
     assert np.max(np.abs(io.x_p - ca.x_p)) <= 1e-9
     np.testing.assert_allclose(io.i_v, ca.i_v, rtol=0, atol=1e-12)
+    # the near-IO law records its equivalent cascade's F_p,d (35)-(36), for the plots
+    np.testing.assert_allclose(io.F_pd, ca.F_pd, rtol=0, atol=1e-6)
+    assert np.ptp(io.F_pd) > 100.0
 
 
 @pytest.mark.parametrize(("rate", "cutoff", "bound"),

@@ -10,7 +10,7 @@ import pytest
 from ehydraulic_control.controller.checks import gain_check
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.core.integrator import PlantOptions
-from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.law_registry import make_law, make_position_law
 from ehydraulic_control.core.laws import GainError, Measurement, ReferenceSample
 from ehydraulic_control.core.loop_poles import closed_loop_poles, largest_stable_pole, loop_check
 from ehydraulic_control.core.model import pressure_force
@@ -141,3 +141,15 @@ def test_discrete_validation_rejects_and_accepts():
     poles = closed_loop_poles(lambda r: make_position_law("io_linearizing", r, 1e-3,
                                                           cascade=GAINS), RIG, 1000.0)
     assert poles.ok and 0.9 < abs(poles.internal) < 1.0  # the pressure-level mode
+
+
+def test_near_io_with_a_predictor_records_its_equivalent_cascades_force_demand():
+    """With delay_samples the near-IO law's F_p,d is the cascade's (35)-(36) at the
+    predicted state: the same trajectory, the same F_p,d (plots, analyze)."""
+    g = cascade_gains(250.0, RIG.m_p)
+    runs = {s: run_closed_loop(make_law(s, RIG, 1e-3, cascade=g, delay_samples=1),
+                               TanhStep(), RIG, duration=0.3, control_rate=1000.0,
+                               command_delay=1) for s in ("io_linearizing", "cascade")}
+    io, ca = runs["io_linearizing"], runs["cascade"]
+    assert np.all(np.isfinite(io.F_pd)) and np.ptp(io.F_pd) > 100.0
+    np.testing.assert_allclose(io.F_pd, ca.F_pd, rtol=0, atol=1e-3)

@@ -43,7 +43,8 @@ def make_position_law(structure: str, rig: RigParameters, dt: float, *,
     if structure == "io_linearizing":
         if cascade is None:
             raise GainError("io_linearizing needs cascade gains k_o, k_p, k_v")
-        return NearIOController(rig, io_gains(cascade, rig.m_p), dt, sign_rule=sign_rule)
+        return NearIOController(rig, io_gains(cascade, rig.m_p), dt, sign_rule=sign_rule,
+                                equivalent=cascade)
     if structure == "cascade":
         if cascade is None:
             raise GainError("cascade needs gains k_o, k_p, k_v")

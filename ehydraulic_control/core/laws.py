@@ -355,19 +355,27 @@ class NearIOController(_LinearizingLaw):
     """
 
     def __init__(self, rig: RigParameters, gains: IOGains, dt: float,
-                 sign_rule: str = "exact") -> None:
+                 sign_rule: str = "exact", equivalent: CascadeGains | None = None) -> None:
         super().__init__(rig, dt, sign_rule)
         self.gains = gains
+        self.equivalent = equivalent  # the cascade of (35), for F_p,d in the record
 
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
-        """Current for the reference sample and the measurement."""
+        """Current for the reference sample and the measurement; F_p,d is the equivalent
+        cascade's (31) when ``equivalent`` is known (it does not enter the current)."""
         g = self.gains
         rig = self.rig
         w = io_force_rate_target(g.k1, g.k2, g.k3, ref.x, ref.dx, ref.ddx, ref.dddx,
                                  m.x_p, m.v_p, m.p_b, m.p_t, rig.F_L, 0.0,
                                  self._rig_vector)
         i_v, i_unsat, sign = self._current(w, m)
-        return ControlOutput(i_v, i_unsat, w, math.nan, math.nan, sign)
+        F_pd = dF_pd = math.nan
+        if self.equivalent is not None:
+            F_pd, dF_pd = cascade_force_demand(self.equivalent.k_p, self.equivalent.k_v,
+                                               ref.x, ref.dx, ref.ddx, ref.dddx, m.x_p,
+                                               m.v_p, m.p_b, m.p_t, rig.F_L, 0.0,
+                                               self._rig_vector)
+        return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
 
 
 DERIVATIVES = ("analytic", "numerical")

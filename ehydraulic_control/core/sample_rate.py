@@ -234,7 +234,11 @@ class SampledController:
                                      p.x_p, p.v_p, p.p_b, p.p_t, self.rig.F_L, 0.0, rig_vec,
                                      self.friction_slope_max)
             F_target = F_p + w * self.dt
-            F_pd = dF_pd = math.nan
+            # for the record only: the equivalent cascade's F_p,d (35)-(36), as plotted
+            F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx,
+                                               ref.dddx, p.x_p, p.v_p, p.p_b, p.p_t,
+                                               self.rig.F_L, 0.0, rig_vec,
+                                               self.friction_slope_max)
         else:  # cascade (and near-IO with integral action, in its cascade form)
             F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx,
                                                ref.dddx, p.x_p, p.v_p, p.p_b, p.p_t,

@@ -216,38 +216,59 @@ def report(run: RunData, i_rated: float | None = None) -> dict[str, object]:
     }
 
 
-def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None) -> None:
-    """x_d and x_p, e, the current (unsaturated and applied), p_b and p_t, F_p and F_p,d."""
+def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None,
+         supply: tuple[float, float] | None = None) -> None:
+    """x_d and x_p, e, v_p, the current (unsaturated and applied, ±i_rated), the
+    pressures with p_S and p_R, F_p and F_p,d (every structure's: the near-IO law
+    records its equivalent cascade's (35)-(36)).
+
+    ``supply``: the rig's nominal (p_S, p_R) [Pa], drawn where the bag has none.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     s, t = run.status, run.status_t - run.status_t[0]
-    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
-    ax[0].plot(t, s["x_d"] * 1e3, label="x_d")
-    ax[0].plot(t, s["x_p"] * 1e3, label="x_p")
+    fig, ax = plt.subplots(6, 1, figsize=(10, 14), sharex=True)
+    ax[0].plot(t, s["x_d"] * 1e3, label="x_d", color="k", ls="--", lw=1.0)
+    ax[0].plot(t, s["x_p"] * 1e3, label="x_p", color="C0")
     ax[0].set_ylabel("position [mm]")
     ax[1].plot(t, (s["x_p"] - s["x_d"]) * 1e3, color="C3")
+    ax[1].axhline(0.0, color="k", lw=0.5)
     ax[1].set_ylabel("e = x_p − x_d [mm]")
+    if "v_p" in s:
+        ax[2].plot(t, s["v_p"] * 1e3, label="v_p", color="C0")
+    if "dx_d" in s:
+        ax[2].plot(t, s["dx_d"] * 1e3, label="dx_d/dt", color="k", ls="--", lw=1.0)
+    ax[2].set_ylabel("velocity [mm/s]")
     if "i_unsat" in s:
-        ax[2].plot(t, s["i_unsat"] * 1e3, label="unsaturated", alpha=0.6)
-    ax[2].plot(t, s["i_v"] * 1e3, label="applied")
+        ax[3].plot(t, s["i_unsat"] * 1e3, label="unsaturated", alpha=0.6, color="C1")
+    ax[3].plot(t, s["i_v"] * 1e3, label="applied", color="C0")
     if i_rated:
         for sign in (1, -1):
-            ax[2].axhline(sign * i_rated * 1e3, color="k", lw=0.5, ls=":")
-    ax[2].set_ylabel("i_v [mA]")
-    if run.pressures:
-        tp = run.pressures_t - run.status_t[0]
-        for name in ("p_b", "p_t"):
-            if name in run.pressures:
-                ax[3].plot(tp, run.pressures[name] / 1e6, label=name)
-    ax[3].set_ylabel("pressure [MPa]")
-    ax[4].plot(t, s["F_p"], label="F_p")
+            ax[3].axhline(sign * i_rated * 1e3, color="k", lw=0.8, ls=":",
+                          label="±i_rated" if sign > 0 else None)
+    ax[3].set_ylabel("i_v [mA]")
+    p, tp = run.pressures, run.pressures_t - run.status_t[0]
+    for name, style in (("p_b", {"color": "C0"}), ("p_t", {"color": "C1"}),
+                        ("p_s", {"color": "k", "ls": "--", "lw": 1.0}),
+                        ("p_r", {"color": "k", "ls": ":", "lw": 1.0})):
+        if name in p:
+            ax[4].plot(tp, p[name] / 1e6, label=name.replace("_s", "_S").replace("_r", "_R"),
+                       **style)
+    if supply is not None:  # the nominal lines, where the bag has no measured ones
+        for name, value, ls in (("p_s", supply[0], "--"), ("p_r", supply[1], ":")):
+            if name not in p:
+                ax[4].axhline(value / 1e6, color="k", lw=1.0, ls=ls,
+                              label=f"{name.replace('_s', '_S').replace('_r', '_R')} "
+                              f"(nominal)")
+    ax[4].set_ylabel("pressure [MPa]")
+    ax[5].plot(t, s["F_p"] * 1e-3, label="F_p", color="C0")
     if "F_pd" in s and np.any(np.isfinite(s["F_pd"])):
-        ax[4].plot(t, s["F_pd"], label="F_p,d", ls="--")
-    ax[4].set_ylabel("force [N]")
-    ax[4].set_xlabel("time [s]")
+        ax[5].plot(t, s["F_pd"] * 1e-3, label="F_p,d", ls="--", color="C1")
+    ax[5].set_ylabel("force [kN]")
+    ax[5].set_xlabel("time [s]")
     for n, c in enumerate(run.gain_changes):
         for a in ax:
             a.axvline(c.t - run.status_t[0], color="k", lw=0.8, ls="--")

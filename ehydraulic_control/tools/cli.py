@@ -456,7 +456,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     run = load_run(args.bag, progress=not args.json)
     data = report(run, rig.i_rated)
     if args.plot:
-        plot(run, args.plot, rig.i_rated)
+        plot(run, args.plot, rig.i_rated, (rig.p_S, rig.p_R))
         data["plot"] = str(args.plot)
     if args.json:
         print(json.dumps(data, indent=2, default=str))

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ehydraulic_control.data.analysis import RunData, load_run, segment_metrics
+from ehydraulic_control.data.analysis import RunData, Segment, load_run, segments
 from ehydraulic_control.tools.processes import (
     NodeProcess,
     domain_id,
@@ -37,7 +37,7 @@ class DemoError(RuntimeError):
 class DemoResult:
     bag: Path
     run: RunData
-    segments: list
+    segments: list[Segment]  # analysis.segments: the pieces analyze prints
     k_p_before: float
     k_p_after: float
     exit_codes: dict[str, int]
@@ -142,19 +142,19 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
             codes[name] = procs[name].stop(sig=signal.SIGINT)
 
     run = load_run(bag)
-    segments = segment_metrics(run, [0.0, t_change, float(run.status_t[-1]) + 1e-9],
-                               i_rated=rig.i_rated)
+    pieces = segments(run, rig.i_rated)  # as ehydraulic analyze splits the bag
     log(f"  {t_end:.2f} s simulated in {wall:.1f} s wall time; exit codes "
         + ", ".join(f"{k} {v}" for k, v in codes.items()))
     labels = [f"step 0 -> {step * 1e3:g} mm, k_p = {gains.k_p:.4g}",
               f"step back,     k_p = {k_p_after:.4g}"]
-    for label, (t0, t1, m) in zip(labels, segments, strict=False):
-        log(f"  {label:<34} [{t0:5.3f}, {min(t1, run.status_t[-1]):5.3f}] s  "
-            f"max|e| = {m.max_abs_error * 1e3:6.3f} mm  RMS e = {m.rms_error * 1e3:6.3f} mm  "
-            f"saturated {m.saturated_share * 100:4.1f} %")
+    for label, piece in zip(labels, pieces, strict=False):
+        m = piece.tracking
+        log(f"  {label:<34} [{piece.t0 - run.status_t[0]:5.3f}, "
+            f"{piece.t1 - run.status_t[0]:5.3f}] s  max|e| = {m.max_abs_error * 1e3:6.3f} mm  "
+            f"RMS e = {m.rms_error * 1e3:6.3f} mm  saturated {m.saturated_share * 100:4.1f} %")
     changes = ", ".join(f"{c.name}={c.value:.6g} at {c.t:.3f} s" if isinstance(c.value, float)
                         else f"{c.name}={c.value} at {c.t:.3f} s" for c in run.gain_changes)
     log(f"  gain changes in the bag: {changes or 'none'}")
     total = sum(run.counts.values())
     log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
-    return DemoResult(bag, run, segments, gains.k_p, k_p_after, codes)
+    return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes)

@@ -31,7 +31,7 @@ def test_ros_demo(ros_domain, tmp_path):
     k = np.round(t[first] * 1000).astype(int)
     np.testing.assert_allclose(result.run.status["x_p"][first], offline.x_p[k], atol=1e-12,
                                rtol=0)
-    before, after = result.segments[0][2], result.segments[1][2]
+    before, after = result.segments[0].tracking, result.segments[1].tracking
     assert before.max_abs_error == pytest.approx(offline.metrics().max_abs_error, rel=1e-6)
     assert after.rms_error > 1.2 * before.rms_error  # the softer k_p tracks worse
     assert any(str(result.bag) in line for line in lines)
@@ -40,5 +40,8 @@ def test_ros_demo(ros_domain, tmp_path):
 
     data = report(result.run, rig.i_rated)
     assert [seg["kind"] for seg in data["segments"]] == ["step", "step"]
+    # one segmentation: the demo's summary and analyze cut the bag at the same times
+    assert [(seg["t0"], seg["t1"]) for seg in data["segments"]] == [
+        (seg.t0, seg.t1) for seg in result.segments]
     assert data["segments"][0]["step"]["amplitude"] == pytest.approx(0.01, rel=1e-3)
     assert any(c["name"] == "k_p" for c in data["gain_changes"])
