@@ -37,7 +37,14 @@ demo: venv
 demo-can: venv
 	$(VPY) -m ehydraulic_control.tools.can_demo
 
-test: venv
+# the Foxglove WebSocket client the station's tests drive (npm, where the machine has it)
+$(VENV)/.node-installed: test/foxglove/package.json $(VENV)/.deps-installed
+	if command -v npm >/dev/null; then mkdir -p $(VENV)/node && \
+		cp test/foxglove/package.json $(VENV)/node/ && \
+		npm install --silent --no-audit --no-fund --prefix $(VENV)/node; fi
+	touch $@
+
+test: venv $(VENV)/.node-installed
 	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch docs
 	$(VENV)/bin/lint-imports
 	cd test && ../$(VENV)/bin/python -m pytest -q

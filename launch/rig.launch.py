@@ -36,6 +36,9 @@ def generate_launch_description() -> LaunchDescription:
                               "topics: can_bridge and controller processes"),
         DeclareLaunchArgument("bag", default_value="",
                               description="MCAP output; empty = ehydraulic_<UTC time>.mcap"),
+        DeclareLaunchArgument("station", default_value="true",
+                              description="the Foxglove station on station_port"),
+        DeclareLaunchArgument("station_port", default_value="8765"),
         DeclareLaunchArgument("record", default_value="true"),
         DeclareLaunchArgument("autostart", default_value="true",
                               description="configure + activate the bridge at start"),
@@ -53,4 +56,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package=PKG, executable="recorder", name="recorder", output="screen",
              condition=IfCondition(LaunchConfiguration("record")),
              parameters=[{"output": LaunchConfiguration("bag")}]),
+        Node(package=PKG, executable="station", name="station", output="screen",
+             condition=IfCondition(LaunchConfiguration("station")),
+             parameters=[{"port": LaunchConfiguration("station_port")}]),
     ])

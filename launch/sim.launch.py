@@ -26,6 +26,9 @@ def generate_launch_description() -> LaunchDescription:
                               description="plant_sim time base: realtime | lockstep"),
         DeclareLaunchArgument("bag", default_value="",
                               description="MCAP output; empty = ehydraulic_<UTC time>.mcap"),
+        DeclareLaunchArgument("station", default_value="true",
+                              description="the Foxglove station on station_port"),
+        DeclareLaunchArgument("station_port", default_value="8765"),
         DeclareLaunchArgument("record", default_value="true",
                               description="start the recorder"),
         DeclareLaunchArgument("rig_file", default_value=PathJoinSubstitution([config,
@@ -40,4 +43,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package=PKG, executable="recorder", name="recorder", output="screen",
              condition=IfCondition(LaunchConfiguration("record")),
              parameters=[{"output": LaunchConfiguration("bag")}]),
+        Node(package=PKG, executable="station", name="station", output="screen",
+             condition=IfCondition(LaunchConfiguration("station")),
+             parameters=[{"port": LaunchConfiguration("station_port"), "bridge_node": ""}]),
     ])

@@ -442,6 +442,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     try:
         run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
+                     station_port=args.station_port or None,
                      k_p_factor=args.k_p_factor)
     except DemoError as exc:
         print(f"ehydraulic demo: {exc}", file=sys.stderr)
@@ -659,6 +660,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "else 1 + PID mod 100)")
     demo.add_argument("--pole", type=_pole, default=250.0,
                       help="all three poles at -A [rad/s]")
+    demo.add_argument("--station-port", type=_integer(0, 65535, ""), default=8765,
+                      help="the Foxglove station's port; 0: no station")
     demo.add_argument("--k-p-factor", type=_bounded(0.0, 100.0, "", above=True), default=0.5,
                       help="k_p is multiplied by this mid-run")
 

@@ -50,11 +50,16 @@ def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
 
 def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
-                 settle_time: float = 0.5, log=print) -> DemoResult:
-    """Run the demo; returns the bag, its metrics per segment and the exit codes."""
+                 settle_time: float = 0.5, station_port: int | None = 8765,
+                 log=print) -> DemoResult:
+    """Run the demo; returns the bag, its metrics per segment and the exit codes.
+
+    ``station_port``: the Foxglove station's port (None: no station). The
+    station is a bystander: if it cannot serve (a port in use), the demo runs on.
+    """
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
-    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
     from ehydraulic_control.core.rig import default_rig
@@ -74,8 +79,11 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
 
     with ros_probe(domain, "ehydraulic_demo") as (node, executor), node_group() as procs:
         sim_time = [0.0]
-        node.create_subscription(Clock, "/clock", lambda m: sim_time.__setitem__(
-            0, m.clock.sec + m.clock.nanosec * 1e-9), 10)
+        # the simulated time from the samples' stamps: plant_sim's lockstep waits for this
+        # subscription (lockstep_min_subscribers), so the probe sees the run from its first
+        # sample; a /clock subscription could match seconds late on a busy machine
+        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: (
+            sim_time.__setitem__(0, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), 10)
         codes: dict[str, int] = {}
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         domain=domain, log_dir=logs)
@@ -89,9 +97,18 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
         hold = node.create_client(Trigger, "/controller/hold")
         start = node.create_client(Trigger, "/controller/start")
 
+        if station_port is not None:
+            station = procs["station"] = NodeProcess(
+                "station", "--ros-args", "-p", f"port:={station_port}", "-p",
+                "bridge_node:=''", domain=domain, log_dir=logs)
+            log(f"  station: ws://127.0.0.1:{station_port} (Foxglove: open connection, "
+                f"Foxglove WebSocket; layout config/foxglove/station.json)")
+        else:
+            station = None
+
         def alive() -> None:
             for name, p in procs.items():
-                if not p.running():
+                if not p.running() and name != "station":  # a bystander
                     raise DemoError(f"{name} exited with {p.proc.returncode}:\n{p.log()}")
 
         def ready() -> bool:
@@ -100,12 +117,18 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
                     and start.service_is_ready()
                     and node.count_subscribers("/controller/status") >= 1
                     and node.count_subscribers("/ehydraulic/servovalve_current") >= 1
-                    and node.count_subscribers("/ehydraulic/joint_states") >= 2)
+                    # the controller, the recorder and this probe
+                    and node.count_subscribers("/ehydraulic/joint_states") >= 3
+                    # the station up too (or gone): its start-up must not slow the run
+                    and (station is None or not station.running()
+                         or node.count_subscribers("/ehydraulic/joint_states") >= 4))
 
         _wait(executor, ready, 60.0, "the controller and the recorder", logs)
         procs["plant_sim"] = NodeProcess(
             "plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p",
-            "lockstep_min_subscribers:=2", "-p", "lockstep_timeout_s:=2.0",
+            # the controller, the recorder, this probe, and the station when it serves
+            f"lockstep_min_subscribers:={3 + (station is not None and station.running())}",
+            "-p", "lockstep_timeout_s:=2.0",
             domain=domain, log_dir=logs)
         wall0 = time.monotonic()
 
@@ -140,6 +163,11 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
             if name == "recorder":
                 time.sleep(0.3)  # the last samples in flight reach the recorder
             codes[name] = procs[name].stop(sig=signal.SIGINT)
+        if station is not None:
+            if station.running():
+                station.stop(sig=signal.SIGINT)
+            else:
+                log(f"  the station did not serve: {station.log().strip().splitlines()[-1:]}")
 
     run = load_run(bag)
     pieces = segments(run, rig.i_rated)  # as ehydraulic analyze splits the bag
