@@ -15,6 +15,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.eds")),
+        (f"share/{package_name}/config/foxglove", glob("config/foxglove/*.json")),
         (f"share/{package_name}/launch", glob("launch/*.py")),
     ],
     python_requires=">=3.11",

@@ -6,8 +6,8 @@ nothing it does can stall the controller:
 
 - channels (JSON): the measurements, the servovalve current, the controller's
   status and the diagnostics, every ``decimation``-th cycle (state changes
-  always); and ``/station/tracking``, the derived e = x_p − x_d, F_p, F_p,d,
-  i_v against ±i_rated and the state;
+  always); ``/station/tracking``, the derived e = x_p − x_d, F_p, F_p,d, i_v
+  against ±i_rated and the state; ``/station/pressures``, the pressures by name;
 - the controller's parameters as Foxglove parameters (``/controller.k_p``): a
   set goes through the node's own ``set_parameters`` service, so its validation
   and gain check apply as for ``ros2 param set``; a refusal comes back to the
@@ -52,10 +52,11 @@ from ehydraulic_control.ros.io import (
 )
 from ehydraulic_control.ros.params import declare
 
-__all__ = ["SERVICES", "StationNode", "main", "tracking_view"]
+__all__ = ["SERVICES", "StationNode", "main", "pressures_view", "tracking_view"]
 
 STATUS_TOPIC = "/controller/status"
 TRACKING_TOPIC = "/station/tracking"
+PRESSURES_VIEW_TOPIC = "/station/pressures"
 SERVICES = ("enable", "start", "hold", "disable", "reset")
 STATE_NAMES = {float(code): name for name, code in STATE_CODES.items()}
 WAIT_S = 5.0  # for the controller's answer to a parameter set or a service call
@@ -84,6 +85,12 @@ def tracking_view(status: dict[str, float], i_rated: float) -> dict[str, object]
         "saturation": finite(abs(i_v) / i_rated) if i_rated > 0 else None,
         "state": STATE_NAMES.get(status.get("state", math.nan), "?"),
     }
+
+
+def pressures_view(names, values) -> dict[str, float | None]:
+    """The pressures by name in MPa (``p_b_MPa``, ``p_t_MPa``, ``p_s_MPa``, ``p_r_MPa``)."""
+    return {f"{n}_MPa": (v * 1e-6 if math.isfinite(v) else None)
+            for n, v in zip(names, values, strict=False)}
 
 
 def _joint_state_json(msg: JointState) -> dict[str, object]:
@@ -146,7 +153,8 @@ class StationNode(Node):
         self.channels = {
             topic: foxglove.Channel(topic, schema=_OBJECT, message_encoding="json")
             for topic in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC,
-                          STATUS_TOPIC, TRACKING_TOPIC, "/diagnostics")}
+                          STATUS_TOPIC, TRACKING_TOPIC, PRESSURES_VIEW_TOPIC,
+                          "/diagnostics")}
         self._param_client = AsyncParameterClient(self, self.controller_name)
         services = self._app_services(self.controller_name, SERVICES)
         if bridge:
@@ -209,6 +217,11 @@ class StationNode(Node):
                         log_time=ns)
             else:
                 self.channels[topic].log(_joint_state_json(msg), log_time=ns)
+                if topic == PRESSURES_TOPIC:
+                    self.channels[PRESSURES_VIEW_TOPIC].log(
+                        {"stamp": {"sec": msg.header.stamp.sec,
+                                   "nsec": msg.header.stamp.nanosec},
+                         **pressures_view(msg.name, msg.effort)}, log_time=ns)
             self.counters["forwarded"] += 1
         return forward
 
