@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 from rosutil import spin_until
+from sensor_msgs.msg import JointState
 
 from ehydraulic_control.data.bag import read_messages
 from ehydraulic_control.tools.processes import ros_probe
@@ -67,8 +68,16 @@ def test_a_foxglove_client_watches_tunes_and_holds_the_controller(launch, ros_do
     seen = json.loads(result.read_text())
     assert seen["errors"] == [], seen["errors"]
     assert station.running() and controller.running()
-    time.sleep(0.5)
-    for proc in (station, controller, recorder):  # the recorder last: the bag complete
+    # the station dies (SIGKILL): the controller goes on answering every sample
+    station.stop(sig=signal.SIGKILL)
+    killed_at = time.monotonic()
+    with ros_probe(ros_domain, "station_probe") as (node, executor):
+        after: list[int] = []
+        node.create_subscription(JointState, "/controller/status",
+                                 lambda m: after.append(m.header.stamp.nanosec), 100)
+        assert spin_until(executor, lambda: len(after) >= 200, 60.0), len(after)
+    assert controller.running() and time.monotonic() - killed_at < 60.0
+    for proc in (controller, recorder):  # the recorder last: the bag complete
         proc.stop(sig=signal.SIGINT)
 
     # every channel came, and a status the client saw is the bag's status of that stamp
