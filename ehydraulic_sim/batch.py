@@ -38,12 +38,20 @@ from ehydraulic_control.core.laws import (
     first_sample_derivative,
     force_rate_target,
     g_floor,
+    highpass_alpha,
     io_force_rate_target,
     linearizing_current,
     pid_current,
 )
 from ehydraulic_control.core.limits import saturate
-from ehydraulic_control.core.model import F_LOAD, I_RATED, I_V_OFF, P_R, static_equilibrium
+from ehydraulic_control.core.model import (
+    F_LOAD,
+    I_RATED,
+    I_V_OFF,
+    P_R,
+    pressure_force,
+    static_equilibrium,
+)
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
@@ -73,6 +81,8 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
     integral = 0.0
     d_term = 0.0
     e_prev = math.nan
+    dp_term = 0.0
+    Fp_prev = math.nan
     F_prev = math.nan
     dF_filtered = 0.0
     last_e = 0.0
@@ -100,10 +110,13 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
         p_S = supply_pressure(t, true, plant)
         if code == 2:
             pe = x_d - x_p
-            i_v, u, integral, d_term = pid_current(
+            F_p = pressure_force(p_b, p_t, nominal)
+            i_v, u, integral, d_term, dp_term = pid_current(
                 pe, e_prev, ref[k, 1], integral, d_term, gains[0], gains[1], gains[2],
-                gains[3], gains[4], dt, nominal[I_V_OFF], i_rated, int(gains[5]), gains[6])
+                gains[3], gains[4], dt, nominal[I_V_OFF], i_rated, int(gains[5]), gains[6],
+                ref[k, 2], gains[7], F_p, Fp_prev, dp_term, gains[8], gains[9])
             e_prev = pe
+            Fp_prev = F_p
         else:
             if code == 0:
                 w = io_force_rate_target(gains[0], gains[1], gains[2], x_d, ref[k, 1],
@@ -161,7 +174,7 @@ class BatchResult:
         return len(self.max_abs_error)
 
 
-def _gain_rows(structure: str, nominal: RigParameters, cascade, pid) -> np.ndarray:
+def _gain_rows(structure: str, nominal: RigParameters, cascade, pid, dt: float) -> np.ndarray:
     if structure in ("io_linearizing", "cascade"):
         if not cascade:
             raise GainError(f"{structure} needs a list of cascade gains")
@@ -169,14 +182,15 @@ def _gain_rows(structure: str, nominal: RigParameters, cascade, pid) -> np.ndarr
         for g in cascade:
             if structure == "io_linearizing":
                 io = io_gains(g, nominal.m_p)
-                rows.append((io.k1, io.k2, io.k3, 0, 0, 0, 0))
+                rows.append((io.k1, io.k2, io.k3, 0, 0, 0, 0, 0, 0, 0))
             else:
-                rows.append((g.k_o, g.k_p, g.k_v, 0, 0, 0, 0))
+                rows.append((g.k_o, g.k_p, g.k_v, 0, 0, 0, 0, 0, 0, 0))
         return np.array(rows, dtype=float)
     if not pid:
         raise GainError("pid needs a list of PID gains")
     return np.array([(g.p, g.i, g.d, g.ff, 1.0 / (2.0 * math.pi * g.d_filter_hz),
-                      ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s) for g in pid])
+                      ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s, g.aff, g.dp,
+                      highpass_alpha(g.dp_highpass_hz, dt)) for g in pid])
 
 
 def run_batch(structure: str, nominal: RigParameters,
@@ -200,7 +214,7 @@ def run_batch(structure: str, nominal: RigParameters,
         raise ValueError(f"duration = {duration!r} s must be positive")
     if not (math.isfinite(control_rate) and control_rate > 0.0):
         raise ValueError(f"control_rate = {control_rate!r} Hz must be positive")
-    gains = _gain_rows(structure, nominal, cascade, pid)
+    gains = _gain_rows(structure, nominal, cascade, pid, 1.0 / control_rate)
     n_runs = gains.shape[0]
     if options is None or isinstance(options, PlantOptions):
         per_run = [options or PlantOptions()] * n_runs

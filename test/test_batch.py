@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -21,7 +23,8 @@ REALISTIC = PlantOptions(valve_bandwidth_hz=150.0, beta_e_scale=0.8, friction_sc
 @pytest.mark.parametrize("structure", ["io_linearizing", "cascade", "pid"])
 def test_batch_equals_the_offline_runner(structure):
     gains = [cascade_gains(a, RIG.m_p) for a in (150.0, 250.0)]
-    pid = [default_pid_gains(RIG), default_pid_gains(RIG)]
+    pid = [default_pid_gains(RIG),  # and the ΔP and acceleration terms on
+           replace(default_pid_gains(RIG), dp=3e-7, aff=3e-5, dp_highpass_hz=5.0)]
     options = [PlantOptions(), REALISTIC]
     batch = run_batch(structure, RIG, Sine(amplitude=0.005, frequency=4.0), duration=0.3,
                       control_rate=2000.0, cascade=gains, pid=pid, options=options,

@@ -59,6 +59,10 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "pid.d_filter_hz": ("PID derivative filter [Hz].", 1e-3, 1e6),
     "pid.anti_windup": ("PID anti-windup.", None, None),
     "pid.tracking_time_s": ("PID back-calculation tracking time [s].", 1e-6, 1e3),
+    "pid.aff": ("PID acceleration feedforward [A·s²/m] (0: off).", 0.0, 1e2),
+    "pid.dp": ("PID ΔP stabilisation: gain on the high-passed load force F_p [A/N] "
+               "(0: off).", 0.0, 1e-2),
+    "pid.dp_highpass_hz": ("PID ΔP stabilisation high-pass cutoff [Hz].", 1e-3, 1e3),
     "sign_rule": ("g_F branch rule.", None, None),
     "derivative": ("Cascade F_p,d derivative.", None, None),
     "cutoff_hz": ("Numerical derivative cutoff [Hz].", 1e-3, 1e6),

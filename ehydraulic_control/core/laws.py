@@ -47,6 +47,7 @@ __all__ = [
     "first_sample_derivative",
     "force_rate_target",
     "friction_rate",
+    "highpass_alpha",
     "io_force_rate_target",
     "linearizing_current",
     "pid_current",
@@ -251,18 +252,27 @@ ANTI_WINDUP_CODES = {"back_calculation": 0, "conditional": 1, "none": 2}
 @njit(cache=True)
 def pid_current(e: float, e_prev: float, dx_d: float, integral: float, d_term: float,
                 p: float, i: float, d: float, ff: float, tau: float, dt: float,
-                i_off: float, i_rated: float, anti_windup: int, tracking_time: float
-                ) -> tuple[float, float, float, float]:
-    """PID baseline step: (i_v [A], u unsaturated [A], new integral, new D term).
+                i_off: float, i_rated: float, anti_windup: int, tracking_time: float,
+                ddx_d: float = 0.0, aff: float = 0.0, F_p: float = 0.0,
+                F_prev: float = math.nan, dp_term: float = 0.0, dp: float = 0.0,
+                dp_alpha: float = 0.0) -> tuple[float, float, float, float, float]:
+    """PID baseline step: (i_v [A], u unsaturated [A], new integral, new D term,
+    new ΔP term).
 
-    u = p e + ∫ + D + ff ẋ_d + i_v,off with e = x_d − x_p and the D term
-    filtered by τ; anti-windup 0 back-calculation, 1 conditional, 2 none.
-    ``e_prev`` NaN (the first sample) is taken as ``e``: no derivative kick.
+    u = p e + ∫ + D + ff ẋ_d + aff ẍ_d − dp·HP(F_p) + i_v,off with e = x_d − x_p,
+    the D term filtered by τ; anti-windup 0 back-calculation, 1 conditional, 2
+    none. The ΔP stabilisation feeds back the load force F_p = A_b p_b − A_t p_t
+    through a first-order high-pass (y_k = α (y_(k−1) + F_k − F_(k−1))): it damps
+    the oil column and ignores a static load. ``e_prev`` (``F_prev``) NaN, the
+    first sample, is taken as ``e`` (``F_p``): no derivative kick.
     """
     if e_prev != e_prev:
         e_prev = e
+    if F_prev != F_prev:
+        F_prev = F_p
     d_term = (tau * d_term + d * (e - e_prev)) / (tau + dt)
-    u = p * e + integral + d_term + ff * dx_d + i_off
+    dp_term = dp_alpha * (dp_term + F_p - F_prev)
+    u = p * e + integral + d_term + ff * dx_d + aff * ddx_d - dp * dp_term + i_off
     i_v = saturate(u, i_rated)
     if anti_windup == 0:
         integral += dt * (i * e + (i_v - u) / tracking_time)
@@ -271,7 +281,13 @@ def pid_current(e: float, e_prev: float, dx_d: float, integral: float, d_term: f
             integral += dt * i * e
     else:
         integral += dt * i * e
-    return i_v, u, integral, d_term
+    return i_v, u, integral, d_term, dp_term
+
+
+def highpass_alpha(cutoff_hz: float, dt: float) -> float:
+    """α of the first-order high-pass of ``cutoff_hz`` sampled at ``dt``: τ/(τ + dt)."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return tau / (tau + dt)
 
 
 # ---------------------------------------------------------------- classes
@@ -444,10 +460,14 @@ ANTI_WINDUP = ("back_calculation", "conditional", "none")
 class PIDGains:
     """PID baseline in the style of ros2_control's pid_controller.
 
-    u = p e + i ∫e + d ė_f + ff ẋ_d with e = x_d − x_p (note: the opposite
-    sign of the paper's e), derivative filtered by a first-order low-pass of
-    cutoff ``d_filter_hz``. Units: p [A/m], i [A/(m·s)], d [A·s/m],
-    ff [A·s/m] (velocity feedforward; 1/K_q for a valve of flow gain K_q).
+    u = p e + i ∫e + d ė_f + ff ẋ_d + aff ẍ_d − dp HP(F_p) with e = x_d − x_p
+    (note: the opposite sign of the paper's e), derivative filtered by a
+    first-order low-pass of cutoff ``d_filter_hz``. Units: p [A/m],
+    i [A/(m·s)], d [A·s/m], ff [A·s/m] (velocity feedforward; 1/K_q for a
+    valve of flow gain K_q), aff [A·s²/m] (acceleration feedforward), dp [A/N]
+    (ΔP stabilisation, MTS style: the load force F_p through a high-pass of
+    ``dp_highpass_hz``, which damps the oil column). aff and dp are 0 (off) by
+    default.
     ``anti_windup``: back_calculation (integrator tracks the clamp with time
     constant ``tracking_time_s``), conditional (integration paused while the
     output is clamped and the error pushes further into the clamp), or none.
@@ -460,9 +480,12 @@ class PIDGains:
     d_filter_hz: float = 500.0
     anti_windup: str = "back_calculation"
     tracking_time_s: float = 0.01
+    aff: float = 0.0
+    dp: float = 0.0
+    dp_highpass_hz: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("p", "i", "d", "ff"):
+        for name in ("p", "i", "d", "ff", "aff", "dp"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
                     or not math.isfinite(value) or value < 0.0:
@@ -472,6 +495,8 @@ class PIDGains:
                            check_positive("d_filter_hz", self.d_filter_hz, "Hz"))
         object.__setattr__(self, "tracking_time_s",
                            check_positive("tracking_time_s", self.tracking_time_s, "s"))
+        object.__setattr__(self, "dp_highpass_hz",
+                           check_positive("dp_highpass_hz", self.dp_highpass_hz, "Hz"))
         if self.anti_windup not in ANTI_WINDUP:
             raise GainError(f"anti_windup = {self.anti_windup!r} must be one of {ANTI_WINDUP}")
 
@@ -486,25 +511,34 @@ class PIDController:
         self.reset()
 
     def reset(self) -> None:
-        """Clear the integrator and the derivative filter."""
+        """Clear the integrator, the derivative filter and the ΔP high-pass."""
         self.integral = 0.0
         self._e_prev = math.nan
         self._d_term = 0.0
+        self._F_prev = math.nan
+        self._dp_term = 0.0
 
     def law_state(self) -> np.ndarray:
-        """Integral, filtered D term, previous error (what a linearisation perturbs)."""
-        return np.array([self.integral, self._d_term, self._e_prev])
+        """Integral, filtered D term, previous error, ΔP high-pass and its previous
+        F_p (what a linearisation perturbs)."""
+        return np.array([self.integral, self._d_term, self._e_prev, self._dp_term,
+                         self._F_prev])
 
     def set_law_state(self, values: np.ndarray) -> None:
-        self.integral, self._d_term, self._e_prev = (float(v) for v in values)
+        (self.integral, self._d_term, self._e_prev, self._dp_term,
+         self._F_prev) = (float(v) for v in values)
 
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
         """Current for the reference sample and the measurement."""
         g = self.gains
         e = ref.x - m.x_p
-        i_v, u, self.integral, self._d_term = pid_current(
+        F_p = self.rig.A_b * m.p_b - self.rig.A_t * m.p_t
+        i_v, u, self.integral, self._d_term, self._dp_term = pid_current(
             e, self._e_prev, ref.dx, self.integral, self._d_term, g.p, g.i, g.d, g.ff,
             1.0 / (2.0 * math.pi * g.d_filter_hz), self.dt, self.rig.i_v_off,
-            self.rig.i_rated, ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s)
+            self.rig.i_rated, ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s,
+            ref.ddx, g.aff, F_p, self._F_prev, self._dp_term, g.dp,
+            highpass_alpha(g.dp_highpass_hz, self.dt))
         self._e_prev = e
+        self._F_prev = F_p
         return ControlOutput(i_v, u, math.nan, math.nan, math.nan, 1.0 if u >= 0 else -1.0)

@@ -318,6 +318,9 @@ def _pid_from_args(args: argparse.Namespace, rig: RigParameters) -> PIDGains:
         i=base.i if args.pid_i is None else args.pid_i,
         d=base.d if args.pid_d is None else args.pid_d,
         ff=base.ff if args.pid_ff is None else args.pid_ff,
+        aff=base.aff if args.pid_aff is None else args.pid_aff,
+        dp=base.dp if args.pid_dp is None else args.pid_dp,
+        dp_highpass_hz=base.dp_highpass_hz if args.pid_dp_hz is None else args.pid_dp_hz,
         anti_windup=args.anti_windup,
     )
 
@@ -330,7 +333,8 @@ REFERENCE_OPTIONS = {
     "hold": ("offset",),
     "segments": ("offset", "segments"),
 }
-PID_OPTIONS = ("pid_p", "pid_i", "pid_d", "pid_ff", "anti_windup")
+PID_OPTIONS = ("pid_p", "pid_i", "pid_d", "pid_ff", "pid_aff", "pid_dp", "pid_dp_hz",
+               "anti_windup")
 MODEL_OPTIONS = ("pole", "k_o", "k_p", "k_v", "sign_rule", "derivative", "cutoff_hz")
 
 
@@ -569,6 +573,12 @@ def _add_sim_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pid-i", type=_number, help="PID I gain [A/(m·s)]")
     p.add_argument("--pid-d", type=_number, help="PID D gain [A·s/m]")
     p.add_argument("--pid-ff", type=_number, help="PID velocity feedforward [A·s/m]")
+    p.add_argument("--pid-aff", type=_number, help="PID acceleration feedforward [A·s²/m] "
+                   "(default 0: off)")
+    p.add_argument("--pid-dp", type=_number, help="PID ΔP stabilisation: gain on the "
+                   "high-passed load force F_p [A/N] (default 0: off)")
+    p.add_argument("--pid-dp-hz", type=_positive, help="PID ΔP high-pass cutoff [Hz] "
+                   "(default 2)")
     p.add_argument("--anti-windup", default="back_calculation",
                    choices=("back_calculation", "conditional", "none"), help="PID windup")
     p.add_argument("--sign-rule", default="exact", choices=("exact", "previous"),
