@@ -96,6 +96,19 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
                            "the start position (newtons relative to the start force for the "
                            "force structure).", None, None),
     "reference.force_amplitude": ("Force structure: step / sine amplitude [N].", -1e6, 1e6),
+    "reference.excitation_f_lo": ("Excitation: lowest multisine tone [Hz].", 1e-3, 1e3),
+    "reference.excitation_f_hi": ("Excitation: highest multisine tone [Hz] (below half "
+                                  "the control rate).", 1e-3, 1e4),
+    "reference.excitation_tones": ("Excitation: multisine tones, log-spaced.", 1, 200),
+    "reference.excitation_seconds": ("Excitation: multisine length [s].", 1e-2, 600.0),
+    "reference.excitation_velocity_max": ("Excitation: multisine peak velocity bound "
+                                          "[m/s].", 1e-5, 2.0),
+    "reference.excitation_ramp_velocity": ("Excitation: slowest ramp velocity [m/s] "
+                                           "(then 4x, 16x, ...).", 1e-5, 1.0),
+    "reference.excitation_ramp_speeds": ("Excitation: ramp speeds (0: no ramps).", 0, 6),
+    "reference.excitation_ramp_travel": ("Excitation: ramp travel each way from the "
+                                         "start [m].", 1e-5, 0.5),
+    "reference.excitation_hold_s": ("Excitation: holds between the parts [s].", 0.0, 60.0),
     "limits.position_min": ("Interlock: lowest position [m].", None, None),
     "limits.position_max": ("Interlock: highest position [m].", None, None),
     "limits.position_action": ("Interlock action beyond the position limits.", None, None),

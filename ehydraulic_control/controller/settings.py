@@ -35,6 +35,16 @@ class ReferenceSettings:
     duration: float = 5.0
     segments: tuple[tuple[float, float], ...] = ()
     force_amplitude: float = 1000.0
+    # type excitation (core.reference.Excitation): the multisine, the ramps, the holds
+    excitation_f_lo: float = 1.0
+    excitation_f_hi: float = 80.0
+    excitation_tones: int = 16
+    excitation_seconds: float = 6.0
+    excitation_velocity_max: float = 0.1
+    excitation_ramp_velocity: float = 0.002
+    excitation_ramp_speeds: int = 3
+    excitation_ramp_travel: float = 0.02
+    excitation_hold_s: float = 0.5
 
     def build(self, offset: float, force: bool = False):
         """The generator, starting at ``offset`` [m]; in newtons when ``force``.
@@ -47,7 +57,16 @@ class ReferenceSettings:
         return make_reference(self.type, amplitude=amplitude, offset=offset,
                               start_time=self.start_time, rise_time=self.rise_time,
                               frequency=self.frequency, f1=self.f1, duration=self.duration,
-                              segments=segments)
+                              segments=segments, excitation=self.excitation())
+
+    def excitation(self) -> dict[str, float]:
+        """The :class:`Excitation` settings of ``excitation_*``."""
+        return {"f_lo": self.excitation_f_lo, "f_hi": self.excitation_f_hi,
+                "tones": self.excitation_tones, "seconds": self.excitation_seconds,
+                "velocity_max": self.excitation_velocity_max,
+                "ramp_velocity": self.excitation_ramp_velocity,
+                "ramp_speeds": self.excitation_ramp_speeds,
+                "ramp_travel": self.excitation_ramp_travel, "hold": self.excitation_hold_s}
 
 
 @dataclass(frozen=True)
@@ -139,6 +158,11 @@ class ControllerSettings:
             low, high = self.reference.build(0.0).span()
         except ReferenceError as exc:
             raise GainError(f"reference: {exc}") from None
+        if self.reference.type == "excitation" and \
+                self.reference.excitation_f_hi >= 0.5 * self.control_rate:
+            raise GainError(f"reference: excitation_f_hi = {self.reference.excitation_f_hi:g} "
+                            f"Hz must be below half the control rate "
+                            f"({0.5 * self.control_rate:g} Hz)")
         width = self.limits.position_max - self.limits.position_min
         if self.structure != "force" and high - low > width:  # from any start: start() checks
             raise GainError(f"reference: x_d moves over {high - low:g} m, more than the soft "

@@ -17,6 +17,7 @@ from ehydraulic_control.core.laws import ReferenceSample
 
 __all__ = [
     "Chirp",
+    "Excitation",
     "Hold",
     "ReferenceError",
     "Segments",
@@ -234,6 +235,145 @@ class Segments:
         return min(points), max(points)
 
 
+def _septic_integral(u: float) -> float:
+    """∫_0^u of the septic smoothstep (u in [0, 1]): 7u⁵ − 14u⁶ + 10u⁷ − 2.5u⁸; ½ at 1."""
+    u5 = u ** 5
+    return u5 * (7.0 - 14.0 * u + 10.0 * u * u - 2.5 * u ** 3)
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """A reference for identifying the rig (commissioning): it starts and ends at rest.
+
+    In order, from ``offset`` [m]: a hold of ``hold`` s; a multisine of ``tones``
+    log-spaced tones over [``f_lo``, ``f_hi``] Hz (Schroeder phases, a low crest
+    factor) for ``seconds`` s, faded in and out over a quarter of it at most 1 s by
+    the septic smoothstep, scaled so that its peak is at most ``amplitude`` [m]
+    and its peak velocity at most ``velocity_max`` [m/s]; a hold; then, for each of
+    ``ramp_speeds`` speeds ``ramp_velocity``·4^j [m/s], constant-velocity ramps to
+    +``ramp_travel``, to −``ramp_travel`` and back to the offset, with holds
+    between (the friction curve in both directions). Each ramp accelerates along
+    the septic smoothstep of velocity over at most 0.1 s. Derivatives up to the
+    third are exact.
+    """
+
+    amplitude: float = 0.005
+    offset: float = 0.0
+    f_lo: float = 1.0
+    f_hi: float = 80.0
+    tones: int = 16
+    seconds: float = 6.0
+    velocity_max: float = 0.1
+    ramp_velocity: float = 0.002
+    ramp_speeds: int = 3
+    ramp_travel: float = 0.02
+    hold: float = 0.5
+    _pieces: tuple = field(default=(), repr=False, compare=False)
+    duration: float = field(default=0.0, init=False, compare=False)  # to the end's rest [s]
+
+    def __post_init__(self) -> None:
+        _positive("amplitude", self.amplitude, "m")
+        _finite("offset", self.offset, "m")
+        _positive("f_lo", self.f_lo, "Hz")
+        if not _positive("f_hi", self.f_hi, "Hz") > self.f_lo:
+            raise ReferenceError(f"f_hi = {self.f_hi} Hz must be above f_lo = {self.f_lo} Hz")
+        if isinstance(self.tones, bool) or not isinstance(self.tones, int) \
+                or not 1 <= self.tones <= 200:
+            raise ReferenceError(f"tones = {self.tones!r} must be an integer 1..200")
+        _positive("seconds", self.seconds, "s")
+        _positive("velocity_max", self.velocity_max, "m/s")
+        _positive("ramp_velocity", self.ramp_velocity, "m/s")
+        if isinstance(self.ramp_speeds, bool) or not isinstance(self.ramp_speeds, int) \
+                or not 0 <= self.ramp_speeds <= 6:
+            raise ReferenceError(f"ramp_speeds = {self.ramp_speeds!r} must be an integer 0..6")
+        _positive("ramp_travel", self.ramp_travel, "m")
+        if _finite("hold", self.hold, "s") < 0.0:
+            raise ReferenceError(f"hold = {self.hold} s must not be negative")
+        k = np.arange(self.tones)
+        freqs = self.f_lo * (self.f_hi / self.f_lo) ** (k / max(self.tones - 1, 1))
+        omega = 2.0 * np.pi * freqs
+        phase = -np.pi * k * (k + 1) / self.tones  # Schroeder
+        grid = np.arange(0.0, self.seconds, 1.0 / (80.0 * self.f_hi))
+        peak = np.max(np.abs(np.sin(np.outer(grid, omega) + phase).sum(axis=1)))
+        peak_rate = np.max(np.abs((np.cos(np.outer(grid, omega) + phase) * omega).sum(axis=1)))
+        fade = min(1.0, 0.25 * self.seconds)
+        # 2 % over the sampled peaks (a peak between two samples); the fades add at most
+        # max|dw/dt| · |x| = 2.1875/fade · |x| to the velocity
+        peak, peak_rate = 1.02 * peak, 1.02 * peak_rate
+        scale = min(self.amplitude / peak,
+                    self.velocity_max / (peak_rate + 2.1875 * peak / fade))
+        pieces: list[tuple] = []
+        t = self.hold
+        pieces.append(("sines", t, t + self.seconds, 0.0, (omega, phase, scale, fade)))
+        t += self.seconds + self.hold
+        x = 0.0
+        for j in range(self.ramp_speeds):
+            v = self.ramp_velocity * 4.0 ** j
+            for target in (self.ramp_travel, -self.ramp_travel, 0.0):
+                distance = target - x
+                speed = math.copysign(v, distance)
+                ta = min(0.1, 0.25 * abs(distance) / v)
+                tc = abs(distance) / v - ta
+                pieces.append(("ramp", t, t + 2.0 * ta + tc, x, (speed, ta, tc)))
+                t += 2.0 * ta + tc + self.hold
+                x = target
+        object.__setattr__(self, "_pieces", tuple(pieces))
+        object.__setattr__(self, "duration", t)
+
+    def __call__(self, t: float) -> ReferenceSample:
+        for kind, t0, t1, base, data in self._pieces:
+            if t < t0:
+                return ReferenceSample(self.offset + base, 0.0, 0.0, 0.0)
+            if t < t1:
+                return self._sines(t - t0, data) if kind == "sines" else \
+                    self._ramp(t - t0, base, data)
+        return ReferenceSample(self.offset, 0.0, 0.0, 0.0)
+
+    def _sines(self, tau: float, data) -> ReferenceSample:
+        omega, phase, scale, fade = data
+        arg = omega * tau + phase
+        s_, c_ = np.sin(arg), np.cos(arg)
+        x = scale * float(s_.sum())
+        dx = scale * float((c_ * omega).sum())
+        ddx = -scale * float((s_ * omega**2).sum())
+        dddx = -scale * float((c_ * omega**3).sum())
+        # the window w: up over [0, fade], 1, down over the last fade
+        if tau < fade:
+            w, dw, ddw, dddw = _septic(tau / fade)
+        elif tau > self.seconds - fade:
+            w, dw, ddw, dddw = _septic((self.seconds - tau) / fade)
+            dw, dddw = -dw, -dddw
+        else:
+            w, dw, ddw, dddw = 1.0, 0.0, 0.0, 0.0
+        dw, ddw, dddw = dw / fade, ddw / fade**2, dddw / fade**3
+        return ReferenceSample(self.offset + w * x, dw * x + w * dx,
+                               ddw * x + 2.0 * dw * dx + w * ddx,
+                               dddw * x + 3.0 * ddw * dx + 3.0 * dw * ddx + w * dddx)
+
+    def _ramp(self, tau: float, base: float, data) -> ReferenceSample:
+        """Velocity V (S(τ/Ta) − S((τ − Ta − Tc)/Ta)): accelerate, cruise, stop."""
+        speed, ta, tc = data
+
+        def part(u: float) -> tuple[float, float, float, float]:
+            if u <= 0.0:
+                return 0.0, 0.0, 0.0, 0.0
+            if u >= 1.0:
+                return 0.5 + (u - 1.0), 1.0, 0.0, 0.0
+            s_, ds, dds, _ = _septic(u)
+            return _septic_integral(u), s_, ds, dds
+
+        a = part(tau / ta)
+        b = part((tau - ta - tc) / ta)
+        return ReferenceSample(self.offset + base + speed * ta * (a[0] - b[0]),
+                               speed * (a[1] - b[1]), speed * (a[2] - b[2]) / ta,
+                               speed * (a[3] - b[3]) / ta**2)
+
+    def span(self) -> tuple[float, float]:
+        """The lowest and highest x_d [m]: the multisine's ±amplitude, the ramps' travel."""
+        reach = max(self.amplitude, self.ramp_travel if self.ramp_speeds else 0.0)
+        return self.offset - reach, self.offset + reach
+
+
 class SetpointPrefilter:
     """Critically damped 4th-order prefilter ω⁴/(s + ω)⁴ of a setpoint stream.
 
@@ -274,15 +414,17 @@ class SetpointPrefilter:
         return self.sample()
 
 
-REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
+REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments", "excitation")
 
 
 def make_reference(kind: str, *, amplitude: float = 0.01, offset: float = 0.0,
                    start_time: float = 0.1, rise_time: float = 0.05,
                    frequency: float = 2.0, f1: float = 10.0, duration: float = 5.0,
-                   segments: tuple[tuple[float, float], ...] = ()
-                   ) -> Hold | TanhStep | Sine | Chirp | Segments:
-    """Build a reference by name, the settings the CLI and the controller node share."""
+                   segments: tuple[tuple[float, float], ...] = (),
+                   excitation: dict[str, float] | None = None
+                   ) -> Hold | TanhStep | Sine | Chirp | Segments | Excitation:
+    """Build a reference by name, the settings the CLI and the controller node share;
+    ``excitation``: :class:`Excitation`'s settings besides amplitude and offset."""
     if kind == "tanh_step":
         return TanhStep(amplitude, start_time, rise_time, offset)
     if kind == "sine":
@@ -293,10 +435,12 @@ def make_reference(kind: str, *, amplitude: float = 0.01, offset: float = 0.0,
         return Hold(offset)
     if kind == "segments":
         return Segments(tuple(segments), offset) if segments else Segments(offset=offset)
+    if kind == "excitation":
+        return Excitation(amplitude, offset, **(excitation or {}))
     raise ReferenceError(f"reference type {kind!r} must be one of {REFERENCE_TYPES}")
 
 
-def reach_problem(reference: Hold | TanhStep | Sine | Chirp | Segments, low: float,
+def reach_problem(reference: Hold | TanhStep | Sine | Chirp | Segments | Excitation, low: float,
                   high: float, what: str = "the soft limits") -> str:
     """Why ``reference`` would leave [low, high] [m]; empty when it stays inside.
 

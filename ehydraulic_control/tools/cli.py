@@ -332,6 +332,7 @@ REFERENCE_OPTIONS = {
     "chirp": ("amplitude", "offset", "frequency", "f1", "chirp_duration"),
     "hold": ("offset",),
     "segments": ("offset", "segments"),
+    "excitation": ("amplitude", "offset"),  # the rest: the controller's reference.excitation_*
 }
 PID_OPTIONS = ("pid_p", "pid_i", "pid_d", "pid_ff", "pid_aff", "pid_dp", "pid_dp_hz",
                "anti_windup")
