@@ -21,7 +21,7 @@ setup(
     python_requires=">=3.11",
     install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml", "mcap",
                       "mcap-ros2-support", "python-can", "canopen", "msgpack", "matplotlib",
-                      "tqdm", "foxglove-sdk"],
+                      "tqdm", "foxglove-sdk", "dask[distributed]"],
     extras_require={"test": ["pytest", "hypothesis", "ruff"]},
     zip_safe=False,
     maintainer="ehydraulic_control maintainers",

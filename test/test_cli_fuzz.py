@@ -2,8 +2,9 @@
 
 Argv are drawn from each command's own options and values, good and bad, with
 junk between. The slow engines behind a valid command (the ROS demo, the paper's
-figures, the sweep, a node's parameter services) are replaced by fast stand-ins
-that keep their argument checks; simulate and compare run for real, on 20 ms.
+figures, the sweep, the Monte Carlo's cluster, a node's parameter services) are
+replaced by fast stand-ins that keep their argument checks; simulate and compare
+run for real, on 20 ms.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import io
 from pathlib import Path
 from unittest import mock
 
+import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -47,6 +49,10 @@ VOCABULARY = {
               "--vary", "k_o", "k_x", "--factors", "0.5:2:0.5", "--rate", "--realistic",
               "--structure", "cascade", "--duration", "--out", "--rig", *NUMBERS],
     "recover": [*FILES, "-o", "--out"],
+    "montecarlo": ["--structure", "pid", "cascade", "--pole", "--pid-p", "--pid-dp",
+                   "--cases", "10", "0", "2000000", "--seed", "--reference", "sine",
+                   "--duration", "--rate", "--workers", "65", "--scheduler",
+                   "tcp://127.0.0.1:1", "nowhere", "--json", "--out", *NUMBERS],
     "param": ["list", "get", "set", "/controller", "controller", "k_p", "0.5", "[1, a]",
               "{a: 1}", "true", "--domain", "500", "--timeout", *NUMBERS],
 }
@@ -56,6 +62,12 @@ VOCABULARY = {
 def _no_ros(domain: int, name: str = "probe"):
     raise OSError("no ROS graph in this test")
     yield  # a context manager's shape
+
+
+def _montecarlo(structure, rig, gains, *, cases, **kwargs):  # no cluster: the rows' shape
+    from ehydraulic_control.tools.montecarlo import MonteCarloResult
+
+    return MonteCarloResult(np.ones((cases, 5)), 1)
 
 
 def _demo(out_dir, *, domain=None, **kwargs):  # the real one checks the domain first
@@ -79,6 +91,7 @@ def test_any_argv_exits_0_or_2_without_a_traceback(command, data, tmp_path_facto
                        lambda *a, **k: {"table": [], "fig3_max_difference_m": 0.0,
                                         "files": []}), \
             mock.patch("ehydraulic_control.tools.sweep.sweep", lambda *a, **k: []), \
+            mock.patch("ehydraulic_control.tools.montecarlo.montecarlo", _montecarlo), \
             mock.patch.object(processes, "ros_probe", _no_ros), \
             contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         try:

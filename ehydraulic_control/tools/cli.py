@@ -1,5 +1,5 @@
 """The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, sweep,
-recover, param.
+montecarlo, recover, param.
 
 Bad input gives one line on stderr, naming the option, the value and the rule, and
 exit code 2 (docs/cli.md).
@@ -541,6 +541,56 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_montecarlo(args: argparse.Namespace) -> int:
+    from ehydraulic_control.tools.montecarlo import METRICS, MISMATCH, montecarlo
+
+    rig = _rig(args)
+    if args.structure == "pid":
+        _refuse_unused(args, {"pole": "sets the model-based laws; --structure pid takes "
+                                      "--pid-p, --pid-i, --pid-ff, --pid-dp"})
+        base = default_pid_gains(rig)
+        gains = PIDGains(p=base.p if args.pid_p is None else args.pid_p,
+                         i=base.i if args.pid_i is None else args.pid_i,
+                         ff=base.ff if args.pid_ff is None else args.pid_ff,
+                         dp=base.dp if args.pid_dp is None else args.pid_dp)
+    else:
+        _refuse_unused(args, {d: "only acts with --structure pid"
+                              for d in ("pid_p", "pid_i", "pid_ff", "pid_dp")})
+        gains = cascade_gains(args.pole, rig.m_p)
+    if args.scheduler is not None:
+        _refuse_unused(args, {"workers": "sets the local cluster's size; --scheduler "
+                                         "uses the workers that cluster has"})
+        if not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
+            raise UsageError(f"--scheduler {args.scheduler!r} must be an address such as "
+                             f"tcp://host:8786")
+    result = montecarlo(args.structure, rig, gains, cases=args.cases, seed=args.seed,
+                        reference=args.reference, duration=args.duration, rate=args.rate,
+                        workers=args.workers, scheduler=args.scheduler)
+    table = result.table()
+    n_bad = int((~result.stable).sum())
+    if args.out:
+        header = ",".join(["case", *MISMATCH, *METRICS, "stable"])
+        from ehydraulic_control.tools.montecarlo import draw
+
+        rows = [",".join([str(k), *(f"{getattr(draw(args.seed, k), m):.6g}" for m in MISMATCH),
+                          *(f"{v:.6g}" for v in result.metrics[k])])
+                for k in range(args.cases)]
+        Path(args.out).write_text(header + "\n" + "\n".join(rows) + "\n")
+    if args.json:
+        print(json.dumps({"cases": args.cases, "diverged": n_bad, "workers": result.workers,
+                          "table": table}, indent=2))
+        return 0
+    print(f"{args.structure} on {args.cases} random rigs ({', '.join(MISMATCH)} drawn "
+          f"uniform; seed {args.seed}), {args.reference}, {args.duration:g} s at "
+          f"{args.rate:g} Hz, {result.workers} worker(s): {n_bad} diverged")
+    print(f"{'':>18} {'p5':>10} {'p50':>10} {'p95':>10} {'max':>10}")
+    for name, q in table.items():
+        print(f"{name:>18} " + " ".join(f"{q[k]:>10.4g}" for k in ("p5", "p50", "p95", "max")))
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from ehydraulic_control.data.bag import recover
 
@@ -706,6 +756,33 @@ def build_parser() -> argparse.ArgumentParser:
                      help="[s]")
     swp.add_argument("--out", help="folder for sweep.csv and sweep.png")
     _add_rig(swp)
+
+    mc = command("montecarlo", "a structure and its gains on random mismatch draws: "
+                 "percentiles (Dask)", _cmd_montecarlo)
+    mc.add_argument("--structure", default="io_linearizing",
+                    choices=("io_linearizing", "cascade", "pid"), help="the law")
+    mc.add_argument("--pole", type=_pole, default=250.0, help="all three poles at -A "
+                    "[rad/s] (36), the model-based laws' gains")
+    mc.add_argument("--pid-p", type=_number, help="PID P [A/m] (default: the rig's)")
+    mc.add_argument("--pid-i", type=_number, help="PID I [A/(m·s)]")
+    mc.add_argument("--pid-ff", type=_number, help="PID velocity feedforward [A·s/m]")
+    mc.add_argument("--pid-dp", type=_number, help="PID ΔP stabilisation [A/N]")
+    mc.add_argument("--cases", type=_integer(1, 1_000_000, "cases"), default=200,
+                    help="random rigs")
+    mc.add_argument("--seed", type=_integer(0, 2**31 - 1, ""), default=1,
+                    help="the draws' seed: case k is drawn from (seed, k)")
+    mc.add_argument("--reference", default="tanh_step", choices=("tanh_step", "sine"),
+                    help="x_d(t): the 10 mm step or a 5 mm 2 Hz sine")
+    mc.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.5,
+                    help="[s] per case")
+    mc.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
+    mc.add_argument("--workers", type=_integer(1, 64, "workers"), default=2,
+                    help="the local cluster's worker processes")
+    mc.add_argument("--scheduler", help="a Dask scheduler to run on, e.g. "
+                    "tcp://host:8786 (default: a local cluster on 127.0.0.1)")
+    mc.add_argument("--out", type=Path, help="CSV of every case: its draws and metrics")
+    mc.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_rig(mc)
 
     rec = command("recover", "a valid bag from one a killed recorder left", _cmd_recover)
     rec.add_argument("bag", type=Path, help="the .mcap to recover")
