@@ -23,7 +23,6 @@ import itertools
 import json
 import math
 import platform
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.sample_rate import SampledController
 from ehydraulic_control.core.tuning import cascade_gains
+from ehydraulic_control.tools.cluster import run_tasks
 from ehydraulic_sim.runner import run_closed_loop
 from ehydraulic_sim.sensors import SensorOptions
 
@@ -116,6 +116,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("docs/study"))
     parser.add_argument("--quick", action="store_true", help="1 and 2 kHz only")
+    parser.add_argument("--workers", type=int, default=2, help="local Dask workers")
+    parser.add_argument("--scheduler", help="a Dask scheduler, e.g. tcp://host:8786")
     args = parser.parse_args()
     rates = (1000.0, 2000.0) if args.quick else (1000.0, 2000.0, 5000.0, 10000.0)
     grid = list(itertools.product(rates, (0, 1, 2), tuple(RIGS)))
@@ -124,8 +126,9 @@ def main() -> None:
     pids = pid_grid()
     cases += [("pid", rate, d, rig, ref, g) for rate, d, rig in grid for g in pids
               for ref in REFS]
-    with ProcessPoolExecutor() as pool:
-        results = dict(zip(cases, pool.map(run, cases, chunksize=4), strict=True))
+    # every case a Dask task: a local cluster, or --scheduler's (tools.cluster)
+    done, _ = run_tasks(run, [(case,) for case in cases], args.workers, args.scheduler)
+    results = dict(zip(cases, done, strict=True))
     rows = []
     for rate, d, rig in grid:
         row: dict[str, object] = {"rate_hz": rate, "delay": d, "rig": rig}

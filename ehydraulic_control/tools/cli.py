@@ -516,9 +516,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                          f"A, not a range ({len(args.pole)} poles)")
     poles = args.pole
     factors = args.factors if args.vary else None
+    if args.scheduler is not None:
+        _check_scheduler(args)
     rows = sweep(poles, rate=args.rate, realistic=args.realistic, structure=args.structure,
                  duration=args.duration, rig=_rig(args), out=args.out, vary=args.vary,
-                 factors=factors)
+                 factors=factors, workers=args.workers, scheduler=args.scheduler)
     key = args.vary or "pole"
     print(f"{key:>10} {'max|e| mm':>10} {'RMS mm':>8} {'overshoot %':>12} "
           f"{'saturated %':>12} {'finite':>7} {'accepted':>9} {'|z|':>7}")
@@ -541,6 +543,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_scheduler(args: argparse.Namespace) -> None:
+    _refuse_unused(args, {"workers": "sets the local cluster's size; --scheduler uses the "
+                                     "workers that cluster has"})
+    if not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        raise UsageError(f"--scheduler {args.scheduler!r} must be an address such as "
+                         f"tcp://host:8786")
+
+
+def _add_cluster(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=_integer(1, 64, "workers"), default=2,
+                   help="the local Dask cluster's worker processes")
+    p.add_argument("--scheduler", help="a Dask scheduler to run on, e.g. tcp://host:8786 "
+                   "(default: a local cluster on 127.0.0.1)")
+
+
 def _cmd_montecarlo(args: argparse.Namespace) -> int:
     from ehydraulic_control.tools.montecarlo import METRICS, MISMATCH, montecarlo
 
@@ -558,11 +575,7 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
                               for d in ("pid_p", "pid_i", "pid_ff", "pid_dp")})
         gains = cascade_gains(args.pole, rig.m_p)
     if args.scheduler is not None:
-        _refuse_unused(args, {"workers": "sets the local cluster's size; --scheduler "
-                                         "uses the workers that cluster has"})
-        if not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
-            raise UsageError(f"--scheduler {args.scheduler!r} must be an address such as "
-                             f"tcp://host:8786")
+        _check_scheduler(args)
     result = montecarlo(args.structure, rig, gains, cases=args.cases, seed=args.seed,
                         reference=args.reference, duration=args.duration, rate=args.rate,
                         workers=args.workers, scheduler=args.scheduler)
@@ -755,6 +768,7 @@ def build_parser() -> argparse.ArgumentParser:
     swp.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.4,
                      help="[s]")
     swp.add_argument("--out", help="folder for sweep.csv and sweep.png")
+    _add_cluster(swp)
     _add_rig(swp)
 
     mc = command("montecarlo", "a structure and its gains on random mismatch draws: "
@@ -776,10 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.5,
                     help="[s] per case")
     mc.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
-    mc.add_argument("--workers", type=_integer(1, 64, "workers"), default=2,
-                    help="the local cluster's worker processes")
-    mc.add_argument("--scheduler", help="a Dask scheduler to run on, e.g. "
-                    "tcp://host:8786 (default: a local cluster on 127.0.0.1)")
+    _add_cluster(mc)
     mc.add_argument("--out", type=Path, help="CSV of every case: its draws and metrics")
     mc.add_argument("--json", action="store_true", help="machine-readable output")
     _add_rig(mc)

@@ -13,7 +13,6 @@ the numbers do not depend on the workers: 1 or 2 give the same bits
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,28 +82,14 @@ def montecarlo(structure: str, rig: RigParameters, gains: CascadeGains | PIDGain
                cases: int, seed: int = 1, reference: str = "tanh_step",
                duration: float = 0.5, rate: float = 1000.0, workers: int = 2,
                scheduler: str | None = None, chunk: int = 64) -> MonteCarloResult:
-    """Run ``cases`` random rigs as Dask tasks of ``chunk`` cases each."""
-    from dask.distributed import Client, LocalCluster
+    """Run ``cases`` random rigs as Dask tasks of ``chunk`` cases each
+    (:func:`tools.cluster.run_tasks`)."""
+    from ehydraulic_control.tools.cluster import run_tasks
 
     if reference not in REFERENCES:
         raise ValueError(f"reference {reference!r} must be one of {tuple(REFERENCES)}")
     chunks = [range(a, min(a + chunk, cases)) for a in range(0, cases, chunk)]
-    if scheduler is None:
-        # one numba thread per worker process: the workers are the parallelism
-        os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
-                               scheduler_port=0, silence_logs=40)
-        client = Client(cluster)
-    else:
-        cluster, client = None, Client(scheduler, timeout="20s")
-    try:
-        futures = [client.submit(run_chunk, structure, rig, gains, seed, c, reference,
-                                 duration, rate, pure=True) for c in chunks]
-        parts = client.gather(futures)
-        n_workers = len(client.scheduler_info()["workers"])
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    parts, n_workers = run_tasks(run_chunk, [(structure, rig, gains, seed, c, reference,
+                                              duration, rate) for c in chunks],
+                                 workers, scheduler)
     return MonteCarloResult(np.vstack(parts), n_workers)

@@ -39,20 +39,40 @@ def parse_range(text: str) -> np.ndarray:
     return np.arange(start, stop + 0.5 * step, step)
 
 
+def sweep_case(structure: str, rig: RigParameters, gains, options, duration: float,
+               rate: float, pole: float, factor: float) -> dict[str, float]:
+    """One row: the tanh step's closed loop (the batch kernel) and the discrete check."""
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
+    from ehydraulic_control.core.loop_poles import loop_check
+    from ehydraulic_sim.batch import run_batch
+
+    result = run_batch(structure, rig, TanhStep(), duration=duration, control_rate=rate,
+                       cascade=[gains], options=options)
+    settings = ControllerSettings(structure=structure, gains=gains, control_rate=rate)
+    verdict = loop_check(lambda r: make_law(r, settings), rig, rate)
+    return {"pole": float(pole), "factor": float(factor), "k_o": gains.k_o, "k_p": gains.k_p,
+            "k_v": gains.k_v, "max_abs_error_mm": float(result.max_abs_error[0] * 1e3),
+            "rms_error_mm": float(result.rms_error[0] * 1e3),
+            "overshoot_pct": float(result.overshoot[0] * 100),
+            "saturated_pct": float(result.saturated_share[0] * 100),
+            "finite": bool(result.stable[0]), "accepted": verdict.ok,
+            "radius": float(verdict.radius)}
+
+
 def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
           structure: str = "io_linearizing", duration: float = 0.4,
           rig: RigParameters | None = None, out: str | os.PathLike | None = None,
-          progress: bool = True, vary: str | None = None,
-          factors: np.ndarray | None = None) -> list[dict[str, float]]:
+          vary: str | None = None, factors: np.ndarray | None = None, workers: int = 2,
+          scheduler: str | None = None) -> list[dict[str, float]]:
     """Rows per pole (module docstring); with ``out``, a CSV-like table and a PNG there.
 
     With ``vary`` (k_o, k_p or k_v) the first pole is the base and that one gain
-    is multiplied by each of ``factors``, the other two kept on the rule.
+    is multiplied by each of ``factors``, the other two kept on the rule. Each
+    row is a Dask task (:func:`tools.cluster.run_tasks`: a local cluster of
+    ``workers``, or the one at ``scheduler``).
     """
-    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_control.core.integrator import PlantOptions
-    from ehydraulic_control.core.loop_poles import loop_check
-    from ehydraulic_sim.batch import run_batch
+    from ehydraulic_control.tools.cluster import run_tasks
 
     rig = rig or default_rig()
     options = PlantOptions(**REALISTIC) if realistic else PlantOptions()
@@ -66,24 +86,9 @@ def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
     else:
         factors = np.ones(len(poles))
         gains = [cascade_gains(float(a), rig.m_p) for a in poles]
-    result = run_batch(structure, rig, TanhStep(), duration=duration, control_rate=rate,
-                       cascade=gains, options=options)
-    iterator = zip(poles, factors, gains, range(len(poles)), strict=True)
-    if progress:
-        from tqdm import tqdm
-
-        iterator = tqdm(iterator, total=len(poles), desc="discrete check", leave=False)
-    rows = []
-    for a, f, g, j in iterator:
-        settings = ControllerSettings(structure=structure, gains=g, control_rate=rate)
-        verdict = loop_check(lambda r, s=settings: make_law(r, s), rig, rate)
-        rows.append({"pole": float(a), "factor": float(f), "k_o": g.k_o, "k_p": g.k_p,
-                     "k_v": g.k_v, "max_abs_error_mm": float(result.max_abs_error[j] * 1e3),
-                     "rms_error_mm": float(result.rms_error[j] * 1e3),
-                     "overshoot_pct": float(result.overshoot[j] * 100),
-                     "saturated_pct": float(result.saturated_share[j] * 100),
-                     "finite": bool(result.stable[j]), "accepted": verdict.ok,
-                     "radius": float(verdict.radius)})
+    rows, _ = run_tasks(sweep_case, [(structure, rig, g, options, duration, rate, a, f)
+                                     for a, f, g in zip(poles, factors, gains, strict=True)],
+                        workers, scheduler)
     if out is not None:
         _write(Path(out), rows, rate, realistic, structure, vary)
     return rows
