@@ -1,0 +1,201 @@
+"""Candidate stiffness-aware plant integrators against RK4, measured (issue: integrator).
+
+The smooth friction's slope at v = 0 (F_s/v_ε + σ, |λ| ≈ 1.35e4 s⁻¹) holds
+explicit RK4 to about 100 µs steps. Two ways around it, written here as
+compiled kernels with integrate_hold's signature and run in the offline runner's
+closed loop (near-IO, poles −250, 10 mm tanh step, 1 kHz) against the plant
+integrated by scipy's Radau (rtol 1e-10, benchmarks/integrator.py):
+
+- ``if_rk4``: integrating-factor (Lawson) RK4, the friction's slope at the
+  step's start taken exactly on v;
+- ``ars233``: the IMEX scheme ARS(2,3,3) (Ascher, Ruuth, Spiteri 1997), the
+  friction implicit (a bracketed scalar Newton solve per stage), the rest
+  explicit.
+
+Prints, per method and step, the largest position error against Radau and the
+kernel's time per 1 ms control period. Not a part of the package: the numbers
+decide whether one goes in.
+
+    .venv/bin/python benchmarks/stiff_methods.py
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import integrator as radau  # benchmarks/, the script's own folder
+import numpy as np
+from numba import njit
+
+from ehydraulic_control.core import integrator as core
+from ehydraulic_control.core.integrator import (
+    NULL_OFFSET,
+    P_FLOOR,
+    VALVE_BW,
+    VALVE_STUCK,
+    PlantOptions,
+    plant_rhs,
+)
+from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.core.model import M_P, friction, friction_slope
+from ehydraulic_control.core.reference import TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
+
+GAMMA = (3.0 + math.sqrt(3.0)) / 6.0
+
+
+@njit(cache=True)
+def if_rk4(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
+    """Lawson RK4 with dv/dt ≈ −λ v, λ = F_f'(v_n)/m, integrated exactly."""
+    n = state.shape[0]
+    y = state.copy()
+    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
+        y[4] = i_v + plant[NULL_OFFSET]
+        y[5] = 0.0
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    tmp = np.empty(n)
+    h = dt / n_sub
+    for step in range(n_sub):
+        ts = t + step * h
+        lam = friction_slope(y[1], rig_vec) / rig_vec[M_P]
+        e_half = math.exp(-lam * 0.5 * h)
+        e_full = e_half * e_half
+        plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
+        k1[1] += lam * y[1]
+        for j in range(n):
+            tmp[j] = y[j] + 0.5 * h * k1[j]
+        tmp[1] *= e_half
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k2)
+        k2[1] += lam * tmp[1]
+        for j in range(n):
+            tmp[j] = y[j] + 0.5 * h * k2[j]
+        tmp[1] = e_half * y[1] + 0.5 * h * k2[1]
+        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k3)
+        k3[1] += lam * tmp[1]
+        for j in range(n):
+            tmp[j] = y[j] + h * k3[j]
+        tmp[1] = e_full * y[1] + h * e_half * k3[1]
+        plant_rhs(ts + h, tmp, i_v, F_L, rig_vec, plant, k4)
+        k4[1] += lam * tmp[1]
+        v_new = e_full * y[1] + h / 6.0 * (e_full * k1[1] + 2.0 * e_half * (k2[1] + k3[1])
+                                           + k4[1])
+        for j in range(n):
+            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        y[1] = v_new
+        y[2] = max(y[2], plant[P_FLOOR])
+        y[3] = max(y[3], plant[P_FLOOR])
+    return y
+
+
+@njit(cache=True)
+def _solve_v(rhs, hg, rig_vec):
+    """v with v + hg F_f(v)/m = rhs: F_f rises with v, so one root, between 0 and rhs."""
+    m = rig_vec[M_P]
+    lo, hi = (0.0, rhs) if rhs >= 0.0 else (rhs, 0.0)
+    v = rhs / (1.0 + hg * friction_slope(0.0, rig_vec) / m)
+    for _ in range(30):
+        g = v + hg * friction(v, rig_vec) / m - rhs
+        if g > 0.0:
+            hi = v
+        else:
+            lo = v
+        nv = v - g / (1.0 + hg * friction_slope(v, rig_vec) / m)
+        if not lo <= nv <= hi:
+            nv = 0.5 * (lo + hi)
+        if abs(nv - v) <= 1e-15 + 1e-13 * abs(nv):
+            return nv
+        v = nv
+    return v
+
+
+@njit(cache=True)
+def _explicit(t, y, i_v, F_L, rig_vec, plant, out):
+    plant_rhs(t, y, i_v, F_L, rig_vec, plant, out)
+    out[1] += friction(y[1], rig_vec) / rig_vec[M_P]
+
+
+@njit(cache=True)
+def ars233(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
+    """ARS(2,3,3): the friction implicit, the rest explicit."""
+    n = state.shape[0]
+    y = state.copy()
+    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
+        y[4] = i_v + plant[NULL_OFFSET]
+        y[5] = 0.0
+    e1 = np.empty(n)
+    e2 = np.empty(n)
+    e3 = np.empty(n)
+    stage = np.empty(n)
+    h = dt / n_sub
+    m = rig_vec[M_P]
+    g = GAMMA
+    for step in range(n_sub):
+        ts = t + step * h
+        _explicit(ts, y, i_v, F_L, rig_vec, plant, e1)
+        for j in range(n):
+            stage[j] = y[j] + h * g * e1[j]
+        stage[1] = _solve_v(stage[1], h * g, rig_vec)
+        i2 = -friction(stage[1], rig_vec) / m
+        _explicit(ts + g * h, stage, i_v, F_L, rig_vec, plant, e2)
+        for j in range(n):
+            stage[j] = y[j] + h * ((g - 1.0) * e1[j] + 2.0 * (1.0 - g) * e2[j])
+        stage[1] = _solve_v(stage[1] + h * (1.0 - 2.0 * g) * i2, h * g, rig_vec)
+        i3 = -friction(stage[1], rig_vec) / m
+        _explicit(ts + (1.0 - g) * h, stage, i_v, F_L, rig_vec, plant, e3)
+        for j in range(n):
+            y[j] += 0.5 * h * (e2[j] + e3[j])
+        y[1] += 0.5 * h * (i2 + i3)
+        y[2] = max(y[2], plant[P_FLOOR])
+        y[3] = max(y[3], plant[P_FLOOR])
+    return y
+
+
+def closed_loop_error(kernel, step: float, exact: np.ndarray, rig) -> float:
+    """max |x_p − x_p,Radau| of the runner's loop with the plant stepped by ``kernel``."""
+    import ehydraulic_sim.simulator as simulator
+    from ehydraulic_sim.runner import run_closed_loop
+
+    saved = simulator.integrate_hold, simulator.substeps_for
+    simulator.integrate_hold = kernel
+    simulator.substeps_for = lambda dt, *a: max(1, math.ceil(dt / step - 1e-9))
+    try:
+        law = make_position_law("io_linearizing", rig, 1e-3,
+                                cascade=cascade_gains(250.0, rig.m_p))
+        r = run_closed_loop(law, TanhStep(), rig, duration=0.5, control_rate=1000.0)
+    finally:
+        simulator.integrate_hold, simulator.substeps_for = saved
+    return float(np.max(np.abs(r.x_p - exact)))
+
+
+def kernel_us(kernel, n_sub: int, rig) -> float:
+    y0 = np.array([0.0, 0.0, 8e6, 12e6, 0.0, 0.0])
+    rv, pv = rig.vector(), PlantOptions().vector()
+    kernel(y0, 0.0, 1e-3, 0.0, 1e-3, n_sub, rv, pv)
+    t0 = time.perf_counter()
+    for _ in range(20000):
+        kernel(y0, 0.0, 1e-3, 0.0, 1e-3, n_sub, rv, pv)
+    return (time.perf_counter() - t0) / 20000 * 1e6
+
+
+def main() -> None:
+    rig = default_rig()
+    exact = radau.reference_trace(rig, 0.5, 1000.0)
+    out: dict[str, dict[str, float]] = {}
+    for name, kernel in (("rk4", core.integrate_hold), ("if_rk4", if_rk4),
+                         ("ars233", ars233)):
+        for step in (1e-4, 2.5e-4, 5e-4):
+            n_sub = round(1e-3 / step)
+            out[f"{name} h={step * 1e6:.0f} us"] = {
+                "max_position_error_m": closed_loop_error(kernel, step, exact, rig),
+                "kernel_us_per_1ms_period": round(kernel_us(kernel, n_sub, rig), 2)}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
