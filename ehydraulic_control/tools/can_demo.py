@@ -361,12 +361,23 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m ehydraulic_control.tools.can_demo`` (``--help`` for the options)."""
-    import argparse
+    from ehydraulic_control.tools.cli import OneLineParser, UsageError
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="python -m ehydraulic_control.tools.can_demo",
-                                     description="The controller over a simulated CANopen "
-                                     "rig (virtual_rig + can_bridge), in its own netns.")
+    prog = "python -m ehydraulic_control.tools.can_demo"
+    parser = OneLineParser(prog=prog, description="The controller over a simulated CANopen "
+                           "rig (virtual_rig + can_bridge), in its own netns.")
+    try:
+        return _main(parser, argv)
+    except UsageError as exc:  # one line, exit 2, as the ehydraulic command line
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except (RuntimeError, ValueError, OSError) as exc:  # the run failed: say why, once
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+
+
+def _main(parser, argv: list[str]) -> int:
     parser.add_argument("--structure", default="pid", choices=("pid", "io_linearizing",
                                                                 "cascade"))
     parser.add_argument("--delay", type=int, default=1, help="the controller's "

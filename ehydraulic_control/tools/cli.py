@@ -37,7 +37,7 @@ from ehydraulic_control.core.tuning import (
 )
 from ehydraulic_control.data.bag import BagError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["OneLineParser", "UsageError", "build_parser", "main"]
 
 VERSION = "0.1.0"  # as setup.py and package.xml
 DESCRIPTION = ("Nonlinear position control of a servo-hydraulic rig: tuning, offline "
@@ -69,7 +69,7 @@ class _Help(argparse.HelpFormatter):
 _ARGV: list[str] = []  # this call's argv: the hint for a value that begins with '-'
 
 
-class _Parser(argparse.ArgumentParser):
+class OneLineParser(argparse.ArgumentParser):
     """ArgumentParser whose errors are one line and exit 2; no abbreviated options."""
 
     def __init__(self, *args, **kwargs) -> None:
@@ -676,11 +676,11 @@ def _add_sim_options(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``ehydraulic``."""
-    parser = _Parser(prog="ehydraulic", description=DESCRIPTION,
+    parser = OneLineParser(prog="ehydraulic", description=DESCRIPTION,
                      epilog="ehydraulic COMMAND --help: that command's options. "
                      "Reference: docs/cli.md.")
     parser.add_argument("--version", action="version", version=f"ehydraulic {VERSION}")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND",
+    sub = parser.add_subparsers(dest="command", parser_class=OneLineParser, metavar="COMMAND",
                                 title="commands")
 
     def command(name: str, helptext: str, func) -> argparse.ArgumentParser:
