@@ -693,7 +693,9 @@ def test_lockstep_counts_the_command_timeout_in_sync_periods(br):
     b.bus_settings = BusSettings(interface="virtual", channel="unused",
                                  sync_mode="".join(["lock", "step"]), sync_period_s=0.001,
                                  command_timeout_s=TIMEOUT, state_timeout_s=STATE_TIMEOUT)
-    b.counters.sync = 1000  # SYNCs before this command: the count is a difference
+    # SYNCs before this command: the count is a difference (30, fewer than the 50 of the
+    # limit: a remainder 80 % 30 would not reach it either)
+    b.counters.sync = 30
     b.command(RATED / 4)
     br.advance(10.0)  # ten seconds of wall time, no SYNC: no timeout
     assert b.check() == [] and not b.timed_out
