@@ -13,8 +13,7 @@ nothing it does can stall the controller:
   and gain check apply as for ``ros2 param set``; a refusal comes back to the
   app as an error status with the node's reason;
 - the controller's services (``/controller/enable``, ``start``, ``hold``,
-  ``disable``, ``reset``) and the CAN bridge's, when one runs, as Foxglove
-  services.
+  ``disable``, ``reset``) and the CAN bridge's ``reset``, as Foxglove services.
 
 A viewer that connects or goes away changes nothing on the rig. Binding
 beyond localhost needs ``allow_remote: true``.
@@ -58,6 +57,7 @@ STATUS_TOPIC = "/controller/status"
 TRACKING_TOPIC = "/station/tracking"
 PRESSURES_VIEW_TOPIC = "/station/pressures"
 SERVICES = ("enable", "start", "hold", "disable", "reset")
+BRIDGE_SERVICES = ("reset",)
 STATE_NAMES = {float(code): name for name, code in STATE_CODES.items()}
 WAIT_S = 5.0  # for the controller's answer to a parameter set or a service call
 
@@ -157,8 +157,8 @@ class StationNode(Node):
                           "/diagnostics")}
         self._param_client = AsyncParameterClient(self, self.controller_name)
         services = self._app_services(self.controller_name, SERVICES)
-        if bridge:
-            services += self._app_services(bridge, SERVICES)
+        if bridge:  # the bridge's own service (its states are lifecycle transitions)
+            services += self._app_services(bridge, BRIDGE_SERVICES)
         try:
             self.server = foxglove.start_server(
                 name="ehydraulic station", host=host, port=port,
