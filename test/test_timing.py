@@ -138,3 +138,37 @@ def test_collect_is_timed_and_keeps_its_longest():
     t.gc_ms_max = 1e9
     t.collect()
     assert t.gc_ms_max == 1e9
+
+
+def test_collect_times_generation_0_in_milliseconds(monkeypatch):
+    """collect(): gc.collect(0), timed by perf_counter, in ms; the longest kept."""
+    clock = iter([10.0, 10.0025, 20.0, 20.001])
+    generations = []
+    monkeypatch.setattr(timing_module.time, "perf_counter", lambda: next(clock))
+    monkeypatch.setattr(timing_module.gc, "collect", lambda g=2: generations.append(g))
+    t = Timing(TimingSettings())
+    assert t.gc_ms_max == 0.0  # nothing collected yet
+    assert t.collect() == pytest.approx(2.5, abs=1e-9) and t.gc_ms_max == pytest.approx(2.5)
+    assert t.collect() == pytest.approx(1.0, abs=1e-9) and t.gc_ms_max == pytest.approx(2.5)
+    assert generations == [0, 0]
+
+
+def test_settings_are_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        TimingSettings().fifo_priority = 50  # a live change is a new object, checked
+
+
+def test_libc_is_loaded_with_errno_kept_and_a_fallback_name(monkeypatch, restore_interpreter):
+    calls = []
+
+    def cdll(name, **kwargs):
+        calls.append((name, kwargs))
+        return _Libc(0)
+
+    monkeypatch.setattr(timing_module.ctypes, "CDLL", cdll)
+    monkeypatch.setattr(timing_module.ctypes.util, "find_library", lambda name: None)
+    Timing(TimingSettings(lock_memory=True)).prepare_process()
+    # no name found: the glibc soname; use_errno, or a refusal would say errno 0
+    assert calls == [("libc.so.6", {"use_errno": True})]
