@@ -403,3 +403,66 @@ def spin_wait(condition, timeout: float) -> bool:
             return True
         time.sleep(0.001)
     return condition()
+
+
+@pytest.mark.parametrize("first_ns", [T0 + 250_000_000, 1_000_000])
+def test_the_core_counts_seconds_from_the_first_stamps_whole_second(first_ns):
+    """t of the core = (stamp − the first stamp's whole second) × 1e-9, exactly; a
+    run of simulated time (stamps from 1 ms) counts from 0."""
+    core = ControllerCore(RIG, ControllerSettings(structure="pid"))
+    seen: list[float] = []
+    step = core.step
+
+    def spy(t, *args, **kwargs):
+        seen.append(t)
+        return step(t, *args, **kwargs)
+
+    core.step = spy
+    loop = RigLoop(core, lambda i, ns: None, clock=lambda: 0.0, wall=lambda: 0.0)
+    for k in (0, 1, 1000):
+        loop.on_sample(Sample(first_ns + k * 1_000_000, 0.0, 10e6, 10e6, ()))
+    base = (first_ns % 1_000_000_000) * 1e-9
+    assert seen == pytest.approx([base, base + 0.001, base + 1.0], abs=1e-12, rel=0)
+
+
+def test_drain_stops_at_a_buffer_another_thread_emptied():
+    """The race drain guards: the deque emptied between the check and popleft."""
+    loop = RigLoop(ControllerCore(RIG, ControllerSettings(structure="pid")),
+                   lambda i, ns: None, clock=lambda: 0.0, wall=lambda: 0.0)
+
+    class Emptied:
+        def __len__(self) -> int:  # looks full
+            return 1
+
+        def popleft(self):
+            raise IndexError("pop from an empty deque")
+
+    loop._buffer = Emptied()
+    result: list = []
+    worker = threading.Thread(target=lambda: result.append(loop.drain()), daemon=True)
+    worker.start()
+    worker.join(5.0)
+    assert result == [[]]  # it returned, with nothing
+
+
+def test_without_a_bridge_no_cycle_is_late():
+    """The default late count is none at all: a loop of late_limit 1 never trips on it."""
+    core = ControllerCore(RIG, ControllerSettings(structure="pid"))
+    loop = RigLoop(core, lambda i, ns: None, late_limit=1, clock=lambda: 0.0,
+                   wall=lambda: 0.0)
+    loop.on_sample(Sample(T0, 0.0, 10e6, 10e6, ()))
+    assert core.enable()[0] and core.start()[0]
+    for k in range(1, 5):
+        loop.on_sample(Sample(T0 + k * 1_000_000, 0.0, 10e6, 10e6, ()))
+    assert core.state == "RUN" and loop.late_in_a_row == 0 and not loop.held
+
+
+def test_a_request_runs_at_once_not_after_idle_s_when_no_loop_runs():
+    """No loop: the request runs in the caller's thread at once. With idle_s = 3 s, a
+    request queued and waited for would take 3 s (the bound here: 1.5 s)."""
+    loop = RigLoop(ControllerCore(RIG, ControllerSettings(structure="pid")),
+                   lambda i, ns: None, idle_s=3.0)
+    t0 = time.monotonic()
+    assert loop.call(lambda: threading.get_ident()) == threading.get_ident()
+    assert time.monotonic() - t0 < 1.5
+    assert loop.call(lambda: 7, timeout=10.0) == 7 and time.monotonic() - t0 < 3.0
