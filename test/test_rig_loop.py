@@ -451,6 +451,7 @@ def test_without_a_bridge_no_cycle_is_late():
     loop = RigLoop(core, lambda i, ns: None, late_limit=1, clock=lambda: 0.0,
                    wall=lambda: 0.0)
     loop.on_sample(Sample(T0, 0.0, 10e6, 10e6, ()))
+    assert loop.late_in_a_row == 0
     assert core.enable()[0] and core.start()[0]
     for k in range(1, 5):
         loop.on_sample(Sample(T0 + k * 1_000_000, 0.0, 10e6, 10e6, ()))
@@ -466,3 +467,48 @@ def test_a_request_runs_at_once_not_after_idle_s_when_no_loop_runs():
     assert loop.call(lambda: threading.get_ident()) == threading.get_ident()
     assert time.monotonic() - t0 < 1.5
     assert loop.call(lambda: 7, timeout=10.0) == 7 and time.monotonic() - t0 < 3.0
+
+
+def test_a_request_waits_for_a_running_loop_until_its_deadline_not_less():
+    """The loop runs (its last cycle is recent) but has not reached the request: the
+    caller waits, waking every idle_s, until the loop serves it or the deadline (the
+    default, 1 s of the loop's clock) passes."""
+    lp = Loop()
+    lp.cycle()  # running from here, on the frozen clock
+    result: list = []
+
+    def ask():
+        try:
+            result.append(lp.loop.call(lambda: 42))
+        except TimeoutError as exc:
+            result.append(exc)
+
+    waiter = threading.Thread(target=ask, daemon=True)
+    waiter.start()
+    time.sleep(0.3)  # six wake-ups of idle_s 0.05, no time on the loop's clock
+    assert waiter.is_alive() and result == []
+    lp.cycle()  # the next cycle boundary serves it
+    waiter.join(5.0)
+    assert result == [42]
+    # and the default deadline: 1 s of the loop's clock
+    late = threading.Thread(target=ask, daemon=True)
+    lp.cycle()
+    late.start()
+    time.sleep(0.2)
+    lp.now += 0.9
+    lp.loop._last_cycle = lp.now  # still running at 0.9 s
+    time.sleep(0.2)
+    assert late.is_alive()
+    lp.now += 0.2
+    lp.loop._last_cycle = lp.now  # running, 1.1 s after the request: past the deadline
+    late.join(5.0)
+    assert isinstance(result[-1], TimeoutError) and "within 1 s" in str(result[-1])
+
+
+def test_a_core_in_fault_before_the_first_sample_still_gets_its_zero_out():
+    """The loop starts held by nothing: a core that tripped before the first sample
+    commands zero through the loop like any other cycle."""
+    lp = Loop()
+    lp.core.trip("tripped before the loop ran", "disable", "external")
+    lp.cycle()
+    assert lp.sent == [(0.0, T0)] and not lp.loop.held
