@@ -272,7 +272,7 @@ def report(outcomes: list[Outcome], command: str) -> str:
         "mutants that are not equivalent, in every module, and no unexplained survivor.",
         "",
         f"Made by `{command}` (cosmic-ray, the kernels as plain Python with",
-        "`NUMBA_DISABLE_JIT=1`; about 25 min on 2 cores). The score is the killed share of",
+        "`NUMBA_DISABLE_JIT=1`; about 50 min on 2 cores). The score is the killed share of",
         "the mutants that are not equivalent; the share of all mutants run stands beside it.",
         "",
         "Mutants inside type annotations are equivalent by construction (the modules",
