@@ -7,7 +7,6 @@ workers. One numba thread per local worker: the workers are the parallelism.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -21,10 +20,10 @@ def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]
     from dask.distributed import Client, LocalCluster
 
     if scheduler is None:
-        os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # read by the spawned workers
+        # the workers' environment only: this process's numba keeps its own threads
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None, scheduler_port=0,
-                               silence_logs=40)
+                               silence_logs=40, env={"NUMBA_NUM_THREADS": "1"})
         client = Client(cluster)
     else:
         cluster, client = None, Client(scheduler, timeout="20s")
