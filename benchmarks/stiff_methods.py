@@ -31,12 +31,10 @@ from numba import njit
 
 from ehydraulic_control.core import integrator as core
 from ehydraulic_control.core.integrator import (
-    NULL_OFFSET,
     P_FLOOR,
-    VALVE_BW,
-    VALVE_STUCK,
     PlantOptions,
     plant_rhs,
+    start_state,
 )
 from ehydraulic_control.core.law_registry import make_position_law
 from ehydraulic_control.core.model import M_P, friction, friction_slope
@@ -51,10 +49,7 @@ GAMMA = (3.0 + math.sqrt(3.0)) / 6.0
 def if_rk4(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """Lawson RK4 with dv/dt ≈ −λ v, λ = F_f'(v_n)/m, integrated exactly."""
     n = state.shape[0]
-    y = state.copy()
-    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
-        y[4] = i_v + plant[NULL_OFFSET]
-        y[5] = 0.0
+    y = start_state(state, i_v, plant)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -124,10 +119,7 @@ def _explicit(t, y, i_v, F_L, rig_vec, plant, out):
 def ars233(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """ARS(2,3,3): the friction implicit, the rest explicit."""
     n = state.shape[0]
-    y = state.copy()
-    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
-        y[4] = i_v + plant[NULL_OFFSET]
-        y[5] = 0.0
+    y = start_state(state, i_v, plant)
     e1 = np.empty(n)
     e2 = np.empty(n)
     e3 = np.empty(n)

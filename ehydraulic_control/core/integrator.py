@@ -39,6 +39,7 @@ __all__ = [
     "integrate_hold",
     "max_stable_step",
     "plant_rhs",
+    "start_state",
     "substeps_for",
     "supply_pressure",
     "true_rig",
@@ -212,15 +213,22 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.n
 
 
 @njit(cache=True)
+def start_state(state: np.ndarray, i_v: float, plant: np.ndarray) -> np.ndarray:
+    """A copy of ``state`` to step from; with the ideal valve the spool is where the
+    command puts it (every integrator of the plant starts a hold here)."""
+    y = state.copy()
+    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
+        y[4] = i_v + plant[NULL_OFFSET]
+        y[5] = 0.0
+    return y
+
+
+@njit(cache=True)
 def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
                    n_sub: int, rig_vec: np.ndarray, plant: np.ndarray) -> np.ndarray:
     """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps."""
     n = state.shape[0]
-    y = state.copy()
-    if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
-        # ideal valve: the spool is where the command puts it
-        y[4] = i_v + plant[NULL_OFFSET]
-        y[5] = 0.0
+    y = start_state(state, i_v, plant)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
