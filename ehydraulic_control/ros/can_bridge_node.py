@@ -65,6 +65,9 @@ class CanBridgeNode(LifecycleNode):
         super().__init__("can_bridge", **node_kwargs)  # e.g. context= in tests
         self._sample_hook = sample_hook
         self._thread_setup = thread_setup
+        # False when another process publishes the measurements (rig_controller's
+        # monitoring process): no publishers of them here
+        self.publish_measurements = True
         install_int_to_double(self)
         declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
                 "udp_multicast or virtual without hardware).", read_only=True)
@@ -155,17 +158,25 @@ class CanBridgeNode(LifecycleNode):
             self.bridge.close()
             self.bridge = None
             return self._failed("configure", exc)
-        self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
-        self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
+        if self.publish_measurements:
+            self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+            self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
         if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
             self._pub_clock = self.create_publisher(Clock, "/clock", 10)
             wanted = self.get_parameter("lockstep_min_subscribers").value
             joints, pressures = self._pub_joints, self._pub_press
+            if joints is None:  # published elsewhere: the graph's count
+                def subscribers(topic: str) -> int:
+                    return self.count_subscribers(topic)
+            else:  # matched to our own publishers
+                def subscribers(topic: str) -> int:
+                    return (joints if topic == JOINT_STATES_TOPIC else
+                            pressures).get_subscription_count()
             # the first SYNC once the controller hears both topics and the bridge hears it
             # (as plant_sim's lockstep): the controller answers the run's first sample
             self.bridge.ready = lambda: (
-                joints.get_subscription_count() >= wanted
-                and pressures.get_subscription_count() >= min(wanted, 1)
+                subscribers(JOINT_STATES_TOPIC) >= wanted
+                and subscribers(PRESSURES_TOPIC) >= min(wanted, 1)
                 and self.count_publishers(SERVOVALVE_TOPIC) >= min(wanted, 1))
         if self._sample_hook is None:  # rig_controller: the loop commands, not a topic
             self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
@@ -249,12 +260,17 @@ class CanBridgeNode(LifecycleNode):
             if sample.problems:
                 self.problem = "; ".join(sample.problems)
 
+    @property
+    def lockstep(self) -> bool:
+        """Configured in lockstep: each sample's stamp goes out on /clock."""
+        return self._pub_clock is not None
+
     def publish_sample(self, stamp_ns: int, x_p: float, p_b: float, p_t: float) -> None:
         """The measurement topics (and /clock in lockstep) of one sample."""
-        if self._pub_joints is None:
-            return
         if self._pub_clock is not None:
             self._pub_clock.publish(Clock(clock=time_from_ns(stamp_ns)))
+        if self._pub_joints is None:
+            return
         self._pub_press.publish(self._pressures_bytes(stamp_ns, (p_b, p_t)))
         self._pub_joints.publish(self._joints_bytes(stamp_ns, (x_p,)))
 

@@ -57,6 +57,7 @@ from ehydraulic_control.ros.io import (
     run_node,
     stamp_to_ns,
 )
+from ehydraulic_control.ros.monitor_process import MONITOR_MODES, MonitorProcess
 from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
@@ -93,6 +94,7 @@ class ControllerNode(Node):
         self.loop: RigLoop | None = None
         self.timing: Timing | None = None
         self._bridge_node = None
+        self.monitor: MonitorProcess | None = None
         if loop_mode:
             self.timing = Timing(self._timing_settings())
             self.loop = RigLoop(self.core, self._loop_command, late_answers=self._late_answers,
@@ -153,6 +155,10 @@ class ControllerNode(Node):
             declare(self, "loop_fifo_priority", 0, "rig_controller: SCHED_FIFO priority of "
                     "the loop's and the SYNC thread (0 = off).", low=0, high=98,
                     read_only=True)
+            declare(self, "loop_monitor", "process", "rig_controller: who publishes every "
+                    "cycle's measurements, current and status: a process of its own "
+                    "(process) or a thread of the loop's process (thread).",
+                    choices=MONITOR_MODES, read_only=True)
             declare(self, "loop_lock_memory", False, "rig_controller: mlockall (no page "
                     "faults in the loop).", read_only=True)
             self.declare_parameter("loop_cpus", Parameter.Type.INTEGER_ARRAY,
@@ -377,8 +383,29 @@ class ControllerNode(Node):
         return fn() if self.loop is None else self.loop.call(fn)
 
     def attach(self, bridge_node) -> None:
-        """The can_bridge node whose bridge the loop commands (rig_controller)."""
+        """The can_bridge node whose bridge the loop commands (rig_controller); with
+        ``loop_monitor: process``, the process that publishes the cycles starts."""
         self._bridge_node = bridge_node
+        if self.get_parameter("loop_monitor").value != "process":
+            return
+        topics = {"joints": bridge_node.resolve_topic_name(JOINT_STATES_TOPIC),
+                  "pressures": bridge_node.resolve_topic_name(PRESSURES_TOPIC),
+                  "current": self.pub_current.topic_name,
+                  "status": self.pub_status.topic_name}
+        try:
+            self.monitor = MonitorProcess(topics, self.context.get_domain_id(),
+                                          self.get_namespace())
+        except RuntimeError as exc:
+            raise SystemExit(f"controller: {exc}") from None
+        bridge_node.publish_measurements = False
+
+    def destroy_node(self) -> None:
+        """The monitoring process publishes the last cycles, then ends."""
+        if self.monitor is not None:
+            self._publish_cycles()
+            self.monitor.close()
+            self.monitor = None
+        super().destroy_node()
 
     @property
     def _bridge(self):
@@ -400,7 +427,13 @@ class ControllerNode(Node):
     def _publish_cycles(self) -> None:
         """The loop's cycles since the last call: measurements, current, status."""
         cycles = self.loop.drain()
-        for c in cycles:
+        if self.monitor is not None:  # another process publishes them
+            self.monitor.write(cycles, self._gain_values)
+            self.counters["cycles"] += len(cycles)
+            if self._bridge_node is not None and self._bridge_node.lockstep:
+                for c in cycles:
+                    self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
+        for c in (cycles if self.monitor is None else ()):
             if self._bridge_node is not None:
                 self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
             self.pub_current.publish(self._current_bytes(c.stamp_ns, (c.i_v,)))
@@ -442,7 +475,17 @@ class ControllerNode(Node):
                 level, message = "WARN", f"{core.state}; the loop runs without " + \
                     "; ".join(f"{k}: {v}" for k, v in refused.items())
         if self.loop is not None:
-            values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": self.loop.dropped,
+            dropped = self.loop.dropped
+            if (monitor := self.monitor) is not None:
+                dropped += monitor.ring.dropped  # overwritten before the child read them
+                if not monitor.alive:  # and what it will never read
+                    dropped += monitor.handed - monitor.ring.published - monitor.ring.dropped
+                values["monitoring_published"] = monitor.ring.published
+                if not monitor.alive and level != "ERROR":
+                    level, message = "WARN", (f"{core.state}; the monitoring process ended "
+                                              f"(exit code {monitor.process.exitcode}): "
+                                              f"cycles are not published")
+            values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": dropped,
                        "late_in_a_row": self.loop.late_in_a_row,
                        **durations_ms("sample_to_command", self.loop.latencies)}
         self.pub_diag.publish(diagnostic_array(

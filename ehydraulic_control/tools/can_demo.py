@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ehydraulic_control.tools.processes import (
     NodeProcess,
+    child_pids,
     cpu_seconds,
     domain_id,
     lifecycle_transitions,
@@ -287,15 +288,22 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
 
         t_wall = time.monotonic()
-        cpu0 = {name: cpu_seconds(p.pid) for name, p in procs.items()}
+        watched = {name: p.pid for name, p in procs.items()}
+        if "rig_controller" in procs:  # its monitoring process (loop_monitor: process)
+            for pid in child_pids(procs["rig_controller"].pid):
+                watched[f"rig_controller child {pid}"] = pid
+        cpu0 = {name: cpu_seconds(pid) for name, pid in watched.items()}
         # diagnostics come at 1 Hz: this process stays off the 1 kHz path
         limit = max(120.0, 3.0 * duration + 60.0)
         if not spin_until(executor, done, limit, 0.05):
             raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
                                f"in {limit:.0f} s; logs in {logs}")
         wall = time.monotonic() - t_wall
-        cpu = {name: round((cpu_seconds(p.pid) - cpu0[name]) / wall, 3)
-               for name, p in procs.items()}
+        cpu = {name: round((cpu_seconds(pid) - cpu0[name]) / wall, 3)
+               for name, pid in watched.items()}
+        children = [name for name in cpu if name.startswith("rig_controller child")]
+        if children:  # the busy one is the monitor; the other spawn's resource tracker
+            cpu["controller_monitor"] = round(sum(cpu.pop(name) for name in children), 3)
         # the bridge's next 1 Hz diagnostic: its counts at the end of the run
         n_diag = bridge_reports[0]
         spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)

@@ -17,8 +17,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["DOMAIN_MAX", "NodeProcess", "cpu_seconds", "domain_id", "lifecycle_transitions",
-           "node_group", "ros_env", "ros_probe", "spin_until"]
+__all__ = ["DOMAIN_MAX", "NodeProcess", "child_pids", "cpu_seconds", "domain_id",
+           "lifecycle_transitions", "node_group", "ros_env", "ros_probe", "spin_until"]
 
 #: The largest ROS_DOMAIN_ID DDS can map to ports (a larger one fails in Fast DDS's port
 #: arithmetic); above 101 a domain's ports can meet Linux's ephemeral range (32768+).
@@ -155,6 +155,17 @@ def cpu_seconds(pid: int) -> float:
     except OSError:
         return 0.0
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def child_pids(pid: int) -> list[int]:
+    """The children of process ``pid`` (/proc/PID/task/*/children); [] once gone."""
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return out
 
 
 def lifecycle_transitions(node, executor, target: str, *transitions: str,

@@ -3,6 +3,7 @@ CAN thread, the executor stalled, the bus broken, the interlocks from inside the
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import time
@@ -67,10 +68,13 @@ def _running(bridge, controller, executor) -> None:
                                                            bridge.problem)
 
 
-def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain):
+@pytest.mark.parametrize("monitor", ["process", "thread"])
+def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain, monitor):
     """200 ms without the executor (a callback that holds the interpreter): the loop goes
-    on in the CAN thread, and every cycle is published afterwards or counted as dropped."""
-    with _rig(ros_domain) as (bridge, controller, executor, _):
+    on in the CAN thread, and every cycle is published afterwards or counted as dropped,
+    by the monitoring process or by the executor's thread (``loop_monitor``)."""
+    with _rig(ros_domain, "-p", f"loop_monitor:={monitor}") as (
+            bridge, controller, executor, _):
         _running(bridge, controller, executor)
         loop = controller.loop
         before = loop.cycles
@@ -84,6 +88,46 @@ def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain
         assert spin_until(executor, lambda: not loop._buffer, 5.0)
         assert controller.counters["cycles"] + loop.dropped == loop.cycles, (
             controller.counters, loop.dropped, loop.cycles)
+        if monitor == "thread":
+            assert controller.monitor is None
+            return
+        # and the monitoring process published every one handed to it, or counted it
+        ring = controller.monitor.ring
+        assert controller.monitor.handed == controller.counters["cycles"]
+        assert spin_until(executor, lambda: ring.published + ring.dropped
+                          == controller.monitor.handed, 10.0), (
+            ring.published, ring.dropped, controller.monitor.handed)
+        assert ring.published > 0
+
+
+def test_a_lost_monitoring_process_is_reported_and_the_loop_runs_on(ros_domain):
+    """The process that publishes the cycles is killed: the loop keeps its cycle,
+    /diagnostics turns WARN naming it, and the cycles it will not publish count as
+    dropped."""
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    with _rig(ros_domain) as (bridge, controller, executor, _):
+        reports: list = []
+        bridge.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reports.extend(
+            s for s in m.status if s.name == "controller"), 10)
+        _running(bridge, controller, executor)
+        monitor = controller.monitor
+        os.kill(monitor.process.pid, signal.SIGKILL)
+        assert spin_until(executor, lambda: not monitor.alive, 5.0)
+        cycles = controller.loop.cycles
+        assert spin_until(executor, lambda: controller.loop.cycles > cycles + 300, 10.0)
+        assert controller.core.state == "RUN", controller.core.fault_cause
+        reports.clear()
+        assert spin_until(executor, lambda: bool(reports), 5.0)
+        report = reports[-1]
+        values = {kv.key: kv.value for kv in report.values}
+        assert report.level == b"\x01" and "monitoring process ended" in report.message, \
+            report.message
+        assert "exit code -9" in report.message
+        lost = int(values["monitoring_dropped"])
+        assert lost >= monitor.handed - monitor.ring.published - monitor.ring.dropped > 300
 
 
 def test_interlocks_trip_from_inside_the_loop(ros_domain):
