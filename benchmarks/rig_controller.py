@@ -5,16 +5,19 @@ controller + the recorder taking every cycle's four messages, on the rig's
 periodic SYNC: ``make demo-can`` (``--loop rig``: ``rig_controller``, the law in
 the bridge's CAN thread) against ``--loop topics`` (``can_bridge`` and
 ``controller`` as two processes, the cycle through DDS), for the tanh step and
-the 2 Hz sine. Per run: the share of SYNCs answered late, sample → command on
-the bus (the loop's p50 and p99) or the round trip (topics), the tracking
-beside the chain's offline model (``can_demo.chain_counterpart``, one SYNC of
-command delay), whether the bag holds every cycle, and the CPU each process
-used over the run (from /proc), as a share of one core. Timings depend on the
+the 2 Hz sine; ``rig_controller`` with its cycles published from a process of
+their own (``loop_monitor:=process``, the default) and from the loop's process
+(``loop_monitor:=thread``), in the same run. Per run: the share of SYNCs
+answered late, sample → command on the bus (the loop's p50 and p99) or the
+round trip (topics), the tracking beside the chain's offline model
+(``can_demo.chain_counterpart``, one SYNC of command delay), whether the bag
+holds every cycle, and the CPU each process used over the run (from /proc), as
+a share of one core (the monitoring process apart). Timings depend on the
 machine and its load: measured here, never asserted in a test.
 
     .venv/bin/python benchmarks/rig_controller.py [--seconds 60] [--repeats 5]
         [--baseline-repeats 1] [--rate 1000] [--references tanh_step sine]
-        [--param loop_fifo_priority:=50 ...]
+        [--monitors process thread] [--param loop_fifo_priority:=50 ...]
 """
 
 from __future__ import annotations
@@ -72,6 +75,9 @@ def main() -> int:
     parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="a parameter for rig_controller (as can_demo --param)")
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
+    parser.add_argument("--monitors", nargs="+", default=["process", "thread"],
+                        choices=["process", "thread"],
+                        help="rig_controller's loop_monitor values, each --repeats runs")
     args = parser.parse_args()
     results: dict[str, object] = {"seconds": args.seconds, "rate_hz": args.rate}
     rate = ["--rate", str(args.rate)]
@@ -79,13 +85,15 @@ def main() -> int:
     results["params"] = args.param
     with tempfile.TemporaryDirectory(prefix="rig-controller-bench-") as out:
         for reference in args.references:
-            for name, loop, repeats in (("rig_controller", "rig", args.repeats),
-                                        ("can_bridge + controller", "topics",
-                                         args.baseline_repeats)):
+            variants = [(f"rig_controller, loop_monitor {m}", "rig",
+                         [*params, "--param", f"loop_monitor:={m}"], args.repeats)
+                        for m in args.monitors]
+            variants.append(("can_bridge + controller", "topics", [], args.baseline_repeats))
+            for name, loop, extra, repeats in variants:
                 if not repeats:
                     continue
                 runs = [run(["--loop", loop, "--sync", "periodic", "--reference", reference,
-                             *rate, *(params if loop == "rig" else [])], out, args.seconds)
+                             *rate, *extra], out, args.seconds)
                         for _ in range(repeats)]
                 results[f"{reference}, {name}"] = summary(runs)
                 print(f"{reference}, {name}: done", file=sys.stderr)

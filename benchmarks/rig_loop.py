@@ -11,7 +11,18 @@ the same law and gains, one SYNC of command delay) and the CPU this process
 used (from /proc). Timings depend on the machine and its load: measured here,
 never asserted in a test.
 
+The timing hygiene is the node's own (:class:`controller.timing.Timing`), and
+``--hygiene`` measures each item against the full set in the same run, at the
+first rate: ``all`` (gc frozen and off, collected at 1 Hz off the loop; a 0.5 ms
+GIL switch interval), ``gc_on`` (the automatic collector left on, nothing
+frozen), ``switch_5ms`` (Python's default switch interval), ``fifo`` (all, plus
+SCHED_FIFO 50 for the loop's and the SYNC thread and mlockall), ``none``
+(nothing of it). A thread that holds the interpreter as the node's executor
+does (``--gil-load-ms`` of Python work every 10 ms, 0 = none) makes the switch
+interval matter.
+
     .venv/bin/python benchmarks/rig_loop.py [--rates 1000 2000] [--seconds 10] [--repeats 3]
+        [--hygiene all gc_on switch_5ms fifo none] [--gil-load-ms 2]
 """
 
 from __future__ import annotations
@@ -31,7 +42,27 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
+HYGIENE = {  # name: (TimingSettings keywords, gc frozen and off)
+    "all": ({}, True),
+    "gc_on": ({}, False),
+    "switch_5ms": ({"switch_interval_s": 0.005}, True),
+    "fifo": ({"fifo_priority": 50, "lock_memory": True}, True),
+    "none": ({"switch_interval_s": 0.005}, False),
+}
+
+
+def _gil_load(stop, ms: float) -> None:
+    """Python work of ``ms`` every 10 ms (the node's executor publishing and checking)."""
+    while not stop.wait(0.01):
+        t_end = time.perf_counter() + ms * 1e-3
+        while time.perf_counter() < t_end:
+            sum(range(200))
+
+
+def run_once(rate: float, seconds: float, folder: Path, domain: int,
+             hygiene: str = "all", gil_load_ms: float = 0.0) -> dict:
+    import threading
+
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehydraulic_control.canopen.devices import load_devices
@@ -40,6 +71,7 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
     from ehydraulic_control.controller.rig_loop import RigLoop
     from ehydraulic_control.controller.settings import ControllerSettings
     from ehydraulic_control.controller.supervisor import ControllerCore
+    from ehydraulic_control.controller.timing import Timing, TimingSettings
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.tools.can_demo import GROUP, chain_counterpart, simulated_device_file
     from ehydraulic_control.tools.processes import (
@@ -55,6 +87,8 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
     settings = ControllerSettings(structure="pid", delay_samples=1, control_rate=rate)
     warm_up(rig, settings)
     core = ControllerCore(rig, settings)
+    keywords, gc_off = HYGIENE[hygiene]
+    timing = Timing(TimingSettings(**keywords))
     bus = BusSettings(interface="udp_multicast", channel=GROUP, sync_period_s=1.0 / rate,
                       command_timeout_s=0.1, state_timeout_s=5.0)
     rows = []
@@ -70,15 +104,21 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
             raise RuntimeError("virtual_rig did not come up")
         bridge = CanBridge(load_devices(device_file), bus, lambda s: None)
         loop = RigLoop(core, bridge.command, late_answers=lambda: bridge.counters.late_answers,
-                       late_limit=1_000_000)  # measured here, not tripped on
+                       late_limit=1_000_000,  # measured here, not tripped on
+                       thread_setup=timing.prepare_thread)
         bridge.on_sample = loop.on_sample
+        bridge.thread_setup = timing.prepare_thread
         bridge.open()
         bridge.identify()
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again
-        gc.disable()  # no collection in the loop's thread
         switch = sys.getswitchinterval()
-        sys.setswitchinterval(0.0005)
+        timing.prepare_process()  # the node's: gc frozen and off, the switch interval
+        if not gc_off:
+            gc.unfreeze()
+            gc.enable()
+        stop = threading.Event()
+        load = threading.Thread(target=_gil_load, args=(stop, gil_load_ms), daemon=True)
+        if gil_load_ms > 0:
+            load.start()
         try:
             bridge.start()
             if not bridge.wait_sequence(10.0) or not bridge.active:
@@ -89,13 +129,20 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
             cpu0, wall0 = cpu_seconds(os.getpid()), time.monotonic()
             loop.call(core.start, timeout=5.0)
             deadline = time.monotonic() + seconds
+            next_gc = time.monotonic() + 1.0
             while time.monotonic() < deadline:  # the monitoring side: drain, keep
                 time.sleep(0.05)
                 rows.extend(loop.drain())
+                if gc_off and time.monotonic() >= next_gc:  # as the node, off the loop
+                    timing.collect()
+                    next_gc += 1.0
             cpu, wall = cpu_seconds(os.getpid()) - cpu0, time.monotonic() - wall0
             late, syncs = bridge.counters.late_answers - late0, bridge.counters.sync - sync0
             fault = bridge.fault or core.fault_cause
         finally:
+            stop.set()
+            if load.is_alive():
+                load.join()
             sys.setswitchinterval(switch)
             gc.enable()
             gc.unfreeze()
@@ -108,7 +155,8 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int) -> dict:
     window = t <= 0.5
     offline = chain_counterpart("pid", 1, rate, 0.5).metrics()
     lat = np.array(loop.latencies) * 1e3
-    return {"rate_hz": rate, "seconds": wall, "syncs": syncs, "late": late,
+    return {"rate_hz": rate, "hygiene": hygiene, "timing": dict(timing.report),
+            "gil_load_ms": gil_load_ms, "seconds": wall, "syncs": syncs, "late": late,
             "late_share": late / max(syncs, 1), "fault": fault,
             "sample_to_command_ms": {"p50": float(np.percentile(lat, 50)),
                                      "p99": float(np.percentile(lat, 99)),
@@ -126,6 +174,9 @@ def main() -> int:
     parser.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--hygiene", nargs="+", default=["all"], choices=list(HYGIENE),
+                        help="variants at the first rate (the other rates: all)")
+    parser.add_argument("--gil-load-ms", type=float, default=0.0)
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -134,13 +185,16 @@ def main() -> int:
     domain = int(os.environ.get("ROS_DOMAIN_ID", 100 + os.getpid() % 100))
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     results = {}
-    for rate in args.rates:
-        runs = []
-        for _ in range(args.repeats):
-            with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
-                runs.append(run_once(rate, args.seconds, Path(folder), domain))
-            print(json.dumps(runs[-1]), file=sys.stderr)
-        results[f"{rate:g} Hz"] = runs
+    for k, rate in enumerate(args.rates):
+        for hygiene in (args.hygiene if k == 0 else ["all"]):
+            runs = []
+            for _ in range(args.repeats):
+                with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
+                    runs.append(run_once(rate, args.seconds, Path(folder), domain, hygiene,
+                                         args.gil_load_ms))
+                print(json.dumps(runs[-1]), file=sys.stderr)
+            key = f"{rate:g} Hz" if hygiene == "all" else f"{rate:g} Hz, {hygiene}"
+            results[key] = runs
     print(json.dumps(results))
     return 0
 

@@ -39,6 +39,8 @@ def test_every_cycle_once_in_order_with_its_values(ring):
         assert (rows[:, 4] == 7).all() and (rows[:, 5] == 3).all()
         np.testing.assert_array_equal(rows[:, 6:9], values)
     assert reader.read()[0].size == 0  # nothing new: nothing read twice
+    writer.write([], [], 7, [])  # an empty hand-over changes nothing
+    assert reader.read()[0].size == 0
     assert (writer.written, writer.published, writer.dropped) == (9, 9, 0)
 
 
@@ -52,6 +54,25 @@ def test_a_reader_behind_skips_the_overwritten_and_counts_them(ring):
     assert got.tolist() == list(range(3, 11))
     assert rows[0, 0] == pytest.approx(3e-3)
     assert writer.dropped == 3  # the writer sees the reader's count
+    reader.taken(len(got))
+    assert writer.published + writer.dropped == writer.written
+
+
+@pytest.mark.parametrize(("taken", "behind", "expect_first"), [
+    (5, 15, 12),  # 20 written, the reader at 5: 5..11 overwritten (7 lost)
+    (3, 14, 9),   # 17 written, the reader at 3: 3..8 overwritten (6 lost)
+    (6, 9, 7),    # 15 written, the reader at 6: only cycle 6 overwritten
+])
+def test_a_reader_that_had_read_and_then_fell_behind(ring, taken, behind, expect_first):
+    writer, reader = ring
+    writer.write(*_cycles(0, taken)[:2], 0, _cycles(0, taken)[2])
+    got, _ = reader.read()
+    reader.taken(len(got))
+    writer.write(*_cycles(taken, behind)[:2], 0, _cycles(taken, behind)[2])
+    got, rows = reader.read()
+    assert got.tolist() == list(range(expect_first, taken + behind))
+    assert rows[0, 0] == pytest.approx(1e-3 * expect_first)
+    assert writer.dropped == expect_first - taken
     reader.taken(len(got))
     assert writer.published + writer.dropped == writer.written
 
@@ -85,6 +106,29 @@ def test_rows_overwritten_while_the_reader_copies_are_dropped(ring, monkeypatch)
     assert writer.dropped == 2
     monkeypatch.setattr(reader, "stamps", stamps_view)
     assert reader.read()[0].tolist() == [6, 7, 8, 9]
+
+
+def test_a_lap_longer_than_the_copy_loses_all_of_it(ring, monkeypatch):
+    """The writer laps the reader by more than the cycles it is copying: none of them
+    is handed out, and the lost count is what was wanted, not the lap."""
+    writer, reader = ring
+    writer.write(*_cycles(0, 5)[:2], 0, _cycles(0, 5)[2])
+    reader.taken(len(reader.read()[0]))
+    writer.write(*_cycles(5, 3)[:2], 0, _cycles(5, 3)[2])  # the reader wants 5, 6, 7
+    stamps_view = reader.stamps
+
+    class Lapping:
+        def __getitem__(self, index):
+            writer.write(*_cycles(8, 12)[:2], 0, _cycles(8, 12)[2])  # 8..19
+            return stamps_view[index]
+
+    monkeypatch.setattr(reader, "stamps", Lapping())
+    got, rows = reader.read()
+    assert got.tolist() == [] and rows.shape[0] == 0
+    assert writer.dropped == 3
+    monkeypatch.setattr(reader, "stamps", stamps_view)
+    got, _ = reader.read()  # of 8..19, the ring holds the last 8
+    assert got.tolist() == list(range(12, 20)) and writer.dropped == 7
 
 
 def test_too_many_status_values_are_refused_and_bad_sizes_named(tmp_path):

@@ -31,9 +31,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["FIXED", "CycleRing"]
+__all__ = ["COUNT", "FIXED", "NAMES_ID", "VALUES", "CycleRing"]
 
 FIXED = ("x_p", "p_b", "p_t", "i_v")  # the measurement and the command, every row
+NAMES_ID, COUNT, VALUES = 4, 5, 6  # a row's columns after FIXED: names id, n, the values
 _HEADER = 8  # int64 words: written, published, dropped, capacity, width, closed, 2 spare
 _WRITTEN, _PUBLISHED, _DROPPED, _CAPACITY, _WIDTH, _CLOSED = range(6)
 
@@ -54,7 +55,7 @@ class CycleRing:
         offset = _HEADER * 8
         self.stamps = np.ndarray((self.capacity,), np.int64, buf, offset)
         offset += self.capacity * 8
-        self.rows = np.ndarray((self.capacity, len(FIXED) + 2 + self.width), np.float64,
+        self.rows = np.ndarray((self.capacity, VALUES + self.width), np.float64,
                                buf, offset)
         self._read = int(self.header[_PUBLISHED] + self.header[_DROPPED])  # reader's count
 
@@ -66,7 +67,7 @@ class CycleRing:
         if capacity < 1 or width < 0:
             raise ValueError(f"capacity = {capacity} and width = {width}: need capacity "
                              f">= 1 and width >= 0")
-        size = 8 * (_HEADER + capacity + capacity * (len(FIXED) + 2 + width))
+        size = 8 * (_HEADER + capacity + capacity * (VALUES + width))
         if folder is None:
             folder = "/dev/shm" if os.path.isdir("/dev/shm") else None
         fd, path = tempfile.mkstemp(prefix="ehydraulic-cycles-", dir=folder)
@@ -92,25 +93,24 @@ class CycleRing:
         of names, ``names_id``). Never waits: the oldest rows go when the reader is
         behind."""
         n = len(stamps)
-        if n == 0:
+        if n == 0:  # (the rest would write nothing)
             return
         if n > self.capacity:  # more than the ring holds: only the newest fit
             skip = n - self.capacity
             stamps, fixed, values = stamps[skip:], fixed[skip:], values[skip:]
             self.header[_WRITTEN] += skip
             n = self.capacity
-        width = len(values[0]) if len(values) else 0
+        width = len(values[0])
         if width > self.width:
             raise ValueError(f"{width} status values: the ring holds {self.width}")
         start = int(self.header[_WRITTEN])
         index = (start + np.arange(n)) % self.capacity
         self.stamps[index] = stamps
-        k = len(FIXED)
-        self.rows[index, :k] = fixed
-        self.rows[index, k] = names_id
-        self.rows[index, k + 1] = width
+        self.rows[index, :NAMES_ID] = fixed
+        self.rows[index, NAMES_ID] = names_id
+        self.rows[index, COUNT] = width
         if width:
-            self.rows[index, k + 2:k + 2 + width] = values
+            self.rows[index, VALUES:VALUES + width] = values
         self.header[_WRITTEN] = start + n  # last: the rows are complete before they count
 
     def close_writer(self) -> None:

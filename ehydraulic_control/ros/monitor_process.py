@@ -28,7 +28,7 @@ import signal
 import time
 from collections.abc import Mapping, Sequence
 
-from ehydraulic_control.controller.cycle_ring import FIXED, CycleRing
+from ehydraulic_control.controller.cycle_ring import COUNT, NAMES_ID, VALUES, CycleRing
 
 __all__ = ["MONITOR_MODES", "MonitorProcess", "serve"]
 
@@ -128,7 +128,6 @@ def serve(path: str, topics: dict[str, str], domain_id: int, namespace: str, nam
     status: dict[int, JointStateBytes] = {}
     pub_j, pub_p, pub_c, pub_s = (publishers[k].publish for k in
                                   ("joints", "pressures", "current", "status"))
-    k = len(FIXED)
     try:
         while True:
             ending = ring.closed or os.getppid() != parent_pid
@@ -141,14 +140,14 @@ def serve(path: str, topics: dict[str, str], domain_id: int, namespace: str, nam
             stamps, rows = ring.read()
             published = 0
             for stamp, row in zip(stamps.tolist(), rows.tolist(), strict=True):
-                template = status.get(int(row[k]))
+                template = status.get(int(row[NAMES_ID]))
                 if template is None:  # names not told: cannot be published
                     ring.lost(1)
                     continue
                 pub_j(joints(stamp, row[0:1]))
                 pub_p(pressures(stamp, row[1:3]))
                 pub_c(current(stamp, row[3:4]))
-                pub_s(template(stamp, row[k + 2:k + 2 + int(row[k + 1])]))
+                pub_s(template(stamp, row[VALUES:VALUES + int(row[COUNT])]))
                 published += 1
             ring.taken(published)
             if ending and ring.written == ring.published + ring.dropped:
