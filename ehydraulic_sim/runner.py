@@ -106,6 +106,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     n = round(duration * control_rate) + 1
     rig_vec = sim.rig.vector()
     rows = np.empty((n, 13))
+    measured = np.empty((n, 4))  # what the law saw: x_p, p_b, p_t, p_S
     last = None
     pending = deque([0.0] * command_delay)
     for k in range(n):
@@ -119,6 +120,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
         out = law.update(ref, Measurement(last.x_p, v_seen, last.p_b, last.p_t,
                                           last.p_S, last.p_R))
         x_p, v_p, p_b, p_t = sim.state[:4]
+        measured[k] = (last.x_p, last.p_b, last.p_t, last.p_S)
         rows[k] = (t, ref.x, ref.dx, x_p, v_p, p_b, p_t,
                    pressure_force(p_b, p_t, rig_vec), out.F_pd, out.i_v, out.i_unsat,
                    out.w, out.sign)
@@ -127,4 +129,6 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
             sim.step(sim.screen(pending.popleft()).applied)
     cols = rows.T
     return SimulationResult(*cols, i_rated=plant_rig.i_rated,
-                            info={"control_rate": control_rate, "substeps": sim.n_sub})
+                            info={"control_rate": control_rate, "substeps": sim.n_sub,
+                                  "measured": dict(zip(("x_p", "p_b", "p_t", "p_S"),
+                                                       measured.T, strict=True))})
