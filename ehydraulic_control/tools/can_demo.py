@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -73,7 +74,17 @@ def in_netns(argv: list[str]) -> int | None:
     if os.environ.get(NETNS_MARK) == "1":
         return None
     env = dict(os.environ, **{NETNS_MARK: "1"})
-    return subprocess.call(_netns_command(argv), env=env)
+    child = subprocess.Popen(_netns_command(argv), env=env)
+    # a SIGTERM to us goes on to the run inside, which stops its nodes and ends
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: child.terminate())
+    try:
+        while True:
+            try:
+                return child.wait()
+            except KeyboardInterrupt:  # Ctrl-C reached the run inside as well: wait for it
+                continue
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _durations(values: dict[str, str], name: str) -> tuple[float, float, float] | None:

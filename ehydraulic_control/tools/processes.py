@@ -12,6 +12,7 @@ import resource
 import signal as signals
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -119,14 +120,26 @@ class NodeProcess:
 
 @contextmanager
 def node_group() -> Iterator[dict[str, NodeProcess]]:
-    """A dict to start nodes into; any still running when the block ends is stopped."""
+    """A dict to start nodes into; any still running when the block ends is stopped.
+
+    A SIGTERM to this process ends the block too (as SystemExit), so that its nodes
+    are stopped rather than left running (in the main thread; elsewhere Python
+    cannot take signals)."""
     procs: dict[str, NodeProcess] = {}
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        def _terminated(signum, frame):
+            raise SystemExit(128 + signum)
+
+        previous = signals.signal(signals.SIGTERM, _terminated)
     try:
         yield procs
     finally:
         for p in procs.values():
             if p.running():
                 p.stop()
+        if previous is not None:
+            signals.signal(signals.SIGTERM, previous)
 
 
 @contextmanager

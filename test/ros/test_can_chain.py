@@ -187,3 +187,69 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     assert seen["last_rpdo"] == "01000000", seen
     assert seen["controller_after"] and "stale" in seen["controller_after"], seen
     assert seen["exit"] == 0, seen
+
+
+def _descendants(pid: int) -> set[int]:
+    from ehydraulic_control.tools.processes import child_pids
+
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        for child in child_pids(todo.pop()):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+def test_a_sigterm_to_demo_can_stops_every_process_it_started(netns_ok, ros_domain,
+                                                             tmp_path):
+    """``kill <pid>`` of a running demo: the run inside the namespace hears it, stops its
+    nodes (rig_controller, its monitoring process, virtual_rig, the recorder) and ends;
+    nothing is left running."""
+    import signal
+    import time
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    demo = subprocess.Popen([sys.executable, "-c",
+                             "import sys; from ehydraulic_control.tools.can_demo import "
+                             "in_netns; sys.exit(in_netns(sys.argv[1:]) or 0)",
+                             sys.executable, "-m", "ehydraulic_control.tools.can_demo",
+                             "--duration", "60", "--out-dir", str(tmp_path)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    started: set[int] = set()
+    try:
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline:  # the nodes and the monitor are up
+            started |= _descendants(demo.pid)
+            names = {Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace")
+                     for p in started if Path(f"/proc/{p}").exists()}
+            if sum(any(n in c for c in names) for n in ("rig_controller", "virtual_rig",
+                                                       "recorder")) == 3 and \
+                    any("multiprocessing" in c for c in names):
+                break
+            time.sleep(0.5)
+        else:
+            raise AssertionError(f"the demo's nodes did not all start: {names}")
+        time.sleep(2.0)
+        started |= _descendants(demo.pid)
+        demo.send_signal(signal.SIGTERM)
+        demo.wait(60)
+        deadline = time.monotonic() + 20.0
+        alive = started
+        while time.monotonic() < deadline:
+            alive = {p for p in started if Path(f"/proc/{p}").exists() and "Z" not in
+                     Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[:1]}
+            if not alive:
+                break
+            time.sleep(0.2)
+        assert not alive, [Path(f"/proc/{p}/cmdline").read_bytes() for p in alive]
+    finally:
+        demo.kill()
+        demo.wait(10)
+        for p in _descendants(demo.pid) | started:
+            try:
+                os.kill(p, signal.SIGKILL)
+            except OSError:
+                pass
