@@ -38,7 +38,7 @@ from scipy.linalg import expm
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
-from ehydraulic_control.core.integrator import P_FLOOR, PlantOptions, plant_rhs
+from ehydraulic_control.core.integrator import P_FLOOR, PlantOptions, plant_rhs, substeps_for
 from ehydraulic_control.core.model import pressure_derivatives
 from ehydraulic_control.core.rig import RigParameterError, RigParameters
 
@@ -267,14 +267,14 @@ def _noise_std(signal: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def _plant_windows(x: np.ndarray, v0: np.ndarray, p_b: np.ndarray, p_t: np.ndarray,
+def _plant_windows(x: np.ndarray, begin: np.ndarray,
                    spool: np.ndarray, dt: float, n_sub: int, starts: np.ndarray,
                    length: int, F_L: float, rig_vec: np.ndarray, plant: np.ndarray,
                    out: np.ndarray) -> None:
     """Each window's free run of the whole plant (Eqs. (1)-(3), (7)-(9), (11), (12),
     :func:`core.integrator.plant_rhs` with the spool as its input) from the measured
-    position and pressures and the window's start velocity ``v0[w]``; RK4, ``n_sub``
-    steps a sample; ``out[w, j]`` = (x_p, p_b, p_t) at sample start + j + 1."""
+    position and the window's start velocity and pressures ``begin[w]``; RK4,
+    ``n_sub`` steps a sample; ``out[w, j]`` = (x_p, p_b, p_t) at sample start + j + 1."""
     h = dt / n_sub
     y = np.empty(6)
     tmp = np.empty(6)
@@ -286,9 +286,9 @@ def _plant_windows(x: np.ndarray, v0: np.ndarray, p_b: np.ndarray, p_t: np.ndarr
     for w in range(starts.shape[0]):
         m0 = starts[w]
         y[0] = x[m0]
-        y[1] = v0[w]
-        y[2] = p_b[m0]
-        y[3] = p_t[m0]
+        y[1] = begin[w, 0]
+        y[2] = begin[w, 1]
+        y[3] = begin[w, 2]
         y[4] = 0.0
         y[5] = 0.0
         for j in range(length):
@@ -318,7 +318,9 @@ def _plant_windows(x: np.ndarray, v0: np.ndarray, p_b: np.ndarray, p_t: np.ndarr
 
 class _PlantFit:
     """The joint refinement: every parameter at once on the whole plant's free run over
-    windows, each window's start velocity a parameter of its own (it is not measured)."""
+    windows. Each window's start velocity (not measured) and start pressures (measured
+    with noise, which a free run through stick-slip would carry along) are parameters
+    of their own, as offsets in mm/s and in the pressure noise's units."""
 
     def __init__(self, rec: Recording, start: RigParameters, names: Sequence[str],
                  fixed: dict[str, float], delay: int, window: int, n_sub: int,
@@ -340,6 +342,8 @@ class _PlantFit:
         self.v0 = np.array([(x[s - 3] - 9 * x[s - 2] + 45 * x[s - 1] - 45 * x[s + 1]
                              + 9 * x[s + 2] - x[s + 3]) / (-60.0 * rec.dt)
                             for s in self.starts])  # the 7-point central difference
+        self.p0 = np.column_stack([rec.p_b[self.starts], rec.p_t[self.starts]]) \
+            if len(self.starts) else np.empty((0, 2))
         self.command = np.nan_to_num(rec.i_v, nan=0.0)
         self.plant = PlantOptions().vector()
         self.out = np.empty((len(self.starts), window, 3))
@@ -349,14 +353,18 @@ class _PlantFit:
         g = len(self.names)
         for name, t in zip(self.names, theta[:g], strict=True):
             values[name] = math.exp(t) if name in _LOG else float(t)
-        return values, theta[g:] * 1e-3  # start velocities in mm/s: scaled as the rest
+        begin = np.column_stack([self.v0, self.p0])
+        if theta.size > g:
+            offsets = theta[g:].reshape(-1, 3)
+            begin = begin + offsets * np.array([1e-3, self.scale[1], self.scale[1]])
+        return values, begin
 
-    def simulate(self, values: dict[str, float], v0: np.ndarray) -> np.ndarray:
+    def simulate(self, values: dict[str, float], begin: np.ndarray) -> np.ndarray:
         rig = self.start.replace(**{k: v for k, v in values.items()
                                     if k in RigParameters.__dataclass_fields__})
         spool = spool_sequence(self.command, self.delay, self.n_sub, self.rec.dt,
                                values["valve_bandwidth_hz"], values["valve_damping"])
-        _plant_windows(self.rec.x_p, v0, self.rec.p_b, self.rec.p_t, spool, self.rec.dt,
+        _plant_windows(self.rec.x_p, begin, spool, self.rec.dt,
                        self.n_sub, self.starts, self.window, rig.F_L, rig.vector(),
                        self.plant, self.out)
         return self.out
@@ -374,11 +382,11 @@ class _PlantFit:
 
         g = len(self.names)
         rows = len(self.starts) * self.window * 3
-        m = lil_matrix((rows, g + len(self.starts)), dtype=int)
+        m = lil_matrix((rows, g + 3 * len(self.starts)), dtype=int)
         m[:, :g] = 1
         per = self.window * 3
         for w in range(len(self.starts)):
-            m[w * per:(w + 1) * per, g + w] = 1
+            m[w * per:(w + 1) * per, g + 3 * w:g + 3 * w + 3] = 1
         return m
 
 
@@ -554,7 +562,7 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
                                                      ("F_c", "F_s", "sigma"))]
         sigma_x = max(_noise_std(rec.x_p), 1e-7)
         refined = _refine(rec, rig, seen, {k: found[k] for k in FREE if k not in seen},
-                          fit.delay, found, sigma_x, sigma_p, lower, upper)
+                          fit.delay, found, sigma_x, sigma_p, lower, upper, start)
         if refined is None:
             warnings += refused
             warnings.append("the joint refinement did not improve on the staged estimates; "
@@ -569,52 +577,103 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
                           fit.delay, estimates, rms, costs, warnings, rec.skipped)
 
 
+FRICTION_GRID = (0.6, 0.8, 1.0, 1.25, 1.6)  # × the start rig's F_c, F_s; σ: 0.6, 1, 1.6
+
+
+def _friction_grid(fit: _PlantFit, theta0: np.ndarray, names: list[str],
+                   start: RigParameters) -> np.ndarray:
+    """The start of the joint refinement with the best friction of a grid about the start
+    rig's (the cost through stick-slip has local minima: the staged estimate can sit in
+    the wrong one when the loop rings)."""
+    where = {n: names.index(n) for n in ("F_c", "F_s", "sigma") if n in names}
+    if len(where) < 3:
+        return theta0
+    best, best_cost = theta0, float(np.sum(fit.residuals(theta0) ** 2))
+    for a in FRICTION_GRID:
+        for b in FRICTION_GRID:
+            if b * start.F_s < a * start.F_c:
+                continue
+            for c in (0.6, 1.0, 1.6):
+                theta = theta0.copy()
+                theta[where["F_c"]] = math.log(a * start.F_c)
+                theta[where["F_s"]] = math.log(b * start.F_s)
+                theta[where["sigma"]] = math.log(c * start.sigma)
+                cost = float(np.sum(fit.residuals(theta) ** 2))
+                if cost < best_cost:
+                    best, best_cost = theta, cost
+    return best
+
+
 def _refine(rec: Recording, rig: RigParameters, names: list[str], fixed: dict[str, float],
             delay: int, start_values: dict[str, float], sigma_x: float, sigma_p: float,
-            lower: dict[str, float], upper: dict[str, float], window: int = 50,
-            n_sub: int = 10):
+            lower: dict[str, float], upper: dict[str, float], about: RigParameters,
+            window: int = 50):
     """The joint refinement (:class:`_PlantFit`): the estimates, their standard errors
     (the start velocities profiled out) and the residual RMS per signal; None when the
     refinement does not lower the cost of its start."""
+    # RK4 steps as the plant's rule (core.integrator.substeps_for) with room for a
+    # stiffer friction than the start's: the free run is as accurate as the plant
+    n_sub = max(10, substeps_for(rec.dt, about.replace(F_s=1.5 * max(about.F_s, rig.F_s))))
     fit = _PlantFit(rec, rig, names, fixed, delay, window, n_sub, sigma_x, sigma_p)
     if len(fit.starts) < 10:
         return None
     lo_g = lower
     theta0 = np.concatenate([
         [math.log(start_values[n]) if n in _LOG else start_values[n] for n in names],
-        fit.v0 * 1e3])
+        np.zeros(3 * len(fit.starts))])
     g = len(names)
-    lo = np.concatenate([[lo_g.get(n, -np.inf) for n in names], np.full(len(fit.starts),
-                                                                        -np.inf)])
-    hi = np.concatenate([[upper.get(n, np.inf) for n in names], np.full(len(fit.starts),
-                                                                       np.inf)])
+    lo = np.concatenate([[lo_g.get(n, -np.inf) for n in names],
+                         np.full(3 * len(fit.starts), -np.inf)])
+    hi = np.concatenate([[upper.get(n, np.inf) for n in names],
+                         np.full(3 * len(fit.starts), np.inf)])
     theta0 = np.clip(theta0, lo + 1e-9, hi - 1e-9)
+    theta0 = _friction_grid(fit, theta0, names, about)
     r0 = fit.residuals(theta0)
     result = least_squares(fit.residuals, theta0, jac_sparsity=fit.sparsity(),
                            bounds=(lo, hi), x_scale="jac", method="trf", tr_solver="lsmr",
                            max_nfev=25)
     if not result.cost < 0.5 * float(r0 @ r0):
         return None
-    values, v0 = fit.split(result.x)
+    values, begin = fit.split(result.x)
     jac = result.jac.tocsc()
     j_g = jac[:, :g].toarray()
     per = window * 3
-    # Frisch-Waugh: each window's rows without the part its start velocity explains
+    # Frisch-Waugh: each window's rows without the part its start state explains
     for w in range(len(fit.starts)):
         rows = slice(w * per, (w + 1) * per)
-        col = jac[rows, g + w].toarray().ravel()
-        norm = col @ col
-        if norm > 0.0:
-            j_g[rows] -= np.outer(col, col @ j_g[rows]) / norm
+        own = jac[rows, g + 3 * w:g + 3 * w + 3].toarray()
+        coef, *_ = np.linalg.lstsq(own, j_g[rows], rcond=None)
+        j_g[rows] -= own @ coef
     clusters = np.repeat(np.arange(len(fit.starts)), per)
     cov = _robust_covariance(j_g, result.fun, clusters)
     estimates = {}
     for k, name in enumerate(names):
         se = math.sqrt(max(cov[k, k], 0.0))
         estimates[name] = Estimate(values[name], values[name] * se if name in _LOG else se)
-    sim = fit.simulate(values, v0)
+    sim = fit.simulate(values, begin)
     resid = sim - fit.measured
     rms = {"x_p": float(np.sqrt(np.mean(resid[..., 0] ** 2))),
            "p_b": float(np.sqrt(np.mean(resid[..., 1] ** 2))),
            "p_t": float(np.sqrt(np.mean(resid[..., 2] ** 2))), "position_noise": sigma_x}
     return values, estimates, rms
+
+
+def fit_traces(rec: Recording, result: Identification, first: int, count: int,
+               window: int = 50) -> dict[str, np.ndarray]:
+    """The model against the run over samples ``first`` .. ``first + count``: the free
+    run over windows of ``window`` samples and the one-step prediction, each started
+    from the measured state, for x_p, p_b, p_t (for the fit's plot)."""
+    out: dict[str, np.ndarray] = {}
+    for name, length in (("free_run", window), ("one_step", 1)):
+        fit = _PlantFit(rec, result.rig, [], {"valve_bandwidth_hz": result.valve_bandwidth_hz,
+                                              "valve_damping": result.valve_damping},
+                        result.delay_samples, length, 10, 1.0, 1.0, max_windows=10**9)
+        keep = (fit.starts >= first) & (fit.starts < first + count)
+        fit.starts, fit.v0, fit.p0 = fit.starts[keep], fit.v0[keep], fit.p0[keep]
+        fit.out = np.empty((len(fit.starts), length, 3))
+        sim = fit.simulate(*fit.split(np.zeros(0)))
+        index = (fit.starts[:, None] + 1 + np.arange(length)[None, :]).ravel()
+        trace = np.full((count + window + 1, 3), np.nan)
+        trace[index - first] = sim.reshape(-1, 3)
+        out[name] = trace[:count]
+    return out

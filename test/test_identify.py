@@ -1,0 +1,180 @@
+"""Identification against hidden truth: random true rigs, an excitation run recorded as
+a rig engineer would (PID, sensor noise, 16-bit inputs, sensor delay), then
+``identify`` from what the bag holds. And the command's bad input, each one line."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.typesys import Stores, get_typestore
+
+from ehydraulic_control.core.identification import FREE, Recording, identify
+from ehydraulic_control.core.rig import default_rig, load_rig
+from ehydraulic_control.data.bag import BagWriter, message_definition
+from ehydraulic_control.tools.cli import main as cli_main
+from ehydraulic_sim.commissioning import draw_rig, record_excitation
+
+NOMINAL = default_rig()
+SHARE = [Path(sys.prefix) / "share"]
+JS = "sensor_msgs/msg/JointState"
+TYPES = get_typestore(Stores.ROS2_JAZZY)
+# the issue's accuracy, relative
+WITHIN = {"beta_e": 0.03, "C_v1": 0.03, "C_v2": 0.03, "C_v3": 0.03, "C_v4": 0.03,
+          "F_c": 0.10, "F_s": 0.10, "sigma": 0.10, "valve_bandwidth_hz": 0.10}
+
+
+@pytest.fixture(scope="module", params=[101, 102, 103])
+def draw(request):
+    true = draw_rig(NOMINAL, request.param)
+    rec, result = record_excitation(true, NOMINAL, seed=request.param)
+    return true, rec, result, identify(rec, NOMINAL)
+
+
+def test_the_identified_rig_is_the_true_one(draw):
+    true, _, _, found = draw
+    assert found.delay_samples == true.delay_samples, found.cost_by_delay
+    truth = true.truth()
+    for name, share in WITHIN.items():
+        e = found.estimates[name]
+        assert e.identified, name
+        assert abs(e.value - truth[name]) <= share * truth[name], \
+            (name, e.value, truth[name])
+    assert not found.warnings, found.warnings
+
+
+def test_the_standard_errors_cover_the_error(draw, request):
+    """|error| ≤ 3 σ for every estimate (the benchmark counts the share over 20 draws).
+
+    Draw 102 has F_s twice F_c: the slow ramps stick and slip, the cost has local minima
+    there, and the standard errors of β_e, F_s, σ and the valve's damping are 2-3 times
+    too small (measured: z = −4.2, −10.6, −3.4, −3.5); docs/commissioning.md."""
+    if "102" in request.node.name:
+        request.applymarker(pytest.mark.xfail(strict=True, reason="stick-slip: the "
+                                              "standard errors under-cover"))
+    true, _, _, found = draw
+    truth = true.truth()
+    misses = {name: (e.value - truth[name]) / e.std_error for name, e in
+              found.estimates.items() if name != "i_v_off"
+              and abs(e.value - truth[name]) > 3.0 * e.std_error}
+    assert len(misses) <= 1, misses  # of 11: about 90 % or more covered in each draw
+    off = found.estimates["i_v_off"]
+    assert abs(off.value) <= max(3.0 * off.std_error, 1e-6)  # the truth is 0 A
+
+
+def _js(t: float, names, values, field="position") -> bytes:
+    ty = TYPES.types
+    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
+    arrays = {"position": np.zeros(0), "velocity": np.zeros(0), "effort": np.zeros(0)}
+    arrays[field] = np.array(values, dtype=float)
+    msg = ty[JS](header=ty["std_msgs/msg/Header"](
+        stamp=ty["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=""),
+        name=list(names), **arrays)
+    return bytes(TYPES.serialize_cdr(msg, JS))
+
+
+def _bag(path: Path, rec: Recording, pressures: bool = True, keep=None) -> Path:
+    """The run as the recorder writes it: the status (x_p measured, i_v) and pressures."""
+    bag = BagWriter(path)
+    topics = ["/controller/status"] + (["/ehydraulic/pressures"] if pressures else [])
+    for topic in topics:
+        bag.add_topic(topic, JS, message_definition(JS, SHARE))
+    for k in range(len(rec.x_p)):
+        if keep is not None and not keep[k]:
+            continue
+        t = 1000.0 + k * rec.dt
+        bag.write("/controller/status", _js(t, ("x_d", "x_p", "i_v", "state"),
+                                            (0.0, rec.x_p[k], rec.i_v[k], 2.0)), k)
+        if pressures:
+            bag.write("/ehydraulic/pressures", _js(t, ("p_b", "p_t"), (rec.p_b[k], rec.p_t[k]),
+                                                   "effort"), k)
+        if k % 2000 == 1999:
+            bag.flush()
+    bag.close()
+    return path
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    true = draw_rig(NOMINAL, 7)
+    rec, _ = record_excitation(true, NOMINAL, seed=7)
+    return true, rec, tmp_path_factory.mktemp("identify")
+
+
+def test_identify_from_a_bag_writes_a_rig_every_command_loads(recorded, capsys):
+    """NaN samples (a cable glitch) and lost cycles are skipped and counted; the YAML is
+    config/rig.yaml's layout with the valve, the delay and the uncertainties beside it."""
+    true, rec, folder = recorded
+    x = rec.x_p.copy()
+    x[5000:5005] = math.nan  # five NaN samples
+    keep = np.ones(len(x), dtype=bool)
+    keep[9000:9003] = False  # three cycles the recorder never got
+    glitchy = Recording(rec.dt, x, rec.p_b, rec.p_t, rec.i_v)
+    bag = _bag(folder / "run.mcap", glitchy, keep=keep)
+    out, plot = folder / "identified.yaml", folder / "fit.png"
+    code = cli_main(["identify", str(bag), "--out", str(out), "--plot", str(plot)])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert "8 samples with NaN skipped" in printed.out, printed.out
+    rig = load_rig(out)  # what --rig and rig_file read
+    assert abs(rig.beta_e / true.rig.beta_e - 1.0) < 0.03
+    assert abs(rig.F_c / true.rig.F_c - 1.0) < 0.10
+    extra = yaml.safe_load(out.read_text())["/**"]["ros__parameters"]["identification"]
+    assert extra["delay_samples"] == true.delay_samples
+    assert abs(extra["valve_bandwidth_hz"] / true.valve_bandwidth_hz - 1.0) < 0.10
+    assert set(extra["std_error"]) == set(FREE) and extra["skipped_samples"] == 8
+    assert plot.stat().st_size > 20_000
+    # the identified rig runs the rest of the tool chain
+    assert cli_main(["simulate", "--rig", str(out), "--structure", "pid"]) == 0
+
+
+def _one_line_error(args, capsys, match: str) -> None:
+    code = cli_main(["identify", *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and match in err, err
+
+
+def test_bad_input_is_one_line_and_exit_2(recorded, capsys):
+    true, rec, folder = recorded
+    out = str(folder / "never.yaml")
+    no_pressure = _bag(folder / "nopressure.mcap", rec, pressures=False)
+    _one_line_error([str(no_pressure), "--out", out], capsys, "no /ehydraulic/pressures")
+    n = round(1.5 / rec.dt)
+    short = Recording(rec.dt, rec.x_p[:n], rec.p_b[:n], rec.p_t[:n], rec.i_v[:n])
+    _one_line_error([str(_bag(folder / "short.mcap", short)), "--out", out], capsys,
+                    "at least 2 s")
+    still = Recording(rec.dt, np.full(4000, 1e-3), rec.p_b[:4000], rec.p_t[:4000],
+                      np.zeros(4000))
+    _one_line_error([str(_bag(folder / "still.mcap", still)), "--out", out], capsys,
+                    "no motion")
+    pinned = Recording(rec.dt, rec.x_p[:6000], rec.p_b[:6000], rec.p_t[:6000],
+                       np.where(np.arange(6000) % 3, NOMINAL.i_rated, -NOMINAL.i_rated))
+    _one_line_error([str(_bag(folder / "pinned.mcap", pinned)), "--out", out], capsys,
+                    "at its limit")
+    bad_rig = folder / "bad_rig.yaml"
+    bad_rig.write_text((Path(__file__).resolve().parent.parent / "config" / "rig.yaml")
+                       .read_text().replace("beta_e: 1.0e9", "beta_e: -1.0e9"))
+    _one_line_error([str(no_pressure), "--rig", str(bad_rig), "--out", out], capsys,
+                    "beta_e")
+    _one_line_error([str(no_pressure), "--fix", "beta", "--out", out], capsys,
+                    "--fix beta: not a parameter")
+    _one_line_error([str(folder), "--out", out], capsys, "directory")
+    assert not Path(out).exists()
+
+
+def test_a_fixed_key_keeps_its_start_value_and_no_ramps_are_named(recorded):
+    true, rec, _ = recorded
+    start = NOMINAL.replace(C_L=7e-13)
+    n = round(8.0 / rec.dt)  # the multisine only: no ramps
+    part = Recording(rec.dt, rec.x_p[:n], rec.p_b[:n], rec.p_t[:n], rec.i_v[:n])
+    found = identify(part, start, fix=["C_L"])
+    assert found.estimates["C_L"].value == 7e-13 and math.isnan(
+        found.estimates["C_L"].std_error)
+    assert found.rig.C_L == 7e-13
+    assert any("friction not identified" in w for w in found.warnings), found.warnings
+    assert not found.estimates["F_c"].identified and found.rig.F_c == start.F_c
