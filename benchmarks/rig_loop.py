@@ -115,6 +115,7 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
         if not gc_off:
             gc.unfreeze()
             gc.enable()
+            timing.report["gc"] = "automatic collection on, nothing frozen"
         stop = threading.Event()
         load = threading.Thread(target=_gil_load, args=(stop, gil_load_ms), daemon=True)
         if gil_load_ms > 0:
