@@ -39,6 +39,8 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                      "1" if quick else "3"],
         "rig_controller": ["rig_controller.py", "--seconds", "5" if quick else "60",
                            "--repeats", "1" if quick else "5"],
+        "identify": ["identify.py", "--draws", "3" if quick else "20", "--tracking",
+                     "1" if quick else "5"],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
                             "--repeats", "1" if quick else "3"],
     }
