@@ -140,6 +140,12 @@ def _run_help(capsys, *argv):
     (["sweep", "--pole", "1:1e9:1"], "at most 1001"),
     (["demo", "--domain", "500"], "--domain 500 is outside 0..232"),
     (["demo", "--domain", "x"], "--domain 'x' is not an integer"),
+    (["demo", "--plant-param", "plant.valve_bandwidth_hz:=150"],
+     "--plant-rig and --plant-param go with --excitation"),
+    (["demo", "--excitation", "--pole", "100"], "the excitation run uses the PID"),
+    (["demo", "--excitation", "--plant-param", "k_p:=1"],
+     "a plant_sim plant.* or sensor.* parameter"),
+    (["identify", "run.mcap", "--fix", "beta"], "--fix beta: not a parameter"),
     (["simulate", "--amplitude", "10"], "x_d reaches 10 m, beyond the soft limits [-0.07, "
      "0.07] m; positions are in metres (10 mm is 0.01 m)"),
     (["simulate", "--offset", "0.2"], "--offset 0.2): x_d reaches 0.21 m, beyond the soft"),
@@ -185,7 +191,7 @@ def test_version_bare_command_and_help(capsys):
 
     names = next(a for a in build_parser()._actions if a.dest == "command").choices
     assert set(names) == {"tune", "simulate", "compare", "demo", "analyze", "paper", "sweep",
-                          "montecarlo", "recover", "param"}
+                          "montecarlo", "identify", "recover", "param"}
     for name in names:  # every subcommand listed with its help line, each help works
         assert f"    {name}" in out, name
         code, text, _ = _run_help(capsys, name)

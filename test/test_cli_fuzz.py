@@ -42,7 +42,10 @@ VOCABULARY = {
     "simulate": [*SIM, "--out"],
     "compare": [*SIM, "--out-dir", "--plot"],
     "demo": ["--domain", "500", "12", "-3", "232", "--pole", "--k-p-factor", "--out-dir",
-             *NUMBERS],
+             "--excitation", "--plant-rig", *FILES, "--plant-param",
+             "plant.valve_bandwidth_hz:=150", "k_p:=1", "plant.x", *NUMBERS],
+    "identify": [*FILES, "--fix", "beta_e", "F_c", "beta", "--out", "--plot", "--json",
+                 "--rig"],
     "analyze": [*FILES, "--plot", "--json", "--rig"],
     "paper": ["--out", "--rate", "1000", "1e6", "--duration", "--rig", *FILES, *NUMBERS],
     "sweep": ["--pole", "100:400:25", "100:200:50", "-100:200:50", "1:1e9:1", "a:b:c",
@@ -88,6 +91,7 @@ def test_any_argv_exits_0_or_2_without_a_traceback(command, data, tmp_path_facto
     argv = [command, *head, *tail]
     err = io.StringIO()
     with mock.patch("ehydraulic_control.tools.ros_demo.run_ros_demo", _demo), \
+            mock.patch("ehydraulic_control.tools.ros_demo.run_excitation_demo", _demo), \
             mock.patch("ehydraulic_control.tools.paper.reproduce",
                        lambda *a, **k: {"table": [], "fig3_max_difference_m": 0.0,
                                         "files": []}), \

@@ -442,10 +442,30 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from ehydraulic_control.tools.ros_demo import DemoError, run_ros_demo
+def _plant_param(text: str) -> str:
+    name, sep, value = text.partition(":=")
+    if not sep or not name.startswith(("plant.", "sensor.")) or not value:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME:=VALUE with NAME a "
+                                          f"plant_sim plant.* or sensor.* parameter")
+    return text
 
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from ehydraulic_control.tools.ros_demo import DemoError, run_excitation_demo, run_ros_demo
+
+    if not args.excitation and (args.plant_rig or args.plant_param):
+        raise UsageError("--plant-rig and --plant-param go with --excitation (the demo's "
+                         "plant is the packaged rig)")
+    if args.excitation and _given(args) & {"pole", "k_p_factor", "station_port"}:
+        raise UsageError("--pole, --k-p-factor and --station-port are the tanh-step demo's; the "
+                         "excitation run uses the PID and no station")
     try:
+        if args.excitation:
+            if args.plant_rig:
+                rig_or_default(args.plant_rig)  # its rules, before anything starts
+            run_excitation_demo(args.out_dir, domain=args.domain, plant_rig=args.plant_rig,
+                                plant_params=args.plant_param)
+            return 0
         run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
                      station_port=args.station_port or None,
                      k_p_factor=args.k_p_factor)
@@ -738,6 +758,14 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the Foxglove station's port; 0: no station")
     demo.add_argument("--k-p-factor", type=_bounded(0.0, 100.0, "", above=True), default=0.5,
                       help="k_p is multiplied by this mid-run")
+    demo.add_argument("--excitation", action="store_true",
+                      help="instead: a commissioning run (the PID on the excitation "
+                      "reference) for ehydraulic identify")
+    demo.add_argument("--plant-rig", type=Path, help="--excitation: the plant's true rig "
+                      "file (the controller keeps the packaged one)")
+    demo.add_argument("--plant-param", type=_plant_param, action="append", default=[],
+                      metavar="NAME:=VALUE", help="--excitation: a plant_sim plant.* or "
+                      "sensor.* parameter, e.g. plant.valve_bandwidth_hz:=150")
 
     ana = command("analyze", "metrics and plots of a recorded run (MCAP)", _cmd_analyze)
     ana.add_argument("bag", type=Path, help="the .mcap (ours or ros2 bag record -s mcap)")

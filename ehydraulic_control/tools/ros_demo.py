@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 import signal
 import time
+from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from ehydraulic_control.tools.processes import (
     spin_until,
 )
 
-__all__ = ["DemoError", "DemoResult", "run_ros_demo"]
+__all__ = ["DemoError", "DemoResult", "run_excitation_demo", "run_ros_demo"]
 
 
 class DemoError(RuntimeError):
@@ -48,6 +50,63 @@ def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
 
 
+@contextmanager
+def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[str],
+                    plant_args: list[str], station_port: int | None, log, ready_extra):
+    """recorder, controller (simulated time, autostart, ``controller_args``) and the
+    station, then plant_sim in lockstep (``plant_args``) once they all listen and
+    ``ready_extra(node)``; yields (probe node, executor, processes, [simulated time],
+    alive(), the station or None, exit codes); every process is stopped after."""
+    from sensor_msgs.msg import JointState
+
+    with ros_probe(domain, "ehydraulic_demo") as (node, executor), node_group() as procs:
+        sim_time = [0.0]
+        # the simulated time from the samples' stamps: plant_sim's lockstep waits for this
+        # subscription (lockstep_min_subscribers), so the probe sees the run from its first
+        # sample; a /clock subscription could match seconds late on a busy machine
+        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: (
+            sim_time.__setitem__(0, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), 10)
+        codes: dict[str, int] = {}
+        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
+                                        domain=domain, log_dir=logs)
+        procs["controller"] = NodeProcess(
+            "controller", "--ros-args", "-p", "use_sim_time:=true", "-p", "autostart:=true",
+            *controller_args, domain=domain, log_dir=logs)
+        if station_port is not None:
+            station = procs["station"] = NodeProcess(
+                "station", "--ros-args", "-p", f"port:={station_port}", "-p",
+                "bridge_node:=''", domain=domain, log_dir=logs)
+            log(f"  station: ws://127.0.0.1:{station_port} (Foxglove: open connection, "
+                f"Foxglove WebSocket; layout config/foxglove/station.json)")
+        else:
+            station = None
+
+        def alive() -> None:
+            for name, p in procs.items():
+                if not p.running() and name != "station":  # a bystander
+                    raise DemoError(f"{name} exited with {p.proc.returncode}:\n{p.log()}")
+
+        def ready() -> bool:
+            alive()
+            return (ready_extra(node)
+                    and node.count_subscribers("/controller/status") >= 1
+                    and node.count_subscribers("/ehydraulic/servovalve_current") >= 1
+                    # the controller, the recorder and this probe
+                    and node.count_subscribers("/ehydraulic/joint_states") >= 3
+                    # the station up too (or gone): its start-up must not slow the run
+                    and (station is None or not station.running()
+                         or node.count_subscribers("/ehydraulic/joint_states") >= 4))
+
+        _wait(executor, ready, 60.0, "the controller and the recorder", logs)
+        procs["plant_sim"] = NodeProcess(
+            "plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p",
+            # the controller, the recorder, this probe, and the station when it serves
+            f"lockstep_min_subscribers:={3 + (station is not None and station.running())}",
+            "-p", "lockstep_timeout_s:=2.0", *plant_args,
+            domain=domain, log_dir=logs)
+        yield node, executor, procs, sim_time, alive, station, codes
+
+
 def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, station_port: int | None = 8765,
@@ -59,7 +118,6 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     """
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
-    from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
     from ehydraulic_control.core.rig import default_rig
@@ -77,59 +135,24 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     log(f"ROS demo on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz) + controller "
         f"(io_linearizing, poles -{pole:g}) + recorder, as separate processes")
 
-    with ros_probe(domain, "ehydraulic_demo") as (node, executor), node_group() as procs:
-        sim_time = [0.0]
-        # the simulated time from the samples' stamps: plant_sim's lockstep waits for this
-        # subscription (lockstep_min_subscribers), so the probe sees the run from its first
-        # sample; a /clock subscription could match seconds late on a busy machine
-        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: (
-            sim_time.__setitem__(0, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), 10)
-        codes: dict[str, int] = {}
-        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
-                                        domain=domain, log_dir=logs)
-        procs["controller"] = NodeProcess(
-            "controller", "--ros-args", "-p", "use_sim_time:=true", "-p", "autostart:=true",
-            "-p", "structure:=io_linearizing", "-p", f"k_o:={gains.k_o!r}",
-            "-p", f"k_p:={gains.k_p!r}", "-p", f"k_v:={gains.k_v!r}",
-            "-p", "reference.type:=tanh_step", "-p", f"reference.amplitude:={step!r}",
-            domain=domain, log_dir=logs)
-        params = AsyncParameterClient(node, "/controller")
-        hold = node.create_client(Trigger, "/controller/hold")
-        start = node.create_client(Trigger, "/controller/start")
+    controller_args = ["-p", "structure:=io_linearizing", "-p", f"k_o:={gains.k_o!r}",
+                       "-p", f"k_p:={gains.k_p!r}", "-p", f"k_v:={gains.k_v!r}",
+                       "-p", "reference.type:=tanh_step", "-p",
+                       f"reference.amplitude:={step!r}"]
+    clients: dict[str, object] = {}
 
-        if station_port is not None:
-            station = procs["station"] = NodeProcess(
-                "station", "--ros-args", "-p", f"port:={station_port}", "-p",
-                "bridge_node:=''", domain=domain, log_dir=logs)
-            log(f"  station: ws://127.0.0.1:{station_port} (Foxglove: open connection, "
-                f"Foxglove WebSocket; layout config/foxglove/station.json)")
-        else:
-            station = None
+    def make_clients(node) -> bool:
+        if not clients:
+            clients["params"] = AsyncParameterClient(node, "/controller")
+            clients["hold"] = node.create_client(Trigger, "/controller/hold")
+            clients["start"] = node.create_client(Trigger, "/controller/start")
+        return (clients["params"].services_are_ready() and clients["hold"].service_is_ready()
+                and clients["start"].service_is_ready())
 
-        def alive() -> None:
-            for name, p in procs.items():
-                if not p.running() and name != "station":  # a bystander
-                    raise DemoError(f"{name} exited with {p.proc.returncode}:\n{p.log()}")
-
-        def ready() -> bool:
-            alive()
-            return (params.services_are_ready() and hold.service_is_ready()
-                    and start.service_is_ready()
-                    and node.count_subscribers("/controller/status") >= 1
-                    and node.count_subscribers("/ehydraulic/servovalve_current") >= 1
-                    # the controller, the recorder and this probe
-                    and node.count_subscribers("/ehydraulic/joint_states") >= 3
-                    # the station up too (or gone): its start-up must not slow the run
-                    and (station is None or not station.running()
-                         or node.count_subscribers("/ehydraulic/joint_states") >= 4))
-
-        _wait(executor, ready, 60.0, "the controller and the recorder", logs)
-        procs["plant_sim"] = NodeProcess(
-            "plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p",
-            # the controller, the recorder, this probe, and the station when it serves
-            f"lockstep_min_subscribers:={3 + (station is not None and station.running())}",
-            "-p", "lockstep_timeout_s:=2.0",
-            domain=domain, log_dir=logs)
+    with _lockstep_chain(domain, logs, bag, controller_args, [], station_port, log,
+                         make_clients) as chain:
+        _, executor, procs, sim_time, alive, station, codes = chain
+        params, hold, start = clients["params"], clients["hold"], clients["start"]
         wall0 = time.monotonic()
 
         def at(t: float):
@@ -186,3 +209,56 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     total = sum(run.counts.values())
     log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
     return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes)
+
+
+def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
+                        domain: int | str | None = None, plant_rig: str | None = None,
+                        plant_params: Sequence[str] = (), amplitude: float = 0.005,
+                        ramp_velocity: float = 0.0025, ramp_travel: float = 0.008,
+                        pid_p: float = 1.5, log=print) -> Path:
+    """A commissioning run on plant_sim (lockstep): the PID tracks the excitation
+    reference (:class:`core.reference.Excitation`) on the plant ``plant_rig`` (the
+    rig file of the truth; default: the packaged one) with ``plant_params``
+    (``plant.valve_bandwidth_hz:=150``, ``sensor.position_noise_std:=1e-6`` …),
+    while the controller knows only the packaged rig; returns the bag."""
+    from ehydraulic_control.core.reference import Excitation
+
+    reference = Excitation(amplitude=amplitude, ramp_velocity=ramp_velocity,
+                           ramp_travel=ramp_travel)
+    domain = domain_id(domain, "--domain")
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    out = Path(out_dir).resolve()
+    logs = out / f"excitation-{stamp}-logs"
+    bag = out / f"excitation-{stamp}.mcap"
+    out.mkdir(parents=True, exist_ok=True)
+    log(f"excitation run on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz"
+        f"{', rig ' + str(plant_rig) if plant_rig else ''}) + controller (pid, reference "
+        f"excitation, {reference.duration:.1f} s) + recorder")
+    controller_args = ["-p", "structure:=pid", "-p", f"pid.p:={pid_p!r}",
+                       "-p", "reference.type:=excitation",
+                       "-p", f"reference.amplitude:={amplitude!r}",
+                       "-p", f"reference.excitation_ramp_velocity:={ramp_velocity!r}",
+                       "-p", f"reference.excitation_ramp_travel:={ramp_travel!r}"]
+    plant_args = [arg for p in plant_params for arg in ("-p", p)]
+    if plant_rig:
+        plant_args += ["-p", f"rig_file:={Path(plant_rig).resolve()}"]
+    with _lockstep_chain(domain, logs, bag, controller_args, plant_args, None, log,
+                         lambda node: True) as chain:
+        _, executor, procs, sim_time, alive, _, codes = chain
+        wall0 = time.monotonic()
+        t_end = reference.duration + 0.5
+
+        def done() -> bool:
+            alive()
+            return sim_time[0] >= t_end
+
+        _wait(executor, done, 30.0 + 20.0 * t_end, f"simulated time {t_end:.1f} s", logs)
+        wall = time.monotonic() - wall0
+        for name in ("plant_sim", "controller", "recorder"):
+            if name == "recorder":
+                time.sleep(0.3)  # the last samples in flight reach the recorder
+            codes[name] = procs[name].stop(sig=signal.SIGINT)
+    log(f"  {t_end:.1f} s simulated in {wall:.1f} s wall time; exit codes "
+        + ", ".join(f"{k} {v}" for k, v in codes.items()))
+    log(f"bag: {bag} (logs in {logs})")
+    return bag
