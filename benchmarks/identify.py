@@ -9,10 +9,11 @@ the share of draws within the issue's accuracy (β_e and each C_v 3 %, F_c, F_s,
 σ 10 %, the valve's bandwidth 10 %, the delay exact), the largest error, and the
 share whose standard error covers the error (|error| ≤ 3σ). Speed: the time of
 one identification of a 20 s run (and of each draw). Tracking: on ``--tracking``
-of the draws, the sampled near-IO law (poles −250, the delay's predictor, the
-valve's model) tracking the 2 Hz, 10 mm sine on the true rig, built from the
-nominal rig (no valve model, no delay), from the identified one, and from the
-truth; the ratio identified/truth (target ≤ 1.5). The draws run as Dask tasks.
+of the draws, the sampled near-IO law as the controller node runs it (poles
+−250, the sampled force loop, the predictor over ``delay_samples``; the node has
+no valve model) tracking the 2 Hz, 10 mm sine on the true rig, built from the
+nominal rig (delay 0), from the identified rig and delay, and from the truth; the
+ratio identified/truth (target ≤ 1.5). The draws run as Dask tasks.
 
     .venv/bin/python benchmarks/identify.py [--draws 20] [--tracking 5] [--workers 2]
 """
@@ -86,12 +87,13 @@ def one_draw(seed: int, tracking: bool) -> dict[str, object]:
               for k, e in found.estimates.items()},
         "warnings": found.warnings}
     if tracking:
+        # the law as the controller node runs it: the rig file and delay_samples (the
+        # node's sampled law has no valve model)
         out["sine_rms_mm"] = {
             "nominal": 1e3 * _sine_rms(true, NOMINAL, 0.0, 0.7, 0, seed),
-            "identified": 1e3 * _sine_rms(true, found.rig, found.valve_bandwidth_hz,
-                                          found.valve_damping, found.delay_samples, seed),
-            "truth": 1e3 * _sine_rms(true, true.rig, true.valve_bandwidth_hz,
-                                     true.valve_damping, true.delay_samples, seed)}
+            "identified": 1e3 * _sine_rms(true, found.rig, 0.0, 0.7, found.delay_samples,
+                                          seed),
+            "truth": 1e3 * _sine_rms(true, true.rig, 0.0, 0.7, true.delay_samples, seed)}
     return out
 
 

@@ -42,6 +42,9 @@ def summary(runs: list[dict]) -> dict[str, object]:
     if not ok:
         return out | {"errors": [r["error"] for r in runs]}
     timing = [r.get("sample_to_command_ms") or r.get("round_trip_ms") for r in ok]
+    # a run whose controller tripped (an overrun: late_limit late answers in a row) holds
+    # the valve from there on, and every later SYNC counts late
+    untripped = [r for r in ok if not r.get("controller_trip")]
     offline = ok[0]["offline_max_abs_error_mm"]
     out |= {
         "late_share": [round(r["late_answers"] / max(r["sync_frames"], 1), 5) for r in ok],
@@ -56,6 +59,9 @@ def summary(runs: list[dict]) -> dict[str, object]:
         "rms_within_2_percent_of_offline": sum(
             abs(r["rms_error_mm"] - r["offline_rms_error_mm"]) <= 0.02 * r["offline_rms_error_mm"]
             for r in ok),
+        "controller_trips": [r.get("controller_trip") for r in ok],
+        "late_share_untripped": [round(r["late_answers"] / max(r["sync_frames"], 1), 5)
+                                 for r in untripped],
         "bag_cycles_vs_syncs": [(r["samples"], r["sync_frames"]) for r in ok],
         "monitoring_dropped": [r.get("monitoring_dropped", 0) for r in ok],
         "gc_ms_max": [r.get("gc_ms_max", 0.0) for r in ok],

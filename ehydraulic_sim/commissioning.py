@@ -38,7 +38,8 @@ class TrueRig:
     def truth(self) -> dict[str, float]:
         """The values identify estimates, by name."""
         out = {k: getattr(self.rig, k) for k in ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4",
-                                                 "C_L", "i_v_off", "F_c", "F_s", "sigma")}
+                                                 "C_L", "i_v_off", "F_c", "F_s", "v_s",
+                                                 "sigma")}
         return out | {"valve_bandwidth_hz": self.valve_bandwidth_hz,
                       "valve_damping": self.valve_damping}
 

@@ -46,13 +46,14 @@ __all__ = ["FREE", "Estimate", "Identification", "IdentificationError", "Recordi
            "identify"]
 
 #: What identify estimates (rig keys, then the valve's); ``--fix`` takes these.
-FREE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off", "F_c", "F_s", "sigma",
-        "valve_bandwidth_hz", "valve_damping")
+FREE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off", "F_c", "F_s", "v_s",
+        "sigma", "valve_bandwidth_hz", "valve_damping")
+_FRICTION = ("F_c", "F_s", "v_s", "sigma")
 _PRESSURE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off",
              "valve_bandwidth_hz", "valve_damping")
 # fitted as logarithms: positive, and a finite-difference step relative to the value
 _LOG = frozenset({"beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "valve_bandwidth_hz",
-                  "F_c", "F_s", "sigma"})
+                  "F_c", "F_s", "v_s", "sigma"})
 VALVE_MAX_HZ = 2000.0  # above this the fit calls the valve ideal at the run's rate
 
 
@@ -543,6 +544,8 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
                                                             k in ("F_c", "F_s", "sigma")},
                                                  smooth)
     estimates.update(friction)
+    # v_s: kept in stage 2 (the curve is linear in F_c, F_s, σ only); the joint frees it
+    estimates["v_s"] = Estimate(fixed.get("v_s", start.v_s), math.nan, False)
     rms["friction_force"] = friction_rms
     try:
         rig = rig.replace(**{k: e.value for k, e in friction.items()})
@@ -558,8 +561,7 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
         warnings += refused
     else:
         found |= {k: getattr(rig, k) for k in ("F_c", "F_s", "sigma")}
-        seen = [k for k in FREE if k not in fixed and (friction_seen or k not in
-                                                     ("F_c", "F_s", "sigma"))]
+        seen = [k for k in FREE if k not in fixed and (friction_seen or k not in _FRICTION)]
         sigma_x = max(_noise_std(rec.x_p), 1e-7)
         refined = _refine(rec, rig, seen, {k: found[k] for k in FREE if k not in seen},
                           fit.delay, found, sigma_x, sigma_p, lower, upper, start)

@@ -334,7 +334,20 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     (_, _, m), = segments
     offline = chain_counterpart(structure, delay_samples, rate, duration, velocity,
                                 sampled, reference).metrics()
+    import numpy as np
+
+    from ehydraulic_control.controller.supervisor import FAULT_CAUSES, STATE_CODES
+
+    # the controller's first trip, from the statuses of every cycle: [s into RUN, cause]
+    state, cause = run.status["state"], run.status.get("cause")
+    fault = np.flatnonzero(state == STATE_CODES["FAULT"]) if cause is not None else []
+    trip = None
+    if len(fault):
+        code = int(cause[fault[0]])
+        trip = [round(float(run.status_t[fault[0]] - t0), 4),
+                FAULT_CAUSES[code] if 0 <= code < len(FAULT_CAUSES) else str(code)]
     result = {"bag": str(bag), "exit_codes": codes, "samples": len(run.status_t),
+              "controller_trip": trip,
               "sync": sync, "max_abs_error_mm": m.max_abs_error * 1e3,
               "rms_error_mm": m.rms_error * 1e3, "saturated_share": m.saturated_share,
               "offline_max_abs_error_mm": offline.max_abs_error * 1e3,

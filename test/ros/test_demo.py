@@ -45,3 +45,35 @@ def test_ros_demo(ros_domain, tmp_path):
         (seg.t0, seg.t1) for seg in result.segments]
     assert data["segments"][0]["step"]["amplitude"] == pytest.approx(0.01, rel=1e-3)
     assert any(c["name"] == "k_p" for c in data["gain_changes"])
+
+
+def test_an_excitation_run_on_plant_sim_identifies_the_plant(ros_domain, tmp_path, capsys):
+    """The commissioning walkthrough on ROS: plant_sim (a drawn true rig, its valve, noise,
+    16-bit inputs, a sensor delay) with the PID on the excitation reference, recorded;
+    ``ehydraulic identify`` on the bag finds the plant, not the packaged rig."""
+    import yaml
+
+    from ehydraulic_control.core.rig import load_rig
+    from ehydraulic_control.tools.cli import main as cli_main
+    from ehydraulic_control.tools.ros_demo import run_excitation_demo
+    from ehydraulic_sim.commissioning import draw_rig
+
+    true = draw_rig(default_rig(), 11)
+    rig_file = tmp_path / "true_rig.yaml"
+    rig_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
+        "rig": true.rig.as_dict()}}}))
+    params = [f"plant.valve_bandwidth_hz:={true.valve_bandwidth_hz!r}",
+              f"plant.valve_damping:={true.valve_damping!r}",
+              "sensor.position_noise_std:=1e-06", "sensor.pressure_noise_std:=10000.0",
+              "sensor.adc_bits:=16", f"sensor.delay_samples:={true.delay_samples}"]
+    bag = run_excitation_demo(tmp_path, domain=ros_domain, plant_rig=str(rig_file),
+                              plant_params=params, ramp_velocity=0.004, ramp_travel=0.006,
+                              log=lambda line: None)
+    out = tmp_path / "identified.yaml"
+    assert cli_main(["identify", str(bag), "--out", str(out)]) == 0, capsys.readouterr().err
+    found = load_rig(out)
+    extra = yaml.safe_load(out.read_text())["/**"]["ros__parameters"]["identification"]
+    assert extra["delay_samples"] == true.delay_samples
+    for name, share in (("beta_e", 0.03), ("C_v1", 0.03), ("C_v4", 0.03), ("F_c", 0.10)):
+        assert abs(getattr(found, name) / getattr(true.rig, name) - 1.0) < share, name
+    assert abs(extra["valve_bandwidth_hz"] / true.valve_bandwidth_hz - 1.0) < 0.10
