@@ -560,7 +560,7 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
     if not joint:
         warnings += refused
     else:
-        found |= {k: getattr(rig, k) for k in ("F_c", "F_s", "sigma")}
+        found |= {k: getattr(rig, k) for k in _FRICTION}
         seen = [k for k in FREE if k not in fixed and (friction_seen or k not in _FRICTION)]
         sigma_x = max(_noise_std(rec.x_p), 1e-7)
         refined = _refine(rec, rig, seen, {k: found[k] for k in FREE if k not in seen},
