@@ -46,7 +46,7 @@ from ehydraulic_sim.sensors import SensorOptions
 NOMINAL = default_rig()
 WITHIN = {"beta_e": 0.03, "C_v1": 0.03, "C_v2": 0.03, "C_v3": 0.03, "C_v4": 0.03,
           "F_c": 0.10, "F_s": 0.10, "sigma": 0.10, "valve_bandwidth_hz": 0.10,
-          "valve_damping": None, "C_L": None}
+          "valve_damping": None, "C_L": None, "v_s": None}
 
 
 def _sine_rms(true: TrueRig, rig, valve_hz: float, valve_damping: float, delay: int,
@@ -99,7 +99,7 @@ def one_draw(seed: int, tracking: bool) -> dict[str, object]:
 
 def twenty_seconds() -> dict[str, float]:
     """The speed target's case: one identification of a 20 s excitation run at 1 kHz."""
-    reference = Excitation(seconds=5.0, ramp_velocity=0.004, ramp_travel=0.005, hold=0.3)
+    reference = Excitation(seconds=6.0, ramp_velocity=0.003, ramp_travel=0.006, hold=0.3)
     true = draw_rig(NOMINAL, 1)
     rec, _ = record_excitation(true, NOMINAL, reference=reference, seed=1)
     identify(rec, NOMINAL)  # compiled once
@@ -118,6 +118,9 @@ def main() -> int:
     args = parser.parse_args()
     speed = twenty_seconds()
     print(f"20 s run: {speed}", file=sys.stderr)
+    if args.draws < 1:  # the speed case alone
+        print(json.dumps({"draws": 0, "twenty_second_run": speed}, indent=1))
+        return 0
     tasks = [(seed, seed <= args.tracking) for seed in range(1, args.draws + 1)]
     draws, workers = run_tasks(one_draw, tasks, args.workers, args.scheduler)
     summary: dict[str, object] = {"draws": len(draws), "workers": workers,

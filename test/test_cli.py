@@ -4,6 +4,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -144,7 +145,7 @@ def _run_help(capsys, *argv):
      "--plant-rig and --plant-param go with --excitation"),
     (["demo", "--excitation", "--pole", "100"], "the excitation run uses the PID"),
     (["demo", "--excitation", "--plant-param", "k_p:=1"],
-     "a plant_sim plant.* or sensor.* parameter"),
+     "is not a plant_sim plant.* or sensors.* parameter"),
     (["identify", "run.mcap", "--fix", "beta"], "--fix beta: not a parameter"),
     (["simulate", "--amplitude", "10"], "x_d reaches 10 m, beyond the soft limits [-0.07, "
      "0.07] m; positions are in metres (10 mm is 0.01 m)"),
@@ -256,3 +257,11 @@ def test_param_value_is_read_as_ros2_param_set_reads_it():
     for bad in ("[1, a]", "{a: 1}", ""):
         with pytest.raises(ValueError):
             parameter_from_text("x", bad)
+
+
+def test_a_text_file_as_rig_is_one_line_naming_where(capsys):
+    """A YAML error (here the README given as --rig) in one line, with its place."""
+    readme = str(Path(__file__).resolve().parent.parent / "README.md")
+    code, _, err = _run(capsys, "simulate", "--rig", readme)
+    assert code == 2 and err.count("\n") == 1, err
+    assert "not valid YAML at line" in err, err

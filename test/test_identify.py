@@ -140,7 +140,7 @@ def _one_line_error(args, capsys, match: str) -> None:
 
 
 def test_bad_input_is_one_line_and_exit_2(recorded, capsys):
-    true, rec, folder = recorded
+    _, rec, folder = recorded
     out = str(folder / "never.yaml")
     no_pressure = _bag(folder / "nopressure.mcap", rec, pressures=False)
     _one_line_error([str(no_pressure), "--out", out], capsys, "no /ehydraulic/pressures")
@@ -168,7 +168,7 @@ def test_bad_input_is_one_line_and_exit_2(recorded, capsys):
 
 
 def test_a_fixed_key_keeps_its_start_value_and_no_ramps_are_named(recorded):
-    true, rec, _ = recorded
+    _, rec, _ = recorded
     start = NOMINAL.replace(C_L=7e-13)
     n = round(8.0 / rec.dt)  # the multisine only: no ramps
     part = Recording(rec.dt, rec.x_p[:n], rec.p_b[:n], rec.p_t[:n], rec.i_v[:n])

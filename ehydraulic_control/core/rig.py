@@ -228,7 +228,10 @@ def load_ros_parameters(path: str | Path, node: str | None = None) -> dict[str, 
     try:
         doc = read_yaml(text)
     except yaml.YAMLError as exc:
-        raise RigParameterError(f"{path}: not valid YAML ({exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or type(exc).__name__
+        raise RigParameterError(f"{path}: not valid YAML{where} ({problem})") from None
     if not isinstance(doc, dict) or not doc:
         raise RigParameterError(f"{path}: expected '<node>: ros__parameters:' at the top")
     entries = {str(k): v for k, v in doc.items()}

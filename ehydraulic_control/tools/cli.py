@@ -443,10 +443,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _plant_param(text: str) -> str:
+    """plant_sim's ``plant.<PlantOptions field>`` or ``sensors.<SensorOptions field>``."""
+    from dataclasses import fields
+
+    from ehydraulic_control.core.integrator import PlantOptions
+    from ehydraulic_sim.sensors import SensorOptions
+
     name, sep, value = text.partition(":=")
-    if not sep or not name.startswith(("plant.", "sensor.")) or not value:
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME:=VALUE with NAME a "
-                                          f"plant_sim plant.* or sensor.* parameter")
+    known = [f"plant.{f.name}" for f in fields(PlantOptions)] + \
+        [f"sensors.{f.name}" for f in fields(SensorOptions)]
+    if not sep or not value:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME:=VALUE")
+    if name not in known:
+        raise argparse.ArgumentTypeError(f"{name!r} is not a plant_sim plant.* or sensors.* "
+                                          f"parameter (e.g. plant.valve_bandwidth_hz, "
+                                          f"sensors.delay_samples)")
     return text
 
 
@@ -765,7 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "file (the controller keeps the packaged one)")
     demo.add_argument("--plant-param", type=_plant_param, action="append", default=[],
                       metavar="NAME:=VALUE", help="--excitation: a plant_sim plant.* or "
-                      "sensor.* parameter, e.g. plant.valve_bandwidth_hz:=150")
+                      "sensors.* parameter, e.g. plant.valve_bandwidth_hz:=150")
 
     ana = command("analyze", "metrics and plots of a recorded run (MCAP)", _cmd_analyze)
     ana.add_argument("bag", type=Path, help="the .mcap (ours or ros2 bag record -s mcap)")

@@ -219,7 +219,7 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
     """A commissioning run on plant_sim (lockstep): the PID tracks the excitation
     reference (:class:`core.reference.Excitation`) on the plant ``plant_rig`` (the
     rig file of the truth; default: the packaged one) with ``plant_params``
-    (``plant.valve_bandwidth_hz:=150``, ``sensor.position_noise_std:=1e-6`` …),
+    (``plant.valve_bandwidth_hz:=150``, ``sensors.position_noise_std:=1e-6`` …),
     while the controller knows only the packaged rig; returns the bag."""
     from ehydraulic_control.core.reference import Excitation
 

@@ -64,8 +64,8 @@ def test_an_excitation_run_on_plant_sim_identifies_the_plant(ros_domain, tmp_pat
         "rig": true.rig.as_dict()}}}))
     params = [f"plant.valve_bandwidth_hz:={true.valve_bandwidth_hz!r}",
               f"plant.valve_damping:={true.valve_damping!r}",
-              "sensor.position_noise_std:=1e-06", "sensor.pressure_noise_std:=10000.0",
-              "sensor.adc_bits:=16", f"sensor.delay_samples:={true.delay_samples}"]
+              "sensors.position_noise_std:=1e-06", "sensors.pressure_noise_std:=10000.0",
+              "sensors.adc_bits:=16", f"sensors.delay_samples:={true.delay_samples}"]
     bag = run_excitation_demo(tmp_path, domain=ros_domain, plant_rig=str(rig_file),
                               plant_params=params, ramp_velocity=0.004, ramp_travel=0.006,
                               log=lambda line: None)
