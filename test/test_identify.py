@@ -44,7 +44,9 @@ def test_the_identified_rig_is_the_true_one(draw):
         assert e.identified, name
         assert abs(e.value - truth[name]) <= share * truth[name], \
             (name, e.value, truth[name])
-    assert not found.warnings, found.warnings
+    # the test's ramps (2.5, 10, 40 mm/s) have one speed below 2 v_s: v_s is kept, named
+    assert [w[:10] for w in found.warnings] == ["v_s kept: "], found.warnings
+    assert found.estimates["v_s"].value == NOMINAL.v_s
 
 
 def test_the_standard_errors_cover_the_error(draw, request):

@@ -452,6 +452,13 @@ def _friction_fit(rec: Recording, rig: RigParameters, fixed: dict[str, float],
             out[n] = Estimate(fixed[n], math.nan, True)
     if np.count_nonzero(np.abs(vs) < 2.0 * rig.v_s) < 50:
         warnings.append("F_s poorly identified: no ramp slower than 2 v_s")
+    # v_s shapes the curve only below a few v_s: with fewer than two ramp speeds there it
+    # trades against F_s (measured: both off by 3-5 standard errors), so it is kept
+    slow = np.unique(np.round(np.log2(np.abs(vs[np.abs(vs) < 2.0 * rig.v_s]) / 1e-3)))
+    out["v_s"] = Estimate(fixed.get("v_s", rig.v_s), math.nan, len(slow) >= 2)
+    if len(slow) < 2 and "v_s" not in fixed:
+        warnings.append("v_s kept: the ramps have fewer than two speeds below 2 v_s "
+                        f"({2e3 * rig.v_s:.3g} mm/s), where the Stribeck curve shows it")
     return out, float(np.sqrt(np.mean(resid ** 2))), warnings
 
 
@@ -541,19 +548,19 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
     rig_keys = {k: v for k, v in found.items() if k in RigParameters.__dataclass_fields__}
     rig = start.replace(**rig_keys)
     friction, friction_rms, more = _friction_fit(rec, rig, {k: fixed[k] for k in fixed if
-                                                            k in ("F_c", "F_s", "sigma")},
-                                                 smooth)
+                                                            k in _FRICTION}, smooth)
+    if "v_s" not in friction:  # friction not identified at all
+        friction["v_s"] = Estimate(fixed.get("v_s", start.v_s), math.nan, False)
     estimates.update(friction)
-    # v_s: kept in stage 2 (the curve is linear in F_c, F_s, σ only); the joint frees it
-    estimates["v_s"] = Estimate(fixed.get("v_s", start.v_s), math.nan, False)
     rms["friction_force"] = friction_rms
     try:
-        rig = rig.replace(**{k: e.value for k, e in friction.items()})
+        rig = rig.replace(**{k: e.value for k, e in friction.items() if k != "v_s"})
     except RigParameterError as exc:
         more.append(f"friction estimate refused by the rig's rules ({exc}); kept the "
                     f"start values")
         rig = rig.replace(F_c=start.F_c, F_s=start.F_s, sigma=start.sigma)
     friction_seen = all(friction[k].identified for k in ("F_c", "F_s", "sigma"))
+    v_s_seen = friction["v_s"].identified
     refused = [m for m in more if m.startswith("friction estimate refused")]
     warnings += [m for m in more if m not in refused]
     # ---- the joint refinement on the whole plant
@@ -561,7 +568,8 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
         warnings += refused
     else:
         found |= {k: getattr(rig, k) for k in _FRICTION}
-        seen = [k for k in FREE if k not in fixed and (friction_seen or k not in _FRICTION)]
+        seen = [k for k in FREE if k not in fixed and (friction_seen or k not in _FRICTION)
+                and (v_s_seen or k != "v_s")]
         sigma_x = max(_noise_std(rec.x_p), 1e-7)
         refined = _refine(rec, rig, seen, {k: found[k] for k in FREE if k not in seen},
                           fit.delay, found, sigma_x, sigma_p, lower, upper, start)
