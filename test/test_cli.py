@@ -265,3 +265,19 @@ def test_a_text_file_as_rig_is_one_line_naming_where(capsys):
     code, _, err = _run(capsys, "simulate", "--rig", readme)
     assert code == 2 and err.count("\n") == 1, err
     assert "not valid YAML at line" in err, err
+
+
+def test_plant_rig_runs_the_laws_on_another_plant(capsys):
+    """--plant-rig: the law from --rig, the plant from this file (what compare needs to show
+    what an identified rig gains); a bad file is refused before anything runs."""
+    other = str(Path(__file__).resolve().parent.parent / "docs" / "commissioning_true_rig.yaml")
+    code, same, _ = _run(capsys, "simulate", "--structure", "pid")
+    assert code == 0
+    code, mismatched, _ = _run(capsys, "simulate", "--structure", "pid", "--plant-rig", other)
+    assert code == 0 and mismatched != same, (same, mismatched)
+    code, out, _ = _run(capsys, "simulate", "--structure", "pid", "--rig", other,
+                        "--plant-rig", other)
+    assert code == 0 and out != mismatched
+    readme = str(Path(__file__).resolve().parent.parent / "README.md")
+    code, _, err = _run(capsys, "compare", "--plant-rig", readme)
+    assert code == 2 and "not valid YAML" in err and err.count("\n") == 1, err

@@ -33,7 +33,7 @@ SIM = ["--structure", "pid", "cascade", "io_linearizing", "--pole", "--k-o", "--
        "--amplitude", "0.005", "10", "--offset", "0.2", "--start-time", "0.01",
        "--rise-time", "0.005", "--frequency", "5", "600", "--f1", "--chirp-duration",
        "--initial-position", "--duration", "0.02", "--control-rate", "1000", "2000",
-       "--rig", *FILES, *NUMBERS]
+       "--rig", "--plant-rig", *FILES, *NUMBERS]
 VOCABULARY = {
     "tune": ["--pole", "--poles", "100", "200", "300", "--k1", "--k2", "--k3", "--k-o",
              "--k-p", "--k-v", "--mass", "11.12", "--rig", *FILES, "--rate", "1000",

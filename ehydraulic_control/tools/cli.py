@@ -394,7 +394,8 @@ def _simulate(structure: str, args: argparse.Namespace, rig: RigParameters):
     law = make_position_law(structure, rig, dt, cascade=_cascade_from_args(args, rig.m_p),
                             pid=_pid_from_args(args, rig), sign_rule=args.sign_rule,
                             derivative=args.derivative, cutoff_hz=args.cutoff_hz)
-    return run_closed_loop(law, _reference_from_args(args), rig, duration=args.duration,
+    plant = rig_or_default(args.plant_rig) if args.plant_rig else rig
+    return run_closed_loop(law, _reference_from_args(args), plant, duration=args.duration,
                            control_rate=args.control_rate, x0=args.initial_position)
 
 
@@ -421,7 +422,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     rig = _rig(args)
     out = Path(args.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"Offline closed loop, default rig (m_p = {rig.m_p} kg): tanh step "
+    if args.plant_rig:
+        rig_or_default(args.plant_rig)  # its rules, before the first run
+    where = (f"laws from {args.rig or 'the default rig'}, plant {args.plant_rig}"
+             if args.plant_rig else "default rig" if not args.rig else str(args.rig))
+    print(f"Offline closed loop, {where} (m_p = {rig.m_p} kg): tanh step "
           f"{args.amplitude * 1e3:g} mm, rise {args.rise_time * 1e3:g} ms, "
           f"poles -{args.pole if args.pole else 250:g}, {args.control_rate:g} Hz control")
     traces = {}
@@ -659,6 +664,9 @@ def _add_rig(p: argparse.ArgumentParser) -> None:
 
 def _add_sim_options(p: argparse.ArgumentParser) -> None:
     _add_rig(p)
+    p.add_argument("--plant-rig", type=Path, help="the plant's own rig file, when it is not "
+                   "the one the laws are built from (--rig): e.g. --rig identified.yaml "
+                   "against the rig it was identified on")
     p.add_argument("--pole", type=_pole, help="all three poles at -A [rad/s] (36); "
                    "default 250 unless --k-o/--k-p/--k-v")
     p.add_argument("--k-o", dest="k_o", type=_positive, help="force loop gain [1/s]")
