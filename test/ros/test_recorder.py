@@ -60,8 +60,11 @@ def test_sigterm_closes_a_bag_with_every_message(ros, launch, tmp_path):
 
     def counted() -> bool:
         values = {kv.key: kv.value for kv in diags[-1].values} if diags else {}
+        # and /diagnostics itself recorded: discovered and matched, which a loaded
+        # machine may take longer for than the 400 messages
         return values.get(f"count {CURRENT}") == str(n) and \
-            values.get(f"count {EXTRA}") == str(n)
+            values.get(f"count {EXTRA}") == str(n) and \
+            values.get("count /diagnostics", "0") != "0"
 
     assert spin_until(executor, counted, 20.0), (diags[-1] if diags else None, rec.log())
     assert diags[-1].level == b"\x00" and diags[-1].values  # OK, counts reported
