@@ -40,7 +40,14 @@ def test_every_cycle_is_published_once_with_its_stamp_and_names(ros, ros_domain)
     monitor = MonitorProcess(topics, ros_domain)
     try:
         assert spin_until(executor, lambda: node.count_publishers("/t/status") == 1, 20.0)
-        time.sleep(0.5)  # the subscriptions matched both ways
+        # matched both ways (volatile: what goes out before is not kept): a cycle of its
+        # own names until each topic has one, then the 500 counted
+        warm = _cycles(10_000, 1, names=("warm",))
+        assert spin_until(executor, lambda: monitor.write(warm, {}) or all(
+            got.values()), 20.0, 0.05), {k: len(v) for k, v in got.items()}
+        spin_until(executor, lambda: False, 0.5)  # the last warm-ups in flight
+        for v in got.values():
+            v.clear()
         cycles = _cycles(0, 300) + _cycles(300, 200, names=("x_d", "e", "e_F", "state"))
         for k in range(0, len(cycles), 50):  # as the node's 100 Hz timer hands them over
             monitor.write(cycles[k:k + 50], {"k_p": 7.5})
@@ -60,7 +67,7 @@ def test_every_cycle_is_published_once_with_its_stamp_and_names(ros, ros_domain)
         assert got["joints"][123].position[0] == cycles[123].x_p
         assert list(got["pressures"][123].effort) == [cycles[123].p_b, cycles[123].p_t]
         assert got["current"][123].effort[0] == cycles[123].i_v
-        assert monitor.ring.published == 500 and monitor.ring.dropped == 0
+        assert monitor.ring.published == monitor.handed and monitor.ring.dropped == 0
     finally:
         monitor.close()
     assert monitor.process.exitcode == 0
