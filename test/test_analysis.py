@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
+from bagutil import JS, SHARE, joint_state_cdr
 
 from ehydraulic_control.core.law_registry import make_position_law
 from ehydraulic_control.core.metrics import step_metrics
@@ -20,21 +19,7 @@ from ehydraulic_control.data.bag import BagWriter, message_definition
 from ehydraulic_control.tools.cli import main as cli_main
 from ehydraulic_sim.runner import run_closed_loop
 
-SHARE = [Path(sys.prefix) / "share"]
-JS = "sensor_msgs/msg/JointState"
-TYPES = get_typestore(Stores.ROS2_JAZZY)
 RIG = default_rig()
-
-
-def _msg(t: float, names, values, field="position") -> bytes:
-    ty = TYPES.types
-    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
-    arrays = {"position": np.zeros(0), "velocity": np.zeros(0), "effort": np.zeros(0)}
-    arrays[field] = np.array(values, dtype=float)
-    msg = ty[JS](header=ty["std_msgs/msg/Header"](
-        stamp=ty["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=""),
-        name=list(names), **arrays)
-    return bytes(TYPES.serialize_cdr(msg, JS))
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +37,9 @@ def _bag(path: Path, r, cut: int | None = None) -> Path:
     for k, t in enumerate(r.t):
         values = (r.x_d[k], r.dx_d[k], r.x_p[k], r.x_p[k] - r.x_d[k], r.F_p[k], r.i_v[k],
                   r.i_unsat[k], 2.0)
-        bag.write("/controller/status", _msg(1000.0 + t, names, values), k)
-        bag.write("/ehydraulic/pressures", _msg(1000.0 + t, ("p_b", "p_t"),
-                                                (r.p_b[k], r.p_t[k]), "effort"), k)
+        bag.write("/controller/status", joint_state_cdr(1000.0 + t, names, values), k)
+        bag.write("/ehydraulic/pressures", joint_state_cdr(1000.0 + t, ("p_b", "p_t"),
+                                                           (r.p_b[k], r.p_t[k]), "effort"), k)
         if k % 200 == 199:
             bag.flush()
     if cut is None:
@@ -117,7 +102,7 @@ def test_analyze_bad_bags(tmp_path, offline, capsys):
     assert "no such file" in capsys.readouterr().err
     empty = BagWriter(tmp_path / "empty.mcap")
     empty.add_topic("/ehydraulic/joint_states", JS, message_definition(JS, SHARE))
-    empty.write("/ehydraulic/joint_states", _msg(1.0, ("piston",), (0.0,)), 1)
+    empty.write("/ehydraulic/joint_states", joint_state_cdr(1.0, ("piston",), (0.0,)), 1)
     empty.close()
     assert cli_main(["analyze", str(tmp_path / "empty.mcap")]) == 2
     err = capsys.readouterr().err

@@ -5,13 +5,12 @@ a rig engineer would (PID, sensor noise, 16-bit inputs, sensor delay), then
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from rosbags.typesys import Stores, get_typestore
+from bagutil import JS, SHARE, joint_state_cdr
 
 from ehydraulic_control.core.identification import FREE, Recording, identify
 from ehydraulic_control.core.rig import default_rig, load_rig
@@ -20,9 +19,6 @@ from ehydraulic_control.tools.cli import main as cli_main
 from ehydraulic_sim.commissioning import draw_rig, record_excitation
 
 NOMINAL = default_rig()
-SHARE = [Path(sys.prefix) / "share"]
-JS = "sensor_msgs/msg/JointState"
-TYPES = get_typestore(Stores.ROS2_JAZZY)
 # the issue's accuracy, relative
 WITHIN = {"beta_e": 0.03, "C_v1": 0.03, "C_v2": 0.03, "C_v3": 0.03, "C_v4": 0.03,
           "F_c": 0.10, "F_s": 0.10, "sigma": 0.10, "valve_bandwidth_hz": 0.10}
@@ -68,17 +64,6 @@ def test_the_standard_errors_cover_the_error(draw, request):
     assert abs(off.value) <= max(3.0 * off.std_error, 1e-6)  # the truth is 0 A
 
 
-def _js(t: float, names, values, field="position") -> bytes:
-    ty = TYPES.types
-    sec, nanosec = divmod(round(t * 1e9), 1_000_000_000)
-    arrays = {"position": np.zeros(0), "velocity": np.zeros(0), "effort": np.zeros(0)}
-    arrays[field] = np.array(values, dtype=float)
-    msg = ty[JS](header=ty["std_msgs/msg/Header"](
-        stamp=ty["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=""),
-        name=list(names), **arrays)
-    return bytes(TYPES.serialize_cdr(msg, JS))
-
-
 def _bag(path: Path, rec: Recording, pressures: bool = True, keep=None) -> Path:
     """The run as the recorder writes it: the status (x_p measured, i_v) and pressures."""
     bag = BagWriter(path)
@@ -89,11 +74,12 @@ def _bag(path: Path, rec: Recording, pressures: bool = True, keep=None) -> Path:
         if keep is not None and not keep[k]:
             continue
         t = 1000.0 + k * rec.dt
-        bag.write("/controller/status", _js(t, ("x_d", "x_p", "i_v", "state"),
-                                            (0.0, rec.x_p[k], rec.i_v[k], 2.0)), k)
+        status = (0.0, rec.x_p[k], rec.i_v[k], 2.0)
+        bag.write("/controller/status",
+                  joint_state_cdr(t, ("x_d", "x_p", "i_v", "state"), status), k)
         if pressures:
-            bag.write("/ehydraulic/pressures", _js(t, ("p_b", "p_t"), (rec.p_b[k], rec.p_t[k]),
-                                                   "effort"), k)
+            bag.write("/ehydraulic/pressures",
+                      joint_state_cdr(t, ("p_b", "p_t"), (rec.p_b[k], rec.p_t[k]), "effort"), k)
         if k % 2000 == 1999:
             bag.flush()
     bag.close()

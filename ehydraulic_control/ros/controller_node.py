@@ -431,22 +431,23 @@ class ControllerNode(Node):
             self.monitor.write(cycles, self._gain_values)
             self.counters["cycles"] += len(cycles)
             if self._bridge_node is not None and self._bridge_node.lockstep:
-                for c in cycles:
+                for c in cycles:  # /clock only: the bridge has no measurement publishers
                     self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
-        for c in (cycles if self.monitor is None else ()):
-            if self._bridge_node is not None:
-                self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
-            self.pub_current.publish(self._current_bytes(c.stamp_ns, (c.i_v,)))
-            self.counters["cycles"] += 1
-            values = {**c.status, **self._gain_values}
-            names = tuple(values)
-            template = self._status_bytes.get(names)
-            if template is None:  # a new set of names (another structure): made once
-                template = self._status_bytes[names] = JointStateBytes(names)
-            self.pub_status.publish(template(c.stamp_ns, values.values()))
-            # hand the interpreter over between two cycles' messages: a sample waiting
-            # in the loop's thread gets it now, not at the end of the switch interval
-            time.sleep(0)
+        else:
+            for c in cycles:
+                if self._bridge_node is not None:
+                    self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
+                self.pub_current.publish(self._current_bytes(c.stamp_ns, (c.i_v,)))
+                self.counters["cycles"] += 1
+                values = {**c.status, **self._gain_values}
+                names = tuple(values)
+                template = self._status_bytes.get(names)
+                if template is None:  # a new set of names (another structure): made once
+                    template = self._status_bytes[names] = JointStateBytes(names)
+                self.pub_status.publish(template(c.stamp_ns, values.values()))
+                # hand the interpreter over between two cycles' messages: a sample waiting
+                # in the loop's thread gets it now, not at the end of the switch interval
+                time.sleep(0)
         if cycles:
             self._announced = self.core.state  # as _status does
             self._last_status_ns = self.get_clock().now().nanoseconds

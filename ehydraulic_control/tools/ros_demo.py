@@ -50,6 +50,14 @@ def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
 
 
+def _run_files(out_dir: str | os.PathLike, prefix: str) -> tuple[Path, Path]:
+    """The run's bag and log folder in ``out_dir`` (made), named by the UTC time."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    return out / f"{prefix}-{stamp}.mcap", out / f"{prefix}-{stamp}-logs"
+
+
 @contextmanager
 def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[str],
                     plant_args: list[str], station_port: int | None, log, ready_extra):
@@ -127,11 +135,7 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     gains = cascade_gains(pole, rig.m_p)
     k_p_after = gains.k_p * k_p_factor
     domain = domain_id(domain, "--domain")
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    out = Path(out_dir).resolve()
-    logs = out / f"demo-{stamp}-logs"
-    bag = out / f"demo-{stamp}.mcap"
-    out.mkdir(parents=True, exist_ok=True)
+    bag, logs = _run_files(out_dir, "demo")
     log(f"ROS demo on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz) + controller "
         f"(io_linearizing, poles -{pole:g}) + recorder, as separate processes")
 
@@ -226,11 +230,7 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
     reference = Excitation(amplitude=amplitude, ramp_velocity=ramp_velocity,
                            ramp_travel=ramp_travel)
     domain = domain_id(domain, "--domain")
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    out = Path(out_dir).resolve()
-    logs = out / f"excitation-{stamp}-logs"
-    bag = out / f"excitation-{stamp}.mcap"
-    out.mkdir(parents=True, exist_ok=True)
+    bag, logs = _run_files(out_dir, "excitation")
     log(f"excitation run on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz"
         f"{', rig ' + str(plant_rig) if plant_rig else ''}) + controller (pid, reference "
         f"excitation, {reference.duration:.1f} s) + recorder")
