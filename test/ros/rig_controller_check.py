@@ -94,6 +94,10 @@ def main() -> None:
         n = len(status)
         out["held"] = spin_until(executor, lambda: any(s.get("state") == 1.0
                                                        for s in status[n:]), 10.0, 0.05)
+        # a loaded machine may match the probe's last two subscriptions late: each topic
+        # still goes out every cycle, so wait for them (bounded) rather than assume
+        spin_until(executor, lambda: min(len(stamps["joints"]), len(stamps["current"])) > 300,
+                   20.0, 0.05)
         out["counts"] = {k: len(v) for k, v in stamps.items()}
         out["status_on_sample_stamps"] = len(set(stamps["status"]) & set(stamps["joints"]))
         spin_until(executor, lambda: "timing_fifo_loop" in diagnostics.get("controller", {}),
