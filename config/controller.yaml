@@ -22,6 +22,12 @@ controller:
     sampled_force_loop: false      # force loop solved over the hold interval
     k_i: 0.0                       # integral gain, outer loop [N/(m s)]
     friction_slope_max: 0.0        # bound on dF_f/dv in the feedforward; 0 = none
+    # the valve-aware force loop (docs/tuning.md): nominal valve, horizon, rate penalty
+    valve_bandwidth_hz: 0.0        # 0 = ideal valve (the paper)
+    valve_damping: 0.7
+    horizon: 0                     # samples; 0 = the one-step force loop
+    horizon_moves: 4
+    rate_penalty: 0.0
     pid.p: 3.0
     pid.i: 30.0
     pid.d: 0.0

@@ -22,14 +22,21 @@ def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
     """The largest a (all poles at −a by (36)) whose loop passes at the settings' rate."""
     return largest_stable_pole(
         lambda a, r: make_law(r, replace(settings, gains=cascade_gains(a, rig.m_p))),
-        rig, settings.control_rate, settings.delay_samples if delay is None else delay)
+        rig, settings.control_rate, settings.delay_samples if delay is None else delay,
+        valve=_valve(settings))
+
+
+def _valve(settings: ControllerSettings) -> tuple[float, float]:
+    """The law's nominal valve: the loop is checked through it."""
+    return settings.valve_bandwidth_hz, settings.valve_damping
 
 
 def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None):
     """:func:`loop_poles.loop_check` of the settings' law; ``delay``: the loop's transport
     delay when it differs from the one the law predicts (``delay_samples``)."""
     return loop_check(lambda r: make_law(r, settings), rig, settings.control_rate,
-                      settings.delay_samples if delay is None else delay)
+                      settings.delay_samples if delay is None else delay,
+                      valve=_valve(settings))
 
 
 def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:

@@ -85,6 +85,15 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "integral_limit": ("Clamp of the integral force |k_i ∫e| [N].", 1e-3, 1e7),
     "friction_slope_max": ("Bound on dF_f/dv in the friction feedforward [N·s/m]; 0 = no "
                            "bound (the paper).", 0.0, 1e9),
+    "valve_bandwidth_hz": ("Nominal servovalve bandwidth [Hz] for the spool estimate (the "
+                           "rig file's identification, or the data sheet); 0 = ideal valve, "
+                           "the paper.", 0.0, 1e5),
+    "valve_damping": ("Nominal servovalve damping ratio.", 0.05, 5.0),
+    "horizon": ("Force loop over this many samples through the valve (model-predictive); "
+                "0 = the one-step force loop.", 0, 50),
+    "horizon_moves": ("Horizon: current moves, each held horizon/moves samples.", 1, 10),
+    "rate_penalty": ("Horizon: penalty on current steps, relative to g_F T (0 = none).",
+                     0.0, 1e6),
     "reference.type": ("Reference generator.", None, None),
     "reference.amplitude": ("Amplitude [m].", -0.2, 0.2),
     "reference.start_time": ("Tanh step centre after start [s].", 0.0, 1e4),

@@ -15,8 +15,9 @@ from ehydraulic_control.core.law_registry import make_law as registry_make_law
 from ehydraulic_control.core.laws import CascadeGains, GainError, PIDGains
 from ehydraulic_control.core.reference import ReferenceError, make_reference
 from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.sample_rate import check_valve_horizon
 
-__all__ = ["ACTIONS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
+__all__ = ["ACTIONS", "HORIZON_SETTINGS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
            "ReferenceSettings", "make_law"]
 
 ACTIONS = ("hold", "disable")
@@ -108,6 +109,10 @@ class InterlockLimits:
                             f"positive")
 
 
+#: settings of the horizon force loop a running law takes in place (its state kept)
+HORIZON_SETTINGS = ("horizon", "horizon_moves", "rate_penalty")
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
     """Everything the controller needs besides the rig (one atomic unit for live tuning)."""
@@ -131,6 +136,12 @@ class ControllerSettings:
     k_i: float = 0.0
     integral_limit: float = 2000.0
     friction_slope_max: float = math.inf
+    # the valve-aware force loop (core.sample_rate, core.force_horizon); 0 = off
+    valve_bandwidth_hz: float = 0.0
+    valve_damping: float = 0.7
+    horizon: int = 0
+    horizon_moves: int = 4
+    rate_penalty: float = 0.0
 
     def make_velocity_estimator(self, rig: RigParameters) -> VelocityEstimator:
         """The estimate of v_p for measurements without one (:mod:`estimation`)."""
@@ -142,7 +153,8 @@ class ControllerSettings:
         """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
         return uses_sample_rate_law(self.structure, self.delay_samples,
                                     self.sampled_force_loop, self.k_i,
-                                    self.friction_slope_max)
+                                    self.friction_slope_max, self.valve_bandwidth_hz,
+                                    self.horizon)
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
@@ -177,6 +189,12 @@ class ControllerSettings:
         if not self.friction_slope_max > 0.0:
             raise GainError(f"friction_slope_max = {self.friction_slope_max} N·s/m must be "
                             f"positive (inf = no bound)")
+        check_valve_horizon(1.0 / self.control_rate, self.valve_bandwidth_hz,
+                            self.valve_damping, self.horizon, self.horizon_moves,
+                            self.rate_penalty)
+        if self.structure == "pid" and (self.valve_bandwidth_hz > 0.0 or self.horizon > 0):
+            raise GainError("valve_bandwidth_hz and horizon are the model-based laws' "
+                            "(io_linearizing, cascade, force); the pid takes neither")
 
 
 def make_law(rig: RigParameters, s: ControllerSettings):
@@ -186,4 +204,7 @@ def make_law(rig: RigParameters, s: ControllerSettings):
                              cutoff_hz=s.cutoff_hz, delay_samples=s.delay_samples,
                              sampled_force_loop=s.sampled_force_loop, k_i=s.k_i,
                              integral_limit=s.integral_limit,
-                             friction_slope_max=s.friction_slope_max)
+                             friction_slope_max=s.friction_slope_max,
+                             valve_bandwidth_hz=s.valve_bandwidth_hz,
+                             valve_damping=s.valve_damping, horizon=s.horizon,
+                             horizon_moves=s.horizon_moves, rate_penalty=s.rate_penalty)

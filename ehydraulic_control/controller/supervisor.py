@@ -19,7 +19,7 @@ import math
 from dataclasses import replace
 from typing import NamedTuple
 
-from ehydraulic_control.controller.settings import ControllerSettings, make_law
+from ehydraulic_control.controller.settings import HORIZON_SETTINGS, ControllerSettings, make_law
 from ehydraulic_control.core.laws import ControlOutput, Measurement, ReferenceSample
 from ehydraulic_control.core.limits import saturate
 from ehydraulic_control.core.reference import Hold, reach_problem
@@ -93,11 +93,17 @@ class ControllerCore:
             estimator = settings.make_velocity_estimator(self.rig)
             estimator.continue_from(self.velocity)
             self.velocity = estimator
+        # the horizon's settings keep the spool estimate and the commands in flight
+        horizon = {name: getattr(settings, name) for name in HORIZON_SETTINGS}
         same_law = replace(old, gains=settings.gains, pid=settings.pid,
                            reference=settings.reference, limits=settings.limits,
-                           **velocity) == settings
-        if same_law and settings.uses_sampled:
+                           **velocity, **horizon) == settings
+        if same_law and settings.uses_sampled and old.uses_sampled:
             self.law.gains = settings.gains
+            for name, value in horizon.items():
+                setattr(self.law, name, value)
+        elif same_law and (settings.uses_sampled or old.uses_sampled):
+            self.law = self._make_law(settings)  # the horizon turned the sampled law on/off
         elif same_law:
             if settings.structure == "io_linearizing":
                 self.law.gains = io_gains(settings.gains, self.rig.m_p)

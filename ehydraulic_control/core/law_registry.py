@@ -59,27 +59,34 @@ def make_position_law(structure: str, rig: RigParameters, dt: float, *,
 
 def uses_sample_rate_law(structure: str, delay_samples: int = 0,
                          sampled_force_loop: bool = False, k_i: float = 0.0,
-                         friction_slope_max: float = math.inf) -> bool:
+                         friction_slope_max: float = math.inf, valve_bandwidth_hz: float = 0.0,
+                         horizon: int = 0) -> bool:
     """True when a sample-rate addition is on (then :class:`SampledController` runs)."""
     return structure != "pid" and (delay_samples > 0 or sampled_force_loop or k_i > 0.0
-                                   or math.isfinite(friction_slope_max))
+                                   or math.isfinite(friction_slope_max)
+                                   or valve_bandwidth_hz > 0.0 or horizon > 0)
 
 
 def make_law(structure: str, rig: RigParameters, dt: float, *,
              cascade: CascadeGains | None = None, pid: PIDGains | None = None,
              sign_rule: str = "exact", derivative: str = "analytic", cutoff_hz: float = 200.0,
              delay_samples: int = 0, sampled_force_loop: bool = False, k_i: float = 0.0,
-             integral_limit: float = 2000.0, friction_slope_max: float = math.inf):
+             integral_limit: float = 2000.0, friction_slope_max: float = math.inf,
+             valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7, horizon: int = 0,
+             horizon_moves: int = 4, rate_penalty: float = 0.0):
     """Any law by name: the sample-rate variant when an addition is on, else the
     continuous law (:func:`make_position_law`, or the force loop (22) alone)."""
     if uses_sample_rate_law(structure, delay_samples, sampled_force_loop, k_i,
-                            friction_slope_max):
+                            friction_slope_max, valve_bandwidth_hz, horizon):
         if cascade is None:
             raise GainError(f"{structure} needs cascade gains k_o, k_p, k_v")
         return SampledController(rig, cascade, dt, structure=structure, delay=delay_samples,
                                  sampled=sampled_force_loop, k_i=k_i,
                                  integral_limit=integral_limit,
-                                 friction_slope_max=friction_slope_max)
+                                 friction_slope_max=friction_slope_max,
+                                 valve_bandwidth_hz=valve_bandwidth_hz,
+                                 valve_damping=valve_damping, horizon=horizon,
+                                 horizon_moves=horizon_moves, rate_penalty=rate_penalty)
     if structure == "force":
         if cascade is None:
             raise GainError("force needs the gain k_o")

@@ -1,6 +1,7 @@
 """Discrete-time gain validation: closed-loop poles of a law at a rate and a delay.
 
-The nominal model (ideal valve) is linearised at two operating points, at rest
+The nominal model (ideal valve, or the law's nominal valve lag when it has
+one: its spool states join the loop's) is linearised at two operating points, at rest
 and moving steadily at 2 cm/s (where the friction slope is σ, not the
 stiction-like F_s/v_ε of v = 0), together with the law as it runs: zero-order
 hold over 1/rate, a transport
@@ -43,6 +44,7 @@ MIN_DECAY = 0.5
 MOVING_VELOCITY = 0.02  # m/s: beyond the Stribeck range, friction slope ≈ σ
 MIN_DAMPING = 0.05
 STATE_SCALES = (1e-3, 1e-2, 1e5, 1e5)
+SPOOL_SCALES = (1e-3, 1.0)  # i_s [A], di_s [A/s]
 
 
 @dataclass(frozen=True)
@@ -84,8 +86,8 @@ def judge(z: np.ndarray, rate: float, min_decay: float = MIN_DECAY,
 
 
 def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigParameters,
-                      rate: float, delay: int = 0, x_op: float = 0.0, v_op: float = 0.0
-                      ) -> LoopPoles:
+                      rate: float, delay: int = 0, x_op: float = 0.0, v_op: float = 0.0,
+                      valve: tuple[float, float] = (0.0, 0.7)) -> LoopPoles:
     """Poles of ``law_factory()`` closing the loop on the nominal ``rig`` (module docstring).
 
     The operating point is rest at ``x_op`` (``v_op`` = 0) or a steady move at
@@ -95,14 +97,16 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     cannot hold it is reported unstable without linearising). Saturation is
     left out: ``law_factory(rig)`` gets the rig with a 10⁶ times larger
     rated current, so that nothing clamps near the operating point.
+    ``valve``: the nominal servovalve (bandwidth [Hz], damping); 0 Hz = ideal.
     """
     if not (math.isfinite(rate) and rate > 0.0):
         raise ValueError(f"rate = {rate!r} Hz must be positive")
     if not (isinstance(delay, int) and 0 <= delay <= 20):
         raise ValueError(f"delay = {delay!r} samples must be an integer in 0..20")
     dt = 1.0 / rate
-    options = PlantOptions()
+    options = PlantOptions(valve_bandwidth_hz=valve[0], valve_damping=valve[1])
     plant = options.vector()
+    n_now = 6 if valve[0] > 0.0 else 4  # the plant's state now: with the spool
     n_sub = substeps_for(dt, rig, options)
     p_b, p_t, i_eq = static_equilibrium(rig)
     rig = rig.replace(i_rated=rig.i_rated * 1e6)
@@ -135,7 +139,8 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     y = np.array([x_op, 0.0, p_b, p_t, i_eq, 0.0])
     for k in range(n_settle):
         i_v = law.update(ref(k * dt), measurement(states[-1 - delay])).i_unsat
-        y = integrate_hold(np.array([*y[:4], i_v, 0.0]), k * dt, float(i_v), rig.F_L, dt,
+        spool = y[4:] if n_now == 6 else (i_v, 0.0)
+        y = integrate_hold(np.array([*y[:4], *spool]), k * dt, float(i_v), rig.F_L, dt,
                            n_sub, rig_vec, plant)
         states.append(y[:4].copy())
         if not (np.all(np.isfinite(y)) and abs(y[0] - ref((k + 1) * dt).x) < 0.005
@@ -146,23 +151,30 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
                              f"({where}; the error passed 5 mm or a pressure left "
                              f"p_R..p_S after {(k + 1) * dt * 1e3:.0f} ms)")
     t_k = n_settle * dt
-    n_x = 4 * (delay + 1)
+    # z = [x_p, v_p, p_b, p_t (, i_s, di_s) now; x_p … p_t at k−1 … k−d; law states]
+    n_x = n_now + 4 * delay
     c0 = np.asarray(law.law_state(), dtype=float)
-    z0 = np.concatenate([relative(states[-1 - j], t_k - j * dt) for j in range(delay + 1)]
+    z0 = np.concatenate([relative(states[-1], t_k), y[4:n_now]]
+                        + [relative(states[-1 - j], t_k - j * dt) for j in range(1, delay + 1)]
                         + [c0])
+
+    def measured(z: np.ndarray, j: int) -> np.ndarray:  # the 4 measured states at k − j
+        return z[:4] if j == 0 else z[n_now + 4 * (j - 1):n_now + 4 * j]
 
     def phi(z: np.ndarray) -> np.ndarray:
         law.set_law_state(z[n_x:])
         x_now = absolute(z[:4], t_k)
-        seen = absolute(z[4 * delay:4 * delay + 4], t_k - delay * dt)
+        seen = absolute(measured(z, delay), t_k - delay * dt)
         i_v = law.update(ref(t_k), measurement(seen)).i_unsat  # linear: no saturation
-        y = integrate_hold(np.array([*x_now, i_v, 0.0]), t_k, float(i_v), rig.F_L, dt,
+        spool = z[4:6] if n_now == 6 else (i_v, 0.0)
+        y = integrate_hold(np.array([*x_now, *spool]), t_k, float(i_v), rig.F_L, dt,
                            n_sub, rig_vec, plant)
         nxt = relative(y[:4], t_k + dt)
-        return np.concatenate([nxt, z[:4 * delay], np.asarray(law.law_state(), dtype=float)])
+        past = [z[:4], z[n_now:n_x - 4]] if delay else []  # each block one sample older
+        return np.concatenate([nxt, y[4:n_now], *past, np.asarray(law.law_state(), dtype=float)])
 
-    scales = np.concatenate([np.tile(STATE_SCALES, delay + 1),
-                             np.maximum(np.abs(c0), 1e-3)])
+    scales = np.concatenate([STATE_SCALES, SPOOL_SCALES[:n_now - 4],
+                             np.tile(STATE_SCALES, delay), np.maximum(np.abs(c0), 1e-3)])
     n = z0.size
     jac = np.empty((n, n))
     for j in range(n):
@@ -177,8 +189,9 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     level = np.array([0.0, 0.0, rig.A_t, rig.A_b]) / np.array(STATE_SCALES)
     level /= np.linalg.norm(level)
     align = np.zeros(z.size)
+    measured_rows = np.concatenate([np.arange(4), n_now + np.arange(4 * delay)])
     for k in range(z.size):
-        v = vectors[:n_x, k].reshape(delay + 1, 4)
+        v = vectors[measured_rows, k].reshape(delay + 1, 4)
         align[k] = float(np.sum(np.abs(v @ level)) / (np.sum(np.linalg.norm(v, axis=1))
                                                          + 1e-300))
     k_int = int(np.argmax(align))
@@ -194,19 +207,20 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
 
 
 def loop_check(law_factory: Callable[[RigParameters], object], rig: RigParameters,
-               rate: float,
-               delay: int = 0, v_op: float = MOVING_VELOCITY) -> LoopPoles:
+               rate: float, delay: int = 0, v_op: float = MOVING_VELOCITY,
+               valve: tuple[float, float] = (0.0, 0.7)) -> LoopPoles:
     """:func:`closed_loop_poles` at rest and moving at ``v_op``; the failing one, else rest."""
-    rest = closed_loop_poles(law_factory, rig, rate, delay)
+    rest = closed_loop_poles(law_factory, rig, rate, delay, valve=valve)
     if not rest.ok:
         return rest
-    moving = closed_loop_poles(law_factory, rig, rate, delay, v_op=v_op)
+    moving = closed_loop_poles(law_factory, rig, rate, delay, v_op=v_op, valve=valve)
     return moving if not moving.ok else rest
 
 
 def largest_stable_pole(make_law: Callable[[float, RigParameters], object],
                         rig: RigParameters, rate: float, delay: int = 0, low: float = 20.0,
-                        high: float = 5000.0) -> float:
+                        high: float = 5000.0, valve: tuple[float, float] = (0.0, 0.7)
+                        ) -> float:
     """Largest a (all poles at −a by rule (36)) whose loop passes :func:`judge`; 0 if none.
 
     ``make_law(a, rig)`` returns a fresh law for pole a on ``rig``. Scans a geometric grid
@@ -214,7 +228,8 @@ def largest_stable_pole(make_law: Callable[[float, RigParameters], object],
     and the failing point above it.
     """
     grid = np.geomspace(low, high, 24)
-    passing = [bool(loop_check(lambda r, a=a: make_law(a, r), rig, rate, delay).ok) for a in grid]
+    passing = [bool(loop_check(lambda r, a=a: make_law(a, r), rig, rate, delay,
+                               valve=valve).ok) for a in grid]
     if not any(passing):
         return 0.0
     k = max(i for i, ok in enumerate(passing) if ok)
@@ -223,7 +238,8 @@ def largest_stable_pole(make_law: Callable[[float, RigParameters], object],
     lo, hi = float(grid[k]), float(grid[k + 1])
     for _ in range(8):
         mid = math.sqrt(lo * hi)
-        if loop_check(lambda r, a=mid: make_law(a, r), rig, rate, delay).ok:
+        if loop_check(lambda r, a=mid: make_law(a, r), rig, rate, delay,
+                      valve=valve).ok:
             lo = mid
         else:
             hi = mid

@@ -19,6 +19,13 @@ Three additions around the continuous laws (which stay as they are in
 
 The friction-derivative guard (``friction_slope_max``) bounds dF_f/dv in the
 Ḟ_f feedforward (:func:`laws.friction_rate`).
+
+**Valve-aware**: with ``valve_bandwidth_hz`` > 0 the nominal model carries
+the servovalve's second-order lag; the spool state is estimated from the
+commands sent, through that model (exact when the model is), and enters the
+prediction and the force loop. ``horizon`` > 0 replaces the one-step force
+inversion by the force loop over that many samples through the valve
+(:mod:`force_horizon`), with the rate penalty ``rate_penalty``.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from collections import deque
 
 import numpy as np
 
+from ehydraulic_control.core.force_horizon import force_targets, horizon_current
 from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, substeps_for
 from ehydraulic_control.core.laws import (
     SIGN_EXACT,
@@ -45,14 +53,17 @@ from ehydraulic_control.core.laws import (
     linearizing_current,
 )
 from ehydraulic_control.core.limits import saturate
-from ehydraulic_control.core.model import F_LOAD, P_R, P_S, pressure_force
+from ehydraulic_control.core.model import F_LOAD, P_R, P_S, g_F_branches, pressure_force
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
-__all__ = ["SAMPLED_STRUCTURES", "SampledController", "predict_state",
+__all__ = ["SAMPLED_STRUCTURES", "SampledController", "check_valve_horizon", "predict_state",
            "sampled_force_current"]
 
 SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
+#: Gauss-Newton iterations of the horizon force loop (the model is near linear
+#: in the current over a few samples: two reach the fixed point to < 1e-6 N)
+HORIZON_ITERATIONS = 2
 
 
 @functools.cache
@@ -60,6 +71,25 @@ def _nominal_options(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7
                      ) -> PlantOptions:
     """The nominal model's options (valve lag or ideal), made once per valve."""
     return PlantOptions(valve_bandwidth_hz=valve_bandwidth_hz, valve_damping=valve_damping)
+
+
+def check_valve_horizon(dt: float, valve_bandwidth_hz: float, valve_damping: float,
+                        horizon: int, horizon_moves: int, rate_penalty: float) -> None:
+    """Refuse, with the reason, a nominal valve or horizon the law cannot run (GainError)."""
+    if isinstance(horizon, bool) or not (isinstance(horizon, int) and 0 <= horizon <= 50):
+        raise GainError(f"horizon = {horizon!r} samples must be an integer in 0..50")
+    if isinstance(horizon_moves, bool) or not (isinstance(horizon_moves, int)
+                                               and 1 <= horizon_moves <= 10):
+        raise GainError(f"horizon_moves = {horizon_moves!r} must be an integer in 1..10")
+    if not (math.isfinite(rate_penalty) and rate_penalty >= 0.0):
+        raise GainError(f"rate_penalty = {rate_penalty} must be finite and ≥ 0")
+    nyquist = 0.5 / check_positive("dt", dt, "s")
+    if not (math.isfinite(valve_bandwidth_hz) and 0.0 <= valve_bandwidth_hz < nyquist):
+        raise GainError(f"valve_bandwidth_hz = {valve_bandwidth_hz} Hz must be ≥ 0 (0 = "
+                        f"ideal valve) and below the sample rate's Nyquist {nyquist:g} Hz: "
+                        f"the spool estimate cannot follow a faster valve")
+    if not (math.isfinite(valve_damping) and 0.05 <= valve_damping <= 5.0):
+        raise GainError(f"valve_damping = {valve_damping} must be in 0.05..5")
 
 
 def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig_vec: np.ndarray,
@@ -120,15 +150,20 @@ class SampledController:
     predictor covers (0 = none). ``sampled``: the sampled-data force loop
     instead of the instantaneous inversion. ``k_i`` [N/(m·s)] integral gain
     (cascade-type structures), ``integral_limit`` [N]. ``friction_slope_max``
-    [N·s/m] the Ḟ_f guard. With delay 0, sampled False, k_i 0 and an
-    infinite slope bound it computes exactly the continuous law.
+    [N·s/m] the Ḟ_f guard. ``valve_bandwidth_hz`` [Hz] and ``valve_damping``:
+    the nominal valve (0 Hz = ideal); ``horizon`` [samples] and
+    ``rate_penalty`` ρ: the force loop over a horizon (0 = one step). With
+    delay 0, sampled False, k_i 0, an infinite slope bound, the ideal valve
+    and horizon 0 it computes exactly the continuous law.
     """
 
     def __init__(self, rig: RigParameters, gains: CascadeGains, dt: float, *,
                  structure: str = "cascade", delay: int = 0, sampled: bool = True,
                  k_i: float = 0.0, integral_limit: float = 2000.0,
                  friction_slope_max: float = math.inf, iterations: int = 4,
-                 valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7) -> None:
+                 valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7,
+                 horizon: int = 0, rate_penalty: float = 0.0, horizon_moves: int = 4
+                 ) -> None:
         if structure not in SAMPLED_STRUCTURES:
             raise GainError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
         if not (isinstance(delay, int) and 0 <= delay <= 50):
@@ -137,6 +172,8 @@ class SampledController:
             raise GainError(f"k_i = {k_i} N/(m·s) must be finite and ≥ 0")
         if not friction_slope_max > 0.0:
             raise GainError(f"friction_slope_max = {friction_slope_max} N·s/m must be > 0")
+        check_valve_horizon(dt, valve_bandwidth_hz, valve_damping, horizon, horizon_moves,
+                            rate_penalty)
         options = _nominal_options(valve_bandwidth_hz, valve_damping)
         self.rig = rig
         self.gains = gains
@@ -151,6 +188,10 @@ class SampledController:
         self._rig_vector = rig.vector()
         self._plant = options.vector()
         self.valve_bandwidth_hz = float(valve_bandwidth_hz)
+        self.valve_damping = float(valve_damping)
+        self.horizon = horizon
+        self.rate_penalty = float(rate_penalty)
+        self.horizon_moves = horizon_moves
         self._n_sub = substeps_for(self.dt, rig, options)
         self._g_min = g_floor(rig)
         self.last_residual = 0.0
@@ -168,18 +209,33 @@ class SampledController:
         self._spools: deque[tuple[float, float]] = deque([(0.0, 0.0)] * (self.delay + 1),
                                                          maxlen=self.delay + 1)
         self.integral = 0.0
+        self.last_command = 0.0  # u_{−1} of the horizon's rate penalty
 
     # the closed-loop linearisation of loop_poles.py perturbs these
     def law_state(self) -> np.ndarray:
-        """Commands in flight (the predictor's) and the integral when k_i > 0."""
+        """Commands in flight (the predictor's), the integral when k_i > 0, the nominal
+        spool at the last delay + 1 samples when the valve has dynamics, the last
+        command when the horizon penalises its rate."""
         integral = [self.integral] if self.k_i > 0.0 else []
-        return np.array([*list(self._commands)[:self.delay], *integral])
+        spool = [v for pair in self._spools for v in pair] if self.valve_bandwidth_hz > 0.0 \
+            else []
+        last = [self.last_command] if self.horizon > 0 else []
+        return np.array([*list(self._commands)[:self.delay], *integral, *spool, *last])
 
     def set_law_state(self, values: np.ndarray) -> None:
         self._commands = deque([float(v) for v in values[:self.delay]],
                                maxlen=max(self.delay, 1))
+        k = self.delay
         if self.k_i > 0.0:
-            self.integral = float(values[self.delay])
+            self.integral = float(values[k])
+            k += 1
+        if self.valve_bandwidth_hz > 0.0:
+            n = self.delay + 1
+            self._spools = deque([(float(values[k + 2 * j]), float(values[k + 2 * j + 1]))
+                                  for j in range(n)], maxlen=n)
+            k += 2 * n
+        if self.horizon > 0:
+            self.last_command = float(values[k])
 
     def _predicted(self, m: Measurement) -> tuple[Measurement, np.ndarray]:
         rig_vec = self._rig_vector.copy()
@@ -200,19 +256,32 @@ class SampledController:
             self.integral = min(max(self.integral + e * self.dt, -limit), limit)
         if self.delay > 0:
             self._commands.append(i_v)
+        self.last_command = i_v
         if self.valve_bandwidth_hz > 0.0:  # advance the nominal spool with the command
             z = integrate_hold(self._y, 0.0, i_v, self.rig.F_L, self.dt, self._n_sub,
                                self._pred_rig, self._plant)
             self._spools.append((float(z[4]), float(z[5])))
         return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
 
-    def _current(self, m: Measurement, rig_vec: np.ndarray, w: float, F_target: float
+    def _current(self, m: Measurement, rig_vec: np.ndarray, w: float, F_target: float,
+                 F_p: float = math.nan, F_pd: float = math.nan, dF_pd: float = math.nan
                  ) -> tuple[float, float]:
         i0, sign = linearizing_current(w, m.x_p, m.v_p, m.p_b, m.p_t, m.p_S, m.p_R,
                                        SIGN_EXACT, 1.0, self._g_min, rig_vec)
+        y = self._y
+        if self.horizon > 0:
+            g_pos, g_neg = g_F_branches(m.x_p, m.p_b, m.p_t, m.p_S, m.p_R, rig_vec)
+            g = max(0.5 * (g_pos + g_neg), self._g_min)  # smooth through ī_v = 0
+            targets = force_targets(F_p, F_pd, dF_pd, self.gains.k_o, self.dt, self.horizon)
+            self.last_F_target = float(targets[0])
+            i, self.last_residual = horizon_current(
+                y, targets, self.horizon_moves, self.last_command, i0,
+                self.rate_penalty * (g * self.dt) ** 2, 2.0 * self.rig.i_rated, self.dt,
+                self._n_sub, rig_vec, self._plant, HORIZON_ITERATIONS)
+            self.last_residual = abs(self.last_residual)
+            return i, (1.0 if i - self.rig.i_v_off >= 0.0 else -1.0)
         if not self.sampled:
             return i0, sign
-        y = self._y
         self.last_F_target = F_target
         i, self.last_residual, _ = sampled_force_current(
             y, F_target, i0, 2.0 * self.rig.i_rated, self.dt, self._n_sub, rig_vec,
@@ -249,7 +318,7 @@ class SampledController:
             w = dF_pd - g.k_o * (F_p - F_pd)
             decay = math.exp(-g.k_o * self.dt)
             F_target = F_pd + dF_pd * self.dt + decay * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig_vec, w, F_target)
+        i_unsat, sign = self._current(p, rig_vec, w, F_target, F_p, F_pd, dF_pd)
         return self._finish(i_unsat, w, F_pd, dF_pd, sign, e)
 
     def update_force(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:
@@ -259,5 +328,5 @@ class SampledController:
         F_p = float(pressure_force(p.p_b, p.p_t, rig_vec))
         w = dF_pd - self.gains.k_o * (F_p - F_pd)
         F_target = F_pd + dF_pd * self.dt + math.exp(-self.gains.k_o * self.dt) * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig_vec, w, F_target)
+        i_unsat, sign = self._current(p, rig_vec, w, F_target, F_p, F_pd, dF_pd)
         return self._finish(i_unsat, w, F_pd, dF_pd, sign, 0.0)
