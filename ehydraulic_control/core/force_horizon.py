@@ -13,9 +13,9 @@ through the nominal model with its valve (spool state included), where
 F_k = F_p,d + Ḟ_p,d kT + e^(−k_o kT)(F_p(t) − F_p,d) is the exact sampled
 solution of the force loop (21), u_{−1} the last command sent, and g_F T the
 ideal valve's force change per ampere in one sample (Eq. (17), the mean of its
-two branches), so that the rate penalty ρ is a pure number. Gauss-Newton from the continuous inversion
-(Eq. (18)), the sensitivities by forward differences through the model; only
-u_0 is sent (receding horizon).
+two branches), so that the rate penalty ρ is a pure number. Gauss-Newton from
+the continuous inversion (Eq. (18)), the sensitivities by forward differences
+through the model; only u_0 is sent (receding horizon).
 """
 
 from __future__ import annotations

@@ -210,6 +210,7 @@ class SampledController:
                                                          maxlen=self.delay + 1)
         self.integral = 0.0
         self.last_command = 0.0  # u_{−1} of the horizon's rate penalty
+        self.spool_estimate = (0.0, 0.0)  # the nominal spool at the present sample [A, A/s]
 
     # the closed-loop linearisation of loop_poles.py perturbs these
     def law_state(self) -> np.ndarray:
@@ -242,6 +243,7 @@ class SampledController:
         rig_vec[P_S], rig_vec[P_R] = m.p_S, m.p_R
         self._y = predict_state(m, list(self._commands)[:self.delay], self.dt, self._n_sub,
                                 rig_vec, self._plant, self._spools[0])
+        self.spool_estimate = (float(self._y[4]), float(self._y[5]))  # i_s, di_s now
         if self.delay == 0:
             return m, rig_vec
         y = self._y

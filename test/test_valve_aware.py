@@ -1,0 +1,163 @@
+"""The valve-aware force loop: spool estimate, horizon, parameters, gain check, live tuning."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.controller.checks import gain_check
+from ehydraulic_control.controller.parameters import settings_from_parameters
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.supervisor import ControllerCore
+from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.laws import GainError, Measurement
+from ehydraulic_control.core.reference import Sine, TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.sample_rate import SampledController
+from ehydraulic_control.core.tuning import cascade_gains
+from ehydraulic_sim.runner import run_closed_loop
+from ehydraulic_sim.sensors import SensorOptions
+from ehydraulic_sim.simulator import PlantSimulator
+
+RIG = default_rig()
+VALVE = 150.0
+
+
+def _rms(result, skip: float = 0.0) -> float:
+    sel = result.t >= skip
+    return float(np.sqrt(np.mean((result.x_p[sel] - result.x_d[sel]) ** 2)))
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_the_spool_estimate_is_the_plants_spool_when_the_valve_model_is_exact(delay):
+    """The law sees the position d samples late; its spool estimate at the present
+    sample, from the commands alone through the nominal valve, is the plant's."""
+    dt = 1e-3
+    sim = PlantSimulator(RIG, dt, options=PlantOptions(valve_bandwidth_hz=VALVE,
+                                                      valve_damping=0.7))
+    law = SampledController(RIG, cascade_gains(250.0, RIG.m_p), dt, delay=delay,
+                            valve_bandwidth_hz=VALVE, valve_damping=0.7, horizon=4,
+                            rate_penalty=0.1, friction_slope_max=2e3)
+    sim.state[4:6] = 0.0  # the spool at rest where the estimate starts (reset())
+    ref = Sine(amplitude=0.005, frequency=5.0)
+    states = [sim.state.copy()] * (delay + 1)
+    worst = 0.0
+    moved = 0.0
+    for k in range(300):
+        x = states[-1 - delay]
+        m = Measurement(x[0], x[1], x[2], x[3], RIG.p_S, RIG.p_R)
+        i_v = law.update(ref(k * dt), m).i_v
+        truth = sim.state[4:6]
+        worst = max(worst, abs(law.spool_estimate[0] - truth[0]),
+                    abs(law.spool_estimate[1] - truth[1]) * dt)
+        moved = max(moved, abs(truth[0]))
+        sim.step(float(i_v))
+        states.append(sim.state.copy())
+    assert moved > 1e-3  # the spool travelled
+    assert worst <= 1e-9, worst
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_on_the_ideal_rig_the_horizon_law_is_the_sampled_law(delay):
+    """Ideal valve, no rate penalty, one move per sample: each sample's target is
+    reachable by its own command, so the horizon solves what the one-step loop does."""
+    g = cascade_gains(250.0, RIG.m_p)
+    sensors = SensorOptions(delay_samples=delay)
+
+    def rms(**extra) -> float:
+        law = SampledController(RIG, g, 1e-3, delay=delay, sampled=True, **extra)
+        return _rms(run_closed_loop(law, TanhStep(), RIG, duration=0.4, control_rate=1000.0,
+                                    sensor_options=sensors))
+
+    one_step = rms()
+    horizon = rms(horizon=4, horizon_moves=4)
+    assert one_step > 1e-6  # a real error to compare
+    assert abs(horizon - one_step) <= 0.01 * one_step, (horizon, one_step)
+
+
+def test_through_the_valve_the_horizon_tracks_where_the_one_step_loop_rings():
+    """150 Hz valve, 1 kHz, one sample of delay: the one-step inversion through the
+    valve loses the loop; the horizon holds it (measured: 0.019 mm RMS on the sine)."""
+    g = cascade_gains(400.0, RIG.m_p)
+    options = PlantOptions(valve_bandwidth_hz=VALVE)
+    sensors = SensorOptions(delay_samples=1)
+    common = {"delay": 1, "sampled": True, "valve_bandwidth_hz": VALVE,
+              "friction_slope_max": 2e3}
+
+    def rms(**extra) -> float:
+        law = SampledController(RIG, g, 1e-3, **common, **extra)
+        r = run_closed_loop(law, Sine(amplitude=0.01, frequency=2.0), RIG, duration=0.75,
+                            control_rate=1000.0, options=options, sensor_options=sensors)
+        return _rms(r, 0.25) if np.all(np.isfinite(r.x_p)) else math.inf
+
+    assert rms(horizon=4, rate_penalty=0.1) < 0.05e-3
+    assert rms() > 1e-3
+
+
+def test_the_gain_check_sees_the_valve():
+    """The check linearises through the nominal valve: the one-step loop through it
+    fails, the horizon passes; the same laws with an ideal valve both pass."""
+    base = ControllerSettings(structure="cascade", gains=cascade_gains(250.0, RIG.m_p),
+                              delay_samples=1, sampled_force_loop=True,
+                              friction_slope_max=2e3)
+    assert gain_check(RIG, base) == ""
+    one_step = gain_check(RIG, replace(base, valve_bandwidth_hz=VALVE))
+    assert one_step.startswith("unstable"), one_step
+    assert gain_check(RIG, replace(base, valve_bandwidth_hz=VALVE, horizon=4,
+                                   rate_penalty=0.1)) == ""
+
+
+@pytest.mark.parametrize(("name", "value", "says"), [
+    ("horizon", -1, "horizon = -1"),
+    ("horizon", 51, "0..50"),
+    ("horizon_moves", 0, "horizon_moves = 0"),
+    ("rate_penalty", -0.5, "rate_penalty = -0.5"),
+    ("rate_penalty", math.nan, "rate_penalty = nan"),
+    ("valve_bandwidth_hz", 600.0, "Nyquist 500"),
+    ("valve_bandwidth_hz", -1.0, "valve_bandwidth_hz = -1.0"),
+    ("valve_damping", 0.0, "valve_damping = 0.0"),
+])
+def test_bad_valve_and_horizon_parameters_are_refused_with_the_reason(name, value, says):
+    s = ControllerSettings(structure="cascade")
+    values = {"horizon": 8, "valve_bandwidth_hz": VALVE} | {name: value}
+    with pytest.raises(GainError, match=says.replace(".", r"\.")):
+        replace(s, **values)
+    # the parameter layer (ros2 param set) refuses the same, through the same check
+    defaults = {"structure": "cascade", "control_rate_hz": 1000.0} | values
+    specs = {p.name: p.default for p in
+             __import__("ehydraulic_control.controller.parameters",
+                        fromlist=["parameter_specs"]).parameter_specs(RIG.m_p)}
+    with pytest.raises(GainError, match=says.replace(".", r"\.")):
+        settings_from_parameters(lambda n: defaults.get(n, specs[n]), RIG.m_p)
+
+
+def test_the_pid_takes_no_valve_or_horizon():
+    with pytest.raises(GainError, match="the pid takes neither"):
+        ControllerSettings(structure="pid", horizon=4)
+
+
+def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_flight():
+    s = ControllerSettings(structure="cascade", delay_samples=1, valve_bandwidth_hz=VALVE,
+                           horizon=4, rate_penalty=0.1, friction_slope_max=2e3)
+    core = ControllerCore(RIG, s)
+    law = core.law
+    law._spools.append((1e-3, 0.5))  # a spool in motion
+    before = law.law_state().copy()
+    core.apply(replace(s, rate_penalty=0.3, horizon=6, horizon_moves=3))
+    assert core.law is law
+    assert (law.rate_penalty, law.horizon, law.horizon_moves) == (0.3, 6, 3)
+    assert np.array_equal(law.law_state(), before)
+    # a new nominal valve is a new law (its estimate starts again)
+    core.apply(replace(s, valve_bandwidth_hz=120.0))
+    assert core.law is not law and core.law.valve_bandwidth_hz == 120.0
+    # the horizon alone turns the sample-rate law on, and off again
+    plain = ControllerSettings(structure="cascade")
+    core = ControllerCore(RIG, plain)
+    assert not isinstance(core.law, SampledController)
+    core.apply(replace(plain, horizon=4))
+    assert isinstance(core.law, SampledController) and core.law.horizon == 4
+    core.apply(plain)
+    assert not isinstance(core.law, SampledController)
