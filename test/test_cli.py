@@ -113,6 +113,22 @@ def test_tune_at_a_rate_and_delay(capsys):
     assert code == 2 and "--delay" in err
 
 
+def test_tune_checks_the_valve_aware_law_through_its_valve(capsys):
+    """The one-step loop through the 150 Hz valve is refused, the horizon accepted; a
+    valve above Nyquist and a horizon without --rate are refused in one line."""
+    common = ("tune", "--pole", "400", "--rate", "1000", "--delay", "1", "--sampled",
+              "--valve-hz", "150", "--friction-slope-max", "2000", "--json")
+    code, out, _ = _run(capsys, *common)
+    assert code == 0 and json.loads(out)["discrete"]["problem"].startswith("unstable")
+    code, out, _ = _run(capsys, *common, "--horizon", "4", "--rate-penalty", "0.1")
+    d = json.loads(out)["discrete"]
+    assert code == 0 and d["problem"] == "" and "horizon 4 in 4 moves" in d["law"], d
+    code, _, err = _run(capsys, "tune", "--pole", "250", "--rate", "1000", "--valve-hz", "600")
+    assert code != 0 and "Nyquist 500 Hz" in err and len(err.strip().splitlines()) == 1
+    code, _, err = _run(capsys, "tune", "--pole", "250", "--horizon", "4")
+    assert code != 0 and "--horizon only acts with --rate" in err
+
+
 def test_tune_takes_the_packaged_rigs_mass_as_its_help_says(capsys):
     code, out, _ = _run(capsys, "tune", "--pole", "250")
     assert code == 0 and out.startswith("m_p = 11.12 kg")

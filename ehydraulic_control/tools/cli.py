@@ -230,8 +230,10 @@ def _mass(args: argparse.Namespace) -> float:
 def _cmd_tune(args: argparse.Namespace) -> int:
     if args.rate is None:
         _refuse_unused(args, {d: "only acts with --rate: add --rate HZ to check the gains "
-                              "at a control rate" for d in ("delay", "structure", "sampled",
-                                                            "no_predictor", "k_i")})
+                              "at a control rate" for d in (
+                                  "delay", "structure", "sampled", "no_predictor", "k_i",
+                                  "friction_slope_max", "valve_hz", "valve_damping", "horizon",
+                                  "horizon_moves", "rate_penalty")})
     modes = [args.pole is not None, args.poles is not None,
              any(v is not None for v in (args.k1, args.k2, args.k3)),
              any(v is not None for v in (args.k_o, args.k_p, args.k_v))]
@@ -282,12 +284,21 @@ def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, 
     settings = ControllerSettings(structure=args.structure, gains=gains,
                                   control_rate=args.rate,
                                   delay_samples=0 if args.no_predictor else args.delay,
-                                  sampled_force_loop=args.sampled, k_i=args.k_i)
+                                  sampled_force_loop=args.sampled, k_i=args.k_i,
+                                  friction_slope_max=args.friction_slope_max or math.inf,
+                                  valve_bandwidth_hz=args.valve_hz,
+                                  valve_damping=args.valve_damping, horizon=args.horizon,
+                                  horizon_moves=args.horizon_moves,
+                                  rate_penalty=args.rate_penalty)
     poles = loop_poles(rig, settings, delay=args.delay)
     best = largest_stable_a(rig, settings, delay=args.delay)
     law = args.structure + (", sampled-data force loop" if args.sampled else "") + \
         (f", predictor over {args.delay}" if settings.delay_samples else "") + \
-        (f", k_i = {args.k_i:g}" if args.k_i else "")
+        (f", k_i = {args.k_i:g}" if args.k_i else "") + \
+        (f", friction guard {args.friction_slope_max:g}" if args.friction_slope_max else "") + \
+        (f", valve {args.valve_hz:g} Hz" if args.valve_hz else "") + \
+        (f", horizon {args.horizon} in {args.horizon_moves} moves, rate penalty "
+         f"{args.rate_penalty:g}" if args.horizon else "")
     return {"rate_hz": args.rate, "delay": args.delay, "law": law,
             "radius": poles.radius, "problem": poles.problem,
             "largest_stable_a": best}
@@ -754,6 +765,19 @@ def build_parser() -> argparse.ArgumentParser:
                       help="with --rate: the delay is there but the law does not predict")
     tune.add_argument("--k-i", dest="k_i", type=_number, default=0.0,
                       help="with --rate: integral gain [N/(m·s)]")
+    tune.add_argument("--friction-slope-max", dest="friction_slope_max", type=_number,
+                      default=0.0, help="with --rate: the friction guard [N·s/m] (0: none)")
+    tune.add_argument("--valve-hz", dest="valve_hz", type=_number, default=0.0,
+                      help="with --rate: the nominal servovalve bandwidth [Hz] the law "
+                      "estimates its spool through and the check linearises (0: ideal)")
+    tune.add_argument("--valve-damping", dest="valve_damping", type=_number, default=0.7,
+                      help="with --valve-hz: its damping ratio")
+    tune.add_argument("--horizon", type=_integer(0, 50, "samples"), default=0,
+                      help="with --rate: the valve-aware force loop over this many samples")
+    tune.add_argument("--horizon-moves", dest="horizon_moves", type=_integer(1, 10, "moves"),
+                      default=4, help="with --horizon: its current moves")
+    tune.add_argument("--rate-penalty", dest="rate_penalty", type=_number, default=0.0,
+                      help="with --horizon: the penalty on current steps")
     tune.add_argument("--json", action="store_true", help="machine-readable output")
 
     sim = command("simulate", "offline closed loop, metrics and a CSV", _cmd_simulate)

@@ -1,0 +1,275 @@
+"""A fair comparison: every structure tuned with the same budget, judged on random rigs.
+
+Structures:
+
+- ``pid``: the rig engineer's loop, the PID family: p, i, velocity
+  feed-forward ff, acceleration feed-forward aff, ΔP stabilisation dp
+  (the high-pass at its default 2 Hz);
+- ``sampled``: the paper's near-IO law at the sample rate, with the predictor
+  over the delay and the one-step sampled force loop (ideal valve), the
+  friction guard (2e3 N·s/m) and integral action: a by (36), k_i;
+- ``valve_aware``: the same law with the nominal valve (spool estimate) and
+  the force loop over a 4 ms horizon in 4 moves: a, k_i, the rate penalty ρ.
+
+Tuning, per rate and delay: each structure's free gains by Nelder-Mead (in
+log or scaled coordinates, from the project's defaults) with the same budget
+of evaluations; one evaluation is the tanh step plus the 2 Hz sine (RMS
+errors summed) on the nominal model: the rig file, the data sheet's 150 Hz
+valve and the sensor noise, with no mismatch. A setting the discrete gain
+check refuses (the controller node would refuse it) or that diverges
+scores infinity.
+
+Evaluation: the tuned gains on the same 20 random true rigs for every
+structure: β_e ±20 %, friction ±30 %, valve 100-200 Hz, sensor noise (1 µm,
+10 kPa), a 3 MPa supply dip of 50 ms at 0.3 s. ``valve_known`` is
+valve_aware told each draw's true valve (the identified-valve limit). A
+run "trips" when it would trip the controller's default interlocks
+(|e| > 5 mm, a chamber pressure outside 0..23 MPa) and "diverges" when it
+leaves the finite numbers.
+
+    .venv/bin/python benchmarks/fair.py [--budget 30] [--draws 20] [--rates 1000 2000 5000]
+        [--out docs/fair] [--workers 2] [--scheduler tcp://host:8786]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from ehydraulic_control.controller.checks import gain_check
+from ehydraulic_control.controller.settings import ControllerSettings, InterlockLimits
+from ehydraulic_control.controller.settings import make_law as settings_law
+from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.law_registry import default_pid_gains
+from ehydraulic_control.core.laws import GainError, PIDGains
+from ehydraulic_control.core.reference import Sine, TanhStep
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_control.core.tuning import cascade_gains
+from ehydraulic_control.tools.cluster import run_tasks
+from ehydraulic_sim.runner import run_closed_loop
+from ehydraulic_sim.sensors import SensorOptions
+
+RIG = default_rig()
+NOMINAL_VALVE_HZ = 150.0
+HORIZON_S = 4e-3
+HORIZON_MOVES = 4
+FRICTION_GUARD = 2e3
+REFS = {"step": (TanhStep(), 0.5, 0.0), "sine": (Sine(amplitude=0.01, frequency=2.0), 1.25, 0.25)}
+STRUCTURES = ("pid", "sampled", "valve_aware")
+MODEL_BASED = ("sampled", "valve_aware")
+NOISE = {"position_noise_std": 1e-6, "pressure_noise_std": 1e4}
+DIP = {"supply_dip_depth": 3e6, "supply_dip_start": 0.3, "supply_dip_duration": 0.05}
+LIMITS = InterlockLimits()
+PID0 = default_pid_gains(RIG)
+AFF_SCALE = 2e-5  # A·s²/m per unit of the tuning coordinate
+DP_SCALE = 3e-7   # A/N per unit
+K_I_SCALE = 3e6   # N/(m·s) per unit
+
+
+def settings_for(structure: str, x: np.ndarray, rate: float, delay: int,
+                 valve_hz: float = NOMINAL_VALVE_HZ) -> ControllerSettings:
+    """The controller settings a tuning point ``x`` stands for (module docstring)."""
+    common = {"control_rate": rate, "delay_samples": 0 if structure == "pid" else delay}
+    if structure == "pid":
+        pid = PIDGains(p=PID0.p * math.exp(x[0]), i=PID0.i * math.exp(x[1]),
+                       ff=PID0.ff * (1.0 + x[2]), aff=AFF_SCALE * abs(x[3]),
+                       dp=DP_SCALE * abs(x[4]))
+        return ControllerSettings(structure="pid", pid=pid, **common)
+    gains = cascade_gains(250.0 * math.exp(x[0]), RIG.m_p)
+    s = ControllerSettings(structure="io_linearizing", gains=gains, sampled_force_loop=True,
+                           k_i=K_I_SCALE * abs(x[1]), friction_slope_max=FRICTION_GUARD,
+                           **common)
+    if structure == "sampled":
+        return s
+    return replace(s, valve_bandwidth_hz=valve_hz, horizon=max(1, round(HORIZON_S * rate)),
+                   horizon_moves=HORIZON_MOVES, rate_penalty=0.1 * math.exp(x[2]))
+
+
+def start(structure: str) -> np.ndarray:
+    """The tuning's start: the project's defaults (a = 250, no k_i, ρ = 0.1)."""
+    return {"pid": np.array([0.0, 0.0, 0.0, 0.0, 0.0]), "sampled": np.array([0.0, 0.0]),
+            "valve_aware": np.array([0.0, 0.0, 0.0])}[structure]
+
+
+def run_case(settings: ControllerSettings, ref_name: str, options: PlantOptions,
+             sensors: SensorOptions) -> dict[str, float]:
+    """One closed-loop run: RMS and max |e| [mm], tripped, diverged."""
+    ref, duration, skip = REFS[ref_name]
+    try:
+        r = run_closed_loop(settings_law(RIG, settings), ref, RIG, duration=duration,
+                            control_rate=settings.control_rate, options=options,
+                            sensor_options=sensors)
+    except (ValueError, FloatingPointError, ZeroDivisionError):
+        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
+    if not (np.all(np.isfinite(r.x_p)) and np.all(np.isfinite(r.p_b))):
+        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
+    e = r.x_p - r.x_d
+    sel = r.t >= skip
+    tripped = bool(np.max(np.abs(e)) > LIMITS.tracking_error_max
+                   or min(r.p_b.min(), r.p_t.min()) < LIMITS.pressure_min
+                   or max(r.p_b.max(), r.p_t.max()) > LIMITS.pressure_max)
+    return {"rms_mm": float(np.sqrt(np.mean(e[sel] ** 2)) * 1e3),
+            "max_mm": float(np.max(np.abs(e[sel])) * 1e3), "tripped": tripped,
+            "diverged": False}
+
+
+def nominal_score(structure: str, x: np.ndarray, rate: float, delay: int) -> float:
+    """The tuning objective: step + sine RMS [mm] on the nominal model; inf when refused."""
+    try:
+        s = settings_for(structure, x, rate, delay)
+    except GainError:
+        return math.inf
+    if gain_check(RIG, s):
+        return math.inf
+    options = PlantOptions(valve_bandwidth_hz=NOMINAL_VALVE_HZ)
+    sensors = SensorOptions(delay_samples=delay, seed=1, **NOISE)
+    total = 0.0
+    for ref in REFS:
+        out = run_case(s, ref, options, sensors)
+        if out["diverged"] or out["tripped"]:
+            return math.inf
+        total += out["rms_mm"]
+    return total
+
+
+def tune(structure: str, rate: float, delay: int, budget: int) -> dict[str, object]:
+    """Nelder-Mead over the structure's coordinates, ``budget`` evaluations."""
+    x0 = start(structure)
+    simplex = np.vstack([x0] + [x0 + 0.5 * np.eye(x0.size)[k] for k in range(x0.size)])
+    seen: list[float] = []
+
+    def f(x: np.ndarray) -> float:
+        if len(seen) >= budget:  # the budget is a hard limit on simulations
+            return math.inf
+        value = nominal_score(structure, x, rate, delay)
+        seen.append(value)
+        return value if math.isfinite(value) else 1e6
+
+    t0 = time.perf_counter()
+    res = minimize(f, x0, method="Nelder-Mead",
+                   options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3,
+                            "fatol": 1e-6})
+    best = float(res.fun)
+    return {"x": [float(v) for v in res.x], "nominal_mm": best if best < 1e6 else math.inf,
+            "evaluations": len(seen), "refused": int(sum(not math.isfinite(v) for v in seen)),
+            "seconds": time.perf_counter() - t0,
+            "settings": describe(settings_for(structure, res.x, rate, delay))}
+
+
+def describe(s: ControllerSettings) -> dict[str, float]:
+    if s.structure == "pid":
+        return {k: float(getattr(s.pid, k)) for k in ("p", "i", "ff", "aff", "dp")}
+    out = {"a": float(s.gains.k_o), "k_i": s.k_i}
+    if s.horizon:
+        out |= {"horizon": s.horizon, "horizon_moves": s.horizon_moves,
+                "rate_penalty": s.rate_penalty}
+    return out
+
+
+def draw(k: int) -> dict[str, float]:
+    """True rig ``k`` of the evaluation (the same for every structure and case)."""
+    rng = np.random.default_rng(2026_1217 + k)
+    return {"beta_e_scale": float(rng.uniform(0.8, 1.2)),
+            "friction_scale": float(rng.uniform(0.7, 1.3)),
+            "valve_bandwidth_hz": float(rng.uniform(100.0, 200.0))}
+
+
+def evaluate(structure: str, x: list[float], rate: float, delay: int, k: int
+             ) -> dict[str, dict[str, float]]:
+    """Tuned gains ``x`` on true rig ``k``, both references."""
+    truth = draw(k)
+    options = PlantOptions(valve_damping=0.7, **truth, **DIP)
+    sensors = SensorOptions(delay_samples=delay, seed=100 + k, **NOISE)
+    name = "valve_aware" if structure == "valve_known" else structure
+    valve = truth["valve_bandwidth_hz"] if structure == "valve_known" else NOMINAL_VALVE_HZ
+    s = settings_for(name, np.array(x), rate, delay, valve)
+    return {ref: run_case(s, ref, options, sensors) for ref in REFS}
+
+
+def summary(runs: list[dict[str, dict[str, float]]]) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for ref in REFS:
+        rms = np.array([r[ref]["rms_mm"] for r in runs])
+        out[ref] = {"median_mm": float(np.median(rms)), "worst_mm": float(np.max(rms)),
+                    "tripped": int(sum(r[ref]["tripped"] for r in runs)),
+                    "diverged": int(sum(r[ref]["diverged"] for r in runs))}
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| rate | delay | structure | step median / worst [mm] | sine median / worst [mm] "
+             "| trips | tuned |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        for name, res in row["structures"].items():
+            tuned = row["tuning"].get(name, row["tuning"]["valve_aware"])["settings"]
+            trips = sum(res[ref]["tripped"] for ref in REFS)
+            lines.append(
+                f"| {row['rate_hz'] / 1000:g} kHz | {row['delay']} | {name} | "
+                f"{res['step']['median_mm']:.4f} / {res['step']['worst_mm']:.4f} | "
+                f"{res['sine']['median_mm']:.4f} / {res['sine']['worst_mm']:.4f} | {trips} | "
+                + ", ".join(f"{k} {v:.3g}" for k, v in tuned.items()) + " |")
+    lines += ["", "| rate | delay | best model-based / best PID, step | sine | "
+              "model-based worst / median, step | sine |", "|---|---|---|---|---|---|"]
+    for row in rows:
+        r = row["ratios"]
+        lines.append(f"| {row['rate_hz'] / 1000:g} kHz | {row['delay']} | "
+                     f"{r['step']:.3f} ({r['best_step']}) | {r['sine']:.3f} ({r['best_sine']}) | "
+                     f"{r['spread_step']:.2f} | {r['spread_sine']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", type=int, default=30, help="evaluations per tuning")
+    parser.add_argument("--draws", type=int, default=20, help="random true rigs")
+    parser.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0, 5000.0])
+    parser.add_argument("--delays", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--out", type=Path, default=Path("docs/fair"))
+    parser.add_argument("--workers", type=int, default=2, help="local Dask workers")
+    parser.add_argument("--scheduler", help="a Dask scheduler, e.g. tcp://host:8786")
+    args = parser.parse_args()
+    t0 = time.perf_counter()
+    cases = list(itertools.product(args.rates, args.delays))
+    jobs = [(n, rate, d, args.budget) for rate, d in cases for n in STRUCTURES]
+    tuned_list, workers = run_tasks(tune, jobs, args.workers, args.scheduler)
+    tuned = {(n, rate, d): t for (n, rate, d, _), t in zip(jobs, tuned_list, strict=True)}
+    evals = [(n, tuned[("valve_aware" if n == "valve_known" else n, rate, d)]["x"], rate, d, k)
+             for rate, d in cases for n in (*STRUCTURES, "valve_known")
+             for k in range(args.draws)]
+    done, _ = run_tasks(evaluate, evals, args.workers, args.scheduler)
+    by_case: dict[tuple, list] = {}
+    for (n, _, rate, d, _), out in zip(evals, done, strict=True):
+        by_case.setdefault((n, rate, d), []).append(out)
+    rows = []
+    for rate, d in cases:
+        res = {n: summary(by_case[(n, rate, d)]) for n in (*STRUCTURES, "valve_known")}
+        ratios: dict[str, object] = {}
+        for ref in REFS:
+            best = min(MODEL_BASED, key=lambda n, ref=ref: res[n][ref]["median_mm"])
+            ratios[ref] = res[best][ref]["median_mm"] / res["pid"][ref]["median_mm"]
+            ratios[f"best_{ref}"] = best
+            ratios[f"spread_{ref}"] = res[best][ref]["worst_mm"] / res[best][ref]["median_mm"]
+        rows.append({"rate_hz": rate, "delay": d, "structures": res, "ratios": ratios,
+                     "tuning": {n: tuned[(n, rate, d)] for n in STRUCTURES}})
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {"machine": platform.platform(), "budget": args.budget, "draws": args.draws,
+            "workers": workers, "seconds": time.perf_counter() - t0,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    (args.out / "fair.json").write_text(json.dumps(meta | {"rows": rows}, indent=1,
+                                                   default=float))
+    (args.out / "table.md").write_text(table(rows))
+    print(json.dumps(meta | {"ratios": [{"rate_hz": r["rate_hz"], "delay": r["delay"],
+                                         **r["ratios"]} for r in rows]}, default=float))
+
+
+if __name__ == "__main__":
+    main()
