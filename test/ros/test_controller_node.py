@@ -339,4 +339,17 @@ def test_sample_rate_parameters(controller):
     rig.send(x=0.001)
     (result,) = _set(rig, Parameter("delay_samples", value=-1))
     assert not result.successful
+    # the valve-aware force loop, live: the one-step loop through the valve is refused by
+    # the gain check, the horizon through it is taken; a valve above Nyquist is refused
+    (result,) = _set(rig, Parameter("valve_bandwidth_hz", value=150.0))
+    assert not result.successful and "unstable" in result.reason, result.reason
+    (result,) = _set(rig, Parameter("valve_bandwidth_hz", value=150.0),
+                     Parameter("horizon", value=4), Parameter("rate_penalty", value=0.1),
+                     atomically=True)
+    assert result.successful, result.reason
+    assert math.isfinite(rig.send(x=0.001))
+    (result,) = _set(rig, Parameter("rate_penalty", value=0.3))
+    assert result.successful, result.reason
+    (result,) = _set(rig, Parameter("valve_bandwidth_hz", value=700.0))
+    assert not result.successful and "Nyquist 500 Hz" in result.reason, result.reason
     assert proc.proc.poll() is None
