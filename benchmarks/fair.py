@@ -50,13 +50,14 @@ from ehydraulic_control.controller.settings import ControllerSettings, Interlock
 from ehydraulic_control.controller.settings import make_law as settings_law
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains
-from ehydraulic_control.core.laws import GainError, PIDGains
+from ehydraulic_control.core.laws import GainError, Measurement, PIDGains
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_control.tools.cluster import run_tasks
 from ehydraulic_sim.runner import run_closed_loop
 from ehydraulic_sim.sensors import SensorOptions
+from ehydraulic_sim.simulator import PlantSimulator
 
 RIG = default_rig()
 NOMINAL_VALVE_HZ = 150.0
@@ -175,6 +176,23 @@ def describe(s: ControllerSettings) -> dict[str, float]:
     return out
 
 
+def law_cost_us(settings: ControllerSettings, cycles: int = 400) -> float:
+    """Median time of one law update [µs] on the nominal plant, tracking the sine."""
+    law = settings_law(RIG, settings)
+    dt = 1.0 / settings.control_rate
+    sim = PlantSimulator(RIG, dt, options=PlantOptions(valve_bandwidth_hz=NOMINAL_VALVE_HZ))
+    ref = REFS["sine"][0]
+    times = []
+    for k in range(cycles):
+        x = sim.state
+        m = Measurement(x[0], x[1], x[2], x[3], RIG.p_S, RIG.p_R)
+        t0 = time.perf_counter()
+        i_v = law.update(ref(k * dt), m).i_v
+        times.append(time.perf_counter() - t0)
+        sim.step(float(i_v))
+    return float(np.median(times[cycles // 4:]) * 1e6)
+
+
 def draw(k: int) -> dict[str, float]:
     """True rig ``k`` of the evaluation (the same for every structure and case)."""
     rng = np.random.default_rng(2026_1217 + k)
@@ -218,12 +236,14 @@ def table(rows: list[dict]) -> str:
                 f"{res['sine']['median_mm']:.4f} / {res['sine']['worst_mm']:.4f} | {trips} | "
                 + ", ".join(f"{k} {v:.3g}" for k, v in tuned.items()) + " |")
     lines += ["", "| rate | delay | best model-based / best PID, step | sine | "
-              "model-based worst / median, step | sine |", "|---|---|---|---|---|---|"]
+              "model-based worst / median, step | sine | one update [µs]: "
+              + ", ".join(STRUCTURES) + " |", "|---|---|---|---|---|---|---|"]
     for row in rows:
         r = row["ratios"]
         lines.append(f"| {row['rate_hz'] / 1000:g} kHz | {row['delay']} | "
                      f"{r['step']:.3f} ({r['best_step']}) | {r['sine']:.3f} ({r['best_sine']}) | "
-                     f"{r['spread_step']:.2f} | {r['spread_sine']:.2f} |")
+                     f"{r['spread_step']:.2f} | {r['spread_sine']:.2f} | "
+                     + ", ".join(f"{row['update_us'][n]:.0f}" for n in STRUCTURES) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -258,8 +278,12 @@ def main() -> None:
             ratios[ref] = res[best][ref]["median_mm"] / res["pid"][ref]["median_mm"]
             ratios[f"best_{ref}"] = best
             ratios[f"spread_{ref}"] = res[best][ref]["worst_mm"] / res[best][ref]["median_mm"]
+        # the law's own cost per cycle, measured here after the cluster's work (quiet)
+        cost = {n: law_cost_us(settings_for(n, np.array(tuned[(n, rate, d)]["x"]), rate, d))
+                for n in STRUCTURES}
         rows.append({"rate_hz": rate, "delay": d, "structures": res, "ratios": ratios,
-                     "tuning": {n: tuned[(n, rate, d)] for n in STRUCTURES}})
+                     "tuning": {n: tuned[(n, rate, d)] for n in STRUCTURES},
+                     "update_us": cost})
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.platform(), "budget": args.budget, "draws": args.draws,
             "workers": workers, "seconds": time.perf_counter() - t0,
