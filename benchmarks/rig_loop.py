@@ -21,8 +21,16 @@ SCHED_FIFO 50 for the loop's and the SYNC thread and mlockall), ``none``
 does (``--gil-load-ms`` of Python work every 10 ms, 0 = none) makes the switch
 interval matter.
 
+``--laws`` runs the loop with each law at the first rate: ``pid`` (the PID
+with one sample of delay, the default) and ``valve_aware`` (the near-IO law
+at poles −400 with the predictor over one sample, the 150 Hz nominal valve
+and the force loop over a 4-sample horizon, ρ = 0.1, the friction guard
+2e3: the fair comparison's kind of law, docs/tuning.md), whose update costs
+about 50 times the PID's: its tracking has no offline counterpart here.
+
     .venv/bin/python benchmarks/rig_loop.py [--rates 1000 2000] [--seconds 10] [--repeats 3]
         [--hygiene all gc_on switch_5ms fifo none] [--gil-load-ms 2]
+        [--laws pid valve_aware]
 """
 
 from __future__ import annotations
@@ -59,8 +67,23 @@ def _gil_load(stop, ms: float) -> None:
             sum(range(200))
 
 
+def law_settings(law: str, rate: float):
+    """The controller settings ``--laws`` names (module docstring)."""
+    from ehydraulic_control.controller.settings import ControllerSettings
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.core.tuning import cascade_gains
+
+    if law == "pid":
+        return ControllerSettings(structure="pid", delay_samples=1, control_rate=rate)
+    return ControllerSettings(structure="io_linearizing",
+                              gains=cascade_gains(400.0, default_rig().m_p), delay_samples=1,
+                              control_rate=rate, sampled_force_loop=True,
+                              friction_slope_max=2e3, valve_bandwidth_hz=150.0, horizon=4,
+                              rate_penalty=0.1)
+
+
 def run_once(rate: float, seconds: float, folder: Path, domain: int,
-             hygiene: str = "all", gil_load_ms: float = 0.0) -> dict:
+             hygiene: str = "all", gil_load_ms: float = 0.0, law: str = "pid") -> dict:
     import threading
 
     from diagnostic_msgs.msg import DiagnosticArray
@@ -69,7 +92,6 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
     from ehydraulic_control.canopen.master import BusSettings, CanBridge
     from ehydraulic_control.controller.checks import warm_up
     from ehydraulic_control.controller.rig_loop import RigLoop
-    from ehydraulic_control.controller.settings import ControllerSettings
     from ehydraulic_control.controller.supervisor import ControllerCore
     from ehydraulic_control.controller.timing import Timing, TimingSettings
     from ehydraulic_control.core.rig import default_rig
@@ -84,7 +106,7 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
 
     rig = default_rig()
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
-    settings = ControllerSettings(structure="pid", delay_samples=1, control_rate=rate)
+    settings = law_settings(law, rate)
     warm_up(rig, settings)
     core = ControllerCore(rig, settings)
     keywords, gc_off = HYGIENE[hygiene]
@@ -154,9 +176,9 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
     t = np.array([(r.stamp_ns - running[0].stamp_ns) * 1e-9 for r in running])
     e = np.array([r.status["e"] for r in running])
     window = t <= 0.5
-    offline = chain_counterpart("pid", 1, rate, 0.5).metrics()
+    offline = chain_counterpart("pid", 1, rate, 0.5).metrics() if law == "pid" else None
     lat = np.array(loop.latencies) * 1e3
-    return {"rate_hz": rate, "hygiene": hygiene, "timing": dict(timing.report),
+    return {"rate_hz": rate, "hygiene": hygiene, "law": law, "timing": dict(timing.report),
             "gil_load_ms": gil_load_ms, "seconds": wall, "syncs": syncs, "late": late,
             "late_share": late / max(syncs, 1), "fault": fault,
             "sample_to_command_ms": {"p50": float(np.percentile(lat, 50)),
@@ -165,7 +187,7 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
             "cpu_share_of_a_core": cpu / wall,
             "cycles_kept": len(rows), "dropped": loop.dropped,
             "max_abs_error_mm": float(np.max(np.abs(e[window]))) * 1e3,
-            "offline_max_abs_error_mm": offline.max_abs_error * 1e3}
+            "offline_max_abs_error_mm": offline.max_abs_error * 1e3 if offline else None}
 
 
 def main() -> int:
@@ -178,6 +200,8 @@ def main() -> int:
     parser.add_argument("--hygiene", nargs="+", default=["all"], choices=list(HYGIENE),
                         help="variants at the first rate (the other rates: all)")
     parser.add_argument("--gil-load-ms", type=float, default=0.0)
+    parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
+                        help="laws at the first rate (the other rates: pid)")
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -187,15 +211,17 @@ def main() -> int:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     results = {}
     for k, rate in enumerate(args.rates):
-        for hygiene in (args.hygiene if k == 0 else ["all"]):
+        variants = [(h, "pid") for h in (args.hygiene if k == 0 else ["all"])]
+        variants += [("all", law) for law in args.laws if law != "pid"] if k == 0 else []
+        for hygiene, law in variants:
             runs = []
             for _ in range(args.repeats):
                 with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
                     runs.append(run_once(rate, args.seconds, Path(folder), domain, hygiene,
-                                         args.gil_load_ms))
+                                         args.gil_load_ms, law))
                 print(json.dumps(runs[-1]), file=sys.stderr)
             key = f"{rate:g} Hz" if hygiene == "all" else f"{rate:g} Hz, {hygiene}"
-            results[key] = runs
+            results[key + ("" if law == "pid" else f", {law}")] = runs
     print(json.dumps(results))
     return 0
 

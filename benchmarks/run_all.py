@@ -20,6 +20,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,11 +38,14 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "can_chain": ["can_chain.py", "--repeats", "1" if quick else "3"],
         "rig_loop": ["rig_loop.py", "--seconds", "3" if quick else "10", "--repeats",
                      "1" if quick else "3", "--hygiene", "all", "gc_on", "switch_5ms",
-                     "fifo", "none", "--gil-load-ms", "2"],
+                     "fifo", "none", "--gil-load-ms", "2", "--laws", "pid", "valve_aware"],
         "rig_controller": ["rig_controller.py", "--seconds", "5" if quick else "60",
                            "--repeats", "1" if quick else "5"],
         "identify": ["identify.py", "--draws", "3" if quick else "20", "--tracking",
                      "1" if quick else "5"],
+        "fair": ["fair.py", "--out", str(Path(tempfile.gettempdir()) / "fair-quick") if quick
+                 else str(HERE.parent / "docs" / "fair"), "--budget",
+                 "8" if quick else "30", "--draws", "4" if quick else "20"],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
                             "--repeats", "1" if quick else "3"],
     }
@@ -69,7 +73,7 @@ def main() -> int:
         print(f"running {name} ...", file=sys.stderr, flush=True)
         t0 = time.monotonic()
         proc = subprocess.run([sys.executable, str(HERE / command[0]), *command[1:]],
-                              capture_output=True, text=True, env=env, timeout=1800)
+                              capture_output=True, text=True, env=env, timeout=5400)
         entry: dict[str, object] = {"wall_s": round(time.monotonic() - t0, 1),
                                     "date": results["date"]}
         if proc.returncode != 0:
