@@ -13,11 +13,17 @@ Structures:
 
 Tuning, per rate and delay: each structure's free gains by Nelder-Mead (in
 log or scaled coordinates, from the project's defaults) with the same budget
-of evaluations; one evaluation is the tanh step plus the 2 Hz sine (RMS
-errors summed) on the nominal model: the rig file, the data sheet's 150 Hz
-valve and the sensor noise, with no mismatch. A setting the discrete gain
-check refuses (the controller node would refuse it) or that diverges
-scores infinity.
+of evaluations. One evaluation is the tanh step plus the 2 Hz sine (RMS
+errors summed) on three models: the nominal one (the rig file, the data
+sheet's 150 Hz valve, the sensor noise) and two corners of the stated
+uncertainty, β_e −20 %, friction +30 %, a 200 Hz valve, and β_e +20 %,
+friction −30 %, a 100 Hz valve, each with the nominal supply (no dip); the
+true rigs of the evaluation are other points inside it. A setting that
+diverges or trips on any of them scores 1000 mm. The discrete gain check
+(which the controller node applies, through the nominal valve) is reported
+for each tuned setting, not used to tune: it is a linearisation at two
+operating points, and it refuses gains the simulations run well (the default
+PID at 2 and 5 kHz moving at 2 cm/s: the oil column's pair at |z| 1.01–1.03).
 
 Evaluation: the tuned gains on the same 20 random true rigs for every
 structure: β_e ±20 %, friction ±30 %, valve 100-200 Hz, sensor noise (1 µm,
@@ -79,7 +85,8 @@ K_I_SCALE = 3e6   # N/(m·s) per unit
 def settings_for(structure: str, x: np.ndarray, rate: float, delay: int,
                  valve_hz: float = NOMINAL_VALVE_HZ) -> ControllerSettings:
     """The controller settings a tuning point ``x`` stands for (module docstring)."""
-    common = {"control_rate": rate, "delay_samples": 0 if structure == "pid" else delay}
+    common = {"control_rate": rate, "delay_samples": 0 if structure == "pid" else delay,
+              "valve_bandwidth_hz": valve_hz}
     if structure == "pid":
         pid = PIDGains(p=PID0.p * math.exp(x[0]), i=PID0.i * math.exp(x[1]),
                        ff=PID0.ff * (1.0 + x[2]), aff=AFF_SCALE * abs(x[3]),
@@ -89,9 +96,9 @@ def settings_for(structure: str, x: np.ndarray, rate: float, delay: int,
     s = ControllerSettings(structure="io_linearizing", gains=gains, sampled_force_loop=True,
                            k_i=K_I_SCALE * abs(x[1]), friction_slope_max=FRICTION_GUARD,
                            **common)
-    if structure == "sampled":
-        return s
-    return replace(s, valve_bandwidth_hz=valve_hz, horizon=max(1, round(HORIZON_S * rate)),
+    if structure == "sampled":  # the paper's ideal valve, in the law and in its check
+        return replace(s, valve_bandwidth_hz=0.0)
+    return replace(s, horizon=max(1, round(HORIZON_S * rate)),
                    horizon_moves=HORIZON_MOVES, rate_penalty=0.1 * math.exp(x[2]))
 
 
@@ -123,22 +130,29 @@ def run_case(settings: ControllerSettings, ref_name: str, options: PlantOptions,
             "diverged": False}
 
 
+TUNING_MODELS = (  # the nominal model and two corners of the uncertainty (docstring)
+    {"valve_bandwidth_hz": NOMINAL_VALVE_HZ},
+    {"valve_bandwidth_hz": 200.0, "beta_e_scale": 0.8, "friction_scale": 1.3},
+    {"valve_bandwidth_hz": 100.0, "beta_e_scale": 1.2, "friction_scale": 0.7},
+)
+PENALTY_MM = 1000.0
+
+
 def nominal_score(structure: str, x: np.ndarray, rate: float, delay: int) -> float:
-    """The tuning objective: step + sine RMS [mm] on the nominal model; inf when refused."""
+    """The tuning objective: step + sine RMS [mm] summed over the tuning models;
+    ``PENALTY_MM`` when the settings are invalid, diverge or trip."""
     try:
         s = settings_for(structure, x, rate, delay)
     except GainError:
-        return math.inf
-    if gain_check(RIG, s):
-        return math.inf
-    options = PlantOptions(valve_bandwidth_hz=NOMINAL_VALVE_HZ)
+        return PENALTY_MM
     sensors = SensorOptions(delay_samples=delay, seed=1, **NOISE)
     total = 0.0
-    for ref in REFS:
-        out = run_case(s, ref, options, sensors)
-        if out["diverged"] or out["tripped"]:
-            return math.inf
-        total += out["rms_mm"]
+    for model in TUNING_MODELS:
+        for ref in REFS:
+            out = run_case(s, ref, PlantOptions(**model), sensors)
+            if out["diverged"] or out["tripped"]:
+                return PENALTY_MM
+            total += out["rms_mm"]
     return total
 
 
@@ -150,20 +164,21 @@ def tune(structure: str, rate: float, delay: int, budget: int) -> dict[str, obje
 
     def f(x: np.ndarray) -> float:
         if len(seen) >= budget:  # the budget is a hard limit on simulations
-            return math.inf
+            return 2.0 * PENALTY_MM
         value = nominal_score(structure, x, rate, delay)
         seen.append(value)
-        return value if math.isfinite(value) else 1e6
+        return value
 
     t0 = time.perf_counter()
     res = minimize(f, x0, method="Nelder-Mead",
                    options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3,
                             "fatol": 1e-6})
     best = float(res.fun)
-    return {"x": [float(v) for v in res.x], "nominal_mm": best if best < 1e6 else math.inf,
-            "evaluations": len(seen), "refused": int(sum(not math.isfinite(v) for v in seen)),
-            "seconds": time.perf_counter() - t0,
-            "settings": describe(settings_for(structure, res.x, rate, delay))}
+    settings = settings_for(structure, res.x, rate, delay)
+    return {"x": [float(v) for v in res.x], "tuning_mm": best if best < PENALTY_MM else math.inf,
+            "evaluations": len(seen), "failed": int(sum(v >= PENALTY_MM for v in seen)),
+            "seconds": time.perf_counter() - t0, "settings": describe(settings),
+            "gain_check": gain_check(RIG, settings) or "accepted"}
 
 
 def describe(s: ControllerSettings) -> dict[str, float]:
@@ -225,16 +240,19 @@ def summary(runs: list[dict[str, dict[str, float]]]) -> dict[str, object]:
 
 def table(rows: list[dict]) -> str:
     lines = ["| rate | delay | structure | step median / worst [mm] | sine median / worst [mm] "
-             "| trips | tuned |", "|---|---|---|---|---|---|---|"]
+             "| runs tripped | tuned | gain check |", "|---|---|---|---|---|---|---|---|"]
     for row in rows:
         for name, res in row["structures"].items():
-            tuned = row["tuning"].get(name, row["tuning"]["valve_aware"])["settings"]
+            tuning = row["tuning"].get(name, row["tuning"]["valve_aware"])
             trips = sum(res[ref]["tripped"] for ref in REFS)
+            check = (tuning["gain_check"].split(f" at {row['rate_hz']:g} Hz with")[0]
+                     if name != "valve_known" else "—")
             lines.append(
                 f"| {row['rate_hz'] / 1000:g} kHz | {row['delay']} | {name} | "
                 f"{res['step']['median_mm']:.4f} / {res['step']['worst_mm']:.4f} | "
                 f"{res['sine']['median_mm']:.4f} / {res['sine']['worst_mm']:.4f} | {trips} | "
-                + ", ".join(f"{k} {v:.3g}" for k, v in tuned.items()) + " |")
+                + ", ".join(f"{k} {v:.3g}" for k, v in tuning["settings"].items())
+                + f" | {check} |")
     lines += ["", "| rate | delay | best model-based / best PID, step | sine | "
               "model-based worst / median, step | sine | one update [µs]: "
               + ", ".join(STRUCTURES) + " |", "|---|---|---|---|---|---|---|"]

@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ehydraulic_control.controller.checks import gain_check
+from ehydraulic_control.controller.checks import gain_check, loop_poles
 from ehydraulic_control.controller.parameters import settings_from_parameters
-from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.laws import GainError, Measurement
@@ -134,9 +134,17 @@ def test_bad_valve_and_horizon_parameters_are_refused_with_the_reason(name, valu
         settings_from_parameters(lambda n: defaults.get(n, specs[n]), RIG.m_p)
 
 
-def test_the_pid_takes_no_valve_or_horizon():
-    with pytest.raises(GainError, match="the pid takes neither"):
+def test_the_pid_takes_no_horizon_and_its_gain_check_sees_the_valve():
+    """The PID has no force loop to run over a horizon; its gain check linearises
+    through the nominal valve like the others' (the PID law itself ignores it)."""
+    with pytest.raises(GainError, match="the pid has no force loop"):
         ControllerSettings(structure="pid", horizon=4)
+    pid = ControllerSettings(structure="pid", valve_bandwidth_hz=VALVE)
+    assert type(make_law(RIG, pid)) is type(make_law(RIG, replace(pid, valve_bandwidth_hz=0.0)))
+    ideal = loop_poles(RIG, replace(pid, valve_bandwidth_hz=0.0))
+    through = loop_poles(RIG, pid)
+    assert through.z.size == ideal.z.size + 2  # the spool's two states
+    assert through.radius != pytest.approx(ideal.radius, abs=1e-4)
 
 
 def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_flight():
@@ -161,3 +169,9 @@ def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_fligh
     assert isinstance(core.law, SampledController) and core.law.horizon == 4
     core.apply(plain)
     assert not isinstance(core.law, SampledController)
+    # the PID keeps its state (its integral) when only the valve its check sees changes
+    pid = ControllerSettings(structure="pid")
+    core = ControllerCore(RIG, pid)
+    law = core.law
+    core.apply(replace(pid, valve_bandwidth_hz=VALVE))
+    assert core.law is law

@@ -192,9 +192,9 @@ class ControllerSettings:
         check_valve_horizon(1.0 / self.control_rate, self.valve_bandwidth_hz,
                             self.valve_damping, self.horizon, self.horizon_moves,
                             self.rate_penalty)
-        if self.structure == "pid" and (self.valve_bandwidth_hz > 0.0 or self.horizon > 0):
-            raise GainError("valve_bandwidth_hz and horizon are the model-based laws' "
-                            "(io_linearizing, cascade, force); the pid takes neither")
+        if self.structure == "pid" and self.horizon > 0:
+            raise GainError("horizon is the model-based laws' (io_linearizing, cascade, "
+                            "force); the pid has no force loop")
 
 
 def make_law(rig: RigParameters, s: ControllerSettings):

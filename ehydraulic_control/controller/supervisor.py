@@ -95,9 +95,13 @@ class ControllerCore:
             self.velocity = estimator
         # the horizon's settings keep the spool estimate and the commands in flight
         horizon = {name: getattr(settings, name) for name in HORIZON_SETTINGS}
+        # the PID ignores the nominal valve (only its gain check sees it)
+        valve = {name: getattr(settings, name) for name in ("valve_bandwidth_hz",
+                                                            "valve_damping")
+                 } if settings.structure == "pid" else {}
         same_law = replace(old, gains=settings.gains, pid=settings.pid,
                            reference=settings.reference, limits=settings.limits,
-                           **velocity, **horizon) == settings
+                           **velocity, **horizon, **valve) == settings
         if same_law and settings.uses_sampled and old.uses_sampled:
             self.law.gains = settings.gains
             for name, value in horizon.items():
