@@ -35,6 +35,10 @@ leaves the finite numbers.
 
     .venv/bin/python benchmarks/fair.py [--budget 30] [--draws 20] [--rates 1000 2000 5000]
         [--out docs/fair] [--workers 2] [--scheduler tcp://host:8786]
+    .venv/bin/python benchmarks/fair.py --explain [--out docs/fair]
+
+``--explain`` runs each tuned setting of ``fair.json`` on the nominal model with
+one realism item at a time (RMS step / sine [mm], ``explain.md``): what limits it.
 """
 
 from __future__ import annotations
@@ -265,6 +269,47 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+EXPLAIN = {  # one realism item at a time on the nominal model (--explain)
+    "nominal, no noise": ({}, False),
+    "sensor noise": ({}, True),
+    "supply dip": (DIP, False),
+    "β_e −20 %": ({"beta_e_scale": 0.8}, False),
+    "β_e +20 %": ({"beta_e_scale": 1.2}, False),
+    "friction +30 %": ({"friction_scale": 1.3}, False),
+    "friction −30 %": ({"friction_scale": 0.7}, False),
+    "valve 100 Hz": ({"valve_bandwidth_hz": 100.0}, False),
+    "valve 200 Hz": ({"valve_bandwidth_hz": 200.0}, False),
+}
+
+
+def explain(structure: str, x: list[float], rate: float, delay: int, item: str
+            ) -> dict[str, float]:
+    """RMS [mm] of the tuned ``structure`` with one realism ``item`` (``EXPLAIN``)."""
+    extra, noisy = EXPLAIN[item]
+    options = PlantOptions(**({"valve_bandwidth_hz": NOMINAL_VALVE_HZ} | extra))
+    sensors = SensorOptions(delay_samples=delay, seed=1, **(NOISE if noisy else {}))
+    s = settings_for(structure, np.array(x), rate, delay)
+    return {ref: run_case(s, ref, options, sensors)["rms_mm"] for ref in REFS}
+
+
+def explain_table(path: Path, workers: int, scheduler: str | None) -> str:
+    """What limits each tuned structure: one realism item at a time (``--explain``)."""
+    rows = json.loads((path / "fair.json").read_text())["rows"]
+    tasks = [(n, row["tuning"][n]["x"], row["rate_hz"], row["delay"], item)
+             for row in rows for n in STRUCTURES for item in EXPLAIN]
+    done, _ = run_tasks(explain, tasks, workers, scheduler)
+    out = {(t[0], t[2], t[3], t[4]): r for t, r in zip(tasks, done, strict=True)}
+    lines = ["| rate | delay | structure | " + " | ".join(EXPLAIN) + " |",
+             "|---|---|---|" + "---|" * len(EXPLAIN)]
+    for row in rows:
+        for n in STRUCTURES:
+            key = (n, row["rate_hz"], row["delay"])
+            lines.append(f"| {row['rate_hz'] / 1000:g} kHz | {row['delay']} | {n} | " + " | ".join(
+                f"{out[(*key, item)]['step']:.4f} / {out[(*key, item)]['sine']:.4f}"
+                for item in EXPLAIN) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", type=int, default=30, help="evaluations per tuning")
@@ -274,7 +319,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("docs/fair"))
     parser.add_argument("--workers", type=int, default=2, help="local Dask workers")
     parser.add_argument("--scheduler", help="a Dask scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--explain", action="store_true",
+                        help="instead: the tuned settings in --out/fair.json with one "
+                        "realism item at a time (--out/explain.md)")
     args = parser.parse_args()
+    if args.explain:
+        text = explain_table(args.out, args.workers, args.scheduler)
+        (args.out / "explain.md").write_text(text)
+        print(text)
+        return
     t0 = time.perf_counter()
     cases = list(itertools.product(args.rates, args.delays))
     jobs = [(n, rate, d, args.budget) for rate, d in cases for n in STRUCTURES]
