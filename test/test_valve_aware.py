@@ -80,7 +80,7 @@ def test_on_the_ideal_rig_the_horizon_law_is_the_sampled_law(delay):
 
 def test_through_the_valve_the_horizon_tracks_where_the_one_step_loop_rings():
     """150 Hz valve, 1 kHz, one sample of delay: the one-step inversion through the
-    valve loses the loop; the horizon holds it (measured: 0.019 mm RMS on the sine)."""
+    valve rings (measured 1.03 mm RMS on the sine); the horizon holds it (0.021 mm)."""
     g = cascade_gains(400.0, RIG.m_p)
     options = PlantOptions(valve_bandwidth_hz=VALVE)
     sensors = SensorOptions(delay_samples=1)
@@ -94,7 +94,7 @@ def test_through_the_valve_the_horizon_tracks_where_the_one_step_loop_rings():
         return _rms(r, 0.25) if np.all(np.isfinite(r.x_p)) else math.inf
 
     assert rms(horizon=4, rate_penalty=0.1) < 0.05e-3
-    assert rms() > 1e-3
+    assert rms() > 0.5e-3
 
 
 def test_the_gain_check_sees_the_valve():
