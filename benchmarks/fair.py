@@ -9,7 +9,13 @@ Structures:
   over the delay and the one-step sampled force loop (ideal valve), the
   friction guard (2e3 N·s/m) and integral action: a by (36), k_i;
 - ``valve_aware``: the same law with the nominal valve (spool estimate) and
-  the force loop over a 4 ms horizon in 4 moves: a, k_i, the rate penalty ρ.
+  the force loop over a 4 ms horizon in 4 moves: a, k_i, the rate penalty ρ;
+- ``valve_2step``: the valve inverted over its relative degree of two, the
+  discrete counterpart of backstepping through it: a horizon of 2 samples in
+  2 moves, no rate penalty: a, k_i;
+- ``valve_terminal``: the force loop that leaves the hydraulic mode to its
+  own damping: an 8 ms horizon in 4 moves whose force error counts over its
+  last quarter only: a, k_i, ρ.
 
 Tuning, per rate and delay: each structure's free gains by Nelder-Mead (in
 log or scaled coordinates, from the project's defaults) with the same budget
@@ -61,6 +67,7 @@ from ehydraulic_control.controller.settings import make_law as settings_law
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains
 from ehydraulic_control.core.laws import GainError, Measurement, PIDGains
+from ehydraulic_control.core.loop_poles import loop_check
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.tuning import cascade_gains
@@ -71,12 +78,13 @@ from ehydraulic_sim.simulator import PlantSimulator
 
 RIG = default_rig()
 NOMINAL_VALVE_HZ = 150.0
-HORIZON_S = 4e-3
 HORIZON_MOVES = 4
 FRICTION_GUARD = 2e3
 REFS = {"step": (TanhStep(), 0.5, 0.0), "sine": (Sine(amplitude=0.01, frequency=2.0), 1.25, 0.25)}
-STRUCTURES = ("pid", "sampled", "valve_aware")
-MODEL_BASED = ("sampled", "valve_aware")
+STRUCTURES = ("pid", "sampled", "valve_aware", "valve_2step", "valve_terminal")
+MODEL_BASED = STRUCTURES[1:]
+HORIZON_S = {"valve_aware": 4e-3, "valve_terminal": 8e-3}
+TERMINAL_SHARE = 0.25
 NOISE = {"position_noise_std": 1e-6, "pressure_noise_std": 1e4}
 DIP = {"supply_dip_depth": 3e6, "supply_dip_start": 0.3, "supply_dip_duration": 0.05}
 LIMITS = InterlockLimits()
@@ -102,22 +110,42 @@ def settings_for(structure: str, x: np.ndarray, rate: float, delay: int,
                            **common)
     if structure == "sampled":  # the paper's ideal valve, in the law and in its check
         return replace(s, valve_bandwidth_hz=0.0)
-    return replace(s, horizon=max(1, round(HORIZON_S * rate)),
+    if structure == "valve_2step":
+        return replace(s, horizon=2, horizon_moves=2, rate_penalty=0.0)
+    return replace(s, horizon=max(1, round(HORIZON_S[structure] * rate)),
                    horizon_moves=HORIZON_MOVES, rate_penalty=0.1 * math.exp(x[2]))
+
+
+def law_for(structure: str, settings: ControllerSettings, rig=RIG):
+    """The law of ``settings``; valve_terminal weighs its horizon's last quarter only."""
+    law = settings_law(rig, settings)
+    if structure == "valve_terminal":
+        law.terminal_share = TERMINAL_SHARE
+    return law
+
+
+def verdict(structure: str, settings: ControllerSettings) -> str:
+    """The controller's gain check of the tuned law (through its nominal valve)."""
+    if structure != "valve_terminal":
+        return gain_check(RIG, settings) or "accepted"
+    poles = loop_check(lambda r: law_for(structure, settings, r), RIG, settings.control_rate,
+                       settings.delay_samples,
+                       valve=(settings.valve_bandwidth_hz, settings.valve_damping))
+    return poles.problem or "accepted"
 
 
 def start(structure: str) -> np.ndarray:
     """The tuning's start: the project's defaults (a = 250, no k_i, ρ = 0.1)."""
-    return {"pid": np.array([0.0, 0.0, 0.0, 0.0, 0.0]), "sampled": np.array([0.0, 0.0]),
-            "valve_aware": np.array([0.0, 0.0, 0.0])}[structure]
+    return {"pid": np.zeros(5), "sampled": np.zeros(2), "valve_aware": np.zeros(3),
+            "valve_2step": np.zeros(2), "valve_terminal": np.zeros(3)}[structure]
 
 
-def run_case(settings: ControllerSettings, ref_name: str, options: PlantOptions,
-             sensors: SensorOptions) -> dict[str, float]:
+def run_case(structure: str, settings: ControllerSettings, ref_name: str,
+             options: PlantOptions, sensors: SensorOptions) -> dict[str, float]:
     """One closed-loop run: RMS and max |e| [mm], tripped, diverged."""
     ref, duration, skip = REFS[ref_name]
     try:
-        r = run_closed_loop(settings_law(RIG, settings), ref, RIG, duration=duration,
+        r = run_closed_loop(law_for(structure, settings), ref, RIG, duration=duration,
                             control_rate=settings.control_rate, options=options,
                             sensor_options=sensors)
     except (ValueError, FloatingPointError, ZeroDivisionError):
@@ -153,7 +181,7 @@ def nominal_score(structure: str, x: np.ndarray, rate: float, delay: int) -> flo
     total = 0.0
     for model in TUNING_MODELS:
         for ref in REFS:
-            out = run_case(s, ref, PlantOptions(**model), sensors)
+            out = run_case(structure, s, ref, PlantOptions(**model), sensors)
             if out["diverged"] or out["tripped"]:
                 return PENALTY_MM
             total += out["rms_mm"]
@@ -182,7 +210,7 @@ def tune(structure: str, rate: float, delay: int, budget: int) -> dict[str, obje
     return {"x": [float(v) for v in res.x], "tuning_mm": best if best < PENALTY_MM else math.inf,
             "evaluations": len(seen), "failed": int(sum(v >= PENALTY_MM for v in seen)),
             "seconds": time.perf_counter() - t0, "settings": describe(settings),
-            "gain_check": gain_check(RIG, settings) or "accepted"}
+            "gain_check": verdict(structure, settings)}
 
 
 def describe(s: ControllerSettings) -> dict[str, float]:
@@ -195,9 +223,9 @@ def describe(s: ControllerSettings) -> dict[str, float]:
     return out
 
 
-def law_cost_us(settings: ControllerSettings, cycles: int = 400) -> float:
+def law_cost_us(structure: str, settings: ControllerSettings, cycles: int = 400) -> float:
     """Median time of one law update [µs] on the nominal plant, tracking the sine."""
-    law = settings_law(RIG, settings)
+    law = law_for(structure, settings)
     dt = 1.0 / settings.control_rate
     sim = PlantSimulator(RIG, dt, options=PlantOptions(valve_bandwidth_hz=NOMINAL_VALVE_HZ))
     ref = REFS["sine"][0]
@@ -229,7 +257,7 @@ def evaluate(structure: str, x: list[float], rate: float, delay: int, k: int
     name = "valve_aware" if structure == "valve_known" else structure
     valve = truth["valve_bandwidth_hz"] if structure == "valve_known" else NOMINAL_VALVE_HZ
     s = settings_for(name, np.array(x), rate, delay, valve)
-    return {ref: run_case(s, ref, options, sensors) for ref in REFS}
+    return {ref: run_case(name, s, ref, options, sensors) for ref in REFS}
 
 
 def summary(runs: list[dict[str, dict[str, float]]]) -> dict[str, object]:
@@ -289,7 +317,7 @@ def explain(structure: str, x: list[float], rate: float, delay: int, item: str
     options = PlantOptions(**({"valve_bandwidth_hz": NOMINAL_VALVE_HZ} | extra))
     sensors = SensorOptions(delay_samples=delay, seed=1, **(NOISE if noisy else {}))
     s = settings_for(structure, np.array(x), rate, delay)
-    return {ref: run_case(s, ref, options, sensors)["rms_mm"] for ref in REFS}
+    return {ref: run_case(structure, s, ref, options, sensors)["rms_mm"] for ref in REFS}
 
 
 def explain_table(path: Path, workers: int, scheduler: str | None) -> str:
@@ -350,8 +378,8 @@ def main() -> None:
             ratios[f"best_{ref}"] = best
             ratios[f"spread_{ref}"] = res[best][ref]["worst_mm"] / res[best][ref]["median_mm"]
         # the law's own cost per cycle, measured here after the cluster's work (quiet)
-        cost = {n: law_cost_us(settings_for(n, np.array(tuned[(n, rate, d)]["x"]), rate, d))
-                for n in STRUCTURES}
+        cost = {n: law_cost_us(n, settings_for(n, np.array(tuned[(n, rate, d)]["x"]), rate,
+                                               d)) for n in STRUCTURES}
         rows.append({"rate_hz": rate, "delay": d, "structures": res, "ratios": ratios,
                      "tuning": {n: tuned[(n, rate, d)] for n in STRUCTURES},
                      "update_us": cost})

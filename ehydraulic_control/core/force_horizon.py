@@ -7,7 +7,7 @@ inversion asks for large, alternating currents (it rings). Here the current
 is chosen over ``N`` samples instead: M moves u_0 … u_{M−1}, each held for
 b = ⌈N/M⌉ samples (the last to the horizon's end), minimise
 
-    Σ_{k=1..N} (F_p(t + kT) − F_k)² + ρ (g_F T)² Σ_{j=0..M−1} (u_j − u_{j−1})²
+    Σ_{k=1..N} w_k (F_p(t + kT) − F_k)² + ρ (g_F T)² Σ_{j=0..M−1} (u_j − u_{j−1})²
 
 through the nominal model with its valve (spool state included), where
 F_k = F_p,d + Ḟ_p,d kT + e^(−k_o kT)(F_p(t) − F_p,d) is the exact sampled
@@ -15,7 +15,10 @@ solution of the force loop (21), u_{−1} the last command sent, and g_F T the
 ideal valve's force change per ampere in one sample (Eq. (17), the mean of its
 two branches), so that the rate penalty ρ is a pure number. Gauss-Newton from
 the continuous inversion (Eq. (18)), the sensitivities by forward differences
-through the model; only u_0 is sent (receding horizon).
+through the model; only u_0 is sent (receding horizon). The weights w_k are 1
+(track the force at every sample), or 1 only over the horizon's last samples
+(``terminal_share``: steer where the force ends and leave what the hydraulic
+mode does in between to its own damping).
 """
 
 from __future__ import annotations
@@ -26,7 +29,14 @@ from numba import njit
 from ehydraulic_control.core.integrator import integrate_hold
 from ehydraulic_control.core.model import F_LOAD, pressure_force
 
-__all__ = ["force_targets", "horizon_current"]
+__all__ = ["force_targets", "horizon_current", "horizon_weights"]
+
+
+def horizon_weights(n: int, terminal_share: float = 1.0) -> np.ndarray:
+    """w_k, k = 1..n: 1 over the last ⌈terminal_share · n⌉ samples, 0 before."""
+    w = np.zeros(n)
+    w[n - max(1, min(n, int(np.ceil(terminal_share * n - 1e-9)))):] = 1.0
+    return w
 
 
 @njit(cache=True)
@@ -57,14 +67,14 @@ def _trajectory(u: np.ndarray, block: int, start: int, dt: float, n_sub: int,
 
 
 @njit(cache=True)
-def horizon_current(y0: np.ndarray, targets: np.ndarray, moves: int, u_last: float,
-                    u_start: float, rate_weight: float, i_limit: float, dt: float,
-                    n_sub: int, rig_vec: np.ndarray, plant: np.ndarray, iterations: int
-                    ) -> tuple[float, float]:
+def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, moves: int,
+                    u_last: float, u_start: float, rate_weight: float, i_limit: float,
+                    dt: float, n_sub: int, rig_vec: np.ndarray, plant: np.ndarray,
+                    iterations: int) -> tuple[float, float]:
     """u_0 of the horizon problem (module docstring) and its first-sample residual [N].
 
-    ``y0`` the (predicted) state with the spool, ``targets`` F_1..F_N [N],
-    ``moves`` M ≤ N, ``rate_weight`` = ρ (g_F T)² [N²/A²]; every command is
+    ``y0`` the (predicted) state with the spool, ``targets`` F_1..F_N [N] and
+    their ``weights`` w_k, ``moves`` M ≤ N, ``rate_weight`` = ρ (g_F T)² [N²/A²]; every command is
     clamped to ±``i_limit`` [A].
     """
     n_samples = targets.shape[0]
@@ -97,11 +107,12 @@ def horizon_current(y0: np.ndarray, targets: np.ndarray, moves: int, u_last: flo
             u[j] = saved
             for k in range(first, n_samples):
                 sens[k, j] = (probe[k] - forces[k]) / step
-        # (SᵀS + w DᵀD) δ = Sᵀ(F* − F) − w (DᵀD u − Dᵀd)
-        lhs = sens.T @ sens + rate_weight * dtd
+        # (SᵀWS + ρ' DᵀD) δ = SᵀW(F* − F) − ρ' (DᵀD u − Dᵀd)
+        weighted = sens * weights[:, np.newaxis]
+        lhs = weighted.T @ sens + rate_weight * dtd
         smooth = dtd @ u
         smooth[0] -= u_last
-        rhs = sens.T @ (targets - forces) - rate_weight * smooth
+        rhs = weighted.T @ (targets - forces) - rate_weight * smooth
         for k in range(n):
             lhs[k, k] += 1e-12 * (lhs[k, k] + 1.0)  # keeps a flat direction solvable
         delta = np.linalg.solve(lhs, rhs)

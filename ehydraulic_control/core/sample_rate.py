@@ -36,7 +36,11 @@ from collections import deque
 
 import numpy as np
 
-from ehydraulic_control.core.force_horizon import force_targets, horizon_current
+from ehydraulic_control.core.force_horizon import (
+    force_targets,
+    horizon_current,
+    horizon_weights,
+)
 from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, substeps_for
 from ehydraulic_control.core.laws import (
     SIGN_EXACT,
@@ -152,7 +156,9 @@ class SampledController:
     (cascade-type structures), ``integral_limit`` [N]. ``friction_slope_max``
     [N·s/m] the Ḟ_f guard. ``valve_bandwidth_hz`` [Hz] and ``valve_damping``:
     the nominal valve (0 Hz = ideal); ``horizon`` [samples] and
-    ``rate_penalty`` ρ: the force loop over a horizon (0 = one step). With
+    ``rate_penalty`` ρ: the force loop over a horizon (0 = one step);
+    ``terminal_share``: the share of the horizon's last samples whose force
+    error counts (1 = all; :func:`force_horizon.horizon_weights`). With
     delay 0, sampled False, k_i 0, an infinite slope bound, the ideal valve
     and horizon 0 it computes exactly the continuous law.
     """
@@ -162,8 +168,8 @@ class SampledController:
                  k_i: float = 0.0, integral_limit: float = 2000.0,
                  friction_slope_max: float = math.inf, iterations: int = 4,
                  valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7,
-                 horizon: int = 0, rate_penalty: float = 0.0, horizon_moves: int = 4
-                 ) -> None:
+                 horizon: int = 0, rate_penalty: float = 0.0, horizon_moves: int = 4,
+                 terminal_share: float = 1.0) -> None:
         if structure not in SAMPLED_STRUCTURES:
             raise GainError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
         if not (isinstance(delay, int) and 0 <= delay <= 50):
@@ -192,6 +198,9 @@ class SampledController:
         self.horizon = horizon
         self.rate_penalty = float(rate_penalty)
         self.horizon_moves = horizon_moves
+        if not 0.0 < terminal_share <= 1.0:
+            raise GainError(f"terminal_share = {terminal_share} must be in (0, 1]")
+        self.terminal_share = float(terminal_share)
         self._n_sub = substeps_for(self.dt, rig, options)
         self._g_min = g_floor(rig)
         self.last_residual = 0.0
@@ -277,7 +286,8 @@ class SampledController:
             targets = force_targets(F_p, F_pd, dF_pd, self.gains.k_o, self.dt, self.horizon)
             self.last_F_target = float(targets[0])
             i, self.last_residual = horizon_current(
-                y, targets, self.horizon_moves, self.last_command, i0,
+                y, targets, horizon_weights(self.horizon, self.terminal_share),
+                self.horizon_moves, self.last_command, i0,
                 self.rate_penalty * (g * self.dt) ** 2, 2.0 * self.rig.i_rated, self.dt,
                 self._n_sub, rig_vec, self._plant, HORIZON_ITERATIONS)
             self.last_residual = abs(self.last_residual)
