@@ -175,3 +175,14 @@ def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_fligh
     law = core.law
     core.apply(replace(pid, valve_bandwidth_hz=VALVE))
     assert core.law is law
+
+
+def test_the_terminal_weights_count_the_horizons_end():
+    from ehydraulic_control.core.force_horizon import horizon_weights
+
+    assert horizon_weights(8, 0.25).tolist() == [0, 0, 0, 0, 0, 0, 1, 1]
+    assert horizon_weights(4).tolist() == [1, 1, 1, 1]
+    assert horizon_weights(3, 0.01).tolist() == [0, 0, 1]  # at least the last sample
+    with pytest.raises(GainError, match="terminal_share = 0.0"):
+        SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3, horizon=8,
+                          terminal_share=0.0)
