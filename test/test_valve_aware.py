@@ -183,6 +183,6 @@ def test_the_terminal_weights_count_the_horizons_end():
     assert horizon_weights(8, 0.25).tolist() == [0, 0, 0, 0, 0, 0, 1, 1]
     assert horizon_weights(4).tolist() == [1, 1, 1, 1]
     assert horizon_weights(3, 0.01).tolist() == [0, 0, 1]  # at least the last sample
-    with pytest.raises(GainError, match="terminal_share = 0.0"):
+    with pytest.raises(GainError, match=r"terminal_share = 0\.0"):
         SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3, horizon=8,
                           terminal_share=0.0)
