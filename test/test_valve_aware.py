@@ -170,7 +170,7 @@ def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_fligh
     core.apply(plain)
     assert not isinstance(core.law, SampledController)
     # the PID keeps its state (its integral) when only the valve its check sees changes
-    pid = ControllerSettings(structure="pid")
+    pid = ControllerSettings(structure="".join(["p", "id"]))  # as a parameter's string
     core = ControllerCore(RIG, pid)
     law = core.law
     core.apply(replace(pid, valve_bandwidth_hz=VALVE))
