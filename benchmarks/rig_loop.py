@@ -23,14 +23,17 @@ interval matter.
 
 ``--laws`` runs the loop with each law at the first rate: ``pid`` (the PID
 with one sample of delay, the default) and ``valve_aware`` (the near-IO law
-at poles −400 with the predictor over one sample, the 150 Hz nominal valve
-and the force loop over a 4-sample horizon, ρ = 0.1, the friction guard
-2e3: the fair comparison's kind of law, docs/tuning.md), whose update costs
-about 50 times the PID's: its tracking has no offline counterpart here.
+at poles −400 with the predictor over one sample and the force loop over a
+4-sample horizon, ρ = 0.1, the friction guard 2e3: the fair comparison's
+kind of law, docs/tuning.md), whose update costs about 50 times the PID's;
+its tracking has no offline counterpart here. virtual_rig's valve is the
+ideal one, and so is the law's nominal valve (``--law-valve-hz``, default 0:
+a 150 Hz nominal valve on it over-drives the plant, measured in
+docs/results.md).
 
     .venv/bin/python benchmarks/rig_loop.py [--rates 1000 2000] [--seconds 10] [--repeats 3]
         [--hygiene all gc_on switch_5ms fifo none] [--gil-load-ms 2]
-        [--laws pid valve_aware]
+        [--laws pid valve_aware] [--law-valve-hz 0]
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ def _gil_load(stop, ms: float) -> None:
             sum(range(200))
 
 
-def law_settings(law: str, rate: float):
+def law_settings(law: str, rate: float, valve_hz: float = 0.0):
     """The controller settings ``--laws`` names (module docstring)."""
     from ehydraulic_control.controller.settings import ControllerSettings
     from ehydraulic_control.core.rig import default_rig
@@ -78,12 +81,13 @@ def law_settings(law: str, rate: float):
     return ControllerSettings(structure="io_linearizing",
                               gains=cascade_gains(400.0, default_rig().m_p), delay_samples=1,
                               control_rate=rate, sampled_force_loop=True,
-                              friction_slope_max=2e3, valve_bandwidth_hz=150.0, horizon=4,
+                              friction_slope_max=2e3, valve_bandwidth_hz=valve_hz, horizon=4,
                               rate_penalty=0.1)
 
 
 def run_once(rate: float, seconds: float, folder: Path, domain: int,
-             hygiene: str = "all", gil_load_ms: float = 0.0, law: str = "pid") -> dict:
+             hygiene: str = "all", gil_load_ms: float = 0.0, law: str = "pid",
+             law_valve_hz: float = 0.0) -> dict:
     import threading
 
     from diagnostic_msgs.msg import DiagnosticArray
@@ -106,7 +110,7 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
 
     rig = default_rig()
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
-    settings = law_settings(law, rate)
+    settings = law_settings(law, rate, law_valve_hz)
     warm_up(rig, settings)
     core = ControllerCore(rig, settings)
     keywords, gc_off = HYGIENE[hygiene]
@@ -178,7 +182,8 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
     window = t <= 0.5
     offline = chain_counterpart("pid", 1, rate, 0.5).metrics() if law == "pid" else None
     lat = np.array(loop.latencies) * 1e3
-    return {"rate_hz": rate, "hygiene": hygiene, "law": law, "timing": dict(timing.report),
+    return {"rate_hz": rate, "hygiene": hygiene, "law": law, "law_valve_hz": law_valve_hz,
+            "timing": dict(timing.report),
             "gil_load_ms": gil_load_ms, "seconds": wall, "syncs": syncs, "late": late,
             "late_share": late / max(syncs, 1), "fault": fault,
             "sample_to_command_ms": {"p50": float(np.percentile(lat, 50)),
@@ -202,6 +207,8 @@ def main() -> int:
     parser.add_argument("--gil-load-ms", type=float, default=0.0)
     parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
                         help="laws at the first rate (the other rates: pid)")
+    parser.add_argument("--law-valve-hz", type=float, default=0.0,
+                        help="valve_aware: the law's nominal valve [Hz] (0: ideal)")
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -218,7 +225,7 @@ def main() -> int:
             for _ in range(args.repeats):
                 with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
                     runs.append(run_once(rate, args.seconds, Path(folder), domain, hygiene,
-                                         args.gil_load_ms, law))
+                                         args.gil_load_ms, law, args.law_valve_hz))
                 print(json.dumps(runs[-1]), file=sys.stderr)
             key = f"{rate:g} Hz" if hygiene == "all" else f"{rate:g} Hz, {hygiene}"
             results[key + ("" if law == "pid" else f", {law}")] = runs
