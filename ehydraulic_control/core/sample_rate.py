@@ -68,6 +68,8 @@ SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
 #: Gauss-Newton iterations of the horizon force loop (the model is near linear
 #: in the current over a few samples: two reach the fixed point to < 1e-6 N)
 HORIZON_ITERATIONS = 2
+#: the horizon's weights by (horizon, terminal_share): made once, not every cycle
+_horizon_weights = functools.cache(horizon_weights)
 
 
 @functools.cache
@@ -286,7 +288,7 @@ class SampledController:
             targets = force_targets(F_p, F_pd, dF_pd, self.gains.k_o, self.dt, self.horizon)
             self.last_F_target = float(targets[0])
             i, self.last_residual = horizon_current(
-                y, targets, horizon_weights(self.horizon, self.terminal_share),
+                y, targets, _horizon_weights(self.horizon, self.terminal_share),
                 self.horizon_moves, self.last_command, i0,
                 self.rate_penalty * (g * self.dt) ** 2, 2.0 * self.rig.i_rated, self.dt,
                 self._n_sub, rig_vec, self._plant, HORIZON_ITERATIONS)
