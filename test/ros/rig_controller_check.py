@@ -64,8 +64,9 @@ def main() -> None:
             "rig_controller", "--ros-args", *bus, "-p", "autostart:=true", "-p",
             "state_timeout_s:=5.0", "-p", "sync_mode:=periodic", "-p", "structure:=pid",
             "-p", "delay_samples:=1", "-p", "loop_fifo_priority:=50",
-            # a loaded machine answers some SYNCs late: the overrun trip has its own tests
-            "-p", "late_limit:=1000",
+            # a loaded machine answers some SYNCs late and may stall the loop for tens of
+            # ms: the overrun trip and the stale-data interlock have their own tests
+            "-p", "late_limit:=1000", "-p", "limits.stale_periods:=1000",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:

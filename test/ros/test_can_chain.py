@@ -169,7 +169,8 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     assert seen["set_ok"] and seen["applied"], seen
     assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
     assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
-    assert seen["hold"][0] and seen["held"], seen
+    assert seen["hold"][0] and seen["held"], {k: seen.get(k) for k in (
+        "hold", "held", "controller_diagnostics")}
     counts = seen["counts"]
     assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, counts
     # every cycle's status carries its sample's stamp (a few more: state changes between)
