@@ -231,8 +231,10 @@ def test_recorder_status_reports_the_loss(tmp_path):
     stream, _ = _file(3000)
     bag = BagWriter(tmp_path / "f.mcap", compression="none", chunk_size=500, stream=stream)
     bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
-    ok = recorder_status(bag, {})
+    ok = recorder_status(bag, {}, {"/controller/status": 2, "/a": 0})
     assert ok.level == b"\x00" or ok.level == 0
+    matched = {kv.key: kv.value for kv in ok.values if kv.key.startswith("matched")}
+    assert matched == {"matched /controller/status": "2", "matched /a": "0"}
     assert ok.message.startswith("recording 0 messages")
     bag.topics["/controller/status"].dropped = 3
     warn = recorder_status(bag, {"/x": "several types"})

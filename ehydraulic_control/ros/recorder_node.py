@@ -20,6 +20,7 @@ from fnmatch import fnmatchcase
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -107,6 +108,7 @@ class RecorderNode(Node):
         self._recorded: dict[str, object] = {}
         self._definitions: dict[str, tuple[str, str]] = {}
         self._publisher_counts: dict[str, int] = {}
+        self.matched: dict[str, int] = {}  # publishers each subscription is matched to (DDS)
         self._gaps = SequenceGaps()
         self.unsupported: dict[str, str] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -148,9 +150,15 @@ class RecorderNode(Node):
             return
         qos, _ = self._offered_qos(topic)
         self._definitions[topic] = (type_name, definition)
+        # the reader's own matches: a publisher the graph shows may not reach this reader
+        # yet, and what it sends until then is not recorded (a run started on the graph's
+        # word loses its first samples)
+        self.matched[topic] = 0
+        events = SubscriptionEventCallbacks(
+            matched=lambda status, t=topic: self.matched.__setitem__(t, status.current_count))
         self._recorded[topic] = self.create_subscription(
             msg_type, topic, lambda data, info, t=topic: self._on_message(t, data, info),
-            qos, raw=True)
+            qos, raw=True, event_callbacks=events)
 
     def _discover(self) -> None:
         # publisher counts for the drop detection, refreshed here, not per message
@@ -188,7 +196,7 @@ class RecorderNode(Node):
     def _publish_diagnostics(self) -> None:
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(),
-            [recorder_status(self.bag, self.unsupported)]))
+            [recorder_status(self.bag, self.unsupported, self.matched)]))
 
     def close(self) -> None:
         """Finish the bag; called on shutdown (SIGINT, SIGTERM)."""
@@ -205,8 +213,10 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-def recorder_status(bag: BagWriter, unsupported: dict[str, str]):
-    """The recorder's DiagnosticStatus: what is in the file, what was lost and why."""
+def recorder_status(bag: BagWriter, unsupported: dict[str, str],
+                    matched: dict[str, int] | None = None):
+    """The recorder's DiagnosticStatus: what is in the file, what was lost and why, and
+    how many publishers each recorded topic's subscription is matched to."""
     dropped = sum(c.dropped for c in bag.topics.values())
     values: dict[str, object] = {
         "path": str(bag.path), "messages": bag.message_count, "pending": bag.pending,
@@ -219,6 +229,8 @@ def recorder_status(bag: BagWriter, unsupported: dict[str, str]):
             values[f"dropped {topic}"] = c.dropped
         if c.lost:
             values[f"lost {topic}"] = c.lost
+    for topic, n in sorted((matched or {}).items()):
+        values[f"matched {topic}"] = n
     for topic, why in unsupported.items():
         values[f"unsupported {topic}"] = why
     if bag.error:

@@ -40,7 +40,7 @@ from ehydraulic_control.tools.processes import (
     spin_until,
 )
 
-__all__ = ["chain_counterpart", "in_netns", "netns_problem", "run_can_demo",
+__all__ = ["chain_counterpart", "in_netns", "netns_problem", "recorder_matched", "run_can_demo",
            "simulated_device_file"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
@@ -100,6 +100,11 @@ def _over_reports(reports: list[tuple[float, float, float]]) -> dict[str, float]
         return None
     return {"p50_median": sorted(r[0] for r in reports)[len(reports) // 2],
             "p99_worst": max(r[1] for r in reports), "max": max(r[2] for r in reports)}
+
+
+def recorder_matched(values: dict[str, str], topics) -> bool:
+    """The recorder's /diagnostics say each of ``topics`` has a matched publisher."""
+    return all(values.get(f"matched {t}", "0") not in ("", "0") for t in topics)
 
 
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
@@ -181,6 +186,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
 
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.data.analysis import load_run, segment_metrics
+    from ehydraulic_control.ros.io import JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC
 
     domain = domain_id(None)
     # Four Python processes at 1 kHz on a small machine: the EventsExecutor keeps the
@@ -206,7 +212,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
         cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
         rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
-        recorder_keys: set[str] = set()  # what the recorder's /diagnostics count
+        recorder: dict[str, str] = {}  # the recorder's last /diagnostics values
         bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
         bridge_reports = [0]
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
@@ -220,7 +226,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 if s.name == "virtual_rig":
                     rig_up.append(1)
                 if s.name == "recorder":
-                    recorder_keys.update(values)
+                    recorder.update(values)
                 if s.name == "can_bridge":
                     bridge_reports[0] += 1
                     if (reported := _durations(values, "round_trip")) is not None:
@@ -256,13 +262,12 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "rig_controller", "--ros-args", *bus, *law, "-p", "controller:autostart:=true",
                 "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
                 log_dir=logs)
-            recorded = ("/controller/status", "/ehydraulic/joint_states",
-                        "/ehydraulic/pressures", "/ehydraulic/servovalve_current")
-            spin_until(executor, lambda: all(node.count_subscribers(t) >= 1 for t in recorded)
+            recorded = ("/controller/status", JOINT_STATES_TOPIC, PRESSURES_TOPIC,
+                        SERVOVALVE_TOPIC)
+            # the recorder's own subscriptions matched (not the graph's word): its
+            # monitoring publishes from the first cycle
+            spin_until(executor, lambda: recorder_matched(recorder, recorded)
                        or not procs["rig_controller"].running(), 60.0, 0.05)
-            # and it writes the idle status already: that channel is matched both ways
-            spin_until(executor, lambda: "count /controller/status" in recorder_keys
-                       or not procs["rig_controller"].running(), 30.0, 0.05)
             problem = lifecycle_transitions(node, executor, "/can_bridge", "configure",
                                             "activate")
             if problem:
@@ -277,12 +282,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 and node.count_subscribers("/controller/status") >= 1  # the recorder
                 and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
             spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
-            # the recorder has heard the controller's status (its idle status, in wall time
-            # before the sim clock): the run's first status is not lost to DDS matching
-            spin_until(executor, lambda: "count /controller/status" in recorder_keys
+            # the recorder's subscriptions matched the controller's publishers: the run's
+            # first status and command are not lost to DDS matching
+            from_controller = [t for t in ("/controller/status", SERVOVALVE_TOPIC)
+                               if t in topics]
+            spin_until(executor, lambda: recorder_matched(recorder, from_controller)
                        or not procs["controller"].running(), 30.0, 0.05)
             procs["can_bridge"] = NodeProcess(
-                "can_bridge", "--ros-args", *bus, "-p", "autostart:=true",
+                "can_bridge", "--ros-args", *bus,
                 "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",
                 # a loaded machine can stall a process for seconds, and on a cold numba
                 # cache the controller compiled a path mid-run for about 20 s (CI): wait
@@ -290,6 +297,19 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "-p", "lockstep_timeout_s:=60.0",
                 # and for the valve to confirm each state
                 "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
+            # configured, its publishers exist: the first SYNC once the recorder's
+            # subscriptions are matched to them, so that the bag holds the first sample
+            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
+            from_bridge = [t for t in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, "/clock")
+                           if t in topics and (lockstep or t != "/clock")]
+            if not problem and not spin_until(
+                    executor, lambda: recorder_matched(recorder, from_bridge)
+                    or not procs["can_bridge"].running(), 30.0, 0.05):
+                problem = f"the recorder did not match {', '.join(from_bridge)} in 30 s"
+            problem = problem or lifecycle_transitions(node, executor, "/can_bridge",
+                                                       "activate")
+            if problem:
+                raise RuntimeError(f"{problem}:\n{procs['can_bridge'].log()}")
 
         def done() -> bool:
             for name, p in procs.items():

@@ -88,10 +88,13 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                               + m.message.header.stamp.nanosec)
     assert set(between) <= {STATE_CODES["DISABLED"]}, between  # no trip, no stop
     counts = {topic: len(v) for topic, v in stamps.items()}
-    first = {topic: v[0] for topic, v in stamps.items()}
-    last = {topic: v[-1] for topic, v in stamps.items()}
+    t0 = min(v[0] for v in stamps.values())
+    # short enough that pytest prints it whole: each topic's count, first and last stamp
+    # [ms from the earliest]
+    seen = "; ".join(f"{topic.rsplit('/', 1)[-1]} {len(v)} [{(v[0] - t0) / 1e6:g}, "
+                     f"{(v[-1] - t0) / 1e6:g}]" for topic, v in stamps.items())
     assert len(set(counts.values())) == 1 and counts[RUN_TOPICS[0]] > 500, (
-        counts, first, last, {k: result.get(k) for k in ("resent", "late_answers")})
+        f"{seen}; resent {result.get('resent')}, late {result.get('late_answers')}")
     for topic, v in stamps.items():
         assert np.all(np.diff(v) == 1_000_000), topic  # one per SYNC, none missing
     # measured: PID max 0.231 vs 0.231 mm; near-IO with the predictor max 1.15 vs 1.15 mm,

@@ -68,6 +68,9 @@ def test_sigterm_closes_a_bag_with_every_message(ros, launch, tmp_path):
 
     assert spin_until(executor, counted, 20.0), (diags[-1] if diags else None, rec.log())
     assert diags[-1].level == b"\x00" and diags[-1].values  # OK, counts reported
+    # each subscription's own DDS matches: this test's publisher, one per topic
+    values = {kv.key: kv.value for kv in diags[-1].values}
+    assert values[f"matched {CURRENT}"] == "1" and values[f"matched {EXTRA}"] == "1", values
     rec.signal(signal.SIGTERM)
     assert rec.proc.wait(15) == 0, rec.log()
     with AnyReader([path]) as reader:
