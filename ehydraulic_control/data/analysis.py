@@ -23,14 +23,16 @@ from ehydraulic_control.core.metrics import (
     tracking_metrics,
 )
 from ehydraulic_control.data.bag import BagError, RecoveryReport, check_bag_file, read_messages
+from ehydraulic_control.data.topics import (
+    JOINT_STATES_TOPIC,
+    PARAMETER_EVENTS_TOPIC,
+    PRESSURES_TOPIC,
+    STATUS_TOPIC,
+)
 
 __all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "plot_overlay", "report",
            "segment_metrics", "segments"]
 
-STATUS_TOPIC = "/controller/status"
-JOINT_STATES_TOPIC = "/ehydraulic/joint_states"
-PRESSURES_TOPIC = "/ehydraulic/pressures"
-PARAMETER_EVENTS_TOPIC = "/parameter_events"
 GAIN_NAMES = frozenset({"k_o", "k_p", "k_v", "k1", "k2", "k3", "pid.p", "pid.i", "pid.d",
                         "pid.ff", "structure", "gains_source"})
 

@@ -42,10 +42,12 @@ from ehydraulic_control.controller.timing import Timing, TimingSettings
 from ehydraulic_control.core.laws import GainError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
+from ehydraulic_control.data.topics import SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    STATUS_TOPIC,
     JointStateBytes,
     MessageError,
     diagnostic_array,
@@ -89,7 +91,7 @@ class ControllerNode(Node):
         self.autostart = self.get_parameter("autostart").value
 
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
-        self.pub_status = self.create_publisher(JointState, "/controller/status", 10)
+        self.pub_status = self.create_publisher(JointState, STATUS_TOPIC, 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.loop: RigLoop | None = None
         self.timing: Timing | None = None
@@ -108,7 +110,7 @@ class ControllerNode(Node):
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
                                      10)
             self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
-        self.create_subscription(JointState, "/controller/setpoint", self._on_setpoint, 10)
+        self.create_subscription(JointState, SETPOINT_TOPIC, self._on_setpoint, 10)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
 
@@ -351,7 +353,7 @@ class ControllerNode(Node):
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
-            x, _ = parse_position(msg, "/controller/setpoint")
+            x, _ = parse_position(msg, SETPOINT_TOPIC)
         except MessageError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=1.0)
             return

@@ -14,10 +14,18 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 
+from ehydraulic_control.data.topics import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    STATUS_TOPIC,
+)
+
 __all__ = [
     "JOINT_STATES_TOPIC",
     "PRESSURES_TOPIC",
     "SERVOVALVE_TOPIC",
+    "STATUS_TOPIC",
     "JointStateBytes",
     "MessageError",
     "diagnostic_array",
@@ -33,9 +41,6 @@ __all__ = [
     "time_from_ns",
 ]
 
-JOINT_STATES_TOPIC = "/ehydraulic/joint_states"
-PRESSURES_TOPIC = "/ehydraulic/pressures"
-SERVOVALVE_TOPIC = "/ehydraulic/servovalve_current"
 
 PRESSURE_NAMES = ("p_b", "p_t")
 OPTIONAL_PRESSURE_NAMES = ("p_s", "p_r")

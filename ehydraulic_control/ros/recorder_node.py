@@ -33,10 +33,12 @@ from ehydraulic_control.data.bag import (
     message_definition,
     qos_profiles_yaml,
 )
+from ehydraulic_control.data.topics import SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    STATUS_TOPIC,
     diagnostic_array,
     diagnostic_status,
     run_node,
@@ -50,8 +52,7 @@ DEFAULT_TOPICS = ["/ehydraulic/*", "/controller/*", "/diagnostics", "/parameter_
 JOINT_STATE = "sensor_msgs/msg/JointState"
 KNOWN_TYPES = {
     JOINT_STATES_TOPIC: JOINT_STATE, PRESSURES_TOPIC: JOINT_STATE,
-    SERVOVALVE_TOPIC: JOINT_STATE, "/controller/status": JOINT_STATE,
-    "/controller/setpoint": JOINT_STATE,
+    SERVOVALVE_TOPIC: JOINT_STATE, STATUS_TOPIC: JOINT_STATE, SETPOINT_TOPIC: JOINT_STATE,
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
     "/rosout": "rcl_interfaces/msg/Log",

@@ -46,6 +46,7 @@ from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    STATUS_TOPIC,
     run_node,
     stamp_to_ns,
 )
@@ -53,7 +54,6 @@ from ehydraulic_control.ros.params import declare
 
 __all__ = ["SERVICES", "StationNode", "main", "pressures_view", "tracking_view"]
 
-STATUS_TOPIC = "/controller/status"
 TRACKING_TOPIC = "/station/tracking"
 PRESSURES_VIEW_TOPIC = "/station/pressures"
 SERVICES = ("enable", "start", "hold", "disable", "reset")

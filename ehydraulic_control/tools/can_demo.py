@@ -186,7 +186,12 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
 
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.data.analysis import load_run, segment_metrics
-    from ehydraulic_control.ros.io import JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC
+    from ehydraulic_control.data.topics import (
+        JOINT_STATES_TOPIC,
+        PRESSURES_TOPIC,
+        SERVOVALVE_TOPIC,
+        STATUS_TOPIC,
+    )
 
     domain = domain_id(None)
     # Four Python processes at 1 kHz on a small machine: the EventsExecutor keeps the
@@ -204,10 +209,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     # lockstep and the rig loop: nothing the recorder costs can disturb the loop, so it
     # takes every topic; periodic on topics: the controller's status only (x_d, x_p, i_v,
     # F_p), a quarter of the traffic
-    topics = "/controller/status, /diagnostics, /parameter_events, /rosout"
+    recorded_topics = [STATUS_TOPIC, "/diagnostics", "/parameter_events", "/rosout"]
     if lockstep or loop == "rig":
-        topics += (", /ehydraulic/joint_states, /ehydraulic/pressures, "
-                   "/ehydraulic/servovalve_current, /clock")
+        recorded_topics += [JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC, "/clock"]
+    topics = ", ".join(recorded_topics)
     cycles_needed = round((duration + 0.3) * rate)
     with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
         cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
@@ -262,7 +267,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "rig_controller", "--ros-args", *bus, *law, "-p", "controller:autostart:=true",
                 "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
                 log_dir=logs)
-            recorded = ("/controller/status", JOINT_STATES_TOPIC, PRESSURES_TOPIC,
+            recorded = (STATUS_TOPIC, JOINT_STATES_TOPIC, PRESSURES_TOPIC,
                         SERVOVALVE_TOPIC)
             # the recorder's own subscriptions matched (not the graph's word): its
             # monitoring publishes from the first cycle
@@ -278,14 +283,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "-p", f"control_rate_hz:={rate!r}",
                 "-p", f"use_sim_time:={str(lockstep).lower()}", domain=domain, log_dir=logs)
             spin_until(executor, lambda: (
-                node.count_subscribers("/ehydraulic/joint_states") >= 1  # the controller
-                and node.count_subscribers("/controller/status") >= 1  # the recorder
-                and node.count_publishers("/ehydraulic/servovalve_current") >= 1), 60.0, 0.05)
+                node.count_subscribers(JOINT_STATES_TOPIC) >= 1  # the controller
+                and node.count_subscribers(STATUS_TOPIC) >= 1  # the recorder
+                and node.count_publishers(SERVOVALVE_TOPIC) >= 1), 60.0, 0.05)
             spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
             # the recorder's subscriptions matched the controller's publishers: the run's
             # first status and command are not lost to DDS matching
-            from_controller = [t for t in ("/controller/status", SERVOVALVE_TOPIC)
-                               if t in topics]
+            from_controller = [t for t in (STATUS_TOPIC, SERVOVALVE_TOPIC)
+                               if t in recorded_topics]
             spin_until(executor, lambda: recorder_matched(recorder, from_controller)
                        or not procs["controller"].running(), 30.0, 0.05)
             procs["can_bridge"] = NodeProcess(
@@ -301,7 +306,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             # subscriptions are matched to them, so that the bag holds the first sample
             problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
             from_bridge = [t for t in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, "/clock")
-                           if t in topics and (lockstep or t != "/clock")]
+                           if t in recorded_topics and (lockstep or t != "/clock")]
             if not problem and not spin_until(
                     executor, lambda: recorder_matched(recorder, from_bridge)
                     or not procs["can_bridge"].running(), 30.0, 0.05):

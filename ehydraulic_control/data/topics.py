@@ -1,0 +1,13 @@
+"""The topic contract: the names every node, the recorder and the analysis share."""
+
+from __future__ import annotations
+
+__all__ = ["JOINT_STATES_TOPIC", "PARAMETER_EVENTS_TOPIC", "PRESSURES_TOPIC",
+           "SERVOVALVE_TOPIC", "SETPOINT_TOPIC", "STATUS_TOPIC"]
+
+JOINT_STATES_TOPIC = "/ehydraulic/joint_states"  # x_p [m] (and v_p, when measured)
+PRESSURES_TOPIC = "/ehydraulic/pressures"  # p_b, p_t (and p_S, p_R) [Pa]
+SERVOVALVE_TOPIC = "/ehydraulic/servovalve_current"  # i_v [A], the command
+STATUS_TOPIC = "/controller/status"  # every cycle's x_d, x_p, i_v, F_p … and the state
+SETPOINT_TOPIC = "/controller/setpoint"  # an external position set-point [m]
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
