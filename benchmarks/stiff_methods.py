@@ -261,6 +261,30 @@ def runner_seconds(kernel, step: float, rig, duration: float = 1.0) -> float:
     return best
 
 
+def compiled_loop_seconds(rig, duration: float = 2.0) -> float:
+    """Wall time [s] per rig-second of one run in the batch's compiled loop (the law's
+    kernels and the plant's RK4 at 100 µs, no Python per step), one thread, best of 5."""
+    import numba
+
+    from ehydraulic_sim.batch import run_batch
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    gains = [cascade_gains(250.0, rig.m_p)]
+    try:
+        run_batch("io_linearizing", rig, TanhStep(), duration=0.1, control_rate=1000.0,
+                  cascade=gains)
+        best = math.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            run_batch("io_linearizing", rig, TanhStep(), duration=duration,
+                      control_rate=1000.0, cascade=gains, keep_traces=True)
+            best = min(best, time.perf_counter() - t0)
+    finally:
+        numba.set_num_threads(threads)
+    return best / duration
+
+
 def closed_loop_error(kernel, step: float, exact: np.ndarray, rig) -> float:
     """max |x_p − x_p,Radau| of the runner's loop with the plant stepped by ``kernel``."""
     import ehydraulic_sim.simulator as simulator
@@ -309,6 +333,8 @@ def main() -> None:
         runner_seconds(core.integrate_hold, short, rig) * 1e3, 2)
     out["frozen plant (the runner's floor)"] = {
         "runner_ms_per_rig_s": round(runner_seconds(frozen, short, rig) * 1e3, 2)}
+    out["compiled loop (run_batch, N = 1, one thread)"] = {
+        "ms_per_rig_s": round(compiled_loop_seconds(rig) * 1e3, 2)}
     print(json.dumps(out, indent=1))
 
 
