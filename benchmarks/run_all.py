@@ -31,6 +31,7 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
     return {
         "integrator": ["integrator.py"],
         "batch": ["batch.py"],
+        "regime": ["regime.py"],
         "latency": ["latency.py", "--seconds", "5" if quick else "60"],
         "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
         "sample_rate": ["sample_rate.py"],

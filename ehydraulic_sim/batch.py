@@ -21,7 +21,9 @@ from numba import njit, prange
 from ehydraulic_control.core.integrator import (
     DEFAULT_MAX_STEP,
     PlantOptions,
-    integrate_hold,
+    advance_hold,
+    check_integrator,
+    regime_step_for,
     substeps_for,
     supply_pressure,
 )
@@ -64,7 +66,7 @@ N_METRICS = 6  # max|e|, sum e², saturated samples, overshoot, final |e|, finit
 @njit(cache=True)
 def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray,
              plant: np.ndarray, state0: np.ndarray, ref: np.ndarray, dt: float, n_sub: int,
-             g_min: float, numerical: bool, tau: float, trace: np.ndarray,
+             long_step: float, g_min: float, numerical: bool, tau: float, trace: np.ndarray,
              keep: bool, metrics: np.ndarray) -> None:
     n = ref.shape[0]
     y = state0.copy()
@@ -138,7 +140,7 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
             saturated += 1
         if k == n - 1:
             break
-        y = integrate_hold(y, t, i_v, F_L, dt, n_sub, true, plant)
+        y = advance_hold(y, t, i_v, F_L, dt, n_sub, long_step, true, plant)
     metrics[0] = max_e if finite else math.nan
     metrics[1] = sum_e2 if finite else math.nan
     metrics[2] = saturated
@@ -150,11 +152,11 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
 @njit(parallel=True, cache=True)
 def _run_all(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray,
              plant: np.ndarray, state0: np.ndarray, ref: np.ndarray, dt: float,
-             n_sub: np.ndarray, g_min: float, numerical: bool, tau: float,
-             traces: np.ndarray, keep: bool, metrics: np.ndarray) -> None:
+             n_sub: np.ndarray, long_step: np.ndarray, g_min: float, numerical: bool,
+             tau: float, traces: np.ndarray, keep: bool, metrics: np.ndarray) -> None:
     for j in prange(gains.shape[0]):
         _run_one(code, gains[j], nominal, true[j], plant[j], state0[j], ref, dt, n_sub[j],
-                 g_min, numerical, tau, traces[j], keep, metrics[j])
+                 long_step[j], g_min, numerical, tau, traces[j], keep, metrics[j])
 
 
 @dataclass
@@ -199,12 +201,14 @@ def run_batch(structure: str, nominal: RigParameters,
               pid: Sequence[PIDGains] | None = None,
               options: PlantOptions | Sequence[PlantOptions] | None = None,
               x0: float = 0.0, derivative: str = "analytic", cutoff_hz: float = 200.0,
-              max_step: float = DEFAULT_MAX_STEP, keep_traces: bool = False) -> BatchResult:
+              max_step: float = DEFAULT_MAX_STEP, integrator: str = "rk4",
+              keep_traces: bool = False) -> BatchResult:
     """Simulate one run per gain set (``cascade`` or ``pid``) on ``nominal`` + ``options``.
 
     ``options`` is one :class:`PlantOptions` for all runs or one per run (the
     true rig of each run follows its mismatch factors); the laws use
     ``nominal``. Runs start at rest at ``x0`` in static equilibrium.
+    ``integrator`` as in the offline runner (``rk4`` or ``regime``).
     """
     if structure not in BATCH_STRUCTURES:
         raise GainError(f"structure = {structure!r} must be one of {tuple(BATCH_STRUCTURES)}")
@@ -214,6 +218,7 @@ def run_batch(structure: str, nominal: RigParameters,
         raise ValueError(f"duration = {duration!r} s must be positive")
     if not (math.isfinite(control_rate) and control_rate > 0.0):
         raise ValueError(f"control_rate = {control_rate!r} Hz must be positive")
+    check_integrator(integrator, max_step)
     gains = _gain_rows(structure, nominal, cascade, pid, 1.0 / control_rate)
     n_runs = gains.shape[0]
     if options is None or isinstance(options, PlantOptions):
@@ -226,24 +231,26 @@ def run_batch(structure: str, nominal: RigParameters,
     n = round(duration * control_rate) + 1
     t = np.arange(n) * dt
     ref = np.array([tuple(reference(tk)) for tk in t], dtype=float)
-    cache: dict[PlantOptions, tuple[np.ndarray, np.ndarray, int]] = {}
+    cache: dict[PlantOptions, tuple[np.ndarray, np.ndarray, int, float]] = {}
     true = np.empty((n_runs, len(nominal.vector())))
     plant = np.empty((n_runs, len(PlantOptions().vector())))
     state0 = np.empty((n_runs, 6))
     n_sub = np.empty(n_runs, dtype=np.int64)
+    long_step = np.zeros(n_runs)  # 0: RK4 at the short step
     for j, opt in enumerate(per_run):
         if opt not in cache:
             rig = make_true_rig(nominal, opt)
             p_b, p_t, i_eq = static_equilibrium(rig)
             cache[opt] = (rig.vector(), np.array([x0, 0.0, p_b, p_t, i_eq, 0.0]),
-                          substeps_for(dt, rig, opt, max_step))
-        true[j], state0[j], n_sub[j] = cache[opt]
+                          substeps_for(dt, rig, opt, max_step),
+                          regime_step_for(dt, rig, opt) if integrator == "regime" else 0.0)
+        true[j], state0[j], n_sub[j], long_step[j] = cache[opt]
         plant[j] = opt.vector()
     traces = np.zeros((n_runs, n if keep_traces else 1))
     metrics = np.zeros((n_runs, N_METRICS))
     tau = 1.0 / (2.0 * math.pi * cutoff_hz)
     _run_all(BATCH_STRUCTURES[structure], gains, nominal.vector(), true, plant, state0, ref,
-             dt, n_sub, g_floor(nominal), derivative == "numerical", tau, traces,
+             dt, n_sub, long_step, g_floor(nominal), derivative == "numerical", tau, traces,
              keep_traces, metrics)
     stable = metrics[:, 5] > 0.5
     rms = np.sqrt(metrics[:, 1] / n)

@@ -76,7 +76,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                     plant_rig: RigParameters, *, duration: float, control_rate: float,
                     x0: float = 0.0, options: PlantOptions | None = None,
                     sensor_options: SensorOptions | None = None,
-                    max_step: float = DEFAULT_MAX_STEP,
+                    max_step: float = DEFAULT_MAX_STEP, integrator: str = "rk4",
                     command_delay: int = 0,
                     velocity_estimator: VelocityEstimator | None = None
                     ) -> SimulationResult:
@@ -90,7 +90,9 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     CANopen RPDO, applied at the next SYNC: 1); the valve holds 0 A before.
     ``velocity_estimator``: None, the law sees the measured velocity; else
     it sees this estimate from the position and pressure readings, as the
-    controller node computes it when no velocity is measured.
+    controller node computes it when no velocity is measured. ``integrator``:
+    ``rk4`` (RK4 at ``max_step``) or ``regime`` (longer steps out of the friction's
+    stiff band, :func:`~ehydraulic_control.core.integrator.integrate_hold_by_regime`).
     """
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration = {duration!r} s must be positive")
@@ -102,7 +104,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     if abs(law.dt - dt) > 1e-12 * dt:
         raise ValueError(f"law period {law.dt} s differs from 1/control_rate = {dt} s")
     sim = PlantSimulator(plant_rig, dt, options=options, sensor_options=sensor_options,
-                         initial_position=x0, max_step=max_step)
+                         initial_position=x0, max_step=max_step, integrator=integrator)
     n = round(duration * control_rate) + 1
     rig_vec = sim.rig.vector()
     rows = np.empty((n, 13))

@@ -13,7 +13,10 @@ import numpy as np
 from ehydraulic_control.core.integrator import (
     DEFAULT_MAX_STEP,
     PlantOptions,
+    check_integrator,
     integrate_hold,
+    integrate_hold_by_regime,
+    regime_step_for,
     substeps_for,
     supply_pressure,
     true_rig,
@@ -49,9 +52,10 @@ class PlantSimulator:
                  sensor_options: SensorOptions | None = None,
                  initial_position: float = 0.0, command_limit: float | None = None,
                  command_policy: str = "hold_last",
-                 max_step: float = DEFAULT_MAX_STEP) -> None:
+                 max_step: float = DEFAULT_MAX_STEP, integrator: str = "rk4") -> None:
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt = {dt!r} s must be positive")
+        check_integrator(integrator, max_step)
         if command_policy not in COMMAND_POLICIES:
             raise ValueError(f"command_policy = {command_policy!r} must be one of "
                              f"{COMMAND_POLICIES}")
@@ -63,6 +67,7 @@ class PlantSimulator:
         self.command_limit = 2.0 * nominal.i_rated if command_limit is None else command_limit
         self.command_policy = command_policy
         self.max_step = max_step
+        self.integrator = integrator
         self.initial_position = float(initial_position)
         self._rig_vector = self.rig.vector()
         self.set_options(self.options)
@@ -75,6 +80,9 @@ class PlantSimulator:
         self._rig_vector = self.rig.vector()
         self._plant_vector = options.vector()
         self.n_sub = substeps_for(self.dt, self.rig, options, self.max_step)
+        # the regime integrator's long step; 0: RK4 at the short step throughout
+        self.long_step = (regime_step_for(self.dt, self.rig, options)
+                          if self.integrator == "regime" else 0.0)
 
     def reset(self) -> None:
         """Back to rest at the initial position, pressures in static equilibrium."""
@@ -116,6 +124,12 @@ class PlantSimulator:
     def step(self, i_v: float) -> None:
         """Hold ``i_v`` [A] (already screened) for one period and advance to t_(k+1)."""
         self.last_command = float(i_v)
-        self.state = integrate_hold(self.state, self.time, self.last_command, self.rig.F_L,
-                                    self.dt, self.n_sub, self._rig_vector, self._plant_vector)
+        if self.long_step > 0.0:
+            self.state = integrate_hold_by_regime(
+                self.state, self.time, self.last_command, self.rig.F_L, self.dt, self.n_sub,
+                self.long_step, self._rig_vector, self._plant_vector)
+        else:
+            self.state = integrate_hold(self.state, self.time, self.last_command,
+                                        self.rig.F_L, self.dt, self.n_sub, self._rig_vector,
+                                        self._plant_vector)
         self.step_index += 1

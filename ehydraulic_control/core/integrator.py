@@ -12,6 +12,9 @@ loss, a stuck spool, end stops at ±stroke and a pressure floor.
 Fixed-step classical Runge-Kutta (RK4), compiled with numba, over each
 zero-order-hold interval; the step stays below half of 2.78/|λ| of the
 stiffest mode (the friction slope near v = 0, docs/design.md, Physics).
+The ``regime`` integrator takes the same RK4 steps, longer (by the accuracy
+on the hydraulic mode and the valve) while |v| stays outside the friction's
+stiff band, the short step inside it, shorter still at end-stop contact.
 """
 
 from __future__ import annotations
@@ -23,30 +26,51 @@ import numpy as np
 from numba import njit
 
 from ehydraulic_control.core.model import (
+    A_B,
+    A_T,
+    BETA_E,
     M_P,
     P_R,
     P_S,
     STROKE,
+    V_EPS,
     acceleration,
+    chamber_volumes,
     pressure_derivatives,
 )
 from ehydraulic_control.core.rig import RigParameters
 
 __all__ = [
     "DEFAULT_MAX_STEP",
+    "INTEGRATORS",
+    "REGIME_MAX_STEP",
     "PlantOptionError",
     "PlantOptions",
+    "advance_hold",
+    "check_integrator",
+    "hydraulic_frequency",
     "integrate_hold",
+    "integrate_hold_by_regime",
     "max_stable_step",
     "plant_rhs",
+    "regime_step_for",
     "start_state",
     "substeps_for",
     "supply_pressure",
     "true_rig",
 ]
 
-#: Default upper bound on the RK4 step [s] (accuracy figures in benchmarks/).
+#: Default upper bound on the RK4 step [s] (accuracy figures in benchmarks/), and the
+#: largest accepted: at 250 µs the friction's stiff mode costs 237 µm (docs/results.md).
 DEFAULT_MAX_STEP = 1.0e-4
+#: The plant's integrators: RK4 at the short step everywhere (the reference), or by regime.
+INTEGRATORS = ("rk4", "regime")
+#: The regime integrator's longest step [s], and its bound on the hydraulic mode and the
+#: valve: ω h ≤ 0.42 (250 µs at the default rig's 267 Hz, where it holds 199 nm).
+REGIME_MAX_STEP = 2.5e-4
+REGIME_OMEGA_H = 0.42
+#: outside this many v_ε the friction's slope is at most ≈ F_s/v_ε · 0.01 + σ: not stiff
+REGIME_OUTSIDE = 3.0
 
 N_STATE = 6
 
@@ -224,6 +248,31 @@ def start_state(state: np.ndarray, i_v: float, plant: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _rk4_step(y: np.ndarray, ts: float, h: float, i_v: float, F_L: float,
+              rig_vec: np.ndarray, plant: np.ndarray, k1: np.ndarray, k2: np.ndarray,
+              k3: np.ndarray, k4: np.ndarray, tmp: np.ndarray) -> None:
+    """One RK4 step of ``h`` from ``y`` in place, ``k1`` the rhs at (ts, y) already;
+    then the pressure floor."""
+    n = y.shape[0]
+    for j in range(n):
+        tmp[j] = y[j] + 0.5 * h * k1[j]
+    plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k2)
+    for j in range(n):
+        tmp[j] = y[j] + 0.5 * h * k2[j]
+    plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k3)
+    for j in range(n):
+        tmp[j] = y[j] + h * k3[j]
+    plant_rhs(ts + h, tmp, i_v, F_L, rig_vec, plant, k4)
+    for j in range(n):
+        y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    floor = plant[P_FLOOR]
+    if y[2] < floor:
+        y[2] = floor
+    if y[3] < floor:
+        y[3] = floor
+
+
+@njit(cache=True)
 def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
                    n_sub: int, rig_vec: np.ndarray, plant: np.ndarray) -> np.ndarray:
     """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps."""
@@ -235,26 +284,75 @@ def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: floa
     k4 = np.empty(n)
     tmp = np.empty(n)
     h = dt / n_sub
-    floor = plant[P_FLOOR]
     for step in range(n_sub):
         ts = t + step * h
         plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
-        for j in range(n):
-            tmp[j] = y[j] + 0.5 * h * k1[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k2)
-        for j in range(n):
-            tmp[j] = y[j] + 0.5 * h * k2[j]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k3)
-        for j in range(n):
-            tmp[j] = y[j] + h * k3[j]
-        plant_rhs(ts + h, tmp, i_v, F_L, rig_vec, plant, k4)
-        for j in range(n):
-            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        if y[2] < floor:
-            y[2] = floor
-        if y[3] < floor:
-            y[3] = floor
+        _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
     return y
+
+
+@njit(cache=True)
+def hydraulic_frequency(x_p: float, rig_vec: np.ndarray) -> float:
+    """The oil column's natural frequency at x_p [rad/s]:
+    ω_h² = β_e (A_b²/V_b + A_t²/V_t)/m_p, the volumes of Eqs. (1), (2)."""
+    V_b, V_t = chamber_volumes(x_p, rig_vec)
+    return math.sqrt(rig_vec[BETA_E] * (rig_vec[A_B] ** 2 / V_b + rig_vec[A_T] ** 2 / V_t)
+                     / rig_vec[M_P])
+
+
+@njit(cache=True)
+def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float,
+                             dt: float, n_sub: int, long_step: float, rig_vec: np.ndarray,
+                             plant: np.ndarray) -> np.ndarray:
+    """Advance ``state`` by ``dt`` [s] in RK4 steps of ``long_step`` (and ω_h h ≤
+    ``REGIME_OMEGA_H`` at the step's position) while |v| stays above ``REGIME_OUTSIDE``
+    v_ε over the step, else of ``dt / n_sub``; in end-stop contact, or reaching it
+    within the step, a quarter of that.
+
+    How far v can move within a step h is bounded from the step's start by
+    h |v̇| + h²/2 |Ḟ_p|/m_p (Eq. (9) with the force's rate from (1), (2)): the long step
+    is taken only when that keeps |v| out of the band where the friction is stiff.
+    """
+    n = state.shape[0]
+    y = start_state(state, i_v, plant)
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    tmp = np.empty(n)
+    short = dt / n_sub
+    band = REGIME_OUTSIDE * rig_vec[V_EPS]
+    m = rig_vec[M_P]
+    elapsed = 0.0
+    while dt - elapsed > 1e-9 * dt:
+        ts = t + elapsed
+        plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
+        left = dt - elapsed
+        x = min(max(y[0], -rig_vec[STROKE]), rig_vec[STROKE])
+        h = min(long_step, REGIME_OMEGA_H / hydraulic_frequency(x, rig_vec), left)
+        jerk = abs(rig_vec[A_B] * k1[2] - rig_vec[A_T] * k1[3]) / m
+        if abs(y[0]) + h * abs(y[1]) > rig_vec[STROKE]:
+            # in contact, or reaching it within the step: the contact force's kink
+            # costs first order in the step that holds it; a quarter of the short step
+            h = min(0.25 * short, left)
+        elif abs(y[1]) - h * abs(k1[1]) - 0.5 * h * h * jerk < band:
+            h = min(short, left)
+        if left - h < 0.125 * short:  # no sliver at the period's end
+            h = left
+        _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
+        elapsed += h
+    return y
+
+
+@njit(cache=True)
+def advance_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
+                 n_sub: int, long_step: float, rig_vec: np.ndarray,
+                 plant: np.ndarray) -> np.ndarray:
+    """The plant over one hold: RK4 (``long_step`` ≤ the short step) or by regime."""
+    if long_step * n_sub > dt * (1.0 + 1e-9):
+        return integrate_hold_by_regime(state, t, i_v, F_L, dt, n_sub, long_step,
+                                        rig_vec, plant)
+    return integrate_hold(state, t, i_v, F_L, dt, n_sub, rig_vec, plant)
 
 
 def max_stable_step(rig: RigParameters, options: PlantOptions | None = None) -> float:
@@ -276,3 +374,27 @@ def substeps_for(dt: float, rig: RigParameters, options: PlantOptions | None = N
     """RK4 sub-steps per control period ``dt`` [s]: within ``max_step`` and stable."""
     h = min(max_step, 0.5 * max_stable_step(rig, options))
     return max(1, math.ceil(dt / h - 1e-9))
+
+
+def regime_step_for(dt: float, rig: RigParameters, options: PlantOptions | None = None,
+                    regime_step: float = REGIME_MAX_STEP) -> float:
+    """The regime integrator's long step [s] within the period ``dt``: ``regime_step``,
+    held to ω h ≤ ``REGIME_OMEGA_H`` on the valve's lag (the kernel holds it on the
+    hydraulic mode at each step's position, :func:`hydraulic_frequency`)."""
+    h = min(regime_step, dt)
+    if options is not None and options.valve_bandwidth_hz > 0.0:
+        h = min(h, REGIME_OMEGA_H / (2.0 * math.pi * options.valve_bandwidth_hz))
+    return h
+
+
+def check_integrator(integrator: str, max_step: float) -> None:
+    """Refuse an unknown integrator or a short step above the accuracy bound (ValueError)."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator = {integrator!r} must be one of {', '.join(INTEGRATORS)}")
+    if isinstance(max_step, bool) or not isinstance(max_step, (int, float)) \
+            or not math.isfinite(max_step) or max_step <= 0.0:
+        raise ValueError(f"max_step = {max_step!r} s must be a positive number")
+    if max_step > DEFAULT_MAX_STEP * (1.0 + 1e-12):
+        raise ValueError(f"max_step = {max_step:g} s is above the accuracy bound "
+                         f"{DEFAULT_MAX_STEP:g} s: the friction's stiff mode near v = 0 "
+                         f"then costs far more than 1 µm (docs/results.md)")
