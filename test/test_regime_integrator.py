@@ -1,4 +1,4 @@
-"""The plant's ``regime`` integrator: RK4 steps longer out of the friction's stiff band.
+"""The plant's ``regime`` integrator: longer steps where the friction's regime allows.
 
 Against scipy's Radau (rtol 1e-10) on the same commands, replayed hold by hold (an
 open-loop replay: the integrators are compared, not a loop's sensitivity to them), on
@@ -40,13 +40,13 @@ DT = 1e-3
 
 
 def _replay(kind: str, commands: np.ndarray, rig, options: PlantOptions) -> np.ndarray:
-    """x_p at every sample with ``commands`` held in turn, from rest at 0."""
+    """[x_p, v_p, p_b, p_t] at every sample with ``commands`` held in turn, from rest."""
     rv, pv = rig.vector(), options.vector()
     p_b, p_t, i_eq = static_equilibrium(rig)
     y = np.array([0.0, 0.0, p_b, p_t, i_eq, 0.0])
     n_sub, long_step = substeps_for(DT, rig, options), regime_step_for(DT, rig, options)
     out = np.empty(6)
-    xs = [y[0]]
+    xs = [y[:4].copy()]
     for k, i_v in enumerate(commands):
         t = k * DT
         if kind == "radau":
@@ -63,7 +63,7 @@ def _replay(kind: str, commands: np.ndarray, rig, options: PlantOptions) -> np.n
             y = integrate_hold(y, t, i_v, rig.F_L, DT, n_sub, rv, pv)
         else:
             y = integrate_hold_by_regime(y, t, i_v, rig.F_L, DT, n_sub, long_step, rv, pv)
-        xs.append(y[0])
+        xs.append(y[:4].copy())
     return np.array(xs)
 
 
@@ -89,10 +89,27 @@ def test_regime_against_radau_on_random_realistic_rigs(case):
     if case == 3:
         assert np.max(np.abs(exact)) > rig.stroke  # contact
     regime = _replay("regime", commands, rig, options)
-    # measured 38-218 nm (RK4 at 100 µs: 0.8-1100 nm, the most in contact)
-    assert np.max(np.abs(regime - exact)) <= 1e-6
+    # measured 59-385 nm (RK4 at 100 µs: 1-680 nm, the most in contact)
+    assert np.max(np.abs(regime[:, 0] - exact[:, 0])) <= 1e-6
     # and it took long steps: not RK4's trace
-    assert np.max(np.abs(regime - _replay("rk4", commands, rig, options))) > 1e-10
+    assert np.max(np.abs(regime[:, 0] - _replay("rk4", commands, rig, options)[:, 0])) > 1e-10
+
+
+def test_the_exponential_step_at_rest_against_radau():
+    """Deep in the friction's stiff band (|v| ≤ 0.29 mm/s = 0.29 v_ε): the exponential RK4
+    steps. Velocity and pressures are compared too, where the position hardly moves."""
+    _, _, i_eq = static_equilibrium(NOMINAL)
+    k = np.arange(300)
+    commands = i_eq + 5e-6 * np.sin(2 * np.pi * 5.0 * k * DT)
+    options = PlantOptions()
+    exact = _replay("radau", commands, NOMINAL, options)
+    assert np.max(np.abs(exact[:, 1])) < 0.3 * NOMINAL.v_eps  # at rest throughout
+    error = np.max(np.abs(_replay("regime", commands, NOMINAL, options) - exact), axis=0)
+    # measured 0.19 nm, 3.5e-8 m/s, 1.9 Pa (a wrong weight of the scheme: 0.9 mm/s, 1.3 kPa)
+    assert error[0] <= 2e-9 and error[1] <= 3e-7 and max(error[2:]) <= 20.0, error
+    rk4 = _replay("rk4", commands, NOMINAL, options)
+    assert np.max(np.abs(rk4[:, 2] - exact[:, 2])) < 1e-3  # RK4 at 100 µs, 3e-6 Pa
+    assert error[2] > 1e-2  # the exponential steps ran, not RK4's
 
 
 @pytest.mark.parametrize("structure", ["io_linearizing", "pid"])

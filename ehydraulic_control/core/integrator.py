@@ -12,9 +12,11 @@ loss, a stuck spool, end stops at ±stroke and a pressure floor.
 Fixed-step classical Runge-Kutta (RK4), compiled with numba, over each
 zero-order-hold interval; the step stays below half of 2.78/|λ| of the
 stiffest mode (the friction slope near v = 0, docs/design.md, Physics).
-The ``regime`` integrator takes the same RK4 steps, longer (by the accuracy
-on the hydraulic mode and the valve) while |v| stays outside the friction's
-stiff band, the short step inside it, shorter still at end-stop contact.
+The ``regime`` integrator takes longer steps (by the accuracy on the hydraulic
+mode and the valve) where the friction's regime allows: RK4 while |v| stays
+outside the friction's stiff band, the exponential RK4 (the slope integrated
+exactly) while the piston rests deep inside it; the short RK4 step where v
+crosses the band, shorter still at end-stop contact.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from ehydraulic_control.core.model import (
     V_EPS,
     acceleration,
     chamber_volumes,
+    friction_slope,
     pressure_derivatives,
 )
 from ehydraulic_control.core.rig import RigParameters
@@ -71,6 +74,8 @@ REGIME_MAX_STEP = 2.5e-4
 REGIME_OMEGA_H = 0.42
 #: outside this many v_ε the friction's slope is at most ≈ F_s/v_ε · 0.01 + σ: not stiff
 REGIME_OUTSIDE = 3.0
+#: inside this many v_ε (at rest) the slope is within 9 % of its value at v = 0
+REGIME_INSIDE = 0.3
 
 N_STATE = 6
 
@@ -301,17 +306,60 @@ def hydraulic_frequency(x_p: float, rig_vec: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def _etd_rk4_step(y: np.ndarray, ts: float, h: float, lam: float, i_v: float, F_L: float,
+                  rig_vec: np.ndarray, plant: np.ndarray, k1: np.ndarray, ka: np.ndarray,
+                  kb: np.ndarray, kc: np.ndarray, a: np.ndarray, b: np.ndarray,
+                  c: np.ndarray) -> None:
+    """One exponential RK4 step (Cox and Matthews 2002, ETDRK4) of ``h`` in place: the
+    friction's slope at rest, v̇ ≈ −lam v, integrated exactly, the rest of v̇ and the
+    other states by the scheme's stages; ``k1`` the rhs at (ts, y), lam h ≥ 1."""
+    n = y.shape[0]
+    z = -lam * h
+    E, E2 = math.exp(z), math.exp(0.5 * z)
+    Q = (E2 - 1.0) / -lam
+    z3 = z * z * z
+    f1 = h * (-4.0 - z + E * (4.0 - 3.0 * z + z * z)) / z3
+    f2 = h * (2.0 + z + E * (z - 2.0)) / z3
+    f3 = h * (-4.0 - 3.0 * z - z * z + E * (4.0 - z)) / z3
+    N0 = k1[1] + lam * y[1]  # v̇ without its linear part
+    for j in range(n):
+        a[j] = y[j] + 0.5 * h * k1[j]
+    a[1] = E2 * y[1] + Q * N0
+    plant_rhs(ts + 0.5 * h, a, i_v, F_L, rig_vec, plant, ka)
+    Na = ka[1] + lam * a[1]
+    for j in range(n):
+        b[j] = y[j] + 0.5 * h * ka[j]
+    b[1] = E2 * y[1] + Q * Na
+    plant_rhs(ts + 0.5 * h, b, i_v, F_L, rig_vec, plant, kb)
+    Nb = kb[1] + lam * b[1]
+    for j in range(n):
+        c[j] = a[j] + 0.5 * h * (2.0 * kb[j] - k1[j])
+    c[1] = E2 * a[1] + Q * (2.0 * Nb - N0)
+    plant_rhs(ts + h, c, i_v, F_L, rig_vec, plant, kc)
+    Nc = kc[1] + lam * c[1]
+    v_new = E * y[1] + f1 * N0 + 2.0 * f2 * (Na + Nb) + f3 * Nc
+    for j in range(n):
+        y[j] += h / 6.0 * (k1[j] + 2.0 * ka[j] + 2.0 * kb[j] + kc[j])
+    y[1] = v_new
+    floor = plant[P_FLOOR]
+    if y[2] < floor:
+        y[2] = floor
+    if y[3] < floor:
+        y[3] = floor
+
+
+@njit(cache=True)
 def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float,
                              dt: float, n_sub: int, long_step: float, rig_vec: np.ndarray,
                              plant: np.ndarray) -> np.ndarray:
-    """Advance ``state`` by ``dt`` [s] in RK4 steps of ``long_step`` (and ω_h h ≤
-    ``REGIME_OMEGA_H`` at the step's position) while |v| stays above ``REGIME_OUTSIDE``
-    v_ε over the step, else of ``dt / n_sub``; in end-stop contact, or reaching it
-    within the step, a quarter of that.
+    """Advance ``state`` by ``dt`` [s] in steps of ``long_step`` (and ω_h h ≤
+    ``REGIME_OMEGA_H`` at the step's position) where the friction's regime allows:
+    RK4 while |v| stays above ``REGIME_OUTSIDE`` v_ε over the step, the exponential
+    RK4 at rest while |v| stays below ``REGIME_INSIDE`` v_ε; else RK4 at ``dt / n_sub``,
+    and a quarter of that in end-stop contact or when the step would reach it.
 
     How far v can move within a step h is bounded from the step's start by
-    h |v̇| + h²/2 |Ḟ_p|/m_p (Eq. (9) with the force's rate from (1), (2)): the long step
-    is taken only when that keeps |v| out of the band where the friction is stiff.
+    h |v̇| + h²/2 |Ḟ_p|/m_p (Eq. (9) with the force's rate from (1), (2)).
     """
     n = state.shape[0]
     y = start_state(state, i_v, plant)
@@ -320,8 +368,11 @@ def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float
     k3 = np.empty(n)
     k4 = np.empty(n)
     tmp = np.empty(n)
+    a = np.empty(n)
+    b = np.empty(n)
     short = dt / n_sub
-    band = REGIME_OUTSIDE * rig_vec[V_EPS]
+    outside = REGIME_OUTSIDE * rig_vec[V_EPS]
+    inside = REGIME_INSIDE * rig_vec[V_EPS]
     m = rig_vec[M_P]
     elapsed = 0.0
     while dt - elapsed > 1e-9 * dt:
@@ -330,16 +381,27 @@ def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float
         left = dt - elapsed
         x = min(max(y[0], -rig_vec[STROKE]), rig_vec[STROKE])
         h = min(long_step, REGIME_OMEGA_H / hydraulic_frequency(x, rig_vec), left)
-        jerk = abs(rig_vec[A_B] * k1[2] - rig_vec[A_T] * k1[3]) / m
+        reach = h * abs(k1[1]) + 0.5 * h * h * abs(rig_vec[A_B] * k1[2]
+                                                    - rig_vec[A_T] * k1[3]) / m
+        lam = 0.0
         if abs(y[0]) + h * abs(y[1]) > rig_vec[STROKE]:
             # in contact, or reaching it within the step: the contact force's kink
             # costs first order in the step that holds it; a quarter of the short step
             h = min(0.25 * short, left)
-        elif abs(y[1]) - h * abs(k1[1]) - 0.5 * h * h * jerk < band:
+        elif abs(y[1]) + reach < inside:
+            lam = friction_slope(y[1], rig_vec) / m
+            if lam * h < 1.0:  # not stiff here: no need, and the weights would cancel
+                lam = 0.0
+                h = min(short, left)
+        elif abs(y[1]) - reach < outside:
             h = min(short, left)
         if left - h < 0.125 * short:  # no sliver at the period's end
             h = left
-        _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
+        if lam > 0.0:
+            _etd_rk4_step(y, ts, h, lam, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp, a,
+                          b)
+        else:
+            _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
         elapsed += h
     return y
 
