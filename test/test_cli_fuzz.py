@@ -56,7 +56,8 @@ VOCABULARY = {
     "montecarlo": ["--structure", "pid", "cascade", "--pole", "--pid-p", "--pid-dp",
                    "--cases", "10", "0", "2000000", "--seed", "--reference", "sine",
                    "--duration", "--rate", "--workers", "65", "--scheduler",
-                   "tcp://127.0.0.1:1", "nowhere", "--json", "--out", *NUMBERS],
+                   "tcp://127.0.0.1:1", "nowhere", "--json", "--out", "--integrator",
+                   "regime", "euler", *NUMBERS],
     "param": ["list", "get", "set", "/controller", "controller", "k_p", "0.5", "[1, a]",
               "{a: 1}", "true", "--domain", "500", "--timeout", *NUMBERS],
 }

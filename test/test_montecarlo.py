@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from ehydraulic_control.core.law_registry import default_pid_gains
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_control.tools.montecarlo import MISMATCH, draw, montecarlo, run_chunk
@@ -45,3 +47,17 @@ def test_a_diverging_case_is_a_row_not_an_exception():
     rows = run_chunk("io_linearizing", RIG, fast, 1, range(0, 2), "tanh_step", 0.3, 1000.0)
     assert rows.shape == (2, 5)
     assert (rows[:, 2] > 90.0).all() and (rows[:, 0] > 1.0).all()  # % railed, mm
+
+
+def test_the_regime_integrator_gives_the_same_table_to_its_accuracy():
+    """The PID: near-IO rings through most drawn valves at 1 kHz, and a ringing loop's
+    trace follows the smallest difference (docs/results.md, the regime integrator)."""
+    pid = default_pid_gains(RIG)
+    runs = {name: montecarlo("pid", RIG, pid, cases=4, seed=7, duration=0.2,
+                             workers=1, integrator=name) for name in ("rk4", "regime")}
+    rk4, regime = (runs[name].metrics for name in ("rk4", "regime"))
+    assert not np.array_equal(rk4, regime)  # the option reached the batch
+    # max |e| and RMS [mm] within 10 nm of RK4's (measured 0.24 nm and 0.02 nm)
+    np.testing.assert_allclose(regime[:, :2], rk4[:, :2], rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="integrator = 'euler' must be one of rk4, regime"):
+        montecarlo("io_linearizing", RIG, GAINS, cases=1, workers=1, integrator="euler")

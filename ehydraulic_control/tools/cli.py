@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ehydraulic_control.core.integrator import INTEGRATORS
 from ehydraulic_control.core.law_registry import (
     POSITION_STRUCTURES,
     default_pid_gains,
@@ -625,7 +626,8 @@ def _cmd_montecarlo(args: argparse.Namespace) -> int:
         _check_scheduler(args)
     result = montecarlo(args.structure, rig, gains, cases=args.cases, seed=args.seed,
                         reference=args.reference, duration=args.duration, rate=args.rate,
-                        workers=args.workers, scheduler=args.scheduler)
+                        workers=args.workers, scheduler=args.scheduler,
+                        integrator=args.integrator)
     table = result.table()
     n_bad = int((~result.stable).sum())
     if args.out:
@@ -861,6 +863,9 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.5,
                     help="[s] per case")
     mc.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
+    mc.add_argument("--integrator", default="rk4", choices=INTEGRATORS,
+                    help="the plant's: rk4 (100 µs steps, the reference) or regime (longer "
+                         "steps where the friction allows, 1.6-1.7x faster; docs/results.md)")
     _add_cluster(mc)
     mc.add_argument("--out", type=Path, help="CSV of every case: its draws and metrics")
     mc.add_argument("--json", action="store_true", help="machine-readable output")

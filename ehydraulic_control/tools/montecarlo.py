@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ehydraulic_control.core.integrator import PlantOptions
+from ehydraulic_control.core.integrator import DEFAULT_MAX_STEP, PlantOptions, check_integrator
 from ehydraulic_control.core.laws import CascadeGains, PIDGains
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import RigParameters
@@ -40,7 +40,7 @@ def draw(seed: int, case: int) -> PlantOptions:
 
 def run_chunk(structure: str, rig: RigParameters, gains: CascadeGains | PIDGains,
               seed: int, cases: range, reference: str, duration: float,
-              rate: float) -> np.ndarray:
+              rate: float, integrator: str = "rk4") -> np.ndarray:
     """The metrics of ``cases`` (rows: METRICS, then 1.0 stable / 0.0 diverged)."""
     from ehydraulic_sim.batch import run_batch
 
@@ -48,7 +48,7 @@ def run_chunk(structure: str, rig: RigParameters, gains: CascadeGains | PIDGains
     kw = {"pid": [gains] * len(options)} if structure == "pid" else \
         {"cascade": [gains] * len(options)}
     r = run_batch(structure, rig, REFERENCES[reference](), duration=duration,
-                  control_rate=rate, options=options, **kw)
+                  control_rate=rate, options=options, integrator=integrator, **kw)
     return np.column_stack([r.max_abs_error * 1e3, r.rms_error * 1e3,
                             r.saturated_share * 100.0, r.overshoot * 100.0,
                             r.stable.astype(float)])
@@ -81,15 +81,17 @@ class MonteCarloResult:
 def montecarlo(structure: str, rig: RigParameters, gains: CascadeGains | PIDGains, *,
                cases: int, seed: int = 1, reference: str = "tanh_step",
                duration: float = 0.5, rate: float = 1000.0, workers: int = 2,
-               scheduler: str | None = None, chunk: int = 64) -> MonteCarloResult:
+               scheduler: str | None = None, chunk: int = 64,
+               integrator: str = "rk4") -> MonteCarloResult:
     """Run ``cases`` random rigs as Dask tasks of ``chunk`` cases each
-    (:func:`tools.cluster.run_tasks`)."""
+    (:func:`tools.cluster.run_tasks`); the plant by ``integrator`` (rk4 or regime)."""
     from ehydraulic_control.tools.cluster import run_tasks
 
     if reference not in REFERENCES:
         raise ValueError(f"reference {reference!r} must be one of {tuple(REFERENCES)}")
+    check_integrator(integrator, DEFAULT_MAX_STEP)
     chunks = [range(a, min(a + chunk, cases)) for a in range(0, cases, chunk)]
     parts, n_workers = run_tasks(run_chunk, [(structure, rig, gains, seed, c, reference,
-                                              duration, rate) for c in chunks],
+                                              duration, rate, integrator) for c in chunks],
                                  workers, scheduler)
     return MonteCarloResult(np.vstack(parts), n_workers)
