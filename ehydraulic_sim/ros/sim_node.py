@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.core.integrator import PlantOptionError, PlantOptions
+from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptionError, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
@@ -59,6 +59,9 @@ class PlantSimNode(Node):
                             low=1.0, high=100000.0, read_only=True)
         self.mode = declare(self, "mode", "realtime", "Time base.", choices=MODES,
                             read_only=True)
+        integrator = declare(self, "integrator", "rk4", "The plant's integrator: rk4 (100 us "
+                             "steps, the reference) or regime (longer steps where the "
+                             "friction allows).", choices=INTEGRATORS, read_only=True)
         self.lockstep_timeout = declare(
             self, "lockstep_timeout_s", 0.5,
             "Lockstep: wall time to wait for the answering command before holding the "
@@ -100,7 +103,8 @@ class PlantSimNode(Node):
         self.sim = PlantSimulator(rig, 1.0 / self.rate, options=self._plant_options(),
                                   sensor_options=self._sensor_options(),
                                   initial_position=initial_position,
-                                  command_limit=command_limit, command_policy=policy)
+                                  command_limit=command_limit, command_policy=policy,
+                                  integrator=integrator)
         self._apply_faults()
 
         self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, 10)

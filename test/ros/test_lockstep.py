@@ -26,8 +26,10 @@ def _record(ros, topic: str, store: dict[int, float], field: str) -> None:
     node.create_subscription(JointState, topic, on_msg, 1000)
 
 
-@pytest.mark.parametrize("structure", ["io_linearizing", "cascade"])
-def test_lockstep_equals_offline_runner(ros, launch, structure):
+@pytest.mark.parametrize(("structure", "integrator"), [("io_linearizing", "rk4"),
+                                                      ("cascade", "rk4"),
+                                                      ("io_linearizing", "regime")])
+def test_lockstep_equals_offline_runner(ros, launch, structure, integrator):
     positions: dict[int, float] = {}
     currents: dict[int, float] = {}
     _record(ros, "/ehydraulic/joint_states", positions, "position")
@@ -41,13 +43,18 @@ def test_lockstep_equals_offline_runner(ros, launch, structure):
     spin_until(executor, lambda: False, 0.5)
     # The simulation starts once the controller and this probe both listen.
     launch("plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p", "lockstep_timeout_s:=2.0",
-           "-p", "lockstep_min_subscribers:=2")
+           "-p", "lockstep_min_subscribers:=2", "-p", f"integrator:={integrator}")
     done = spin_until(executor, lambda: any(ns >= DURATION * 1e9 for ns in currents), 90.0)
     assert done, f"lockstep did not reach {DURATION} s; controller log:\n{ctl.log()}"
 
     rig = default_rig()
     law = make_position_law(structure, rig, 1e-3, cascade=cascade_gains(250.0, rig.m_p))
-    offline = run_closed_loop(law, TanhStep(), rig, duration=DURATION, control_rate=1000.0)
+    offline = run_closed_loop(law, TanhStep(), rig, duration=DURATION, control_rate=1000.0,
+                              integrator=integrator)
+    if integrator != "rk4":  # the node's parameter reached its plant
+        law.reset()
+        rk4 = run_closed_loop(law, TanhStep(), rig, duration=DURATION, control_rate=1000.0)
+        assert np.max(np.abs(rk4.x_p - offline.x_p)) > 1e-12
     stamps = sorted(ns for ns in positions if ns <= DURATION * 1e9)
     assert len(stamps) > 0.9 * DURATION * 1000  # the probe saw nearly every sample
     k = np.array([round(ns / 1e6) for ns in stamps])
