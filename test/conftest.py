@@ -1,8 +1,11 @@
-"""Shared fixtures, and two rules for every run.
+"""Shared fixtures, and three rules for every run.
 
 The tests run the working tree: its root goes first on ``sys.path`` and on
 ``PYTHONPATH`` (so the nodes the tests start import it too), whatever copy
 of the package ``.venv`` holds.
+
+numba's cache is keyed by the sources (``source_cache.py``): an edit never runs
+a kernel compiled from code that is gone.
 
 ``EHYDRAULIC_NO_SKIP=1`` (set by ``.ci/run``) makes a skipped test fail the
 run: CI can run every test, so a skip there hides a broken probe.
@@ -20,6 +23,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 os.environ["PYTHONPATH"] = os.pathsep.join(
     [str(ROOT), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))])
+
+from source_cache import configure  # noqa: E402
+
+configure(ROOT)  # numba's cache keyed by these sources, before numba is imported
 
 from ehydraulic_control.core.rig import RigParameters, default_rig  # noqa: E402
 
