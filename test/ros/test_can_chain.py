@@ -71,9 +71,11 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                     "recorder": 0}
     assert result["bridge"] == "running", result
     # every sample answered before the next SYNC (late_answers: misses answered later)
-    assert result["lockstep_misses"] == 0, {k: result[k] for k in (
-        "lockstep_misses", "late_answers", "longest_wait_ms", "wall_s", "samples",
-        "sync_frames", "last_miss", "resent")}
+    # one line pytest prints whole: what the miss was (a 60 s wait: sample 618 of a CI run
+    # resent 117 times, each answered, none taken; its cause is not known yet)
+    assert result["lockstep_misses"] == 0, "; ".join(f"{k} {result[k]}" for k in (
+        "lockstep_misses", "late_answers", "last_miss", "resent", "longest_wait_ms",
+        "wall_s", "samples", "sync_frames", "bridge_fault"))
     # the first SYNC waited for the recorder: every sample and command is in the bag
     # (checked first: a lost message would also move the metrics below)
     stamps: dict[str, list[int]] = {}
