@@ -43,7 +43,7 @@ from ehydraulic_control.canopen.devices import (
     BridgeDevices,
     ValveStateMachine,
 )
-from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_control.canopen.master import BusSettings, widen_socket_buffers
 from ehydraulic_sim.simulator import PlantSimulator
 
 __all__ = ["BROKEN_LINE_RAW", "VirtualDevices"]
@@ -109,6 +109,7 @@ class VirtualDevices:
         self.sim.reset()
         self.network = canopen.Network()
         self.network.connect(**self.bus_settings.bus_kwargs())
+        widen_socket_buffers(self.network.bus)
         self.valve = canopen.LocalNode(self.devices.valve.node_id, str(self.devices.valve.eds))
         self.io = canopen.LocalNode(self.devices.io.node_id, str(self.devices.io.eds))
         enc = self.devices.encoder

@@ -374,3 +374,25 @@ def test_bus_settings_refuse_an_unknown_sync_mode():
         BusSettings(sync_mode="free")
     with pytest.raises(ValueError, match="lockstep_timeout_s"):
         BusSettings(sync_mode="lockstep", lockstep_timeout_s=0.0)
+
+
+def test_udp_multicast_socket_buffers_are_widened():
+    """A stalled receiver drops what its socket buffer cannot hold: the bus's buffers
+    are enlarged (python-can leaves the kernel's ~208 KiB); a bus without a socket is
+    left alone."""
+    import socket
+    from types import SimpleNamespace
+
+    from ehydraulic_control.canopen.master import UDP_SOCKET_BUFFER, widen_socket_buffers
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        received = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        sent = sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF)
+        bus = SimpleNamespace(_multicast=SimpleNamespace(_socket=sock))
+        size = widen_socket_buffers(bus)
+        assert size == sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        # Linux doubles the request (its bookkeeping), up to twice rmem_max (4 MiB here)
+        cap = int(Path("/proc/sys/net/core/rmem_max").read_text())
+        assert size >= min(2 * UDP_SOCKET_BUFFER, 2 * cap) and size > received
+        assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF) > sent
+    assert widen_socket_buffers(SimpleNamespace()) == 0  # SocketCAN, virtual: no socket

@@ -61,7 +61,8 @@ from ehydraulic_control.canopen.devices import (
     state_of_status,
 )
 
-__all__ = ["SYNC_MODES", "BusSettings", "CanBridge", "Sample"]
+__all__ = ["SYNC_MODES", "UDP_SOCKET_BUFFER", "BusSettings", "CanBridge", "Sample",
+           "widen_socket_buffers"]
 
 SYNC_MODES = ("periodic", "lockstep")
 
@@ -146,6 +147,29 @@ class Counters:
     late_answers: int = 0
     longest_wait_ms: int = 0  # lockstep: the longest wait for an answer that came in time
     not_operational: int = 0  # heartbeats that said another NMT state than OPERATIONAL
+
+
+#: udp_multicast's socket buffers [bytes]: the kernel's default (~208 KiB) holds a few
+#: hundred datagrams, a stall of the receiving thread of some 50 ms at 1 kHz periodic;
+#: a datagram that finds it full is dropped, a CAN frame lost (the kernel caps this at
+#: net.core.rmem_max / wmem_max)
+UDP_SOCKET_BUFFER = 4 << 20
+
+
+def widen_socket_buffers(bus, size: int = UDP_SOCKET_BUFFER) -> int:
+    """Enlarge the receive and send buffers of a python-can ``udp_multicast`` bus's
+    socket; the receive buffer's size now (0: no such socket, as on SocketCAN)."""
+    import socket
+
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if not isinstance(sock, socket.socket):
+        return 0
+    for option in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, option, size)
+        except OSError:
+            pass  # the default stands
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def _frame_audit(bridge: CanBridge):
@@ -259,6 +283,7 @@ class CanBridge:
             self.network = None
             raise ConnectionError(f"cannot open CAN bus {self.bus_settings.interface}:"
                                   f"{self.bus_settings.channel}: {exc}") from None
+        widen_socket_buffers(self.network.bus)
         for dev in self.devices.all:
             node = self.network.add_node(dev.node_id, str(dev.eds))
             self._nodes[dev.name] = node
