@@ -99,8 +99,15 @@ def main() -> None:
         # still goes out every cycle, so wait for them (bounded) rather than assume
         spin_until(executor, lambda: min(len(stamps["joints"]), len(stamps["current"])) > 300,
                    20.0, 0.05)
-        out["counts"] = {k: len(v) for k, v in stamps.items()}
-        out["status_on_sample_stamps"] = len(set(stamps["status"]) & set(stamps["joints"]))
+        # counted where all three are heard: a subscription DDS matched later than the
+        # others misses the first cycles (a CI run: 171 currents fewer than joint states)
+        loop = (stamps["joints"], stamps["current"])  # one each per cycle, on its stamp
+        start = max(v[0] for v in loop) if all(loop) else 0
+        end = min(v[-1] for v in loop) if all(loop) else 0
+        window = {k: [t for t in v if start <= t <= end] for k, v in stamps.items()}
+        out["counts"] = {k: len(v) for k, v in window.items()}
+        out["heard_from"] = {k: len(v) for k, v in stamps.items()}  # all, for the message
+        out["status_on_sample_stamps"] = len(set(window["status"]) & set(window["joints"]))
         spin_until(executor, lambda: "timing_fifo_loop" in diagnostics.get("controller", {}),
                    5.0, 0.05)
         out["controller_diagnostics"] = diagnostics.get("controller", {})

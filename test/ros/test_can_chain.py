@@ -178,8 +178,9 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
     assert seen["hold"][0] and seen["held"], {k: seen.get(k) for k in (
         "hold", "held", "controller_diagnostics")}
-    counts = seen["counts"]
-    assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, counts
+    counts = seen["counts"]  # where all three topics are heard
+    assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, (
+        counts, seen["heard_from"])
     # every cycle's status carries its sample's stamp (a few more: state changes between)
     assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
     # the OS refused SCHED_FIFO and mlockall (setpriv): named, WARN, and the loop ran on
