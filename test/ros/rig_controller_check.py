@@ -65,8 +65,11 @@ def main() -> None:
             "state_timeout_s:=5.0", "-p", "sync_mode:=periodic", "-p", "structure:=pid",
             "-p", "delay_samples:=1", "-p", "loop_fifo_priority:=50",
             # a loaded machine answers some SYNCs late and may stall the loop for tens of
-            # ms: the overrun trip and the stale-data interlock have their own tests
+            # ms: the overrun trip and the stale-data interlock have their own tests, and
+            # so has the tracking interlock (a loaded CI run's PID lagged 5.027 mm, its
+            # 5 mm default): 50 mm here, within the ±75 mm stroke
             "-p", "late_limit:=1000", "-p", "limits.stale_periods:=1000",
+            "-p", "limits.tracking_error_max:=0.05",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
