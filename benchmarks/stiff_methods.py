@@ -73,32 +73,8 @@ def if_rk4(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     for step in range(n_sub):
         ts = t + step * h
         lam = friction_slope(y[1], rig_vec) / rig_vec[M_P]
-        e_half = math.exp(-lam * 0.5 * h)
-        e_full = e_half * e_half
         plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
-        k1[1] += lam * y[1]
-        for j in range(n):
-            tmp[j] = y[j] + 0.5 * h * k1[j]
-        tmp[1] *= e_half
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k2)
-        k2[1] += lam * tmp[1]
-        for j in range(n):
-            tmp[j] = y[j] + 0.5 * h * k2[j]
-        tmp[1] = e_half * y[1] + 0.5 * h * k2[1]
-        plant_rhs(ts + 0.5 * h, tmp, i_v, F_L, rig_vec, plant, k3)
-        k3[1] += lam * tmp[1]
-        for j in range(n):
-            tmp[j] = y[j] + h * k3[j]
-        tmp[1] = e_full * y[1] + h * e_half * k3[1]
-        plant_rhs(ts + h, tmp, i_v, F_L, rig_vec, plant, k4)
-        k4[1] += lam * tmp[1]
-        v_new = e_full * y[1] + h / 6.0 * (e_full * k1[1] + 2.0 * e_half * (k2[1] + k3[1])
-                                           + k4[1])
-        for j in range(n):
-            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        y[1] = v_new
-        y[2] = max(y[2], plant[P_FLOOR])
-        y[3] = max(y[3], plant[P_FLOOR])
+        _lawson_step(y, ts, h, lam, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
     return y
 
 
