@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import itertools
 import os
+import time
+import weakref
 from contextlib import contextmanager
 from pathlib import Path
 
 from ehydraulic_control.tools.processes import NodeProcess, ros_env, spin_until
 
-__all__ = ["NodeProcess", "break_bus", "bus_spy", "call", "domain_id", "ros_env",
+__all__ = ["NodeProcess", "break_bus", "bus_spy", "call", "command_until", "domain_id", "ros_env",
            "set_params", "spin_until", "trigger", "udp_can_rig"]
 
 
@@ -33,26 +35,79 @@ def call(executor, future, timeout: float = 20.0):
     return future.result()
 
 
-def set_params(node, executor, target: str, params, atomically: bool = False):
-    """Set parameters on ``target`` through its parameter services (what ros2 param set does)."""
+# One client per (test node, service), made once: a client made for each call is one
+# more DDS match to wait for, and Fast DDS drops a service's answer when the server has
+# not matched the client's reply reader within 100 ms of the request (rmw_fastrtps's
+# send_response), which a loaded machine exceeds.
+_CLIENTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _client(node, key: tuple, make):
+    clients = _CLIENTS.setdefault(node, {})
+    if key not in clients:
+        clients[key] = make()
+    return clients[key]
+
+
+def set_params(node, executor, target: str, params, atomically: bool = False,
+               timeout: float = 20.0, answer_timeout: float = 5.0):
+    """Set parameters on ``target`` through its parameter services (what ros2 param set
+    does). Setting the same values twice is harmless, so a call whose answer was lost is
+    sent again (every ``answer_timeout`` s, within ``timeout``)."""
     from rclpy.parameter_client import AsyncParameterClient
 
-    client = AsyncParameterClient(node, target)
+    client = _client(node, ("params", target), lambda: AsyncParameterClient(node, target))
     if not spin_until(executor, lambda: client.services_are_ready(), 30.0):
         raise TimeoutError(f"{target} parameter services not ready")
-    if atomically:
-        return [call(executor, client.set_parameters_atomically(params)).result]
-    return call(executor, client.set_parameters(params)).results
+    deadline = time.monotonic() + timeout
+    while True:
+        future = (client.set_parameters_atomically(params) if atomically
+                  else client.set_parameters(params))
+        wait = min(answer_timeout, max(0.0, deadline - time.monotonic()))
+        if spin_until(executor, future.done, wait):
+            result = future.result()
+            return [result.result] if atomically else result.results
+        if time.monotonic() >= deadline:
+            raise TimeoutError(f"no answer from {target}'s set_parameters")
 
 
-def trigger(node, executor, service: str):
-    """Call a std_srvs/Trigger service; returns the response."""
+def _trigger_client(node, service: str):
     from std_srvs.srv import Trigger
 
-    client = node.create_client(Trigger, service)
+    client = _client(node, ("trigger", service), lambda: node.create_client(Trigger, service))
     if not client.wait_for_service(timeout_sec=20.0):
         raise TimeoutError(f"{service} not available")
-    return call(executor, client.call_async(Trigger.Request()))
+    return client
+
+
+def trigger(node, executor, service: str, timeout: float = 20.0):
+    """Call a std_srvs/Trigger service once; returns the response."""
+    from std_srvs.srv import Trigger
+
+    client = _trigger_client(node, service)
+    return call(executor, client.call_async(Trigger.Request()), timeout)
+
+
+def command_until(node, executor, service: str, reached, timeout: float = 30.0,
+                  answer_timeout: float = 3.0) -> bool:
+    """Call the Trigger ``service`` until ``reached()`` (the state the caller watches,
+    e.g. on a status topic) holds; True once it does, False at ``timeout``. A refusal
+    (the node is not ready for it yet) or a lost answer is followed by another call:
+    the state, not the answer, says whether the command took effect, so a command
+    that worked but whose answer was lost is not sent twice once the state shows it."""
+    from std_srvs.srv import Trigger
+
+    client = _trigger_client(node, service)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if reached():
+            return True
+        future = client.call_async(Trigger.Request())
+        spin_until(executor, lambda future=future: future.done() or reached(),
+                   min(answer_timeout, max(0.0, deadline - time.monotonic())))
+        if not reached():  # refused, or the answer lost: let the state settle, then again
+            spin_until(executor, reached, min(0.2, max(0.0, deadline - time.monotonic())))
+    return reached()
 
 
 def udp_can_rig(prefix: str) -> tuple[Path, list[str]]:

@@ -181,26 +181,59 @@ def child_pids(pid: int) -> list[int]:
     return out
 
 
-def lifecycle_transitions(node, executor, target: str, *transitions: str,
-                          timeout: float = 30.0) -> str:
-    """Drive the lifecycle node ``target`` (``configure``, ``activate`` …) as ``ros2
-    lifecycle set`` does; "" when each succeeded, else what failed."""
-    from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
+# the state each lifecycle transition leads to (the design of managed nodes)
+_TRANSITION_GOALS = {"configure": "inactive", "activate": "active",
+                     "deactivate": "inactive", "cleanup": "unconfigured",
+                     "shutdown": "finalized"}
 
-    client = node.create_client(ChangeState, f"{target}/change_state")
+
+def lifecycle_transitions(node, executor, target: str, *transitions: str,
+                          timeout: float = 30.0, answer_timeout: float = 5.0) -> str:
+    """Drive the lifecycle node ``target`` (``configure``, ``activate`` …) as ``ros2
+    lifecycle set`` does; "" when each succeeded, else what failed.
+
+    Fast DDS drops a service's answer when the server has not matched the client's
+    reply reader within 100 ms of the request, which a loaded machine exceeds. So a
+    transition with no answer in ``answer_timeout`` s is settled by the node's state
+    (``get_state``): reached, it counts as done; not reached, it is sent again."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    change = node.create_client(ChangeState, f"{target}/change_state")
+    get = node.create_client(GetState, f"{target}/get_state")
+
+    def answer(client, request, deadline: float):
+        future = client.call_async(request)
+        wait = min(answer_timeout, max(0.0, deadline - time.monotonic()))
+        return future.result() if spin_until(executor, future.done, wait) else None
+
     try:
-        if not spin_until(executor, client.service_is_ready, timeout):
+        deadline = time.monotonic() + timeout
+        if not spin_until(executor, lambda: change.service_is_ready()
+                          and get.service_is_ready(), timeout):
             return f"{target}/change_state is not available"
         for name in transitions:
             request = ChangeState.Request()
             request.transition.id = getattr(Transition, f"TRANSITION_{name.upper()}")
-            future = client.call_async(request)
-            if not spin_until(executor, future.done, timeout) or not future.result().success:
-                return f"{target}: {name} failed"
+            while True:
+                result = answer(change, request, deadline)
+                if result is not None:
+                    if not result.success:
+                        return f"{target}: {name} failed"
+                    break
+                label = None  # the state, once get_state answers with a settled one
+                while label is None and time.monotonic() < deadline:
+                    state = answer(get, GetState.Request(), deadline)
+                    if state is not None and not state.current_state.label.endswith("ing"):
+                        label = state.current_state.label
+                if label == _TRANSITION_GOALS.get(name):
+                    break  # it took effect; its answer was lost
+                if time.monotonic() >= deadline:
+                    return f"{target}: {name} failed (no answer in {timeout:g} s)"
         return ""
     finally:
-        node.destroy_client(client)
+        node.destroy_client(change)
+        node.destroy_client(get)
 
 
 def spin_until(executor, condition: Callable[[], bool], timeout: float,

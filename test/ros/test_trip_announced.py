@@ -14,7 +14,7 @@ import signal
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
-from rosutil import set_params, spin_until, trigger
+from rosutil import command_until, set_params, spin_until
 from sensor_msgs.msg import JointState
 
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
@@ -47,6 +47,13 @@ def _watch(node):
     node.create_subscription(JointState, "/ehydraulic/servovalve_current", on_current, 5000)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     return seen
+
+
+def _state(seen) -> float:
+    """The state of the newest status (a cycle's or an event's, by stamp)."""
+    latest = max((seen["cycles"][-1:] + seen["events"][-1:]), key=lambda m: m[0],
+                 default=(0, {"state": float("nan")}))
+    return latest[1]["state"]
 
 
 def _announced_fault(seen, since: int):
@@ -114,11 +121,12 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
 
     if fault != "dropout":
         return  # the restart and the bag: checked on the dropout
-    for name in ("reset", "enable", "start"):
-        assert spin_until(executor, lambda name=name: trigger(node, executor,
-                                                              f"/controller/{name}").success,
-                          10.0, 0.2), name
-    assert spin_until(executor, lambda: seen["cycles"][-1][1]["state"] == RUN, 20.0)
+    # each command until the status shows its state (a refusal while the measurements
+    # come back, or an answer DDS lost on a loaded machine, is followed by another call)
+    for name, state in (("reset", "DISABLED"), ("enable", "HOLD"), ("start", "RUN")):
+        assert command_until(node, executor, f"/controller/{name}",
+                             lambda state=state: _state(seen) == STATE_CODES[state],
+                             30.0), (name, _state(seen))
     rec.stop(sig=signal.SIGINT)
     run = load_run(bag)  # the announcement between cycles is in the bag, with its 0 A
     assert any(state == FAULT and cause == STALE for _, state, cause in run.events)
