@@ -60,16 +60,22 @@ def main() -> None:
     bad = NodeProcess("can_bridge", "--ros-args", *BUS, "-r", "__node:=bad_bridge", "-p",
                       f"device_file:={broken}", domain=domain, log_dir=logs)
     bridge = NodeProcess("can_bridge", "--ros-args", *BUS, domain=domain, log_dir=logs)
+    clients: dict = {}
     try:
         def change(name: str, transition: int, timeout: float = 30.0) -> bool:
-            client = node.create_client(ChangeState, f"/{name}/change_state")
+            if ("change", name) not in clients:  # one client per service (rosutil)
+                clients["change", name] = node.create_client(ChangeState,
+                                                             f"/{name}/change_state")
+            client = clients["change", name]
             assert client.wait_for_service(timeout_sec=30.0), f"{name} has no lifecycle"
             req = ChangeState.Request()
             req.transition.id = transition
             return bool(call(ex, client.call_async(req), timeout).success)
 
         def state(name: str) -> str:
-            client = node.create_client(GetState, f"/{name}/get_state")
+            if ("get", name) not in clients:
+                clients["get", name] = node.create_client(GetState, f"/{name}/get_state")
+            client = clients["get", name]
             client.wait_for_service(timeout_sec=30.0)
             return call(ex, client.call_async(GetState.Request()), 30.0).current_state.label
 

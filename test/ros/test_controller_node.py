@@ -73,7 +73,10 @@ class Rig:
         """Call ~/name with a fresh measurement at ``x`` just before (enable needs it)."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, f"/controller/{name}")
+        clients = self.__dict__.setdefault("clients", {})  # one per service (rosutil)
+        if name not in clients:
+            clients[name] = self.node.create_client(Trigger, f"/controller/{name}")
+        client = clients[name]
         assert client.wait_for_service(timeout_sec=20.0)
         self.send(x=x)
         future = client.call_async(Trigger.Request())
