@@ -50,6 +50,7 @@ from ehydraulic_control.ros.params import declare, install_int_to_double
 __all__ = ["CanBridgeNode", "main"]
 
 RESEND_S = 0.5  # lockstep: a sample unanswered this long is published again [s]
+STRANDED_S = 0.05  # a sample queued this long missed its wake: the check publishes it [s]
 
 
 class CanBridgeNode(LifecycleNode):
@@ -102,12 +103,13 @@ class CanBridgeNode(LifecycleNode):
         self._resume = False
         self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._samples: deque[Sample] = deque(maxlen=100)
+        self._samples: deque[tuple[Sample, float]] = deque(maxlen=100)  # and when queued
         self._pressures_bytes = JointStateBytes(("p_b", "p_t"), "effort")
         self._joints_bytes = JointStateBytes(("piston",), "position")
         # lockstep: the last sample published, when; how often one went out again
         self._last_sample: tuple[Sample, float] | None = None
         self.resent = 0
+        self.wakes_missed = 0  # samples the check published: their wake did not come
         self._wake = self.create_guard_condition(self._publish_samples)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -248,13 +250,13 @@ class CanBridgeNode(LifecycleNode):
 
     def _on_sample(self, sample: Sample) -> None:
         """From the CAN thread: hand the sample to the executor (a guard condition)."""
-        self._samples.append(sample)
+        self._samples.append((sample, time.monotonic()))
         self._wake.trigger()
 
     def _publish_samples(self) -> None:
         """In the executor: publish what the CAN thread received (invalid channels NaN)."""
         for _ in range(len(self._samples)):  # what is there now: services get their turn
-            sample = self._samples.popleft()
+            sample, _ = self._samples.popleft()
             self.publish_sample(sample.stamp_ns, sample.x_p, sample.p_b, sample.p_t)
             self._last_sample = (sample, time.monotonic())
             if sample.problems:
@@ -294,6 +296,7 @@ class CanBridgeNode(LifecycleNode):
             return
         for event in bridge.check():
             self.get_logger().error(event)
+        self._publish_stranded()
         self._resend_unanswered(bridge)
         if bridge.last_bus_error and self._reopen_at == math.inf:
             self.get_logger().error(f"bus error: {bridge.last_bus_error}; reopening in "
@@ -302,6 +305,18 @@ class CanBridgeNode(LifecycleNode):
             self._resume = bridge.running  # running again once the bus is back
         if time.monotonic() >= self._reopen_at:
             self._reopen(bridge)
+
+    def _publish_stranded(self) -> None:
+        """Samples queued longer than STRANDED_S: their guard-condition wake did not bring
+        them out, so the check (every 10 ms) publishes them, and counts them.
+
+        A fresh-clone CI run once saw it: a sample formed (counted, both TPDOs in),
+        never published, while the check's timer ran on and resent the last sample
+        published, answered already; the lockstep chain waited out its 60 s.
+        """
+        if self._samples and time.monotonic() - self._samples[0][1] > STRANDED_S:
+            self.wakes_missed += len(self._samples)
+            self._publish_samples()
 
     def _resend_unanswered(self, bridge: CanBridge) -> None:
         """Lockstep: a sample unanswered for RESEND_S goes out again, with its stamp.
@@ -372,7 +387,8 @@ class CanBridgeNode(LifecycleNode):
                       "valve_active": bridge.active, "status_word": f"{bridge.status_word:#06x}",
                       "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
-                      **vars(c), "resent": self.resent, "last_miss": bridge.last_miss}
+                      **vars(c), "resent": self.resent, "wakes_missed": self.wakes_missed,
+                      "last_miss": bridge.last_miss}
             if bridge.fault:
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:

@@ -71,10 +71,12 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                     "recorder": 0}
     assert result["bridge"] == "running", result
     # every sample answered before the next SYNC (late_answers: misses answered later)
-    # one line pytest prints whole: what the miss was (a 60 s wait: sample 618 of a CI run
-    # resent 117 times, each answered, none taken; its cause is not known yet)
+    # one line pytest prints whole: what the miss was (a 60 s wait in a CI run: a sample
+    # formed and never published, its wake lost; the bridge's check now publishes such a
+    # sample and counts it in wakes_missed)
     assert result["lockstep_misses"] == 0, "; ".join(f"{k} {result[k]}" for k in (
-        "lockstep_misses", "late_answers", "last_miss", "resent", "longest_wait_ms",
+        "lockstep_misses", "late_answers", "last_miss", "resent", "wakes_missed",
+        "longest_wait_ms",
         "wall_s", "samples", "sync_frames", "bridge_fault"))
     # the first SYNC waited for the recorder: every sample and command is in the bag
     # (checked first: a lost message would also move the metrics below)

@@ -179,3 +179,32 @@ def test_a_wrong_identity_fails_configure_naming_the_node(ros_domain):
                                 "device file: product code 0x00000401, the device file "
                                 "expects 0x00000406")
         assert node.bridge is None and not node._retry  # a mismatch is not retried
+
+
+def test_a_sample_whose_wake_is_lost_is_published_by_the_check(ros_domain):
+    """A sample the CAN thread queued but whose guard-condition wake never came (a CI
+    run: lockstep then waited its 60 s) goes out within a few check periods, counted."""
+    from sensor_msgs.msg import JointState
+
+    from ehydraulic_control.ros.io import joint_state
+
+    with _bridge_node(ros_domain, "-p", "sync_mode:=lockstep", "-p",
+                      "lockstep_timeout_s:=30.0") as (node, executor, _):
+        stamps: list[int] = []
+        answer = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
+
+        def on_joints(m):  # the controller: answer each sample with its stamp
+            stamps.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
+            answer.publish(joint_state(m.header.stamp, ("servovalve",), effort=(0.0,)))
+
+        node.create_subscription(JointState, "/ehydraulic/joint_states", on_joints, 100)
+        node.create_subscription(JointState, "/ehydraulic/pressures", lambda m: None, 10)
+        node._wake.trigger = lambda: None  # every wake lost
+        node.trigger_configure()
+        node.trigger_activate()
+        bridge = node.bridge
+        assert _spin(executor, lambda: len(stamps) >= 20, 20.0), (stamps, vars(bridge.counters))
+        # each published by the check, in order, one period apart; no resend, no miss
+        assert node.wakes_missed >= 20 and node.resent == 0
+        assert np.all(np.diff(stamps) == 1_000_000), np.diff(stamps)
+        assert bridge.counters.lockstep_misses == 0
