@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rosutil import spin_until
 from sensor_msgs.msg import JointState
 
@@ -54,6 +55,20 @@ def test_a_foxglove_client_watches_tunes_and_holds_the_controller(launch, ros_do
                           >= 3 and node.count_subscribers("/controller/status") >= 2, 60.0)
     launch("plant_sim", "--ros-args", "-p", "mode:=lockstep", "-p",
            "lockstep_min_subscribers:=2", "-p", "lockstep_timeout_s:=5.0")
+    # the recorder hears every node's parameter events before the client sets k_p (they
+    # are volatile: a loaded CI-like run set it before the match and the bag lacked it):
+    # the recorder's own, the controller's, the station's, plant_sim's and this probe's
+    with ros_probe(ros_domain, "station_probe") as (node, executor):
+        matched: list[int] = []
+
+        def on_diag(msg):
+            for status in msg.status:
+                if status.name == "recorder":
+                    matched.extend(int(kv.value) for kv in status.values
+                                   if kv.key == "matched /parameter_events")
+
+        node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+        assert spin_until(executor, lambda: matched and matched[-1] >= 5, 60.0), matched
     plan = tmp_path / "plan.json"
     plan.write_text(json.dumps({
         "topics": ["/controller/status", "/ehydraulic/servovalve_current",
