@@ -12,7 +12,7 @@ from pathlib import Path
 from ehydraulic_control.tools.processes import NodeProcess, ros_env, spin_until
 
 __all__ = ["NodeProcess", "break_bus", "bus_spy", "call", "command_until", "domain_id", "ros_env",
-           "set_params", "spin_until", "trigger", "udp_can_rig"]
+           "set_params", "spin_until", "trigger", "trigger_clients", "udp_can_rig"]
 
 
 _DOMAINS = itertools.count()
@@ -75,9 +75,16 @@ def _trigger_client(node, service: str):
     from std_srvs.srv import Trigger
 
     client = _client(node, ("trigger", service), lambda: node.create_client(Trigger, service))
-    if not client.wait_for_service(timeout_sec=20.0):
+    if not client.wait_for_service(timeout_sec=60.0):  # a loaded machine discovers slowly
         raise TimeoutError(f"{service} not available")
     return client
+
+
+def trigger_clients(node, *services: str) -> None:
+    """Make (and wait for) the Trigger clients a test will call later, while the machine
+    is calm: a fresh client's discovery under full load took more than 60 s once."""
+    for service in services:
+        _trigger_client(node, service)
 
 
 def trigger(node, executor, service: str, timeout: float = 20.0):

@@ -32,6 +32,7 @@ from std_srvs.srv import Trigger
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
 from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
 from ehydraulic_control.ros.io import (
+    CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -161,8 +162,8 @@ class CanBridgeNode(LifecycleNode):
             self.bridge = None
             return self._failed("configure", exc)
         if self.publish_measurements:
-            self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
-            self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
+            self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
+            self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
         if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
             self._pub_clock = self.create_publisher(Clock, "/clock", 10)
             wanted = self.get_parameter("lockstep_min_subscribers").value

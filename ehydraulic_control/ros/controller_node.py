@@ -44,6 +44,7 @@ from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
 from ehydraulic_control.data.topics import SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
+    CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -90,8 +91,8 @@ class ControllerNode(Node):
         warm_up(self.rig, settings)
         self.autostart = self.get_parameter("autostart").value
 
-        self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
-        self.pub_status = self.create_publisher(JointState, STATUS_TOPIC, 10)
+        self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, CYCLE_HISTORY)
+        self.pub_status = self.create_publisher(JointState, STATUS_TOPIC, CYCLE_HISTORY)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.loop: RigLoop | None = None
         self.timing: Timing | None = None

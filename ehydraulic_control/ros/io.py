@@ -21,7 +21,13 @@ from ehydraulic_control.data.topics import (
     STATUS_TOPIC,
 )
 
+#: History of each per-cycle topic's writer (reliable, keep last): one second at 1 kHz, so
+#: a reader that falls behind for a moment (a loaded machine, a bag flush) still gets
+#: every message; the writer never blocks, it overwrites only what is a second old.
+CYCLE_HISTORY = 1000
+
 __all__ = [
+    "CYCLE_HISTORY",
     "JOINT_STATES_TOPIC",
     "PRESSURES_TOPIC",
     "SERVOVALVE_TOPIC",

@@ -115,14 +115,14 @@ def serve(path: str, topics: dict[str, str], domain_id: int, namespace: str, nam
     from rclpy.duration import Duration
     from sensor_msgs.msg import JointState
 
-    from ehydraulic_control.ros.io import JointStateBytes
+    from ehydraulic_control.ros.io import CYCLE_HISTORY, JointStateBytes
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id, args=[])
     node = rclpy.create_node("controller_monitor", namespace=namespace, context=context)
-    # a history of 1000: a burst of one 10 ms hand-over (up to a few hundred cycles) is
-    # kept until a slow subscriber has it, as a depth of 10 would not (reliable, keep last)
-    publishers = {key: node.create_publisher(JointState, name, 1000)
+    # a burst of one 10 ms hand-over (up to a few hundred cycles) is kept until a slow
+    # subscriber has it, as a depth of 10 would not (reliable, keep last)
+    publishers = {key: node.create_publisher(JointState, name, CYCLE_HISTORY)
                   for key, name in topics.items()}
     joints = JointStateBytes(("piston",), "position")
     pressures = JointStateBytes(("p_b", "p_t"), "effort")

@@ -22,6 +22,7 @@ from std_srvs.srv import Trigger
 from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptionError, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros.io import (
+    CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
@@ -107,8 +108,8 @@ class PlantSimNode(Node):
                                   integrator=integrator)
         self._apply_faults()
 
-        self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, 10)
-        self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
+        self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         from diagnostic_msgs.msg import DiagnosticArray
 

@@ -10,14 +10,15 @@ again; the bag holds the announcement.
 from __future__ import annotations
 
 import signal
+import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
-from rosutil import command_until, set_params, spin_until
+from rosutil import command_until, set_params, spin_until, trigger_clients
 from sensor_msgs.msg import JointState
 
-from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
+from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES, STATES
 from ehydraulic_control.data.analysis import load_run
 from ehydraulic_control.data.bag import read_messages
 
@@ -78,6 +79,8 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
     assert spin_until(executor, lambda: {"count /controller/status",
                                          "count /ehydraulic/servovalve_current"}
                       <= seen["recorder"], 30.0), rec.log()
+    if fault == "dropout":  # the restart's clients, discovered before the load of the trip
+        trigger_clients(node, *(f"/controller/{n}" for n in ("reset", "enable", "start")))
     t_trip = seen["cycles"][-1][0]
     if fault == "dropout":
         assert set_params(node, executor, "/plant_sim",
@@ -122,11 +125,17 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
     if fault != "dropout":
         return  # the restart and the bag: checked on the dropout
     # each command until the status shows its state (a refusal while the measurements
-    # come back, or an answer DDS lost on a loaded machine, is followed by another call)
-    for name, state in (("reset", "DISABLED"), ("enable", "HOLD"), ("start", "RUN")):
-        assert command_until(node, executor, f"/controller/{name}",
-                             lambda state=state: _state(seen) == STATE_CODES[state],
-                             30.0), (name, _state(seen))
+    # come back, or an answer DDS lost on a loaded machine, is followed by another call);
+    # a machine with every core busy can stall plant_sim past the stale limit again
+    # after the restart: then the sequence starts over from the state the status shows
+    following = {"FAULT": "reset", "DISABLED": "enable", "HOLD": "start"}
+    deadline = time.monotonic() + 90.0
+    while _state(seen) != RUN and time.monotonic() < deadline:
+        state = STATES[int(_state(seen))]
+        command_until(node, executor, f"/controller/{following[state]}",
+                      lambda state=state: _state(seen) != STATE_CODES[state],
+                      min(30.0, max(0.0, deadline - time.monotonic())))
+    assert _state(seen) == RUN, STATES[int(_state(seen))]
     rec.stop(sig=signal.SIGINT)
     run = load_run(bag)  # the announcement between cycles is in the bag, with its 0 A
     assert any(state == FAULT and cause == STALE for _, state, cause in run.events)
