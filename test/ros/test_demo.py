@@ -20,7 +20,14 @@ def test_ros_demo(ros_domain, tmp_path):
     assert result.bag.is_file() and not result.run.truncated
     (change,) = [c for c in result.run.gain_changes if c.name == "k_p"]
     assert change.value == pytest.approx(result.k_p_after)
-    assert len(result.segments) == 2
+    # (seen once with both cores busy: one segment; the message says what the bag held)
+    state = result.run.status.get("state")
+    edges = [] if state is None else [
+        (round(float(result.run.status_t[i]), 4), float(state[i]))
+        for i in np.nonzero(np.diff(state))[0] + 1]
+    assert len(result.segments) == 2, (
+        [(s.t0, s.t1, s.kind) for s in result.segments], "state changes", edges,
+        "gain changes", [(c.t, c.name) for c in result.run.gain_changes])
 
     # Before the change the lockstep run is the offline runner's, sample for sample.
     rig = default_rig()
