@@ -31,9 +31,15 @@ ideal one, and so is the law's nominal valve (``--law-valve-hz``, default 0:
 a 150 Hz nominal valve on it over-drives the plant, measured in
 docs/results.md).
 
+``--profile`` runs the first rate once more under cProfile, one profiler per thread
+of this process, and reports where the threads' time goes that is not a wait
+(select, sleep, a lock): python-can, canopen, the bridge, the controller core and
+its law, the socket calls, the rest, each as µs per cycle and as a share. The
+profiler slows function calls, so the shares, not the µs, are the figures to read.
+
     .venv/bin/python benchmarks/rig_loop.py [--rates 1000 2000] [--seconds 10] [--repeats 3]
         [--hygiene all gc_on switch_5ms fifo none] [--gil-load-ms 2]
-        [--laws pid valve_aware] [--law-valve-hz 0]
+        [--laws pid valve_aware] [--law-valve-hz 0] [--profile]
 """
 
 from __future__ import annotations
@@ -195,6 +201,63 @@ def run_once(rate: float, seconds: float, folder: Path, domain: int,
             "offline_max_abs_error_mm": offline.max_abs_error * 1e3 if offline else None}
 
 
+WAITS = ("select", "sleep", "acquire", "wait", "poll", "recv_into")  # built-ins that block
+GROUPS = (  # (name, a path piece of the function's file); the first that matches
+    ("the bridge", "ehydraulic_control/canopen/"),
+    ("controller core and law", "ehydraulic_control/"),
+    ("python-can", "site-packages/can/"), ("canopen", "site-packages/canopen/"),
+)
+
+
+def _group(file: str, name: str) -> str | None:
+    """The group a profiled function's own time goes to; None for a wait."""
+    if file == "~":  # a built-in
+        if any(w in name for w in WAITS):
+            return None
+        return "socket calls" if ("sendto" in name or "recvmsg" in name) else "other"
+    for group, piece in GROUPS:
+        if piece in file.replace("\\", "/"):
+            return group
+    return "other"
+
+
+def profiled(rate: float, seconds: float, domain: int) -> dict:
+    """One run of :func:`run_once` with a cProfile per thread (module docstring)."""
+    import cProfile
+    import pstats
+    import threading
+
+    profiles: list[cProfile.Profile] = []
+
+    def start(frame, event, arg):  # the first event of each new thread: its own profiler
+        profile = cProfile.Profile()
+        profiles.append(profile)
+        sys.setprofile(None)
+        profile.enable()
+
+    threading.setprofile(start)
+    try:
+        with tempfile.TemporaryDirectory(prefix="rig-loop-") as folder:
+            run = run_once(rate, seconds, Path(folder), domain)
+    finally:
+        threading.setprofile(None)
+    busy: dict[str, float] = {}
+    for profile in profiles:
+        profile.disable()
+        stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+        for (file, _, name), (_, _, own, _, _) in stats.items():
+            group = _group(file, name)
+            if group is not None:
+                busy[group] = busy.get(group, 0.0) + own
+    cycles = max(run["syncs"], 1)
+    total = sum(busy.values())
+    return {"rate_hz": rate, "cycles": cycles, "late_share": run["late_share"],
+            "us_per_cycle": {k: round(v / cycles * 1e6, 1) for k, v in
+                             sorted(busy.items(), key=lambda kv: -kv[1])},
+            "share": {k: round(v / total, 3) for k, v in sorted(busy.items(),
+                                                                key=lambda kv: -kv[1])}}
+
+
 def main() -> int:
     from ehydraulic_control.tools.can_demo import in_netns
 
@@ -209,6 +272,8 @@ def main() -> int:
                         help="laws at the first rate (the other rates: pid)")
     parser.add_argument("--law-valve-hz", type=float, default=0.0,
                         help="valve_aware: the law's nominal valve [Hz] (0: ideal)")
+    parser.add_argument("--profile", action="store_true",
+                        help="one more run at the first rate under cProfile: where the time goes")
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -229,6 +294,9 @@ def main() -> int:
                 print(json.dumps(runs[-1]), file=sys.stderr)
             key = f"{rate:g} Hz" if hygiene == "all" else f"{rate:g} Hz, {hygiene}"
             results[key + ("" if law == "pid" else f", {law}")] = runs
+    if args.profile:
+        results["profile"] = profiled(args.rates[0], args.seconds, domain)
+        print(json.dumps(results["profile"]), file=sys.stderr)
     print(json.dumps(results))
     return 0
 
