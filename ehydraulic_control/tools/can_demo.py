@@ -27,6 +27,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from ehydraulic_control.tools.processes import (
@@ -103,8 +104,20 @@ def _over_reports(reports: list[tuple[float, float, float]]) -> dict[str, float]
 
 
 def recorder_matched(values: dict[str, str], topics) -> bool:
-    """The recorder's /diagnostics say each of ``topics`` has a matched publisher."""
-    return all(values.get(f"matched {t}", "0") not in ("", "0") for t in topics)
+    """The recorder's /diagnostics say each of ``topics`` has a matched publisher; when
+    ``topics`` maps each topic to a count, at least that many publishers."""
+    wanted = topics if isinstance(topics, dict) else dict.fromkeys(topics, 1)
+    return all(int(values.get(f"matched {t}", "") or 0) >= n for t, n in wanted.items())
+
+
+def _monitor_mode(params: Sequence[str]) -> str:
+    """rig_controller's ``loop_monitor`` as the user's ``--param`` set it (the last wins)."""
+    mode = "process"  # the node's default
+    for p in params:
+        name, _, value = p.partition(":=")
+        if name.rsplit(":", 1)[-1] == "loop_monitor":
+            mode = value
+    return mode
 
 
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
@@ -267,14 +280,22 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "rig_controller", "--ros-args", *bus, *law, "-p", "controller:autostart:=true",
                 "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
                 log_dir=logs)
-            recorded = (STATUS_TOPIC, JOINT_STATES_TOPIC, PRESSURES_TOPIC,
-                        SERVOVALVE_TOPIC)
-            # the recorder's own subscriptions matched (not the graph's word): its
-            # monitoring publishes from the first cycle
-            spin_until(executor, lambda: recorder_matched(recorder, recorded)
-                       or not procs["rig_controller"].running(), 60.0, 0.05)
-            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure",
-                                            "activate")
+            # configured (the bridge's publishers exist in thread mode), then activated
+            # once the recorder's own subscriptions are matched (not the graph's word)
+            # to every publisher of the cycles, so that the bag holds the first cycle:
+            # with the monitoring process, the controller node's status and current
+            # publishers and the monitor's (a CI run whose recorder had matched only
+            # the node's lost the first 10 commands and statuses)
+            both = 2 if _monitor_mode(params) == "process" else 1
+            recorded = {STATUS_TOPIC: both, SERVOVALVE_TOPIC: both, JOINT_STATES_TOPIC: 1,
+                        PRESSURES_TOPIC: 1}
+            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
+            if not problem and not spin_until(
+                    executor, lambda: recorder_matched(recorder, recorded)
+                    or not procs["rig_controller"].running(), 60.0, 0.05):
+                problem = f"the recorder did not match every publisher of {list(recorded)}"
+            problem = problem or lifecycle_transitions(node, executor, "/can_bridge",
+                                                       "activate")
             if problem:
                 raise RuntimeError(f"{problem}:\n{procs['rig_controller'].log()}")
         else:
