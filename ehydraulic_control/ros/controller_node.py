@@ -60,7 +60,11 @@ from ehydraulic_control.ros.io import (
     run_node,
     stamp_to_ns,
 )
-from ehydraulic_control.ros.monitor_process import MONITOR_MODES, MonitorProcess
+from ehydraulic_control.ros.monitor_process import (
+    DEFAULT_MONITOR_MODE,
+    MONITOR_MODES,
+    MonitorProcess,
+)
 from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
@@ -158,9 +162,9 @@ class ControllerNode(Node):
             declare(self, "loop_fifo_priority", 0, "rig_controller: SCHED_FIFO priority of "
                     "the loop's and the SYNC thread (0 = off).", low=0, high=98,
                     read_only=True)
-            declare(self, "loop_monitor", "process", "rig_controller: who publishes every "
-                    "cycle's measurements, current and status: a process of its own "
-                    "(process) or a thread of the loop's process (thread).",
+            declare(self, "loop_monitor", DEFAULT_MONITOR_MODE, "rig_controller: who "
+                    "publishes every cycle's measurements, current and status: a process of "
+                    "its own (process) or a thread of the loop's process (thread).",
                     choices=MONITOR_MODES, read_only=True)
             declare(self, "loop_lock_memory", False, "rig_controller: mlockall (no page "
                     "faults in the loop).", read_only=True)
@@ -389,7 +393,7 @@ class ControllerNode(Node):
         """The can_bridge node whose bridge the loop commands (rig_controller); with
         ``loop_monitor: process``, the process that publishes the cycles starts."""
         self._bridge_node = bridge_node
-        if self.get_parameter("loop_monitor").value != "process":
+        if self.get_parameter("loop_monitor").value != DEFAULT_MONITOR_MODE:
             return
         topics = {"joints": bridge_node.resolve_topic_name(JOINT_STATES_TOPIC),
                   "pressures": bridge_node.resolve_topic_name(PRESSURES_TOPIC),

@@ -30,9 +30,10 @@ from collections.abc import Mapping, Sequence
 
 from ehydraulic_control.controller.cycle_ring import COUNT, NAMES_ID, VALUES, CycleRing
 
-__all__ = ["MONITOR_MODES", "MonitorProcess", "serve"]
+__all__ = ["DEFAULT_MONITOR_MODE", "MONITOR_MODES", "MonitorProcess", "serve"]
 
 MONITOR_MODES = ("process", "thread")  # rig_controller's loop_monitor parameter
+DEFAULT_MONITOR_MODE = MONITOR_MODES[0]  # its default
 _ATTACHED = 6  # the ring's header word where the child writes its pid once attached
 NICE = 5
 

@@ -110,9 +110,26 @@ def recorder_matched(values: dict[str, str], topics) -> bool:
     return all(int(values.get(f"matched {t}", "") or 0) >= n for t, n in wanted.items())
 
 
+def _start_bridge(node, executor, recorder: dict[str, str], wanted, proc: NodeProcess,
+                  timeout: float) -> None:
+    """Configure /can_bridge, wait (``timeout`` s) until the recorder is matched to the
+    ``wanted`` publishers (:func:`recorder_matched`), then activate it; RuntimeError with
+    ``proc``'s log if a step fails."""
+    problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
+    if not problem and not spin_until(
+            executor, lambda: recorder_matched(recorder, wanted) or not proc.running(),
+            timeout, 0.05):
+        problem = f"the recorder did not match {', '.join(wanted)} in {timeout:g} s"
+    problem = problem or lifecycle_transitions(node, executor, "/can_bridge", "activate")
+    if problem:
+        raise RuntimeError(f"{problem}:\n{proc.log()}")
+
+
 def _monitor_mode(params: Sequence[str]) -> str:
     """rig_controller's ``loop_monitor`` as the user's ``--param`` set it (the last wins)."""
-    mode = "process"  # the node's default
+    from ehydraulic_control.ros.monitor_process import DEFAULT_MONITOR_MODE
+
+    mode = DEFAULT_MONITOR_MODE
     for p in params:
         name, _, value = p.partition(":=")
         if name.rsplit(":", 1)[-1] == "loop_monitor":
@@ -286,18 +303,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             # with the monitoring process, the controller node's status and current
             # publishers and the monitor's (a CI run whose recorder had matched only
             # the node's lost the first 10 commands and statuses)
-            both = 2 if _monitor_mode(params) == "process" else 1
+            both = 1 if _monitor_mode(params) == "thread" else 2
             recorded = {STATUS_TOPIC: both, SERVOVALVE_TOPIC: both, JOINT_STATES_TOPIC: 1,
                         PRESSURES_TOPIC: 1}
-            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
-            if not problem and not spin_until(
-                    executor, lambda: recorder_matched(recorder, recorded)
-                    or not procs["rig_controller"].running(), 60.0, 0.05):
-                problem = f"the recorder did not match every publisher of {list(recorded)}"
-            problem = problem or lifecycle_transitions(node, executor, "/can_bridge",
-                                                       "activate")
-            if problem:
-                raise RuntimeError(f"{problem}:\n{procs['rig_controller'].log()}")
+            _start_bridge(node, executor, recorder, recorded, procs["rig_controller"], 60.0)
         else:
             procs["controller"] = NodeProcess(
                 "controller", "--ros-args", *law, "-p", "autostart:=true",
@@ -325,17 +334,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
             # configured, its publishers exist: the first SYNC once the recorder's
             # subscriptions are matched to them, so that the bag holds the first sample
-            problem = lifecycle_transitions(node, executor, "/can_bridge", "configure")
             from_bridge = [t for t in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, "/clock")
                            if t in recorded_topics and (lockstep or t != "/clock")]
-            if not problem and not spin_until(
-                    executor, lambda: recorder_matched(recorder, from_bridge)
-                    or not procs["can_bridge"].running(), 30.0, 0.05):
-                problem = f"the recorder did not match {', '.join(from_bridge)} in 30 s"
-            problem = problem or lifecycle_transitions(node, executor, "/can_bridge",
-                                                       "activate")
-            if problem:
-                raise RuntimeError(f"{problem}:\n{procs['can_bridge'].log()}")
+            _start_bridge(node, executor, recorder, from_bridge, procs["can_bridge"], 30.0)
 
         def done() -> bool:
             for name, p in procs.items():

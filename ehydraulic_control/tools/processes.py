@@ -185,6 +185,7 @@ def child_pids(pid: int) -> list[int]:
 _TRANSITION_GOALS = {"configure": "inactive", "activate": "active",
                      "deactivate": "inactive", "cleanup": "unconfigured",
                      "shutdown": "finalized"}
+_PRIMARY_STATES = frozenset(_TRANSITION_GOALS.values())  # the others are transitions
 
 
 def lifecycle_transitions(node, executor, target: str, *transitions: str,
@@ -224,7 +225,7 @@ def lifecycle_transitions(node, executor, target: str, *transitions: str,
                 label = None  # the state, once get_state answers with a settled one
                 while label is None and time.monotonic() < deadline:
                     state = answer(get, GetState.Request(), deadline)
-                    if state is not None and not state.current_state.label.endswith("ing"):
+                    if state is not None and state.current_state.label in _PRIMARY_STATES:
                         label = state.current_state.label
                 if label == _TRANSITION_GOALS.get(name):
                     break  # it took effect; its answer was lost
