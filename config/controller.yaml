@@ -18,7 +18,10 @@ controller:
     velocity_cutoff_hz: 200.0
     velocity_observer_hz: 200.0
     # sample-rate additions (all off = the paper's continuous laws); see docs/tuning.md
-    delay_samples: 0               # known transport delay the predictor covers
+    # the loop's transport delay the predictor covers: 1 on a realtime plant_sim and a CAN
+    # rig (a command takes the valve at the next period boundary); the controller measures
+    # the delay it has and refuses ~/start when this does not cover it (docs/nodes.md)
+    delay_samples: 1
     sampled_force_loop: false      # force loop solved over the hold interval
     k_i: 0.0                       # integral gain, outer loop [N/(m s)]
     friction_slope_max: 0.0        # bound on dF_f/dv in the feedforward; 0 = none

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_sim.sensors import SensorOptions
 from ehydraulic_sim.simulator import PlantSimulator
 
-__all__ = ["CSV_COLUMNS", "SimulationResult", "run_closed_loop"]
+__all__ = ["CSV_COLUMNS", "SimulationResult", "applied_commands", "run_closed_loop"]
 
 CSV_COLUMNS = ("t", "x_d", "dx_d", "x_p", "v_p", "p_b", "p_t", "F_p", "F_pd",
                "i_v", "i_unsat", "w")
@@ -77,7 +76,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                     x0: float = 0.0, options: PlantOptions | None = None,
                     sensor_options: SensorOptions | None = None,
                     max_step: float = DEFAULT_MAX_STEP, integrator: str = "rk4",
-                    command_delay: int = 0,
+                    command_delay: int | Sequence[int] = 0,
                     velocity_estimator: VelocityEstimator | None = None
                     ) -> SimulationResult:
     """Simulate ``law`` tracking ``reference`` on the rig ``plant_rig``.
@@ -87,7 +86,8 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     sensors. ``control_rate`` [Hz] must match the law's ``dt``. Rows hold the
     true state at t_k; the law sees the sensor readings. ``command_delay``
     whole periods pass between the law's output and the valve (a synchronous
-    CANopen RPDO, applied at the next SYNC: 1); the valve holds 0 A before.
+    CANopen RPDO, applied at the next SYNC: 1); the valve holds 0 A before. A
+    sequence gives each period's own delay (jitter, :func:`applied_commands`).
     ``velocity_estimator``: None, the law sees the measured velocity; else
     it sees this estimate from the position and pressure readings, as the
     controller node computes it when no velocity is measured. ``integrator``:
@@ -98,8 +98,7 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
         raise ValueError(f"duration = {duration!r} s must be positive")
     if not (math.isfinite(control_rate) and control_rate > 0.0):
         raise ValueError(f"control_rate = {control_rate!r} Hz must be positive")
-    if not (isinstance(command_delay, int) and 0 <= command_delay <= 1000):
-        raise ValueError(f"command_delay = {command_delay!r} must be an integer in 0..1000")
+    delays = _delays(command_delay, round(duration * control_rate) + 1)
     dt = 1.0 / control_rate
     if abs(law.dt - dt) > 1e-12 * dt:
         raise ValueError(f"law period {law.dt} s differs from 1/control_rate = {dt} s")
@@ -110,7 +109,8 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     rows = np.empty((n, 13))
     measured = np.empty((n, 4))  # what the law saw: x_p, p_b, p_t, p_S
     last = None
-    pending = deque([0.0] * command_delay)
+    commands = np.zeros(n)
+    in_force = applied_commands(delays)
     for k in range(n):
         t = sim.time
         reading = sim.read()
@@ -127,10 +127,40 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                    pressure_force(p_b, p_t, rig_vec), out.F_pd, out.i_v, out.i_unsat,
                    out.w, out.sign)
         if k < n - 1:
-            pending.append(out.i_v)
-            sim.step(sim.screen(pending.popleft()).applied)
+            commands[k] = out.i_v
+            j = in_force[k]
+            sim.step(sim.screen(commands[j] if j >= 0 else 0.0).applied)
     cols = rows.T
     return SimulationResult(*cols, i_rated=plant_rig.i_rated,
                             info={"control_rate": control_rate, "substeps": sim.n_sub,
                                   "measured": dict(zip(("x_p", "p_b", "p_t", "p_S"),
                                                        measured.T, strict=True))})
+
+
+def _delays(command_delay: int | Sequence[int], n: int) -> np.ndarray:
+    """Each period's command delay [samples], checked: one integer for all, or one each."""
+    if isinstance(command_delay, (int, np.integer)) and not isinstance(command_delay, bool):
+        delays = np.full(n, int(command_delay))
+    else:
+        delays = np.asarray(command_delay)
+        if delays.ndim != 1 or len(delays) < n or delays.dtype.kind not in "iu":
+            raise ValueError(f"command_delay: a sequence needs one integer per period "
+                             f"({n}), got {delays.shape} of {delays.dtype}")
+        delays = delays[:n]
+    if delays.min() < 0 or delays.max() > 1000:
+        raise ValueError(f"command_delay = {command_delay!r}: each must be an integer in "
+                         f"0..1000")
+    return delays
+
+
+def applied_commands(delays: np.ndarray) -> np.ndarray:
+    """Which command is in force over each period: index j, or −1 (none yet, 0 A).
+
+    The command computed at sample j arrives at j + delays[j]; commands arrive
+    in order (a topic or a bus does not overtake), so one held up holds up the
+    ones behind it. Over [t_k, t_k+1] the newest command arrived by k is held,
+    as plant_sim and a synchronous RPDO apply it.
+    """
+    arrival = np.maximum.accumulate(np.arange(len(delays)) + delays)
+    in_force = np.searchsorted(arrival, np.arange(len(delays)), side="right") - 1
+    return in_force

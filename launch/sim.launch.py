@@ -31,6 +31,11 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("station_port", default_value="8765"),
         DeclareLaunchArgument("record", default_value="true",
                               description="start the recorder"),
+        DeclareLaunchArgument("delay_samples", default_value=PythonExpression(
+            ["0 if '", mode, "' == 'lockstep' else 1"]),
+            description="the controller's delay_samples: the path's delay (lockstep "
+                        "applies each command at its sample: 0; realtime at the next "
+                        "period: 1)"),
         DeclareLaunchArgument("rig_file", default_value=PathJoinSubstitution([config,
                                                                               "rig.yaml"])),
         Node(package=PKG, executable="plant_sim", name="plant_sim", output="screen",
@@ -39,6 +44,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package=PKG, executable="controller", name="controller", output="screen",
              parameters=[PathJoinSubstitution([config, "controller.yaml"]),
                          {"rig_file": LaunchConfiguration("rig_file"),
+                          "delay_samples": LaunchConfiguration("delay_samples"),
                           "use_sim_time": lockstep}]),
         Node(package=PKG, executable="recorder", name="recorder", output="screen",
              condition=IfCondition(LaunchConfiguration("record")),

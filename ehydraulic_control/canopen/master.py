@@ -257,8 +257,12 @@ class CanBridge:
         # the SYNCs that go out before the last sample was answered
         self._answered = 0
         self._answer = threading.Event()
-        # when each of the last samples was passed on, to time the controller's answer
-        self._passed_on: list[tuple[int, float]] = [(-1, 0.0)] * 256
+        # when each of the last samples was passed on, to time the controller's answer, and
+        # the SYNCs sent by then, to tell which SYNC applies the answer
+        self._passed_on: list[tuple[int, float, int]] = [(-1, 0.0, 0)] * 256
+        #: SYNCs from the last answered sample's to the one that applies its command (1:
+        #: answered before the next SYNC); None when the answer named no sample of this run
+        self.applied_delay: int | None = None
         self.round_trips: deque[float] = deque(maxlen=10_000)  # [s], drained by the node
         self.ready: Callable[[], bool] | None = None  # lockstep: the first SYNC waits for it
 
@@ -670,9 +674,13 @@ class CanBridge:
         if stamp_ns:
             n = round((stamp_ns - self.start_ns) / (self.bus_settings.sync_period_s * 1e9))
             answered = n + 1 if 0 <= n < answered else 0  # another run's stamp: none
-            index, passed_on = self._passed_on[n % len(self._passed_on)]
+            index, passed_on, syncs = self._passed_on[n % len(self._passed_on)]
             if index == n and answered:
                 self.round_trips.append(time.perf_counter() - passed_on)
+                # the sample came from SYNC number syncs − 1; the next SYNC applies this
+                self.applied_delay = self.counters.sync - syncs + 1
+            else:
+                self.applied_delay = None
         if answered > self._answered:
             if self.bus_settings.sync_mode == "lockstep" and answered < self.counters.samples:
                 self.counters.late_answers += 1  # its SYNC's wait had ended already
@@ -707,7 +715,8 @@ class CanBridge:
                                       * 1e9)
         n = self.counters.samples
         self.counters.samples += 1
-        self._passed_on[n % len(self._passed_on)] = (n, time.perf_counter())
+        self._passed_on[n % len(self._passed_on)] = (n, time.perf_counter(),
+                                                     self.counters.sync)
         self.on_sample(Sample(stamp, values["piston"], values["p_b"], values["p_t"],
                               tuple(problems)))
 

@@ -14,7 +14,10 @@ from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import cascade_gains
 
-__all__ = ["gain_check", "largest_stable_a", "loop_poles", "warm_up"]
+__all__ = ["covered_delays", "gain_check", "largest_stable_a", "loop_poles", "warm_up"]
+
+#: how far past the settings' delay the covered range is looked for [samples]
+COVER_SEARCH = 3
 
 
 def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
@@ -39,8 +42,12 @@ def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | No
                       valve=_valve(settings))
 
 
-def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
+def gain_check(rig: RigParameters, settings: ControllerSettings,
+               delay: int | None = None) -> str:
     """Why the settings would make a bad loop at their rate and delay; empty when fine.
+
+    ``delay``: the loop's delay [samples] where it has been measured and differs
+    from the one the settings assume (``delay_samples``).
 
     Position structures: the closed-loop poles of the nominal model linearised
     at rest and moving, with ZOH, the delay and the law's states
@@ -56,20 +63,48 @@ def gain_check(rig: RigParameters, settings: ControllerSettings) -> str:
                     f"{1 - settings.gains.k_o / rate:.2f} must be >= 0.5 "
                     f"(k_o <= {0.5 * rate:g} 1/s)")
         return ""
-    delay = settings.delay_samples
+    delay = settings.delay_samples if delay is None else delay
+    measured = "" if delay == settings.delay_samples else \
+        f" (measured; the law predicts {settings.delay_samples})"
     try:
-        poles = loop_poles(rig, settings)
+        poles = loop_poles(rig, settings, delay)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return f"cannot linearise the loop: {exc}"
     if poles.ok:
         return ""
     if settings.structure == "pid":
-        return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay"
+        return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{measured}"
+    if measured:
+        return (f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay"
+                f"{measured}: set delay_samples to the loop's delay")
     best = largest_stable_a(rig, settings)
     hint = (f"; the largest a that passes here is {best:.0f} rad/s (all poles at -a by "
             f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
             if best > 0 else "; no a on the rule (36) passes here")
     return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{hint}"
+
+
+def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[int, int]:
+    """The loop delays [samples] the settings cover: the range around ``delay_samples``
+    over which every delay passes the gain check (:func:`loop_poles`), both ends
+    included; (d, d) when only their own passes, and so for the force structure."""
+    d = settings.delay_samples
+    if settings.structure == "force":
+        return d, d
+
+    def passes(delay: int) -> bool:
+        try:
+            return loop_poles(rig, settings, delay).ok
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError):
+            return False
+
+    low = d
+    while low > 0 and passes(low - 1):
+        low -= 1
+    high = d
+    while high < min(d + COVER_SEARCH, 20) and passes(high + 1):
+        high += 1
+    return low, high
 
 
 def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:

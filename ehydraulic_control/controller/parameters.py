@@ -1,7 +1,7 @@
 """The controller's ROS parameters, made from the settings dataclasses (no rclpy).
 
-Names and defaults come from the fields of :class:`ControllerSettings` and
-of its parts (``pid.*``, ``reference.*``, ``limits.*``; the cascade gains
+Names and defaults come from the fields of :class:`ControllerSettings` (but
+:data:`NODE_DEFAULTS`) and of its parts (``pid.*``, ``reference.*``, ``limits.*``; the cascade gains
 k_o, k_p, k_v without prefix); the units, ranges and descriptions from
 :data:`INFO`, one line per parameter; the choices from the lists that
 validate them. :func:`settings_from_parameters` is the way back. A field
@@ -34,9 +34,14 @@ from ehydraulic_control.core.laws import (
 from ehydraulic_control.core.reference import REFERENCE_TYPES
 from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
 
-__all__ = ["GAIN_SOURCES", "INFO", "ParamSpec", "parameter_specs", "settings_from_parameters"]
+__all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "ParamSpec", "parameter_specs",
+           "settings_from_parameters"]
 
 GAIN_SOURCES = ("cascade", "io")
+#: where a node's default differs from the settings': the settings describe the offline
+#: loop, which applies each current at its sample; a node's loop always has at least the
+#: sample a synchronous RPDO waits for (a realtime plant_sim, a CAN rig)
+NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1}
 RENAMED = {"control_rate": "control_rate_hz"}  # field → parameter, where the unit is named
 GROUPS = {"pid": PIDGains, "reference": ReferenceSettings, "limits": InterlockLimits}
 
@@ -134,6 +139,10 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "limits.saturation_time_max": ("Interlock: longest time at the current limit [s].",
                                    None, None),
     "limits.saturation_action": ("Interlock action on a long saturation.", None, None),
+    "limits.delay_periods": ("Delay interlock: commands, of the last twice as many, that "
+                             "may be applied at a delay the law does not cover.", 1, 100000),
+    "limits.delay_action": ("Interlock action on a transport delay the law does not cover.",
+                            None, None),
 }
 
 CHOICES: dict[str, tuple[str, ...]] = {
@@ -180,6 +189,7 @@ def _defaults(m_p: float) -> dict[str, object]:
             out |= {f"{f.name}.{g.name}": getattr(part, g.name) for g in fields(GROUPS[f.name])}
         else:
             out[RENAMED.get(f.name, f.name)] = getattr(d, f.name)
+    out |= NODE_DEFAULTS
     return {name: _to_parameter(name, value) for name, value in out.items()}
 
 

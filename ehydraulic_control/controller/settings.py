@@ -88,10 +88,12 @@ class InterlockLimits:
     input_action: str = "disable"
     saturation_time_max: float = 0.5
     saturation_action: str = "hold"
+    delay_periods: int = 50
+    delay_action: str = "hold"
 
     def __post_init__(self) -> None:
         for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
-                     "input_action", "saturation_action"):
+                     "input_action", "saturation_action", "delay_action"):
             if getattr(self, name) not in ACTIONS:
                 raise GainError(f"{name} = {getattr(self, name)!r} must be one of {ACTIONS}")
         if not self.position_min < self.position_max:
@@ -104,6 +106,8 @@ class InterlockLimits:
             raise GainError(f"tracking_error_max = {self.tracking_error_max} m must be positive")
         if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
             raise GainError(f"stale_periods = {self.stale_periods!r} must be an integer ≥ 1")
+        if not (isinstance(self.delay_periods, int) and self.delay_periods >= 1):
+            raise GainError(f"delay_periods = {self.delay_periods!r} must be an integer ≥ 1")
         if not self.saturation_time_max > 0.0:
             raise GainError(f"saturation_time_max = {self.saturation_time_max} s must be "
                             f"positive")

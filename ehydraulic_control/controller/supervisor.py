@@ -32,7 +32,7 @@ STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
 STATE_CODES = {name: n for n, name in enumerate(STATES)}
 #: what latched FAULT; its index is the ``cause`` value of /controller/status
 FAULT_CAUSES = ("none", "position", "pressure", "tracking_error", "force_error", "saturation",
-                "stale_data", "bad_input", "external", "overrun")
+                "stale_data", "bad_input", "external", "overrun", "delay")
 CAUSE_CODES = {name: n for n, name in enumerate(FAULT_CAUSES)}
 
 

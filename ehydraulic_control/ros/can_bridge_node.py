@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
 from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
+from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
@@ -41,6 +42,7 @@ from ehydraulic_control.ros.io import (
     diagnostic_array,
     diagnostic_status,
     durations_ms,
+    joint_state,
     parse_current,
     run_node,
     stamp_to_ns,
@@ -104,6 +106,7 @@ class CanBridgeNode(LifecycleNode):
         self._resume = False
         self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._pub_applied = self.create_publisher(JointState, APPLIED_TOPIC, CYCLE_HISTORY)
         self._samples: deque[tuple[Sample, float]] = deque(maxlen=100)  # and when queued
         self._pressures_bytes = JointStateBytes(("p_b", "p_t"), "effort")
         self._joints_bytes = JointStateBytes(("piston",), "position")
@@ -289,7 +292,12 @@ class CanBridgeNode(LifecycleNode):
             self.problem = f"non-finite command {i_v}: set-point 0"
             i_v = 0.0
         # the controller copies the stamp of the sample it answers
-        self.bridge.command(i_v, stamp_to_ns(msg.header.stamp))
+        if self.bridge.command(i_v, stamp_to_ns(msg.header.stamp)) and \
+                (delay := self.bridge.applied_delay) is not None:
+            # which SYNC takes it: the controller measures its loop's delay from this
+            self._pub_applied.publish(joint_state(
+                msg.header.stamp, APPLIED_NAMES,
+                position=(i_v, delay * self.bridge.bus_settings.sync_period_s)))
 
     def _on_check(self) -> None:
         bridge = self.bridge

@@ -31,7 +31,8 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.controller.checks import gain_check, warm_up
+from ehydraulic_control.controller.checks import covered_delays, gain_check, warm_up
+from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
 from ehydraulic_control.controller.rig_loop import RigLoop
 from ehydraulic_control.controller.settings import (
@@ -42,10 +43,11 @@ from ehydraulic_control.controller.timing import Timing, TimingSettings
 from ehydraulic_control.core.laws import GainError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
-from ehydraulic_control.data.topics import SETPOINT_TOPIC
+from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC, SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
+    LOOP_EXECUTOR,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
     STATUS_TOPIC,
@@ -93,6 +95,9 @@ class ControllerNode(Node):
             raise SystemExit(f"controller: {exc}") from None
         self.core = ControllerCore(self.rig, settings)
         warm_up(self.rig, settings)
+        # the delay the loop has, from the valve side's reports, and the range the law covers
+        self.delay = DelayMonitor(settings.limits.delay_periods)
+        self.covered = covered_delays(self.rig, settings)
         self.autostart = self.get_parameter("autostart").value
 
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, CYCLE_HISTORY)
@@ -115,6 +120,8 @@ class ControllerNode(Node):
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
                                      10)
             self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
+            self.create_subscription(JointState, APPLIED_TOPIC, self._on_applied,
+                                     CYCLE_HISTORY)
         self.create_subscription(JointState, SETPOINT_TOPIC, self._on_setpoint, 10)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
@@ -123,7 +130,7 @@ class ControllerNode(Node):
         self._pressures_ns = -1
         self._pending: tuple[int, JointState] | None = None
         self._epoch_ns: int | None = None  # whole second of the first measurement stamp
-        self.counters = {"cycles": 0, "bad_messages": 0, "repeated": 0}
+        self.counters = {"cycles": 0, "bad_messages": 0, "repeated": 0, "bad_reports": 0}
         self._answered: tuple[int, float] | None = None  # the last sample's stamp, current
         self.last_problem = ""
         self._announced = self.core.state  # the state the last status said
@@ -214,18 +221,21 @@ class ControllerNode(Node):
         except (GainError, TuningError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         old = self.core.settings
-        if self._p("validate_gains", changes) and \
-                replace(settings, reference=old.reference, limits=old.limits) != old:
-            problem = gain_check(self.rig, settings)
-            if problem:
-                return SetParametersResult(successful=False, reason=problem)
-        self._candidate = settings
+        covered = self.covered
+        if replace(settings, reference=old.reference, limits=old.limits) != old:
+            if self._p("validate_gains", changes):
+                problem = gain_check(self.rig, settings, self.measured_delay())
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
+            covered = covered_delays(self.rig, settings)
+        self._candidate = settings, covered
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not hasattr(self, "core") or not hasattr(self, "_candidate"):
             return
-        candidate = self._candidate
+        candidate, self.covered = self._candidate
+        self.delay.periods = candidate.limits.delay_periods
         self._core(lambda: self.core.apply(candidate))
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
@@ -356,6 +366,40 @@ class ControllerNode(Node):
         if self.get_clock().now().nanoseconds == 0 and self.counters["cycles"] == 0:
             self._status(self.get_clock().now().to_msg(), self.core.status_values())
 
+    def _on_applied(self, msg: JointState) -> None:
+        """The valve side applied a command: its delay [samples], and the delay trip."""
+        try:
+            values = dict(zip(msg.name, msg.position, strict=True))
+            delay = delay_in_samples(values[APPLIED_NAMES[1]], self.core.settings.control_rate)
+        except (KeyError, ValueError, TypeError) as exc:
+            self.counters["bad_reports"] += 1
+            self.last_problem = f"{APPLIED_TOPIC}: {exc} (names {list(msg.name)})"
+            return
+        reason = self.delay.report(delay, self.covered)
+        if reason and self.core.state in ("HOLD", "RUN"):
+            self.core.trip(reason, self.core.settings.limits.delay_action, "delay")
+            self._announce()
+
+    def measured_delay(self) -> int | None:
+        """The loop's delay [samples] as the gain check and start take it: the median of
+        the reports; None unreported. A late command is jitter: the one before it is
+        held a little longer, which the laws ride out (docs/tuning.md); a delay that
+        stays beyond the covered range trips (:meth:`DelayMonitor.report`)."""
+        return self.delay.percentile(50)
+
+    def _delay_problem(self) -> str:
+        """Why the measured delay forbids a start; empty when covered or not measured."""
+        measured = self.measured_delay()
+        low, high = self.covered
+        if measured is None or low <= measured <= high:
+            return ""
+        s = self.delay.stats()
+        covers = f"{low}" if low == high else f"{low}..{high}"
+        return (f"start refused: the loop's measured delay is {measured} samples (median; "
+                f"p99 {s['delay_p99']}, max {s['delay_max']}), the law covers {covers} "
+                f"(delay_samples {self.core.settings.delay_samples}): set delay_samples to "
+                f"{measured} or use a law that covers it")
+
     def _on_setpoint(self, msg: JointState) -> None:
         try:
             x, _ = parse_position(msg, SETPOINT_TOPIC)
@@ -371,9 +415,14 @@ class ControllerNode(Node):
 
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-            if name == "enable":
+            problem = self._delay_problem() if name == "start" else ""
+            if problem:
+                ok, message = False, problem
+            elif name == "enable":
                 now = self.get_clock().now().nanoseconds * 1e-9
                 ok, message = self._core(lambda: self.core.enable(now))
+                if ok:
+                    self.delay.restart()
             else:
                 ok, message = self._core(getattr(self.core, name))
             response.success = ok
@@ -474,6 +523,13 @@ class ControllerNode(Node):
         values = {"state": core.state, "structure": core.settings.structure,
                   "fault_cause": core.fault_cause or "none",
                   "fault_action": core.fault_action or "none", **self.counters}
+        if self.loop is None:  # on topics: the delay the valve side reports
+            low, high = self.covered
+            values |= self.delay.stats() | {"delay_covered": f"{low}..{high}",
+                                            "delay_samples": core.settings.delay_samples}
+            if (problem := self._delay_problem()) and level == "OK":
+                level, message = "WARN", f"{core.state}; " + problem.replace(
+                    "start refused: ", "")
         if self.timing is not None:
             self.timing.collect()  # off the loop: the young generations, timed
             values |= {f"timing_{k}": v for k, v in self.timing.report.items()}
@@ -504,7 +560,7 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control controller``."""
-    run_node(ControllerNode, args)
+    run_node(ControllerNode, args, default_executor=LOOP_EXECUTOR)
 
 
 if __name__ == "__main__":

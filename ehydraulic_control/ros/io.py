@@ -29,6 +29,7 @@ CYCLE_HISTORY = 1000
 __all__ = [
     "CYCLE_HISTORY",
     "JOINT_STATES_TOPIC",
+    "LOOP_EXECUTOR",
     "PRESSURES_TOPIC",
     "SERVOVALVE_TOPIC",
     "STATUS_TOPIC",
@@ -211,17 +212,22 @@ def diagnostic_array(stamp: Time, statuses: Iterable[DiagnosticStatus]) -> Diagn
 
 
 EXECUTORS = ("single", "events")
+#: the executor of the nodes in the 1 kHz loop on topics (plant_sim, controller): on the
+#: SingleThreadedExecutor the two take ~0.9 of a core each and half the answers miss the
+#: next period; on the EventsExecutor ~0.5 each, and the median answer makes it
+LOOP_EXECUTOR = "events"
 
 
-def make_executor(context=None, choice: str | None = None):
-    """The executor ``choice``, else named by ``EHYDRAULIC_EXECUTOR``: ``single`` or ``events``.
+def make_executor(context=None, choice: str | None = None, default: str = "single"):
+    """The executor ``choice``, else named by ``EHYDRAULIC_EXECUTOR``, else ``default``:
+    ``single`` or ``events``.
 
     ``events`` is rclpy's EventsExecutor (rclpy.experimental): less CPU and a
     shorter latency tail (benchmarks/latency.py, sim_rate.py measure both).
     """
     import os
 
-    choice = choice or os.environ.get("EHYDRAULIC_EXECUTOR", "single")
+    choice = choice or os.environ.get("EHYDRAULIC_EXECUTOR", default)
     if choice not in EXECUTORS:
         raise SystemExit(f"EHYDRAULIC_EXECUTOR = {choice!r} must be one of {EXECUTORS}")
     if choice == "events":
@@ -233,13 +239,15 @@ def make_executor(context=None, choice: str | None = None):
     return SingleThreadedExecutor(context=context)
 
 
-def run_node(factory, args: list[str] | None = None, executor: str | None = None) -> None:
+def run_node(factory, args: list[str] | None = None, executor: str | None = None,
+             default_executor: str = "single") -> None:
     """Init rclpy, spin the node (or nodes) ``factory()`` returns, shut down cleanly on
     SIGINT/SIGTERM.
 
     Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
     before the try so that ``finally`` only touches what exists. The executor
-    comes from :func:`make_executor` (``executor`` overrides the environment).
+    comes from :func:`make_executor` (``executor`` overrides the environment, which
+    overrides ``default_executor``).
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -259,7 +267,7 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     nodes = list(made) if isinstance(made, (list, tuple)) else [made]
     node = nodes[0]
     try:
-        spinner = make_executor(choice=executor)
+        spinner = make_executor(choice=executor, default=default_executor)
         for each in nodes:
             spinner.add_node(each)
         # spin_once in a loop, not spin(): the EventsExecutor's spin() blocks in C++

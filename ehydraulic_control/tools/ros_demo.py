@@ -78,8 +78,9 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
+            # lockstep applies each command from its own sample: no delay to predict
             "controller", "--ros-args", "-p", "use_sim_time:=true", "-p", "autostart:=true",
-            *controller_args, domain=domain, log_dir=logs)
+            "-p", "delay_samples:=0", *controller_args, domain=domain, log_dir=logs)
         if station_port is not None:
             station = procs["station"] = NodeProcess(
                 "station", "--ros-args", "-p", f"port:={station_port}", "-p",

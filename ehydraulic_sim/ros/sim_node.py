@@ -1,15 +1,26 @@
 """The ``plant_sim`` node: the simulated rig behind the topic contract.
 
 Publishes /ehydraulic/pressures and /ehydraulic/joint_states every period,
-applies /ehydraulic/servovalve_current by zero-order hold. ``mode: realtime``
-follows the wall clock; ``mode: lockstep`` drives simulated time (and /clock):
-it advances one period only when the command answering the last measurement
-(same header.stamp) has arrived, or after ``lockstep_timeout_s``.
+applies /ehydraulic/servovalve_current by zero-order hold, and says on
+/ehydraulic/servovalve_applied, every period, which command it held from
+that period's start and how long after its measurement.
+
+``mode: realtime`` follows the wall clock, its stamps on the period grid. At
+each period boundary, as a device at a SYNC, it publishes the measurement and
+latches the newest command that has arrived: that command is held from this
+boundary to the next, as a synchronous RPDO is. A controller that answers
+within the period has exactly one sample of delay; one answered later is a
+late command (counted on /diagnostics), and the previous one is held
+meanwhile. ``mode: lockstep`` drives simulated time (and /clock): it
+advances one period only when the command answering the last measurement
+(same header.stamp) has arrived, or after ``lockstep_timeout_s``, and
+applies it from that measurement's instant: no delay.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import fields, replace
 
 from rcl_interfaces.msg import SetParametersResult
@@ -21,9 +32,11 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptionError, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
     JOINT_STATES_TOPIC,
+    LOOP_EXECUTOR,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
     MessageError,
@@ -111,6 +124,7 @@ class PlantSimNode(Node):
         self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
         self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
+        self.pub_applied = self.create_publisher(JointState, APPLIED_TOPIC, CYCLE_HISTORY)
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -118,16 +132,20 @@ class PlantSimNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
 
         self.command = 0.0
+        self.command_stamp_ns: int | None = None  # the measurement the held command answers
         self.last_command_wall = time.monotonic()
         self.watchdog_tripped = False
         self.counters = {"steps": 0, "lockstep_misses": 0, "refused_commands": 0,
-                         "malformed_commands": 0, "stale_commands": 0}
+                         "malformed_commands": 0, "stale_commands": 0, "late_commands": 0}
         self.last_problem = ""
         self._pending_ns: int | None = None
         self._pending_since = 0.0
         self._started = False
-        self._wall_start = time.monotonic()
-        self._steps_at_start = 0
+        # realtime: commands as they came (wall time, value, stamp, valid), latched at the
+        # next boundary
+        self._arrived: deque[tuple[float, float, int, bool]] = deque()
+        self._period_ns = round(1e9 / self.rate)
+        self._anchor(0)
         self._rate_window = (time.monotonic(), 0)
         self.step_rate = 0.0
         self.realtime_factor = 0.0
@@ -243,30 +261,72 @@ class PlantSimNode(Node):
         else:
             self.last_command_wall = time.monotonic()
             self.watchdog_tripped = False
+        if self.mode == "realtime":  # applied from the next boundary (_on_realtime_timer)
+            self._arrived.append((time.monotonic(), check.applied,
+                                  stamp_to_ns(msg.header.stamp), not check.problem))
+            return
         self.command = check.applied
+        self.command_stamp_ns = stamp_to_ns(msg.header.stamp)
         if self.mode == "lockstep":
             if self._pending_ns is not None and stamp_to_ns(msg.header.stamp) == self._pending_ns:
                 self._advance_lockstep()
             else:
                 self.counters["stale_commands"] += 1
 
-    def _watchdog(self) -> float:
-        """The command to hold, zero when none came within ``command_timeout_s``."""
-        if self.mode == "realtime" and \
-                time.monotonic() - self.last_command_wall > self.command_timeout:
+    def _watchdog(self, wall: float) -> float:
+        """The command to hold at the wall time ``wall``, zero when none came within
+        ``command_timeout_s`` before it."""
+        if self.mode == "realtime" and wall - self.last_command_wall > self.command_timeout:
             if not self.watchdog_tripped:
                 self.get_logger().warning(
                     f"no valid command for {self.command_timeout:g} s: valve to zero current")
             self.watchdog_tripped = True
             self.command = 0.0
+            self.command_stamp_ns = None
         return self.command
 
+    def _take_arrived(self, boundary_ns: int) -> None:
+        """The newest command that has arrived becomes the one held from the boundary
+        ``boundary_ns`` on; one that answers a measurement older than the previous
+        boundary is late."""
+        taken = None
+        while self._arrived:
+            taken = self._arrived.popleft()
+            wall, _, stamp_ns, valid = taken
+            if boundary_ns - stamp_ns > self._period_ns * 3 // 2:
+                self.counters["late_commands"] += 1
+            if valid:  # a refused one holds the policy's value and feeds no watchdog
+                self.last_command_wall = max(self.last_command_wall, wall)
+                self.watchdog_tripped = False
+        if taken is not None:
+            _, self.command, self.command_stamp_ns, _ = taken
+
+    def _report_applied(self, boundary_ns: int) -> None:
+        """Which command is held from ``boundary_ns`` on, and how long after its sample."""
+        if self.command_stamp_ns is None:
+            return  # none yet, or the watchdog's zero: no measurement answered
+        self.pub_applied.publish(joint_state(
+            time_from_ns(self.command_stamp_ns), APPLIED_NAMES,
+            position=(self.command, (boundary_ns - self.command_stamp_ns) * 1e-9)))
+
     # ------------------------------------------------------------ stepping
+
+    def _anchor(self, step: int) -> None:
+        """Realtime: put boundary ``step`` at now, on the wall and on the node's clock."""
+        self._anchor_wall = time.monotonic()
+        self._anchor_ns = self.get_clock().now().nanoseconds
+        self._anchor_step = step
+        self._published_step = step - 1
+
+    def _boundary(self, step: int) -> tuple[float, int]:
+        """Realtime: the wall time and the stamp of period boundary ``step``."""
+        n = step - self._anchor_step
+        return self._anchor_wall + n / self.rate, self._anchor_ns + n * self._period_ns
 
     def _stamp_ns(self) -> int:
         if self.mode == "lockstep":
             return round(self.sim.time * 1e9)
-        return self.get_clock().now().nanoseconds
+        return self._boundary(self.sim.step_index)[1]
 
     def _publish_measurement(self) -> int:
         ns = self._stamp_ns()
@@ -284,18 +344,30 @@ class PlantSimNode(Node):
         return ns
 
     def _on_realtime_timer(self) -> None:
-        due = int((time.monotonic() - self._wall_start) * self.rate) + self._steps_at_start
-        behind = due - self.sim.step_index
-        if behind <= 0:
+        """The boundaries passed since the last call: the state at the last of them goes
+        out at once (it was computed at the boundary before), then the plant steps
+        on to the next boundary with the command latched now."""
+        now = time.monotonic()
+        due = int((now - self._anchor_wall) * self.rate) + self._anchor_step
+        if due <= self._published_step:
             return
-        command = self._watchdog()
-        for _ in range(min(behind, 10)):
-            self.sim.step(command)
-            self.counters["steps"] += 1
-        if behind > 10:  # too far behind: drop the backlog, keep real time from here
-            self._wall_start = time.monotonic()
-            self._steps_at_start = self.sim.step_index
+        if due - self.sim.step_index > 10:  # far behind: drop the backlog, real time anew
+            self._anchor(self.sim.step_index)
+            due = self.sim.step_index
+        while self.sim.step_index < due:  # the boundaries a stall skipped: the same command
+            self._step_realtime(now)
         self._publish_measurement()
+        self._published_step = due
+        self._step_realtime(now)
+
+    def _step_realtime(self, now: float) -> None:
+        """Latch the command at this boundary, say so, and step to the next one."""
+        _, stamp_ns = self._boundary(self.sim.step_index)
+        self._take_arrived(stamp_ns)
+        command = self._watchdog(now)
+        self._report_applied(stamp_ns)
+        self.sim.step(command)
+        self.counters["steps"] += 1
 
     def _lockstep_ready(self) -> bool:
         return (self.pub_joints.get_subscription_count() >= self.min_subscribers
@@ -318,6 +390,7 @@ class PlantSimNode(Node):
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:
+        self._report_applied(round(self.sim.time * 1e9))
         self.sim.step(self.command)
         self.counters["steps"] += 1
         self._pending_ns = self._publish_measurement()
@@ -329,8 +402,9 @@ class PlantSimNode(Node):
                   ) -> Trigger.Response:
         self.sim.reset()
         self.command = 0.0
-        self._wall_start = time.monotonic()
-        self._steps_at_start = 0
+        self.command_stamp_ns = None
+        self._arrived.clear()
+        self._anchor(0)
         if self.mode == "lockstep" and self._started:
             self._pending_ns = self._publish_measurement()
             self._pending_since = time.monotonic()
@@ -384,7 +458,7 @@ class PlantSimNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ehydraulic_control plant_sim``."""
-    run_node(PlantSimNode, args)
+    run_node(PlantSimNode, args, default_executor=LOOP_EXECUTOR)
 
 
 if __name__ == "__main__":

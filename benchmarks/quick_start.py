@@ -1,0 +1,158 @@
+"""The README's quick start, timed: realtime plant_sim + controller with the shipped files; JSON.
+
+Each run starts the two nodes as a user does (``plant_sim`` with its defaults,
+``controller --ros-args --params-file config/controller.yaml``), calls
+``~/enable`` and ``~/start`` and follows /controller/status for ``--seconds`` of
+RUN: the trips with their causes, max |e| and RMS e, the delay the controller
+measured and the late commands plant_sim counted. Beside it, the offline loop of
+the same law with the same delay (one sample: each command from the next period
+boundary, as plant_sim applies it), which lockstep equals sample for sample;
+the ratio is the realtime run's max |e| (tanh step) or RMS e (sine) over it.
+
+    .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
+REFERENCES = ("tanh_step", "sine")
+STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
+
+
+def shipped_settings(reference: str):
+    """The settings config/controller.yaml gives the node (its defaults for the rest)."""
+    from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
+    from ehydraulic_control.core.rig import default_rig
+
+    rig = default_rig()
+    values = {s.name: s.default for s in parameter_specs(rig.m_p)}
+    values |= yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
+    values["reference.type"] = reference
+    return rig, settings_from_parameters(values.__getitem__, rig.m_p)
+
+
+def offline(reference: str, seconds: float) -> dict[str, float]:
+    """The same law on the offline loop with one sample of delay."""
+    from ehydraulic_control.controller.settings import make_law
+    from ehydraulic_sim.runner import run_closed_loop
+
+    rig, settings = shipped_settings(reference)
+    result = run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
+                             duration=seconds, control_rate=settings.control_rate,
+                             command_delay=1)
+    e = result.error
+    return {"max_e_mm": float(np.max(np.abs(e)) * 1e3),
+            "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3)}
+
+
+def one_run(reference: str, seconds: float, domain: int, logs: Path) -> dict[str, object]:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    with ros_probe(domain, "quick_start_probe") as (node, executor), node_group() as procs:
+        status: list[dict[str, float]] = []
+        diag: dict[str, dict[str, str]] = {}
+        node.create_subscription(JointState, "/controller/status", lambda m: status.append(
+            dict(zip(m.name, m.position, strict=False))), 5000)
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
+            {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
+        procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
+        procs["controller"] = NodeProcess(
+            "controller", "--ros-args", "--params-file", str(CONFIG), "-p",
+            f"reference.type:={reference}", domain=domain, log_dir=logs)
+        clients = {name: node.create_client(Trigger, f"/controller/{name}")
+                   for name in ("enable", "start")}
+
+        def state() -> str:
+            return STATES[int(status[-1]["state"])] if status else ""
+
+        ok = spin_until(executor, lambda: all(c.service_is_ready() for c in clients.values())
+                        and len(status) > 200 and "delay_reports" in diag.get(
+                            "controller", {}) and diag["controller"]["delay_reports"] != "0",
+                        60.0)
+        if not ok:
+            return {"error": "the nodes did not come up", "log": procs["controller"].log()}
+        messages = {}
+        for name, goal in (("enable", "HOLD"), ("start", "RUN")):
+            for _ in range(3):  # an answer a loaded DDS drops: the status says
+                future = clients[name].call_async(Trigger.Request())
+                spin_until(executor, future.done, 5.0)
+                if future.done():
+                    messages[name] = future.result().message
+                if spin_until(executor, lambda g=goal: state() in (g, "FAULT"), 2.0):
+                    break
+        if state() != "RUN":
+            return {"error": f"not running: {state()}", "messages": messages,
+                    "controller": diag.get("controller", {})}
+        first = len(status)
+        spin_until(executor, lambda: state() == "FAULT", seconds, 0.01)
+        run = [s for s in status[first:]]
+        e = np.array([s["e"] for s in run if not math.isnan(s.get("e", math.nan))])
+        trip = next((s for s in run if int(s["state"]) == 3), None)
+        from ehydraulic_control.controller.supervisor import FAULT_CAUSES
+
+        controller, plant = diag.get("controller", {}), diag.get("plant_sim", {})
+        return {
+            "tripped": trip is not None,
+            "cause": FAULT_CAUSES[int(trip["cause"])] if trip is not None else "none",
+            "cycles": len(run), "max_e_mm": float(np.max(np.abs(e)) * 1e3),
+            "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3),
+            "delay_p50": controller.get("delay_p50"), "delay_p99": controller.get("delay_p99"),
+            "delay_max": controller.get("delay_max"),
+            "late_commands": int(plant.get("late_commands", -1)),
+            "plant_steps": int(plant.get("steps", -1)),
+        }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--runs", type=int, default=10)
+    parser.add_argument("--references", nargs="*", default=list(REFERENCES),
+                        choices=REFERENCES)
+    parser.add_argument("--domain", type=int, default=170 + os.getpid() % 30)
+    args = parser.parse_args()
+    logs = Path(tempfile.mkdtemp(prefix="ehydraulic-quickstart-"))
+    out: dict[str, object] = {"machine": platform.platform(), "cpus": os.cpu_count(),
+                              "seconds": args.seconds, "runs": args.runs,
+                              "config": "config/controller.yaml", "references": {}}
+    for reference in args.references:
+        base = offline(reference, args.seconds)
+        key = "max_e_mm" if reference == "tanh_step" else "rms_e_mm"
+        runs = []
+        for i in range(args.runs):
+            t0 = time.monotonic()
+            r = one_run(reference, args.seconds, args.domain, logs)
+            r["wall_s"] = round(time.monotonic() - t0, 1)
+            if key in r:
+                r["ratio"] = r[key] / base[key]
+            runs.append(r)
+            print(f"{reference} run {i + 1}: {json.dumps(r)}", file=sys.stderr, flush=True)
+        ratios = [r["ratio"] for r in runs if "ratio" in r]
+        out["references"][reference] = {
+            "offline_one_sample_delay": base, "metric": key, "runs": runs,
+            "trips": sum(bool(r.get("tripped")) for r in runs),
+            "failed_to_start": sum("error" in r for r in runs),
+            "ratio_min": min(ratios, default=math.nan),
+            "ratio_max": max(ratios, default=math.nan)}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""The loop's transport delay, measured from what the valve's side reports (no rclpy).
+
+Each command carries the stamp of the measurement it answers; plant_sim and the
+CAN bridge report when they applied it (``/ehydraulic/servovalve_applied``).
+The delay of one period is the time from that measurement to the instant its
+command took the valve, in samples: 0 in lockstep, 1 for a synchronous RPDO
+answered within its period, more when the answer came late or was missed.
+
+The law covers a delay when its loop passes the gain check there
+(:func:`checks.covered_delays`). A loop whose delay leaves that range for a
+while is tripped by :meth:`DelayMonitor.report` with its own cause, before the
+instability it brings shows as a tracking error.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+__all__ = ["DELAY_WINDOW", "DelayMonitor", "delay_in_samples"]
+
+#: reports the statistics look back over (one second at 1 kHz)
+DELAY_WINDOW = 1000
+
+
+def delay_in_samples(delay_s: float, rate: float) -> int:
+    """A reported delay [s] in whole samples at ``rate`` [Hz]; ValueError if not a delay."""
+    if not (math.isfinite(delay_s) and delay_s >= -0.5 / rate):
+        raise ValueError(f"applied delay {delay_s!r} s is not a delay (finite, ≥ 0)")
+    return max(0, round(delay_s * rate))
+
+
+class DelayMonitor:
+    """The last :data:`DELAY_WINDOW` delays [samples], their statistics and the trip.
+
+    ``periods``: how many of the last 2·``periods`` reports may lie outside the
+    covered range before :meth:`report` names a trip; a short burst (a stall of
+    fewer periods) passes, a delay that has grown for good does not.
+    """
+
+    def __init__(self, periods: int, window: int = DELAY_WINDOW) -> None:
+        self.delays: deque[int] = deque(maxlen=window)
+        self.periods = periods
+        self._outside: deque[bool] = deque(maxlen=2 * periods)
+        self.reports = 0
+        self.bad_reports = 0
+
+    def clear(self) -> None:
+        """Forget the measured delays (a reset of the rig: another path may follow)."""
+        self.delays.clear()
+        self._outside.clear()
+
+    def restart(self) -> None:
+        """A fresh count for the trip (enable): the delays measured stay."""
+        self._outside.clear()
+
+    def report(self, delay: int, covered: tuple[int, int]) -> str:
+        """Take one period's delay; the trip's reason when too many lie outside ``covered``
+        (the delays the law's settings cover, both ends included), else empty."""
+        self.reports += 1
+        self.delays.append(delay)
+        low, high = covered
+        self._outside.append(not low <= delay <= high)
+        outside = sum(self._outside)
+        if outside > self.periods:
+            return (f"transport delay: {outside} of the last {len(self._outside)} commands "
+                    f"applied outside the {_range(covered)} sample(s) the law covers "
+                    f"(last {delay}; limit {self.periods})")
+        return ""
+
+    def percentile(self, q: float) -> int | None:
+        """The ``q``-th percentile of the delays [samples] (a delay that was seen, the
+        higher of two); None when none."""
+        if not self.delays:
+            return None
+        return int(np.percentile(np.fromiter(self.delays, int), q, method="higher"))
+
+    def stats(self) -> dict[str, object]:
+        """p50, p99 and max [samples] over the window ("none" before any report)."""
+        if not self.delays:
+            return {"delay_p50": "none", "delay_p99": "none", "delay_max": "none",
+                    "delay_reports": self.reports}
+        return {"delay_p50": self.percentile(50), "delay_p99": self.percentile(99),
+                "delay_max": max(self.delays), "delay_reports": self.reports}
+
+
+def _range(covered: tuple[int, int]) -> str:
+    low, high = covered
+    return f"{low}" if low == high else f"{low}..{high}"
