@@ -36,14 +36,12 @@ STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
 
 def shipped_settings(reference: str):
     """The settings config/controller.yaml gives the node (its defaults for the rest)."""
-    from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
+    from ehydraulic_control.controller.parameters import settings_from_values
     from ehydraulic_control.core.rig import default_rig
 
     rig = default_rig()
-    values = {s.name: s.default for s in parameter_specs(rig.m_p)}
-    values |= yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
-    values["reference.type"] = reference
-    return rig, settings_from_parameters(values.__getitem__, rig.m_p)
+    values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
+    return rig, settings_from_values(values | {"reference.type": reference}, rig.m_p)
 
 
 def offline(reference: str, seconds: float) -> dict[str, float]:

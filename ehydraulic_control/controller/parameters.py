@@ -11,7 +11,7 @@ without an INFO line, or an INFO line without a field, is an error at import.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 
 from ehydraulic_control.controller.settings import (
@@ -35,13 +35,16 @@ from ehydraulic_control.core.reference import REFERENCE_TYPES
 from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
 
 __all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "ParamSpec", "parameter_specs",
-           "settings_from_parameters"]
+           "settings_from_parameters", "settings_from_values"]
 
 GAIN_SOURCES = ("cascade", "io")
 #: where a node's default differs from the settings': the settings describe the offline
 #: loop, which applies each current at its sample; a node's loop always has at least the
 #: sample a synchronous RPDO waits for (a realtime plant_sim, a CAN rig)
 NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1}
+#: the node's parameters that are no settings (ros.controller_node declares them)
+NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
+                       "status_idle_hz", "use_sim_time"})
 RENAMED = {"control_rate": "control_rate_hz"}  # field → parameter, where the unit is named
 GROUPS = {"pid": PIDGains, "reference": ReferenceSettings, "limits": InterlockLimits}
 
@@ -223,6 +226,16 @@ def settings_from_parameters(value: Callable[[str], object], m_p: float) -> Cont
              if f.name != "gains" and f.name not in GROUPS}
     plain["friction_slope_max"] = plain["friction_slope_max"] or math.inf
     return ControllerSettings(gains=gains, **parts, **plain)
+
+
+def settings_from_values(values: Mapping[str, object], m_p: float) -> ControllerSettings:
+    """The settings a node started with ``values`` (a params file's ros__parameters)
+    runs, its defaults for the rest; a name it does not have raises GainError."""
+    defaults = _defaults(m_p)
+    unknown = set(values) - set(defaults) - NODE_ONLY
+    if unknown:
+        raise GainError(f"not controller settings: {sorted(unknown)}")
+    return settings_from_parameters(lambda name: values.get(name, defaults[name]), m_p)
 
 
 _missing = set(_defaults(1.0)) ^ set(INFO)

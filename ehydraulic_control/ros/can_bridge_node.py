@@ -380,7 +380,11 @@ class CanBridgeNode(LifecycleNode):
                     ok = not self.bridge.fault
                     message = f"{self.bridge.last_sequence} ({steps})" if ok else \
                         self.bridge.last_sequence
-            (self.get_logger().info if ok else self.get_logger().error)(f"reset: {message}")
+            # one call site per severity: rclpy refuses a second severity at the same line
+            if ok:
+                self.get_logger().info(f"reset: {message}")
+            else:
+                self.get_logger().error(f"reset: {message}")
             response.success, response.message = ok, message
         return response
 

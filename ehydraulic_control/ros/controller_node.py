@@ -428,7 +428,11 @@ class ControllerNode(Node):
             response.success = ok
             response.message = message
             self._announce()
-            (self.get_logger().info if ok else self.get_logger().warning)(f"{name}: {message}")
+            # one call site per severity: rclpy refuses a second severity at the same line
+            if ok:
+                self.get_logger().info(f"{name}: {message}")
+            else:
+                self.get_logger().warning(f"{name}: {message}")
             return response
         return handler
 

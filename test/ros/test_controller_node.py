@@ -98,8 +98,9 @@ class Rig:
 @pytest.fixture
 def controller(ros, launch):
     node, executor = ros
+    # the probe answers each sample at once, as lockstep does: no delay to predict
     proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
-                  "-p", "reference.type:=hold")
+                  "-p", "reference.type:=hold", "-p", "delay_samples:=0")
     rig = Rig(node, executor)
     rig.connect(proc)
     return proc, rig
@@ -263,7 +264,7 @@ def test_segments_setpoint_and_force_references(ros, launch):
     """Segments run from the present position; setpoints pass the prefilter; force mode."""
     node, executor = ros
     proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
-                  "-p", "reference.type:=segments",
+                  "-p", "delay_samples:=0", "-p", "reference.type:=segments",
                   "-p", "reference.segments:=[0.003, 0.05, 0.003, 0.02, -0.002, 0.05]")
     rig = Rig(node, executor)
     rig.connect(proc)
@@ -355,4 +356,69 @@ def test_sample_rate_parameters(controller):
     assert result.successful, result.reason
     (result,) = _set(rig, Parameter("valve_bandwidth_hz", value=700.0))
     assert not result.successful and "Nyquist 500 Hz" in result.reason, result.reason
+    assert proc.proc.poll() is None
+
+
+def test_the_measured_delay_is_reported_and_start_refuses_an_uncovered_one(controller):
+    """The valve side's reports give the delay (/diagnostics); ~/start and the gain check
+    take the median; a lasting delay outside what the law covers trips as 'delay'."""
+    from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
+    from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
+
+    proc, rig = controller
+    (result,) = _set(rig, Parameter("delay_samples", value=1))  # nothing measured yet
+    assert result.successful, result.reason
+    pub = rig.node.create_publisher(JointState, APPLIED_TOPIC, 1000)
+    assert spin_until(rig.executor, lambda: pub.get_subscription_count() > 0, 20.0)
+
+    def report(n: int, delay: int, names=APPLIED_NAMES) -> None:
+        for _ in range(n):
+            pub.publish(joint_state(time_from_ns(rig.k * 1_000_000), names,
+                                    position=(0.0, delay * 1e-3)))
+            rig.executor.spin_once(timeout_sec=0.0)
+
+    def diag(**expected) -> bool:
+        rig.send(wait=False)  # the rig goes on measuring meanwhile (no stale data)
+        if "controller" not in rig.diag:
+            return False
+        values = {kv.key: kv.value for kv in rig.diag["controller"].values}
+        return all(values.get(k) == str(v) for k, v in expected.items())
+
+    report(300, 3)  # a path three samples late: the controller (delay_samples 1) says so
+    assert spin_until(rig.executor, lambda: diag(delay_reports=300, delay_p50=3, delay_p99=3,
+                                                 delay_covered="0..1"), 20.0), rig.diag
+    assert rig.diag["controller"].level == DiagnosticStatus.WARN
+    assert "measured delay is 3 samples" in rig.diag["controller"].message
+    assert rig.service("enable").success  # HOLD is allowed: the trip watches it
+    refused = rig.service("start")
+    assert not refused.success
+    assert refused.message.startswith("start refused: the loop's measured delay is 3 samples "
+                                      "(median; p99 3, max 3), the law covers 0..1 "
+                                      "(delay_samples 1)"), refused.message
+    # the gain check runs at the measured delay: near-IO predicting 1 is lost at 3
+    (result,) = _set(rig, Parameter("k_p", value=6.0e5))
+    assert not result.successful
+    assert "3 sample(s) of delay (measured; the law predicts 1)" in result.reason, result.reason
+
+    report(500, 1)  # the path recovers: the median of the 800 is 1
+    assert spin_until(rig.executor, lambda: diag(delay_reports=800, delay_p50=1), 20.0)
+    assert rig.service("start").success
+    (result,) = _set(rig, Parameter("k_p", value=6.0e5))
+    assert result.successful, result.reason
+
+    report(3, 1, names=("i_v",))  # a malformed report: counted, no trip
+    assert spin_until(rig.executor, lambda: diag(bad_reports=3), 20.0)
+    rig.send()
+    assert rig.status[max(rig.status)]["state"] == STATE_CODES["RUN"]
+
+    report(51, 4)  # 51 of the last 100 at 4: past limits.delay_periods (50), a trip
+
+    def tripped() -> bool:
+        return any(v["state"] == STATE_CODES["FAULT"] for _, v in rig.events)
+
+    assert spin_until(rig.executor, tripped, 20.0)
+    fault = next(v for _, v in rig.events if v["state"] == STATE_CODES["FAULT"])
+    assert fault["cause"] == CAUSE_CODES["delay"]
+    assert spin_until(rig.executor, lambda: "controller" in rig.diag and "transport delay: "
+                      "51 of the last 100" in rig.diag["controller"].message, 10.0)
     assert proc.proc.poll() is None

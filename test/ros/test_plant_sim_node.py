@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until, trigger
@@ -129,3 +131,60 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
     assert spin_until(executor, lambda: any(abs(x) < 2e-5 for t, x in seen["joints"]
                                             if t > t_reset), 10.0), seen["joints"][-3:]
     assert sim.proc.poll() is None
+
+
+def _answer_and_watch_applied(node):
+    """Answer every measurement with a current of its own stamp; collect the reports."""
+    from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
+
+    sent: dict[int, float] = {}
+    applied: list[tuple[int, dict[str, float]]] = []
+    pub = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 1000)
+
+    def on_joints(msg):
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        sent[ns] = 1e-6 * (ns // 1_000_000 % 7)  # a value that tells the answers apart
+        pub.publish(joint_state(msg.header.stamp, ("servovalve",), effort=(sent[ns],)))
+
+    def on_applied(msg):
+        applied.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                        dict(zip(msg.name, msg.position, strict=True))))
+        assert tuple(msg.name) == APPLIED_NAMES
+
+    node.create_subscription(JointState, "/ehydraulic/joint_states", on_joints, 1000)
+    node.create_subscription(JointState, APPLIED_TOPIC, on_applied, 1000)
+    return sent, applied
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, mode):
+    """Realtime: a command is latched at the first period boundary after it arrives, so a
+    report's delay is a whole number of periods, at least one; lockstep applies each
+    from its own sample (0). Every report names the command held: its stamp, its value."""
+    node, executor = ros
+    sent, applied = _answer_and_watch_applied(node)
+    sim = launch("plant_sim", "--ros-args", "-p", f"mode:={mode}",
+                 "-p", "diagnostics_period_s:=0.2")
+    assert spin_until(executor, lambda: len(applied) > 1500, 60.0), sim.log()
+    delays = np.array([v["delay_s"] for _, v in applied]) * 1e3  # [samples] at 1 kHz
+    np.testing.assert_allclose(delays, np.round(delays), atol=1e-6)
+    for stamp, values in applied:
+        assert values["i_v"] == sent[stamp]
+    if mode == "lockstep":
+        assert delays.max() == 0.0
+    else:
+        assert delays.min() >= 1.0
+        # the late ones (held two periods or more after their sample) are counted
+        first = {}
+        for (stamp, _), d in zip(applied, delays, strict=True):
+            first.setdefault(stamp, d)
+        late = sum(d >= 2 for d in first.values())
+        seen = {}
+
+        def counted() -> bool:
+            executor.spin_once(timeout_sec=0.05)
+            return "plant_sim" in seen
+        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.update(
+            {s.name: _values(s) for s in m.status}), 10)
+        assert spin_until(executor, counted, 10.0)
+        assert int(seen["plant_sim"]["late_commands"]) >= late

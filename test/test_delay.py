@@ -1,0 +1,170 @@
+"""The loop's transport delay: per-period delays offline, the delay monitor, the covered
+range, and the shipped configurations run at delays 0, 1, 2 and with jitter."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from ehydraulic_control.controller.checks import covered_delays, gain_check
+from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
+from ehydraulic_control.controller.parameters import settings_from_values
+from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
+from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_sim.runner import applied_commands, run_closed_loop
+from ehydraulic_sim.sensors import SensorOptions
+
+RIG = default_rig()
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
+N = 1001  # one second at 1 kHz
+
+
+def shipped(name: str) -> ControllerSettings:
+    """The settings each shipped path gives its controller."""
+    if name == "controller.yaml":  # the quick start, rig.launch.py, sim.launch.py realtime
+        values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
+        return settings_from_values(values, RIG.m_p)
+    if name == "make demo":  # lockstep: tools/ros_demo.py sets delay_samples 0
+        return settings_from_values({"delay_samples": 0}, RIG.m_p)
+    if name == "make demo-can":  # tools/can_demo.py: the PID, one sample
+        return settings_from_values({"structure": "pid", "delay_samples": 1}, RIG.m_p)
+    raise KeyError(name)
+
+
+def jitter(kind: str, delay: int, n: int = N) -> np.ndarray:
+    """Deterministic per-period delays around ``delay``."""
+    d = np.full(n, delay)
+    if kind == "1_in_100":
+        d[50::100] = delay + 1
+    elif kind == "burst_30ms":  # 30 periods in a row one sample late, while moving
+        d[300:330] = delay + 1
+    elif kind == "stall_30ms":  # nothing arrives for 30 ms, then the backlog at once
+        d[300:330] = delay + 30 - np.arange(30)
+    return d
+
+
+def run(settings: ControllerSettings, reference: str, command_delay, sensor_delay: int = 0):
+    s = replace(settings, reference=ReferenceSettings(type=reference))
+    result = run_closed_loop(make_law(RIG, s), s.reference.build(0.0), RIG, duration=1.0,
+                             control_rate=s.control_rate, command_delay=command_delay,
+                             sensor_options=SensorOptions(delay_samples=sensor_delay))
+    return float(np.max(np.abs(result.error))), float(np.max(result.p_t)), result.error
+
+
+# ------------------------------------------------------------- per-period delays offline
+
+def test_applied_commands_hold_the_newest_arrived_in_order():
+    # command j arrives at j + d[j]; one held up holds up those behind it
+    d = np.array([1, 1, 3, 1, 1, 1, 0])
+    assert applied_commands(d).tolist() == [-1, 0, 1, 1, 1, 4, 6]
+    assert applied_commands(np.zeros(4, int)).tolist() == [0, 1, 2, 3]
+
+
+def test_a_constant_sequence_is_the_integer_delay_bit_for_bit():
+    s = shipped("controller.yaml")
+    law = replace(s, reference=ReferenceSettings(type="sine"))
+    runs = [run_closed_loop(make_law(RIG, law), law.reference.build(0.0), RIG, duration=0.2,
+                            control_rate=1e3, command_delay=d).i_v
+            for d in (1, np.full(201, 1))]
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("bad, words", [
+    (np.full(10, 1), "one integer per period"),
+    (np.full(201, 1.0), "one integer per period"),
+    (np.r_[np.full(200, 1), -1], "0..1000"),
+])
+def test_bad_delay_sequences_are_refused(bad, words):
+    with pytest.raises(ValueError, match=words):
+        run_closed_loop(make_law(RIG, ControllerSettings()), ReferenceSettings().build(0.0),
+                        RIG, duration=0.2, control_rate=1e3, command_delay=bad)
+
+
+# ------------------------------------------------------------- the monitor
+
+def test_delay_in_samples_rounds_and_refuses_what_is_no_delay():
+    assert delay_in_samples(0.00099, 1000.0) == 1
+    assert delay_in_samples(0.0, 1000.0) == 0
+    for bad in (float("nan"), -0.002, float("inf")):
+        with pytest.raises(ValueError, match="not a delay"):
+            delay_in_samples(bad, 1000.0)
+
+
+def test_the_monitor_reports_percentiles_and_trips_only_on_a_lasting_delay():
+    monitor = DelayMonitor(periods=50)
+    assert monitor.stats()["delay_p50"] == "none" and monitor.percentile(50) is None
+    for k in range(1000):  # 1 in 100 late: jitter
+        assert monitor.report(2 if k % 100 == 50 else 1, (0, 1)) == ""
+    assert monitor.stats() == {"delay_p50": 1, "delay_p99": 2, "delay_max": 2,
+                               "delay_reports": 1000}
+    for _ in range(100):
+        monitor.report(1, (0, 1))
+    for _ in range(50):  # a burst of 50 outside: at the limit, no trip
+        assert monitor.report(3, (0, 1)) == ""
+    reason = monitor.report(3, (0, 1))  # the 51st of the last 100
+    assert reason.startswith("transport delay: 51 of the last 100 commands applied outside "
+                             "the 0..1 sample(s) the law covers (last 3; limit 50)"), reason
+    monitor.restart()  # enable: a fresh count, the measured delays stay
+    assert monitor.report(3, (0, 1)) == "" and monitor.stats()["delay_max"] == 3
+
+
+# ------------------------------------------------------------- what the settings cover
+
+def test_the_covered_range_is_where_the_gain_check_passes():
+    near_io = ControllerSettings(delay_samples=1)
+    assert covered_delays(RIG, near_io) == (0, 1)
+    assert covered_delays(RIG, replace(near_io, delay_samples=0)) == (0, 0)
+    assert covered_delays(RIG, replace(near_io, structure="pid")) == (0, 1)
+    # the gain check at a measured delay the settings do not predict names both
+    problem = gain_check(RIG, replace(near_io, delay_samples=0), delay=1)
+    assert "with 1 sample(s) of delay (measured; the law predicts 0)" in problem, problem
+    assert gain_check(RIG, near_io, delay=1) == ""
+
+
+def test_settings_from_a_params_file_refuse_an_unknown_name():
+    with pytest.raises(GainError, match="not controller settings"):
+        settings_from_values({"delay_sample": 1}, RIG.m_p)
+
+
+# ------------------------------------------------------------- the shipped configurations
+
+SHIPPED = ("controller.yaml", "make demo", "make demo-can")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("reference", ["tanh_step", "sine"])
+def test_each_shipped_configuration_holds_at_the_delays_it_covers(name, reference):
+    """At every delay the covered range holds, by the command or by the sensor, the loop
+    tracks; outside it, with the delay lasting, the loop is lost: the range is true."""
+    s = shipped(name)
+    low, high = covered_delays(RIG, s)
+    assert low <= s.delay_samples <= high
+    for delay in (0, 1, 2):
+        e_command, p_command, _ = run(s, reference, delay)
+        if low <= delay <= high:
+            e_sensor, _, _ = run(s, reference, 0, sensor_delay=delay)
+            assert e_command < 1.5e-3 and p_command < 23e6, (delay, e_command, p_command)
+            assert e_sensor < 1.5e-3, (delay, e_sensor)
+        elif s.structure != "pid":  # the PID's 2 only fails the damping bound
+            assert e_command > 5e-3 or p_command > 23e6, (delay, e_command, p_command)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("kind", ["1_in_100", "burst_30ms", "stall_30ms"])
+def test_each_shipped_configuration_rides_out_jitter(name, kind):
+    """Late commands at the configured delay (one in a hundred, 30 in a row, a 30 ms stall)
+    on the sine (moving: the hardest case for the laws): nothing grows. The late
+    commands cost at most 3x max |e| while they last (a 30 ms stall holds one
+    current while the piston moves), and 0.4 s after them the error is back within
+    10 % of the steady run's."""
+    s = shipped(name)
+    steady, _, e_steady = run(s, "sine", s.delay_samples)
+    jittered, p_t, e = run(s, "sine", jitter(kind, s.delay_samples))
+    assert jittered < 3.0 * steady and p_t < 23e6, (steady, jittered, p_t)
+    tail, tail_steady = np.max(np.abs(e[-400:])), np.max(np.abs(e_steady[-400:]))
+    assert tail < 1.1 * tail_steady, (tail_steady, tail)
