@@ -187,7 +187,13 @@ def test_periodic_sync_counts_the_answers_that_come_after_the_next_sync(chain):
 
     c = chain(structure="pid", delay=1)
     answer = c.bridge.on_sample
-    c.bridge.on_sample = lambda s: threading.Timer(0.003, answer, (s,)).start()
+    applied: list[int | None] = []
+
+    def late(sample) -> None:
+        answer(sample)
+        applied.append(c.bridge.applied_delay)
+
+    c.bridge.on_sample = lambda s: threading.Timer(0.003, late, (s,)).start()
     c.bridge.start()
     assert _wait(lambda: c.bridge.counters.commands >= 200, 10.0)
     # every answer is three periods late: every SYNC goes out with the last one unanswered
@@ -196,6 +202,27 @@ def test_periodic_sync_counts_the_answers_that_come_after_the_next_sync(chain):
     # the round trip of each answer is timed from its sample: at least the 3 ms delay
     trips = list(c.bridge.round_trips)
     assert len(trips) >= 190 and min(trips) >= 0.003
+    # which SYNC applies each: three or more after its sample's (a timer is never early)
+    known = [d for d in applied if d is not None]
+    assert len(known) >= 190 and min(known) >= 3, applied[:20]
+
+
+def test_lockstep_sync_applies_every_answer_at_the_next_sync(chain):
+    """The bridge's report of the delay (/ehydraulic/servovalve_applied): in lockstep the
+    next SYNC waits for the answer, so each is applied one SYNC after its sample."""
+    c = chain(structure="pid", delay=1, sync_mode="lockstep")
+    answer = c.bridge.on_sample
+    applied: list[int | None] = []
+
+    def record(sample) -> None:
+        answer(sample)
+        applied.append(c.bridge.applied_delay)
+
+    c.bridge.on_sample = record
+    c.bridge.start()
+    assert _wait(lambda: len(applied) >= 200, 60.0)
+    c.close()
+    assert set(applied) == {1}, sorted(set(map(str, applied)))
 
 def test_heartbeat_loss_and_emcy_latch_until_reset(chain):
     c = chain(control=False)

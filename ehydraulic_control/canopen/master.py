@@ -263,6 +263,7 @@ class CanBridge:
         #: SYNCs from the last answered sample's to the one that applies its command (1:
         #: answered before the next SYNC); None when the answer named no sample of this run
         self.applied_delay: int | None = None
+        self._syncs_started = 0  # SYNCs begun, sent or not (applied_delay counts by them)
         self.round_trips: deque[float] = deque(maxlen=10_000)  # [s], drained by the node
         self.ready: Callable[[], bool] | None = None  # lockstep: the first SYNC waits for it
 
@@ -467,6 +468,9 @@ class CanBridge:
         self._send(0, CW_DISABLED)
 
     def _send_sync(self) -> bool:
+        # counted before it goes: its TPDOs may be taken in the receiving thread before
+        # send_message returns, and their sample must know the SYNC it came from
+        self._syncs_started += 1
         try:
             self.last_sync_time = time.time()  # the instant the devices sample
             self.network.send_message(0x080, b"")
@@ -677,8 +681,8 @@ class CanBridge:
             index, passed_on, syncs = self._passed_on[n % len(self._passed_on)]
             if index == n and answered:
                 self.round_trips.append(time.perf_counter() - passed_on)
-                # the sample came from SYNC number syncs − 1; the next SYNC applies this
-                self.applied_delay = self.counters.sync - syncs + 1
+                # the sample came from the syncs-th SYNC started; the next one applies this
+                self.applied_delay = self._syncs_started - syncs + 1
             else:
                 self.applied_delay = None
         if answered > self._answered:
@@ -716,7 +720,7 @@ class CanBridge:
         n = self.counters.samples
         self.counters.samples += 1
         self._passed_on[n % len(self._passed_on)] = (n, time.perf_counter(),
-                                                     self.counters.sync)
+                                                     self._syncs_started)
         self.on_sample(Sample(stamp, values["piston"], values["p_b"], values["p_t"],
                               tuple(problems)))
 
