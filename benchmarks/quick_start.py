@@ -1,7 +1,7 @@
 """The README's quick start, timed: realtime plant_sim + controller with the shipped files; JSON.
 
-Each run starts the two nodes as a user does (``plant_sim`` with its defaults,
-``controller --ros-args --params-file config/controller.yaml``), calls
+Each run starts the nodes as a user does (``plant_sim`` with its defaults,
+``controller --ros-args --params-file config/controller.yaml``, ``recorder``), calls
 ``~/enable`` and ``~/start`` and follows /controller/status for ``--seconds`` of
 RUN: the trips with their causes, max |e| and RMS e, the delay the controller
 measured and the late commands plant_sim counted. Beside it, the offline loop of
@@ -70,6 +70,9 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path) -> dict[str
             dict(zip(m.name, m.position, strict=False))), 5000)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
             {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
+        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p",
+                                        f"output:={logs / f'run-{domain}-{time.time_ns()}.mcap'}",
+                                        domain=domain, log_dir=logs)
         procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",

@@ -52,7 +52,8 @@ def lockstep(seconds: float, domain: int, logs: Path, executor_name: str
             (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 1000)
         os.environ["EHYDRAULIC_EXECUTOR"] = executor_name  # for the two nodes
         procs["ctl"] = NodeProcess("controller", "--ros-args", "-p", "use_sim_time:=true",
-                                   "-p", "autostart:=true", domain=domain, log_dir=logs)
+                                   "-p", "autostart:=true", "-p", "delay_samples:=0",
+                                   domain=domain, log_dir=logs)
         procs["sim"] = NodeProcess("plant_sim", "--ros-args", "-p", "mode:=lockstep",
                                    domain=domain, log_dir=logs)
         del os.environ["EHYDRAULIC_EXECUTOR"]

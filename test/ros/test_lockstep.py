@@ -35,8 +35,10 @@ def test_lockstep_equals_offline_runner(ros, launch, structure, integrator):
     _record(ros, "/ehydraulic/joint_states", positions, "position")
     _record(ros, "/ehydraulic/servovalve_current", currents, "effort")
     node, executor = ros
+    # lockstep applies each command at its own sample, as the offline runner: no delay
     ctl = launch("controller", "--ros-args", "-p", "autostart:=true", "-p",
-                 "use_sim_time:=true", "-p", f"structure:={structure}")
+                 "use_sim_time:=true", "-p", f"structure:={structure}",
+                 "-p", "delay_samples:=0")
     # The probe must hear the controller before the simulated run begins.
     assert spin_until(executor, lambda: node.count_publishers(
         "/ehydraulic/servovalve_current") > 0, 30.0), ctl.log()
