@@ -40,6 +40,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ehydraulic_control.canopen.bus_load import check_bus_load
 from ehydraulic_control.canopen.devices import (
     ACTIVE,
     CONSUMER_HEARTBEAT,
@@ -208,6 +209,8 @@ class CanBridge:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.devices = devices
         self.bus_settings = bus
+        # a cycle that cannot fit on the bus is refused here, with its load (ConfigError)
+        self.bus_load = check_bus_load(devices, bus.sync_period_s, bus.bitrate)
         self.on_sample = on_sample
         self.thread_setup: Callable[[str], object] | None = None  # run by the SYNC thread
         self.last_miss = ""  # lockstep: what the last miss was

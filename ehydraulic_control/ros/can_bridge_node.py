@@ -151,9 +151,11 @@ class CanBridgeNode(LifecycleNode):
             devices = load_devices(self.get_parameter("device_file").value
                                    or default_device_file())
             bus = self._bus_settings()
+            # refuses a cycle whose frames would overrun the bus, with the load
+            bridge = CanBridge(devices, bus, self._sample_hook or self._on_sample)
         except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
-        self.bridge = CanBridge(devices, bus, self._sample_hook or self._on_sample)
+        self.bridge = bridge
         self.bridge.thread_setup = self._thread_setup
         self._retry = False
         try:
@@ -401,7 +403,10 @@ class CanBridgeNode(LifecycleNode):
                       "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
                       **vars(c), "resent": self.resent, "wakes_missed": self.wakes_missed,
-                      "last_miss": bridge.last_miss}
+                      "last_miss": bridge.last_miss,
+                      # the cycle's frames, worst case, on the configured bitrate
+                      "bus_load": f"{bridge.bus_load.load:.3f}",
+                      "bus_ceiling_hz": f"{bridge.bus_load.ceiling_hz:.0f}"}
             if bridge.fault:
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:
