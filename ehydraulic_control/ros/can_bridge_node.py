@@ -42,7 +42,6 @@ from ehydraulic_control.ros.io import (
     diagnostic_array,
     diagnostic_status,
     durations_ms,
-    joint_state,
     parse_current,
     run_node,
     stamp_to_ns,
@@ -110,6 +109,7 @@ class CanBridgeNode(LifecycleNode):
         self._samples: deque[tuple[Sample, float]] = deque(maxlen=100)  # and when queued
         self._pressures_bytes = JointStateBytes(("p_b", "p_t"), "effort")
         self._joints_bytes = JointStateBytes(("piston",), "position")
+        self._applied_bytes = JointStateBytes(APPLIED_NAMES)
         # lockstep: the last sample published, when; how often one went out again
         self._last_sample: tuple[Sample, float] | None = None
         self.resent = 0
@@ -297,9 +297,9 @@ class CanBridgeNode(LifecycleNode):
         if self.bridge.command(i_v, stamp_to_ns(msg.header.stamp)) and \
                 (delay := self.bridge.applied_delay) is not None:
             # which SYNC takes it: the controller measures its loop's delay from this
-            self._pub_applied.publish(joint_state(
-                msg.header.stamp, APPLIED_NAMES,
-                position=(i_v, delay * self.bridge.bus_settings.sync_period_s)))
+            self._pub_applied.publish(self._applied_bytes(
+                stamp_to_ns(msg.header.stamp),
+                (i_v, delay * self.bridge.bus_settings.sync_period_s)))
 
     def _on_check(self) -> None:
         bridge = self.bridge

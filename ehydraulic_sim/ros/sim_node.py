@@ -39,6 +39,7 @@ from ehydraulic_control.ros.io import (
     LOOP_EXECUTOR,
     PRESSURES_TOPIC,
     SERVOVALVE_TOPIC,
+    JointStateBytes,
     MessageError,
     diagnostic_array,
     diagnostic_status,
@@ -125,6 +126,7 @@ class PlantSimNode(Node):
         self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
         self.pub_applied = self.create_publisher(JointState, APPLIED_TOPIC, CYCLE_HISTORY)
+        self._applied_bytes = JointStateBytes(APPLIED_NAMES)  # every period: bytes made once
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -305,9 +307,9 @@ class PlantSimNode(Node):
         """Which command is held from ``boundary_ns`` on, and how long after its sample."""
         if self.command_stamp_ns is None:
             return  # none yet, or the watchdog's zero: no measurement answered
-        self.pub_applied.publish(joint_state(
-            time_from_ns(self.command_stamp_ns), APPLIED_NAMES,
-            position=(self.command, (boundary_ns - self.command_stamp_ns) * 1e-9)))
+        self.pub_applied.publish(self._applied_bytes(
+            self.command_stamp_ns,
+            (self.command, (boundary_ns - self.command_stamp_ns) * 1e-9)))
 
     # ------------------------------------------------------------ stepping
 
