@@ -6,8 +6,9 @@ Each run starts the nodes as a user does (``plant_sim`` with its defaults,
 RUN: the trips with their causes, max |e| and RMS e, the delay the controller
 measured and the late commands plant_sim counted. Beside it, the offline loop of
 the same law with the same delay (one sample: each command from the next period
-boundary, as plant_sim applies it), which lockstep equals sample for sample;
-the ratio is the realtime run's max |e| (tanh step) or RMS e (sine) over it.
+boundary, as plant_sim applies it; the offline runner is what a lockstep run equals
+sample for sample, test_lockstep.py, where the delay is 0); the ratio is the
+realtime run's max |e| (tanh step) or RMS e (sine) over it.
 
     .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10]
 """

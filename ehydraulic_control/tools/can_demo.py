@@ -366,6 +366,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         n_diag = bridge_reports[0]
         spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
         codes = {}
+        if "can_bridge" in procs:
+            # the SYNC stopped before the signal: a sample being published when the
+            # context went down would reach the bag as pressures without its position
+            lifecycle_transitions(node, executor, "/can_bridge", "deactivate", timeout=10.0)
         order = ("rig_controller",) if loop == "rig" else ("can_bridge", "controller")
         for name in (*order, "virtual_rig", "recorder"):
             if name == "recorder":
