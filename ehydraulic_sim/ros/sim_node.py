@@ -319,10 +319,11 @@ class PlantSimNode(Node):
         self._anchor_ns = self.get_clock().now().nanoseconds
         self._anchor_step = step
         self._published_step = step - 1
+        self._skipped = 0  # periods dropped with a backlog: the grid goes on past them
 
     def _boundary(self, step: int) -> tuple[float, int]:
         """Realtime: the wall time and the stamp of period boundary ``step``."""
-        n = step - self._anchor_step
+        n = step - self._anchor_step + self._skipped
         return self._anchor_wall + n / self.rate, self._anchor_ns + n * self._period_ns
 
     def _stamp_ns(self) -> int:
@@ -350,11 +351,12 @@ class PlantSimNode(Node):
         out at once (it was computed at the boundary before), then the plant steps
         on to the next boundary with the command latched now."""
         now = time.monotonic()
-        due = int((now - self._anchor_wall) * self.rate) + self._anchor_step
+        due = int((now - self._anchor_wall) * self.rate) + self._anchor_step - self._skipped
         if due <= self._published_step:
             return
-        if due - self.sim.step_index > 10:  # far behind: drop the backlog, real time anew
-            self._anchor(self.sim.step_index)
+        if due - self.sim.step_index > 10:  # far behind: drop the backlog, real time on
+            # the same grid, so that every stamp and delay stays a whole number of periods
+            self._skipped += due - self.sim.step_index
             due = self.sim.step_index
         while self.sim.step_index < due:  # the boundaries a stall skipped: the same command
             self._step_realtime(now)

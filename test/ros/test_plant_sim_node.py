@@ -152,6 +152,8 @@ def _answer_and_watch_applied(node):
         assert tuple(msg.name) == APPLIED_NAMES
 
     node.create_subscription(JointState, "/ehydraulic/joint_states", on_joints, 1000)
+    # lockstep starts once the pressures have a reader too
+    node.create_subscription(JointState, "/ehydraulic/pressures", lambda m: None, 1000)
     node.create_subscription(JointState, APPLIED_TOPIC, on_applied, 1000)
     return sent, applied
 
