@@ -133,7 +133,9 @@ def test_a_lost_monitoring_process_is_reported_and_the_loop_runs_on(ros_domain):
 def test_interlocks_trip_from_inside_the_loop(ros_domain):
     """A broken pressure line (NaN), then on a new run a tracking error, trip in the loop;
     the valve gets zero current on the trip's own cycle."""
-    with _rig(ros_domain) as (bridge, controller, executor, virtual):
+    # a stall of the loaded machine must not trip stale data first (its own tests)
+    with _rig(ros_domain, "-p", "limits.stale_periods:=1000") as (
+            bridge, controller, executor, virtual):
         _running(bridge, controller, executor)
         virtual.cable_break.add("p_b")
         assert spin_until(executor, lambda: controller.core.state == "FAULT", 5.0)
