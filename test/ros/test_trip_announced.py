@@ -72,7 +72,8 @@ def test_a_stale_trip_is_announced_with_zero_current(ros, launch, tmp_path, faul
     # PID: the realtime loop through DDS has a varying delay the near-IO law does not take
     launch("controller", "--ros-args", "-p", "autostart:=true", "-p", "structure:=pid",
            "-p", "reference.amplitude:=0.0", "-p", "limits.stale_periods:=500",
-           "-p", "limits.tracking_error_max:=0.05")  # this test is about stale data
+           "-p", "limits.tracking_error_max:=0.05",  # this test is about stale data:
+           "-p", "limits.delay_periods:=100000")  # no delay trip on a loaded machine either
     assert spin_until(executor, lambda: any(v["state"] == RUN for _, v in seen["cycles"][-5:]),
                       60.0), [(v["state"], v["cause"]) for _, v in seen["cycles"][-3:]]
     # the recorder hears the controller before the fault comes (its channels exist)
