@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import yaml
 
 from ehydraulic_control.controller.parameters import (
     INFO,
+    NODE_DEFAULTS,
     parameter_specs,
     settings_from_parameters,
 )
@@ -30,7 +32,11 @@ def test_every_key_of_the_controller_file_is_the_settings_default():
 def test_the_parameters_round_trip_to_the_settings():
     specs = parameter_specs(M_P)
     values = {s.name: s.default for s in specs}
-    assert settings_from_parameters(values.__getitem__, M_P) == ControllerSettings()
+    # the node's defaults are the settings' but where NODE_DEFAULTS says (the delay a
+    # node's path has, one sample)
+    assert settings_from_parameters(values.__getitem__, M_P) == replace(
+        ControllerSettings(), **NODE_DEFAULTS)
+    assert NODE_DEFAULTS == {"delay_samples": 1}
     assert len(specs) == len(INFO)
     for s in specs:
         assert s.description.strip(), s.name
