@@ -368,8 +368,12 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         codes = {}
         if "can_bridge" in procs:
             # the SYNC stopped before the signal: a sample being published when the
-            # context went down would reach the bag as pressures without its position
+            # context went down would reach the bag as pressures without its position.
+            # The run's report is the bridge's last before it (then it says inactive).
+            report = dict(bridge)
             lifecycle_transitions(node, executor, "/can_bridge", "deactivate", timeout=10.0)
+            bridge.clear()
+            bridge.update(report)
         order = ("rig_controller",) if loop == "rig" else ("can_bridge", "controller")
         for name in (*order, "virtual_rig", "recorder"):
             if name == "recorder":
