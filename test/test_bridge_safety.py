@@ -567,7 +567,10 @@ def test_the_start_ends_with_the_command_timeout_armed():
 def test_lockstep_turns_active_between_two_syncs():
     br = Bridge(active=False)
     b = br.b
-    b.bus_settings = BusSettings(interface="virtual", channel="unused", sync_mode="lockstep",
+    # the mode as a ROS parameter gives it: a string of its own, not the interned literal
+    # (an `is` in place of == would take it for periodic)
+    b.bus_settings = BusSettings(interface="virtual", channel="unused",
+                                 sync_mode="".join(["lock", "step"]),
                                  state_timeout_s=STATE_TIMEOUT)
     b._start_sequence()
     for word in (DISABLED, HOLD, ACTIVE):  # lockstep: the first status after a word

@@ -156,3 +156,14 @@ def test_the_file_goes_once_both_have_it_and_the_close_is_seen(tmp_path):
     reader.release()
     writer.release()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_reader_exactly_one_full_ring_behind_loses_nothing(ring):
+    """The ring holds its capacity: a reader behind by exactly that many cycles still
+    gets every one of them (8 written, 0..7 read, none dropped)."""
+    writer, reader = ring
+    stamps, fixed, values = _cycles(0, 8)
+    writer.write(stamps, fixed, 0, values)
+    got, _ = reader.read()
+    assert got.tolist() == list(range(8))
+    assert writer.dropped == 0
