@@ -71,9 +71,14 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path) -> dict[str
             dict(zip(m.name, m.position, strict=False))), 5000)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
             {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
+        from ehydraulic_control.data.topics import APPLIED_TOPIC
+        from ehydraulic_control.ros.recorder_node import DEFAULT_TOPICS
+
+        # the delay reports too, named: each run's delays can be replayed offline
+        topics = json.dumps([*DEFAULT_TOPICS, APPLIED_TOPIC])
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p",
                                         f"output:={logs / f'run-{domain}-{time.time_ns()}.mcap'}",
-                                        domain=domain, log_dir=logs)
+                                        "-p", f"topics:={topics}", domain=domain, log_dir=logs)
         procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",

@@ -168,3 +168,19 @@ def test_each_shipped_configuration_rides_out_jitter(name, kind):
     assert jittered < 3.0 * steady and p_t < 23e6, (steady, jittered, p_t)
     tail, tail_steady = np.max(np.abs(e[-400:])), np.max(np.abs(e_steady[-400:]))
     assert tail < 1.1 * tail_steady, (tail_steady, tail)
+
+
+def test_the_recorder_takes_the_delay_reports_only_when_named():
+    """The valve side's per-period reports match /ehydraulic/* but are recorded only when
+    the topics name them (their statistics are on /diagnostics)."""
+    from types import SimpleNamespace
+
+    from ehydraulic_control.data.topics import APPLIED_TOPIC
+    from ehydraulic_control.ros.recorder_node import DEFAULT_TOPICS, RecorderNode
+
+    def wanted(patterns, topic):
+        return RecorderNode._wanted(SimpleNamespace(patterns=patterns), topic)
+
+    assert not wanted(DEFAULT_TOPICS, APPLIED_TOPIC)
+    assert wanted(DEFAULT_TOPICS, "/ehydraulic/joint_states")
+    assert wanted([*DEFAULT_TOPICS, APPLIED_TOPIC], APPLIED_TOPIC)

@@ -33,7 +33,7 @@ from ehydraulic_control.data.bag import (
     message_definition,
     qos_profiles_yaml,
 )
-from ehydraulic_control.data.topics import SETPOINT_TOPIC
+from ehydraulic_control.data.topics import APPLIED_TOPIC, SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -49,6 +49,10 @@ __all__ = ["DEFAULT_TOPICS", "RecorderNode", "main"]
 
 DEFAULT_TOPICS = ["/ehydraulic/*", "/controller/*", "/diagnostics", "/parameter_events",
                   "/rosout"]
+#: matched by a pattern, recorded only when named exactly: the valve side's per-period
+#: delay reports (their statistics are on /diagnostics), a fifth 1 kHz stream the
+#: recorder would have to keep up with
+UNLESS_NAMED = (APPLIED_TOPIC,)
 JOINT_STATE = "sensor_msgs/msg/JointState"
 KNOWN_TYPES = {
     JOINT_STATES_TOPIC: JOINT_STATE, PRESSURES_TOPIC: JOINT_STATE,
@@ -122,6 +126,8 @@ class RecorderNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _wanted(self, topic: str) -> bool:
+        if topic in UNLESS_NAMED:
+            return topic in self.patterns
         return any(fnmatchcase(topic, p) for p in self.patterns)
 
     # ------------------------------------------------------------ subscriptions
