@@ -91,11 +91,18 @@ def main() -> None:
         spin_until(ex, lambda: len(joints) > 200, 20.0)
         out["joint_states"] = len(joints)
         out["deactivate"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE)
-        # three more heartbeats of the valve prove the bus ran on after the deactivation
-        beats = sum(1 for cid, _ in list(seen) if cid == 0x701)
+        # three heartbeats of the valve after the last SYNC the spy heard prove that it has
+        # heard the end of the SYNC stream (it may lag the bus on a loaded machine: the
+        # heartbeats counted from the moment of the deactivation could still be older)
+
+        def settled() -> bool:
+            frames = list(seen)
+            syncs = [i for i, (cid, _) in enumerate(frames) if cid == 0x080]
+            return bool(syncs) and sum(1 for cid, _ in frames[syncs[-1]:]
+                                       if cid == 0x701) >= 3
+
         deadline = time.monotonic() + 30.0
-        while time.monotonic() < deadline and \
-                sum(1 for cid, _ in list(seen) if cid == 0x701) < beats + 3:
+        while time.monotonic() < deadline and not settled():
             time.sleep(0.05)
         frames = [(cid, data) for cid, data in list(seen)
                   if not 0x701 <= cid <= 0x77F]  # heartbeats go on
