@@ -253,7 +253,7 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     import sys
 
     import rclpy
-    from rclpy.exceptions import InvalidParameterValueException, ParameterException
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
@@ -264,9 +264,6 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
         raise SystemExit(str(exc)) from None
     except ParameterException as exc:  # a bad --ros-args -p: one line, exit 2
         rclpy.try_shutdown()
-        if isinstance(exc, InvalidParameterValueException) and len(exc.args) == 3:
-            name, value, reason = exc.args
-            exc = f"parameter {name} = {value!r} refused: {reason}"
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     # Everything made so far (modules, numba dispatchers, the node) lives as long as the
