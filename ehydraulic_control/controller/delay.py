@@ -19,7 +19,7 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ["DELAY_WINDOW", "DelayMonitor", "delay_in_samples"]
+__all__ = ["DELAY_WINDOW", "DelayMonitor", "delay_in_samples", "range_text"]
 
 #: reports the statistics look back over (one second at 1 kHz)
 DELAY_WINDOW = 1000
@@ -42,19 +42,25 @@ class DelayMonitor:
 
     def __init__(self, periods: int, window: int = DELAY_WINDOW) -> None:
         self.delays: deque[int] = deque(maxlen=window)
-        self.periods = periods
-        self._outside: deque[bool] = deque(maxlen=2 * periods)
+        self.set_periods(periods)
         self.reports = 0
         self.bad_reports = 0
 
     def clear(self) -> None:
         """Forget the measured delays (a reset of the rig: another path may follow)."""
         self.delays.clear()
-        self._outside.clear()
+        self.restart()
+
+    def set_periods(self, periods: int) -> None:
+        """A new ``limits.delay_periods``: its window of 2·periods, counted afresh."""
+        self.periods = periods
+        self._outside: deque[bool] = deque(maxlen=2 * periods)
+        self._outside_count = 0  # sum(self._outside), kept: this runs every period
 
     def restart(self) -> None:
         """A fresh count for the trip (enable): the delays measured stay."""
         self._outside.clear()
+        self._outside_count = 0
 
     def report(self, delay: int, covered: tuple[int, int]) -> str:
         """Take one period's delay; the trip's reason when too many lie outside ``covered``
@@ -62,11 +68,15 @@ class DelayMonitor:
         self.reports += 1
         self.delays.append(delay)
         low, high = covered
-        self._outside.append(not low <= delay <= high)
-        outside = sum(self._outside)
+        if len(self._outside) == self._outside.maxlen:
+            self._outside_count -= self._outside[0]  # the one the append drops
+        is_outside = not low <= delay <= high
+        self._outside.append(is_outside)
+        self._outside_count += is_outside
+        outside = self._outside_count
         if outside > self.periods:
             return (f"transport delay: {outside} of the last {len(self._outside)} commands "
-                    f"applied outside the {_range(covered)} sample(s) the law covers "
+                    f"applied outside the {range_text(covered)} sample(s) the law covers "
                     f"(last {delay}; limit {self.periods})")
         return ""
 
@@ -86,6 +96,7 @@ class DelayMonitor:
                 "delay_max": max(self.delays), "delay_reports": self.reports}
 
 
-def _range(covered: tuple[int, int]) -> str:
+def range_text(covered: tuple[int, int]) -> str:
+    """A range of delays as the messages write it: 1, or 0..1."""
     low, high = covered
     return f"{low}" if low == high else f"{low}..{high}"

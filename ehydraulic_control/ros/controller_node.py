@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.checks import covered_delays, gain_check, warm_up
-from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
+from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples, range_text
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
 from ehydraulic_control.controller.rig_loop import RigLoop
 from ehydraulic_control.controller.settings import (
@@ -235,7 +235,8 @@ class ControllerNode(Node):
         if not hasattr(self, "core") or not hasattr(self, "_candidate"):
             return
         candidate, self.covered = self._candidate
-        self.delay.periods = candidate.limits.delay_periods
+        if candidate.limits.delay_periods != self.delay.periods:
+            self.delay.set_periods(candidate.limits.delay_periods)
         self._core(lambda: self.core.apply(candidate))
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
@@ -394,9 +395,9 @@ class ControllerNode(Node):
         if measured is None or low <= measured <= high:
             return ""
         s = self.delay.stats()
-        covers = f"{low}" if low == high else f"{low}..{high}"
         return (f"start refused: the loop's measured delay is {measured} samples (median; "
-                f"p99 {s['delay_p99']}, max {s['delay_max']}), the law covers {covers} "
+                f"p99 {s['delay_p99']}, max {s['delay_max']}), the law covers "
+                f"{range_text(self.covered)} "
                 f"(delay_samples {self.core.settings.delay_samples}): set delay_samples to "
                 f"{measured} or use a law that covers it")
 
