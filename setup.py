@@ -39,5 +39,9 @@ setup(
             "station = ehydraulic_control.ros.station_node:main",
             "virtual_rig = ehydraulic_sim.ros.virtual_rig_node:main",
         ],
+        # python-can finds third-party buses by this group: can.Bus(interface="udp_frames")
+        "can.interface": [
+            "udp_frames = ehydraulic_control.canopen.udp_frames:UdpFrameBus",
+        ],
     },
 )

@@ -30,7 +30,6 @@ every SYNC), a device reset (the device forgets its set-up and boots again).
 
 from __future__ import annotations
 
-import struct
 import threading
 import time
 
@@ -43,34 +42,26 @@ from ehydraulic_control.canopen.devices import (
     BridgeDevices,
     ValveStateMachine,
 )
+from ehydraulic_control.canopen.frames import PdoLayout, layout_of, signed_in
 from ehydraulic_control.canopen.master import BusSettings, widen_socket_buffers
 from ehydraulic_sim.simulator import PlantSimulator
 
 __all__ = ["BROKEN_LINE_RAW", "VirtualDevices"]
 
-FORMATS = {8: "b", 16: "h", 32: "i"}
-UNSIGNED = {(0x6040, 0), (0x6041, 0), (0x6000, 1)}
 BROKEN_LINE_RAW = -8192  # 0 mA on the simulated module (4 mA = 0, 2048 counts per mA)
 HEARTBEAT_LOST, SYNC_LOST = 0x8130, 0x8100  # CiA 301 EMCY: heartbeat error; communication
 
 
-def _mapping(node, map_index: int) -> list[tuple[int, int, int]]:
+def _mapping(node, map_index: int, cob_id: int) -> tuple[list[tuple[int, int]], PdoLayout]:
+    """The objects a PDO maps, as the master wrote them by SDO, and their layout."""
     count = node.sdo[map_index][0].raw
-    out = []
+    keys, bits = [], []
     for sub in range(1, count + 1):
         value = node.sdo[map_index][sub].raw
-        out.append((value >> 16, (value >> 8) & 0xFF, value & 0xFF))
-    return out
-
-
-def _pack(entries, values: dict[tuple[int, int], int]) -> bytes:
-    data = b""
-    for index, sub, bits in entries:
-        fmt = FORMATS[bits]
-        if (index, sub) in UNSIGNED:
-            fmt = fmt.upper()
-        data += struct.pack("<" + fmt, values.get((index, sub), 0))
-    return data
+        keys.append((value >> 16, (value >> 8) & 0xFF))
+        bits.append(value & 0xFF)
+    signed = [signed_in(node.object_dictionary, index, sub) for index, sub in keys]
+    return keys, layout_of(cob_id, bits, signed)
 
 
 class VirtualDevices:
@@ -93,8 +84,8 @@ class VirtualDevices:
         self.counters = {"sync": 0, "rpdo": 0, "rpdo_wrong_length": 0, "steps": 0,
                          "master_losses": 0}
         self._lock = threading.Lock()
-        self._rpdo_ids: dict[int, list[tuple[int, int, int]]] = {}
-        self._tpdos: dict[int, list[tuple[int, list[tuple[int, int, int]]]]] = {}
+        self._rpdo_ids: dict[int, tuple[list[tuple[int, int]], PdoLayout]] = {}
+        self._tpdos: dict[int, list[tuple[list[tuple[int, int]], PdoLayout]]] = {}
         self._remapped = False
         self._plant_started = False
         self._hold, self._full_scale, self._consumer, self._cycle_us = 0, 16384, (0, 0), 0
@@ -141,7 +132,8 @@ class VirtualDevices:
         for cid in list(self._rpdo_ids):
             self.network.unsubscribe(cid, self._on_rpdo)
         cob = self.valve.sdo[0x1400][1].raw
-        self._rpdo_ids = {} if cob & 0x80000000 else {cob & 0x7FF: _mapping(self.valve, 0x1600)}
+        self._rpdo_ids = {} if cob & 0x80000000 else {
+            cob & 0x7FF: _mapping(self.valve, 0x1600, cob & 0x7FF)}
         for cid in self._rpdo_ids:
             self.network.subscribe(cid, self._on_rpdo)
         for node in self.nodes:
@@ -151,7 +143,7 @@ class VirtualDevices:
                     continue
                 cob = node.sdo[0x1800 + k][1].raw
                 if not cob & 0x80000000:
-                    tpdos.append((cob & 0x7FF, _mapping(node, 0x1A00 + k)))
+                    tpdos.append(_mapping(node, 0x1A00 + k, cob & 0x7FF))
             self._tpdos[node.id] = tpdos
         sdo = self.valve.sdo
         previous = self._consumer[0]
@@ -176,18 +168,14 @@ class VirtualDevices:
         self._master_heard = time.monotonic()
 
     def _on_rpdo(self, cob_id: int, data: bytearray, timestamp: float) -> None:
-        entries = self._rpdo_ids.get(cob_id)
-        if entries is None or self.valve.nmt.state != "OPERATIONAL":
+        mapped = self._rpdo_ids.get(cob_id)
+        if mapped is None or self.valve.nmt.state != "OPERATIONAL":
             return
-        if len(data) != sum(b for _, _, b in entries) // 8:
+        keys, layout = mapped
+        if len(data) != layout.length:
             self.counters["rpdo_wrong_length"] += 1
             return
-        offset = 0
-        values = {}
-        for index, sub, bits in entries:
-            fmt = FORMATS[bits].upper() if (index, sub) in UNSIGNED else FORMATS[bits]
-            (values[(index, sub)],) = struct.unpack_from("<" + fmt, data, offset)
-            offset += bits // 8
+        values = dict(zip(keys, layout.decode(data), strict=True))
         with self._lock:
             self.counters["rpdo"] += 1
             if (0x6040, 0) in values:
@@ -235,12 +223,13 @@ class VirtualDevices:
             self._send_tpdos(node, raw)
         if self.garbage:
             self.network.send_message(0x7A5, b"\xde\xad\xbe\xef")
-            tpdos = self._tpdos.get(self.io.id) or [(0x282, [])]
-            self.network.send_message(tpdos[0][0], b"\x01")  # a TPDO one byte long
+            tpdos = self._tpdos.get(self.io.id)  # and a TPDO one byte long
+            self.network.send_message(tpdos[0][1].cob_id if tpdos else 0x282, b"\x01")
 
     def _send_tpdos(self, node, values: dict[tuple[int, int], int]) -> None:
-        for cob, entries in self._tpdos[node.id]:
-            self.network.send_message(cob, _pack(entries, values))
+        for keys, layout in self._tpdos[node.id]:
+            self.network.send_message(layout.cob_id,
+                                      layout.encode([values.get(key, 0) for key in keys]))
 
     # ------------------------------------------------------------ the valve's watch
 

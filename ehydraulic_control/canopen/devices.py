@@ -101,12 +101,14 @@ def parse_object(text: object, where: str) -> tuple[int, int]:
 
 @dataclass(frozen=True)
 class PdoConfig:
-    """One PDO: number, COB-ID, transmission type, mapped objects (index, sub, bits)."""
+    """One PDO: number, COB-ID, transmission type, mapped objects (index, sub, bits), and
+    whether each is of a signed type in the EDS."""
 
     number: int
     cob_id: int
     transmission: int
     entries: tuple[tuple[int, int, int], ...]
+    signed: tuple[bool, ...] = ()
 
     @property
     def bits(self) -> int:
@@ -254,6 +256,8 @@ def _od_variable(od, index: int, sub: int, where: str):
 
 
 def _pdos(raw: object, od, where: str) -> tuple[PdoConfig, ...]:
+    from canopen.objectdictionary import SIGNED_TYPES
+
     if raw is None:
         return ()
     if not isinstance(raw, dict):
@@ -263,7 +267,7 @@ def _pdos(raw: object, od, where: str) -> tuple[PdoConfig, ...]:
         w = f"{where}.{number}"
         if not isinstance(spec, dict) or "map" not in spec or "cob_id" not in spec:
             raise ConfigError(f"{w}: needs cob_id and map")
-        entries = []
+        entries, signed = [], []
         for k, text in enumerate(spec["map"]):
             index, sub = parse_object(text, f"{w}.map[{k}]")
             var = _od_variable(od, index, sub, f"{w}.map[{k}]")
@@ -271,8 +275,9 @@ def _pdos(raw: object, od, where: str) -> tuple[PdoConfig, ...]:
                 raise ConfigError(f"{w}.map[{k}]: {text} is not PDO-mappable in the EDS")
             bits = len(var) if hasattr(var, "__len__") else 16
             entries.append((index, sub, int(bits)))
+            signed.append(getattr(var, "data_type", None) in SIGNED_TYPES)
         pdo = PdoConfig(int(number), int(spec["cob_id"]), int(spec.get("transmission", 1)),
-                        tuple(entries))
+                        tuple(entries), tuple(signed))
         if pdo.bits > 64:
             raise ConfigError(f"{w}: {pdo.bits} bits mapped do not fit in a CAN frame (64)")
         if not 0x181 <= pdo.cob_id <= 0x57F:

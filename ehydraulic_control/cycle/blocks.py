@@ -1,0 +1,91 @@
+"""The memory the rig cycle shares with the front: settings in, counters and state out.
+
+Three flat arrays, so that the kernel reads and writes them without the
+interpreter and a front in another process can map them:
+
+- the **settings block** (float64, :data:`SETTINGS`): gains, limits, actions,
+  the valve's scaling, and one request (enable, start, hold, disable, reset,
+  trip) with its sequence number. The front writes it whole under a sequence
+  lock (:func:`write_settings`): ``seq`` odd while it writes, even once done.
+  The kernel copies it at a cycle boundary and takes the copy only when
+  ``seq`` was even and the same before and after, so a torn write is never
+  applied (it is counted and taken at a later boundary).
+- the **counters** (int64, :data:`COUNTERS`): written by the kernel only,
+  except ``stop``, ``front_beat`` and ``ref_written``, written by the front only.
+- the **kernel state** (float64, :data:`STATE`): the law's and the
+  supervisor's floats (the last sample, the hold position, the PID's state).
+
+The reference is a fourth array, ``reference`` (rows of x, ẋ, ẍ, x⃛): the
+front evaluates the reference generator (:mod:`core.reference`, the same
+objects as offline) for the samples ahead and advances ``ref_written``; the
+kernel takes row m for the m-th sample of RUN. A reference that runs dry (the
+front stopped filling it) trips HOLD.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["ACTION_CODES", "COUNTERS", "REQUESTS", "SETTINGS", "STATE", "new_blocks",
+           "write_settings"]
+
+#: the settings block's fields, in order (their indices are the constants below)
+SETTINGS = ("seq", "p", "i", "d", "ff", "tau", "anti_windup", "tracking_time", "aff", "dp",
+            "dp_alpha", "i_v_off", "i_rated", "dt", "A_b", "A_t", "position_min",
+            "position_max", "position_action", "pressure_min", "pressure_max",
+            "pressure_action", "tracking_error_max", "tracking_action", "saturation_time_max",
+            "saturation_action", "stale_periods", "stale_action", "input_action",
+            "late_limit", "valve_rated", "full_scale", "armed", "override_word",
+            "front_timeout_periods", "front_action", "request_seq", "request", "request_arg",
+            "request_cause")
+(S_SEQ, S_P, S_I, S_D, S_FF, S_TAU, S_ANTI_WINDUP, S_TRACKING_TIME, S_AFF, S_DP, S_DP_ALPHA,
+ S_I_OFF, S_I_RATED, S_DT, S_A_B, S_A_T, S_POS_MIN, S_POS_MAX, S_POS_ACTION, S_P_MIN,
+ S_P_MAX, S_P_ACTION, S_TRACK_MAX, S_TRACK_ACTION, S_SAT_MAX, S_SAT_ACTION, S_STALE_PERIODS,
+ S_STALE_ACTION, S_INPUT_ACTION, S_LATE_LIMIT, S_VALVE_RATED, S_FULL_SCALE, S_ARMED,
+ S_OVERRIDE_WORD, S_FRONT_TIMEOUT, S_FRONT_ACTION, S_REQUEST_SEQ, S_REQUEST, S_REQUEST_ARG,
+ S_REQUEST_CAUSE) = range(len(SETTINGS))
+
+#: the counters' fields (kernel-written, but ``stop``, ``front_beat``, ``ref_written``)
+COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", "late",
+            "late_in_a_row", "missing", "wrong_length", "send_errors", "bus_down", "state",
+            "cause", "action", "request_done", "request_result", "settings_seq", "torn",
+            "status_word", "spool_actual", "run_index", "latency_max_ns", "start_ns",
+            "commands", "clamped", "invalid_samples", "held", "exit", "unknown_frames",
+            "front_lost")
+(K_STOP, K_FRONT_BEAT, K_REF_WRITTEN, K_RUNNING, K_SYNCS, K_SAMPLES, K_LATE, K_LATE_ROW,
+ K_MISSING, K_WRONG_LENGTH, K_SEND_ERRORS, K_BUS_DOWN, K_STATE, K_CAUSE, K_ACTION,
+ K_REQUEST_DONE, K_REQUEST_RESULT, K_SETTINGS_SEQ, K_TORN, K_STATUS_WORD, K_SPOOL,
+ K_RUN_INDEX, K_LATENCY_MAX, K_START_NS, K_COMMANDS, K_CLAMPED, K_INVALID, K_HELD, K_EXIT,
+ K_UNKNOWN, K_FRONT_LOST) = range(len(COUNTERS))
+
+#: the kernel's floats
+STATE = ("have_x", "last_x", "last_t", "last_F", "hold_x", "ref_mode", "sat_since",
+         "integral", "d_term", "e_prev", "dp_term", "F_prev")
+(Z_HAVE_X, Z_LAST_X, Z_LAST_T, Z_LAST_F, Z_HOLD_X, Z_REF_MODE, Z_SAT_SINCE, Z_INTEGRAL,
+ Z_D_TERM, Z_E_PREV, Z_DP_TERM, Z_F_PREV) = range(len(STATE))
+
+#: the requests (``request``), the supervisor's commands
+REQUESTS = ("none", "enable", "start", "hold", "disable", "reset", "trip")
+(R_NONE, R_ENABLE, R_START, R_HOLD, R_DISABLE, R_RESET, R_TRIP) = range(len(REQUESTS))
+ACTION_CODES = {"hold": 0, "disable": 1}
+REF_HOLD, REF_TABLE = 0.0, 1.0  # Z_REF_MODE: hold Z_HOLD_X, or the reference table
+
+
+def new_blocks(reference_rows: int = 8192) -> dict[str, np.ndarray]:
+    """Fresh blocks in this process's memory (settings, counters, state, reference)."""
+    state = np.zeros(len(STATE))
+    state[Z_SAT_SINCE] = np.nan
+    state[Z_E_PREV] = state[Z_F_PREV] = np.nan
+    return {"settings": np.zeros(len(SETTINGS)), "counters": np.zeros(len(COUNTERS), np.int64),
+            "state": state, "reference": np.zeros((reference_rows, 4))}
+
+
+def write_settings(block: np.ndarray, values: np.ndarray) -> None:
+    """Write ``values`` (everything but ``seq``) under the sequence lock (module docstring).
+
+    One writer: the front's thread that holds its own lock around this call.
+    """
+    seq = block[S_SEQ]
+    block[S_SEQ] = seq + 1.0  # odd: a write in progress
+    block[1:] = values[1:]
+    block[S_SEQ] = seq + 2.0

@@ -1,0 +1,339 @@
+"""The front's side of the compiled rig cycle: tables, settings, requests, the reference.
+
+:class:`RigCycle` builds what :func:`cycle.kernel.run_cycles` needs from the
+device file (the TPDO and RPDO layouts, each channel's scaling and live
+range) and from :class:`controller.settings.ControllerSettings` (the settings
+block), compiles and warms the kernel up before anything starts (a kernel
+that does not compile refuses to start, in one line naming the law), and runs
+it in a thread of its own. From other threads it
+
+- takes new settings (:meth:`apply`: validated by ``ControllerSettings``
+  already, written under the sequence lock) and requests (:meth:`request`:
+  the kernel runs them at the next cycle boundary and says done or refused);
+- fills the reference ahead of the kernel (:meth:`fill`): the reference
+  generator of ``core.reference``, the same object the offline runner uses,
+  evaluated at the samples to come;
+- beats for the kernel's front watch (:meth:`beat`): no beat for
+  ``front_timeout_s`` trips the supervisor with ``front_action`` (hold by
+  default).
+
+The kernel runs the PID family; the other laws still run in
+:class:`controller.rig_loop.RigLoop`, and a setting for them is refused here.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from ehydraulic_control.canopen.devices import BridgeDevices
+from ehydraulic_control.canopen.frames import pdo_layout
+from ehydraulic_control.controller.cycle_ring import CycleRing
+from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.core.laws import ANTI_WINDUP_CODES, highpass_alpha
+from ehydraulic_control.core.reference import reach_problem
+from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.cycle import blocks as b
+from ehydraulic_control.cycle import kernel
+
+__all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables"]
+
+KERNEL_STRUCTURES = ("pid",)
+ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
+
+
+def kernel_problem(settings: ControllerSettings) -> str:
+    """Why the compiled cycle cannot run ``settings`` ("" when it can)."""
+    if settings.structure not in KERNEL_STRUCTURES:
+        return (f"the compiled rig cycle runs {', '.join(KERNEL_STRUCTURES)}, not "
+                f"structure {settings.structure!r}")
+    if settings.delay_samples:
+        return (f"the compiled rig cycle's PID takes no delay_samples (it is "
+                f"{settings.delay_samples})")
+    return ""
+
+
+def channel_table(devices: BridgeDevices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The input TPDOs (ids, lengths) and one row per channel (kernel.C_* columns)."""
+    tpdos = [d.tpdo[0] for d in devices.inputs]
+    rows = []
+    for role, name in enumerate(ROLES):
+        channel = devices.channel(name)
+        for j, pdo in enumerate(tpdos):
+            keys = [(i, s) for i, s, _ in pdo.entries]
+            if (channel.index, channel.subindex) in keys:
+                layout = pdo_layout(pdo)
+                k = keys.index((channel.index, channel.subindex))
+                live = channel.live or (0, 0)
+                rows.append((j, layout.offsets[k], layout.sizes[k], int(layout.signed[k]),
+                             channel.scale, channel.offset, channel.low, channel.high,
+                             live[0], live[1], float(channel.live is not None), role))
+                break
+        else:
+            raise ValueError(f"channel {name} is in no input device's first TPDO")
+    ids = np.array([p.cob_id for p in tpdos], np.int64)
+    lengths = np.array([pdo_layout(p).length for p in tpdos], np.int64)
+    return ids, lengths, np.array(rows, np.float64)
+
+
+def _entry(layout, pdo, obj: tuple[int, int]) -> tuple[int, int]:
+    keys = [(i, s) for i, s, _ in pdo.entries]
+    if obj not in keys:
+        raise ValueError(f"PDO {pdo.cob_id:#x} does not map {obj[0]:#06x}.{obj[1]}")
+    k = keys.index(obj)
+    return layout.offsets[k], layout.sizes[k]
+
+
+def loop_tables(devices: BridgeDevices) -> dict[str, np.ndarray]:
+    """Every table of :func:`kernel.run_cycles` for the device file."""
+    ids, lengths, channels = channel_table(devices)
+    status, rpdo = devices.valve.tpdo[0], devices.valve.rpdo[0]
+    s_layout, r_layout = pdo_layout(status), pdo_layout(rpdo)
+    valve = np.array([status.cob_id, s_layout.length, *_entry(s_layout, status, (0x6041, 0)),
+                      *_entry(s_layout, status, (0x6301, 1))], np.int64)
+    command = np.array([rpdo.cob_id, r_layout.length, *_entry(r_layout, rpdo, (0x6040, 0)),
+                        *_entry(r_layout, rpdo, (0x6300, 1))], np.int64)
+    return {"tpdo_ids": ids, "tpdo_lengths": lengths, "channels": channels, "valve": valve,
+            "rpdo": command}
+
+
+class RigCycle:
+    """The kernel's thread and blocks (module docstring)."""
+
+    def __init__(self, devices: BridgeDevices, rig: RigParameters,
+                 settings: ControllerSettings, valve_rated: float, full_scale: int,
+                 late_limit: int = 10, front_timeout_s: float = 0.5,
+                 front_action: str = "hold", ring: CycleRing | None = None,
+                 reference_rows: int = 8192) -> None:
+        if problem := kernel_problem(settings):
+            raise ValueError(problem)
+        if front_action not in b.ACTION_CODES:
+            raise ValueError(f"front_action = {front_action!r} must be one of "
+                             f"{tuple(b.ACTION_CODES)}")
+        self.rig = rig
+        self.settings = settings
+        self.period_ns = round(1e9 / settings.control_rate)
+        self.tables = loop_tables(devices)
+        self.blocks = b.new_blocks(reference_rows)
+        self.ring = ring if ring is not None else CycleRing.create(
+            capacity=16384, width=len(kernel.RECORD))
+        self._fixed = {"valve_rated": valve_rated, "full_scale": float(full_scale),
+                       "late_limit": float(late_limit), "front_action": float(
+                           b.ACTION_CODES[front_action]),
+                       "front_timeout_periods": float(math.ceil(
+                           front_timeout_s * settings.control_rate))}
+        self._lock = threading.Lock()  # one writer of the settings block
+        self._values = np.zeros(len(b.SETTINGS))
+        self._values[b.S_OVERRIDE_WORD] = -1.0
+        self._reference = None  # the generator of the run being filled
+        self._filled = 0
+        self._thread: threading.Thread | None = None
+        self.result: int | None = None  # SYNCs the kernel sent, once it returned
+        self.apply(settings)
+
+    # ------------------------------------------------------------ settings
+
+    def settings_values(self, s: ControllerSettings) -> dict[str, float]:
+        """The settings block's values for ``s`` (the PID's, the limits', the rig's)."""
+        g, lim, dt = s.pid, s.limits, 1.0 / s.control_rate
+        action = b.ACTION_CODES
+        return {
+            "p": g.p, "i": g.i, "d": g.d, "ff": g.ff,
+            "tau": 1.0 / (2.0 * math.pi * g.d_filter_hz),
+            "anti_windup": float(ANTI_WINDUP_CODES[g.anti_windup]),
+            "tracking_time": g.tracking_time_s, "aff": g.aff, "dp": g.dp,
+            "dp_alpha": highpass_alpha(g.dp_highpass_hz, dt), "i_v_off": self.rig.i_v_off,
+            "i_rated": self.rig.i_rated, "dt": dt, "A_b": self.rig.A_b, "A_t": self.rig.A_t,
+            "position_min": lim.position_min, "position_max": lim.position_max,
+            "position_action": action[lim.position_action],
+            "pressure_min": lim.pressure_min, "pressure_max": lim.pressure_max,
+            "pressure_action": action[lim.pressure_action],
+            "tracking_error_max": lim.tracking_error_max,
+            "tracking_action": action[lim.tracking_action],
+            "saturation_time_max": lim.saturation_time_max,
+            "saturation_action": action[lim.saturation_action],
+            "stale_periods": float(lim.stale_periods),
+            "stale_action": action[lim.stale_action],
+            "input_action": action[lim.input_action],
+        } | self._fixed
+
+    def _write(self, **values: float) -> None:
+        for name, value in values.items():
+            self._values[b.SETTINGS.index(name)] = value
+        b.write_settings(self.blocks["settings"], self._values)
+
+    def apply(self, settings: ControllerSettings) -> None:
+        """New settings from the next cycle boundary; the law keeps its state.
+
+        ValueError (one line) for settings the kernel does not run; a change of
+        the control rate is refused (the SYNC period owns it)."""
+        if problem := kernel_problem(settings):
+            raise ValueError(problem)
+        if round(1e9 / settings.control_rate) != self.period_ns:
+            raise ValueError(f"control_rate = {settings.control_rate:g} Hz: the cycle runs "
+                             f"at {1e9 / self.period_ns:g} Hz (the bridge's SYNC period)")
+        with self._lock:
+            self.settings = settings
+            self._write(**self.settings_values(settings))
+
+    def arm(self, armed: bool, override_word: int = -1) -> None:
+        """Pass samples on and command (the valve is ACTIVE), or not; ``override_word``
+        ≥ 0: send set-point 0 with that control word instead of the law's."""
+        with self._lock:
+            self._write(armed=float(armed), override_word=float(override_word))
+
+    # ------------------------------------------------------------ requests
+
+    @property
+    def counters(self) -> dict[str, int]:
+        k = self.blocks["counters"]
+        return {name: int(k[i]) for i, name in enumerate(b.COUNTERS)}
+
+    def request(self, code: int, timeout: float = 1.0, arg: float = 0.0,
+                cause: int = 0) -> bool:
+        """Run request ``code`` (blocks.R_*) at the next boundary; True when done.
+
+        TimeoutError when the kernel does not get to it within ``timeout``."""
+        k = self.blocks["counters"]
+        with self._lock:
+            seq = self._values[b.S_REQUEST_SEQ] + 1.0
+            self._write(request_seq=seq, request=float(code), request_arg=arg,
+                        request_cause=float(cause))
+        deadline = time.monotonic() + timeout
+        while k[b.K_REQUEST_DONE] != int(seq):
+            if time.monotonic() > deadline or not self.running:
+                raise TimeoutError(f"the rig cycle did not take the request within "
+                                   f"{timeout:.3g} s")
+            time.sleep(0.0005)
+        return bool(k[b.K_REQUEST_RESULT])
+
+    def prepare_run(self) -> str:
+        """The reference from the present position, checked and filled ahead: the first
+        half of a start (why not, or "")."""
+        k, z = self.blocks["counters"], self.blocks["state"]
+        if k[b.K_STATE] != kernel.HOLD:
+            return f"start needs HOLD, state is {self.state}"
+        x = float(z[b.Z_LAST_X])
+        reference = self.settings.reference.build(x)
+        lim = self.settings.limits
+        if problem := reach_problem(reference, lim.position_min, lim.position_max):
+            return f"start refused from x_p = {x:.6f} m: {problem}"
+        self._reference, self._filled = reference, 0
+        k[b.K_REF_WRITTEN] = 0
+        self.fill()
+        return ""
+
+    def start_reference(self, timeout: float = 1.0) -> tuple[bool, str]:
+        """HOLD → RUN on the settings' reference, from the present position."""
+        if problem := self.prepare_run():
+            return False, problem
+        x = float(self.blocks["state"][b.Z_LAST_X])
+        if not self.request(b.R_START, timeout):
+            return False, f"start needs HOLD, state is {self.state}"
+        return True, f"RUN {self.settings.reference.type} from x_p = {x:.6f} m"
+
+    def fill(self, ahead: float = 0.5) -> int:
+        """Evaluate the reference ``ahead`` [s] of the kernel (never more than the
+        table holds); the rows written."""
+        if self._reference is None:
+            return 0
+        k, table = self.blocks["counters"], self.blocks["reference"]
+        rows = table.shape[0]
+        # before RUN begins the kernel's index is still the last run's
+        taken = int(k[b.K_RUN_INDEX]) if k[b.K_STATE] == kernel.RUN else 0
+        want = min(taken + round(ahead * self.settings.control_rate), taken + rows - 1)
+        dt = 1.0 / self.settings.control_rate
+        start = self._filled
+        for m in range(start, want):
+            table[m % rows] = tuple(self._reference((m + 1) * dt))
+        if want > start:
+            self._filled = want
+            k[b.K_REF_WRITTEN] = want  # after the rows
+        return max(0, want - start)
+
+    def beat(self) -> None:
+        """The front is alive (the kernel's front watch)."""
+        self.blocks["counters"][b.K_FRONT_BEAT] += 1
+
+    @property
+    def state(self) -> str:
+        return ("DISABLED", "HOLD", "RUN", "FAULT")[int(self.blocks["counters"][b.K_STATE])]
+
+    # ------------------------------------------------------------ the thread
+
+    def warm_up(self) -> None:
+        """Compile (or load) the kernels and run the supervisor once on scratch blocks:
+        RuntimeError naming the law when they do not compile."""
+        try:
+            scratch = b.new_blocks(4)
+            s = scratch["settings"]
+            s[:] = self._values
+            kernel.supervise(s, scratch["counters"], scratch["state"], scratch["reference"],
+                             0.0, 0.0, 0.0, 0.0, np.zeros(4))
+            self._compile_loop()
+        except Exception as exc:  # numba's errors are many kinds
+            raise RuntimeError(f"the rig cycle's kernel for law {self.settings.structure} "
+                               f"does not compile: {type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+
+    def _compile_loop(self) -> None:
+        """Compile run_cycles by calling it with stop set: it returns at once, sends nothing."""
+        import socket
+
+        a, c = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        try:
+            scratch = b.new_blocks(4)
+            scratch["counters"][b.K_STOP] = 1
+            ring = self.ring
+            kernel.run_cycles(a.fileno(), a.fileno(), self.period_ns, 0,
+                              scratch["settings"], scratch["counters"], scratch["state"],
+                              scratch["reference"], *self._table_args(), ring.header[:1] * 0,
+                              ring.stamps[:1] * 0, ring.rows[:1] * 0)
+        finally:
+            a.close()
+            c.close()
+
+    def _table_args(self) -> tuple[np.ndarray, ...]:
+        t = self.tables
+        return t["tpdo_ids"], t["tpdo_lengths"], t["channels"], t["valve"], t["rpdo"]
+
+    def start(self, fd_rx: int, fd_tx: int, start_ns: int | None = None) -> None:
+        """Run the kernel on the sockets ``fd_rx`` / ``fd_tx`` (frames of
+        :mod:`canopen.frames`) from the next period."""
+        if self.running:
+            raise RuntimeError("the rig cycle runs already")
+        self.warm_up()
+        k = self.blocks["counters"]
+        k[b.K_STOP] = 0
+        k[b.K_EXIT] = 0
+        start_ns = time.time_ns() if start_ns is None else start_ns
+        ring = self.ring
+        blk = self.blocks
+
+        def target() -> None:
+            self.result = kernel.run_cycles(
+                fd_rx, fd_tx, self.period_ns, start_ns, blk["settings"], blk["counters"],
+                blk["state"], blk["reference"], *self._table_args(), ring.header,
+                ring.stamps, ring.rows)
+
+        self._thread = threading.Thread(target=target, name="rig cycle", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + 5.0
+        while not k[b.K_RUNNING] and not k[b.K_EXIT]:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the rig cycle did not start within 5 s")
+            time.sleep(0.001)
+
+    @property
+    def running(self) -> bool:
+        return bool(self.blocks["counters"][b.K_RUNNING])
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """End the loop at its next boundary (set-point 0 and HOLD when it was held)."""
+        self.blocks["counters"][b.K_STOP] = 1
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None

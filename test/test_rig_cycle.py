@@ -1,0 +1,210 @@
+"""The compiled rig cycle (ehydraulic_control.cycle) against the Python supervisor.
+
+The kernel's per-sample work (``kernel.supervise``, ``kernel.request``,
+``kernel.bad_input``) is held to :class:`ControllerCore` on the same sample
+streams: the same states and causes at the same samples, zero current where
+the core gives zero, and currents equal to 1e-12 of the rated current. The loop itself
+(``kernel.run_cycles``) runs against a scripted device on a pair of datagram
+sockets: missing samples, wrong lengths, a torn settings write, the front's
+loss and a closed socket.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ehydraulic_control.canopen.devices import default_device_file, load_devices
+from ehydraulic_control.canopen.frames import decode_frame, encode_frame, pdo_layout
+from ehydraulic_control.controller.settings import (
+    ControllerSettings,
+    InterlockLimits,
+    ReferenceSettings,
+)
+from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES, ControllerCore
+from ehydraulic_control.core.laws import PIDGains
+from ehydraulic_control.cycle import blocks as b
+from ehydraulic_control.cycle import kernel
+from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
+
+DEVICES = load_devices(default_device_file())
+DT = 1e-3
+
+
+def _cycle(rig, settings) -> RigCycle:
+    c = RigCycle(DEVICES, rig, settings, valve_rated=0.01, full_scale=16384)
+    c.warm_up()
+    return c
+
+
+class Twin:
+    """A ControllerCore and the kernel's functions fed the same samples and requests."""
+
+    def __init__(self, rig, settings: ControllerSettings) -> None:
+        self.core = ControllerCore(rig, settings)
+        self.cycle = _cycle(rig, settings)
+        self.out = np.zeros(4)
+        self.rows: list[tuple[str, int, float, float, int, int]] = []
+
+    def request(self, name: str) -> tuple[bool, bool]:
+        blk = self.cycle.blocks
+        if name == "start":
+            problem = self.cycle.prepare_run()
+            ok_kernel = not problem and self._kernel_request(b.R_START)
+        else:
+            ok_kernel = self._kernel_request(b.REQUESTS.index(name))
+        ok_core = getattr(self.core, name)()[0]
+        del blk
+        return ok_core, ok_kernel
+
+    def _kernel_request(self, code: int) -> bool:
+        s = self.cycle.blocks["settings"]
+        s[b.S_REQUEST] = code
+        return bool(kernel.request(s, self.cycle.blocks["counters"],
+                                   self.cycle.blocks["state"], True))
+
+    def apply(self, settings: ControllerSettings) -> None:
+        self.core.apply(settings)
+        self.cycle.apply(settings)
+
+    def sample(self, k: int, x_p: float, p_b: float, p_t: float, bad: bool = False) -> float:
+        """Both sides step; the core's x_d."""
+        t = k * DT
+        blk = self.cycle.blocks
+        args = (blk["settings"], blk["counters"], blk["state"])
+        x_d = math.nan
+        if bad:
+            i_core = self.core.bad_input("a channel out of range")
+            i_kernel = kernel.bad_input(*args)
+        else:
+            result = self.core.step(t, x_p, None, p_b, p_t, wall_time=t)
+            i_core, x_d = result.i_v, result.values["x_d"]
+            # the kernel's RUN index counts samples; the core's reference, t - t0
+            i_kernel = kernel.supervise(*args, blk["reference"], t, x_p, p_b, p_t, self.out)
+        counters = blk["counters"]
+        self.rows.append((self.core.state, self.core.fault_code, i_core, i_kernel,
+                          int(counters[b.K_STATE]), int(counters[b.K_CAUSE])))
+        self.cycle.fill()
+        return x_d
+
+
+def _check(twin: Twin) -> None:
+    """Same state and cause each sample; zero where the core gives zero; else the same
+    current to 1e-12 of the rated current (the kernel's reference is taken at m·dt, the
+    core's at t − t0: their last bits differ)."""
+    scale = twin.core.rig.i_rated
+    for n, (state, cause, i_core, i_kernel, k_state, k_cause) in enumerate(twin.rows):
+        assert k_state == STATE_CODES[state] and k_cause == cause, (n, state, cause, k_state)
+        if i_core == 0.0:
+            assert i_kernel == 0.0, (n, i_kernel)
+        else:
+            assert abs(i_kernel - i_core) <= 1e-12 * scale, (n, i_core, i_kernel)
+
+
+def _stream(rig, n: int, seed: int = 1):
+    """Sensor noise on the position (the piston follows the reference: :func:`_run`) and
+    pressures that swing about the balance."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    x = 2e-6 * rng.standard_normal(n)
+    p_b = 8e6 + 1e5 * np.sin(2 * math.pi * 5 * t)
+    p_t = 8e6 * rig.A_b / rig.A_t - 1e5 * np.sin(2 * math.pi * 5 * t)
+    return x, p_b, p_t
+
+
+@pytest.mark.parametrize("reference", ["tanh_step", "sine", "chirp", "excitation"])
+def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, reference):
+    pid = PIDGains(p=3.0, i=30.0, d=0.002, ff=0.018, aff=1e-5, dp=1e-8)
+    settings = ControllerSettings(structure="pid", pid=pid,
+                                  reference=ReferenceSettings(type=reference,
+                                                              amplitude=0.004),
+                                  limits=InterlockLimits(tracking_error_max=0.004,
+                                                         saturation_time_max=0.02))
+    twin = Twin(rig, settings)
+    x, p_b, p_t = _stream(rig, 1600)
+    x[400:405] = 0.08  # beyond position_max (an offset on the follower): hold
+    p_b[700] = 30e6  # beyond pressure_max: disable
+    p_t[1450] = -2e5  # below pressure_min
+    x[1000:1100] += 0.006  # a tracking error: hold
+    bad = {1300}  # a channel out of range
+    script = {5: "enable", 20: "start", 420: "reset", 430: "enable", 440: "start",
+              720: "reset", 730: "enable", 740: "start", 900: "hold", 910: "start",
+              1120: "reset", 1130: "enable", 1140: "start", 1320: "reset", 1330: "enable",
+              1340: "start", 1500: "reset", 1550: "disable"}
+    gains = {600: replace(settings, pid=replace(pid, p=5.0, i=10.0))}
+    refused = []
+    follow = 0.0  # the piston one sample behind the reference
+    for k in range(x.size):
+        if k in script:
+            ok_core, ok_kernel = twin.request(script[k])
+            assert ok_core == ok_kernel, (k, script[k])
+            if not ok_core:
+                refused.append(k)
+        if k in gains:
+            twin.apply(gains[k])
+        x_d = twin.sample(k, follow + x[k], p_b[k], p_t[k], bad=k in bad)
+        if twin.core.state in ("HOLD", "RUN"):  # (a fault's hold is where it tripped)
+            follow = x_d
+    _check(twin)
+    assert refused == [], refused
+    causes = {c for _, c, *_ in twin.rows}
+    for kind in ("position", "pressure", "tracking_error", "bad_input"):
+        assert CAUSE_CODES[kind] in causes, kind
+    assert twin.rows[1450][:2] == ("FAULT", CAUSE_CODES["pressure"])
+    assert sum(r[0] == "RUN" for r in twin.rows) > 500
+    assert refused == [], refused
+
+
+def test_kernel_trips_on_saturation_and_refuses_as_the_core_does(rig):
+    settings = ControllerSettings(structure="pid", pid=PIDGains(p=400.0),
+                                  limits=InterlockLimits(tracking_error_max=0.05,
+                                                         saturation_time_max=0.02))
+    twin = Twin(rig, settings)
+    x, p_b, p_t = _stream(rig, 200)
+    for k in range(200):
+        if k == 2:  # before any sample: both refuse
+            assert twin.request("start") == (False, False)
+            assert twin.request("reset") == (False, False)
+        if k == 10:
+            assert twin.request("enable") == (True, True)
+            assert twin.request("enable") == (False, False)
+        if k == 12:
+            assert twin.request("start") == (True, True)
+        twin.sample(k, x[k] - 0.01 if k > 30 else x[k], p_b[k], p_t[k])
+    _check(twin)
+    assert twin.core.fault_code == CAUSE_CODES["saturation"]
+
+
+def test_the_kernel_refuses_the_laws_it_does_not_run(rig):
+    assert "io_linearizing" in kernel_problem(ControllerSettings())
+    with pytest.raises(ValueError, match="compiled rig cycle runs pid"):
+        RigCycle(DEVICES, rig, ControllerSettings(), valve_rated=0.01, full_scale=16384)
+    c = RigCycle(DEVICES, rig, ControllerSettings(structure="pid"), 0.01, 16384)
+    with pytest.raises(ValueError, match="SYNC period"):
+        c.apply(ControllerSettings(structure="pid", control_rate=2000.0))
+
+
+def test_the_codec_agrees_with_canopen_on_every_pdo_of_the_device_file():
+    import canopen
+
+    for dev in DEVICES.all:
+        node = canopen.RemoteNode(dev.node_id, str(dev.eds))
+        for kind, pdos in (("tpdo", dev.tpdo), ("rpdo", dev.rpdo)):
+            for pdo in pdos:
+                m = getattr(node, kind)[pdo.number]
+                m.clear()
+                for index, sub, _ in pdo.entries:
+                    m.add_variable(index, sub)
+                for values in ([1, -1, 300][:len(pdo.entries)],
+                               [-32768 if g else 65535 for g in pdo.signed]):
+                    for var, v in zip(m.map, values, strict=True):
+                        var.raw = v
+                    layout = pdo_layout(pdo)
+                    assert layout.encode(values) == bytes(m.data)
+                    assert layout.decode(m.data) == [int(v.raw) for v in m.map]
+    assert decode_frame(encode_frame(0x181, b"\x01\x02")) == (0x181, b"\x01\x02")
+    with pytest.raises(ValueError, match="16 bytes"):
+        decode_frame(b"\x00" * 15)
