@@ -12,10 +12,14 @@ loss and a closed socket.
 from __future__ import annotations
 
 import math
+import socket
+import threading
+import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from numba import njit
 
 from ehydraulic_control.canopen.devices import default_device_file, load_devices
 from ehydraulic_control.canopen.frames import decode_frame, encode_frame, pdo_layout
@@ -27,7 +31,7 @@ from ehydraulic_control.controller.settings import (
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES, ControllerCore
 from ehydraulic_control.core.laws import PIDGains
 from ehydraulic_control.cycle import blocks as b
-from ehydraulic_control.cycle import kernel
+from ehydraulic_control.cycle import kernel, libc
 from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
 
 DEVICES = load_devices(default_device_file())
@@ -208,3 +212,196 @@ def test_the_codec_agrees_with_canopen_on_every_pdo_of_the_device_file():
     assert decode_frame(encode_frame(0x181, b"\x01\x02")) == (0x181, b"\x01\x02")
     with pytest.raises(ValueError, match="16 bytes"):
         decode_frame(b"\x00" * 15)
+
+
+# ---------------------------------------------------------------- the loop on sockets
+
+IO_TPDO = DEVICES.io.tpdo[0]
+VALVE_TPDO = DEVICES.valve.tpdo[0]
+RPDO = DEVICES.valve.rpdo[0]
+
+
+class Device(threading.Thread):
+    """The input module and the valve on datagram sockets: every SYNC gets a TPDO of each
+    (the position ``x`` [m], mid-range pressures) unless ``silent``; ``garbage`` adds a
+    TPDO one byte long. Keeps the set-point frames it receives."""
+
+    def __init__(self, sock: socket.socket, out: socket.socket) -> None:
+        super().__init__(daemon=True)
+        self.sock, self.out = sock, out
+        self.x = 0.001
+        self.silent = False
+        self.garbage = False
+        self.syncs = 0
+        self.setpoints: list[tuple[int, int]] = []  # (control word, counts)
+        self.running = True
+
+    def run(self) -> None:
+        layout, channels = pdo_layout(IO_TPDO), DEVICES.io.channels
+        status, command = pdo_layout(VALVE_TPDO), pdo_layout(RPDO)
+        self.sock.settimeout(0.05)
+        while self.running:
+            try:
+                cid, data = decode_frame(self.sock.recv(64))
+            except (TimeoutError, OSError):
+                continue
+            if cid == RPDO.cob_id:
+                self.setpoints.append(tuple(command.decode(data)))
+                continue
+            if cid != 0x080:
+                continue
+            self.syncs += 1
+            if self.silent:
+                continue
+            values = {"piston": self.x, "p_b": 8e6, "p_t": 8e6}
+            raw = [next(c for c in channels if c.name == name).to_raw(values[name])
+                   for name in ("piston", "p_b", "p_t")]
+            try:
+                self.out.send(encode_frame(VALVE_TPDO.cob_id, status.encode([0x0F, 0])))
+                self.out.send(encode_frame(IO_TPDO.cob_id, layout.encode(raw)))
+                if self.garbage:
+                    self.out.send(encode_frame(IO_TPDO.cob_id, b"\x01"))
+            except OSError:
+                pass
+
+
+@pytest.fixture
+def loop(rig):
+    """A RigCycle on two datagram socket pairs with a :class:`Device` on the far ends."""
+    made = []
+
+    def make(settings: ControllerSettings | None = None, serve: bool = True, **kw):
+        settings = settings or ControllerSettings(
+            structure="pid", limits=InterlockLimits(stale_periods=20),
+            reference=ReferenceSettings(amplitude=1e-4))
+        c = RigCycle(DEVICES, rig, settings, 0.01, 16384, late_limit=10**9, **kw)
+        to_kernel, from_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        from_kernel, to_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        device = Device(to_device, from_device)
+        device.start()
+        c.start(to_kernel.fileno(), from_kernel.fileno(), serve=serve)
+        made.append((c, device, (to_kernel, from_device, from_kernel, to_device)))
+        return c, device, to_kernel
+
+    yield make
+    for c, device, sockets in made:
+        c.stop()
+        device.running = False
+        device.join(1.0)
+        for s in sockets:
+            s.close()
+        c.ring.release()
+
+
+def _until(condition, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.002)
+    return condition()
+
+
+def test_the_loop_answers_every_sample_and_records_it(loop):
+    c, device, _ = loop()
+    assert _until(lambda: c.counters["syncs"] > 20)
+    assert c.counters["samples"] == 0  # not armed: nothing is passed on
+    c.arm(True)
+    assert _until(lambda: c.counters["samples"] > 50)
+    assert c.request(b.R_ENABLE) and c.state == "HOLD"
+    ok, why = c.start_reference()
+    assert ok, why
+    assert _until(lambda: c.counters["samples"] > 400)
+    c.arm(False)
+    time.sleep(0.05)
+    k = c.counters
+    assert k["wrong_length"] == 0 and k["status_word"] == 0x0F
+    # every sample answered with the law's current under CW_ACTIVE, and recorded
+    active = [s for s in device.setpoints if s[0] == kernel.CW_ACTIVE]
+    assert len(active) == k["commands"] == k["samples"]
+    assert c.ring.written == k["samples"]
+    stamps, rows = c.ring.read()
+    assert np.all(np.diff(stamps) % c.period_ns == 0)  # on the SYNC grid
+    assert np.all(rows[:, 0] == pytest.approx(device.x, abs=1e-5))
+    assert c.state == "RUN", c.counters
+
+
+def test_wrong_lengths_are_counted_and_silence_trips_with_zero_current(loop):
+    c, device, _ = loop()
+    device.garbage = True
+    c.arm(True)
+    assert _until(lambda: c.counters["samples"] > 30)
+    assert c.request(b.R_ENABLE)
+    assert _until(lambda: c.counters["wrong_length"] > 30)
+    assert c.counters["samples"] <= c.counters["syncs"]  # a short TPDO is no sample
+    device.silent = True
+    assert _until(lambda: c.state == "FAULT")
+    assert c.counters["cause"] == CAUSE_CODES["stale_data"]
+    assert _until(lambda: device.setpoints[-1] == (kernel.CW_ACTIVE, 0))
+
+
+def test_a_silent_front_trips_hold(loop):
+    c, device, _ = loop(front_timeout_s=0.05, serve=False)
+    c.arm(True)
+    assert _until(lambda: c.counters["samples"] > 10)
+    c.beat()
+    assert c.request(b.R_ENABLE)
+    assert _until(lambda: c.state == "FAULT")  # no beat for 50 ms
+    k = c.counters
+    assert k["cause"] == CAUSE_CODES["external"] and k["front_lost"] == 1
+    assert k["action"] == b.ACTION_CODES["hold"]
+
+
+def test_a_closed_socket_sends_zero_and_hold_and_ends_the_loop(loop):
+    c, device, to_kernel = loop()
+    c.arm(True)
+    assert _until(lambda: c.counters["samples"] > 10)
+    assert c.request(b.R_ENABLE)
+    to_kernel.close()  # the kernel's receiving socket
+    assert _until(lambda: not c.running)
+    k = c.counters
+    assert k["bus_down"] == 1 and k["state"] == STATE_CODES["FAULT"]
+    assert _until(lambda: device.setpoints[-1] == (kernel.CW_HOLD, 0))
+
+
+@njit(nogil=True)
+def _hammer(block, scratch, n: int) -> None:
+    """n writes of the value v to every field, field by field, under the lock's protocol
+    (memcpy of nothing: the compiler keeps the seq stores where they are)."""
+    for v in range(1, n + 1):
+        block[0] += 1.0
+        libc.memcpy(scratch.ctypes, block.ctypes, 0)
+        for j in range(1, block.shape[0]):
+            block[j] = v
+        libc.memcpy(scratch.ctypes, block.ctypes, 0)
+        block[0] += 1.0
+
+
+@njit(nogil=True)
+def _reader(block, applied, scratch, counters, n: int) -> tuple[int, int]:
+    """n takes; (taken, mixed: copies holding two writes)."""
+    taken = mixed = 0
+    for _ in range(n):
+        if kernel._take_settings(block, applied, scratch, counters):
+            taken += 1
+            for j in range(2, applied.shape[0]):
+                if applied[j] != applied[1]:
+                    mixed += 1
+                    break
+    return taken, mixed
+
+
+def test_a_torn_settings_write_is_never_taken():
+    """A compiled writer and the kernel's reader on both cores at once: no copy the
+    reader takes mixes two writes."""
+    blk = b.new_blocks(4)
+    s, k = blk["settings"], blk["counters"]
+    applied, scratch, spare = (np.zeros(len(b.SETTINGS)) for _ in range(3))
+    _hammer(s, spare, 1)
+    _reader(s, applied, scratch, k, 1)  # compiled before the race
+    writer = threading.Thread(target=_hammer, args=(s, spare, 3_000_000), daemon=True)
+    writer.start()
+    taken, mixed = _reader(s, applied, scratch, k, 3_000_000)
+    writer.join()
+    assert mixed == 0
+    assert taken > 0 and k[b.K_TORN] + taken > 0

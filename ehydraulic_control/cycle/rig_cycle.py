@@ -258,6 +258,14 @@ class RigCycle:
         """The front is alive (the kernel's front watch)."""
         self.blocks["counters"][b.K_FRONT_BEAT] += 1
 
+    def serve(self, period_s: float = 0.01) -> None:
+        """The front's duty until the kernel ends: beat and fill the reference every
+        ``period_s`` (its own thread; the front process's, or the loop's for tests)."""
+        while self.running:
+            self.beat()
+            self.fill()
+            time.sleep(period_s)
+
     @property
     def state(self) -> str:
         return ("DISABLED", "HOLD", "RUN", "FAULT")[int(self.blocks["counters"][b.K_STATE])]
@@ -300,9 +308,11 @@ class RigCycle:
         t = self.tables
         return t["tpdo_ids"], t["tpdo_lengths"], t["channels"], t["valve"], t["rpdo"]
 
-    def start(self, fd_rx: int, fd_tx: int, start_ns: int | None = None) -> None:
+    def start(self, fd_rx: int, fd_tx: int, start_ns: int | None = None,
+              serve: bool = True) -> None:
         """Run the kernel on the sockets ``fd_rx`` / ``fd_tx`` (frames of
-        :mod:`canopen.frames`) from the next period."""
+        :mod:`canopen.frames`) from the next period; ``serve``: with a thread that
+        runs :meth:`serve` (else the front calls it)."""
         if self.running:
             raise RuntimeError("the rig cycle runs already")
         self.warm_up()
@@ -326,6 +336,10 @@ class RigCycle:
             if time.monotonic() > deadline:
                 raise RuntimeError("the rig cycle did not start within 5 s")
             time.sleep(0.001)
+        if serve:
+            self._front = threading.Thread(target=self.serve, name="rig cycle front",
+                                           daemon=True)
+            self._front.start()
 
     @property
     def running(self) -> bool:
