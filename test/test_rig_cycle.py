@@ -341,7 +341,7 @@ def test_wrong_lengths_are_counted_and_silence_trips_with_zero_current(loop):
 
 
 def test_a_silent_front_trips_hold(loop):
-    c, device, _ = loop(front_timeout_s=0.05, serve=False)
+    c, _, _ = loop(front_timeout_s=0.05, serve=False)
     c.arm(True)
     assert _until(lambda: c.counters["samples"] > 10)
     c.beat()
