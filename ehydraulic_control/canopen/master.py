@@ -269,6 +269,11 @@ class CanBridge:
         self._syncs_started = 0  # SYNCs begun, sent or not (applied_delay counts by them)
         self.round_trips: deque[float] = deque(maxlen=10_000)  # [s], drained by the node
         self.ready: Callable[[], bool] | None = None  # lockstep: the first SYNC waits for it
+        #: the compiled rig cycle (cycle.rig_cycle.RigCycle), set before open(): it sends
+        #: SYNC, takes the samples and sends the set-points on sockets of its own; the
+        #: bridge keeps the set-up, the valve's states, the watchdogs and the trips
+        self.cycle = None
+        self._loop_sockets = None
 
     # ------------------------------------------------------------ bus
 
@@ -292,6 +297,8 @@ class CanBridge:
             raise ConnectionError(f"cannot open CAN bus {self.bus_settings.interface}:"
                                   f"{self.bus_settings.channel}: {exc}") from None
         widen_socket_buffers(self.network.bus)
+        if self.cycle is not None:
+            self._open_loop_sockets()
         for dev in self.devices.all:
             node = self.network.add_node(dev.node_id, str(dev.eds))
             self._nodes[dev.name] = node
@@ -304,7 +311,26 @@ class CanBridge:
         for pdo in self.devices.valve.rpdo:
             self.expected_lengths[pdo.cob_id] = pdo.bits // 8
 
+    def _open_loop_sockets(self) -> None:
+        """The cycle's sockets; the bridge's bus stops taking the frames the cycle owns."""
+        from ehydraulic_control.canopen.loop_socket import open_loop_sockets
+
+        inputs = tuple(d.tpdo[0].cob_id for d in self.devices.inputs)
+        owned = (0x080, self.devices.valve.rpdo[0].cob_id, *inputs)
+        try:
+            self._loop_sockets = open_loop_sockets(
+                self.bus_settings.interface, self.bus_settings.channel,
+                (*inputs, self.devices.valve.tpdo[0].cob_id))
+        except (ValueError, OSError) as exc:
+            self.close()
+            raise ConnectionError(f"the rig cycle's sockets do not open: {exc}") from None
+        if hasattr(self.network.bus, "drop_ids"):  # udp_frames: before a Message is built
+            self.network.bus.drop_ids = frozenset(owned)
+
     def close(self) -> None:
+        if self._loop_sockets is not None:
+            self._loop_sockets.close()
+            self._loop_sockets = None
         self._stop_heartbeat()
         if self.network is not None:
             try:
@@ -406,6 +432,9 @@ class CanBridge:
         """
         if self.network is None:
             raise ConnectionError("the CAN bus is not open")
+        if self.cycle is not None and self.bus_settings.sync_mode != "periodic":
+            raise ConfigError("the compiled rig cycle runs on the periodic SYNC, not "
+                              f"{self.bus_settings.sync_mode}")
         for name, node in self._nodes.items():
             try:
                 node.nmt.state = "PRE-OPERATIONAL"
@@ -440,6 +469,9 @@ class CanBridge:
         self.last_command_time = now
         self._command_sync = self.counters.sync
         self._start_sequence()
+        if self.cycle is not None:  # its kernel sends the SYNCs from the next period
+            self.cycle.start(self._loop_sockets.rx, self._loop_sockets.tx, self.start_ns)
+            return
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)
         self._sync_thread.start()
 
@@ -457,6 +489,10 @@ class CanBridge:
         self.running = False
         self.active = self._activating = False
         self._steps, self._sequence = [], ""
+        if self.cycle is not None and self.cycle.running:
+            self.cycle.arm(False)
+            self.cycle.stop()
+            was_running = True
         thread = getattr(self, "_sync_thread", None)
         if thread is not None:
             thread.join(1.0)
@@ -636,6 +672,8 @@ class CanBridge:
                 self._activating = True
             else:
                 self.active = True
+            if self.cycle is not None:
+                self.cycle.arm(True)
             self.timed_out = False
             self.last_command_time = self.clock()
             self._command_sync = self.counters.sync
@@ -697,7 +735,7 @@ class CanBridge:
     def _on_input_pdo(self, name: str, pdo) -> None:
         """An input device's TPDO; a sample once every input device has sent this SYNC's."""
         self._tpdos_seen += 1
-        if not self.passing_on or not self.running:
+        if not self.passing_on or not self.running or self.cycle is not None:
             return  # no stale or untrusted measurements while faulted or not ACTIVE
         with self._lock:
             self._inputs[name] = {(v.index, v.subindex): int(v.raw) for v in pdo.map}
@@ -798,6 +836,8 @@ class CanBridge:
         valve, D+H for the valve's own fault (its fault reaction, HOLD or DISABLED, stays)."""
         if not self.fault:
             self.fault = cause
+        if self.cycle is not None:  # the trip's set-point below is the last one
+            self.cycle.arm(False, trip=cause)
         self._expect = None
         if self._sequence:
             self._end(f"{self._sequence} failed: {cause}", ok=False)
@@ -858,8 +898,8 @@ class CanBridge:
                      f"{self.valve_state})")
             self._trip(cause)
             events.append(cause)
-        with self._lock:
-            timed_out = self.passing_on and not self.timed_out and \
+        with self._lock:  # (the cycle's own stale and front watches stand in for it)
+            timed_out = self.cycle is None and self.passing_on and not self.timed_out and \
                 self._since_command(now) > self.bus_settings.command_timeout_s
             if timed_out:
                 self.counters.command_timeouts += 1

@@ -35,14 +35,14 @@ SETTINGS = ("seq", "p", "i", "d", "ff", "tau", "anti_windup", "tracking_time", "
             "position_max", "position_action", "pressure_min", "pressure_max",
             "pressure_action", "tracking_error_max", "tracking_action", "saturation_time_max",
             "saturation_action", "stale_periods", "stale_action", "input_action",
-            "late_limit", "valve_rated", "full_scale", "armed", "override_word",
+            "late_limit", "valve_rated", "full_scale", "armed",
             "front_timeout_periods", "front_action", "request_seq", "request", "request_arg",
             "request_cause")
 (S_SEQ, S_P, S_I, S_D, S_FF, S_TAU, S_ANTI_WINDUP, S_TRACKING_TIME, S_AFF, S_DP, S_DP_ALPHA,
  S_I_OFF, S_I_RATED, S_DT, S_A_B, S_A_T, S_POS_MIN, S_POS_MAX, S_POS_ACTION, S_P_MIN,
  S_P_MAX, S_P_ACTION, S_TRACK_MAX, S_TRACK_ACTION, S_SAT_MAX, S_SAT_ACTION, S_STALE_PERIODS,
  S_STALE_ACTION, S_INPUT_ACTION, S_LATE_LIMIT, S_VALVE_RATED, S_FULL_SCALE, S_ARMED,
- S_OVERRIDE_WORD, S_FRONT_TIMEOUT, S_FRONT_ACTION, S_REQUEST_SEQ, S_REQUEST, S_REQUEST_ARG,
+ S_FRONT_TIMEOUT, S_FRONT_ACTION, S_REQUEST_SEQ, S_REQUEST, S_REQUEST_ARG,
  S_REQUEST_CAUSE) = range(len(SETTINGS))
 
 #: the counters' fields (kernel-written, but ``stop``, ``front_beat``, ``ref_written``)

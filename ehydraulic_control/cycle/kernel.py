@@ -101,7 +101,6 @@ from ehydraulic_control.cycle.blocks import (
     S_I_RATED,
     S_INPUT_ACTION,
     S_LATE_LIMIT,
-    S_OVERRIDE_WORD,
     S_P,
     S_P_ACTION,
     S_P_MAX,
@@ -505,10 +504,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                     _trip(A, K, Z, DISABLE_ACTION, OVERRUN)
                     K[K_HELD] = 1
                     i_v = 0.0
-                if A[S_OVERRIDE_WORD] >= 0.0:
-                    _setpoint(A, K, frame, rpdo, 0.0, int(A[S_OVERRIDE_WORD]))
-                    _send(fd_tx, frame, K)
-                elif K[K_HELD] != 0:
+                if K[K_HELD] != 0:
                     _setpoint(A, K, frame, rpdo, 0.0, CW_HOLD)
                     _send(fd_tx, frame, K)
                 else:

@@ -50,10 +50,7 @@ def kernel_problem(settings: ControllerSettings) -> str:
     if settings.structure not in KERNEL_STRUCTURES:
         return (f"the compiled rig cycle runs {', '.join(KERNEL_STRUCTURES)}, not "
                 f"structure {settings.structure!r}")
-    if settings.delay_samples:
-        return (f"the compiled rig cycle's PID takes no delay_samples (it is "
-                f"{settings.delay_samples})")
-    return ""
+    return ""  # (the PID takes no delay_samples: only its gain check reads them)
 
 
 def channel_table(devices: BridgeDevices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,11 +124,12 @@ class RigCycle:
                            front_timeout_s * settings.control_rate))}
         self._lock = threading.Lock()  # one writer of the settings block
         self._values = np.zeros(len(b.SETTINGS))
-        self._values[b.S_OVERRIDE_WORD] = -1.0
         self._reference = None  # the generator of the run being filled
         self._filled = 0
         self._thread: threading.Thread | None = None
         self.result: int | None = None  # SYNCs the kernel sent, once it returned
+        self.trip_cause = ""  # the last trip the bridge asked for
+        self.native_id = 0  # the kernel thread's id, once it runs
         self.apply(settings)
 
     # ------------------------------------------------------------ settings
@@ -179,11 +177,19 @@ class RigCycle:
             self.settings = settings
             self._write(**self.settings_values(settings))
 
-    def arm(self, armed: bool, override_word: int = -1) -> None:
-        """Pass samples on and command (the valve is ACTIVE), or not; ``override_word``
-        ≥ 0: send set-point 0 with that control word instead of the law's."""
+    def arm(self, armed: bool, trip: str = "") -> None:
+        """Pass samples on and command (the valve is ACTIVE), or not. ``trip``: why the
+        bridge stopped it (a device's fault): the supervisor trips too, with zero current,
+        at the same boundary, so that a reset starts the law afresh."""
         with self._lock:
-            self._write(armed=float(armed), override_word=float(override_word))
+            values = {"armed": float(armed)}
+            if trip:
+                self.trip_cause = trip
+                values |= {"request_seq": self._values[b.S_REQUEST_SEQ] + 1.0,
+                           "request": float(b.R_TRIP),
+                           "request_arg": float(b.ACTION_CODES["disable"]),
+                           "request_cause": float(kernel.EXTERNAL)}
+            self._write(**values)
 
     # ------------------------------------------------------------ requests
 
@@ -324,6 +330,7 @@ class RigCycle:
         blk = self.blocks
 
         def target() -> None:
+            self.native_id = threading.get_native_id()  # (its CPU time: /proc's task entry)
             self.result = kernel.run_cycles(
                 fd_rx, fd_tx, self.period_ns, start_ns, blk["settings"], blk["counters"],
                 blk["state"], blk["reference"], *self._table_args(), ring.header,
