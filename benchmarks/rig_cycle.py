@@ -193,12 +193,14 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
         e = table[:, values + RECORD.index("e")][state == RUN_STATE]
         stamps = table[:, 0][state == RUN_STATE]
         lat = table[:, values + RECORD.index("latency_us")] * 1e-3
+        answer = table[:, values + RECORD.index("answer_us")] * 1e-3
         cycle.ring.release()
     else:
         running = [r for r in rows if r.status.get("state") == RUN_STATE]
         e = np.array([r.status["e"] for r in running])
         stamps = np.array([r.stamp_ns for r in running], dtype=float)
         lat = np.array(loop.latencies) * 1e3
+        answer = np.zeros(0)
     t = (stamps - stamps[0]) * 1e-9 if stamps.size else stamps
     window = t <= 0.5
     return {"loop": loop_kind, "reference": reference, "rate_hz": rate,
@@ -209,6 +211,10 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             "sample_to_command_ms": {"p50": float(np.percentile(lat, 50)),
                                      "p99": float(np.percentile(lat, 99)),
                                      "max": float(lat.max())} if lat.size else None,
+            # SYNC → the sample complete (virtual_rig's answer, the kernel's measure)
+            "sync_to_sample_ms": {"p50": float(np.percentile(answer, 50)),
+                                  "p99": float(np.percentile(answer, 99)),
+                                  "max": float(answer.max())} if answer.size else None,
             "cpu_share_of_a_core": cpu / wall,
             "kernel_cpu_share_of_a_core": None if kernel_cpu is None else kernel_cpu / wall,
             "run_cycles": int(e.size),

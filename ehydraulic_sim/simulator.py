@@ -121,6 +121,12 @@ class PlantSimulator:
         fallback = self.last_command if self.command_policy == "hold_last" else 0.0
         return CommandCheck(fallback, problem)
 
+    def kernel_settings(self) -> tuple[np.ndarray, np.ndarray, int, float]:
+        """The true rig's and the options' vectors, the RK4 substeps and the regime's long
+        step (0: RK4 throughout): what :meth:`step` integrates with, for compiled callers
+        that step :attr:`state` in place (:mod:`ehydraulic_sim.device_cycle`)."""
+        return self._rig_vector, self._plant_vector, self.n_sub, self.long_step
+
     def step(self, i_v: float) -> None:
         """Hold ``i_v`` [A] (already screened) for one period and advance to t_(k+1)."""
         self.last_command = float(i_v)

@@ -13,12 +13,8 @@ import re
 import pytest
 from cia408_tables import STATUS, TRANSITIONS, D, H, M, R
 
-from ehydraulic_control.canopen.devices import (
-    Identity,
-    ValveStateMachine,
-    path_to_active,
-    state_of_status,
-)
+from ehydraulic_control.canopen.devices import Identity, path_to_active, state_of_status
+from ehydraulic_sim.valve_states import ValveStateMachine
 
 
 def _machine(state: str, reaction: str = "disable") -> ValveStateMachine:

@@ -14,7 +14,7 @@ M (device mode active enable), bit 3 R (fault reset, on its rising edge,
 with D, or D and H). Status word 0x6041 bits 3..0 R M H D: bit 3 is Ready,
 0 in the fault states (:data:`STATUS_WORDS`). A synchronous RPDO is applied
 at the SYNC, the last word received before it; a device takes one step per
-applied word (:class:`ValveStateMachine`), and the master confirms each
+applied word (``ehydraulic_sim.valve_states``, the virtual valve), and the master confirms each
 step in the status word before the next (:func:`path_to_active`).
 Set-point 0x6300.1 and actual value 0x6301.1 are int16 with the reference
 value 0x6311.1 (default 16384) = 100 %; what 100 % is (rated current or the
@@ -55,7 +55,6 @@ __all__ = [
     "Identity",
     "Master",
     "PdoConfig",
-    "ValveStateMachine",
     "current_to_setpoint",
     "default_device_file",
     "load_devices",
@@ -146,10 +145,16 @@ class Channel:
 
     def to_raw(self, value: float) -> int:
         """The raw count of an SI value (the virtual rig's side), clamped to the live range."""
-        raw = round((value - self.offset) / self.scale)
+        from ehydraulic_control.canopen.frames import raw_count
+
+        low, high = self.raw_range
+        return int(raw_count(value, self.offset, self.scale, low, high))
+
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """The counts :meth:`to_raw` gives: the live range, else the signed ``bits``."""
         top = (1 << (self.bits - 1)) - 1
-        low, high = self.live if self.live is not None else (-top, top)
-        return max(low, min(high, raw))
+        return self.live if self.live is not None else (-top, top)
 
 
 @dataclass(frozen=True)
@@ -525,83 +530,3 @@ def path_to_active(state: str) -> tuple[tuple[int, str], ...]:
     if state == ACTIVE:
         return ()
     raise ValueError(f"no control word leaves {state}: wait for the device")
-
-
-class ValveStateMachine:
-    """A CiA 408 valve amplifier's device states (the virtual rig's side).
-
-    :meth:`receive` stores a control word from the RPDO; :meth:`sync` applies
-    the last one received (a synchronous RPDO) and takes at most one step:
-    INIT → DISABLED once initialised; DISABLED → HOLD on D+H; HOLD → ACTIVE
-    on D+H+M; a word without D, or without H, to DISABLED; without M, from
-    ACTIVE to HOLD. A word that asks for two steps is refused (the state
-    stays). A fault (:meth:`fault`) goes to FAULT_REACTION and at the next
-    SYNC to the device file's fault reaction (FAULT_DISABLED or FAULT_HOLD).
-    FAULT_DISABLED is left by a rising R with D only, FAULT_HOLD by a rising
-    R with D and H; FAULT_HOLD without D+H falls to FAULT_DISABLED. R alone,
-    or R still high from the word before, does nothing.
-    """
-
-    def __init__(self, fault_reaction: str = "disable") -> None:
-        if fault_reaction not in FAULT_REACTIONS:
-            raise ValueError(f"fault_reaction {fault_reaction!r} must be one of "
-                             f"{', '.join(FAULT_REACTIONS)}")
-        self.fault_reaction = fault_reaction
-        self.state = "INIT"
-        self.fault_code = 0
-        self.word = 0  # the control word applied at the last SYNC
-        self._received: int | None = None
-
-    def receive(self, word: int) -> None:
-        self._received = word
-
-    def sync(self) -> None:
-        """A SYNC: apply the last control word received, one step at most."""
-        word = self.word if self._received is None else self._received
-        self._received = None
-        rising_r = bool(word & CW_R) and not self.word & CW_R
-        self.word = word
-        bits = word & CW_ACTIVE
-        state = self.state
-        if state == "INIT":
-            self.state = "DISABLED"
-        elif state == "FAULT_REACTION":
-            self.state = FAULT_REACTIONS[self.fault_reaction]
-        elif state == "FAULT_DISABLED":
-            if rising_r and bits == CW_DISABLED:
-                self.state, self.fault_code = "DISABLED", 0
-        elif state == "FAULT_HOLD":
-            if rising_r and bits == CW_HOLD:
-                self.state, self.fault_code = "HOLD", 0
-            elif bits & CW_HOLD != CW_HOLD:
-                self.state = "FAULT_DISABLED"
-        elif bits & CW_HOLD != CW_HOLD:
-            self.state = "DISABLED"
-        elif state == "DISABLED":
-            if bits == CW_HOLD:
-                self.state = "HOLD"
-        elif state == "HOLD":
-            if bits == CW_ACTIVE:
-                self.state = ACTIVE
-        elif bits == CW_HOLD:  # ACTIVE without M
-            self.state = "HOLD"
-
-    def fault(self, code: int) -> None:
-        """The device detects a fault: its fault reaction starts (kept: the first code)."""
-        if self.state not in FAULT_STATES:
-            self.state = "FAULT_REACTION"
-            self.fault_code = code
-
-    @property
-    def status_word(self) -> int:
-        return STATUS_WORDS[self.state]
-
-    def spool_command(self, setpoint: int, hold_setpoint: int, rated: float,
-                      full_scale: int = DEFAULT_FULL_SCALE) -> float:
-        """The spool's command: the set-point when ACTIVE, the hold set-point in HOLD and
-        FAULT_HOLD, else the fail-safe position (null)."""
-        if self.state == ACTIVE:
-            return setpoint_to_current(setpoint, rated, full_scale)
-        if self.state in ("HOLD", "FAULT_HOLD"):
-            return setpoint_to_current(hold_setpoint, rated, full_scale)
-        return 0.0

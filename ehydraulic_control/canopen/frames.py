@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["FRAME_BYTES", "PdoLayout", "decode_frame", "encode_frame", "layout_of", "pdo_layout",
-           "read_field", "signed_in", "write_field"]
+           "raw_count", "read_field", "signed_in", "write_field"]
 
 FRAME_BYTES = 16
 DATA_AT = 8  # the offset of data[0] in struct can_frame
@@ -114,6 +114,16 @@ def put_header(frame: np.ndarray, can_id: int, length: int) -> None:
     frame[7] = 0
     for k in range(8):
         frame[DATA_AT + k] = 0
+
+
+@njit(nogil=True, cache=True)
+def raw_count(value: float, offset: float, scale: float, low: int, high: int) -> int:
+    """The raw count of an SI value, value = offset + scale · raw, clamped to [low, high]
+    (NaN: ``low``)."""
+    if value != value:
+        return low
+    raw = round((value - offset) / scale)
+    return max(low, min(high, raw))
 
 
 def encode_frame(can_id: int, data: bytes | bytearray = b"") -> bytes:

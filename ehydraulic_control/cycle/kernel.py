@@ -145,7 +145,7 @@ POSITION, PRESSURE, TRACKING, SATURATION, STALE, BAD_INPUT, EXTERNAL, OVERRUN = 
 HOLD_ACTION, DISABLE_ACTION = 0, 1  # blocks.ACTION_CODES
 CW_ACTIVE, CW_HOLD = 0x7, 0x3  # canopen.devices: D H M, D H
 #: a ring row's status values, after the fixed x_p p_b p_t i_v (controller.cycle_ring)
-RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us")
+RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us", "answer_us")
 _NAMES_ID, _COUNT, _VALUES = 4, 5, 6  # controller.cycle_ring's columns
 _WRITTEN = 0  # controller.cycle_ring's header: rows written
 _POLL_MASK_BAD = libc.POLLERR | libc.POLLHUP | libc.POLLNVAL
@@ -330,7 +330,7 @@ def _setpoint(S, K, frame, rpdo, i_v: float, word: int) -> None:
 @njit(nogil=True, cache=True)
 def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: float,
             p_t: float, i_v: float, out, state: int, cause: int, late: int,
-            latency_ns: int) -> None:
+            latency_ns: int, answer_ns: int) -> None:
     cap = ring_stamps.shape[0]
     w = ring_header[_WRITTEN]
     k = w % cap
@@ -340,7 +340,7 @@ def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: fl
     ring_rows[k, 2] = p_t
     ring_rows[k, 3] = i_v
     ring_rows[k, _NAMES_ID] = 0.0
-    ring_rows[k, _COUNT] = 8.0
+    ring_rows[k, _COUNT] = 9.0
     ring_rows[k, _VALUES] = out[0]
     ring_rows[k, _VALUES + 1] = out[1]
     ring_rows[k, _VALUES + 2] = out[2]
@@ -349,6 +349,7 @@ def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: fl
     ring_rows[k, _VALUES + 5] = cause
     ring_rows[k, _VALUES + 6] = late
     ring_rows[k, _VALUES + 7] = latency_ns * 1e-3
+    ring_rows[k, _VALUES + 8] = answer_ns * 1e-3
 
 
 @njit(nogil=True, cache=True)
@@ -407,6 +408,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
     poll[1] = libc.POLLIN
     deadline = _now(ts)
     syncs = 0
+    sync_sent = 0  # when the last SYNC went out [ns]: a sample's answer time runs from it
     bus_ok = True
     while K[K_STOP] == 0:
         # ---- the boundary: wait for the deadline, receiving meanwhile
@@ -515,7 +517,8 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 if latency > K[K_LATENCY_MAX]:
                     K[K_LATENCY_MAX] = latency
                 _record(ring_header, ring_stamps, ring_rows, stamp, values[0], values[1],
-                        values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency)
+                        values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency,
+                        arrived - sync_sent)
                 libc.clock_gettime(libc.CLOCK_MONOTONIC, ts.ctypes)  # the rows first, then
                 ring_header[_WRITTEN] += 1  # the count (an opaque call between them)
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC
@@ -552,6 +555,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
             owed = 0  # nothing is owed before the valve is ACTIVE
             quiet = 0
         armed = A[S_ARMED] != 0.0
+        sync_sent = _now(ts)
         if _send(fd_tx, sync, K):
             syncs += 1
             K[K_SYNCS] = syncs

@@ -1,0 +1,101 @@
+"""Run inside a network namespace (test_udp_frames.py): the udp_frames bus, and the compiled
+rig cycle against the compiled virtual rig over it. Prints one JSON line of what it saw."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import can
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+CHANNEL = "239.74.163.2:43117"
+
+
+def _until(condition, timeout: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+def bus_check() -> dict:
+    import socket
+
+    a = can.Bus(interface="udp_frames", channel=CHANNEL)
+    b = can.Bus(interface="udp_frames", channel=CHANNEL, drop_ids=(0x181,))
+    try:
+        a.send(can.Message(arbitration_id=0x181, data=b"\x01", is_extended_id=False))
+        a.send(can.Message(arbitration_id=0x282, data=b"\x01\x02\x03", is_extended_id=False))
+        got = b.recv(2.0)
+        own = a.recv(0.2)  # a bus does not hear itself
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        raw.sendto(b"\x00" * 5, (CHANNEL.split(":")[0], int(CHANNEL.split(":")[1])))
+        a.send(can.Message(arbitration_id=0x700, data=b"\x05", is_extended_id=False))
+        after = b.recv(2.0)
+        raw.close()
+        return {"got": [got.arbitration_id, bytes(got.data).hex()], "own": own is not None,
+                "dropped": b.dropped, "malformed": b.malformed, "after": after.arbitration_id}
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def chain_check() -> dict:
+    from ehydraulic_control.canopen.devices import load_devices
+    from ehydraulic_control.canopen.master import BusSettings, CanBridge
+    from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.cycle import blocks as b
+    from ehydraulic_control.cycle.rig_cycle import RigCycle
+    from ehydraulic_control.tools.can_demo import simulated_device_file
+    from ehydraulic_sim.simulator import PlantSimulator
+    from ehydraulic_sim.virtual_devices import VirtualDevices
+
+    rig = default_rig()
+    folder = Path(tempfile.mkdtemp())
+    devices = load_devices(simulated_device_file(folder, 2.0, ROOT / "config" /
+                                                 "can_devices.yaml"))
+    bus = BusSettings(interface="udp_frames", channel=CHANNEL, state_timeout_s=5.0)
+    virtual = VirtualDevices(devices, bus, PlantSimulator(rig, 1e-3), sync_loss_periods=10_000)
+    virtual.open()
+    bridge = CanBridge(devices, bus, lambda s: None)
+    settings = ControllerSettings(structure="pid", reference=ReferenceSettings(amplitude=1e-3))
+    cycle = RigCycle(devices, rig, settings, devices.valve.rated_current, 16384,
+                     late_limit=10**9, front_timeout_s=60.0)
+    bridge.cycle = cycle
+    out: dict[str, object] = {"compiled": virtual.compiled}
+    try:
+        bridge.open()
+        bridge.identify()
+        bridge.start()
+        out["active"] = bridge.wait_sequence(20.0) and bridge.active
+        out["enabled"] = _until(lambda: cycle.counters["samples"] > 20) and \
+            cycle.request(b.R_ENABLE, timeout=5.0)
+        out["started"] = cycle.start_reference(timeout=5.0)[0]
+        out["ran"] = _until(lambda: cycle.counters["samples"] > 600)
+        virtual.emcy(0x5000)  # the valve's own fault: the bridge trips, and the kernel
+        out["bridge_fault"] = _until(lambda: bool(bridge.fault)) and bridge.fault
+        out["kernel_state"] = _until(lambda: cycle.state == "FAULT") and cycle.state
+        out["valve_state"] = _until(lambda: virtual.valve_sm.state == "FAULT_DISABLED") and \
+            virtual.valve_sm.state
+        k = cycle.counters
+        out |= {"samples": k["samples"], "syncs": k["syncs"], "commands": k["commands"],
+                "wrong_length": k["wrong_length"], "answers": int(virtual.block[-1]),
+                "cause": k["cause"], "rpdo": virtual.counters["rpdo"]}
+    finally:
+        bridge.stop()
+        bridge.close()
+        virtual.close()
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps({"bus": bus_check(), "chain": chain_check()}))
