@@ -43,6 +43,8 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "rig_loop": ["rig_loop.py", "--seconds", "3" if quick else "10", "--repeats",
                      "1" if quick else "3", "--hygiene", "all", "gc_on", "switch_5ms",
                      "fifo", "none", "--gil-load-ms", "2", "--laws", "pid", "valve_aware"],
+        "rig_cycle": ["rig_cycle.py", "--seconds", "3" if quick else "15", "--repeats",
+                      "1" if quick else "3"],
         "rig_controller": ["rig_controller.py", "--seconds", "5" if quick else "60",
                            "--repeats", "1" if quick else "5"],
         "identify": ["identify.py", "--draws", "3" if quick else "20", "--tracking",

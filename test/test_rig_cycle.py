@@ -52,6 +52,7 @@ class Twin:
         self.cycle = _cycle(rig, settings)
         self.out = np.zeros(4)
         self.rows: list[tuple[str, int, float, float, int, int]] = []
+        self.at: dict[int, int] = {}  # sample number k → its row
 
     def request(self, name: str) -> tuple[bool, bool]:
         blk = self.cycle.blocks
@@ -89,6 +90,7 @@ class Twin:
             # the kernel's RUN index counts samples; the core's reference, t - t0
             i_kernel = kernel.supervise(*args, blk["reference"], t, x_p, p_b, p_t, self.out)
         counters = blk["counters"]
+        self.at[k] = len(self.rows)
         self.rows.append((self.core.state, self.core.fault_code, i_core, i_kernel,
                           int(counters[b.K_STATE]), int(counters[b.K_CAUSE])))
         self.cycle.fill()
@@ -141,7 +143,10 @@ def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, refere
     gains = {600: replace(settings, pid=replace(pid, p=5.0, i=10.0))}
     refused = []
     follow = 0.0  # the piston one sample behind the reference
+    lost = {250, 251, 252, 800, 1200}  # samples that never came: the grid goes on
     for k in range(x.size):
+        if k in lost:
+            continue
         if k in script:
             ok_core, ok_kernel = twin.request(script[k])
             assert ok_core == ok_kernel, (k, script[k])
@@ -157,7 +162,7 @@ def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, refere
     causes = {c for _, c, *_ in twin.rows}
     for kind in ("position", "pressure", "tracking_error", "bad_input"):
         assert CAUSE_CODES[kind] in causes, kind
-    assert twin.rows[1450][:2] == ("FAULT", CAUSE_CODES["pressure"])
+    assert twin.rows[twin.at[1450]][:2] == ("FAULT", CAUSE_CODES["pressure"])
     assert sum(r[0] == "RUN" for r in twin.rows) > 500
     assert refused == [], refused
 
@@ -189,6 +194,20 @@ def test_the_kernel_refuses_the_laws_it_does_not_run(rig):
     c = RigCycle(DEVICES, rig, ControllerSettings(structure="pid"), 0.01, 16384)
     with pytest.raises(ValueError, match="SYNC period"):
         c.apply(ControllerSettings(structure="pid", control_rate=2000.0))
+
+
+def test_a_kernel_that_does_not_compile_refuses_to_start_naming_the_law(rig, monkeypatch):
+    c = RigCycle(DEVICES, rig, ControllerSettings(structure="pid"), 0.01, 16384)
+
+    def broken(*args):
+        raise TypeError("Failed in nopython mode pipeline\nmore lines")
+
+    monkeypatch.setattr(kernel, "supervise", broken)
+    with pytest.raises(RuntimeError) as err:
+        c.start(0, 0)
+    assert str(err.value) == ("the rig cycle's kernel for law pid does not compile: "
+                              "TypeError: Failed in nopython mode pipeline")
+    assert not c.running
 
 
 def test_the_codec_agrees_with_canopen_on_every_pdo_of_the_device_file():

@@ -326,6 +326,11 @@ class CanBridge:
             raise ConnectionError(f"the rig cycle's sockets do not open: {exc}") from None
         if hasattr(self.network.bus, "drop_ids"):  # udp_frames: before a Message is built
             self.network.bus.drop_ids = frozenset(owned)
+        try:  # compiled before anything starts: a start sequence must not wait for it
+            self.cycle.warm_up()
+        except RuntimeError as exc:
+            self.close()
+            raise ConfigError(str(exc)) from None
 
     def close(self) -> None:
         if self._loop_sockets is not None:

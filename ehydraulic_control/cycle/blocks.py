@@ -17,8 +17,10 @@ interpreter and a front in another process can map them:
 
 The reference is a fourth array, ``reference`` (rows of x, ẋ, ẍ, x⃛): the
 front evaluates the reference generator (:mod:`core.reference`, the same
-objects as offline) for the samples ahead and advances ``ref_written``; the
-kernel takes row m for the m-th sample of RUN. A reference that runs dry (the
+objects as offline) for the samples ahead and advances ``ref_written``; row m is
+the reference (m + 1) periods after the start's sample, and the kernel takes the
+row of each sample's own time (a missing sample skips its row, as
+``ControllerCore`` evaluates the reference at t − t0). A reference that runs dry (the
 front stopped filling it) trips HOLD.
 """
 
@@ -60,9 +62,9 @@ COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", 
 
 #: the kernel's floats
 STATE = ("have_x", "last_x", "last_t", "last_F", "hold_x", "ref_mode", "sat_since",
-         "integral", "d_term", "e_prev", "dp_term", "F_prev")
+         "integral", "d_term", "e_prev", "dp_term", "F_prev", "run_t0")
 (Z_HAVE_X, Z_LAST_X, Z_LAST_T, Z_LAST_F, Z_HOLD_X, Z_REF_MODE, Z_SAT_SINCE, Z_INTEGRAL,
- Z_D_TERM, Z_E_PREV, Z_DP_TERM, Z_F_PREV) = range(len(STATE))
+ Z_D_TERM, Z_E_PREV, Z_DP_TERM, Z_F_PREV, Z_RUN_T0) = range(len(STATE))
 
 #: the requests (``request``), the supervisor's commands
 REQUESTS = ("none", "enable", "start", "hold", "disable", "reset", "trip")

@@ -133,6 +133,7 @@ from ehydraulic_control.cycle.blocks import (
     Z_LAST_T,
     Z_LAST_X,
     Z_REF_MODE,
+    Z_RUN_T0,
     Z_SAT_SINCE,
 )
 
@@ -194,6 +195,7 @@ def request(S, K, Z, fresh: bool) -> int:
         if state != HOLD or K[K_REF_WRITTEN] < 1:
             return 0
         K[K_RUN_INDEX] = 0
+        Z[Z_RUN_T0] = Z[Z_LAST_T]
         Z[Z_REF_MODE] = REF_TABLE
         K[K_STATE] = RUN
     elif code == R_HOLD:
@@ -244,7 +246,8 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
     driven = False
     if state == HOLD or state == RUN or (state == FAULT and K[K_ACTION] == HOLD_ACTION):
         if Z[Z_REF_MODE] == REF_TABLE:
-            m = K[K_RUN_INDEX]
+            # the row of this sample's time: (m + 1) periods after the start's sample
+            m = max(0, int(round((t - Z[Z_RUN_T0]) / S[S_DT])) - 1)
             rows = R.shape[0]
             if m >= K[K_REF_WRITTEN] or m < K[K_REF_WRITTEN] - rows:
                 # the front stopped filling the reference (or fell a table behind): hold
