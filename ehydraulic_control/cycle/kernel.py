@@ -247,7 +247,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
     if state == HOLD or state == RUN or (state == FAULT and K[K_ACTION] == HOLD_ACTION):
         if Z[Z_REF_MODE] == REF_TABLE:
             # the row of this sample's time: (m + 1) periods after the start's sample
-            m = max(0, int(round((t - Z[Z_RUN_T0]) / S[S_DT])) - 1)
+            m = max(0, round((t - Z[Z_RUN_T0]) / S[S_DT]) - 1)
             rows = R.shape[0]
             if m >= K[K_REF_WRITTEN] or m < K[K_REF_WRITTEN] - rows:
                 # the front stopped filling the reference (or fell a table behind): hold
