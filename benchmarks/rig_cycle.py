@@ -11,9 +11,11 @@ one of two loops, the PID at the same gains:
   its own.
 
 Both carry the same Python load beside the loop: a thread that holds the
-interpreter for ``--gil-load-ms`` every 10 ms (the node's executor), and the
-monitoring side that takes the cycles every 50 ms. ``--busy 2`` adds two
-processes that spin on both cores (the developers' load test). Per run: the
+interpreter for ``--gil-load-ms`` every 10 ms (the node's executor; 0: none, what
+a loop process without the nodes would have), and the monitoring side that takes
+the cycles every 50 ms. ``--busy 2`` adds two processes that spin on both cores
+(the developers' load test); ``--fifo 50`` runs the loop's threads and
+virtual_rig's answering thread at SCHED_FIFO 50. Per run: the
 share of SYNCs answered late (the sample's set-point sent after the next
 SYNC), samples missing at their next SYNC, sample → set-point on the bus (p50,
 p99), the tanh step's max |e| over the first 0.5 s of RUN and the 2 Hz sine's
@@ -24,7 +26,8 @@ kernel's thread alone. The bus load of each rate is the device file's
 here, never asserted in a test.
 
     .venv/bin/python benchmarks/rig_cycle.py [--rates 1000 2000] [--seconds 20]
-        [--repeats 3] [--loops python kernel] [--busy 0 2] [--gil-load-ms 2]
+        [--repeats 3] [--loops python kernel] [--busy 0 2] [--gil-load-ms 2 0]
+        [--fifo 0 50]
 """
 
 from __future__ import annotations
@@ -77,7 +80,7 @@ def _settings(reference: str, rate: float):
 
 
 def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder: Path,
-             domain: int, gil_load_ms: float) -> dict:
+             domain: int, gil_load_ms: float, fifo: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehydraulic_control.canopen.devices import load_devices
@@ -85,6 +88,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     from ehydraulic_control.controller.checks import warm_up
     from ehydraulic_control.controller.rig_loop import RigLoop
     from ehydraulic_control.controller.supervisor import ControllerCore
+    from ehydraulic_control.controller.timing import Timing, TimingSettings
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.cycle import blocks as b
     from ehydraulic_control.cycle.kernel import RECORD
@@ -110,15 +114,17 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
         procs["virtual_rig"] = NodeProcess(
             "virtual_rig", "--ros-args", "-p", "interface:=udp_frames", "-p",
             f"channel:={CHANNEL}", "-p", f"device_file:={device_file}", "-p",
-            f"control_rate_hz:={rate!r}", "-p", "sync_loss_periods:=1000.0",
-            domain=domain, log_dir=folder)
+            f"control_rate_hz:={rate!r}", "-p", "sync_loss_periods:=1000.0", "-p",
+            f"answer_fifo_priority:={fifo}", domain=domain, log_dir=folder)
         if not spin_until(executor, lambda: bool(seen), 60.0, 0.05):
             raise RuntimeError("virtual_rig did not come up")
         bridge = CanBridge(devices, bus, lambda s: None)
+        timing = Timing(TimingSettings(fifo_priority=fifo))  # the loop's threads
+        bridge.thread_setup = timing.prepare_thread
         cycle = core = loop = None
         if loop_kind == "kernel":
             cycle = RigCycle(devices, rig, settings, devices.valve.rated_current, 16384,
-                             late_limit=1_000_000)
+                             late_limit=1_000_000, thread_setup=timing.prepare_thread)
             cycle.warm_up()
             bridge.cycle = cycle
         else:
@@ -126,7 +132,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             core = ControllerCore(rig, settings)
             loop = RigLoop(core, bridge.command,
                            late_answers=lambda: bridge.counters.late_answers,
-                           late_limit=1_000_000)
+                           late_limit=1_000_000, thread_setup=timing.prepare_thread)
             bridge.on_sample = loop.on_sample
         bridge.open()
         bridge.identify()
@@ -204,7 +210,8 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     t = (stamps - stamps[0]) * 1e-9 if stamps.size else stamps
     window = t <= 0.5
     return {"loop": loop_kind, "reference": reference, "rate_hz": rate,
-            "gil_load_ms": gil_load_ms, "seconds": wall, "syncs": syncs, "late": late,
+            "gil_load_ms": gil_load_ms, "fifo": dict(timing.report), "seconds": wall,
+            "syncs": syncs, "late": late,
             "late_share": late / max(syncs, 1),
             "missing_share": None if missing is None else missing / max(syncs, 1),
             "trip": trip, "bridge_fault": fault,
@@ -245,7 +252,11 @@ def main() -> int:
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
     parser.add_argument("--busy", type=int, nargs="+", default=[0, 2],
                         help="processes spinning beside the run (0: none)")
-    parser.add_argument("--gil-load-ms", type=float, default=2.0)
+    parser.add_argument("--gil-load-ms", type=float, nargs="+", default=[2.0],
+                        help="Python work every 10 ms in the loop's process (0: none)")
+    parser.add_argument("--fifo", type=int, nargs="+", default=[0],
+                        help="SCHED_FIFO priority of the loop's and virtual_rig's answering "
+                        "threads (0: off)")
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -261,26 +272,30 @@ def main() -> int:
         for reference in args.references:
             results[f"offline {reference} {rate:g} Hz"] = offline(reference, rate,
                                                                   args.seconds)
-            for busy in args.busy:
-                for loop_kind in args.loops:
-                    runs = []
-                    for _ in range(args.repeats):
-                        spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                                    for _ in range(busy)]
-                        try:
-                            with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
-                                runs.append(run_once(loop_kind, reference, rate, args.seconds,
-                                                     Path(folder), domain, args.gil_load_ms))
-                        except RuntimeError as exc:
-                            runs.append({"error": str(exc)})
-                        finally:
-                            for p in spinners:
-                                p.kill()
-                                p.wait()
-                        print(json.dumps(runs[-1]), file=sys.stderr)
-                    key = f"{loop_kind} {reference} {rate:g} Hz" + (f", {busy} busy" if busy
-                                                                    else "")
-                    results[key] = runs
+            cases = [(busy, gil, fifo, loop_kind) for busy in args.busy
+                     for gil in args.gil_load_ms for fifo in args.fifo
+                     for loop_kind in args.loops]
+            for busy, gil, fifo, loop_kind in cases:
+                runs = []
+                for _ in range(args.repeats):
+                    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                                for _ in range(busy)]
+                    try:
+                        with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
+                            runs.append(run_once(loop_kind, reference, rate, args.seconds,
+                                                 Path(folder), domain, gil, fifo))
+                    except RuntimeError as exc:
+                        runs.append({"error": str(exc)})
+                    finally:
+                        for p in spinners:
+                            p.kill()
+                            p.wait()
+                    print(json.dumps(runs[-1]), file=sys.stderr)
+                key = f"{loop_kind} {reference} {rate:g} Hz" + (f", {busy} busy" if busy
+                                                                else "")
+                key += "" if gil == 2.0 else f", Python load {gil:g} ms/10 ms"
+                key += f", SCHED_FIFO {fifo}" if fifo else ""
+                results[key] = runs
     print(json.dumps(results))
     return 0
 

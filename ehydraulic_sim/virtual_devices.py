@@ -35,6 +35,7 @@ every SYNC), a device reset (the device forgets its set-up and boots again).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -85,10 +86,16 @@ class VirtualDevices:
     """The devices on a python-can bus, the plant behind them (module docstring).
 
     ``compiled``: answer SYNCs in the compiled thread (None: whenever the bus is
-    ``udp_frames`` and the sensors are ideal)."""
+    ``udp_frames`` and the sensors are ideal); ``fifo_priority`` (1–98, 0 off): that
+    thread's SCHED_FIFO priority (:attr:`fifo` says what the OS made of it)."""
 
     def __init__(self, devices: BridgeDevices, bus: BusSettings, sim: PlantSimulator,
-                 sync_loss_periods: float = 10.0, compiled: bool | None = None) -> None:
+                 sync_loss_periods: float = 10.0, compiled: bool | None = None,
+                 fifo_priority: int = 0) -> None:
+        if not 0 <= fifo_priority <= 98:
+            raise ValueError(f"fifo_priority = {fifo_priority!r} must be 0 (off) or 1..98")
+        self.fifo_priority = fifo_priority
+        self.fifo = "off"
         self.devices = devices
         self.bus_settings = bus
         self.sim = sim
@@ -218,8 +225,16 @@ class VirtualDevices:
         self.block[dc.D_STOP] = 0
         args = (self._sockets.rx.fileno(), self._sockets.tx.fileno(), *self._kernel_args(),
                 self.tpdo_table, self.entry_table, self.channel_table, self.rpdo_table)
-        self._thread = threading.Thread(target=dc.serve, args=args, name="SYNC answer",
-                                        daemon=True)
+        def answer() -> None:
+            if self.fifo_priority:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
+                    self.fifo = f"SCHED_FIFO priority {self.fifo_priority}"
+                except OSError as exc:
+                    self.fifo = f"refused: {exc.strerror} (errno {exc.errno})"
+            dc.serve(*args)
+
+        self._thread = threading.Thread(target=answer, name="SYNC answer", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + 120.0  # a first compile takes some seconds
         while not self.block[dc.D_RUNNING] and time.monotonic() < deadline:

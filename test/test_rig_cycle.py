@@ -251,6 +251,9 @@ class Device(threading.Thread):
         self.x = 0.001
         self.silent = False
         self.garbage = False
+        self.hold_back = 0  # n > 0: every n-th SYNC's answer goes out with the next one's
+        self.held_back = 0
+        self._held: list[bytes] = []
         self.syncs = 0
         self.setpoints: list[tuple[int, int]] = []  # (control word, counts)
         self.running = True
@@ -275,13 +278,19 @@ class Device(threading.Thread):
             values = {"piston": self.x, "p_b": 8e6, "p_t": 8e6}
             raw = [next(c for c in channels if c.name == name).to_raw(values[name])
                    for name in ("piston", "p_b", "p_t")]
+            frames = [encode_frame(VALVE_TPDO.cob_id, status.encode([0x0F, 0])),
+                      encode_frame(IO_TPDO.cob_id, layout.encode(raw))]
+            if self.garbage:
+                frames.append(encode_frame(IO_TPDO.cob_id, b"\x01"))
+            if self.hold_back and self.syncs % self.hold_back == 0:
+                self._held, self.held_back = frames, self.held_back + 1
+                continue
             try:
-                self.out.send(encode_frame(VALVE_TPDO.cob_id, status.encode([0x0F, 0])))
-                self.out.send(encode_frame(IO_TPDO.cob_id, layout.encode(raw)))
-                if self.garbage:
-                    self.out.send(encode_frame(IO_TPDO.cob_id, b"\x01"))
+                for frame in [*self._held, *frames]:
+                    self.out.send(frame)
             except OSError:
                 pass
+            self._held = []
 
 
 @pytest.fixture
@@ -343,6 +352,27 @@ def test_the_loop_answers_every_sample_and_records_it(loop):
     assert np.all(np.diff(stamps) % c.period_ns == 0)  # on the SYNC grid
     assert np.all(rows[:, 0] == pytest.approx(device.x, abs=1e-5))
     assert c.state == "RUN", c.counters
+
+
+def test_a_late_sample_keeps_its_own_stamp(loop):
+    """Every 7th SYNC's TPDOs come after the next SYNC: each is late, and answers its own
+    SYNC (stamped on the grid without a gap), not the next one."""
+    c, device, _ = loop()
+    c.arm(True)
+    assert _until(lambda: c.counters["samples"] > 10)
+    device.hold_back = 7
+    assert _until(lambda: device.held_back > 60)
+    device.hold_back = 0
+    held = device.held_back
+    syncs = c.counters["syncs"]
+    assert _until(lambda: c.counters["syncs"] > syncs + 20)  # the last held one answered
+    c.arm(False)
+    k = c.counters
+    stamps, rows = c.ring.read()
+    gaps = int(np.sum(np.diff(stamps) != c.period_ns))
+    assert gaps <= k["lost"]  # a gap only where a sample was counted lost
+    assert k["lost"] <= held // 4  # one SYNC late is no loss (a loaded machine adds some)
+    assert k["late"] >= held - 2 * k["lost"]
 
 
 def test_wrong_lengths_are_counted_and_silence_trips_with_zero_current(loop):

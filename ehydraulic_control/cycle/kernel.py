@@ -13,8 +13,9 @@ inside is compiled or libc's, :mod:`cycle.libc`). Each period it
    :func:`supervise` runs at once: interlocks, state machine, reference, the
    law; the set-point RPDO goes out and the cycle's record goes into the ring.
 
-The sample answers the SYNC it counts (the n-th complete sample the n-th SYNC,
-as :class:`canopen.master.CanBridge` counts them) and is stamped on the grid.
+The sample answers the oldest SYNC still owed (the devices answer in order, as
+:class:`canopen.master.CanBridge` counts them) and is stamped on the grid; one
+``LOST_AFTER`` SYNCs overdue is counted lost.
 A sample answered after the next SYNC went out is ``late`` (its set-point is
 applied a SYNC later); ``late_limit`` in a row trip the supervisor (overrun)
 and send zero and HOLD until a reset. No sample for ``stale_periods`` SYNCs
@@ -57,6 +58,7 @@ from ehydraulic_control.cycle.blocks import (
     K_LATE,
     K_LATE_ROW,
     K_LATENCY_MAX,
+    K_LOST,
     K_MISSING,
     K_REF_WRITTEN,
     K_REQUEST_DONE,
@@ -144,6 +146,10 @@ DISABLED, HOLD, RUN, FAULT = 0, 1, 2, 3  # controller.supervisor.STATES
 POSITION, PRESSURE, TRACKING, SATURATION, STALE, BAD_INPUT, EXTERNAL, OVERRUN = \
     1, 2, 3, 5, 6, 7, 8, 9
 HOLD_ACTION, DISABLE_ACTION = 0, 1  # blocks.ACTION_CODES
+#: a sample this many SYNCs overdue is counted lost. Until then a sample answers the
+#: oldest SYNC still owed, as the devices answer in order: a late sample keeps its own
+#: stamp and reference row (taking it for the newer SYNC put the reference a period off)
+LOST_AFTER = 4
 CW_ACTIVE, CW_HOLD = 0x7, 0x3  # canopen.devices: D H M, D H
 #: a ring row's status values, after the fixed x_p p_b p_t i_v (controller.cycle_ring)
 RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us", "answer_us")
@@ -546,8 +552,9 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
         if armed and owed >= 1:
             K[K_MISSING] += 1  # the last SYNC's sample is not complete
             quiet += 1
-            if owed >= 2:
-                owed -= 1  # the older one is lost: a later sample answers the later SYNC
+            if owed > LOST_AFTER:
+                owed -= 1  # the oldest is lost: the samples to come answer the later SYNCs
+                K[K_LOST] += 1
             if quiet > A[S_STALE_PERIODS] and K[K_STATE] != DISABLED and \
                     K[K_STATE] != FAULT:
                 _trip(A, K, Z, int(A[S_STALE_ACTION]), STALE)

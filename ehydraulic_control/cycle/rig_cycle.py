@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -104,7 +105,8 @@ class RigCycle:
                  settings: ControllerSettings, valve_rated: float, full_scale: int,
                  late_limit: int = 10, front_timeout_s: float = 0.5,
                  front_action: str = "hold", ring: CycleRing | None = None,
-                 reference_rows: int = 8192) -> None:
+                 reference_rows: int = 8192,
+                 thread_setup: Callable[[str], object] | None = None) -> None:
         if problem := kernel_problem(settings):
             raise ValueError(problem)
         if front_action not in b.ACTION_CODES:
@@ -130,6 +132,9 @@ class RigCycle:
         self.result: int | None = None  # SYNCs the kernel sent, once it returned
         self.trip_cause = ""  # the last trip the bridge asked for
         self.native_id = 0  # the kernel thread's id, once it runs
+        #: run in the kernel's thread as ``thread_setup("loop")`` before its first cycle
+        #: (SCHED_FIFO, CPUs: controller.timing.Timing.prepare_thread)
+        self.thread_setup = thread_setup
         self.apply(settings)
 
     # ------------------------------------------------------------ settings
@@ -331,6 +336,8 @@ class RigCycle:
 
         def target() -> None:
             self.native_id = threading.get_native_id()  # (its CPU time: /proc's task entry)
+            if self.thread_setup is not None:
+                self.thread_setup("loop")
             self.result = kernel.run_cycles(
                 fd_rx, fd_tx, self.period_ns, start_ns, blk["settings"], blk["counters"],
                 blk["state"], blk["reference"], *self._table_args(), ring.header,

@@ -42,6 +42,9 @@ class VirtualRigNode(Node):
                            read_only=True)
         rate = declare(self, "control_rate_hz", 1000.0, "SYNC rate the plant steps at [Hz].",
                        low=1.0, high=10000.0, read_only=True)
+        fifo = declare(self, "answer_fifo_priority", 0, "SCHED_FIFO priority of the compiled "
+                       "SYNC answer's thread (udp_frames), 1–98; 0: off.", low=0, high=98,
+                       read_only=True)
         sync_loss = declare(self, "sync_loss_periods", 10.0, "The valve's fault reaction "
                             "after no SYNC for this many periods of 0x1006 [1].", low=1.0,
                             high=1e6, read_only=True)
@@ -60,7 +63,8 @@ class VirtualRigNode(Node):
             raise SystemExit(f"virtual_rig: {exc}") from None
         self.devices = VirtualDevices(devices, BusSettings(interface=interface,
                                                            channel=channel),
-                                      PlantSimulator(rig, 1.0 / rate), sync_loss)
+                                      PlantSimulator(rig, 1.0 / rate), sync_loss,
+                                      fifo_priority=fifo)
         try:
             self.devices.open()
         except Exception as exc:
@@ -98,7 +102,8 @@ class VirtualRigNode(Node):
         faults = [n for n, on in (("heartbeat_stop", r.heartbeat_stopped),
                                   ("garbage", r.garbage)) if on] + \
             [f"cable_break {c}" for c in sorted(r.cable_break)]
-        values = {"valve_state": r.valve_sm.state, "setpoint": r.setpoint,
+        values = {"compiled_answer": str(r.compiled), "answer_fifo": r.fifo,
+                  "valve_state": r.valve_sm.state, "setpoint": r.setpoint,
                   "spool_command_A": r.command, "x_p": float(r.sim.state[0]), **r.counters,
                   "master_loss": r.master_loss or "none", "faults": ", ".join(faults) or "none"}
         level = "WARN" if faults or r.valve_sm.state.startswith("FAULT") else "OK"
