@@ -368,7 +368,7 @@ def test_a_late_sample_keeps_its_own_stamp(loop):
     assert _until(lambda: c.counters["syncs"] > syncs + 20)  # the last held one answered
     c.arm(False)
     k = c.counters
-    stamps, rows = c.ring.read()
+    stamps, _ = c.ring.read()
     gaps = int(np.sum(np.diff(stamps) != c.period_ns))
     assert gaps <= k["lost"]  # a gap only where a sample was counted lost
     assert k["lost"] <= held // 4  # one SYNC late is no loss (a loaded machine adds some)
