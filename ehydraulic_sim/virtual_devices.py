@@ -113,7 +113,7 @@ class VirtualDevices:
         self.plant[dc.P_F_L] = sim.rig.F_L
         self.plant[dc.P_RATED] = devices.valve.rated_current
         self.network = None
-        self._cable_break: set[str] = set()
+        self.cable_break: set[str] = set()  # channel names whose line is broken
         self.heartbeat_stopped = False
         self.master_loss = ""  # what the valve noticed of its master, and after how long
         self._master_losses = 0
@@ -156,16 +156,6 @@ class VirtualDevices:
     @garbage.setter
     def garbage(self, on: bool) -> None:
         self.block[dc.D_GARBAGE] = int(bool(on))
-
-    @property
-    def cable_break(self) -> set[str]:
-        return set(self._cable_break)
-
-    @cable_break.setter
-    def cable_break(self, names: set[str]) -> None:
-        self._cable_break = set(names)
-        self.block[dc.D_BROKEN] = sum(1 << k for k, c in enumerate(self._channels)
-                                      if c.name in self._cable_break)
 
     @property
     def counters(self) -> dict[str, int]:
@@ -218,6 +208,7 @@ class VirtualDevices:
         from ehydraulic_control.canopen.udp_frames import FrameSockets
 
         self._sockets = FrameSockets(self.bus_settings.channel)
+        self._filter()
         owned = {0x080} | {0x180 + n.id + 0x100 * k for n in self.nodes for k in range(4)} \
             | {0x200 + self.devices.valve.node_id + 0x100 * k for k in range(4)}
         self.network.bus.drop_ids = frozenset(owned)
@@ -277,6 +268,8 @@ class VirtualDevices:
                     tpdos.append(_mapping(node, 0x1A00 + k, cob & 0x7FF))
             self._tpdos[node.id] = tpdos
         self._fill_tables()
+        if self._sockets is not None:
+            self._filter()
         sdo = self.valve.sdo
         previous = self._consumer[0]
         consumer = sdo[CONSUMER_HEARTBEAT[0]][CONSUMER_HEARTBEAT[1]].raw
@@ -319,8 +312,16 @@ class VirtualDevices:
                     rpdo[k:k + 2] = layout.offsets[j], layout.sizes[j]
         self.rpdo_table[:] = rpdo
 
+    def _filter(self) -> None:
+        """The compiled side hears SYNC and the set-point RPDO only (a socket filter)."""
+        rpdo = int(self.rpdo_table[0]) or self.devices.valve.rpdo[0].cob_id
+        self._sockets.pass_only((0x080, rpdo))
+
     def _flags(self) -> None:
-        """Which devices are OPERATIONAL, for the compiled side."""
+        """Which devices are OPERATIONAL and which lines are broken, for the SYNC's work."""
+        broken = self.cable_break
+        self.block[dc.D_BROKEN] = sum(1 << k for k, c in enumerate(self._channels)
+                                      if c.name in broken) if broken else 0
         for k, node in zip((dc.D_VALVE_ON, dc.D_IO_ON, dc.D_ENCODER_ON),
                            (self.valve, self.io, self.encoder), strict=True):
             self.block[k] = int(node is not None and node.nmt.state == "OPERATIONAL")
@@ -360,8 +361,9 @@ class VirtualDevices:
         n = dc.answer_frames(self.valve_sm.block, self.block, self.plant, self.sim.state,
                              readings, self.tpdo_table, self.entry_table, self.channel_table,
                              self._out)
+        frames = self._out[:n].tobytes()
         for k in range(n):
-            self.network.send_message(*decode_frame(self._out[k].tobytes()))
+            self.network.send_message(*decode_frame(frames[k * FRAME_BYTES:(k + 1) * FRAME_BYTES]))
 
     # ------------------------------------------------------------ the valve's watch
 

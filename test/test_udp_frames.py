@@ -2,7 +2,8 @@
 
 ``udp_frames_check.py`` runs inside ``unshare -n`` (multicast stays on this machine):
 a frame reaches the other buses and not its sender, ``drop_ids`` drops by id before a
-Message is built, a datagram that is no frame is counted; then the compiled rig cycle
+Message is built, a datagram that is no frame is counted, a socket filter passes the
+loop's ids only; then the compiled rig cycle
 (CanBridge + RigCycle) runs the PID against the compiled virtual rig (VirtualDevices
 with its SYNC answer compiled), and the valve's EMCY trips the bridge, the kernel's
 supervisor and the virtual valve. Counts, never timings, are asserted.
@@ -39,6 +40,7 @@ def test_frames_reach_the_others_by_id_and_malformed_ones_are_counted(seen):
     assert bus["got"] == [0x282, "010203"]  # 0x181 dropped by id
     assert bus["own"] is False
     assert bus["dropped"] == 1 and bus["malformed"] == 1 and bus["after"] == 0x700
+    assert bus["filtered"] == [0x181, 0x282]  # the OS's socket filter: the loop's ids only
 
 
 def test_the_compiled_cycle_runs_against_the_compiled_virtual_rig(seen):

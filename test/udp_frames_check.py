@@ -41,11 +41,35 @@ def bus_check() -> dict:
         a.send(can.Message(arbitration_id=0x700, data=b"\x05", is_extended_id=False))
         after = b.recv(2.0)
         raw.close()
+        filtered = _filtered(a)
         return {"got": [got.arbitration_id, bytes(got.data).hex()], "own": own is not None,
-                "dropped": b.dropped, "malformed": b.malformed, "after": after.arbitration_id}
+                "dropped": b.dropped, "malformed": b.malformed, "after": after.arbitration_id,
+                "filtered": filtered}
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def _filtered(sender) -> list[int]:
+    """The ids a socket filtered to 0x181 and 0x282 receives of six frames sent."""
+    import struct
+
+    from ehydraulic_control.canopen.udp_frames import FrameSockets
+
+    sockets = FrameSockets(CHANNEL)
+    try:
+        sockets.pass_only((0x181, 0x282))
+        for cid in (0x080, 0x181, 0x201, 0x282, 0x701, 0x581):
+            sender.send(can.Message(arbitration_id=cid, data=b"\x01", is_extended_id=False))
+        sockets.rx.settimeout(0.5)
+        seen = []
+        try:
+            while True:
+                seen.append(struct.unpack_from("=I", sockets.rx.recv(64))[0])
+        except TimeoutError:
+            return seen
+    finally:
+        sockets.close()
 
 
 def chain_check() -> dict:

@@ -14,6 +14,7 @@ the Python side (virtual_rig, tests) use the same code.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,8 +141,7 @@ def decode_frame(raw: bytes | bytearray | memoryview) -> tuple[int, bytes]:
     """(can_id with its flag bits, data) of 16 bytes (ValueError when they are no frame)."""
     if len(raw) != FRAME_BYTES:
         raise ValueError(f"a CAN frame is {FRAME_BYTES} bytes, not {len(raw)}")
-    frame = np.frombuffer(bytes(raw), dtype=np.uint8)
-    length = int(frame[4])
+    can_id, length = struct.unpack_from("=IB", raw)  # the header, as put_header writes it
     if length > 8:
         raise ValueError(f"a CAN frame's length is 0..8, not {length}")
-    return int(read_field(frame, 0, 4, 0)), bytes(frame[DATA_AT:DATA_AT + length])
+    return can_id, bytes(raw[DATA_AT:DATA_AT + length])

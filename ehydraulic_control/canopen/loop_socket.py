@@ -3,8 +3,10 @@
 On a rig, a raw SocketCAN socket whose kernel filter passes only the loop's
 COB-IDs (the input devices' and the valve's TPDOs); it sends SYNC and the
 set-point RPDO. Without a CAN interface, the ``udp_frames`` bus's sockets
-(:class:`canopen.udp_frames.FrameSockets`). canopen and python-can keep SDO,
-NMT, EMCY and heartbeats on the bridge's own bus.
+(:class:`canopen.udp_frames.FrameSockets`) with a socket filter that does the
+same (the kernel's own SYNC and set-points, heartbeats and SDO wake it no
+more). canopen and python-can keep SDO, NMT, EMCY and heartbeats on the
+bridge's own bus.
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ def open_loop_sockets(interface: str, channel: str, ids: tuple[int, ...]) -> Loo
         from ehydraulic_control.canopen.udp_frames import FrameSockets
 
         frames = FrameSockets(channel)
+        try:
+            frames.pass_only(ids)
+        except OSError:
+            frames.close()
+            raise
         return LoopSockets(frames.rx.fileno(), frames.tx.fileno(), (frames,))
     if interface == "socketcan":
         raw = socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW)

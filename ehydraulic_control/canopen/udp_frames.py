@@ -36,7 +36,8 @@ from ehydraulic_control.canopen.frames import (
     encode_frame,
 )
 
-__all__ = ["DEFAULT_PORT", "FrameSockets", "UdpFrameBus", "parse_channel"]
+__all__ = ["DEFAULT_PORT", "FrameSockets", "UdpFrameBus", "attach_id_filter",
+           "id_filter_program", "parse_channel"]
 
 DEFAULT_PORT = 43113
 LOOPBACK = "127.0.0.1"
@@ -98,9 +99,42 @@ class FrameSockets:
         self.rx, self.tx = rx, tx
         self.own = tx.getsockname()[1]
 
+    def pass_only(self, ids) -> None:
+        """Receive only frames of these 11-bit COB-IDs: a socket filter in the OS, as a raw
+        CAN socket's CAN_RAW_FILTER on a rig, so that other frames wake no one."""
+        attach_id_filter(self.rx, tuple(ids))
+
     def close(self) -> None:
         self.rx.close()
         self.tx.close()
+
+
+SO_ATTACH_FILTER = 26  # linux/asm-generic/socket.h
+# classic BPF (linux/filter.h): ld|b|abs, ldx ... the opcodes the id filter uses
+_LDB_ABS, _LSH_K, _TAX, _OR_X, _JEQ_K, _RET_K = 0x30, 0x64, 0x07, 0x4C, 0x15, 0x06
+
+
+def id_filter_program(ids: tuple[int, ...]) -> list[tuple[int, int, int, int]]:
+    """A classic BPF program that passes a datagram whose frame's 11-bit id is in ``ids``.
+
+    A UDP socket's filter sees the packet from the UDP header (8 bytes) on; the frame's
+    can_id is little-endian there, so the id is byte 8 | byte 9 << 8 (ids < 0x800)."""
+    program = [(_LDB_ABS, 0, 0, 9), (_LSH_K, 0, 0, 8), (_TAX, 0, 0, 0), (_LDB_ABS, 0, 0, 8),
+               (_OR_X, 0, 0, 0)]
+    n = len(ids)
+    for k, cid in enumerate(ids):  # a match jumps to the last instruction: accept
+        program.append((_JEQ_K, n - k, 0, cid))
+    return [*program, (_RET_K, 0, 0, 0), (_RET_K, 0, 0, 0xFFFF)]
+
+
+def attach_id_filter(sock: socket.socket, ids: tuple[int, ...]) -> None:
+    """Attach :func:`id_filter_program` to ``sock`` (replacing any filter it had)."""
+    import ctypes
+
+    program = id_filter_program(ids)
+    code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *op) for op in program))
+    sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER,
+                    struct.pack("HL", len(program), ctypes.addressof(code)))
 
 
 class UdpFrameBus(can.BusABC):

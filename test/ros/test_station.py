@@ -103,11 +103,14 @@ def test_a_foxglove_client_watches_tunes_and_holds_the_controller(launch, ros_do
         if m.topic == "/controller/status" and "x_d" in m.message.name:
             recorded[(m.message.header.stamp.sec, m.message.header.stamp.nanosec)] = dict(
                 zip(m.message.name, m.message.position, strict=True))
-    cycles = [s for s in status if s.get("x_d") is not None]
-    # the recorder may match the controller's status a moment after the station does:
-    # the cycles of both are compared, and nearly all the client saw are in the bag
+    # the recorder may match the controller's status later than the station does (by how
+    # much depends on the machine's load): from the bag's first status on, what the
+    # client saw is in the bag
+    first = min(recorded)
+    cycles = [s for s in status if s.get("x_d") is not None
+              and (s["stamp"]["sec"], s["stamp"]["nsec"]) >= first]
     both = [s for s in cycles if (s["stamp"]["sec"], s["stamp"]["nsec"]) in recorded]
-    assert len(both) >= 0.8 * len(cycles) and len(both) >= 5, (len(both), len(cycles))
+    assert len(both) >= 0.95 * len(cycles) and len(both) >= 5, (len(both), len(cycles))
     for s in both:
         row = recorded[(s["stamp"]["sec"], s["stamp"]["nsec"])]
         for name in ("x_d", "x_p", "i_v", "F_p", "k_p"):
