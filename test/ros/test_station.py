@@ -103,14 +103,18 @@ def test_a_foxglove_client_watches_tunes_and_holds_the_controller(launch, ros_do
         if m.topic == "/controller/status" and "x_d" in m.message.name:
             recorded[(m.message.header.stamp.sec, m.message.header.stamp.nanosec)] = dict(
                 zip(m.message.name, m.message.position, strict=True))
-    # the recorder may match the controller's status later than the station does (by how
-    # much depends on the machine's load): from the bag's first status on, what the
-    # client saw is in the bag
-    first = min(recorded)
+    # what the client saw is in the bag, or the recorder says it never got it: under load
+    # DDS drops messages before the recorder (it counts them by their sequence numbers,
+    # and its /diagnostics in the bag report them); nothing is missing unaccounted
+    first = min(recorded)  # (the recorder may match the status after the station does)
     cycles = [s for s in status if s.get("x_d") is not None
               and (s["stamp"]["sec"], s["stamp"]["nsec"]) >= first]
     both = [s for s in cycles if (s["stamp"]["sec"], s["stamp"]["nsec"]) in recorded]
-    assert len(both) >= 0.95 * len(cycles) and len(both) >= 5, (len(both), len(cycles))
+    dropped = max([int(kv.value) for m in read_messages(bag, topics=["/diagnostics"])
+                   for st in m.message.status if st.name == "recorder" for kv in st.values
+                   if kv.key == "dropped /controller/status"], default=0)
+    assert len(cycles) - len(both) <= dropped and len(both) >= 5, \
+        (len(both), len(cycles), dropped)
     for s in both:
         row = recorded[(s["stamp"]["sec"], s["stamp"]["nsec"])]
         for name in ("x_d", "x_p", "i_v", "F_p", "k_p"):
