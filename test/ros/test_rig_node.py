@@ -73,8 +73,10 @@ def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain
     """200 ms without the executor (a callback that holds the interpreter): the loop goes
     on in the CAN thread, and every cycle is published afterwards or counted as dropped,
     by the monitoring process or by the executor's thread (``loop_monitor``)."""
-    with _rig(ros_domain, "-p", f"loop_monitor:={monitor}") as (
-            bridge, controller, executor, _):
+    # the stall makes late answers, and how far the tanh step then lags depends on the
+    # machine's load: the tracking interlock is not this test's subject
+    with _rig(ros_domain, "-p", f"loop_monitor:={monitor}",
+              "-p", "limits.tracking_error_max:=0.05") as (bridge, controller, executor, _):
         _running(bridge, controller, executor)
         loop = controller.loop
         before = loop.cycles
