@@ -35,9 +35,13 @@ from ehydraulic_control.core.integrator import integrate_hold, integrate_hold_by
 from ehydraulic_control.cycle import libc
 from ehydraulic_sim.valve_states import (
     ACTIVE_CODE,
+    INIT,
+    NONE_RECEIVED,
     STATUS_BY_CODE,
+    V_FAULT_CODE,
     V_RECEIVED,
     V_STATE,
+    V_WORD,
     spool_command,
     valve_fault,
     valve_sync,
@@ -174,10 +178,10 @@ def apply_events(v, d, p) -> None:
     end of its reaction without a SYNC (none comes)."""
     if d[D_RESET_VALVE] != 0:
         d[D_RESET_VALVE] = 0
-        v[0] = 0  # INIT
-        v[1] = 0
-        v[2] = -1
-        v[4] = 0
+        v[V_STATE] = INIT
+        v[V_WORD] = 0
+        v[V_RECEIVED] = NONE_RECEIVED
+        v[V_FAULT_CODE] = 0
         d[D_SETPOINT] = 0
         p[P_COMMAND] = 0.0
     if d[D_FAULT_REQUEST] != 0:

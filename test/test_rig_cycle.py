@@ -20,6 +20,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from numba import njit
+from test_can import _wait
 
 from ehydraulic_control.canopen.devices import default_device_file, load_devices
 from ehydraulic_control.canopen.frames import decode_frame, encode_frame, pdo_layout
@@ -39,9 +40,9 @@ DT = 1e-3
 
 
 def _cycle(rig, settings) -> RigCycle:
-    c = RigCycle(DEVICES, rig, settings, valve_rated=0.01, full_scale=16384)
-    c.warm_up()
-    return c
+    # not warmed up: the twin calls the per-sample functions, which also run as Python
+    # (the mutation run's NUMBA_DISABLE_JIT), while the loop's C calls need numba
+    return RigCycle(DEVICES, rig, settings, valve_rated=0.01, full_scale=16384)
 
 
 class Twin:
@@ -321,25 +322,16 @@ def loop(rig):
         c.ring.release()
 
 
-def _until(condition, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.002)
-    return condition()
-
-
 def test_the_loop_answers_every_sample_and_records_it(loop):
     c, device, _ = loop()
-    assert _until(lambda: c.counters["syncs"] > 20)
+    assert _wait(lambda: c.counters["syncs"] > 20, 10.0)
     assert c.counters["samples"] == 0  # not armed: nothing is passed on
     c.arm(True)
-    assert _until(lambda: c.counters["samples"] > 50)
+    assert _wait(lambda: c.counters["samples"] > 50, 10.0)
     assert c.request(b.R_ENABLE) and c.state == "HOLD"
     ok, why = c.start_reference()
     assert ok, why
-    assert _until(lambda: c.counters["samples"] > 400)
+    assert _wait(lambda: c.counters["samples"] > 400, 10.0)
     c.arm(False)
     time.sleep(0.05)
     k = c.counters
@@ -359,13 +351,14 @@ def test_a_late_sample_keeps_its_own_stamp(loop):
     SYNC (stamped on the grid without a gap), not the next one."""
     c, device, _ = loop()
     c.arm(True)
-    assert _until(lambda: c.counters["samples"] > 10)
+    assert _wait(lambda: c.counters["samples"] > 10, 10.0)
     device.hold_back = 7
-    assert _until(lambda: device.held_back > 60)
+    assert _wait(lambda: device.held_back > 60, 10.0)
     device.hold_back = 0
     held = device.held_back
     syncs = c.counters["syncs"]
-    assert _until(lambda: c.counters["syncs"] > syncs + 20)  # the last held one answered
+    # the last held one answered
+    assert _wait(lambda: c.counters["syncs"] > syncs + 20, 10.0)
     c.arm(False)
     k = c.counters
     stamps, _ = c.ring.read()
@@ -379,23 +372,23 @@ def test_wrong_lengths_are_counted_and_silence_trips_with_zero_current(loop):
     c, device, _ = loop()
     device.garbage = True
     c.arm(True)
-    assert _until(lambda: c.counters["samples"] > 30)
+    assert _wait(lambda: c.counters["samples"] > 30, 10.0)
     assert c.request(b.R_ENABLE)
-    assert _until(lambda: c.counters["wrong_length"] > 30)
+    assert _wait(lambda: c.counters["wrong_length"] > 30, 10.0)
     assert c.counters["samples"] <= c.counters["syncs"]  # a short TPDO is no sample
     device.silent = True
-    assert _until(lambda: c.state == "FAULT")
+    assert _wait(lambda: c.state == "FAULT", 10.0)
     assert c.counters["cause"] == CAUSE_CODES["stale_data"]
-    assert _until(lambda: device.setpoints[-1] == (kernel.CW_ACTIVE, 0))
+    assert _wait(lambda: device.setpoints[-1] == (kernel.CW_ACTIVE, 0), 10.0)
 
 
 def test_a_silent_front_trips_hold(loop):
     c, _, _ = loop(front_timeout_s=0.05, serve=False)
     c.arm(True)
-    assert _until(lambda: c.counters["samples"] > 10)
+    assert _wait(lambda: c.counters["samples"] > 10, 10.0)
     c.beat()
     assert c.request(b.R_ENABLE)
-    assert _until(lambda: c.state == "FAULT")  # no beat for 50 ms
+    assert _wait(lambda: c.state == "FAULT", 10.0)  # no beat for 50 ms
     k = c.counters
     assert k["cause"] == CAUSE_CODES["external"] and k["front_lost"] == 1
     assert k["action"] == b.ACTION_CODES["hold"]
@@ -404,13 +397,13 @@ def test_a_silent_front_trips_hold(loop):
 def test_a_closed_socket_sends_zero_and_hold_and_ends_the_loop(loop):
     c, device, to_kernel = loop()
     c.arm(True)
-    assert _until(lambda: c.counters["samples"] > 10)
+    assert _wait(lambda: c.counters["samples"] > 10, 10.0)
     assert c.request(b.R_ENABLE)
     to_kernel.close()  # the kernel's receiving socket
-    assert _until(lambda: not c.running)
+    assert _wait(lambda: not c.running, 10.0)
     k = c.counters
     assert k["bus_down"] == 1 and k["state"] == STATE_CODES["FAULT"]
-    assert _until(lambda: device.setpoints[-1] == (kernel.CW_HOLD, 0))
+    assert _wait(lambda: device.setpoints[-1] == (kernel.CW_HOLD, 0), 10.0)
 
 
 @njit(nogil=True)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import can
@@ -14,16 +13,9 @@ import can
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from test_can import _wait  # noqa: E402 (the tests' folder: this script's own)
+
 CHANNEL = "239.74.163.2:43117"
-
-
-def _until(condition, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return condition()
 
 
 def bus_check() -> dict:
@@ -101,14 +93,15 @@ def chain_check() -> dict:
         bridge.identify()
         bridge.start()
         out["active"] = bridge.wait_sequence(20.0) and bridge.active
-        out["enabled"] = _until(lambda: cycle.counters["samples"] > 20) and \
+        out["enabled"] = _wait(lambda: cycle.counters["samples"] > 20, 20.0) and \
             cycle.request(b.R_ENABLE, timeout=5.0)
         out["started"] = cycle.start_reference(timeout=5.0)[0]
-        out["ran"] = _until(lambda: cycle.counters["samples"] > 600)
+        out["ran"] = _wait(lambda: cycle.counters["samples"] > 600, 20.0)
         virtual.emcy(0x5000)  # the valve's own fault: the bridge trips, and the kernel
-        out["bridge_fault"] = _until(lambda: bool(bridge.fault)) and bridge.fault
-        out["kernel_state"] = _until(lambda: cycle.state == "FAULT") and cycle.state
-        out["valve_state"] = _until(lambda: virtual.valve_sm.state == "FAULT_DISABLED") and \
+        out["bridge_fault"] = _wait(lambda: bool(bridge.fault), 20.0) and bridge.fault
+        out["kernel_state"] = _wait(lambda: cycle.state == "FAULT", 20.0) and cycle.state
+        out["valve_state"] = _wait(lambda: virtual.valve_sm.state == "FAULT_DISABLED",
+                                   20.0) and \
             virtual.valve_sm.state
         k = cycle.counters
         out |= {"samples": k["samples"], "syncs": k["syncs"], "commands": k["commands"],

@@ -38,12 +38,6 @@ class PdoLayout:
     sizes: tuple[int, ...]
     signed: tuple[bool, ...]
 
-    def table(self) -> np.ndarray:
-        """(offset, size, signed) per entry as int64 rows, the kernel's form."""
-        return np.array([(o, s, int(g)) for o, s, g in zip(self.offsets, self.sizes,
-                                                           self.signed, strict=True)],
-                        dtype=np.int64).reshape(-1, 3)
-
     def decode(self, data: bytes | bytearray) -> list[int]:
         """The raw values of a PDO's data (ValueError on a wrong length)."""
         if len(data) != self.length:

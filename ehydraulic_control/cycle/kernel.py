@@ -162,7 +162,7 @@ C_TPDO, C_AT, C_SIZE, C_SIGNED, C_SCALE, C_OFFSET, C_LOW, C_HIGH, C_LIVE_LO, C_L
 
 
 @njit(nogil=True, cache=True)
-def _trip(S, K, Z, action: int, cause: int) -> None:
+def _trip(K, Z, action: int, cause: int) -> None:
     """ControllerCore.trip: the first cause latches; a hold action holds the last x."""
     if K[K_STATE] == FAULT:
         return
@@ -221,7 +221,7 @@ def request(S, K, Z, fresh: bool) -> int:
         K[K_HELD] = 0
         Z[Z_SAT_SINCE] = np.nan
     elif code == R_TRIP:
-        _trip(S, K, Z, int(S[S_REQUEST_ARG]), int(S[S_REQUEST_CAUSE]))
+        _trip(K, Z, int(S[S_REQUEST_ARG]), int(S[S_REQUEST_CAUSE]))
     else:
         return 0
     return 1
@@ -241,11 +241,11 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
     Z[Z_HAVE_X] = 1.0
     if K[K_STATE] == HOLD or K[K_STATE] == RUN:
         if not S[S_POS_MIN] <= x_p <= S[S_POS_MAX]:
-            _trip(S, K, Z, int(S[S_POS_ACTION]), POSITION)
+            _trip(K, Z, int(S[S_POS_ACTION]), POSITION)
         if not S[S_P_MIN] <= p_b <= S[S_P_MAX]:
-            _trip(S, K, Z, int(S[S_P_ACTION]), PRESSURE)
+            _trip(K, Z, int(S[S_P_ACTION]), PRESSURE)
         if not S[S_P_MIN] <= p_t <= S[S_P_MAX]:
-            _trip(S, K, Z, int(S[S_P_ACTION]), PRESSURE)
+            _trip(K, Z, int(S[S_P_ACTION]), PRESSURE)
     state = K[K_STATE]
     x_d, dx_d, ddx_d = x_p, 0.0, 0.0
     i_law, u = 0.0, 0.0
@@ -257,7 +257,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
             rows = R.shape[0]
             if m >= K[K_REF_WRITTEN] or m < K[K_REF_WRITTEN] - rows:
                 # the front stopped filling the reference (or fell a table behind): hold
-                _trip(S, K, Z, HOLD_ACTION, EXTERNAL)
+                _trip(K, Z, HOLD_ACTION, EXTERNAL)
                 x_d, dx_d, ddx_d = Z[Z_HOLD_X], 0.0, 0.0
             else:
                 row = m % rows
@@ -266,7 +266,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
         else:
             x_d = Z[Z_HOLD_X]
         if K[K_STATE] == RUN and abs(x_p - x_d) > S[S_TRACK_MAX]:
-            _trip(S, K, Z, int(S[S_TRACK_ACTION]), TRACKING)
+            _trip(K, Z, int(S[S_TRACK_ACTION]), TRACKING)
             if K[K_ACTION] == HOLD_ACTION:
                 x_d, dx_d, ddx_d = Z[Z_HOLD_X], 0.0, 0.0
         e = x_d - x_p
@@ -282,7 +282,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
             if Z[Z_SAT_SINCE] != Z[Z_SAT_SINCE]:
                 Z[Z_SAT_SINCE] = t
             elif t - Z[Z_SAT_SINCE] > S[S_SAT_MAX]:
-                _trip(S, K, Z, int(S[S_SAT_ACTION]), SATURATION)
+                _trip(K, Z, int(S[S_SAT_ACTION]), SATURATION)
         else:
             Z[Z_SAT_SINCE] = np.nan
     if K[K_STATE] == FAULT and K[K_ACTION] == DISABLE_ACTION:
@@ -298,7 +298,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
 def bad_input(S, K, Z) -> float:
     """ControllerCore.bad_input: trip unless DISABLED or FAULT; zero current."""
     if K[K_STATE] != DISABLED and K[K_STATE] != FAULT:
-        _trip(S, K, Z, int(S[S_INPUT_ACTION]), BAD_INPUT)
+        _trip(K, Z, int(S[S_INPUT_ACTION]), BAD_INPUT)
     return 0.0
 
 
@@ -512,7 +512,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                     K[K_LATE_ROW] = 0
                 if K[K_LATE_ROW] >= A[S_LATE_LIMIT] and K[K_STATE] != FAULT and \
                         K[K_STATE] != DISABLED:
-                    _trip(A, K, Z, DISABLE_ACTION, OVERRUN)
+                    _trip(K, Z, DISABLE_ACTION, OVERRUN)
                     K[K_HELD] = 1
                     i_v = 0.0
                 if K[K_HELD] != 0:
@@ -533,7 +533,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC
         if not bus_ok:
             K[K_BUS_DOWN] += 1
-            _trip(A, K, Z, DISABLE_ACTION, EXTERNAL)
+            _trip(K, Z, DISABLE_ACTION, EXTERNAL)
             K[K_HELD] = 1
             break
         if K[K_FRONT_BEAT] != front_seen:
@@ -544,7 +544,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
             if A[S_FRONT_TIMEOUT] > 0 and front_since == int(A[S_FRONT_TIMEOUT]) and \
                     K[K_STATE] != DISABLED:
                 K[K_FRONT_LOST] += 1
-                _trip(A, K, Z, int(A[S_FRONT_ACTION]), EXTERNAL)
+                _trip(K, Z, int(A[S_FRONT_ACTION]), EXTERNAL)
         if _take_settings(S, A, local, K) and A[S_REQUEST_SEQ] != K[K_REQUEST_DONE]:
             fresh = quiet <= A[S_STALE_PERIODS]
             K[K_REQUEST_RESULT] = request(A, K, Z, fresh)
@@ -557,7 +557,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 K[K_LOST] += 1
             if quiet > A[S_STALE_PERIODS] and K[K_STATE] != DISABLED and \
                     K[K_STATE] != FAULT:
-                _trip(A, K, Z, int(A[S_STALE_ACTION]), STALE)
+                _trip(K, Z, int(A[S_STALE_ACTION]), STALE)
                 if K[K_ACTION] == DISABLE_ACTION:
                     _setpoint(A, K, frame, rpdo, 0.0, CW_ACTIVE)
                     _send(fd_tx, frame, K)

@@ -129,8 +129,6 @@ class RigCycle:
         self._reference = None  # the generator of the run being filled
         self._filled = 0
         self._thread: threading.Thread | None = None
-        self.result: int | None = None  # SYNCs the kernel sent, once it returned
-        self.trip_cause = ""  # the last trip the bridge asked for
         self.native_id = 0  # the kernel thread's id, once it runs
         #: run in the kernel's thread as ``thread_setup("loop")`` before its first cycle
         #: (SCHED_FIFO, CPUs: controller.timing.Timing.prepare_thread)
@@ -189,7 +187,6 @@ class RigCycle:
         with self._lock:
             values = {"armed": float(armed)}
             if trip:
-                self.trip_cause = trip
                 values |= {"request_seq": self._values[b.S_REQUEST_SEQ] + 1.0,
                            "request": float(b.R_TRIP),
                            "request_arg": float(b.ACTION_CODES["disable"]),
@@ -338,7 +335,7 @@ class RigCycle:
             self.native_id = threading.get_native_id()  # (its CPU time: /proc's task entry)
             if self.thread_setup is not None:
                 self.thread_setup("loop")
-            self.result = kernel.run_cycles(
+            kernel.run_cycles(
                 fd_rx, fd_tx, self.period_ns, start_ns, blk["settings"], blk["counters"],
                 blk["state"], blk["reference"], *self._table_args(), ring.header,
                 ring.stamps, ring.rows)
