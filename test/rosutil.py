@@ -117,23 +117,24 @@ def command_until(node, executor, service: str, reached, timeout: float = 30.0,
     return reached()
 
 
-def udp_can_rig(prefix: str) -> tuple[Path, list[str]]:
-    """A log folder and the ``--ros-args`` of the simulated devices' UDP CAN bus: the
-    packaged device file with 1 s heartbeat timeouts, for processes in one netns."""
+def udp_can_rig(prefix: str, interface: str = "udp_multicast") -> tuple[Path, list[str]]:
+    """A log folder and the ``--ros-args`` of the simulated devices' UDP CAN bus
+    (``interface``: udp_multicast, or udp_frames for the compiled cycle): the packaged
+    device file with 1 s heartbeat timeouts, for processes in one netns."""
     import tempfile
 
-    from ehydraulic_control.tools.can_demo import GROUP, simulated_device_file
+    from ehydraulic_control.tools.can_demo import bus_channel, simulated_device_file
 
     logs = Path(tempfile.mkdtemp(prefix=prefix))
     config = Path(__file__).resolve().parent.parent / "config"
     device_file = simulated_device_file(logs, 1.0, config / "can_devices.yaml")
-    return logs, ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
-                  f"device_file:={device_file}"]
+    return logs, ["-p", f"interface:={interface}", "-p",
+                  f"channel:={bus_channel(interface)}", "-p", f"device_file:={device_file}"]
 
 
 
 @contextmanager
-def bus_spy(cob_id: int, keep: int = 1000):
+def bus_spy(cob_id: int, keep: int = 1000, interface: str = "udp_multicast"):
     """A listener on the simulated devices' UDP CAN bus (inside their netns): yields the
     list of (monotonic time, data as hex) of the frames with ``cob_id``, the last
     ``keep`` of them, filled by a thread until the block ends."""
@@ -142,9 +143,10 @@ def bus_spy(cob_id: int, keep: int = 1000):
 
     import can
 
-    from ehydraulic_control.tools.can_demo import GROUP
+    from ehydraulic_control.tools.can_demo import bus_channel
 
-    spy = can.Bus(interface="udp_multicast", channel=GROUP, receive_own_messages=False)
+    options = {"receive_own_messages": False} if interface == "udp_multicast" else {}
+    spy = can.Bus(interface=interface, channel=bus_channel(interface), **options)
     frames: list[tuple[float, str]] = []
     stop = threading.Event()
 

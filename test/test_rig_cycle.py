@@ -246,6 +246,8 @@ class Device(threading.Thread):
     (the position ``x`` [m], mid-range pressures) unless ``silent``; ``garbage`` adds a
     TPDO one byte long. Keeps the set-point frames it receives."""
 
+    STEP, WRAP = 1e-4, 500  # numbered: [m] per SYNC (16 counts), the count wraps at 50 mm
+
     def __init__(self, sock: socket.socket, out: socket.socket) -> None:
         super().__init__(daemon=True)
         self.sock, self.out = sock, out
@@ -253,6 +255,8 @@ class Device(threading.Thread):
         self.silent = False
         self.garbage = False
         self.hold_back = 0  # n > 0: every n-th SYNC's answer goes out with the next one's
+        self.skip = 0  # the next this many SYNCs get no answer at all
+        self.numbered = False  # position = the SYNC's number × STEP (which SYNC it answers)
         self.held_back = 0
         self._held: list[bytes] = []
         self.syncs = 0
@@ -276,7 +280,11 @@ class Device(threading.Thread):
             self.syncs += 1
             if self.silent:
                 continue
-            values = {"piston": self.x, "p_b": 8e6, "p_t": 8e6}
+            if self.skip:
+                self.skip -= 1
+                continue
+            x = self.syncs % self.WRAP * self.STEP if self.numbered else self.x
+            values = {"piston": x, "p_b": 8e6, "p_t": 8e6}
             raw = [next(c for c in channels if c.name == name).to_raw(values[name])
                    for name in ("piston", "p_b", "p_t")]
             frames = [encode_frame(VALVE_TPDO.cob_id, status.encode([0x0F, 0])),
@@ -303,7 +311,7 @@ def loop(rig):
         settings = settings or ControllerSettings(
             structure="pid", limits=InterlockLimits(stale_periods=20),
             reference=ReferenceSettings(amplitude=1e-4))
-        c = RigCycle(DEVICES, rig, settings, 0.01, 16384, late_limit=10**9, **kw)
+        c = RigCycle(DEVICES, rig, settings, 0.01, 16384, **({"late_limit": 10**9} | kw))
         to_kernel, from_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         from_kernel, to_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         device = Device(to_device, from_device)
@@ -366,6 +374,33 @@ def test_a_late_sample_keeps_its_own_stamp(loop):
     assert gaps <= k["lost"]  # a gap only where a sample was counted lost
     assert k["lost"] <= held // 4  # one SYNC late is no loss (a loaded machine adds some)
     assert k["late"] >= held - 2 * k["lost"]
+
+
+def test_a_skipped_answer_is_counted_lost_and_the_next_ones_answer_their_own_sync(loop):
+    """The device skips one SYNC, five times, and answers every other one at once with
+    the SYNC's number in its position: each skip is counted lost, and afterwards the
+    samples are stamped with their own SYNC again (without the recovery they kept
+    answering the SYNC before theirs, four of them behind after five skips)."""
+    c, device, _ = loop()
+    device.numbered = True
+    c.arm(True)
+    assert _wait(lambda: c.counters["samples"] > 20, 10.0)
+    for _ in range(5):
+        before = c.counters
+        device.skip = 1
+        assert _wait(lambda b0=before: c.counters["samples"] > b0["samples"] + 40, 10.0)
+    lost = c.counters["lost"]
+    assert lost >= 5, c.counters
+    c.ring.read()  # from here on
+    n = c.counters["samples"]
+    assert _wait(lambda: c.counters["samples"] > n + 60, 10.0)
+    stamps, rows = c.ring.read()
+    # the SYNC each row answered (the device's count) against the one it was stamped with
+    answered = np.round(rows[-50:, 0] / Device.STEP).astype(int)
+    stamped = (stamps[-50:] - c.counters["start_ns"]) // c.period_ns + 1
+    offset = (answered - stamped + Device.WRAP // 2) % Device.WRAP - Device.WRAP // 2
+    # a loaded machine can make the device lag for a while: most rows, not all
+    assert np.mean(offset == np.median(offset)) > 0.5 and np.median(offset) == 0, offset
 
 
 def test_wrong_lengths_are_counted_and_silence_trips_with_zero_current(loop):

@@ -275,6 +275,21 @@ class CanBridge:
         self.cycle = None
         self._loop_sockets = None
 
+    def counter_values(self) -> dict[str, int]:
+        """The counters for diagnostics: with the compiled cycle its SYNCs, samples,
+        commands, late answers and frame faults, the bridge's own for the rest."""
+        values = dict(vars(self.counters))
+        if self.cycle is not None:
+            k = self.cycle.counters
+            values |= {"sync": k["syncs"], "samples": k["samples"],
+                       "commands": k["commands"], "late_answers": k["late"],
+                       "clamped": values["clamped"] + k["clamped"],
+                       "wrong_length": values["wrong_length"] + k["wrong_length"],
+                       "unknown_frames": values["unknown_frames"] + k["unknown_frames"],
+                       "missing_samples": k["missing"], "lost_samples": k["lost"],
+                       "send_errors": k["send_errors"], "torn_settings": k["torn"]}
+        return values
+
     # ------------------------------------------------------------ bus
 
     def known_id(self, cid: int) -> bool:
@@ -475,6 +490,7 @@ class CanBridge:
         self._command_sync = self.counters.sync
         self._start_sequence()
         if self.cycle is not None:  # its kernel sends the SYNCs from the next period
+            self.cycle.set_full_scale(self.full_scale)
             self.cycle.start(self._loop_sockets.rx, self._loop_sockets.tx, self.start_ns)
             return
         self._sync_thread = threading.Thread(target=self._sync_loop, name="SYNC", daemon=True)

@@ -148,11 +148,19 @@ POSITION, PRESSURE, TRACKING, SATURATION, STALE, BAD_INPUT, EXTERNAL, OVERRUN = 
 HOLD_ACTION, DISABLE_ACTION = 0, 1  # blocks.ACTION_CODES
 #: a sample this many SYNCs overdue is counted lost. Until then a sample answers the
 #: oldest SYNC still owed, as the devices answer in order: a late sample keeps its own
-#: stamp and reference row (taking it for the newer SYNC put the reference a period off)
+#: stamp and reference row (taking it for the newer SYNC put the reference a period off).
+#: So is the oldest owed sample once this many periods in a row each brought a sample but
+#: ended one behind: a device that skipped one SYNC (a lost frame, a busy device) answers
+#: the next ones on time, and without this every later sample would count late and be
+#: stamped a period early, until late_limit trips overrun
 LOST_AFTER = 4
 CW_ACTIVE, CW_HOLD = 0x7, 0x3  # canopen.devices: D H M, D H
 #: a ring row's status values, after the fixed x_p p_b p_t i_v (controller.cycle_ring)
-RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us", "answer_us")
+#: (x_p and i_v again, so that a status carries them as ControllerCore's does; the gains
+#: the cycle ran with, so that a live change shows at the cycle that took it)
+RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us", "answer_us",
+          "x_p", "i_v", "pid.p", "pid.i", "pid.d", "pid.ff")
+_RECORDED = float(len(RECORD))
 _NAMES_ID, _COUNT, _VALUES = 4, 5, 6  # controller.cycle_ring's columns
 _WRITTEN = 0  # controller.cycle_ring's header: rows written
 _POLL_MASK_BAD = libc.POLLERR | libc.POLLHUP | libc.POLLNVAL
@@ -339,7 +347,7 @@ def _setpoint(S, K, frame, rpdo, i_v: float, word: int) -> None:
 @njit(nogil=True, cache=True)
 def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: float,
             p_t: float, i_v: float, out, state: int, cause: int, late: int,
-            latency_ns: int, answer_ns: int) -> None:
+            latency_ns: int, answer_ns: int, A) -> None:
     cap = ring_stamps.shape[0]
     w = ring_header[_WRITTEN]
     k = w % cap
@@ -349,7 +357,7 @@ def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: fl
     ring_rows[k, 2] = p_t
     ring_rows[k, 3] = i_v
     ring_rows[k, _NAMES_ID] = 0.0
-    ring_rows[k, _COUNT] = 9.0
+    ring_rows[k, _COUNT] = _RECORDED
     ring_rows[k, _VALUES] = out[0]
     ring_rows[k, _VALUES + 1] = out[1]
     ring_rows[k, _VALUES + 2] = out[2]
@@ -359,6 +367,12 @@ def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: fl
     ring_rows[k, _VALUES + 6] = late
     ring_rows[k, _VALUES + 7] = latency_ns * 1e-3
     ring_rows[k, _VALUES + 8] = answer_ns * 1e-3
+    ring_rows[k, _VALUES + 9] = x_p
+    ring_rows[k, _VALUES + 10] = i_v
+    ring_rows[k, _VALUES + 11] = A[S_P]
+    ring_rows[k, _VALUES + 12] = A[S_I]
+    ring_rows[k, _VALUES + 13] = A[S_D]
+    ring_rows[k, _VALUES + 14] = A[S_FF]
 
 
 @njit(nogil=True, cache=True)
@@ -405,6 +419,8 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
     emitted = 0  # complete TPDO sets so far
     owed = 0  # SYNCs sent while armed whose sample has not come
     quiet = 0  # boundaries in a row without the last SYNC's sample
+    behind = 0  # boundaries in a row that had a sample but still owed one (LOST_AFTER)
+    came = 0  # samples in this period
     armed = False
     front_seen = K[K_FRONT_BEAT]
     front_since = 0
@@ -482,6 +498,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 index = syncs - owed  # the SYNC it answers, counted from the first
                 owed -= 1
                 quiet = 0
+                came += 1
                 n = K[K_SAMPLES]
                 stamp = start_ns + index * period_ns
                 valid = True
@@ -527,7 +544,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                     K[K_LATENCY_MAX] = latency
                 _record(ring_header, ring_stamps, ring_rows, stamp, values[0], values[1],
                         values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency,
-                        arrived - sync_sent)
+                        arrived - sync_sent, A)
                 libc.clock_gettime(libc.CLOCK_MONOTONIC, ts.ctypes)  # the rows first, then
                 ring_header[_WRITTEN] += 1  # the count (an opaque call between them)
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC
@@ -552,15 +569,20 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
         if armed and owed >= 1:
             K[K_MISSING] += 1  # the last SYNC's sample is not complete
             quiet += 1
-            if owed > LOST_AFTER:
+            behind = behind + 1 if came > 0 else 0
+            if owed > LOST_AFTER or behind >= LOST_AFTER:
                 owed -= 1  # the oldest is lost: the samples to come answer the later SYNCs
                 K[K_LOST] += 1
+                behind = 0
             if quiet > A[S_STALE_PERIODS] and K[K_STATE] != DISABLED and \
                     K[K_STATE] != FAULT:
                 _trip(K, Z, int(A[S_STALE_ACTION]), STALE)
                 if K[K_ACTION] == DISABLE_ACTION:
                     _setpoint(A, K, frame, rpdo, 0.0, CW_ACTIVE)
                     _send(fd_tx, frame, K)
+        else:
+            behind = 0
+        came = 0
         if A[S_ARMED] == 0.0 or not armed:
             owed = 0  # nothing is owed before the valve is ACTIVE
             quiet = 0

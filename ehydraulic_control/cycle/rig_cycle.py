@@ -180,6 +180,13 @@ class RigCycle:
             self.settings = settings
             self._write(**self.settings_values(settings))
 
+    def set_full_scale(self, full_scale: int) -> None:
+        """The valve's set-point count for the rated current (the bridge reads it from the
+        valve at identify, after this cycle is built)."""
+        with self._lock:
+            self._fixed["full_scale"] = float(full_scale)
+            self._write(full_scale=float(full_scale))
+
     def arm(self, armed: bool, trip: str = "") -> None:
         """Pass samples on and command (the valve is ACTIVE), or not. ``trip``: why the
         bridge stopped it (a device's fault): the supervisor trips too, with zero current,

@@ -58,15 +58,16 @@ STRANDED_S = 0.05  # a sample queued this long missed its wake: the check publis
 class CanBridgeNode(LifecycleNode):
     """CANopen master node (module docstring)."""
 
-    def __init__(self, sample_hook: Callable[[Sample], None] | None = None,
+    def __init__(self, loop_bind: Callable[[CanBridge], None] | None = None,
                  thread_setup: Callable[[str], object] | None = None,
                  **node_kwargs) -> None:
-        """``sample_hook``: the rig loop's (rig_controller), called in the CAN thread for
-        each sample instead of handing it to this node's executor; the measurements are
-        then published through :meth:`publish_sample`. ``thread_setup``: run by the
-        SYNC thread as it starts (the rig loop's priority and CPUs)."""
+        """``loop_bind``: rig_controller's loop (:class:`cycle.loops.RigLoopPort` ``.bind``),
+        given each new bridge before its bus opens: it takes the samples in the CAN thread
+        (or runs the compiled cycle) instead of this node's executor; the measurements
+        are then published through :meth:`publish_sample` or by its monitoring process.
+        ``thread_setup``: run by the SYNC thread as it starts (the loop's priority, CPUs)."""
         super().__init__("can_bridge", **node_kwargs)  # e.g. context= in tests
-        self._sample_hook = sample_hook
+        self._loop_bind = loop_bind
         self._thread_setup = thread_setup
         # False when another process publishes the measurements (rig_controller's
         # monitoring process): no publishers of them here
@@ -152,7 +153,9 @@ class CanBridgeNode(LifecycleNode):
                                    or default_device_file())
             bus = self._bus_settings()
             # refuses a cycle whose frames would overrun the bus, with the load
-            bridge = CanBridge(devices, bus, self._sample_hook or self._on_sample)
+            bridge = CanBridge(devices, bus, self._on_sample)
+            if self._loop_bind is not None:
+                self._loop_bind(bridge)
         except ValueError as exc:  # a ConfigError, or a bad bus setting
             return self._failed("configure", exc)
         self.bridge = bridge
@@ -186,7 +189,7 @@ class CanBridgeNode(LifecycleNode):
                 subscribers(JOINT_STATES_TOPIC) >= wanted
                 and subscribers(PRESSURES_TOPIC) >= min(wanted, 1)
                 and self.count_publishers(SERVOVALVE_TOPIC) >= min(wanted, 1))
-        if self._sample_hook is None:  # rig_controller: the loop commands, not a topic
+        if self._loop_bind is None:  # rig_controller: the loop commands, not a topic
             self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
                                                  self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
@@ -267,6 +270,13 @@ class CanBridgeNode(LifecycleNode):
             self._last_sample = (sample, time.monotonic())
             if sample.problems:
                 self.problem = "; ".join(sample.problems)
+
+    def bind_loop(self, loop_bind: Callable[[CanBridge], None],
+                  thread_setup: Callable[[str], object] | None = None) -> None:
+        """rig_controller's loop takes each bridge configured from now (``loop_bind``;
+        ``thread_setup`` as the constructor's)."""
+        self._loop_bind = loop_bind
+        self._thread_setup = thread_setup
 
     @property
     def lockstep(self) -> bool:
@@ -397,12 +407,12 @@ class CanBridgeNode(LifecycleNode):
             message = self.problem or "unconfigured"
             values: dict[str, object] = {}
         else:
-            c = bridge.counters
+            counts = bridge.counter_values()
             values = {"valve_state": bridge.valve_state, "running": bridge.running,
                       "valve_active": bridge.active, "status_word": f"{bridge.status_word:#06x}",
                       "full_scale": bridge.full_scale,
                       "setpoint": bridge.setpoint, "spool_actual_A": bridge.spool_actual,
-                      **vars(c), "resent": self.resent, "wakes_missed": self.wakes_missed,
+                      **counts, "resent": self.resent, "wakes_missed": self.wakes_missed,
                       "last_miss": bridge.last_miss,
                       # the cycle's frames, worst case, on the configured bitrate
                       "bus_load": f"{bridge.bus_load.load:.3f}",
@@ -411,15 +421,15 @@ class CanBridgeNode(LifecycleNode):
                 level, message = "ERROR", bridge.fault
             elif bridge.last_bus_error:
                 level, message = "ERROR", f"bus error: {bridge.last_bus_error}"
-            elif self.problem or c.clamped:
+            elif self.problem or counts["clamped"]:
                 level = "WARN"
-                message = self.problem or f"{c.clamped} set-points clamped to ±100 %"
+                message = self.problem or f"{counts['clamped']} set-points clamped to ±100 %"
             else:
                 level, message = "OK", "running" if bridge.running else "inactive"
             # sample passed on → the command answering it, since the last report
             values |= durations_ms("round_trip", bridge.round_trips)
-            if c.unknown_frames or c.wrong_length:
-                values["ignored_frames"] = c.unknown_frames + c.wrong_length
+            if counts["unknown_frames"] or counts["wrong_length"]:
+                values["ignored_frames"] = counts["unknown_frames"] + counts["wrong_length"]
         self._pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(), [diagnostic_status("can_bridge", level, message,
                                                                 values)]))

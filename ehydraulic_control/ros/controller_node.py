@@ -8,12 +8,13 @@ callback, so ``ros2 param set`` and ``set_parameters_atomically`` act from the
 next cycle, all together.
 
 ``loop_mode`` (the ``rig_controller`` executable, :mod:`ros.rig_node`): the
-same node around a :class:`controller.rig_loop.RigLoop` that the CAN bridge
-drives from its own thread. The node then subscribes to no measurement;
-every change to the core (parameters, services, the set-point, the stale
-check) runs at a cycle boundary through the loop, and a 100 Hz timer
-publishes every cycle's current and status (and, through the bridge node,
-its measurements) from the loop's buffer.
+same node around a rig loop (:class:`cycle.loops.RigLoopPort`): the compiled
+rig cycle, or the Python loop that the CAN bridge drives from its own thread
+(``loop_kernel``). The node then subscribes to no measurement; every change
+to the core (parameters, services, the set-point) runs at a cycle boundary
+through the loop, and a 100 Hz timer publishes every cycle's current and
+status (and, through the bridge node, its measurements) from the loop's
+buffer, or a monitoring process publishes them from the loop's ring.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ from std_srvs.srv import Trigger
 from ehydraulic_control.controller.checks import covered_delays, gain_check, warm_up
 from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples, range_text
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
-from ehydraulic_control.controller.rig_loop import RigLoop
 from ehydraulic_control.controller.settings import (
     ControllerSettings,
 )
@@ -43,6 +43,16 @@ from ehydraulic_control.controller.timing import Timing, TimingSettings
 from ehydraulic_control.core.laws import GainError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
+from ehydraulic_control.cycle.blocks import ACTION_CODES
+from ehydraulic_control.cycle.kernel import RECORD
+from ehydraulic_control.cycle.loops import (
+    DEFAULT_LOOP_KERNEL,
+    LOOP_KERNELS,
+    CompiledLoop,
+    PythonLoop,
+    RigLoopPort,
+    loop_choice,
+)
 from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC, SETPOINT_TOPIC
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
@@ -77,7 +87,10 @@ REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
 class ControllerNode(Node):
     """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
 
-    def __init__(self, loop_mode: bool = False, **node_kwargs) -> None:
+    def __init__(self, loop_mode: bool = False,
+                 bus: tuple[str, str] = ("periodic", "socketcan"), **node_kwargs) -> None:
+        """``bus``: in loop mode, the bridge's sync_mode and interface (which loop can
+        run: :func:`cycle.loops.loop_choice`)."""
         super().__init__("controller", **node_kwargs)  # e.g. context= in tests
         install_int_to_double(self)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -93,7 +106,15 @@ class ControllerNode(Node):
             settings = self._settings({})
         except (GainError, TuningError, ValueError) as exc:
             raise SystemExit(f"controller: {exc}") from None
-        self.core = ControllerCore(self.rig, settings)
+        self.loop: RigLoopPort | None = None
+        self.loop_note = ""  # why the rig loop is not the compiled one
+        self.timing: Timing | None = None
+        if loop_mode:
+            self.timing = Timing(self._timing_settings())
+            self.loop, self.loop_note = self._rig_loop(settings, bus)
+            self.core = self.loop.core
+        else:
+            self.core = ControllerCore(self.rig, settings)
         warm_up(self.rig, settings)
         # the delay the loop has, from the valve side's reports, and the range the law covers
         self.delay = DelayMonitor(settings.limits.delay_periods)
@@ -103,16 +124,10 @@ class ControllerNode(Node):
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, CYCLE_HISTORY)
         self.pub_status = self.create_publisher(JointState, STATUS_TOPIC, CYCLE_HISTORY)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.loop: RigLoop | None = None
-        self.timing: Timing | None = None
         self._bridge_node = None
         self.monitor: MonitorProcess | None = None
+        self._loop_seen = 0  # the loop's cycles at the last publishing timer
         if loop_mode:
-            self.timing = Timing(self._timing_settings())
-            self.loop = RigLoop(self.core, self._loop_command, late_answers=self._late_answers,
-                                late_limit=self.get_parameter("late_limit").value,
-                                thread_setup=self.timing.prepare_thread,
-                                hold=self._loop_hold)
             self.create_timer(0.01, self._publish_cycles)
             self._current_bytes = JointStateBytes(("servovalve",), "effort")
             self._status_bytes: dict[tuple[str, ...], JointStateBytes] = {}
@@ -173,6 +188,17 @@ class ControllerNode(Node):
                     "publishes every cycle's measurements, current and status: a process of "
                     "its own (process) or a thread of the loop's process (thread).",
                     choices=MONITOR_MODES, read_only=True)
+            declare(self, "loop_kernel", DEFAULT_LOOP_KERNEL, "rig_controller: the rig "
+                    "loop: compiled (the kernel without the interpreter: the PID family, "
+                    "periodic SYNC, socketcan or udp_frames), python (every law and bus), "
+                    "or auto (compiled where it can run).", choices=LOOP_KERNELS,
+                    read_only=True)
+            declare(self, "loop_front_timeout_s", 0.5, "rig_controller, compiled loop: "
+                    "no beat from this process's front for this long trips the kernel "
+                    "with loop_front_action [s].", low=0.01, high=60.0, read_only=True)
+            declare(self, "loop_front_action", "hold", "rig_controller, compiled loop: "
+                    "what the kernel does when the front stops beating.",
+                    choices=tuple(ACTION_CODES), read_only=True)
             declare(self, "loop_lock_memory", False, "rig_controller: mlockall (no page "
                     "faults in the loop).", read_only=True)
             self.declare_parameter("loop_cpus", Parameter.Type.INTEGER_ARRAY,
@@ -195,6 +221,22 @@ class ControllerNode(Node):
                                   cpus)
         except ValueError as exc:
             raise SystemExit(f"controller: {exc}") from None
+
+    def _rig_loop(self, settings: ControllerSettings,
+                  bus: tuple[str, str]) -> tuple[RigLoopPort, str]:
+        """The loop ``loop_kernel`` asks for, and why it is not the compiled one."""
+        p = self.get_parameter
+        try:
+            kind, why = loop_choice(p("loop_kernel").value, settings, *bus)
+        except ValueError as exc:
+            raise SystemExit(f"controller: {exc}") from None
+        late_limit = p("late_limit").value
+        if kind == "compiled":
+            return CompiledLoop(self.rig, settings, late_limit,
+                                p("loop_front_timeout_s").value, p("loop_front_action").value,
+                                thread_setup=self.timing.prepare_thread), why
+        return PythonLoop(ControllerCore(self.rig, settings), late_limit,
+                          thread_setup=self.timing.prepare_thread), why
 
     def _p(self, name: str, changes: dict[str, object]) -> object:
         return changes[name] if name in changes else self.get_parameter(name).value
@@ -220,6 +262,8 @@ class ControllerNode(Node):
             settings = self._settings(changes)
         except (GainError, TuningError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        if self.loop is not None and (problem := self.loop.refuses(settings)):
+            return SetParametersResult(successful=False, reason=problem)
         old = self.core.settings
         covered = self.covered
         if replace(settings, reference=old.reference, limits=old.limits) != old:
@@ -353,7 +397,7 @@ class ControllerNode(Node):
         if values["i_v"] == 0.0:
             self.pub_current.publish(joint_state(stamp, ("servovalve",), effort=(0.0,)))
             if self.loop is not None:  # the rig loop: the valve itself, not a topic
-                self._loop_command(0.0, 0)
+                self.loop.command_zero()
         self._status(stamp, values)
 
     def _on_idle_timer(self) -> None:
@@ -407,7 +451,10 @@ class ControllerNode(Node):
         except MessageError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=1.0)
             return
-        self._core(lambda: self.core.set_setpoint(x))
+        try:
+            self._core(lambda: self.core.set_setpoint(x))
+        except ValueError as exc:  # the compiled loop takes none
+            self.get_logger().error(f"{SETPOINT_TOPIC}: {exc}", throttle_duration_sec=5.0)
 
     def _on_stale_timer(self) -> None:
         now = self.get_clock().now().nanoseconds * 1e-9
@@ -458,6 +505,9 @@ class ControllerNode(Node):
                                           self.get_namespace())
         except RuntimeError as exc:
             raise SystemExit(f"controller: {exc}") from None
+        if isinstance(self.loop, CompiledLoop):  # its kernel writes into the child's ring
+            self.monitor.names_id(RECORD)
+            self.loop.use_ring(self.monitor.ring)
         bridge_node.publish_measurements = False
 
     def destroy_node(self) -> None:
@@ -466,31 +516,18 @@ class ControllerNode(Node):
             self._publish_cycles()
             self.monitor.close()
             self.monitor = None
+        if isinstance(self.loop, CompiledLoop):
+            self.loop.close()
         super().destroy_node()
-
-    @property
-    def _bridge(self):
-        """The attached can_bridge node's CanBridge, None while it is not configured."""
-        return getattr(self._bridge_node, "bridge", None)
-
-    def _loop_command(self, i_v: float, stamp_ns: int) -> None:
-        if (bridge := self._bridge) is not None:
-            bridge.command(i_v, stamp_ns)
-
-    def _loop_hold(self) -> None:
-        if (bridge := self._bridge) is not None:
-            bridge.hold()
-
-    def _late_answers(self) -> int:
-        bridge = self._bridge
-        return bridge.counters.late_answers if bridge is not None else 0
 
     def _publish_cycles(self) -> None:
         """The loop's cycles since the last call: measurements, current, status."""
         cycles = self.loop.drain()
+        advanced = self.loop.cycles != self._loop_seen
+        self._loop_seen = self.loop.cycles
         if self.monitor is not None:  # another process publishes them
             self.monitor.write(cycles, self._gain_values)
-            self.counters["cycles"] += len(cycles)
+            self.counters["cycles"] = self.monitor.handed
             if self._bridge_node is not None and self._bridge_node.lockstep:
                 for c in cycles:  # /clock only: the bridge has no measurement publishers
                     self._bridge_node.publish_sample(c.stamp_ns, c.x_p, c.p_b, c.p_t)
@@ -509,7 +546,7 @@ class ControllerNode(Node):
                 # hand the interpreter over between two cycles' messages: a sample waiting
                 # in the loop's thread gets it now, not at the end of the switch interval
                 time.sleep(0)
-        if cycles:
+        if cycles or advanced:
             self._announced = self.core.state  # as _status does
             self._last_status_ns = self.get_clock().now().nanoseconds
         if self.autostart and self.loop.cycles and self.core.state == "DISABLED" and \
@@ -544,7 +581,8 @@ class ControllerNode(Node):
                 level, message = "WARN", f"{core.state}; the loop runs without " + \
                     "; ".join(f"{k}: {v}" for k, v in refused.items())
         if self.loop is not None:
-            dropped = self.loop.dropped
+            loop = self.loop.diagnostics()
+            dropped = loop.pop("dropped")
             if (monitor := self.monitor) is not None:
                 dropped += monitor.ring.dropped  # overwritten before the child read them
                 if not monitor.alive:  # and what it will never read
@@ -554,9 +592,10 @@ class ControllerNode(Node):
                     level, message = "WARN", (f"{core.state}; the monitoring process ended "
                                               f"(exit code {monitor.process.exitcode}): "
                                               f"cycles are not published")
-            values |= {"loop_cycles": self.loop.cycles, "monitoring_dropped": dropped,
-                       "late_in_a_row": self.loop.late_in_a_row,
-                       **durations_ms("sample_to_command", self.loop.latencies)}
+            if self.loop_note:
+                loop["loop_kernel_why"] = self.loop_note
+            values |= {"monitoring_dropped": dropped,
+                       **durations_ms("sample_to_command", loop.pop("latencies")), **loop}
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(), [diagnostic_status("controller", level, message,
                                                                 values)]))

@@ -63,7 +63,20 @@ class MonitorProcess:
             time.sleep(0.01)
         self.ring.unlink()  # both have it mapped: no file is left however we end
         self._ids: dict[tuple[str, ...], int] = {}
-        self.handed = 0  # cycles written to the ring
+
+    @property
+    def handed(self) -> int:
+        """The cycles written to the ring (by write, or by a compiled loop's kernel)."""
+        return self.ring.written
+
+    def names_id(self, names: tuple[str, ...]) -> int:
+        """The id of a row's status ``names``; a new set is told to the child once, before
+        its rows (a compiled loop declares its :data:`cycle.kernel.RECORD` first: id 0)."""
+        names_id = self._ids.get(names)
+        if names_id is None:
+            names_id = self._ids[names] = len(self._ids)
+            self._names.send((names_id, names))
+        return names_id
 
     def write(self, cycles: Sequence, extra: Mapping[str, float]) -> None:
         """The loop's cycles (``RigLoop.drain``) into the ring, ``extra`` after each
@@ -75,16 +88,11 @@ class MonitorProcess:
             while end < len(cycles) and tuple(cycles[end].status) == own:
                 end += 1
             run = cycles[k:end]
-            names = (*own, *extra)
-            names_id = self._ids.get(names)
-            if names_id is None:  # a new set of names: told once, before its rows
-                names_id = self._ids[names] = len(self._ids)
-                self._names.send((names_id, names))
+            names_id = self.names_id((*own, *extra))
             tail = tuple(extra.values())
             self.ring.write([c.stamp_ns for c in run],
                             [(c.x_p, c.p_b, c.p_t, c.i_v) for c in run], names_id,
                             [(*c.status.values(), *tail) for c in run])
-            self.handed += len(run)
             k = end
 
     @property

@@ -1,10 +1,12 @@
 """The ``rig_controller`` executable: /can_bridge and /controller in one process.
 
-The controller's core runs inside the CAN bridge's cycle
-(:class:`controller.rig_loop.RigLoop`): each SYNC's sample goes straight to
-the law and its current straight to the valve's RPDO, in the bridge's receive
-thread, with no ROS message in between. The two nodes keep their names,
-parameters, services and topics:
+The controller's loop runs inside the CAN bridge's cycle, with no ROS message
+in between: each SYNC's sample goes straight to the law and its current
+straight to the valve's RPDO (:mod:`cycle.loops`). With ``loop_kernel`` auto
+(the default) that is the compiled rig cycle wherever it can run (the PID
+family, the periodic SYNC, SocketCAN or udp_frames), in a thread that never
+takes the interpreter; otherwise the Python loop in the bridge's receive
+thread. The two nodes keep their names, parameters, services and topics:
 
     ros2 run ehydraulic_control rig_controller --ros-args \\
         --params-file config/can_bridge.yaml --params-file config/controller.yaml
@@ -24,9 +26,10 @@ __all__ = ["main", "make_nodes"]
 
 def make_nodes(**node_kwargs) -> list:
     """The two nodes, wired: the bridge's samples drive the controller's loop."""
-    controller = ControllerNode(loop_mode=True, **node_kwargs)
-    bridge = CanBridgeNode(sample_hook=controller.loop.on_sample,
-                           thread_setup=controller.timing.prepare_thread, **node_kwargs)
+    bridge = CanBridgeNode(**node_kwargs)
+    bus = (bridge.get_parameter("sync_mode").value, bridge.get_parameter("interface").value)
+    controller = ControllerNode(loop_mode=True, bus=bus, **node_kwargs)
+    bridge.bind_loop(controller.loop.bind, controller.timing.prepare_thread)
     controller.attach(bridge)
     return [bridge, controller]
 

@@ -30,6 +30,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from ehydraulic_control.canopen.udp_frames import DEFAULT_PORT
 from ehydraulic_control.tools.processes import (
     NodeProcess,
     child_pids,
@@ -41,11 +42,17 @@ from ehydraulic_control.tools.processes import (
     spin_until,
 )
 
-__all__ = ["chain_counterpart", "in_netns", "netns_problem", "recorder_matched", "run_can_demo",
-           "simulated_device_file"]
+__all__ = ["bus_channel", "chain_counterpart", "in_netns", "netns_problem", "recorder_matched",
+           "run_can_demo", "simulated_device_file"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
 GROUP = "239.74.163.2"
+
+
+def bus_channel(interface: str) -> str:
+    """The simulated rig's channel on ``interface``: udp_frames (the compiled cycle's bus)
+    or python-can's udp_multicast, on the same group."""
+    return f"{GROUP}:{DEFAULT_PORT}" if interface == "udp_frames" else GROUP
 
 
 def _netns_command(argv: list[str]) -> list[str]:
@@ -233,7 +240,11 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     logs = out / f"demo-can-{stamp}-logs"
     bag = out / f"demo-can-{stamp}.mcap"
     lockstep = sync == "lockstep"
-    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
+    # the rig loop: udp_frames, the bus whose frames the compiled cycle's own sockets speak
+    # (canopen.udp_frames); on topics the bridge's Python thread takes python-can's own
+    interface = "udp_frames" if loop == "rig" else "udp_multicast"
+    channel = bus_channel(interface)
+    bus = ["-p", f"interface:={interface}", "-p", f"channel:={channel}", "-p",
            f"control_rate_hz:={rate!r}", "-p",
            f"device_file:={simulated_device_file(out)}"]
     # lockstep and the rig loop: nothing the recorder costs can disturb the loop, so it
@@ -252,6 +263,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         bridge_reports = [0]
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
         loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
+        kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
         dropped = [0]  # the rig loop's monitoring entries that found no room
         gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
@@ -270,6 +282,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                                   fault=s.message if s.level == DiagnosticStatus.ERROR else "")
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
+                    kernel[0] = values.get("loop_kernel", kernel[0])
                     dropped[0] = int(values.get("monitoring_dropped", "0"))
                     gc_ms[0] = float(values.get("gc_ms_max", "0"))
                     if (reported := _durations(values, "sample_to_command")) is not None:
@@ -419,12 +432,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
               "reference": reference, "cpu_share_of_a_core": cpu,
               "monitoring_dropped": dropped[0], "gc_ms_max": gc_ms[0],
-              "sample_to_command_ms": _over_reports(loop_times)}
+              "sample_to_command_ms": _over_reports(loop_times), "loop_kernel": kernel[0]}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
-    chain = (f"rig_controller (can_bridge and controller in one process, the law in the CAN "
-             f"thread: {law})" if loop == "rig" else f"can_bridge + controller ({law})")
-    log(f"CAN demo: virtual_rig + {chain} + recorder; udp_multicast {GROUP} in its own "
+    where = ("the compiled rig cycle, no interpreter on the cycle's path" if kernel[0] ==
+             "compiled" else "the law in the CAN thread")
+    chain = (f"rig_controller (can_bridge and controller in one process, {where}: {law})"
+             if loop == "rig" else f"can_bridge + controller ({law})")
+    log(f"CAN demo: virtual_rig + {chain} + recorder; {interface} {channel} in its own "
         f"network namespace, SYNC {sync} at {rate:g} Hz")
     log(f"  {reference.replace('_', ' ')}, first {duration:g} s of RUN: max|e| = "
         f"{m.max_abs_error * 1e3:.3f} mm, RMS e = {m.rms_error * 1e3:.3f} mm, "

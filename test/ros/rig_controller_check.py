@@ -1,8 +1,9 @@
 """Run inside a network namespace (test_can_chain.py): rig_controller against virtual_rig.
 
-One process holds /can_bridge and /controller, the loop in the CAN thread;
-the probe watches the topics, sets parameters as ``ros2 param set`` does and
-calls the services. Prints one JSON object.
+One process holds /can_bridge and /controller; the probe watches the topics,
+sets parameters as ``ros2 param set`` does and calls the services. Prints one
+JSON object. ``RIG_LOOP_INTERFACE`` udp_multicast (the default): the Python
+loop in the CAN thread; udp_frames: the compiled rig cycle (loop_kernel auto).
 """
 
 from __future__ import annotations
@@ -30,7 +31,11 @@ REFUSING = ("setpriv", "--bounding-set=-sys_nice,-ipc_lock", "--")
 
 def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
-    logs, bus = udp_can_rig("rig-controller-")
+    interface = os.environ.get("RIG_LOOP_INTERFACE", "udp_multicast")
+    # the gain a live change is seen by: the Python loop's status carries the cascade's
+    # k_p, the compiled cycle's the PID gains it ran with
+    gain = "pid.p" if interface == "udp_frames" else "k_p"
+    logs, bus = udp_can_rig("rig-controller-", interface)
     out: dict[str, object] = {}
     status: list[dict[str, float]] = []
     stamps: dict[str, list[int]] = {"status": [], "current": [], "joints": []}
@@ -50,7 +55,7 @@ def main() -> None:
                 "level": str(int.from_bytes(s.level, "little") if isinstance(s.level, bytes)
                              else s.level), "message": s.message}
 
-    with bus_spy(0x201, keep=200) as rpdo, ros_probe(domain, "rig_probe") as (node, executor), \
+    with bus_spy(0x201, keep=200, interface=interface) as rpdo, ros_probe(domain, "rig_probe") as (node, executor), \
             node_group() as procs:  # rpdo: the valve's RPDO frames
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         node.create_subscription(JointState, "/controller/status", keep("status"), 1000)
@@ -82,17 +87,21 @@ def main() -> None:
             out["states"] = sorted({s.get("state") for s in status} - {None})
             out["controller_then"] = diagnostics.get("controller", {}).get("message", "")
             out["bridge_then"] = diagnostics.get("can_bridge", {}).get("message", "")
-        k_p = [s["k_p"] for s in status if "k_p" in s][-1]  # the PID reports its own
-        ok = set_params(node, executor, "/controller", [Parameter("k_p", value=k_p * 0.5)])
-        out["set_ok"] = ok[0].successful
+        k_p = [s[gain] for s in status if gain in s][-1]
+        ok = set_params(node, executor, "/controller", [Parameter(gain, value=k_p * 0.5)])
+        out["set_ok"], out["set_reason"] = ok[0].successful, ok[0].reason
         n = len(status)
         out["applied"] = spin_until(executor, lambda: any(
-            s.get("k_p") == k_p * 0.5 for s in status[n:]), 10.0, 0.05)
+            s.get(gain) == k_p * 0.5 for s in status[n:]), 10.0, 0.05)
         bad = set_params(node, executor, "/controller", [Parameter("k_p", value=-1.0)])
         out["bad_ok"], out["bad_reason"] = bad[0].successful, bad[0].reason
+        if interface == "udp_frames":  # a law the kernel does not run: refused, named
+            law = set_params(node, executor, "/controller",
+                             [Parameter("structure", value="io_linearizing")])
+            out["law_ok"], out["law_reason"] = law[0].successful, law[0].reason
         n = len(status)
         spin_until(executor, lambda: len(status) > n + 200, 10.0, 0.05)
-        out["k_p_after_bad"] = sorted({s.get("k_p") for s in status[n:]})
+        out["k_p_after_bad"] = sorted({s.get(gain) for s in status[n:]})
         hold = trigger(node, executor, "/controller/hold")
         out["hold"] = (hold.success, hold.message)
         n = len(status)
@@ -114,6 +123,7 @@ def main() -> None:
         spin_until(executor, lambda: "timing_fifo_loop" in diagnostics.get("controller", {}),
                    5.0, 0.05)
         out["controller_diagnostics"] = diagnostics.get("controller", {})
+        out["loop_kernel"] = out["controller_diagnostics"].get("loop_kernel")
         # the rig dies: the bridge's heartbeat watch zeroes and disables the valve
         procs["virtual_rig"].signal(signal.SIGKILL)
         killed = time.monotonic()

@@ -134,6 +134,7 @@ def test_demo_can_runs_the_rig_loop_and_records_every_cycle(netns_ok, ros_domain
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                      "--out-dir", str(tmp_path)], ros_domain)
     assert result["loop"] == "rig" and result["sync"] == "periodic", result
+    assert result["loop_kernel"] == "compiled", result  # the PID on udp_frames
     assert result["exit_codes"] == {"rig_controller": 0, "virtual_rig": 0, "recorder": 0}
     assert result["bridge_fault"] == "", result
     assert result["sample_to_command_ms"] is not None, result
@@ -172,11 +173,19 @@ def test_sigkill_of_the_bridge_fails_the_valve_safe(netns_ok, ros_domain):
     assert any(data.startswith("3081") for data in seen["emcy"]), seen["emcy"]
 
 
-def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
-    """/can_bridge and /controller in one process, the law in the CAN thread: it tracks,
-    takes a parameter at a cycle boundary, refuses a bad one, answers a service, and
-    publishes every cycle with its sample's stamp."""
-    seen = _netns([sys.executable, str(HERE / "rig_controller_check.py")], ros_domain)
+@pytest.mark.parametrize("interface", ["udp_multicast", "udp_frames"])
+def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, interface):
+    """/can_bridge and /controller in one process, the law in the CAN thread (python-can's
+    udp_multicast) or in the compiled rig cycle (udp_frames): it tracks, takes a
+    parameter at a cycle boundary, refuses a bad one, answers a service, and publishes
+    every cycle with its sample's stamp."""
+    os.environ["RIG_LOOP_INTERFACE"] = interface  # (the check's own environment)
+    try:
+        seen = _netns([sys.executable, str(HERE / "rig_controller_check.py")], ros_domain)
+    finally:
+        del os.environ["RIG_LOOP_INTERFACE"]
+    compiled = interface == "udp_frames"
+    assert seen["loop_kernel"] == ("compiled" if compiled else "python"), seen
     assert seen["ran"], {k: seen.get(k) for k in ("states", "controller_then", "bridge_then")}
     assert seen["set_ok"] and seen["applied"], seen
     assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
@@ -189,8 +198,13 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     # every cycle's status carries its sample's stamp (a few more: state changes between)
     assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
     # the OS refused SCHED_FIFO and mlockall (setpriv): named, WARN, and the loop ran on
+    if compiled:  # the kernel runs the PID family only: another law is refused, named
+        assert not seen["law_ok"] and "compiled rig cycle runs pid" in seen["law_reason"], \
+            seen
     diag = seen["controller_diagnostics"]
-    for item in ("fifo_loop", "fifo_sync", "mlockall"):
+    # (the compiled cycle's kernel thread sends the SYNCs: there is no SYNC thread)
+    for item in ("fifo_loop", "mlockall") if compiled else ("fifo_loop", "fifo_sync",
+                                                             "mlockall"):
         assert diag[f"timing_{item}"].startswith("refused:"), diag
     assert diag["level"] == "1" and "the loop runs without" in diag["message"], diag
     assert diag["timing_gc"].startswith("frozen"), diag
@@ -199,7 +213,9 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain):
     assert seen["heartbeat_trip"] and "heartbeat" in seen["bridge_message"], seen
     assert seen["zeroed_after_s"] is not None and seen["zeroed_after_s"] < 5.0, seen
     assert seen["last_rpdo"] == "01000000", seen
-    assert seen["controller_after"] and "stale" in seen["controller_after"], seen
+    # the Python loop trips on its samples' silence; the kernel trips with the bridge
+    assert seen["controller_after"] and ("heartbeat" if compiled else "stale") in \
+        seen["controller_after"], seen
     assert seen["exit"] == 0, seen
 
 
