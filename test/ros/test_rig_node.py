@@ -218,3 +218,27 @@ def test_an_os_refusal_is_reported_and_the_loop_runs_on(ros_domain, params, refu
             controller.timing.report
         cycles = controller.loop.cycles
         assert spin_until(executor, lambda: controller.loop.cycles > cycles + 100, 5.0)
+
+
+def test_loop_kernel_auto_names_why_a_bus_runs_the_python_loop(ros_domain):
+    """python-can's virtual bus has no socket the kernel can speak: auto runs the Python
+    loop and says why; compiled asked for there refuses to start, in one line."""
+    import rclpy
+
+    from ehydraulic_control.ros.rig_node import make_nodes
+
+    with _rig(ros_domain) as (bridge, controller, executor, _):
+        assert controller.loop.kind == "python"
+        assert "not interface virtual" in controller.loop_note, controller.loop_note
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain, args=[
+        "--ros-args", "-p", "interface:=virtual", "-p", "loop_kernel:=compiled",
+        "-p", "structure:=pid"])
+    try:
+        with pytest.raises(SystemExit) as stop:
+            make_nodes(context=context)
+        assert str(stop.value) == ("controller: loop_kernel = compiled: the compiled rig "
+                                   "cycle speaks socketcan or udp_frames, not interface "
+                                   "virtual"), stop.value
+    finally:
+        rclpy.shutdown(context=context)
