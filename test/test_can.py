@@ -425,3 +425,34 @@ def test_udp_multicast_socket_buffers_are_widened():
         assert size >= min(2 * UDP_SOCKET_BUFFER, 2 * cap) and size > received
         assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF) > sent
     assert widen_socket_buffers(SimpleNamespace()) == 0  # SocketCAN, virtual: no socket
+
+
+def _demo_result(**changes) -> dict:
+    """A demo-can result as run_can_demo makes it: a good periodic run."""
+    result = {"sync": "periodic", "sync_frames": 2000, "late_answers": 1,
+              "lockstep_misses": 0, "max_abs_error_mm": 0.233,
+              "offline_max_abs_error_mm": 0.231, "rms_error_mm": 0.058,
+              "offline_rms_error_mm": 0.058, "controller_trip": None, "bridge_fault": ""}
+    return result | changes
+
+
+def test_a_demo_run_is_judged_against_its_bands():
+    from ehydraulic_control.tools.can_demo import verdict
+
+    ok, line = verdict(_demo_result())
+    assert ok == "ok" and line == ("ok: late SYNCs 0.05 % (band ≤ 0.1 %); tracking within "
+                                   "0.9 % of the offline model (band ≤ 2 %)"), line
+    # at the edges: 2 late of 2000 is in, 3 is out; 1.9 % beyond offline is in
+    assert verdict(_demo_result(late_answers=2))[0] == "ok"
+    assert verdict(_demo_result(max_abs_error_mm=0.231 * 1.019))[0] == "ok"
+    ok, line = verdict(_demo_result(late_answers=3))
+    assert ok == "degraded" and line == "DEGRADED: late SYNCs 0.15 % > 0.1 %", line
+    ok, line = verdict(_demo_result(rms_error_mm=0.07))
+    assert ok == "degraded" and "tracking 20.7 % beyond the offline model" in line, line
+    ok, line = verdict(_demo_result(controller_trip=[0.121, "tracking_error"],
+                                    bridge_fault="EMCY from valve (node 1)"))
+    assert line == ("DEGRADED: the controller tripped on tracking_error 0.121 s into RUN; "
+                    "the bridge faulted: EMCY from valve (node 1)"), line
+    ok, line = verdict(_demo_result(sync="lockstep", late_answers=500, lockstep_misses=0))
+    assert ok == "ok" and "lockstep misses 0" in line
+    assert verdict(_demo_result(sync="lockstep", lockstep_misses=2))[0] == "degraded"

@@ -43,9 +43,10 @@ from ehydraulic_control.tools.processes import (
 )
 
 __all__ = ["bus_channel", "chain_counterpart", "in_netns", "netns_problem", "recorder_matched",
-           "run_can_demo", "simulated_device_file"]
+           "run_can_demo", "simulated_device_file", "verdict"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
+DEGRADED_EXIT = 3  # the run worked and is outside its bands (verdict)
 GROUP = "239.74.163.2"
 
 
@@ -207,12 +208,14 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                  delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
                  sync: str = "periodic", velocity: str = "difference", sampled: bool = False,
                  loop: str = "rig", reference: str = "tanh_step",
-                 params: tuple[str, ...] = (), log=print) -> dict[str, object]:
+                 params: tuple[str, ...] = (), fifo: int = 0, log=print) -> dict[str, object]:
     """Run the chain for ``duration`` s of the step; return the metrics (inside the netns).
 
     ``loop`` "rig": the ``rig_controller`` process (bridge and controller in one, the
     law in the CAN thread; periodic SYNC only); "topics": ``can_bridge`` and
-    ``controller`` as two processes on topics (lockstep or periodic).
+    ``controller`` as two processes on topics (lockstep or periodic). ``fifo``: the
+    SCHED_FIFO priority of the rig loop's thread and of virtual_rig's answer (0: off;
+    refused by the OS, it is named and the run goes on).
     """
     if loop not in ("rig", "topics"):
         raise ValueError(f"loop = {loop!r} must be rig or topics")
@@ -264,6 +267,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
         loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
         kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
+        fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
         dropped = [0]  # the rig loop's monitoring entries that found no room
         gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
@@ -283,6 +287,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 if s.name == "controller":
                     cycles[0] = int(values.get("cycles", "0"))
                     kernel[0] = values.get("loop_kernel", kernel[0])
+                    fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
                     dropped[0] = int(values.get("monitoring_dropped", "0"))
                     gc_ms[0] = float(values.get("gc_ms_max", "0"))
                     if (reported := _durations(values, "sample_to_command")) is not None:
@@ -294,8 +299,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             domain=domain, log_dir=logs)
         # periodic: the valve's SYNC watch (0x1006 = 1 ms) at 1 s, not 10 ms: a loaded
         # machine stalls the bridge's SYNC thread for longer than a real master may
+        answer = ["-p", f"answer_fifo_priority:={fifo}"] if interface == "udp_frames" else []
         procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
-                                           f"sync_loss_periods:={rate:.1f}",
+                                           f"sync_loss_periods:={rate:.1f}", *answer,
                                            domain=domain, log_dir=logs)
         extra = [arg for p in params for arg in ("-p", p)]  # the user's, on the controller
         law = ["-p", f"delay_samples:={delay_samples}", "-p", f"reference.type:={reference}",
@@ -307,7 +313,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             # autostart for the controller only (node-scoped): the bridge starts once the
             # recorder hears every topic, so that the bag holds the run from its 1st cycle
             procs["rig_controller"] = NodeProcess(
-                "rig_controller", "--ros-args", *bus, *law, "-p", "controller:autostart:=true",
+                "rig_controller", "--ros-args", *bus, "-p", f"loop_fifo_priority:={fifo}", *law,
+                "-p", "controller:autostart:=true",
                 "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
                 log_dir=logs)
             # configured (the bridge's publishers exist in thread mode), then activated
@@ -432,15 +439,18 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "sync_frames": int(bridge.get("sync", "0")), "loop": loop,
               "reference": reference, "cpu_share_of_a_core": cpu,
               "monitoring_dropped": dropped[0], "gc_ms_max": gc_ms[0],
-              "sample_to_command_ms": _over_reports(loop_times), "loop_kernel": kernel[0]}
+              "sample_to_command_ms": _over_reports(loop_times), "loop_kernel": kernel[0],
+              "fifo": fifo, "fifo_loop": fifo_said[0]}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
     where = ("the compiled rig cycle, no interpreter on the cycle's path" if kernel[0] ==
              "compiled" else "the law in the CAN thread")
     chain = (f"rig_controller (can_bridge and controller in one process, {where}: {law})"
              if loop == "rig" else f"can_bridge + controller ({law})")
+    priority = (f"; SCHED_FIFO {fifo}: {fifo_said[0] or 'not reported'}" if fifo and
+                loop == "rig" else "")
     log(f"CAN demo: virtual_rig + {chain} + recorder; {interface} {channel} in its own "
-        f"network namespace, SYNC {sync} at {rate:g} Hz")
+        f"network namespace, SYNC {sync} at {rate:g} Hz{priority}")
     log(f"  {reference.replace('_', ' ')}, first {duration:g} s of RUN: max|e| = "
         f"{m.max_abs_error * 1e3:.3f} mm, RMS e = {m.rms_error * 1e3:.3f} mm, "
         f"saturated {m.saturated_share * 100:.1f} %")
@@ -459,7 +469,45 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         log(f"  sample → command on the bus (in the loop): {rt['p50_median']:.3f} ms median, "
             f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms")
     log(f"  exit codes {codes}; bag {bag}")
+    result["verdict"], line = verdict(result)
+    log(f"  verdict: {line}")
     return result
+
+
+#: the bands a demo's run is judged by (docs/can.md, "make demo-can")
+LATE_BAND = 0.001  # late SYNCs, of those sent
+TRACKING_BAND = 0.02  # max|e| and RMS e beyond the offline model's, relative
+
+
+def verdict(result: dict) -> tuple[str, str]:
+    """("ok" or "degraded", the line): late SYNCs and tracking against their bands, the
+    trips and the device faults, in the words of the docs."""
+    problems, said = [], []
+    syncs = max(int(result["sync_frames"]), 1)
+    if result["sync"] == "lockstep":
+        misses = int(result["lockstep_misses"])
+        said.append(f"lockstep misses {misses}")
+        if misses:
+            problems.append(f"{misses} lockstep misses")
+    else:
+        share = int(result["late_answers"]) / syncs
+        said.append(f"late SYNCs {share * 100:.2f} % (band ≤ {LATE_BAND * 100:g} %)")
+        if share > LATE_BAND:
+            problems.append(f"late SYNCs {share * 100:.2f} % > {LATE_BAND * 100:g} %")
+    worst = max(result["max_abs_error_mm"] / result["offline_max_abs_error_mm"],
+                result["rms_error_mm"] / result["offline_rms_error_mm"]) - 1.0
+    said.append(f"tracking within {max(worst, 0.0) * 100:.1f} % of the offline model "
+                f"(band ≤ {TRACKING_BAND * 100:g} %)")
+    if worst > TRACKING_BAND:
+        problems.append(f"tracking {worst * 100:.1f} % beyond the offline model")
+    if result["controller_trip"]:
+        at, cause = result["controller_trip"]
+        problems.append(f"the controller tripped on {cause} {at:.3f} s into RUN")
+    if result["bridge_fault"]:
+        problems.append(f"the bridge faulted: {result['bridge_fault']}")
+    if problems:
+        return "degraded", "DEGRADED: " + "; ".join(problems)
+    return "ok", "ok: " + "; ".join(said)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -503,11 +551,16 @@ def _main(parser, argv: list[str]) -> int:
     parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="a parameter for the controller's process (rig_controller or "
                         "controller), as --ros-args -p; repeatable")
+    parser.add_argument("--fifo", type=int, default=50, metavar="0..98",
+                        help="SCHED_FIFO priority of the rig loop's thread and of "
+                        "virtual_rig's answer (0: off; a refusal is named, the run goes on)")
     parser.add_argument("--json", action="store_true", help="the result as JSON on stdout")
     args = parser.parse_args(argv)  # before the netns: a bad option fails at once
     bad = [p for p in args.param if ":=" not in p or not p.split(":=", 1)[0]]
     if bad:
         parser.error(f"--param {bad[0]!r}: expected NAME:=VALUE")
+    if not 0 <= args.fifo <= 98:
+        parser.error(f"--fifo {args.fifo}: a SCHED_FIFO priority is 1..98, or 0 for off")
     if args.sync is None:
         args.sync = "periodic" if args.loop == "rig" else "lockstep"
     if args.loop == "rig" and args.sync != "periodic":
@@ -524,12 +577,12 @@ def _main(parser, argv: list[str]) -> int:
     result = run_can_demo(args.out_dir, duration=args.duration, delay_samples=args.delay,
                           rate=args.rate, structure=args.structure, sync=args.sync,
                           velocity=args.velocity, sampled=args.sampled, loop=args.loop,
-                          reference=args.reference, params=tuple(args.param),
+                          reference=args.reference, params=tuple(args.param), fifo=args.fifo,
                           log=(lambda *a: print(*a, file=sys.stderr)) if args.json
                           else print)
     if args.json:
         print(json.dumps(result))
-    return 0
+    return 0 if result["verdict"] == "ok" else DEGRADED_EXIT
 
 
 if __name__ == "__main__":

@@ -55,7 +55,8 @@ def main() -> None:
                 "level": str(int.from_bytes(s.level, "little") if isinstance(s.level, bytes)
                              else s.level), "message": s.message}
 
-    with bus_spy(0x201, keep=200, interface=interface) as rpdo, ros_probe(domain, "rig_probe") as (node, executor), \
+    with bus_spy(0x201, keep=200, interface=interface) as rpdo, \
+            ros_probe(domain, "rig_probe") as (node, executor), \
             node_group() as procs:  # rpdo: the valve's RPDO frames
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         node.create_subscription(JointState, "/controller/status", keep("status"), 1000)

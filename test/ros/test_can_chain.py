@@ -18,21 +18,30 @@ import pytest
 
 from ehydraulic_control.controller.supervisor import FAULT_CAUSES, STATE_CODES
 from ehydraulic_control.data.bag import read_messages
+from ehydraulic_control.tools.can_demo import DEGRADED_EXIT
 
 HERE = Path(__file__).resolve().parent
+#: a demo that ran: its verdict ok, or degraded (how well it runs is this machine's load)
+RAN = (0, DEGRADED_EXIT)
 RUN_TOPICS = ("/ehydraulic/joint_states", "/ehydraulic/pressures",
               "/ehydraulic/servovalve_current", "/controller/status")
 
 
-def _netns(args: list[str], domain: int, timeout: float = 240.0) -> dict:
+def _netns(args: list[str], domain: int, timeout: float = 240.0,
+           codes: tuple[int, ...] = (0,)) -> dict:
+    """Run ``args`` in a netns; its last stdout line as JSON. ``codes``: the exit codes
+    taken (a demo's degraded verdict, DEGRADED_EXIT, is a run that worked)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = subprocess.run([sys.executable, "-c",
                           "import sys; from ehydraulic_control.tools.can_demo import in_netns; "
                           "sys.exit(in_netns(sys.argv[1:]) or 0)", *args],
                          capture_output=True, text=True, env=env, timeout=timeout)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    assert out.returncode in codes, out.stdout[-3000:] + out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if "verdict" in result:  # the exit code says the verdict
+        assert out.returncode == (0 if result["verdict"] == "ok" else DEGRADED_EXIT), result
+    return result
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +75,7 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
     """virtual_rig + can_bridge (lockstep) + controller + recorder: the tanh step as offline."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                      "--loop", "topics", "--structure", structure, "--velocity", velocity,
-                     "--out-dir", str(tmp_path)], ros_domain)
+                     "--out-dir", str(tmp_path)], ros_domain, codes=RAN)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert result["bridge"] == "running", result
@@ -116,7 +125,7 @@ def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
     """The rig's real-time SYNC: the chain runs; its tracking depends on this machine."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                      "--loop", "topics", "--sync", "periodic", "--out-dir", str(tmp_path)],
-                    ros_domain)
+                    ros_domain, codes=RAN)
     assert result["exit_codes"] == {"can_bridge": 0, "controller": 0, "virtual_rig": 0,
                                     "recorder": 0}
     assert Path(result["bag"]).is_file()
@@ -132,7 +141,7 @@ def test_demo_can_runs_the_rig_loop_and_records_every_cycle(netns_ok, ros_domain
     The bag holds every cycle's four messages on the SYNC grid; how well it tracks depends
     on this machine's load (benchmarks/can_chain.py), here only that it does."""
     result = _netns([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
-                     "--out-dir", str(tmp_path)], ros_domain)
+                     "--out-dir", str(tmp_path)], ros_domain, codes=RAN)
     assert result["loop"] == "rig" and result["sync"] == "periodic", result
     assert result["loop_kernel"] == "compiled", result  # the PID on udp_frames
     assert result["exit_codes"] == {"rig_controller": 0, "virtual_rig": 0, "recorder": 0}

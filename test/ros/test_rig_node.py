@@ -227,7 +227,7 @@ def test_loop_kernel_auto_names_why_a_bus_runs_the_python_loop(ros_domain):
 
     from ehydraulic_control.ros.rig_node import make_nodes
 
-    with _rig(ros_domain) as (bridge, controller, executor, _):
+    with _rig(ros_domain) as (_, controller, _, _):
         assert controller.loop.kind == "python"
         assert "not interface virtual" in controller.loop_note, controller.loop_note
     context = rclpy.Context()
