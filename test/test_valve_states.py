@@ -170,3 +170,24 @@ def test_r_is_bit_3_only():
     sm.receive(D | R)  # the word before had no R: this one rises
     sm.sync()
     assert sm.state == "DISABLED"
+
+
+def test_a_received_zero_word_is_a_word():
+    """Control word 0 after D+H+M: the valve goes DISABLED (0 is a word received, not the
+    absence of one, which keeps the last word applied)."""
+    sm = _machine("DEVICE_MODE_ACTIVE")
+    sm.word = D | H | M
+    sm.receive(0)
+    sm.sync()
+    assert sm.state == "DISABLED" and sm.word == 0
+
+
+@pytest.mark.parametrize("reaction", ["disable", "hold"])
+def test_a_fault_in_a_fault_state_changes_nothing(reaction):
+    """A second fault while FAULT_DISABLED or FAULT_HOLD: no new reaction, the first code."""
+    sm = _machine("DEVICE_MODE_ACTIVE", reaction)
+    sm.fault(0x5030)
+    sm.sync()
+    ends = sm.state
+    sm.fault(0x1234)
+    assert sm.state == ends and sm.fault_code == 0x5030
