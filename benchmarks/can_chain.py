@@ -19,6 +19,8 @@ import subprocess
 import sys
 import tempfile
 
+from ehydraulic_control.tools.can_demo import DEGRADED_EXIT
+
 CONFIGURATIONS = {
     "lockstep 1 kHz, PID": ["--loop", "topics", "--sync", "lockstep"],
     "lockstep 1 kHz, near-IO + predictor": ["--loop", "topics", "--sync", "lockstep",
@@ -42,7 +44,7 @@ def run(args: list[str], out_dir: str, timeout: float = 600.0) -> dict:
     proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.can_demo", "--json",
                            "--out-dir", out_dir, *args], capture_output=True, text=True,
                           timeout=timeout)
-    if proc.returncode != 0:
+    if proc.returncode not in (0, DEGRADED_EXIT):  # a degraded run ran: its figures count
         return {"error": proc.stderr.strip().splitlines()[-1:] or ["exit code "
                                                                    f"{proc.returncode}"]}
     return json.loads(proc.stdout.strip().splitlines()[-1])

@@ -1,13 +1,15 @@
-"""The rig_controller executable against today's two processes, in one run.
+"""The rig_controller executable, its compiled and its Python loop, in one run.
 
-virtual_rig (python-can udp_multicast, in a network namespace of its own) + the
-controller + the recorder taking every cycle's four messages, on the rig's
-periodic SYNC: ``make demo-can`` (``--loop rig``: ``rig_controller``, the law in
-the bridge's CAN thread) against ``--loop topics`` (``can_bridge`` and
-``controller`` as two processes, the cycle through DDS), for the tanh step and
-the 2 Hz sine; ``rig_controller`` with its cycles published from a process of
-their own (``loop_monitor:=process``, the default) and from the loop's process
-(``loop_monitor:=thread``), in the same run. Per run: the share of SYNCs
+virtual_rig (in a network namespace of its own) + the controller + the recorder
+taking every cycle's four messages, on the rig's periodic SYNC: ``make
+demo-can`` (``--loop rig``: ``rig_controller`` on udp_frames) with each
+``loop_kernel`` (``compiled``: the kernel without the interpreter; ``python``:
+the law in the bridge's CAN thread, the baseline), against ``--loop topics``
+(``can_bridge`` and ``controller`` as two processes, the cycle through DDS, on
+python-can's udp_multicast), for the tanh step and the 2 Hz sine; each
+``loop_monitor`` asked for (``process``, the default: the cycles published from a
+process of their own; ``thread``: from the loop's process), all at the demo's
+SCHED_FIFO priority (``--fifo``, 50; 0 = off). Per run: the share of SYNCs
 answered late, sample → command on the bus (the loop's p50 and p99) or the
 round trip (topics), the tracking beside the chain's offline model
 (``can_demo.chain_counterpart``, one SYNC of command delay), whether the bag
@@ -17,7 +19,7 @@ machine and its load: measured here, never asserted in a test.
 
     .venv/bin/python benchmarks/rig_controller.py [--seconds 60] [--repeats 5]
         [--baseline-repeats 1] [--rate 1000] [--references tanh_step sine]
-        [--monitors process thread] [--param loop_fifo_priority:=50 ...]
+        [--kernels compiled python] [--monitors process] [--fifo 50] [--param N:=V ...]
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def summary(runs: list[dict]) -> dict[str, object]:
         "rms_within_2_percent_of_offline": sum(
             abs(r["rms_error_mm"] - r["offline_rms_error_mm"]) <= 0.02 * r["offline_rms_error_mm"]
             for r in ok),
+        "loop_kernel": sorted({r.get("loop_kernel", "") for r in ok}),
+        "verdict_ok": sum(r.get("verdict") == "ok" for r in ok),
         "controller_trips": [r.get("controller_trip") for r in ok],
         "late_share_untripped": [round(r["late_answers"] / max(r["sync_frames"], 1), 5)
                                  for r in untripped],
@@ -81,19 +85,26 @@ def main() -> int:
     parser.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                         help="a parameter for rig_controller (as can_demo --param)")
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
-    parser.add_argument("--monitors", nargs="+", default=["process", "thread"],
+    parser.add_argument("--kernels", nargs="+", default=["compiled", "python"],
+                        choices=["compiled", "python"],
+                        help="rig_controller's loop_kernel values, each --repeats runs")
+    parser.add_argument("--fifo", type=int, default=50,
+                        help="can_demo --fifo: SCHED_FIFO of the loop and the rig's answer")
+    parser.add_argument("--monitors", nargs="+", default=["process"],
                         choices=["process", "thread"],
                         help="rig_controller's loop_monitor values, each --repeats runs")
     args = parser.parse_args()
     results: dict[str, object] = {"seconds": args.seconds, "rate_hz": args.rate}
-    rate = ["--rate", str(args.rate)]
+    rate = ["--rate", str(args.rate), "--fifo", str(args.fifo)]
     params = [arg for p in args.param for arg in ("--param", p)]
     results["params"] = args.param
+    results["fifo"] = args.fifo
     with tempfile.TemporaryDirectory(prefix="rig-controller-bench-") as out:
         for reference in args.references:
-            variants = [(f"rig_controller, loop_monitor {m}", "rig",
-                         [*params, "--param", f"loop_monitor:={m}"], args.repeats)
-                        for m in args.monitors]
+            variants = [(f"rig_controller, loop_kernel {k}, loop_monitor {m}", "rig",
+                         [*params, "--param", f"loop_monitor:={m}", "--param",
+                          f"loop_kernel:={k}"], args.repeats)
+                        for k in args.kernels for m in args.monitors]
             variants.append(("can_bridge + controller", "topics", [], args.baseline_repeats))
             for name, loop, extra, repeats in variants:
                 if not repeats:

@@ -51,12 +51,6 @@ CHANNEL = "239.74.163.2:43113"
 RUN_STATE = 2.0
 
 
-def _thread_cpu(tid: int) -> float:
-    """User + system CPU of thread ``tid`` of this process so far [s]."""
-    fields = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _gil_load(stop: threading.Event, ms: float) -> None:
     """Python work of ``ms`` every 10 ms (the node's executor publishing and checking)."""
     while not stop.wait(0.01):
@@ -88,7 +82,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     from ehydraulic_control.controller.checks import warm_up
     from ehydraulic_control.controller.rig_loop import RigLoop
     from ehydraulic_control.controller.supervisor import ControllerCore
-    from ehydraulic_control.controller.timing import Timing, TimingSettings
+    from ehydraulic_control.controller.timing import Timing, TimingSettings, thread_cpu_seconds
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.cycle import blocks as b
     from ehydraulic_control.cycle.kernel import RECORD
@@ -155,7 +149,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
                 loop.drain()
                 c0 = (bridge.counters.late_answers, bridge.counters.sync)
             cpu0, wall0 = cpu_seconds(os.getpid()), time.monotonic()
-            kcpu0 = _thread_cpu(cycle.native_id) if cycle is not None else 0.0
+            kcpu0 = thread_cpu_seconds(cycle.native_id) if cycle is not None else 0.0
             if cycle is not None:
                 ok, why = cycle.start_reference(timeout=5.0)
             else:
@@ -173,7 +167,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
                     rows.extend(loop.drain())
             cpu, wall = cpu_seconds(os.getpid()) - cpu0, time.monotonic() - wall0
             if cycle is not None:
-                kernel_cpu = _thread_cpu(cycle.native_id) - kcpu0
+                kernel_cpu = thread_cpu_seconds(cycle.native_id) - kcpu0
                 k = cycle.counters
                 syncs, late = k["syncs"] - k0["syncs"], k["late"] - k0["late"]
                 missing = k["missing"] - k0["missing"]

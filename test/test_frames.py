@@ -82,7 +82,7 @@ def test_what_is_no_frame_is_refused_in_one_line():
     eight = bytearray(f.encode_frame(0x100, bytes(8)))
     assert f.decode_frame(eight)[1] == bytes(8)
     eight[4] = 9
-    with pytest.raises(ValueError, match="length is 0..8, not 9"):
+    with pytest.raises(ValueError, match=r"length is 0\.\.8, not 9"):
         f.decode_frame(eight)
 
 

@@ -39,7 +39,9 @@ def test_frames_reach_the_others_by_id_and_malformed_ones_are_counted(seen):
     bus = seen["bus"]
     assert bus["got"] == [0x282, "010203"]  # 0x181 dropped by id
     assert bus["own"] is False
-    assert bus["dropped"] == 1 and bus["malformed"] == 1 and bus["after"] == 0x700
+    # 0x181 dropped by the OS's socket filter: it never reached Python
+    assert bus["os_filtered"] and bus["dropped"] == 0
+    assert bus["malformed"] == 1 and bus["after"] == 0x700
     assert bus["filtered"] == [0x181, 0x282]  # the OS's socket filter: the loop's ids only
 
 
@@ -57,3 +59,11 @@ def test_a_valve_fault_trips_the_bridge_the_kernel_and_the_virtual_valve(seen):
     assert "valve (node 1)" in chain["bridge_fault"]
     assert chain["kernel_state"] == "FAULT" and chain["cause"] == 8  # external
     assert chain["valve_state"] == "FAULT_DISABLED"
+
+
+def test_a_failed_loop_socket_stops_the_kernel_and_trips_the_bridge_naming_it(seen):
+    sock = seen["socket"]
+    assert sock["active"] and sock["ran"] and sock["ended"], sock
+    assert sock["bus_down"] == 1
+    assert sock["bridge_fault"].startswith("the rig cycle stopped: its socket failed "
+                                           "(1 bus down"), sock

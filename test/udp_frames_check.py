@@ -35,7 +35,8 @@ def bus_check() -> dict:
         raw.close()
         filtered = _filtered(a)
         return {"got": [got.arbitration_id, bytes(got.data).hex()], "own": own is not None,
-                "dropped": b.dropped, "malformed": b.malformed, "after": after.arbitration_id,
+                "dropped": b.dropped, "os_filtered": b.os_filtered, "malformed": b.malformed,
+                "after": after.arbitration_id,
                 "filtered": filtered}
     finally:
         a.shutdown()
@@ -114,5 +115,46 @@ def chain_check() -> dict:
     return out
 
 
+def socket_check() -> dict:
+    """The kernel's receiving socket closed under it: the kernel ends with zero and HOLD,
+    and the bridge's watchdog trips naming it."""
+    from ehydraulic_control.canopen.devices import load_devices
+    from ehydraulic_control.canopen.master import BusSettings, CanBridge
+    from ehydraulic_control.controller.settings import ControllerSettings
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.cycle.rig_cycle import RigCycle
+    from ehydraulic_control.tools.can_demo import simulated_device_file
+    from ehydraulic_sim.simulator import PlantSimulator
+    from ehydraulic_sim.virtual_devices import VirtualDevices
+
+    rig = default_rig()
+    devices = load_devices(simulated_device_file(Path(tempfile.mkdtemp()), 2.0,
+                                                 ROOT / "config" / "can_devices.yaml"))
+    bus = BusSettings(interface="udp_frames", channel=CHANNEL, state_timeout_s=5.0)
+    virtual = VirtualDevices(devices, bus, PlantSimulator(rig, 1e-3), sync_loss_periods=10_000)
+    virtual.open()
+    bridge = CanBridge(devices, bus, lambda s: None)
+    cycle = RigCycle(devices, rig, ControllerSettings(structure="pid"),
+                     devices.valve.rated_current, 16384, late_limit=10**9, front_timeout_s=60.0)
+    bridge.cycle = cycle
+    out: dict[str, object] = {}
+    try:
+        bridge.open()
+        bridge.identify()
+        bridge.start()
+        out["active"] = bridge.wait_sequence(20.0) and bridge.active
+        out["ran"] = _wait(lambda: cycle.counters["samples"] > 20, 20.0)
+        bridge._loop_sockets._owners[0].rx.close()  # the kernel's receiving socket
+        out["ended"] = _wait(lambda: not cycle.running, 10.0)
+        bridge.check()
+        out["bridge_fault"] = bridge.fault
+        out["bus_down"] = cycle.counters["bus_down"]
+    finally:
+        bridge.stop()
+        bridge.close()
+        virtual.close()
+    return out
+
+
 if __name__ == "__main__":
-    print(json.dumps({"bus": bus_check(), "chain": chain_check()}))
+    print(json.dumps({"bus": bus_check(), "chain": chain_check(), "socket": socket_check()}))

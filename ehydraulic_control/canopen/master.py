@@ -339,7 +339,7 @@ class CanBridge:
         except (ValueError, OSError) as exc:
             self.close()
             raise ConnectionError(f"the rig cycle's sockets do not open: {exc}") from None
-        if hasattr(self.network.bus, "drop_ids"):  # udp_frames: before a Message is built
+        if hasattr(self.network.bus, "drop_ids"):  # udp_frames: a socket filter drops them
             self.network.bus.drop_ids = frozenset(owned)
         try:  # compiled before anything starts: a start sequence must not wait for it
             self.cycle.warm_up()
@@ -893,6 +893,13 @@ class CanBridge:
         if not self.running:
             return events
         now = self.clock()
+        k = self.cycle.counters if self.cycle is not None else None
+        if k is not None and k["exit"] and not self.fault:
+            # the kernel ended on its own: a socket error or a closed socket (it sent zero
+            # and HOLD as its last frames)
+            self._trip(f"the rig cycle stopped: its socket failed ({k['bus_down']} bus "
+                       f"down, {k['send_errors']} send errors)", CW_HOLD)
+            events.append(self.fault)
         for name, seen in self.heartbeat.items():
             dev = getattr(self.devices, name)
             if now - seen > dev.heartbeat_timeout_s and "heartbeat" not in self.fault:

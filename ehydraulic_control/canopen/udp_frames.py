@@ -114,24 +114,27 @@ SO_ATTACH_FILTER = 26  # linux/asm-generic/socket.h
 _LDB_ABS, _LSH_K, _TAX, _OR_X, _JEQ_K, _RET_K = 0x30, 0x64, 0x07, 0x4C, 0x15, 0x06
 
 
-def id_filter_program(ids: tuple[int, ...]) -> list[tuple[int, int, int, int]]:
-    """A classic BPF program that passes a datagram whose frame's 11-bit id is in ``ids``.
+def id_filter_program(ids: tuple[int, ...],
+                      listed: bool = True) -> list[tuple[int, int, int, int]]:
+    """A classic BPF program that passes a datagram whose frame's 11-bit id is in ``ids``
+    (``listed``), or whose id is not in them (not ``listed``).
 
     A UDP socket's filter sees the packet from the UDP header (8 bytes) on; the frame's
     can_id is little-endian there, so the id is byte 8 | byte 9 << 8 (ids < 0x800)."""
     program = [(_LDB_ABS, 0, 0, 9), (_LSH_K, 0, 0, 8), (_TAX, 0, 0, 0), (_LDB_ABS, 0, 0, 8),
                (_OR_X, 0, 0, 0)]
     n = len(ids)
-    for k, cid in enumerate(ids):  # a match jumps to the last instruction: accept
+    for k, cid in enumerate(ids):  # a match jumps to the last instruction
         program.append((_JEQ_K, n - k, 0, cid))
-    return [*program, (_RET_K, 0, 0, 0), (_RET_K, 0, 0, 0xFFFF)]
+    match, other = (0xFFFF, 0) if listed else (0, 0xFFFF)
+    return [*program, (_RET_K, 0, 0, other), (_RET_K, 0, 0, match)]
 
 
-def attach_id_filter(sock: socket.socket, ids: tuple[int, ...]) -> None:
+def attach_id_filter(sock: socket.socket, ids: tuple[int, ...], listed: bool = True) -> None:
     """Attach :func:`id_filter_program` to ``sock`` (replacing any filter it had)."""
     import ctypes
 
-    program = id_filter_program(ids)
+    program = id_filter_program(ids, listed)
     code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *op) for op in program))
     sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER,
                     struct.pack("HL", len(program), ctypes.addressof(code)))
@@ -148,11 +151,27 @@ class UdpFrameBus(can.BusABC):
             raise can.CanInitializationError(f"udp_frames: {exc}") from None
         self.channel_info = f"udp_frames {channel}"
         self._receive_own = bool(receive_own_messages)
+        self.dropped = 0  # frames dropped by id here, before a Message was built
+        self.os_filtered = False  # the OS drops drop_ids' frames: none of them wakes us
         self.drop_ids = frozenset(int(i) for i in drop_ids)
-        self.dropped = 0  # frames dropped by id before a Message was built
         self.malformed = 0  # datagrams that were no frame
         self._sockets.rx.settimeout(None)
         super().__init__(channel=channel, **kwargs)
+
+    @property
+    def drop_ids(self) -> frozenset[int]:
+        """The 11-bit ids this bus never passes on (the compiled cycle's own frames):
+        dropped by a socket filter in the OS, else here before a Message is built."""
+        return self._drop_ids
+
+    @drop_ids.setter
+    def drop_ids(self, ids) -> None:
+        self._drop_ids = frozenset(int(i) for i in ids)
+        try:
+            attach_id_filter(self._sockets.rx, tuple(sorted(self._drop_ids)), listed=False)
+            self.os_filtered = True
+        except OSError:  # no filter: the check in _recv_internal drops them
+            self.os_filtered = False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         can_id = msg.arbitration_id | (EFF_FLAG if msg.is_extended_id else 0) | \

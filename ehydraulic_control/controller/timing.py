@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-__all__ = ["Timing", "TimingSettings"]
+__all__ = ["Timing", "TimingSettings", "thread_cpu_seconds"]
 
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h>
 
@@ -54,6 +54,17 @@ class TimingSettings:
         if any(c < 0 for c in self.cpus) or len(set(self.cpus)) != len(self.cpus):
             raise ValueError(f"loop_cpus = {list(self.cpus)!r} must be distinct CPU numbers "
                              f">= 0")
+
+
+def thread_cpu_seconds(native_id: int) -> float:
+    """User + system CPU of this process's thread ``native_id`` so far [s]; 0 once gone."""
+    try:
+        with open(f"/proc/self/task/{native_id}/stat") as f:
+            stat = f.read()
+    except OSError:
+        return 0.0
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _os_error(exc: OSError) -> str:

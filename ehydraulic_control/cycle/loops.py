@@ -23,6 +23,7 @@ SYNC, SocketCAN or udp_frames) and says why not otherwise.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -34,6 +35,7 @@ from ehydraulic_control.controller.cycle_ring import VALUES, CycleRing
 from ehydraulic_control.controller.rig_loop import Cycle, RigLoop
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, FAULT_CAUSES, STATES
+from ehydraulic_control.controller.timing import thread_cpu_seconds
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle.kernel import RECORD
@@ -161,6 +163,7 @@ class CompiledLoop:
         self._bridge = None
         self._names = {name: VALUES + k for k, name in enumerate(RECORD)}
         self._latency_seen = 0  # the ring's rows whose latency a report took
+        self._cpu_seen = (time.monotonic(), 0.0)  # the kernel thread's CPU at the last report
 
     def use_ring(self, ring: CycleRing) -> None:
         """Write the cycles into ``ring`` (the monitoring process's), not one's own: the
@@ -231,9 +234,18 @@ class CompiledLoop:
         rows = np.arange(written - n, written) % self.ring.rows.shape[0]
         return deque((self.ring.rows[rows, self._names["latency_us"]] * 1e-6).tolist())
 
+    def kernel_cpu_share(self) -> float:
+        """The kernel thread's CPU since the last call, as a share of one core."""
+        now = time.monotonic()
+        cpu = thread_cpu_seconds(self.cycle.native_id) if self.cycle is not None and \
+            self.cycle.native_id else 0.0
+        (then, before), self._cpu_seen = self._cpu_seen, (now, cpu)
+        return max(0.0, cpu - before) / (now - then) if now > then and cpu >= before else 0.0
+
     def diagnostics(self) -> dict[str, object]:
         k = self.cycle.counters if self.cycle is not None else {}
         return {"loop_kernel": self.kind, "loop_cycles": self.cycles,
+                "kernel_cpu_share": f"{self.kernel_cpu_share():.3f}",
                 "late_in_a_row": self.late_in_a_row, "latencies": self.latencies,
                 "dropped": self.dropped, "missing_samples": k.get("missing", 0),
                 "lost_samples": k.get("lost", 0), "torn_settings": k.get("torn", 0),

@@ -268,6 +268,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
         kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
         fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
+        kernel_cpu: list[float] = []  # the compiled loop's thread, per 1 s report [cores]
         dropped = [0]  # the rig loop's monitoring entries that found no room
         gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
@@ -288,6 +289,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                     cycles[0] = int(values.get("cycles", "0"))
                     kernel[0] = values.get("loop_kernel", kernel[0])
                     fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
+                    if "kernel_cpu_share" in values and kernel[0] == "compiled":
+                        kernel_cpu.append(float(values["kernel_cpu_share"]))
                     dropped[0] = int(values.get("monitoring_dropped", "0"))
                     gc_ms[0] = float(values.get("gc_ms_max", "0"))
                     if (reported := _durations(values, "sample_to_command")) is not None:
@@ -440,15 +443,18 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "reference": reference, "cpu_share_of_a_core": cpu,
               "monitoring_dropped": dropped[0], "gc_ms_max": gc_ms[0],
               "sample_to_command_ms": _over_reports(loop_times), "loop_kernel": kernel[0],
-              "fifo": fifo, "fifo_loop": fifo_said[0]}
+              "fifo": fifo, "fifo_loop": fifo_said[0],
+              # the reports of the run (the first one also has the start in it)
+              "kernel_cpu_share": sorted(kernel_cpu[1:])[len(kernel_cpu[1:]) // 2]
+              if len(kernel_cpu) > 1 else None}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
     where = ("the compiled rig cycle, no interpreter on the cycle's path" if kernel[0] ==
              "compiled" else "the law in the CAN thread")
     chain = (f"rig_controller (can_bridge and controller in one process, {where}: {law})"
              if loop == "rig" else f"can_bridge + controller ({law})")
-    priority = (f"; SCHED_FIFO {fifo}: {fifo_said[0] or 'not reported'}" if fifo and
-                loop == "rig" else "")
+    priority = (f"; the loop's thread: {fifo_said[0] or f'SCHED_FIFO {fifo}, not reported'}"
+                if fifo and loop == "rig" else "")
     log(f"CAN demo: virtual_rig + {chain} + recorder; {interface} {channel} in its own "
         f"network namespace, SYNC {sync} at {rate:g} Hz{priority}")
     log(f"  {reference.replace('_', ' ')}, first {duration:g} s of RUN: max|e| = "
@@ -466,8 +472,11 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             f"{rt['p99_worst']:.2f} ms, max {rt['max']:.1f} ms (period {1e3 / rate:g} ms)")
     if loop_times:
         rt = result["sample_to_command_ms"]
+        share = result["kernel_cpu_share"]
+        cpu = f"; the kernel's thread {share * 100:.1f} % of a core" if share is not None \
+            else ""
         log(f"  sample → command on the bus (in the loop): {rt['p50_median']:.3f} ms median, "
-            f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms")
+            f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms{cpu}")
     log(f"  exit codes {codes}; bag {bag}")
     result["verdict"], line = verdict(result)
     log(f"  verdict: {line}")

@@ -5,9 +5,12 @@ For each target of ``scope.toml``: a copy of the tree under
 cosmic-ray session of the target's module, every mutant outside the
 target's functions marked skipped, then ``cosmic-ray exec`` with the
 target's tests (``NUMBA_DISABLE_JIT=1``: the kernels run as Python, so a
-mutant needs no compilation). Survivors listed in ``equivalent.toml``
-(module, operator, the mutated line, and why the mutant behaves as the
-original) count as equivalent. Writes ``docs/mutants.md``; exits 1 when a
+mutant needs no compilation). Survivors listed in ``equivalent.toml`` count
+as equivalent: each entry is one mutant, found by its position (module,
+row, column, operator) and checked against the line's text, with the reason
+it behaves as the original. An entry whose text no longer stands at its row
+(the code moved) or whose mutant was killed is listed as stale, with the
+row where that text stands now. Writes ``docs/mutants.md``; exits 1 when a
 target kills fewer than 90 % of its mutants or leaves an unexplained survivor.
 
     python test/mutation/run.py [--only NAME ...] [--jobs 2] [--out docs/mutants.md]
@@ -42,6 +45,7 @@ class Survivor:
     source: str
     diff: str
     reason: str = ""  # empty: not explained
+    column: int = 0
 
 
 @dataclass
@@ -55,6 +59,7 @@ class Outcome:
     seconds: float = 0.0
     error: str = ""
     pending: int = 0  # not yet run (a session stopped early)
+    stale: list[str] = field(default_factory=list)  # equivalent.toml entries matching nothing
     annotations: int = 0  # mutants in type annotations: equivalent by construction
     messages: int = 0  # mutants inside f-strings: message text, reported apart
 
@@ -227,6 +232,7 @@ def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
     lines = source.splitlines()
     classify = Classifier(source, target["functions"])
     equivalents = [e for e in _equivalents() if e["module"] == module]
+    used: set[int] = set()
     with use_db(str(tree / "session.sqlite")) as db:
         results = {item.job_id: result for item, result in db.completed_work_items}
         for item in db.work_items:
@@ -248,14 +254,34 @@ def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
                 out.killed += 1
                 continue
             spec = item.mutations[0]
-            row = spec.start_pos[0]
+            row, column = spec.start_pos
             text = lines[row - 1].strip()
-            reason = next((e["reason"] for e in equivalents if e["operator"] ==
-                           spec.operator_name and e["line"].strip() == text
-                           and e.get("occurrence", spec.occurrence) == spec.occurrence), "")
+            entry = next((e for e in equivalents if matches(e, row, column,
+                                                            spec.operator_name, text)), None)
+            if entry is not None:
+                used.add(id(entry))
             out.survivors.append(Survivor(row, spec.operator_name, text, result.diff or "",
-                                          reason))
+                                          entry["reason"] if entry else "", column))
+    out.stale = [stale_note(e, lines) for e in equivalents if id(e) not in used]
     return out
+
+
+def matches(entry: dict, row: int, column: int, operator: str, text: str) -> bool:
+    """Whether an equivalent.toml entry is this mutant: its position and operator, and the
+    line's text there as the entry has it (so that moved code never matches)."""
+    return (entry["row"] == row and entry["column"] == column
+            and entry["operator"] == operator and entry["line"].strip() == text)
+
+
+def stale_note(entry: dict, lines: list[str]) -> str:
+    """Why an entry matched no survivor: the text moved (where to), or it was killed."""
+    where = f"row {entry['row']}, column {entry['column']}, `{entry['operator']}`"
+    text = entry["line"].strip()
+    now = [n for n, line in enumerate(lines, 1) if line.strip() == text]
+    if not 0 < entry["row"] <= len(lines) or lines[entry["row"] - 1].strip() != text:
+        moved = f"now at row {', '.join(map(str, now))}" if now else "no longer in the module"
+        return f"{where}: `{text}` is {moved}"
+    return f"{where}: `{text}`: killed now, or no such mutant at that column"
 
 
 def report(outcomes: list[Outcome], command: str) -> str:
@@ -300,8 +326,12 @@ def report(outcomes: list[Outcome], command: str) -> str:
         lines += [f"## Survivors: {o.name}", ""]
         for s in o.survivors:
             why = s.reason or "**not explained: a test is missing**"
-            lines.append(f"- line {s.line}, `{s.operator}`: `{s.source}`: {why}")
+            lines.append(f"- line {s.line}:{s.column}, `{s.operator}`: `{s.source}`: {why}")
         lines.append("")
+    for o in outcomes:
+        if o.stale:
+            lines += [f"## Stale entries of equivalent.toml: {o.name}", "",
+                      *(f"- {note}" for note in o.stale), ""]
     return "\n".join(lines)
 
 
@@ -347,7 +377,9 @@ def main(argv: list[str] | None = None) -> int:
                              f"{o.seconds:.0f} s")
         print(f"{state:5} {o.name}: {detail}")
         for s in o.unexplained:
-            print(f"      line {s.line} {s.operator}: {s.source}")
+            print(f"      line {s.line}:{s.column} {s.operator}: {s.source}")
+        for note in o.stale:
+            print(f"      stale: {note}")
     if not args.only or args.report_only:
         args.out.write_text(report(outcomes, "make mutants") + "\n")
         print(f"wrote {args.out}")
