@@ -269,16 +269,17 @@ def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
 def matches(entry: dict, row: int, column: int, operator: str, text: str) -> bool:
     """Whether an equivalent.toml entry is this mutant: its position and operator, and the
     line's text there as the entry has it (so that moved code never matches)."""
-    return (entry["row"] == row and entry["column"] == column
+    return (entry.get("row") == row and entry.get("column") == column
             and entry["operator"] == operator and entry["line"].strip() == text)
 
 
 def stale_note(entry: dict, lines: list[str]) -> str:
     """Why an entry matched no survivor: the text moved (where to), or it was killed."""
-    where = f"row {entry['row']}, column {entry['column']}, `{entry['operator']}`"
+    row = entry.get("row", 0)
+    where = f"row {row}, column {entry.get('column', '?')}, `{entry['operator']}`"
     text = entry["line"].strip()
     now = [n for n, line in enumerate(lines, 1) if line.strip() == text]
-    if not 0 < entry["row"] <= len(lines) or lines[entry["row"] - 1].strip() != text:
+    if not 0 < row <= len(lines) or lines[row - 1].strip() != text:
         moved = f"now at row {', '.join(map(str, now))}" if now else "no longer in the module"
         return f"{where}: `{text}` is {moved}"
     return f"{where}: `{text}`: killed now, or no such mutant at that column"
