@@ -42,7 +42,7 @@ from ehydraulic_control.cycle.kernel import RECORD
 from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
 
 __all__ = ["DEFAULT_LOOP_KERNEL", "LOOP_KERNELS", "CompiledLoop", "PythonLoop", "RigLoopPort",
-           "loop_choice"]
+           "check_rate", "loop_choice"]
 
 LOOP_KERNELS = ("auto", "compiled", "python")  # rig_controller's loop_kernel parameter
 DEFAULT_LOOP_KERNEL = LOOP_KERNELS[0]
@@ -95,6 +95,28 @@ def loop_choice(choice: str, settings: ControllerSettings, sync_mode: str,
     return "compiled", ""
 
 
+def check_rate(settings: ControllerSettings, bridge) -> None:
+    """The cycle rate has one owner, the bridge's SYNC period: ValueError (one line) when
+    the controller's ``control_rate_hz`` differs from it."""
+    sync_hz = 1.0 / bridge.bus_settings.sync_period_s
+    if round(1e9 / settings.control_rate) != round(1e9 * bridge.bus_settings.sync_period_s):
+        raise ValueError(f"the controller's control_rate_hz = {settings.control_rate:g} Hz "
+                         f"differs from the bridge's SYNC at {sync_hz:g} Hz: the SYNC "
+                         f"period sets the rate, give both nodes the same control_rate_hz")
+
+
+def _rate_refused(settings: ControllerSettings, bridge) -> str:
+    """:func:`check_rate` as a parameter set's refusal ("" when the rate is the SYNC's,
+    or no bridge is bound yet: binding checks it)."""
+    if bridge is None:
+        return ""
+    try:
+        check_rate(settings, bridge)
+    except ValueError as exc:
+        return str(exc)
+    return ""
+
+
 class PythonLoop(RigLoop):
     """:class:`RigLoop` as a port: it commands the bridge it is bound to."""
 
@@ -108,6 +130,7 @@ class PythonLoop(RigLoop):
                          hold=self._hold_bridge)
 
     def bind(self, bridge) -> None:
+        check_rate(self.core.settings, bridge)
         self._bridge = bridge
         bridge.on_sample = self.on_sample
 
@@ -126,7 +149,7 @@ class PythonLoop(RigLoop):
         return self._bridge.counters.late_answers if self._bridge is not None else 0
 
     def refuses(self, settings: ControllerSettings) -> str:
-        return ""
+        return _rate_refused(settings, self._bridge)
 
     def diagnostics(self) -> dict[str, object]:
         return {"loop_kernel": self.kind, "loop_cycles": self.cycles,
@@ -174,6 +197,7 @@ class CompiledLoop:
         self.ring, self._own_ring = ring, False
 
     def bind(self, bridge) -> None:
+        check_rate(self.settings, bridge)
         valve = bridge.devices.valve
         self.cycle = RigCycle(bridge.devices, self.rig, self.settings, valve.rated_current,
                               bridge.full_scale, late_limit=self._late_limit,
@@ -193,10 +217,9 @@ class CompiledLoop:
 
     def refuses(self, settings: ControllerSettings) -> str:
         why = kernel_problem(settings)
-        if not why and settings.control_rate != self.settings.control_rate:
-            why = (f"control_rate = {settings.control_rate:g} Hz: the cycle runs at "
-                   f"{self.settings.control_rate:g} Hz (the bridge's SYNC period)")
-        return f"{why} (loop_kernel compiled)" if why else ""
+        if why:
+            return f"{why} (loop_kernel compiled)"
+        return _rate_refused(settings, self._bridge)
 
     def drain(self) -> list[Cycle]:
         if not self._own_ring:

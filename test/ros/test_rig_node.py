@@ -242,3 +242,20 @@ def test_loop_kernel_auto_names_why_a_bus_runs_the_python_loop(ros_domain):
                                    "virtual"), stop.value
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_the_sync_period_owns_the_cycle_rate(ros_domain):
+    """A controller rate other than the bridge's SYNC: configure fails naming both, and a
+    live set of another rate is refused once the loop is bound."""
+    from rclpy.parameter import Parameter
+
+    with _rig(ros_domain, "-p", "controller:control_rate_hz:=500.0") as (
+            bridge, controller, executor, _):
+        assert spin_until(executor, lambda: "differs from the bridge's SYNC" in
+                          bridge.problem, 10.0), bridge.problem
+        assert "control_rate_hz = 500 Hz differs from the bridge's SYNC at 1000 Hz" in \
+            bridge.problem
+    with _rig(ros_domain) as (bridge, controller, executor, _):
+        _running(bridge, controller, executor)
+        result = controller.set_parameters([Parameter("control_rate_hz", value=2000.0)])[0]
+        assert not result.successful and "differs from the bridge's SYNC" in result.reason
