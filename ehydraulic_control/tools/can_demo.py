@@ -46,8 +46,17 @@ __all__ = ["bus_channel", "chain_counterpart", "in_netns", "netns_problem", "rec
            "run_can_demo", "simulated_device_file", "verdict"]
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
+INTERRUPTED_EXIT = 130  # Ctrl-C, as a shell reports it
 DEGRADED_EXIT = 3  # the run worked and is outside its bands (verdict)
 GROUP = "239.74.163.2"
+
+
+class DemoInterruptedError(Exception):
+    """A Ctrl-C stopped the run; its nodes are stopped, ``bag`` is what was recorded."""
+
+    def __init__(self, bag: Path) -> None:
+        super().__init__(str(bag))
+        self.bag = bag
 
 
 def bus_channel(interface: str) -> str:
@@ -258,150 +267,153 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
         recorded_topics += [JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC, "/clock"]
     topics = ", ".join(recorded_topics)
     cycles_needed = round((duration + 0.3) * rate)
-    with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
-        cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
-        rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
-        recorder: dict[str, str] = {}  # the recorder's last /diagnostics values
-        bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
-        bridge_reports = [0]
-        trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
-        loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
-        kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
-        fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
-        kernel_cpu: list[float] = []  # the compiled loop's thread, per 1 s report [cores]
-        dropped = [0]  # the rig loop's monitoring entries that found no room
-        gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
+    try:  # a Ctrl-C: the nodes stop (the recorder closes its bag), then one line
+        with ros_probe(domain, "can_demo") as (node, executor), node_group() as procs:
+            cycles: list[int] = [0]  # the controller's cycle count, from its 1 Hz diagnostics
+            rig_up: list[int] = []  # the virtual rig reports once its devices are on the bus
+            recorder: dict[str, str] = {}  # the recorder's last /diagnostics values
+            bridge: dict[str, str] = {"message": ""}  # the bridge's last /diagnostics
+            bridge_reports = [0]
+            trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
+            loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
+            kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
+            fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
+            kernel_cpu: list[float] = []  # the compiled loop's thread, per 1 s report [cores]
+            dropped = [0]  # the rig loop's monitoring entries that found no room
+            gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
-        def on_diagnostics(msg: DiagnosticArray) -> None:
-            for s in msg.status:
-                values = {kv.key: kv.value for kv in s.values}
-                if s.name == "virtual_rig":
-                    rig_up.append(1)
-                if s.name == "recorder":
-                    recorder.update(values)
-                if s.name == "can_bridge":
-                    bridge_reports[0] += 1
-                    if (reported := _durations(values, "round_trip")) is not None:
-                        trips.append(reported)
-                    bridge.update(values, message=s.message,
-                                  fault=s.message if s.level == DiagnosticStatus.ERROR else "")
-                if s.name == "controller":
-                    cycles[0] = int(values.get("cycles", "0"))
-                    kernel[0] = values.get("loop_kernel", kernel[0])
-                    fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
-                    if "kernel_cpu_share" in values and kernel[0] == "compiled":
-                        kernel_cpu.append(float(values["kernel_cpu_share"]))
-                    dropped[0] = int(values.get("monitoring_dropped", "0"))
-                    gc_ms[0] = float(values.get("gc_ms_max", "0"))
-                    if (reported := _durations(values, "sample_to_command")) is not None:
-                        loop_times.append(reported)
+            def on_diagnostics(msg: DiagnosticArray) -> None:
+                for s in msg.status:
+                    values = {kv.key: kv.value for kv in s.values}
+                    if s.name == "virtual_rig":
+                        rig_up.append(1)
+                    if s.name == "recorder":
+                        recorder.update(values)
+                    if s.name == "can_bridge":
+                        bridge_reports[0] += 1
+                        if (reported := _durations(values, "round_trip")) is not None:
+                            trips.append(reported)
+                        bridge.update(values, message=s.message,
+                                      fault=s.message if s.level == DiagnosticStatus.ERROR else "")
+                    if s.name == "controller":
+                        cycles[0] = int(values.get("cycles", "0"))
+                        kernel[0] = values.get("loop_kernel", kernel[0])
+                        fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
+                        if "kernel_cpu_share" in values and kernel[0] == "compiled":
+                            kernel_cpu.append(float(values["kernel_cpu_share"]))
+                        dropped[0] = int(values.get("monitoring_dropped", "0"))
+                        gc_ms[0] = float(values.get("gc_ms_max", "0"))
+                        if (reported := _durations(values, "sample_to_command")) is not None:
+                            loop_times.append(reported)
 
-        node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
-        procs["recorder"] = NodeProcess(
-            "recorder", "--ros-args", "-p", f"output:={bag}", "-p", f"topics:=[{topics}]",
-            domain=domain, log_dir=logs)
-        # periodic: the valve's SYNC watch (0x1006 = 1 ms) at 1 s, not 10 ms: a loaded
-        # machine stalls the bridge's SYNC thread for longer than a real master may
-        answer = ["-p", f"answer_fifo_priority:={fifo}"] if interface == "udp_frames" else []
-        procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
-                                           f"sync_loss_periods:={rate:.1f}", *answer,
-                                           domain=domain, log_dir=logs)
-        extra = [arg for p in params for arg in ("-p", p)]  # the user's, on the controller
-        law = ["-p", f"delay_samples:={delay_samples}", "-p", f"reference.type:={reference}",
-               "-p", f"structure:={structure}", "-p", f"velocity_estimator:={velocity}",
-               "-p", f"sampled_force_loop:={str(sampled).lower()}", *extra]  # the last wins
-        if loop == "rig":
-            spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
-            # the valve confirms each state at a SYNC (state_timeout_s): a loaded machine;
-            # autostart for the controller only (node-scoped): the bridge starts once the
-            # recorder hears every topic, so that the bag holds the run from its 1st cycle
-            procs["rig_controller"] = NodeProcess(
-                "rig_controller", "--ros-args", *bus, "-p", f"loop_fifo_priority:={fifo}", *law,
-                "-p", "controller:autostart:=true",
-                "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
-                log_dir=logs)
-            # configured (the bridge's publishers exist in thread mode), then activated
-            # once the recorder's own subscriptions are matched (not the graph's word)
-            # to every publisher of the cycles, so that the bag holds the first cycle:
-            # with the monitoring process, the controller node's status and current
-            # publishers and the monitor's (a CI run whose recorder had matched only
-            # the node's lost the first 10 commands and statuses)
-            both = 1 if _monitor_mode(params) == "thread" else 2
-            recorded = {STATUS_TOPIC: both, SERVOVALVE_TOPIC: both, JOINT_STATES_TOPIC: 1,
-                        PRESSURES_TOPIC: 1}
-            _start_bridge(node, executor, recorder, recorded, procs["rig_controller"], 60.0)
-        else:
-            procs["controller"] = NodeProcess(
-                "controller", "--ros-args", *law, "-p", "autostart:=true",
-                "-p", f"control_rate_hz:={rate!r}",
-                "-p", f"use_sim_time:={str(lockstep).lower()}", domain=domain, log_dir=logs)
-            spin_until(executor, lambda: (
-                node.count_subscribers(JOINT_STATES_TOPIC) >= 1  # the controller
-                and node.count_subscribers(STATUS_TOPIC) >= 1  # the recorder
-                and node.count_publishers(SERVOVALVE_TOPIC) >= 1), 60.0, 0.05)
-            spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
-            # the recorder's subscriptions matched the controller's publishers: the run's
-            # first status and command are not lost to DDS matching
-            from_controller = [t for t in (STATUS_TOPIC, SERVOVALVE_TOPIC)
-                               if t in recorded_topics]
-            spin_until(executor, lambda: recorder_matched(recorder, from_controller)
-                       or not procs["controller"].running(), 30.0, 0.05)
-            procs["can_bridge"] = NodeProcess(
-                "can_bridge", "--ros-args", *bus,
-                "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",
-                # a loaded machine can stall a process for seconds, and on a cold numba
-                # cache the controller compiled a path mid-run for about 20 s (CI): wait
-                # for the answer, not run on
-                "-p", "lockstep_timeout_s:=60.0",
-                # and for the valve to confirm each state
-                "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
-            # configured, its publishers exist: the first SYNC once the recorder's
-            # subscriptions are matched to them, so that the bag holds the first sample
-            from_bridge = [t for t in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, "/clock")
-                           if t in recorded_topics and (lockstep or t != "/clock")]
-            _start_bridge(node, executor, recorder, from_bridge, procs["can_bridge"], 30.0)
+            node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
+            procs["recorder"] = NodeProcess(
+                "recorder", "--ros-args", "-p", f"output:={bag}", "-p", f"topics:=[{topics}]",
+                domain=domain, log_dir=logs)
+            # periodic: the valve's SYNC watch (0x1006 = 1 ms) at 1 s, not 10 ms: a loaded
+            # machine stalls the bridge's SYNC thread for longer than a real master may
+            answer = ["-p", f"answer_fifo_priority:={fifo}"] if interface == "udp_frames" else []
+            procs["virtual_rig"] = NodeProcess("virtual_rig", "--ros-args", *bus, "-p",
+                                               f"sync_loss_periods:={rate:.1f}", *answer,
+                                               domain=domain, log_dir=logs)
+            extra = [arg for p in params for arg in ("-p", p)]  # the user's, on the controller
+            law = ["-p", f"delay_samples:={delay_samples}", "-p", f"reference.type:={reference}",
+                   "-p", f"structure:={structure}", "-p", f"velocity_estimator:={velocity}",
+                   "-p", f"sampled_force_loop:={str(sampled).lower()}", *extra]  # the last wins
+            if loop == "rig":
+                spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
+                # the valve confirms each state at a SYNC (state_timeout_s): a loaded machine;
+                # autostart for the controller only (node-scoped): the bridge starts once the
+                # recorder hears every topic, so that the bag holds the run from its 1st cycle
+                procs["rig_controller"] = NodeProcess(
+                    "rig_controller", "--ros-args", *bus, "-p", f"loop_fifo_priority:={fifo}", *law,
+                    "-p", "controller:autostart:=true",
+                    "-p", "sync_mode:=periodic", "-p", "state_timeout_s:=5.0", domain=domain,
+                    log_dir=logs)
+                # configured (the bridge's publishers exist in thread mode), then activated
+                # once the recorder's own subscriptions are matched (not the graph's word)
+                # to every publisher of the cycles, so that the bag holds the first cycle:
+                # with the monitoring process, the controller node's status and current
+                # publishers and the monitor's (a CI run whose recorder had matched only
+                # the node's lost the first 10 commands and statuses)
+                both = 1 if _monitor_mode(params) == "thread" else 2
+                recorded = {STATUS_TOPIC: both, SERVOVALVE_TOPIC: both, JOINT_STATES_TOPIC: 1,
+                            PRESSURES_TOPIC: 1}
+                _start_bridge(node, executor, recorder, recorded, procs["rig_controller"], 60.0)
+            else:
+                procs["controller"] = NodeProcess(
+                    "controller", "--ros-args", *law, "-p", "autostart:=true",
+                    "-p", f"control_rate_hz:={rate!r}",
+                    "-p", f"use_sim_time:={str(lockstep).lower()}", domain=domain, log_dir=logs)
+                spin_until(executor, lambda: (
+                    node.count_subscribers(JOINT_STATES_TOPIC) >= 1  # the controller
+                    and node.count_subscribers(STATUS_TOPIC) >= 1  # the recorder
+                    and node.count_publishers(SERVOVALVE_TOPIC) >= 1), 60.0, 0.05)
+                spin_until(executor, lambda: bool(rig_up), 60.0, 0.05)  # numba may be compiling
+                # the recorder's subscriptions matched the controller's publishers: the run's
+                # first status and command are not lost to DDS matching
+                from_controller = [t for t in (STATUS_TOPIC, SERVOVALVE_TOPIC)
+                                   if t in recorded_topics]
+                spin_until(executor, lambda: recorder_matched(recorder, from_controller)
+                           or not procs["controller"].running(), 30.0, 0.05)
+                procs["can_bridge"] = NodeProcess(
+                    "can_bridge", "--ros-args", *bus,
+                    "-p", f"sync_mode:={sync}", "-p", "lockstep_min_subscribers:=2",
+                    # a loaded machine can stall a process for seconds, and on a cold numba
+                    # cache the controller compiled a path mid-run for about 20 s (CI): wait
+                    # for the answer, not run on
+                    "-p", "lockstep_timeout_s:=60.0",
+                    # and for the valve to confirm each state
+                    "-p", "state_timeout_s:=5.0", domain=domain, log_dir=logs)
+                # configured, its publishers exist: the first SYNC once the recorder's
+                # subscriptions are matched to them, so that the bag holds the first sample
+                from_bridge = [t for t in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, "/clock")
+                               if t in recorded_topics and (lockstep or t != "/clock")]
+                _start_bridge(node, executor, recorder, from_bridge, procs["can_bridge"], 30.0)
 
-        def done() -> bool:
-            for name, p in procs.items():
-                if not p.running():
-                    raise RuntimeError(f"{name} exited:\n{p.log()}")
-            # a latched device fault stops the measurements: the run ends there
-            return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
+            def done() -> bool:
+                for name, p in procs.items():
+                    if not p.running():
+                        raise RuntimeError(f"{name} exited:\n{p.log()}")
+                # a latched device fault stops the measurements: the run ends there
+                return cycles[0] >= cycles_needed or bool(bridge.get("fault"))
 
-        t_wall = time.monotonic()
-        watched = {name: p.pid for name, p in procs.items()}
-        if "rig_controller" in procs:  # its monitoring process (loop_monitor: process)
-            for pid in child_pids(procs["rig_controller"].pid):
-                watched[f"rig_controller child {pid}"] = pid
-        cpu0 = {name: cpu_seconds(pid) for name, pid in watched.items()}
-        # diagnostics come at 1 Hz: this process stays off the 1 kHz path
-        limit = max(120.0, 3.0 * duration + 60.0)
-        if not spin_until(executor, done, limit, 0.05):
-            raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
-                               f"in {limit:.0f} s; logs in {logs}")
-        wall = time.monotonic() - t_wall
-        cpu = {name: round((cpu_seconds(pid) - cpu0[name]) / wall, 3)
-               for name, pid in watched.items()}
-        children = [name for name in cpu if name.startswith("rig_controller child")]
-        if children:  # the busy one is the monitor; the other spawn's resource tracker
-            cpu["controller_monitor"] = round(sum(cpu.pop(name) for name in children), 3)
-        # the bridge's next 1 Hz diagnostic: its counts at the end of the run
-        n_diag = bridge_reports[0]
-        spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
-        codes = {}
-        if "can_bridge" in procs:
-            # the SYNC stopped before the signal: a sample being published when the
-            # context went down would reach the bag as pressures without its position.
-            # The run's report is the bridge's last before it (then it says inactive).
-            report = dict(bridge)
-            lifecycle_transitions(node, executor, "/can_bridge", "deactivate", timeout=10.0)
-            bridge.clear()
-            bridge.update(report)
-        order = ("rig_controller",) if loop == "rig" else ("can_bridge", "controller")
-        for name in (*order, "virtual_rig", "recorder"):
-            if name == "recorder":
-                time.sleep(0.3)
-            codes[name] = procs[name].stop()
+            t_wall = time.monotonic()
+            watched = {name: p.pid for name, p in procs.items()}
+            if "rig_controller" in procs:  # its monitoring process (loop_monitor: process)
+                for pid in child_pids(procs["rig_controller"].pid):
+                    watched[f"rig_controller child {pid}"] = pid
+            cpu0 = {name: cpu_seconds(pid) for name, pid in watched.items()}
+            # diagnostics come at 1 Hz: this process stays off the 1 kHz path
+            limit = max(120.0, 3.0 * duration + 60.0)
+            if not spin_until(executor, done, limit, 0.05):
+                raise RuntimeError(f"the controller ran {cycles[0]} of {cycles_needed} cycles "
+                                   f"in {limit:.0f} s; logs in {logs}")
+            wall = time.monotonic() - t_wall
+            cpu = {name: round((cpu_seconds(pid) - cpu0[name]) / wall, 3)
+                   for name, pid in watched.items()}
+            children = [name for name in cpu if name.startswith("rig_controller child")]
+            if children:  # the busy one is the monitor; the other spawn's resource tracker
+                cpu["controller_monitor"] = round(sum(cpu.pop(name) for name in children), 3)
+            # the bridge's next 1 Hz diagnostic: its counts at the end of the run
+            n_diag = bridge_reports[0]
+            spin_until(executor, lambda: bridge_reports[0] >= n_diag + 1, 5.0, 0.05)
+            codes = {}
+            if "can_bridge" in procs:
+                # the SYNC stopped before the signal: a sample being published when the
+                # context went down would reach the bag as pressures without its position.
+                # The run's report is the bridge's last before it (then it says inactive).
+                report = dict(bridge)
+                lifecycle_transitions(node, executor, "/can_bridge", "deactivate", timeout=10.0)
+                bridge.clear()
+                bridge.update(report)
+            order = ("rig_controller",) if loop == "rig" else ("can_bridge", "controller")
+            for name in (*order, "virtual_rig", "recorder"):
+                if name == "recorder":
+                    time.sleep(0.3)
+                codes[name] = procs[name].stop()
+    except KeyboardInterrupt:
+        raise DemoInterruptedError(bag) from None
     run = load_run(bag)
     running = run.status_t[run.status["state"] == 2.0]
     t0 = float(running[0]) if len(running) else float(run.status_t[0])
@@ -532,6 +544,15 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:  # one line, exit 2, as the ehydraulic command line
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except DemoInterruptedError as stop:
+        kept = f"the bag so far is kept: {stop.bag}" if stop.bag.is_file() else \
+            "no bag was written"
+        print(f"{prog}: interrupted: every node it started is stopped; {kept}",
+              file=sys.stderr)
+        return INTERRUPTED_EXIT
+    except KeyboardInterrupt:  # before the run began (or in the namespace's wrapper)
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return INTERRUPTED_EXIT
     except (RuntimeError, ValueError, OSError) as exc:  # the run failed: say why, once
         print(f"{prog}: {exc}", file=sys.stderr)
         return 1

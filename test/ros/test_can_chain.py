@@ -241,11 +241,13 @@ def _descendants(pid: int) -> set[int]:
     return out
 
 
-def test_a_sigterm_to_demo_can_stops_every_process_it_started(netns_ok, ros_domain,
-                                                             tmp_path):
-    """``kill <pid>`` of a running demo: the run inside the namespace hears it, stops its
-    nodes (rig_controller, its monitoring process, virtual_rig, the recorder) and ends;
-    nothing is left running."""
+@pytest.mark.parametrize("how", ["SIGTERM", "Ctrl-C"])
+def test_a_stopped_demo_can_stops_every_process_it_started(netns_ok, ros_domain, tmp_path,
+                                                          how):
+    """``kill <pid>`` of a running demo, or a Ctrl-C (SIGINT to its process group): the
+    run inside the namespace hears it, stops its nodes (rig_controller, its monitoring
+    process, virtual_rig, the recorder) and ends; nothing is left running. A Ctrl-C ends
+    in one line naming the bag kept so far, exit 130."""
     import signal
     import time
 
@@ -256,7 +258,10 @@ def test_a_sigterm_to_demo_can_stops_every_process_it_started(netns_ok, ros_doma
                              "in_netns; sys.exit(in_netns(sys.argv[1:]) or 0)",
                              sys.executable, "-m", "ehydraulic_control.tools.can_demo",
                              "--duration", "60", "--out-dir", str(tmp_path)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,
+                            # as a terminal starts it (a background job ignores SIGINT)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     started: set[int] = set()
     try:
         deadline = time.monotonic() + 90.0
@@ -273,8 +278,18 @@ def test_a_sigterm_to_demo_can_stops_every_process_it_started(netns_ok, ros_doma
             raise AssertionError(f"the demo's nodes did not all start: {names}")
         time.sleep(2.0)
         started |= _descendants(demo.pid)
-        demo.send_signal(signal.SIGTERM)
-        demo.wait(60)
+        if how == "SIGTERM":
+            demo.send_signal(signal.SIGTERM)
+        else:  # the terminal's Ctrl-C reaches every process of the foreground group
+            os.killpg(demo.pid, signal.SIGINT)
+        _, err = demo.communicate(timeout=60)
+        if how == "Ctrl-C":
+            assert demo.returncode == 130, err
+            lines = err.strip().splitlines()
+            assert len(lines) == 1 and "interrupted: every node it started is stopped; " \
+                "the bag so far is kept: " in lines[0], err
+            bag = lines[0].rsplit(": ", 1)[1]
+            assert any(m.topic == "/controller/status" for m in read_messages(bag))
         deadline = time.monotonic() + 20.0
         alive = started
         while time.monotonic() < deadline:
