@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,6 +88,7 @@ def test_what_is_no_frame_is_refused_in_one_line():
 
 
 def test_a_layout_packs_its_objects_in_order():
+    assert f.layout_of(0x281, [64], [True]).sizes == (8,)  # every CANopen size: 1..8 bytes
     layout = f.layout_of(0x181, [8, 16, 32, 8], [False, True, False, True])
     assert (layout.length, layout.offsets, layout.sizes, layout.signed) == (
         8, (0, 1, 3, 7), (1, 2, 4, 1), (False, True, False, True))
@@ -109,3 +111,14 @@ def test_a_raw_count_rounds_clamps_and_takes_nan_as_low():
     assert f.raw_count(100.0, 0.0, 0.1, -100, 100) == 100
     assert f.raw_count(-100.0, 0.0, 0.1, -100, 100) == -100
     assert f.raw_count(math.nan, 0.0, 0.1, -100, 100) == -100
+
+
+def test_signedness_comes_from_the_eds_for_variables_records_and_arrays():
+    import canopen
+
+    config = Path(__file__).resolve().parent.parent / "config"
+    valve = canopen.import_od(str(config / "valve_cia408.eds"), 1)
+    io = canopen.import_od(str(config / "io_cia401.eds"), 2)
+    assert f.signed_in(valve, 0x6041, 0) is False  # the status word: a variable, UNSIGNED16
+    assert f.signed_in(valve, 0x6300, 1) is True  # the set-point: a record's INTEGER16
+    assert f.signed_in(io, 0x6401, 1) is True  # an analogue input: an array's INTEGER16
