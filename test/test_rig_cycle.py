@@ -29,7 +29,12 @@ from ehydraulic_control.controller.settings import (
     InterlockLimits,
     ReferenceSettings,
 )
-from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES, ControllerCore
+from ehydraulic_control.controller.supervisor import (
+    CAUSE_CODES,
+    STATE_CODES,
+    STATES,
+    ControllerCore,
+)
 from ehydraulic_control.core.laws import PIDGains
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel, libc
@@ -39,20 +44,23 @@ DEVICES = load_devices(default_device_file())
 DT = 1e-3
 
 
-def _cycle(rig, settings) -> RigCycle:
+def _cycle(rig, settings, reference_rows: int = 8192) -> RigCycle:
     # not warmed up: the twin calls the per-sample functions, which also run as Python
     # (the mutation run's NUMBA_DISABLE_JIT), while the loop's C calls need numba
-    return RigCycle(DEVICES, rig, settings, valve_rated=0.01, full_scale=16384)
+    return RigCycle(DEVICES, rig, settings, valve_rated=0.01, full_scale=16384,
+                    reference_rows=reference_rows)
 
 
 class Twin:
     """A ControllerCore and the kernel's functions fed the same samples and requests."""
 
-    def __init__(self, rig, settings: ControllerSettings) -> None:
+    def __init__(self, rig, settings: ControllerSettings, reference_rows: int = 8192) -> None:
         self.core = ControllerCore(rig, settings)
-        self.cycle = _cycle(rig, settings)
+        self.cycle = _cycle(rig, settings, reference_rows)
         self.out = np.zeros(4)
         self.rows: list[tuple[str, int, float, float, int, int]] = []
+        # per sample: the core's x_d, dx_d, e, i_unsat and the kernel's (its record)
+        self.values: list[tuple[np.ndarray, np.ndarray]] = []
         self.at: dict[int, int] = {}  # sample number k → its row
 
     def request(self, name: str) -> tuple[bool, bool]:
@@ -90,6 +98,9 @@ class Twin:
             i_core, x_d = result.i_v, result.values["x_d"]
             # the kernel's RUN index counts samples; the core's reference, t - t0
             i_kernel = kernel.supervise(*args, blk["reference"], t, x_p, p_b, p_t, self.out)
+            v = result.values
+            self.values.append((np.array([v["x_d"], v["dx_d"], v["e"], v["i_unsat"]]),
+                                self.out.copy()))
         counters = blk["counters"]
         self.at[k] = len(self.rows)
         self.rows.append((self.core.state, self.core.fault_code, i_core, i_kernel,
@@ -109,6 +120,10 @@ def _check(twin: Twin) -> None:
             assert i_kernel == 0.0, (n, i_kernel)
         else:
             assert abs(i_kernel - i_core) <= 1e-12 * scale, (n, i_core, i_kernel)
+    # what the kernel records (x_d, ẋ_d, e, the unsaturated current) as the core has it
+    tolerance = np.array([1e-12, 1e-9, 1e-12, 1e-9 * scale])
+    for n, (core, kern) in enumerate(twin.values):
+        assert np.all(np.abs(core - kern) <= tolerance), (n, core, kern)
 
 
 def _stream(rig, n: int, seed: int = 1):
@@ -130,8 +145,11 @@ def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, refere
                                                               amplitude=0.004),
                                   limits=InterlockLimits(tracking_error_max=0.004,
                                                          saturation_time_max=0.02))
-    twin = Twin(rig, settings)
+    # a reference table of 64 rows: the kernel's rows wrap many times in a run
+    twin = Twin(rig, settings, reference_rows=64)
     x, p_b, p_t = _stream(rig, 1600)
+    x[2] = 0.08  # beyond the limits while DISABLED: no interlock judges it
+    p_b[3] = 30e6
     x[400:405] = 0.08  # beyond position_max (an offset on the follower): hold
     p_b[700] = 30e6  # beyond pressure_max: disable
     p_t[1450] = -2e5  # below pressure_min
@@ -186,6 +204,80 @@ def test_kernel_trips_on_saturation_and_refuses_as_the_core_does(rig):
         twin.sample(k, x[k] - 0.01 if k > 30 else x[k], p_b[k], p_t[k])
     _check(twin)
     assert twin.core.fault_code == CAUSE_CODES["saturation"]
+
+
+#: how to reach each state: the samples' (x_p, p_b) offsets and the requests before them
+STATES_REACHED = {
+    "DISABLED before any sample": None,
+    "DISABLED": [],
+    "HOLD": ["enable"],
+    "RUN": ["enable", "start"],
+    "FAULT, holding": ["enable", "start", "track"],  # tracking error: tracking_action hold
+    "FAULT, disabled": ["enable", "start", "pressure"],  # pressure: pressure_action disable
+}
+
+
+@pytest.mark.parametrize("request_name", ["enable", "start", "hold", "disable", "reset"])
+@pytest.mark.parametrize("where", list(STATES_REACHED))
+def test_every_request_in_every_state_is_taken_or_refused_as_the_core_does(rig, where,
+                                                                          request_name):
+    settings = ControllerSettings(structure="pid", limits=InterlockLimits(
+        tracking_error_max=0.004, tracking_action="hold", pressure_action="disable"))
+    twin = Twin(rig, settings)
+    x, p_b, p_t = _stream(rig, 40)
+    k = 0
+    steps = STATES_REACHED[where]
+    if steps is not None:
+        twin.sample(k, x[k], p_b[k], p_t[k])
+        for step in steps:
+            k += 1
+            if step in ("track", "pressure"):
+                twin.sample(k, x[k] + (0.01 if step == "track" else 0.0),
+                            30e6 if step == "pressure" else p_b[k], p_t[k])
+            else:
+                assert twin.request(step) == (True, True), step
+                twin.sample(k, x[k], p_b[k], p_t[k])
+    state = twin.core.state
+    assert where.startswith(state), (where, state)
+    ok_core, ok_kernel = twin.request(request_name)
+    assert ok_kernel == ok_core, (where, request_name)
+    for n in range(k + 1, k + 6):  # what each side does after it
+        twin.sample(n, x[n], p_b[n], p_t[n])
+    _check(twin)
+    k_state = STATES[int(twin.cycle.blocks["counters"][b.K_STATE])]
+    assert k_state == twin.core.state, (where, request_name, k_state, twin.core.state)
+
+
+def test_enable_needs_a_fresh_sample_on_both_sides(rig):
+    settings = ControllerSettings(structure="pid", limits=InterlockLimits(stale_periods=5))
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, 8e6 * rig.A_b / rig.A_t)
+    late = 6 * DT + 1e-6  # past stale_periods since that sample
+    assert not twin.core.enable(now=late)[0]
+    s = twin.cycle.blocks["settings"]
+    s[b.S_REQUEST] = b.R_ENABLE
+    blk = twin.cycle.blocks
+    assert kernel.request(s, blk["counters"], blk["state"], False) == 0
+    assert kernel.request(s, blk["counters"], blk["state"], True) == 1
+
+
+def test_a_trip_request_latches_its_cause_and_action_as_the_core_does(rig):
+    for action in ("hold", "disable"):
+        twin = Twin(rig, ControllerSettings(structure="pid"))
+        twin.sample(0, 0.001, 8e6, 8e6 * rig.A_b / rig.A_t)
+        assert twin.request("enable") == (True, True)
+        twin.sample(1, 0.001, 8e6, 8e6 * rig.A_b / rig.A_t)
+        twin.core.trip("the bridge tripped", action, "external")
+        s, blk = twin.cycle.blocks["settings"], twin.cycle.blocks
+        s[b.S_REQUEST], s[b.S_REQUEST_ARG] = b.R_TRIP, b.ACTION_CODES[action]
+        s[b.S_REQUEST_CAUSE] = CAUSE_CODES["external"]
+        assert kernel.request(s, blk["counters"], blk["state"], True) == 1
+        k = blk["counters"]
+        assert (k[b.K_STATE], k[b.K_CAUSE], k[b.K_ACTION]) == (
+            STATE_CODES["FAULT"], CAUSE_CODES["external"], b.ACTION_CODES[action])
+        for n in range(2, 8):  # a hold action holds where it tripped, disable gives zero
+            twin.sample(n, 0.001 + 1e-4 * n, 8e6, 8e6 * rig.A_b / rig.A_t)
+        _check(twin)
 
 
 def test_the_kernel_refuses_the_laws_it_does_not_run(rig):
