@@ -156,6 +156,56 @@ def test_full_disk_counts_every_message_that_did_not_reach_the_file(tmp_path, ro
     assert bag.write_failures == 1 and bag.message_count == in_file
 
 
+class _LimitedFile(io.RawIOBase):
+    """A real file that takes ``room`` bytes, the last write cut at the limit, then fails
+    as RLIMIT_FSIZE does (EFBIG): what reached it stays on disk, readable."""
+
+    def __init__(self, path: Path, room: int) -> None:
+        self.file, self.room = open(path, "xb"), room
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b) -> int:
+        left = self.room - self.file.tell()
+        if left <= 0:
+            raise OSError(errno.EFBIG, "File too large")
+        n = self.file.write(bytes(b)[:left])
+        self.file.flush()
+        return n
+
+    def tell(self) -> int:
+        return self.file.tell()
+
+    def close(self) -> None:
+        self.file.close()
+        super().close()
+
+
+@pytest.mark.parametrize("room", range(700, 6000, 149))
+def test_a_cut_file_counts_in_it_exactly_what_can_be_read_back(tmp_path, monkeypatch, room):
+    """Wherever the limit cuts (a chunk, its message index, the next chunk), the messages
+    counted in the file are the ones read back from it, and the rest are lost."""
+    path = tmp_path / "cut.mcap"
+    monkeypatch.setattr(BagWriter, "_open",
+                        lambda self: io.BufferedWriter(_LimitedFile(self.path, room)))
+    bag = BagWriter(path, compression="none", chunk_size=600)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    bag.add_topic("/ehydraulic/pressures", JS, message_definition(JS, SHARE))
+    sent = 0
+    with pytest.raises(BagError, match="File too large"):
+        for k in range(1000):
+            sent += 1
+            bag.write("/controller/status" if k % 3 else "/ehydraulic/pressures",
+                      _status(k), k)
+    bag.close()
+    read = {}
+    for m in read_messages(path, report=RecoveryReport()):
+        read[m.topic] = read.get(m.topic, 0) + 1
+    assert {t: c.messages for t, c in bag.topics.items() if c.messages} == read
+    assert sum(c.messages + c.lost for c in bag.topics.values()) == sent
+
+
 def test_messages_count_once_they_reach_the_os(tmp_path):
     stream, disk = _file(10**9)
     bag = _bag(tmp_path / "b.mcap", 5, compression="none", chunk_size=10**6,

@@ -192,6 +192,7 @@ class BagWriter:
             raise BagError(f"compression = {compression!r} must be one of "
                            f"{', '.join(COMPRESSIONS)}")
         self.path = Path(path)
+        self._readable = stream is None  # our own file: what a failure left can be read
         if stream is not None:  # an already open file, pipe or test double
             self._file = stream
         else:
@@ -201,6 +202,7 @@ class BagWriter:
         self.topics: dict[str, TopicCounts] = {}
         self._schemas: dict[str, int] = {}
         self._pending: list[tuple[TopicCounts, int]] = []  # not yet handed to the OS
+        self._committed_at = 0  # the file's length when the last pending ones reached it
         self._sequence = 0
         self.closed = False
         self.error = ""
@@ -220,13 +222,40 @@ class BagWriter:
             raise BagError(f"cannot write {self.path}: {exc.strerror or exc}") from None
 
     def _fail(self, exc: OSError, verb: str = "write") -> BagError:
-        """The file is given up: what had not reached the OS is lost."""
+        """The file is given up: what had not reached the OS is lost.
+
+        A failed write can come after a whole chunk reached the file (a full disk that
+        cuts the message index behind it): those messages are in the file and counted
+        there, read back from the last commit on; the rest are lost."""
         self.write_failures += 1
         self.error = f"cannot {verb} {self.path}: {exc.strerror or exc}"
-        for counts, _ in self._pending:
-            counts.lost += 1
+        reached = self._reached_since_commit()
+        for counts, size in self._pending:  # in the order written: a chunk holds a prefix
+            if reached.get(counts.channel_id, 0) > 0:
+                reached[counts.channel_id] -= 1
+                counts.messages += 1
+                counts.bytes += size
+            else:
+                counts.lost += 1
         self._pending.clear()
         return BagError(self.error)
+
+    def _reached_since_commit(self) -> dict[int, int]:
+        """Messages per channel in the whole chunks written after the last commit."""
+        if not self._readable or not self._pending:
+            return {}
+        seen: dict[int, int] = {}
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self._committed_at)
+                reader = StreamReader(f, skip_magic=self._committed_at > 0,
+                                      emit_chunks=False, validate_crcs=True)
+                for record in reader.records:
+                    if isinstance(record, Message):
+                        seen[record.channel_id] = seen.get(record.channel_id, 0) + 1
+        except Exception:  # a cut record ends what reached the file (the reader's errors)
+            pass
+        return seen
 
     def _commit(self) -> None:
         """The pending messages reached the OS."""
@@ -234,6 +263,10 @@ class BagWriter:
             counts.messages += 1
             counts.bytes += size
         self._pending.clear()
+        try:
+            self._committed_at = self._file.tell()
+        except (OSError, ValueError):  # a pipe: nothing to read back
+            self._readable = False
 
     def _guard(self, action) -> None:
         try:
