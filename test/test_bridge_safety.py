@@ -723,3 +723,35 @@ def test_hold_sends_zero_and_hold_once_and_a_command_returns_to_active(br):
     assert b.command(RATED / 4) and br.last() == (4096, D | H | M)
     stopped = Bridge(active=False)
     assert not stopped.b.hold() and stopped.sent == []  # not ACTIVE: nothing sent
+
+
+class _Cycle:
+    """The compiled rig cycle as the bridge sees it: what it was told, its counters."""
+
+    def __init__(self) -> None:
+        self.armed: list[tuple[bool, str]] = []
+        self.counters = {"exit": 0, "bus_down": 0, "send_errors": 0}
+
+    def arm(self, armed: bool, trip: str = "") -> None:
+        self.armed.append((armed, trip))
+
+
+def test_the_compiled_cycle_is_armed_by_a_start_and_tripped_with_the_bridge():
+    bridge = Bridge(active=False)
+    cycle = bridge.b.cycle = _Cycle()
+    bridge.b._end("start done", ok=True)  # the valve confirmed ACTIVE
+    assert cycle.armed[-1] == (True, "")
+    bridge.b._trip("EMCY from the valve")
+    assert cycle.armed[-1] == (False, "EMCY from the valve")  # disarmed, tripped with it
+
+
+def test_a_compiled_cycle_that_ended_trips_the_bridge_naming_it():
+    bridge = Bridge()
+    cycle = bridge.b.cycle = _Cycle()
+    bridge.b.check()
+    assert bridge.b.fault == ""  # running: nothing to say
+    cycle.counters |= {"exit": 1, "bus_down": 1}
+    bridge.b.check()
+    assert bridge.b.fault == ("the rig cycle stopped: its socket failed (1 bus down, 0 send "
+                              "errors)")
+    assert bridge.last() == (0, D | H)  # zero and HOLD, as the kernel's own last frames

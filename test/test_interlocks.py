@@ -442,6 +442,9 @@ def test_current_never_leaves_the_rated_range_in_either_direction():
     ("saturation_time_max", -1.0, "saturation_time_max"),
     ("stale_periods", 0, "stale_periods"),
     ("stale_periods", 2.0, "stale_periods"),
+    ("delay_periods", 0, "delay_periods"),
+    ("delay_periods", -1, "delay_periods"),
+    ("delay_periods", 2.0, "delay_periods"),
     ("saturation_time_max", 0.0, "saturation_time_max"),
 ])
 def test_interlock_limits_refuse_bad_values(field, value, message):
@@ -451,7 +454,13 @@ def test_interlock_limits_refuse_bad_values(field, value, message):
 
 def test_interlock_limits_accept_their_edges():
     InterlockLimits(stale_periods=1, tracking_error_max=1e-9, saturation_time_max=1e-9,
-                    position_min=-1e-9, position_max=0.0)
+                    position_min=-1e-9, position_max=0.0, delay_periods=1)
+    InterlockLimits(delay_periods=2)
+
+
+def test_the_delay_watch_judges_the_last_50_reports_by_default():
+    # docs/nodes.md: "the delay ... (last 4; limit 50)"
+    assert InterlockLimits().delay_periods == 50
 
 
 def test_live_gain_change_keeps_the_state_and_a_structure_change_builds_a_new_law():

@@ -172,3 +172,22 @@ def test_libc_is_loaded_with_errno_kept_and_a_fallback_name(monkeypatch, restore
     Timing(TimingSettings(lock_memory=True)).prepare_process()
     # no name found: the glibc soname; use_errno, or a refusal would say errno 0
     assert calls == [("libc.so.6", {"use_errno": True})]
+
+
+def test_a_threads_cpu_time_is_read_from_proc_as_the_kernel_counts_it():
+    """``thread_cpu_seconds`` of this thread: its user + system time, as the thread's own
+    CPU clock has it (to /proc's tick); a thread that is not there has none."""
+    import threading
+    import time
+
+    from ehydraulic_control.controller.timing import thread_cpu_seconds
+
+    me = threading.get_native_id()
+    t_end = time.thread_time() + 0.2
+    while time.thread_time() < t_end:  # busy, in both user and system time
+        os.getppid()
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    clock = time.thread_time()
+    assert abs(thread_cpu_seconds(me) - clock) <= 2 * tick + 0.01, (thread_cpu_seconds(me),
+                                                                     clock)
+    assert thread_cpu_seconds(2**22 + 12345) == 0.0  # no such thread
