@@ -88,7 +88,8 @@ def test_what_is_no_frame_is_refused_in_one_line():
 
 
 def test_a_layout_packs_its_objects_in_order():
-    assert f.layout_of(0x281, [64], [True]).sizes == (8,)  # every CANopen size: 1..8 bytes
+    # every CANopen size, 1..8 bytes
+    assert f.layout_of(0x281, [64], [True]) == f.PdoLayout(0x281, 8, (0,), (8,), (True,))
     layout = f.layout_of(0x181, [8, 16, 32, 8], [False, True, False, True])
     assert (layout.length, layout.offsets, layout.sizes, layout.signed) == (
         8, (0, 1, 3, 7), (1, 2, 4, 1), (False, True, False, True))

@@ -48,6 +48,9 @@ def test_lockstep_equals_offline_runner(ros, launch, structure, integrator):
            "-p", "lockstep_min_subscribers:=2", "-p", f"integrator:={integrator}")
     done = spin_until(executor, lambda: any(ns >= DURATION * 1e9 for ns in currents), 90.0)
     assert done, f"lockstep did not reach {DURATION} s; controller log:\n{ctl.log()}"
+    # the positions come on their own reader, which a loaded machine serves later (a
+    # fresh-clone run beside a mutation run had 37 of 400 when the currents were done)
+    spin_until(executor, lambda: any(ns >= DURATION * 1e9 for ns in positions), 30.0)
 
     rig = default_rig()
     law = make_position_law(structure, rig, 1e-3, cascade=cascade_gains(250.0, rig.m_p))
