@@ -256,8 +256,11 @@ def read_results(target: dict, tree: Path, out: Outcome) -> Outcome:
             spec = item.mutations[0]
             row, column = spec.start_pos
             text = lines[row - 1].strip()
-            entry = next((e for e in equivalents if matches(e, row, column,
-                                                            spec.operator_name, text)), None)
+            # two mutants of one operator at one place (a number to 1.0 and to -1.0) have
+            # an entry each: an entry not yet used first
+            found = [e for e in equivalents if matches(e, row, column, spec.operator_name,
+                                                        text)]
+            entry = next((e for e in found if id(e) not in used), found[0] if found else None)
             if entry is not None:
                 used.add(id(entry))
             out.survivors.append(Survivor(row, spec.operator_name, text, result.diff or "",
