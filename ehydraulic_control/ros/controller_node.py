@@ -226,6 +226,10 @@ class ControllerNode(Node):
                   bus: tuple[str, str]) -> tuple[RigLoopPort, str]:
         """The loop ``loop_kernel`` asks for, and why it is not the compiled one."""
         p = self.get_parameter
+        action = p("loop_front_action").value
+        if action not in ACTION_CODES:  # checked whichever loop runs: the file stays valid
+            raise SystemExit(f"controller: loop_front_action = {action!r} must be one of "
+                             f"{tuple(ACTION_CODES)}")
         try:
             kind, why = loop_choice(p("loop_kernel").value, settings, *bus)
         except ValueError as exc:

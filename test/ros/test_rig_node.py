@@ -242,6 +242,16 @@ def test_loop_kernel_auto_names_why_a_bus_runs_the_python_loop(ros_domain):
                                    "virtual"), stop.value
     finally:
         rclpy.shutdown(context=context)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain, args=[
+        "--ros-args", "-p", "interface:=virtual", "-p", "loop_front_action:=stop"])
+    try:  # checked whichever loop would run
+        with pytest.raises(SystemExit) as stop:
+            make_nodes(context=context)
+        assert str(stop.value) == ("controller: loop_front_action = 'stop' must be one of "
+                                   "('hold', 'disable')"), stop.value
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_the_sync_period_owns_the_cycle_rate(ros_domain):
