@@ -1,13 +1,15 @@
 """The shipped laws against the loop's delay, offline: the covered range, one sample more,
 jitter, and the designs tried for a law that covers d and d + 1; JSON.
 
-For each shipped configuration (config/controller.yaml, the lockstep demo's, the CAN
+For each shipped configuration (config/controller.yaml, and with structure io_linearizing
+as it is after commissioning; the lockstep demo's; the CAN
 demo's PID): the gain check and max |e| on the tanh step and the 2 Hz sine at command
 delays 0..3; the sine with deterministic jitter at its own delay (1 in 100 late, 30
 late in a row, a 30 ms stall, 6 % late by 1..5 as measured on the realtime path);
 how soon a lasting extra sample shows as error. Then a grid of model-based settings
 (poles, k_o, delay_samples, the sampled force loop, the friction guard, the valve-aware
-horizon) judged by the gain check at delay_samples and delay_samples + 1.
+horizon) judged by the gain check at delay_samples and by the covered range's bound
+(every pole decaying, damping ``HOLD_DAMPING``) at delay_samples + 1.
 
     .venv/bin/python benchmarks/delay_margin.py
 """
@@ -22,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ehydraulic_control.controller.checks import covered_delays, loop_poles
+from ehydraulic_control.controller.checks import HOLD_DAMPING, covered_delays, loop_poles
 from ehydraulic_control.controller.parameters import settings_from_values
 from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
 from ehydraulic_control.core.laws import CascadeGains
@@ -37,6 +39,8 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
 def shipped() -> dict[str, ControllerSettings]:
     values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
     return {"controller.yaml": settings_from_values(values, RIG.m_p),
+            "controller.yaml, structure io_linearizing": settings_from_values(
+                values | {"structure": "io_linearizing"}, RIG.m_p),
             "make demo (lockstep)": settings_from_values({"delay_samples": 0}, RIG.m_p),
             "make demo-can (PID)": settings_from_values({"structure": "pid",
                                                          "delay_samples": 1}, RIG.m_p)}
@@ -91,7 +95,9 @@ def grid() -> dict[str, object]:
                                delay_samples=ds, sampled_force_loop=sampled,
                                friction_slope_max=guard, horizon=horizon,
                                rate_penalty=0.1 if horizon else 0.0)
-        ok = [loop_poles(RIG, s, d).ok for d in (ds, ds + 1)]
+        # the gain check at its own delay, the covered range's bound one sample on
+        ok = [loop_poles(RIG, s, ds).ok,
+              loop_poles(RIG, s, ds + 1, min_damping=HOLD_DAMPING).ok]
         both += all(ok)
         rows.append({"a": a, "k_o_share": ko, "delay_samples": ds, "sampled": sampled,
                      "friction_slope_max": None if np.isinf(guard) else guard,

@@ -3,14 +3,15 @@
 Each run starts the nodes as a user does (``plant_sim`` with its defaults,
 ``controller --ros-args --params-file config/controller.yaml``, ``recorder``), calls
 ``~/enable`` and ``~/start`` and follows /controller/status for ``--seconds`` of
-RUN: the trips with their causes, max |e| and RMS e, the delay the controller
-measured and the late commands plant_sim counted. Beside it, the offline loop of
-the same law with the same delay (one sample: each command from the next period
-boundary, as plant_sim applies it; the offline runner is what a lockstep run equals
-sample for sample, test_lockstep.py, where the delay is 0); the ratio is the
-realtime run's max |e| (tanh step) or RMS e (sine) over it.
+RUN (kept as bytes and decoded after the run, so that the probe adds little load):
+the trips with their causes, max |e| and RMS e, the delay the controller measured
+and the late commands plant_sim counted. Beside it, the offline loop of the same law
+with the same delay (one sample: each command from the next period boundary, as
+plant_sim applies it; the offline runner is what a lockstep run equals sample for
+sample, test_lockstep.py, where the delay is 0); the ratio is the realtime run's
+max |e| (tanh step) or RMS e (sine) over it.
 
-    .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10]
+    .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10] [--replays]
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_prob
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
 REFERENCES = ("tanh_step", "sine")
-STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
 
 
 def shipped_settings(reference: str):
@@ -59,25 +59,27 @@ def offline(reference: str, seconds: float) -> dict[str, float]:
             "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3)}
 
 
-def one_run(reference: str, seconds: float, domain: int, logs: Path) -> dict[str, object]:
+def one_run(reference: str, seconds: float, domain: int, logs: Path,
+            replays: bool = False) -> dict[str, object]:
+    """One run; the probe reads /diagnostics (1 Hz) and the services' answers only, and
+    the status comes from the bag afterwards: a user's quick start has no 1 kHz reader
+    beside the recorder, and one in rclpy costs a third of a core on a machine the
+    three nodes already nearly fill."""
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
+    from ehydraulic_control.data.topics import APPLIED_TOPIC
+    from ehydraulic_control.ros.recorder_node import DEFAULT_TOPICS
+
+    bag = logs / f"run-{domain}-{time.time_ns()}.mcap"
     with ros_probe(domain, "quick_start_probe") as (node, executor), node_group() as procs:
-        status: list[dict[str, float]] = []
         diag: dict[str, dict[str, str]] = {}
-        node.create_subscription(JointState, "/controller/status", lambda m: status.append(
-            dict(zip(m.name, m.position, strict=False))), 5000)
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
             {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
-        from ehydraulic_control.data.topics import APPLIED_TOPIC
-        from ehydraulic_control.ros.recorder_node import DEFAULT_TOPICS
-
-        # the delay reports too, named: each run's delays can be replayed offline
-        topics = json.dumps([*DEFAULT_TOPICS, APPLIED_TOPIC])
-        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p",
-                                        f"output:={logs / f'run-{domain}-{time.time_ns()}.mcap'}",
+        # --replays: the delay reports too, named, so that each run's delays can be
+        # replayed offline; a fifth 1 kHz stream the README's quick start does not record
+        topics = json.dumps([*DEFAULT_TOPICS, *([APPLIED_TOPIC] if replays else [])])
+        procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         "-p", f"topics:={topics}", domain=domain, log_dir=logs)
         procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
@@ -87,44 +89,51 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path) -> dict[str
                    for name in ("enable", "start")}
 
         def state() -> str:
-            return STATES[int(status[-1]["state"])] if status else ""
+            return diag.get("controller", {}).get("state", "")
 
         ok = spin_until(executor, lambda: all(c.service_is_ready() for c in clients.values())
-                        and len(status) > 200 and "delay_reports" in diag.get(
-                            "controller", {}) and diag["controller"]["delay_reports"] != "0",
+                        and diag.get("controller", {}).get("delay_reports", "0") != "0",
                         60.0)
         if not ok:
             return {"error": "the nodes did not come up", "log": procs["controller"].log()}
-        messages = {}
-        for name, goal in (("enable", "HOLD"), ("start", "RUN")):
-            for _ in range(3):  # an answer a loaded DDS drops: the status says
+        messages: dict[str, str] = {}
+        for name in ("enable", "start"):
+            for _ in range(3):  # an answer a loaded DDS drops
                 future = clients[name].call_async(Trigger.Request())
-                spin_until(executor, future.done, 5.0)
-                if future.done():
+                if spin_until(executor, future.done, 5.0):
                     messages[name] = future.result().message
-                if spin_until(executor, lambda g=goal: state() in (g, "FAULT"), 2.0):
                     break
-        if state() != "RUN":
-            return {"error": f"not running: {state()}", "messages": messages,
-                    "controller": diag.get("controller", {})}
-        first = len(status)
-        spin_until(executor, lambda: state() == "FAULT", seconds, 0.01)
-        run = [s for s in status[first:]]
-        e = np.array([s["e"] for s in run if not math.isnan(s.get("e", math.nan))])
-        trip = next((s for s in run if int(s["state"]) == 3), None)
-        from ehydraulic_control.controller.supervisor import FAULT_CAUSES
+            if not (future.done() and future.result().success):
+                spin_until(executor, lambda: False, 1.5)  # the next diagnostics
+                return {"error": f"{name} refused", "messages": messages,
+                        "controller": diag.get("controller", {})}
+        spin_until(executor, lambda: state() == "FAULT", seconds, 0.05)
+        controller, plant = dict(diag.get("controller", {})), dict(diag.get("plant_sim", {}))
+    # the nodes are stopped (the recorder closed the bag): the run from its status
+    from ehydraulic_control.controller.supervisor import FAULT_CAUSES
+    from ehydraulic_control.data.bag import read_messages
 
-        controller, plant = diag.get("controller", {}), diag.get("plant_sim", {})
-        return {
-            "tripped": trip is not None,
-            "cause": FAULT_CAUSES[int(trip["cause"])] if trip is not None else "none",
-            "cycles": len(run), "max_e_mm": float(np.max(np.abs(e)) * 1e3),
-            "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3),
-            "delay_p50": controller.get("delay_p50"), "delay_p99": controller.get("delay_p99"),
-            "delay_max": controller.get("delay_max"),
-            "late_commands": int(plant.get("late_commands", -1)),
-            "plant_steps": int(plant.get("steps", -1)),
-        }
+    status = [dict(zip(m.message.name, m.message.position, strict=False))
+              for m in read_messages(bag, ["/controller/status"])]
+    start = next((k for k, s in enumerate(status) if int(s["state"]) == 2), None)
+    if start is None:
+        return {"error": "no RUN in the bag", "messages": messages, "controller": controller}
+    run = status[start:start + round(seconds * shipped_settings(reference)[1].control_rate)]
+    trip = next((k for k, s in enumerate(run) if int(s["state"]) == 3), None)
+    if trip is not None:
+        run = run[:trip + 1]
+    e = np.array([s["e"] for s in run if not math.isnan(s.get("e", math.nan))])
+    return {
+        "tripped": trip is not None,
+        "cause": FAULT_CAUSES[int(run[-1]["cause"])] if trip is not None else "none",
+        "cycles": len(run), "max_e_mm": float(np.max(np.abs(e)) * 1e3),
+        "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3),
+        "delay_p50": controller.get("delay_p50"), "delay_p99": controller.get("delay_p99"),
+        "delay_max": controller.get("delay_max"),
+        "late_commands": int(plant.get("late_commands", -1)),
+        "polled_commands": int(plant.get("polled_commands", -1)),
+        "plant_steps": int(plant.get("steps", -1)),
+    }
 
 
 def main() -> None:
@@ -134,6 +143,8 @@ def main() -> None:
     parser.add_argument("--references", nargs="*", default=list(REFERENCES),
                         choices=REFERENCES)
     parser.add_argument("--domain", type=int, default=170 + os.getpid() % 30)
+    parser.add_argument("--replays", action="store_true",
+                        help="record /ehydraulic/servovalve_applied too (offline replays)")
     args = parser.parse_args()
     logs = Path(tempfile.mkdtemp(prefix="ehydraulic-quickstart-"))
     out: dict[str, object] = {"machine": platform.platform(), "cpus": os.cpu_count(),
@@ -145,7 +156,7 @@ def main() -> None:
         runs = []
         for i in range(args.runs):
             t0 = time.monotonic()
-            r = one_run(reference, args.seconds, args.domain, logs)
+            r = one_run(reference, args.seconds, args.domain, logs, args.replays)
             r["wall_s"] = round(time.monotonic() - t0, 1)
             if key in r:
                 r["ratio"] = r[key] / base[key]

@@ -1,9 +1,13 @@
 # Controller node parameters (ros2 run ehydraulic_control controller --ros-args
-# --params-file config/controller.yaml). SI units. Gains: all poles at -250 rad/s
-# for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
+# --params-file config/controller.yaml). SI units.
+# The quick start and the rig start on the PID: it holds at 0..5 samples of delay, which
+# a loop on topics passes through, while the paper's laws hold only at the delay they
+# predict (docs/tuning.md#the-loops-delay-measured-and-jitter). Commission, then switch:
+# ros2 param set /controller structure io_linearizing. Its gains below: all poles at
+# -250 rad/s for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
 controller:
   ros__parameters:
-    structure: io_linearizing      # io_linearizing | cascade | pid
+    structure: pid                 # io_linearizing | cascade | pid
     gains_source: cascade          # cascade: k_o, k_p, k_v -> k1..k3 by (35)
     k_o: 250.0
     k_p: 695000.0

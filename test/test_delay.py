@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 import yaml
 
-from ehydraulic_control.controller.checks import covered_delays, gain_check
+from ehydraulic_control.controller.checks import (
+    HOLD_DAMPING,
+    covered_delays,
+    gain_check,
+    loop_poles,
+)
 from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
 from ehydraulic_control.controller.parameters import settings_from_values
 from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
@@ -115,11 +120,16 @@ def test_the_monitor_reports_percentiles_and_trips_only_on_a_lasting_delay():
 
 # ------------------------------------------------------------- what the settings cover
 
-def test_the_covered_range_is_where_the_gain_check_passes():
+def test_the_covered_range_is_where_every_mode_decays():
     near_io = ControllerSettings(delay_samples=1)
     assert covered_delays(RIG, near_io) == (0, 1)
     assert covered_delays(RIG, replace(near_io, delay_samples=0)) == (0, 0)
-    assert covered_delays(RIG, replace(near_io, structure="pid")) == (0, 1)
+    # the PID's oil column at 2 samples has damping 0.031 (the gain check's 0.05 refuses
+    # it as a design, the range takes it); at 6 a pole decays at 0.17 rad/s
+    assert covered_delays(RIG, replace(near_io, structure="pid")) == (0, 5)
+    # and near-IO set for 0 at one sample: at rest ζ 0.007 (moving it diverges)
+    at_one = loop_poles(RIG, replace(near_io, delay_samples=0), 1, min_damping=HOLD_DAMPING)
+    assert "has damping 0.007" in at_one.problem and "(at rest)" in at_one.problem
     # the gain check at a measured delay the settings do not predict names both
     problem = gain_check(RIG, replace(near_io, delay_samples=0), delay=1)
     assert "with 1 sample(s) of delay (measured; the law predicts 0)" in problem, problem
@@ -144,7 +154,7 @@ def test_each_shipped_configuration_holds_at_the_delays_it_covers(name, referenc
     s = shipped(name)
     low, high = covered_delays(RIG, s)
     assert low <= s.delay_samples <= high
-    for delay in (0, 1, 2):
+    for delay in range(0, high + 2):
         e_command, p_command, _ = run(s, reference, delay)
         if low <= delay <= high:
             e_sensor, _, _ = run(s, reference, 0, sensor_delay=delay)

@@ -9,7 +9,7 @@ import numpy as np
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
-from ehydraulic_control.core.loop_poles import largest_stable_pole, loop_check
+from ehydraulic_control.core.loop_poles import MIN_DAMPING, largest_stable_pole, loop_check
 from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import cascade_gains
@@ -17,7 +17,13 @@ from ehydraulic_control.core.tuning import cascade_gains
 __all__ = ["covered_delays", "gain_check", "largest_stable_a", "loop_poles", "warm_up"]
 
 #: how far past the settings' delay the covered range is looked for [samples]
-COVER_SEARCH = 3
+COVER_SEARCH = 6
+#: the damping a pole pair needs for a delay to count as covered. Lower than the gain
+#: check's 0.05, which is a design's margin at its own delay: a delay the loop only
+#: passes through needs every mode to decay (0.02 at the 270 Hz oil column: within
+#: 30 ms), with a margin for a plant damped less than the model. Near-IO set for 0
+#: samples has 0.003-0.007 at rest at 1-3, and its moving loop diverges there.
+HOLD_DAMPING = 0.02
 
 
 def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
@@ -34,12 +40,13 @@ def _valve(settings: ControllerSettings) -> tuple[float, float]:
     return settings.valve_bandwidth_hz, settings.valve_damping
 
 
-def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None):
+def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None,
+               min_damping: float = MIN_DAMPING):
     """:func:`loop_poles.loop_check` of the settings' law; ``delay``: the loop's transport
     delay when it differs from the one the law predicts (``delay_samples``)."""
     return loop_check(lambda r: make_law(r, settings), rig, settings.control_rate,
                       settings.delay_samples if delay is None else delay,
-                      valve=_valve(settings))
+                      valve=_valve(settings), min_damping=min_damping)
 
 
 def gain_check(rig: RigParameters, settings: ControllerSettings,
@@ -86,15 +93,16 @@ def gain_check(rig: RigParameters, settings: ControllerSettings,
 
 def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[int, int]:
     """The loop delays [samples] the settings cover: the range around ``delay_samples``
-    over which every delay passes the gain check (:func:`loop_poles`), both ends
-    included; (d, d) when only their own passes, and so for the force structure."""
+    over which every delay keeps the loop's poles decaying with damping
+    ``HOLD_DAMPING`` (:func:`loop_poles`), both ends included; (d, d) when only their
+    own does, and so for the force structure."""
     d = settings.delay_samples
     if settings.structure == "force":
         return d, d
 
     def passes(delay: int) -> bool:
         try:
-            return loop_poles(rig, settings, delay).ok
+            return loop_poles(rig, settings, delay, min_damping=HOLD_DAMPING).ok
         except (ValueError, FloatingPointError, np.linalg.LinAlgError):
             return False
 

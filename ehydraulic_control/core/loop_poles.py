@@ -87,7 +87,8 @@ def judge(z: np.ndarray, rate: float, min_decay: float = MIN_DECAY,
 
 def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigParameters,
                       rate: float, delay: int = 0, x_op: float = 0.0, v_op: float = 0.0,
-                      valve: tuple[float, float] = (0.0, 0.7)) -> LoopPoles:
+                      valve: tuple[float, float] = (0.0, 0.7),
+                      min_damping: float = MIN_DAMPING) -> LoopPoles:
     """Poles of ``law_factory()`` closing the loop on the nominal ``rig`` (module docstring).
 
     The operating point is rest at ``x_op`` (``v_op`` = 0) or a steady move at
@@ -98,6 +99,7 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     left out: ``law_factory(rig)`` gets the rig with a 10⁶ times larger
     rated current, so that nothing clamps near the operating point.
     ``valve``: the nominal servovalve (bandwidth [Hz], damping); 0 Hz = ideal.
+    ``min_damping``: the damping ratio an oscillatory pole needs to pass.
     """
     if not (math.isfinite(rate) and rate > 0.0):
         raise ValueError(f"rate = {rate!r} Hz must be positive")
@@ -197,7 +199,7 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
     k_int = int(np.argmax(align))
     internal = complex(z[k_int]) if align[k_int] > 0.9 else 0j
     others = np.delete(z, k_int) if internal else z
-    s, problem = judge(others, rate)
+    s, problem = judge(others, rate, min_damping=min_damping)
     if internal and abs(internal) > 1.0 + 1e-6:
         problem = problem or f"unstable pressure-level mode at |z| = {abs(internal):.6f}"
     if problem:
@@ -208,12 +210,15 @@ def closed_loop_poles(law_factory: Callable[[RigParameters], object], rig: RigPa
 
 def loop_check(law_factory: Callable[[RigParameters], object], rig: RigParameters,
                rate: float, delay: int = 0, v_op: float = MOVING_VELOCITY,
-               valve: tuple[float, float] = (0.0, 0.7)) -> LoopPoles:
+               valve: tuple[float, float] = (0.0, 0.7),
+               min_damping: float = MIN_DAMPING) -> LoopPoles:
     """:func:`closed_loop_poles` at rest and moving at ``v_op``; the failing one, else rest."""
-    rest = closed_loop_poles(law_factory, rig, rate, delay, valve=valve)
+    rest = closed_loop_poles(law_factory, rig, rate, delay, valve=valve,
+                             min_damping=min_damping)
     if not rest.ok:
         return rest
-    moving = closed_loop_poles(law_factory, rig, rate, delay, v_op=v_op, valve=valve)
+    moving = closed_loop_poles(law_factory, rig, rate, delay, v_op=v_op, valve=valve,
+                               min_damping=min_damping)
     return moving if not moving.ok else rest
 
 

@@ -67,10 +67,12 @@ from ehydraulic_control.ros.io import (
     diagnostic_status,
     durations_ms,
     joint_state,
+    loop_qos,
     parse_position,
     parse_pressures,
     run_node,
     stamp_to_ns,
+    take_waiting,
 )
 from ehydraulic_control.ros.monitor_process import (
     DEFAULT_MONITOR_MODE,
@@ -127,14 +129,19 @@ class ControllerNode(Node):
         self._bridge_node = None
         self.monitor: MonitorProcess | None = None
         self._loop_seen = 0  # the loop's cycles at the last publishing timer
+        self._sample_subs: tuple = ()
         if loop_mode:
             self.create_timer(0.01, self._publish_cycles)
             self._current_bytes = JointStateBytes(("servovalve",), "effort")
             self._status_bytes: dict[tuple[str, ...], JointStateBytes] = {}
         else:
-            self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states,
-                                     10)
-            self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures, 10)
+            # the newest sample only, best effort (loop_qos); the stale timer also takes
+            # what waits in the readers (take_waiting: the executor may have no event)
+            self._sample_subs = (
+                self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures,
+                                         loop_qos()),
+                self.create_subscription(JointState, JOINT_STATES_TOPIC,
+                                         self._on_joint_states, loop_qos()))
             self.create_subscription(JointState, APPLIED_TOPIC, self._on_applied,
                                      CYCLE_HISTORY)
         self.create_subscription(JointState, SETPOINT_TOPIC, self._on_setpoint, 10)
@@ -145,7 +152,8 @@ class ControllerNode(Node):
         self._pressures_ns = -1
         self._pending: tuple[int, JointState] | None = None
         self._epoch_ns: int | None = None  # whole second of the first measurement stamp
-        self.counters = {"cycles": 0, "bad_messages": 0, "repeated": 0, "bad_reports": 0}
+        self.counters = {"cycles": 0, "bad_messages": 0, "repeated": 0, "bad_reports": 0,
+                         "polled_samples": 0}
         self._answered: tuple[int, float] | None = None  # the last sample's stamp, current
         self.last_problem = ""
         self._announced = self.core.state  # the state the last status said
@@ -461,6 +469,10 @@ class ControllerNode(Node):
             self.get_logger().error(f"{SETPOINT_TOPIC}: {exc}", throttle_duration_sec=5.0)
 
     def _on_stale_timer(self) -> None:
+        for sub in self._sample_subs:  # pressures first: a position waits for its pressures
+            for msg in take_waiting(sub):
+                self.counters["polled_samples"] += 1
+                sub.callback(msg)
         now = self.get_clock().now().nanoseconds * 1e-9
         self._core(lambda: self.core.check_stale(now))
         self._announce()

@@ -26,6 +26,37 @@ from ehydraulic_control.data.topics import (
 #: every message; the writer never blocks, it overwrites only what is a second old.
 CYCLE_HISTORY = 1000
 
+
+def loop_qos():
+    """The QoS of a loop's own reader (the controller's samples, plant_sim's commands):
+    best effort, the newest only. A reliable reader delivers in order, so one sample
+    lost in transport holds every later one until the writer repairs it, and a loop
+    that answers in turn is late by its queue: either way the command is old. A lost
+    sample costs one period's hold instead (lockstep sends again what got no answer).
+    """
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def take_waiting(subscription) -> list:
+    """The messages waiting in ``subscription``'s reader, taken as the executor takes
+    them (``Subscription.handle.take_message``), oldest first.
+
+    Under load the EventsExecutor can leave a message in the reader with no event to
+    take it (rmw_fastrtps: in the realtime quick start plant_sim took no command for
+    50-90 ms while the controller sent one every period and the recorder got each).
+    A loop that looks itself at its own deadlines bounds that wait.
+    """
+    taken = []
+    while True:
+        with subscription.handle:
+            got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if got is None:
+            return taken
+        taken.append(got[0])
+
 __all__ = [
     "CYCLE_HISTORY",
     "JOINT_STATES_TOPIC",
@@ -39,12 +70,14 @@ __all__ = [
     "diagnostic_status",
     "durations_ms",
     "joint_state",
+    "loop_qos",
     "make_executor",
     "parse_current",
     "parse_position",
     "parse_pressures",
     "run_node",
     "stamp_to_ns",
+    "take_waiting",
     "time_from_ns",
 ]
 

@@ -44,9 +44,11 @@ from ehydraulic_control.ros.io import (
     diagnostic_array,
     diagnostic_status,
     joint_state,
+    loop_qos,
     parse_current,
     run_node,
     stamp_to_ns,
+    take_waiting,
     time_from_ns,
 )
 from ehydraulic_control.ros.params import declare, install_int_to_double
@@ -130,7 +132,8 @@ class PlantSimNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command, 10)
+        self._command_sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command,
+                                                  loop_qos())
         self.create_service(Trigger, "~/reset", self._on_reset)
 
         self.command = 0.0
@@ -138,7 +141,8 @@ class PlantSimNode(Node):
         self.last_command_wall = time.monotonic()
         self.watchdog_tripped = False
         self.counters = {"steps": 0, "lockstep_misses": 0, "refused_commands": 0,
-                         "malformed_commands": 0, "stale_commands": 0, "late_commands": 0}
+                         "malformed_commands": 0, "stale_commands": 0, "late_commands": 0,
+                         "polled_commands": 0}
         self.last_problem = ""
         self._pending_ns: int | None = None
         self._pending_since = 0.0
@@ -350,6 +354,7 @@ class PlantSimNode(Node):
         """The boundaries passed since the last call: the state at the last of them goes
         out at once (it was computed at the boundary before), then the plant steps
         on to the next boundary with the command latched now."""
+        self._poll_commands()
         now = time.monotonic()
         due = int((now - self._anchor_wall) * self.rate) + self._anchor_step - self._skipped
         if due <= self._published_step:
@@ -363,6 +368,14 @@ class PlantSimNode(Node):
         self._publish_measurement()
         self._published_step = due
         self._step_realtime(now)
+
+    def _poll_commands(self) -> None:
+        """Realtime: take the commands waiting in the reader before a boundary latches
+        (:func:`take_waiting`: the executor may have no event for them); counted in
+        ``polled_commands``."""
+        for msg in take_waiting(self._command_sub):
+            self.counters["polled_commands"] += 1
+            self._on_command(msg)
 
     def _step_realtime(self, now: float) -> None:
         """Latch the command at this boundary, say so, and step to the next one."""

@@ -422,3 +422,53 @@ def test_the_measured_delay_is_reported_and_start_refuses_an_uncovered_one(contr
     assert spin_until(rig.executor, lambda: "controller" in rig.diag and "transport delay: "
                       "51 of the last 100" in rig.diag["controller"].message, 10.0)
     assert proc.proc.poll() is None
+
+
+def test_the_stale_timer_takes_the_samples_no_event_announced(ros_domain):
+    """A sample that sits in the controller's readers with no event for the executor is
+    answered at the next stale timer (every 10 ms, inside the 20 ms stale limit): here
+    the controller is never spun, so only the timer's own take can answer it."""
+    import time
+
+    import rclpy
+
+    from ehydraulic_control.data.topics import (
+        JOINT_STATES_TOPIC,
+        PRESSURES_TOPIC,
+        SERVOVALVE_TOPIC,
+    )
+    from ehydraulic_control.ros.controller_node import ControllerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    controller = sensor = None
+    try:
+        rclpy.init(domain_id=ros_domain)  # the node takes the default context
+        controller = ControllerNode()
+        sensor = rclpy.create_node("sensor", context=context)
+        joints = sensor.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        pressures = sensor.create_publisher(JointState, PRESSURES_TOPIC, 10)
+        answers = []
+        sensor.create_subscription(JointState, SERVOVALVE_TOPIC, answers.append, 10)
+        p_b, p_t, _ = static_equilibrium(default_rig())
+        ns = 1_000_000_000
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and controller.counters["cycles"] == 0:
+            stamp = time_from_ns(ns)
+            pressures.publish(joint_state(stamp, ("p_b", "p_t"), effort=(p_b, p_t)))
+            joints.publish(joint_state(stamp, ("piston",), position=(0.0,),
+                                       velocity=(0.0,)))
+            time.sleep(0.005)
+            controller._on_stale_timer()
+        assert controller.counters["cycles"] >= 1
+        assert controller.counters["polled_samples"] >= 2
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(sensor)
+        assert spin_until(executor, lambda: answers, 5.0)
+        assert answers[0].header.stamp == time_from_ns(ns)
+    finally:
+        for made in (controller, sensor):
+            if made is not None:
+                made.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)

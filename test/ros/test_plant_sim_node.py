@@ -190,3 +190,37 @@ def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, m
             {s.name: _values(s) for s in m.status}), 10)
         assert spin_until(executor, counted, 10.0)
         assert int(seen["plant_sim"]["late_commands"]) >= late
+
+
+def test_realtime_takes_the_commands_no_event_announced(ros_domain):
+    """A command that sits in plant_sim's reader with no event for the executor (as
+    rmw_fastrtps leaves some under load) is taken at the next boundary all the same:
+    here plant_sim is never spun, so only the boundary's own take can latch it."""
+    import rclpy
+
+    from ehydraulic_control.data.topics import SERVOVALVE_TOPIC
+    from ehydraulic_control.ros.io import time_from_ns
+    from ehydraulic_sim.ros.sim_node import PlantSimNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    sim = commander = None
+    try:
+        rclpy.init(domain_id=ros_domain)  # the node takes the default context
+        sim = PlantSimNode()
+        commander = rclpy.create_node("commander", context=context)
+        pub = commander.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
+        ns = 1_000_000_000
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and sim.command_stamp_ns != ns:
+            pub.publish(joint_state(time_from_ns(ns), ("servovalve",), effort=(1e-3,)))
+            time.sleep(0.005)
+            sim._on_realtime_timer()
+        assert sim.command_stamp_ns == ns and sim.command == 1e-3
+        assert sim.counters["polled_commands"] >= 1
+    finally:
+        for made in (sim, commander):
+            if made is not None:
+                made.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)
