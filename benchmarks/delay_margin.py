@@ -41,7 +41,8 @@ def shipped() -> dict[str, ControllerSettings]:
     return {"controller.yaml": settings_from_values(values, RIG.m_p),
             "controller.yaml, structure io_linearizing": settings_from_values(
                 values | {"structure": "io_linearizing"}, RIG.m_p),
-            "make demo (lockstep)": settings_from_values({"delay_samples": 0}, RIG.m_p),
+            "make demo (lockstep)": settings_from_values(
+                {"structure": "io_linearizing", "delay_samples": 0}, RIG.m_p),
             "make demo-can (PID)": settings_from_values({"structure": "pid",
                                                          "delay_samples": 1}, RIG.m_p)}
 

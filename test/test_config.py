@@ -33,10 +33,10 @@ def test_the_parameters_round_trip_to_the_settings():
     specs = parameter_specs(M_P)
     values = {s.name: s.default for s in specs}
     # the node's defaults are the settings' but where NODE_DEFAULTS says (the delay a
-    # node's path has, one sample)
+    # node's path has, one sample, and the law that rides out its jitter)
     assert settings_from_parameters(values.__getitem__, M_P) == replace(
         ControllerSettings(), **NODE_DEFAULTS)
-    assert NODE_DEFAULTS == {"delay_samples": 1}
+    assert NODE_DEFAULTS == {"delay_samples": 1, "structure": "pid"}
     assert len(specs) == len(INFO)
     for s in specs:
         assert s.description.strip(), s.name

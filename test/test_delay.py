@@ -34,8 +34,9 @@ def shipped(name: str) -> ControllerSettings:
     if name == "controller.yaml":  # the quick start, rig.launch.py, sim.launch.py realtime
         values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
         return settings_from_values(values, RIG.m_p)
-    if name == "make demo":  # lockstep: tools/ros_demo.py sets delay_samples 0
-        return settings_from_values({"delay_samples": 0}, RIG.m_p)
+    if name == "make demo":  # lockstep: tools/ros_demo.py sets near-IO, delay_samples 0
+        return settings_from_values({"structure": "io_linearizing", "delay_samples": 0},
+                                    RIG.m_p)
     if name == "make demo-can":  # tools/can_demo.py: the PID, one sample
         return settings_from_values({"structure": "pid", "delay_samples": 1}, RIG.m_p)
     raise KeyError(name)

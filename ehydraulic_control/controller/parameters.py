@@ -40,8 +40,10 @@ __all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "ParamSpec", "parameter_spec
 GAIN_SOURCES = ("cascade", "io")
 #: where a node's default differs from the settings': the settings describe the offline
 #: loop, which applies each current at its sample; a node's loop always has at least the
-#: sample a synchronous RPDO waits for (a realtime plant_sim, a CAN rig)
-NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1}
+#: sample a synchronous RPDO waits for (a realtime plant_sim, a CAN rig), and a loop on
+#: topics is late now and then by a few more, which the PID covers (0..5 samples) and the
+#: paper's laws do not (docs/tuning.md): a node starts on the PID until commissioned
+NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "structure": "pid"}
 #: the node's parameters that are no settings (ros.controller_node declares them)
 NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
                        "status_idle_hz", "use_sim_time"})

@@ -98,9 +98,11 @@ class Rig:
 @pytest.fixture
 def controller(ros, launch):
     node, executor = ros
-    # the probe answers each sample at once, as lockstep does: no delay to predict
+    # the probe answers each sample at once, as lockstep does: no delay to predict; the
+    # paper's law, whose current at rest is not zero (the node's default PID's is)
     proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
-                  "-p", "reference.type:=hold", "-p", "delay_samples:=0")
+                  "-p", "reference.type:=hold", "-p", "delay_samples:=0",
+                  "-p", "structure:=io_linearizing")
     rig = Rig(node, executor)
     rig.connect(proc)
     return proc, rig
