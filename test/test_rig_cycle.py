@@ -206,6 +206,71 @@ def test_kernel_trips_on_saturation_and_refuses_as_the_core_does(rig):
     assert twin.core.fault_code == CAUSE_CODES["saturation"]
 
 
+def test_every_limit_is_inclusive_on_both_sides_as_the_core_has_it(rig):
+    """A sample exactly at a limit passes and one just beyond it, on either side, trips,
+    in the kernel as in the core: position, both pressures, the tracking error, and the
+    saturation time (its limit chosen so that t − t_sat equals it bit for bit)."""
+    lo, hi, p_lo, p_hi = -0.0625, 0.0625, 1.0e6, 20.0e6  # exact in binary
+    k_sat0, k_sat1 = 60, 75  # the saturation begins at k_sat0, reaches its limit at k_sat1
+    sat_max = k_sat1 * DT - k_sat0 * DT
+    settings = ControllerSettings(
+        structure="pid", reference=ReferenceSettings(type="hold"),
+        limits=InterlockLimits(position_min=lo, position_max=hi, pressure_min=p_lo,
+                               pressure_max=p_hi, tracking_error_max=0.004,
+                               saturation_time_max=sat_max))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    beyond = {"position below": (math.nextafter(lo, -1.0), 8e6, p_t0),
+              "position above": (math.nextafter(hi, 1.0), 8e6, p_t0),
+              "p_b below": (0.0, math.nextafter(p_lo, 0.0), p_t0),
+              "p_b above": (0.0, math.nextafter(p_hi, 1e9), p_t0),
+              "p_t below": (0.0, 8e6, math.nextafter(p_lo, 0.0)),
+              "p_t above": (0.0, 8e6, math.nextafter(p_hi, 1e9))}
+    for name, (x, pb, pt) in beyond.items():
+        twin = Twin(rig, settings)
+        twin.sample(0, 0.0, 8e6, p_t0)
+        assert twin.request("enable") == (True, True)
+        k = 1
+        for at in ((lo, 8e6, p_t0), (hi, 8e6, p_t0), (0.0, p_lo, p_t0), (0.0, p_hi, p_t0),
+                   (0.0, 8e6, p_lo), (0.0, 8e6, p_hi)):  # each limit exactly: no trip
+            twin.sample(k, *at)
+            k += 1
+        assert twin.core.state == "HOLD", (name, twin.core.fault_message)
+        twin.sample(k, x, pb, pt)
+        assert twin.core.state == "FAULT", name
+        _check(twin)
+    # the tracking error and the saturation time, in RUN on the hold reference at 0
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    assert twin.request("enable") == (True, True)
+    twin.sample(1, 0.0, 8e6, p_t0)
+    assert twin.request("start") == (True, True)
+    k = 2
+    for x in (0.004, -0.004, 0.0):  # the tracking limit exactly: no trip
+        twin.sample(k, x, 8e6, p_t0)
+        # the periods since the start's sample: the row the front fills the table from
+        assert twin.cycle.blocks["counters"][b.K_RUN_INDEX] == k - 1
+        k += 1
+    assert twin.core.state == "RUN"
+    while k < k_sat0:
+        twin.sample(k, 0.0, 8e6, p_t0)
+        k += 1
+    while k <= k_sat1:  # saturated from k_sat0 on, t − t_sat reaches the limit: no trip
+        twin.sample(k, 0.0039, 8e6, p_t0)  # within the tracking limit, but saturating
+        assert twin.core.state == "RUN", (k, twin.core.fault_message)
+        k += 1
+    twin.sample(k, 0.0039, 8e6, p_t0)
+    assert twin.core.fault_code == CAUSE_CODES["saturation"]
+    _check(twin)
+    fresh = Twin(rig, settings)
+    fresh.sample(0, 0.0, 8e6, p_t0)
+    fresh.request("enable")
+    fresh.sample(1, 0.0, 8e6, p_t0)
+    fresh.request("start")
+    fresh.sample(2, math.nextafter(0.004, 1.0), 8e6, p_t0)  # just beyond: trips
+    assert fresh.core.fault_code == CAUSE_CODES["tracking_error"]
+    _check(fresh)
+
+
 #: how to reach each state: the samples' (x_p, p_b) offsets and the requests before them
 STATES_REACHED = {
     "DISABLED before any sample": None,
