@@ -44,10 +44,10 @@ def take_waiting(subscription) -> list:
     """The messages waiting in ``subscription``'s reader, taken as the executor takes
     them (``Subscription.handle.take_message``), oldest first.
 
-    Under load the EventsExecutor can leave a message in the reader with no event to
-    take it (rmw_fastrtps: in the realtime quick start plant_sim took no command for
-    50-90 ms while the controller sent one every period and the recorder got each).
-    A loop that looks itself at its own deadlines bounds that wait.
+    Under load a message can sit in the reader with no event for the executor
+    (rmw_fastrtps with the EventsExecutor: in the realtime quick start plant_sim held
+    one command for tens of periods while the controller sent one every period and
+    the recorder got each). A loop that looks at its own deadlines bounds that wait.
     """
     taken = []
     while True:
