@@ -40,9 +40,10 @@ def loop_qos():
                       reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def take_waiting(subscription) -> list:
+def take_waiting(subscription, with_info: bool = False) -> list:
     """The messages waiting in ``subscription``'s reader, taken as the executor takes
-    them (``Subscription.handle.take_message``), oldest first.
+    them (``Subscription.handle.take_message``), oldest first; ``with_info``: each as
+    (message, its rmw message info: received_timestamp, publication_sequence_number…).
 
     Under load a message can sit in the reader with no event for the executor
     (rmw_fastrtps with the EventsExecutor: in the realtime quick start plant_sim held
@@ -55,7 +56,7 @@ def take_waiting(subscription) -> list:
             got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
         if got is None:
             return taken
-        taken.append(got[0])
+        taken.append(got if with_info else got[0])
 
 __all__ = [
     "CYCLE_HISTORY",

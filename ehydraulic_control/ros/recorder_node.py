@@ -8,6 +8,12 @@ The bag is flushed every ``flush_period_s`` (≤ 1 s), so after SIGKILL all but
 the last period can be recovered (``ehydraulic recover``); SIGINT and SIGTERM
 close a complete file. Counts, detected drops and write errors go to
 /diagnostics.
+
+The recorded subscriptions never enter the executor's wait set (:class:`Drained`): a
+timer takes what waits in their readers every ``DRAIN_PERIOD_S``, with each message's
+info, and writes the batch in the order it was received. On rclpy's
+SingleThreadedExecutor, which raw subscriptions with message info need in Jazzy, one
+wait per message cost the recorder 0.7-0.9 of a core for four 1 kHz streams.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from fnmatch import fnmatchcase
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.callback_groups import CallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -42,6 +48,7 @@ from ehydraulic_control.ros.io import (
     diagnostic_array,
     diagnostic_status,
     run_node,
+    take_waiting,
 )
 from ehydraulic_control.ros.params import declare
 
@@ -61,6 +68,25 @@ KNOWN_TYPES = {
     "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
     "/rosout": "rcl_interfaces/msg/Log",
 }
+
+
+#: how often the recorded readers are emptied [s]: well inside the readers' history
+#: (``qos_depth``, 1000 by default: a second at 1 kHz)
+DRAIN_PERIOD_S = 0.005
+
+
+class Drained(CallbackGroup):
+    """A callback group no executor runs: its subscriptions stay out of every wait set,
+    and their messages wait in the readers until the recorder's timer takes them."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
 
 
 def share_directories() -> list[Path]:
@@ -117,11 +143,13 @@ class RecorderNode(Node):
         self._gaps = SequenceGaps()
         self.unsupported: dict[str, str] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._drained = Drained()
         for topic, type_name in KNOWN_TYPES.items():
             if self._wanted(topic):
                 self._subscribe(topic, type_name)
         self._discover()
         self.create_timer(discovery, self._discover)
+        self.drain_timer = self.create_timer(DRAIN_PERIOD_S, self._drain)
         self.create_timer(self.flush_period, self._flush)
         self.create_timer(1.0, self._publish_diagnostics)
 
@@ -161,11 +189,9 @@ class RecorderNode(Node):
         # yet, and what it sends until then is not recorded (a run started on the graph's
         # word loses its first samples)
         self.matched[topic] = 0
-        events = SubscriptionEventCallbacks(
-            matched=lambda status, t=topic: self.matched.__setitem__(t, status.current_count))
         self._recorded[topic] = self.create_subscription(
             msg_type, topic, lambda data, info, t=topic: self._on_message(t, data, info),
-            qos, raw=True, event_callbacks=events)
+            qos, raw=True, callback_group=self._drained)
 
     def _discover(self) -> None:
         # publisher counts for the drop detection, refreshed here, not per message
@@ -181,6 +207,18 @@ class RecorderNode(Node):
             self._subscribe(topic, types[0])
 
     # ------------------------------------------------------------ recording
+
+    def _drain(self) -> None:
+        """Take what waits in every recorded reader; write it in the order received."""
+        batch = []
+        for topic, sub in self._recorded.items():
+            self.matched[topic] = sub.get_publisher_count()
+            for data, info in take_waiting(sub, with_info=True):
+                batch.append((info.get("received_timestamp") or time.time_ns(), topic,
+                              data, info))
+        batch.sort(key=lambda m: m[0])
+        for _, topic, data, info in batch:
+            self._on_message(topic, data, info)
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         received = info.get("received_timestamp") or time.time_ns()
@@ -210,6 +248,7 @@ class RecorderNode(Node):
         if self.bag.closed:
             return
         try:
+            self._drain()  # what the readers hold still goes into the file
             self.bag.close()
             self.get_logger().info(f"closed {self.bag.path}: {self.bag.message_count} messages")
         except BagError as exc:

@@ -168,3 +168,56 @@ def test_a_full_disk_is_reported_with_every_lost_message(ros, launch, tmp_path):
     assert rec.stop() == 0
     seen = [m.message.effort[0] for m in read_messages(path, [CURRENT], RecoveryReport())]
     assert len(seen) == in_file  # what it counted as in the file is what is there
+
+
+def test_the_recorded_readers_wait_for_the_drain_not_for_the_executor(ros_domain, tmp_path):
+    """The recorder's executor never takes a recorded message (its subscriptions are in
+    no wait set); the drain takes every one, with its info, in the order received, and
+    a close drains what is still waiting."""
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ehydraulic_control.ros.recorder_node import RecorderNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    recorder = sender = None
+    try:
+        rclpy.init(domain_id=ros_domain, args=[
+            "--ros-args", "-p", f"output:={tmp_path / 'drained.mcap'}"])
+        recorder = RecorderNode()  # the default context
+        recorder.drain_timer.cancel()  # the test drains by hand
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
+        sender = rclpy.create_node("sender", context=context)
+        pub = sender.create_publisher(JointState, CURRENT, 100)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (
+                recorder._recorded[CURRENT].get_publisher_count()
+                and pub.get_subscription_count()):  # matched on both sides
+            executor.spin_once(timeout_sec=0.01)
+        for k in range(50):
+            pub.publish(_current(k))
+        time.sleep(0.5)
+        for _ in range(50):  # the executor runs its timers but takes no recorded message
+            executor.spin_once(timeout_sec=0.0)
+        assert CURRENT not in recorder.bag.topics and recorder.bag.pending == 0
+        recorder._drain()
+        recorder._flush()
+        assert recorder.bag.topics[CURRENT].messages == 50
+        assert recorder.matched[CURRENT] == 1
+        for k in range(50, 60):  # these wait until the close drains them
+            pub.publish(_current(k))
+        time.sleep(0.5)
+        recorder.close()
+        stamps = [m.message.header.stamp.nanosec for m in read_messages(
+            tmp_path / "drained.mcap", [CURRENT])]
+        assert stamps == [_current(k).header.stamp.nanosec for k in range(60)]
+    finally:
+        for made in (recorder, sender):
+            if made is not None:
+                made.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)
