@@ -271,6 +271,112 @@ def test_every_limit_is_inclusive_on_both_sides_as_the_core_has_it(rig):
     _check(fresh)
 
 
+@pytest.mark.parametrize("cause", ["tracking_error", "saturation"])
+def test_a_trip_inside_a_driven_sample_with_the_disable_action_zeroes_that_sample(rig, cause):
+    """Tracking and saturation are judged after the law ran: with their action disable,
+    the sample that trips already sends zero, in the kernel as in the core."""
+    settings = ControllerSettings(
+        structure="pid", reference=ReferenceSettings(type="hold"),
+        limits=InterlockLimits(tracking_error_max=0.004, tracking_action="disable",
+                               saturation_time_max=0.005, saturation_action="disable"))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    assert twin.request("enable") == (True, True)
+    twin.sample(1, 0.0, 8e6, p_t0)
+    assert twin.request("start") == (True, True)
+    x = 0.005 if cause == "tracking_error" else 0.0039  # beyond, or saturating within
+    k = 2
+    while twin.core.state == "RUN" and k < 40:
+        twin.sample(k, x, 8e6, p_t0)
+        k += 1
+    assert twin.core.fault_code == CAUSE_CODES[cause]
+    assert twin.rows[-1][2] == 0.0  # the tripping sample's own current
+    _check(twin)
+
+
+def test_a_request_of_no_known_code_is_refused_in_every_state(rig):
+    """Codes 0 (none) and past the last are refused and change nothing."""
+    settings = ControllerSettings(structure="pid", limits=InterlockLimits(
+        tracking_error_max=0.004, tracking_action="hold"))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    blk = twin.cycle.blocks
+    k = 1
+    for step in (None, "enable", "start", "track"):
+        if step == "track":
+            twin.sample(k, 0.01, 8e6, p_t0)
+            k += 1
+        elif step is not None:
+            assert twin.request(step) == (True, True)
+            twin.sample(k, 0.0, 8e6, p_t0)
+            k += 1
+        before = (blk["counters"].copy(), blk["state"].copy())
+        for code in (b.R_NONE, len(b.REQUESTS), len(b.REQUESTS) + 5):
+            blk["settings"][b.S_REQUEST] = code
+            assert kernel.request(blk["settings"], blk["counters"], blk["state"], True) == 0
+            np.testing.assert_array_equal(blk["counters"], before[0])
+            np.testing.assert_array_equal(blk["state"], before[1])
+
+
+def test_start_needs_a_reference_row_and_a_front_that_keeps_up(rig):
+    """Start needs one row of the reference written (exactly one is enough); in RUN a
+    sample whose row the front has not written yet, or has written over already, holds
+    with cause external; the last row written and the oldest still there run."""
+    settings = ControllerSettings(structure="pid", reference=ReferenceSettings(
+        type="sine", amplitude=0.001))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    rows = 64
+    for case in ("no row", "one row", "front stops", "front a table ahead"):
+        twin = Twin(rig, settings, reference_rows=rows)
+        twin.sample(0, 0.0, 8e6, p_t0)
+        assert twin.request("enable") == (True, True)
+        twin.sample(1, 0.0, 8e6, p_t0)
+        blk = twin.cycle.blocks
+        k = blk["counters"]
+        assert twin.cycle.prepare_run() == ""
+        if case in ("no row", "one row"):
+            k[b.K_REF_WRITTEN] = 0 if case == "no row" else 1
+            blk["settings"][b.S_REQUEST] = b.R_START
+            taken = kernel.request(blk["settings"], k, blk["state"], True)
+            assert taken == (case == "one row"), case
+            continue
+        blk["settings"][b.S_REQUEST] = b.R_START
+        assert kernel.request(blk["settings"], k, blk["state"], True) == 1
+        out = np.zeros(4)
+        n = 2
+        if case == "front stops":  # rows 0..9 written: samples m = 0..9 run, m = 10 holds
+            k[b.K_REF_WRITTEN] = 10
+            for m in range(11):
+                kernel.supervise(blk["settings"], k, blk["state"], blk["reference"],
+                                 (n + m) * DT, 0.0, 8e6, p_t0, out)
+                expect = "RUN" if m < 10 else "FAULT"
+                assert STATES[int(k[b.K_STATE])] == expect, (case, m)
+        else:  # the front wrote rows up to 200: m = 200 - rows still there, one less not
+            k[b.K_REF_WRITTEN] = 200
+            kernel.supervise(blk["settings"], k, blk["state"], blk["reference"],
+                             (n + 200 - rows) * DT, 0.0, 8e6, p_t0, out)
+            assert STATES[int(k[b.K_STATE])] == "RUN"
+            kernel.supervise(blk["settings"], k, blk["state"], blk["reference"],
+                             (n + 199 - rows) * DT, 0.0, 8e6, p_t0, out)
+            assert STATES[int(k[b.K_STATE])] == "FAULT"
+        assert int(k[b.K_CAUSE]) == CAUSE_CODES["external"], case
+
+
+@pytest.mark.skipif(__import__("numba").config.DISABLE_JIT,
+                    reason="the kernels run as Python (the mutation run)")
+def test_the_per_sample_functions_compile_without_the_gil_and_cached():
+    """The loop's thread must never take the interpreter: each per-sample function is a
+    nopython dispatcher with nogil and an on-disk cache (the mutation run executes them
+    as Python, where a decorator's options cannot show; this test holds them)."""
+    for fn in (kernel._trip, kernel._enter_hold, kernel.request, kernel.supervise,
+               kernel.bad_input):
+        assert fn.targetoptions.get("nogil") is True, fn
+        assert fn.targetoptions.get("nopython") is True, fn
+        assert type(fn._cache).__name__ == "FunctionCache", fn  # NullCache without cache
+
+
 #: how to reach each state: the samples' (x_p, p_b) offsets and the requests before them
 STATES_REACHED = {
     "DISABLED before any sample": None,
