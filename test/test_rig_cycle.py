@@ -320,6 +320,23 @@ def test_a_request_of_no_known_code_is_refused_in_every_state(rig):
             np.testing.assert_array_equal(blk["state"], before[1])
 
 
+def test_bad_input_trips_only_in_hold_and_run(rig):
+    """A channel out of range while DISABLED changes nothing; in HOLD it trips with the
+    input action; in FAULT the first cause stays (kernel and core alike)."""
+    settings = ControllerSettings(structure="pid")
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    twin.sample(1, 0.0, 8e6, p_t0, bad=True)
+    assert twin.core.state == "DISABLED" and twin.rows[-1][4] == STATE_CODES["DISABLED"]
+    assert twin.request("enable") == (True, True)
+    twin.sample(2, 0.0, 8e6, p_t0)
+    twin.sample(3, 0.0, 8e6, p_t0, bad=True)
+    assert twin.core.fault_code == CAUSE_CODES["bad_input"]
+    twin.sample(4, 0.0, 8e6, p_t0, bad=True)
+    _check(twin)
+
+
 def test_start_needs_a_reference_row_and_a_front_that_keeps_up(rig):
     """Start needs one row of the reference written (exactly one is enough); in RUN a
     sample whose row the front has not written yet, or has written over already, holds
