@@ -191,3 +191,38 @@ def test_a_threads_cpu_time_is_read_from_proc_as_the_kernel_counts_it():
     assert abs(thread_cpu_seconds(me) - clock) <= 2 * tick + 0.01, (thread_cpu_seconds(me),
                                                                      clock)
     assert thread_cpu_seconds(2**22 + 12345) == 0.0  # no such thread
+
+
+def test_a_threads_cpu_time_adds_user_and_system_and_survives_a_paren_in_its_name():
+    """In a thread named with a ``)`` (the name field of /proc's stat may hold one), busy
+    in user and in system time: at each of several readings /proc's user + system ticks
+    equal the thread's own CPU clock to two ticks (each counter truncates on its own),
+    which a bitwise or of the two counters misses as soon as they share a bit."""
+    import ctypes
+    import threading
+    import time
+
+    from ehydraulic_control.controller.timing import thread_cpu_seconds
+
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    seen: list[tuple[float, float, float]] = []
+
+    def busy() -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        assert libc.prctl(15, b"cpu) (test", 0, 0, 0) == 0  # PR_SET_NAME
+        me = threading.get_native_id()
+        for _ in range(6):
+            t_end = time.thread_time() + 0.1
+            while time.thread_time() < t_end:
+                os.stat("/")  # a system call: system time
+                sum(range(50))  # and user time
+            before = time.thread_time()
+            value = thread_cpu_seconds(me)
+            seen.append((before, value, time.thread_time()))
+
+    worker = threading.Thread(target=busy)
+    worker.start()
+    worker.join()
+    assert len(seen) == 6
+    for before, value, after in seen:
+        assert before - 2 * tick - 1e-9 <= value <= after + 1e-9, (before, value, after)
