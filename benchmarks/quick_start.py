@@ -91,9 +91,12 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
         def state() -> str:
             return diag.get("controller", {}).get("state", "")
 
+        def recorded(topic: str) -> bool:  # the recorder's reader matched: from its start
+            return diag.get("recorder", {}).get(f"matched {topic}", "0") not in ("", "0")
+
         ok = spin_until(executor, lambda: all(c.service_is_ready() for c in clients.values())
-                        and diag.get("controller", {}).get("delay_reports", "0") != "0",
-                        60.0)
+                        and diag.get("controller", {}).get("delay_reports", "0") != "0"
+                        and recorded("/controller/status"), 60.0)
         if not ok:
             return {"error": "the nodes did not come up", "log": procs["controller"].log()}
         messages: dict[str, str] = {}
