@@ -275,8 +275,11 @@ def test_every_limit_is_inclusive_on_both_sides_as_the_core_has_it(rig):
 def test_a_trip_inside_a_driven_sample_with_the_disable_action_zeroes_that_sample(rig, cause):
     """Tracking and saturation are judged after the law ran: with their action disable,
     the sample that trips already sends zero, in the kernel as in the core."""
+    # the tracking case moves (the trip's x_d is not where it was enabled)
+    reference = ReferenceSettings(type="hold") if cause == "saturation" else \
+        ReferenceSettings(type="sine", amplitude=0.002)
     settings = ControllerSettings(
-        structure="pid", reference=ReferenceSettings(type="hold"),
+        structure="pid", reference=reference,
         limits=InterlockLimits(tracking_error_max=0.004, tracking_action="disable",
                                saturation_time_max=0.005, saturation_action="disable"))
     p_t0 = 8e6 * rig.A_b / rig.A_t
@@ -312,12 +315,20 @@ def test_a_request_of_no_known_code_is_refused_in_every_state(rig):
             assert twin.request(step) == (True, True)
             twin.sample(k, 0.0, 8e6, p_t0)
             k += 1
+        if twin.core.state == "HOLD":
+            assert twin.cycle.prepare_run() == ""  # rows written: a start would be taken
+        blk["counters"][b.K_REF_WRITTEN] = max(blk["counters"][b.K_REF_WRITTEN], 10)
         before = (blk["counters"].copy(), blk["state"].copy())
         for code in (b.R_NONE, len(b.REQUESTS), len(b.REQUESTS) + 5):
             blk["settings"][b.S_REQUEST] = code
             assert kernel.request(blk["settings"], blk["counters"], blk["state"], True) == 0
             np.testing.assert_array_equal(blk["counters"], before[0])
             np.testing.assert_array_equal(blk["state"], before[1])
+        # a start straight to the kernel, rows written: taken in HOLD only
+        trial = {name: part.copy() for name, part in blk.items()}
+        trial["settings"][b.S_REQUEST] = b.R_START
+        taken = kernel.request(trial["settings"], trial["counters"], trial["state"], True)
+        assert taken == (twin.core.state == "HOLD"), (step, twin.core.state)
 
 
 def test_bad_input_trips_only_in_hold_and_run(rig):
@@ -363,13 +374,15 @@ def test_start_needs_a_reference_row_and_a_front_that_keeps_up(rig):
         assert kernel.request(blk["settings"], k, blk["state"], True) == 1
         out = np.zeros(4)
         n = 2
-        if case == "front stops":  # rows 0..9 written: samples m = 0..9 run, m = 10 holds
+        if case == "front stops":  # rows 0..9 written: m = 0..8 run, m = 11 holds
             k[b.K_REF_WRITTEN] = 10
-            for m in range(11):
+            for m in (*range(9), 11):  # (9 and 10 never came: the time jumps past 10)
                 kernel.supervise(blk["settings"], k, blk["state"], blk["reference"],
                                  (n + m) * DT, 0.0, 8e6, p_t0, out)
                 expect = "RUN" if m < 10 else "FAULT"
                 assert STATES[int(k[b.K_STATE])] == expect, (case, m)
+            # it holds where it was enabled, at rest: x_d, and ẋ_d zero
+            assert out[0] == blk["state"][b.Z_HOLD_X] and out[1] == 0.0
         else:  # the front wrote rows up to 200: m = 200 - rows still there, one less not
             k[b.K_REF_WRITTEN] = 200
             kernel.supervise(blk["settings"], k, blk["state"], blk["reference"],
@@ -466,6 +479,11 @@ def test_a_trip_request_latches_its_cause_and_action_as_the_core_does(rig):
         for n in range(2, 8):  # a hold action holds where it tripped, disable gives zero
             twin.sample(n, 0.001 + 1e-4 * n, 8e6, 8e6 * rig.A_b / rig.A_t)
         _check(twin)
+        k[b.K_HELD] = 3  # a reset clears the cause, the action and the held count
+        s[b.S_REQUEST] = b.R_RESET
+        assert kernel.request(s, blk["counters"], blk["state"], True) == 1
+        assert (k[b.K_STATE], k[b.K_CAUSE], k[b.K_ACTION], k[b.K_HELD]) == (
+            STATE_CODES["DISABLED"], 0, 0, 0)
 
 
 def test_the_kernel_refuses_the_laws_it_does_not_run(rig):
