@@ -298,6 +298,49 @@ def test_a_trip_inside_a_driven_sample_with_the_disable_action_zeroes_that_sampl
     _check(twin)
 
 
+def test_a_current_exactly_at_the_rating_counts_as_saturated(rig):
+    """|u| equal to the rated current (p = 1 A/m, e = 10 mm: 0.01 A bit for bit) starts
+    the saturation time as one beyond it does; it trips after saturation_time_max."""
+    settings = ControllerSettings(structure="pid", pid=PIDGains(p=1.0, i=0.0, d=0.0,
+                                                                 ff=0.0),
+                                  limits=InterlockLimits(saturation_time_max=0.002,
+                                                         tracking_error_max=0.05))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    twin = Twin(rig, settings)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    assert twin.request("enable") == (True, True)
+    for k in range(1, 8):
+        twin.sample(k, -0.01, 8e6, p_t0)
+    assert twin.values[1][1][3] == rig.i_rated  # the kernel's u: the rating exactly
+    assert twin.core.fault_code == CAUSE_CODES["saturation"]
+    _check(twin)
+
+
+def test_the_hold_of_a_stopped_front_has_no_acceleration_feedforward(rig):
+    """The sample whose row the front has not written holds at rest: with the PID's
+    acceleration feedforward on, its current is the next held sample's."""
+    settings = ControllerSettings(structure="pid", pid=PIDGains(p=3.0, i=0.0, d=0.0,
+                                                                 ff=0.018, aff=1e-3),
+                                  reference=ReferenceSettings(type="sine",
+                                                              amplitude=0.001))
+    p_t0 = 8e6 * rig.A_b / rig.A_t
+    twin = Twin(rig, settings, reference_rows=64)
+    twin.sample(0, 0.0, 8e6, p_t0)
+    twin.request("enable")
+    twin.sample(1, 0.0, 8e6, p_t0)
+    blk = twin.cycle.blocks
+    assert twin.cycle.prepare_run() == ""
+    blk["settings"][b.S_REQUEST] = b.R_START
+    assert kernel.request(blk["settings"], blk["counters"], blk["state"], True) == 1
+    blk["counters"][b.K_REF_WRITTEN] = 3
+    out = np.zeros(4)
+    currents = [kernel.supervise(blk["settings"], blk["counters"], blk["state"],
+                                 blk["reference"], (2 + m) * DT, 1e-4, 8e6, p_t0, out)
+                for m in range(6)]
+    assert STATES[int(blk["counters"][b.K_STATE])] == "FAULT"
+    assert currents[3] == currents[4] == currents[5], currents  # m = 3 held, then held
+
+
 def test_a_request_of_no_known_code_is_refused_in_every_state(rig):
     """Codes 0 (none) and past the last are refused and change nothing."""
     settings = ControllerSettings(structure="pid", limits=InterlockLimits(
