@@ -64,10 +64,16 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
                                 effort=(value,)))
 
     assert refused() == 0
+    # plant_sim's command reader is best effort (ros.io.loop_qos): a command sent before
+    # the match, or lost on a loaded machine, is gone, so each is sent until counted
+    assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 10.0)
     for n, (value, words) in enumerate(((math.nan, "non-finite command nan A"),
                                         (5.0, "command 5 A beyond the hard bound")), 1):
-        send(value)
-        assert spin_until(executor, lambda n=n: refused() == n, 10.0), refused()
+        for _ in range(20):
+            send(value)
+            if spin_until(executor, lambda n=n: refused() >= n, 2.0):  # diagnostics: 0.5 s
+                break
+        assert refused() == n, refused()  # one count each
         status = seen["diag"]["plant_sim"]
         assert status.level == DiagnosticStatus.ERROR and words in status.message, status.message
 
