@@ -187,3 +187,23 @@ def break_bus(bridge, failed_opens: int = 2) -> dict[str, int]:
     bridge.network.send_message = enobufs
     bridge.open = flaky_open
     return failures
+
+
+@contextmanager
+def in_process(domain: int, args: list[str] | None = None):
+    """rclpy's default context (a node class under test takes it, with ``args``) and a
+    peer context beside it, both on ``domain``; yields (peer, made): the nodes put in
+    ``made`` are destroyed and both contexts shut down afterwards."""
+    import rclpy
+
+    peer = rclpy.Context()
+    rclpy.init(context=peer, domain_id=domain)
+    made: list = []
+    try:
+        rclpy.init(domain_id=domain, args=args)
+        yield peer, made
+    finally:
+        for node in made:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=peer)

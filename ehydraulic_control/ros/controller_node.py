@@ -306,6 +306,11 @@ class ControllerNode(Node):
         io = io_gains(s.gains, self.rig.m_p)
         self._gain_values = {"k_o": s.gains.k_o, "k_p": s.gains.k_p, "k_v": s.gains.k_v,
                              "k1": io.k1, "k2": io.k2, "k3": io.k3}
+        if s.structure == "pid":  # the node's default now: say the gains that run
+            pid = s.pid
+            self.get_logger().info(f"pid: p={pid.p:.6g} A/m i={pid.i:.6g} d={pid.d:.6g} "
+                                   f"ff={pid.ff:.6g}")
+            return
         poles = ", ".join(f"{p.real:.1f}{p.imag:+.1f}j" for p in io_poles(io))
         self.get_logger().info(
             f"{s.structure}: k_o={s.gains.k_o:.6g} k_p={s.gains.k_p:.6g} "

@@ -8,7 +8,7 @@ import math
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
-from rosutil import set_params, spin_until
+from rosutil import in_process, set_params, spin_until
 from sensor_msgs.msg import JointState
 
 from ehydraulic_control.core.model import static_equilibrium
@@ -441,13 +441,11 @@ def test_the_stale_timer_takes_the_samples_no_event_announced(ros_domain):
     )
     from ehydraulic_control.ros.controller_node import ControllerNode
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain)
-    controller = sensor = None
-    try:
-        rclpy.init(domain_id=ros_domain)  # the node takes the default context
+    with in_process(ros_domain) as (peer, made):
         controller = ControllerNode()
-        sensor = rclpy.create_node("sensor", context=context)
+        made.append(controller)
+        sensor = rclpy.create_node("sensor", context=peer)
+        made.append(sensor)
         joints = sensor.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
         pressures = sensor.create_publisher(JointState, PRESSURES_TOPIC, 10)
         answers = []
@@ -464,13 +462,7 @@ def test_the_stale_timer_takes_the_samples_no_event_announced(ros_domain):
             controller._on_stale_timer()
         assert controller.counters["cycles"] >= 1
         assert controller.counters["polled_samples"] >= 2
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor = rclpy.executors.SingleThreadedExecutor(context=peer)
         executor.add_node(sensor)
         assert spin_until(executor, lambda: answers, 5.0)
         assert answers[0].header.stamp == time_from_ns(ns)
-    finally:
-        for made in (controller, sensor):
-            if made is not None:
-                made.destroy_node()
-        rclpy.try_shutdown()
-        rclpy.try_shutdown(context=context)

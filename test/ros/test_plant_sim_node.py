@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
-from rosutil import set_params, spin_until, trigger
+from rosutil import in_process, set_params, spin_until, trigger
 from sensor_msgs.msg import JointState
 
 from ehydraulic_control.ros.io import joint_state
@@ -208,13 +208,11 @@ def test_realtime_takes_the_commands_no_event_announced(ros_domain):
     from ehydraulic_control.ros.io import time_from_ns
     from ehydraulic_sim.ros.sim_node import PlantSimNode
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain)
-    sim = commander = None
-    try:
-        rclpy.init(domain_id=ros_domain)  # the node takes the default context
+    with in_process(ros_domain) as (peer, made):
         sim = PlantSimNode()
-        commander = rclpy.create_node("commander", context=context)
+        made.append(sim)
+        commander = rclpy.create_node("commander", context=peer)
+        made.append(commander)
         pub = commander.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
         ns = 1_000_000_000
         deadline = time.monotonic() + 20.0
@@ -224,9 +222,3 @@ def test_realtime_takes_the_commands_no_event_announced(ros_domain):
             sim._on_realtime_timer()
         assert sim.command_stamp_ns == ns and sim.command == 1e-3
         assert sim.counters["polled_commands"] >= 1
-    finally:
-        for made in (sim, commander):
-            if made is not None:
-                made.destroy_node()
-        rclpy.try_shutdown()
-        rclpy.try_shutdown(context=context)

@@ -12,7 +12,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
-from rosutil import spin_until
+from rosutil import in_process, spin_until
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -181,17 +181,15 @@ def test_the_recorded_readers_wait_for_the_drain_not_for_the_executor(ros_domain
 
     from ehydraulic_control.ros.recorder_node import RecorderNode
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain)
-    recorder = sender = None
-    try:
-        rclpy.init(domain_id=ros_domain, args=[
-            "--ros-args", "-p", f"output:={tmp_path / 'drained.mcap'}"])
+    with in_process(ros_domain, ["--ros-args", "-p",
+                                    f"output:={tmp_path / 'drained.mcap'}"]) as (peer, made):
         recorder = RecorderNode()  # the default context
+        made.append(recorder)
         recorder.drain_timer.cancel()  # the test drains by hand
         executor = SingleThreadedExecutor()
         executor.add_node(recorder)
-        sender = rclpy.create_node("sender", context=context)
+        sender = rclpy.create_node("sender", context=peer)
+        made.append(sender)
         pub = sender.create_publisher(JointState, CURRENT, 100)
         deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline and not (
@@ -215,9 +213,3 @@ def test_the_recorded_readers_wait_for_the_drain_not_for_the_executor(ros_domain
         stamps = [m.message.header.stamp.nanosec for m in read_messages(
             tmp_path / "drained.mcap", [CURRENT])]
         assert stamps == [_current(k).header.stamp.nanosec for k in range(60)]
-    finally:
-        for made in (recorder, sender):
-            if made is not None:
-                made.destroy_node()
-        rclpy.try_shutdown()
-        rclpy.try_shutdown(context=context)
