@@ -127,6 +127,20 @@ class PlantSimulator:
         that step :attr:`state` in place (:mod:`ehydraulic_sim.device_cycle`)."""
         return self._rig_vector, self._plant_vector, self.n_sub, self.long_step
 
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the hold's integrator on a copy of the
+        state, which stays as it was: a realtime caller's first period then costs what
+        every other does, not the 0.3–0.4 s of the first call."""
+        y = self.state.copy()
+        if self.long_step > 0.0:
+            integrate_hold_by_regime(y, self.time, self.last_command, self.rig.F_L, self.dt,
+                                     self.n_sub, self.long_step, self._rig_vector,
+                                     self._plant_vector)
+        else:
+            integrate_hold(y, self.time, self.last_command, self.rig.F_L, self.dt,
+                           self.n_sub, self._rig_vector, self._plant_vector)
+        self.supply_pressure()
+
     def step(self, i_v: float) -> None:
         """Hold ``i_v`` [A] (already screened) for one period and advance to t_(k+1)."""
         self.last_command = float(i_v)

@@ -67,3 +67,38 @@ def test_no_kernel_compiles_after_warm_up(structure, velocity, reference):
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["state"] == "RUN", result  # the loop ran the whole time
     assert result["new"] == [], result
+
+
+SIM_PROBE = r"""
+import json, sys
+import numba
+import numpy as np
+from ehydraulic_control.core import integrator, model
+from ehydraulic_control.core.rig import default_rig
+from ehydraulic_sim.simulator import PlantSimulator
+
+sim = PlantSimulator(default_rig(), 1e-3, integrator=sys.argv[1])
+state, t, k = sim.state.copy(), sim.time, sim.step_index
+sim.warm_up()
+kernels = {f"{m.__name__}.{n}": f for m in (integrator, model)
+           for n, f in vars(m).items() if isinstance(f, numba.core.dispatcher.Dispatcher)}
+before = {n: len(f.signatures) for n, f in kernels.items()}
+unchanged = bool(np.array_equal(sim.state, state)) and sim.time == t and sim.step_index == k
+for _ in range(20):
+    sim.step(1e-3)
+sim.read()
+print(json.dumps({"unchanged": unchanged,
+                  "new": sorted(n for n, f in kernels.items()
+                                if len(f.signatures) > before[n])}))
+"""
+
+
+@pytest.mark.skipif(os.environ.get("NUMBA_DISABLE_JIT") == "1", reason="no JIT, no compile")
+@pytest.mark.parametrize("integrator", ["rk4", "regime"])
+def test_plant_warm_up_leaves_the_state_and_nothing_to_compile(integrator):
+    """``PlantSimulator.warm_up`` (plant_sim calls it before its first boundary) compiles
+    the hold it will run and leaves the plant where it was."""
+    out = subprocess.run([sys.executable, "-c", SIM_PROBE, integrator],
+                         capture_output=True, text=True, timeout=300, check=True)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result == {"unchanged": True, "new": []}, result
