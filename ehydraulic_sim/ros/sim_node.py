@@ -8,7 +8,11 @@ that period's start and how long after its measurement.
 ``mode: realtime`` follows the wall clock, its stamps on the period grid. At
 each period boundary, as a device at a SYNC, it publishes the measurement and
 latches the newest command that has arrived: that command is held from this
-boundary to the next, as a synchronous RPDO is. A controller that answers
+boundary to the next, as a synchronous RPDO is. The boundaries run in a thread of
+their own, which sleeps to each one and takes the commands from a reader no
+executor spins (on a hidden node, ``_plant_sim_commands``): the executor serves the
+services, parameters and /diagnostics only, so that nothing it does at a node's
+joining or leaving can delay a boundary. A controller that answers
 within the period has exactly one sample of delay; one answered later is a
 late command (counted on /diagnostics), and the previous one is held
 meanwhile. ``mode: lockstep`` drives simulated time (and /clock): it
@@ -19,6 +23,7 @@ applies it from that measurement's instant: no delay.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from dataclasses import fields, replace
@@ -43,6 +48,7 @@ from ehydraulic_control.ros.io import (
     MessageError,
     diagnostic_array,
     diagnostic_status,
+    durations_ms,
     joint_state,
     loop_qos,
     parse_current,
@@ -58,6 +64,9 @@ from ehydraulic_sim.simulator import COMMAND_POLICIES, PlantSimulator
 __all__ = ["PlantSimNode", "main"]
 
 MODES = ("realtime", "lockstep")
+#: the boundaries' thread wakes this long after a boundary, so that the boundary is due
+#: by the time it looks (a sleep never ends early, but the float sum may round)
+BOUNDARY_MARGIN_S = 20e-6
 PLANT_PREFIX = "plant."
 SENSOR_PREFIX = "sensors."
 
@@ -122,6 +131,7 @@ class PlantSimNode(Node):
                                   initial_position=initial_position,
                                   command_limit=command_limit, command_policy=policy,
                                   integrator=integrator)
+        self.sim.warm_up()
         self._apply_faults()
 
         self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
@@ -132,8 +142,18 @@ class PlantSimNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._command_sub = self.create_subscription(JointState, SERVOVALVE_TOPIC, self._on_command,
-                                                  loop_qos())
+        self._lock = threading.Lock()  # the boundaries' thread against services, parameters
+        self._stop = threading.Event()
+        if self.mode == "realtime":
+            # only the boundaries' thread takes from this reader: its node is never spun
+            self._reader_node = Node("_plant_sim_commands", namespace=self.get_namespace(),
+                                     context=self.context)
+            self._command_sub = self._reader_node.create_subscription(
+                JointState, SERVOVALVE_TOPIC, self._on_command, loop_qos())
+        else:
+            self._reader_node = None
+            self._command_sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
+                                                         self._on_command, loop_qos())
         self.create_service(Trigger, "~/reset", self._on_reset)
 
         self.command = 0.0
@@ -155,14 +175,28 @@ class PlantSimNode(Node):
         self._rate_window = (time.monotonic(), 0)
         self.step_rate = 0.0
         self.realtime_factor = 0.0
+        # realtime: wall time between two measurements going out, per report and over the
+        # run (a rig's device does not stall; a gap here is the node's, not the plant's)
+        self._publish_gaps: deque[float] = deque(maxlen=100_000)
+        self._last_publish_wall: float | None = None
+        self.publish_gap_max = 0.0
 
+        self._loop_thread: threading.Thread | None = None
         if self.mode == "lockstep":
             self.create_timer(0.005, self._on_lockstep_timer)
         else:
-            self.create_timer(1.0 / self.rate, self._on_realtime_timer)
+            self._start_timer = self.create_timer(0.0, self._start_boundaries)
         self.create_timer(self.diagnostics_period, self._publish_diagnostics)
         self.get_logger().info(
             f"plant_sim: {self.mode} at {self.rate:g} Hz, {self.sim.n_sub} RK4 sub-steps")
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        if self._loop_thread is not None:
+            self._loop_thread.join(timeout=2.0)
+        if self._reader_node is not None:
+            self._reader_node.destroy_node()
+        super().destroy_node()
 
     # ------------------------------------------------------------ parameters
 
@@ -220,6 +254,10 @@ class PlantSimNode(Node):
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not hasattr(self, "sim"):
             return
+        with self._lock:
+            self._apply_parameters_locked(parameters)
+
+    def _apply_parameters_locked(self, parameters: list[Parameter]) -> None:
         names = {p.name for p in parameters}
         if any(n.startswith(PLANT_PREFIX) or n.startswith("fault.") for n in names):
             self.sim.set_options(self._plant_options())
@@ -350,10 +388,40 @@ class PlantSimNode(Node):
                 velocity=(r.v_p,) if self.publish_velocity else ()))
         return ns
 
+    def _start_boundaries(self) -> None:
+        """The first spin: start the boundaries' thread, the grid anchored now.
+
+        Not in ``__init__``: run_node collects and freezes the heap after the node is
+        made, and a full collection holds the interpreter for tens of ms."""
+        self._start_timer.cancel()
+        with self._lock:
+            self._anchor(self.sim.step_index)
+        self._loop_thread = threading.Thread(target=self._run_realtime,
+                                             name="plant_sim_boundaries", daemon=True)
+        self._loop_thread.start()
+
+    def _run_realtime(self) -> None:
+        """The boundaries' thread: sleep to the next boundary, then serve it."""
+        while not self._stop.is_set():
+            with self._lock:
+                wake = self._boundary(self._published_step + 1)[0] + BOUNDARY_MARGIN_S
+            delay = wake - time.monotonic()
+            if delay > 0.0:
+                time.sleep(delay)
+            try:
+                self._on_realtime_timer()
+            except Exception as exc:  # the rig must not fall silent
+                self.get_logger().error(f"boundary failed: {exc!r}",
+                                        throttle_duration_sec=1.0)
+
     def _on_realtime_timer(self) -> None:
         """The boundaries passed since the last call: the state at the last of them goes
         out at once (it was computed at the boundary before), then the plant steps
         on to the next boundary with the command latched now."""
+        with self._lock:
+            self._serve_boundaries()
+
+    def _serve_boundaries(self) -> None:
         self._poll_commands()
         now = time.monotonic()
         due = int((now - self._anchor_wall) * self.rate) + self._anchor_step - self._skipped
@@ -367,6 +435,11 @@ class PlantSimNode(Node):
             self._step_realtime(now)
         self._publish_measurement()
         self._published_step = due
+        if self._last_publish_wall is not None:
+            gap = now - self._last_publish_wall
+            self._publish_gaps.append(gap)
+            self.publish_gap_max = max(self.publish_gap_max, gap)
+        self._last_publish_wall = now
         self._step_realtime(now)
 
     def _poll_commands(self) -> None:
@@ -417,11 +490,16 @@ class PlantSimNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        with self._lock:
+            return self._reset(response)
+
+    def _reset(self, response: Trigger.Response) -> Trigger.Response:
         self.sim.reset()
         self.command = 0.0
         self.command_stamp_ns = None
         self._arrived.clear()
         self._anchor(0)
+        self._last_publish_wall = None
         if self.mode == "lockstep" and self._started:
             self._pending_ns = self._publish_measurement()
             self._pending_since = time.monotonic()
@@ -467,6 +545,9 @@ class PlantSimNode(Node):
                   "command_a": f"{self.command:.6g}",
                   "watchdog_tripped": self.watchdog_tripped,
                   "active_faults": ",".join(faults) or "none", **self.counters}
+        if self.mode == "realtime":
+            values |= durations_ms("publish_gap", self._publish_gaps)
+            values["publish_gap_ms_max_run"] = f"{self.publish_gap_max * 1e3:.3f}"
         self.pub_diag.publish(diagnostic_array(
             self.get_clock().now().to_msg(),
             [diagnostic_status("plant_sim", level, message, values, "simulated rig")]))

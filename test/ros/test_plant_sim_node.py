@@ -52,6 +52,11 @@ def test_realtime_rate_faults_and_bad_commands(ros, launch):
     # No command at all: the watchdog holds the valve at zero and says so.
     assert spin_until(executor, lambda: "plant_sim" in seen["diag"] and _values(
         seen["diag"]["plant_sim"]).get("watchdog_tripped") == "True", 10.0)
+    # Its publication gaps, per report and over the run, in ms (their size under load is
+    # benchmarks/sim_gaps.py's): a 1 kHz grid gives a median gap of a period or more
+    gaps = _values(seen["diag"]["plant_sim"])
+    assert 0.5 <= float(gaps["publish_gap_ms_p50"]) <= float(gaps["publish_gap_ms_p99"]) \
+        <= float(gaps["publish_gap_ms_max"]) <= float(gaps["publish_gap_ms_max_run"]), gaps
 
     # Each bad command is refused, one count each, with its reason; a good one is not.
     pub = node.create_publisher(JointState, "/ehydraulic/servovalve_current", 10)
@@ -201,7 +206,8 @@ def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, m
 def test_realtime_takes_the_commands_no_event_announced(ros_domain):
     """A command that sits in plant_sim's reader with no event for the executor (as
     rmw_fastrtps leaves some under load) is taken at the next boundary all the same:
-    here plant_sim is never spun, so only the boundary's own take can latch it."""
+    here plant_sim is never spun (its first spin's one-shot starts the thread, called
+    by hand), so only the boundaries' thread can latch it."""
     import rclpy
 
     from ehydraulic_control.data.topics import SERVOVALVE_TOPIC
@@ -211,6 +217,7 @@ def test_realtime_takes_the_commands_no_event_announced(ros_domain):
     with in_process(ros_domain) as (peer, made):
         sim = PlantSimNode()
         made.append(sim)
+        sim._start_boundaries()
         commander = rclpy.create_node("commander", context=peer)
         made.append(commander)
         pub = commander.create_publisher(JointState, SERVOVALVE_TOPIC, 10)
@@ -219,6 +226,5 @@ def test_realtime_takes_the_commands_no_event_announced(ros_domain):
         while time.monotonic() < deadline and sim.command_stamp_ns != ns:
             pub.publish(joint_state(time_from_ns(ns), ("servovalve",), effort=(1e-3,)))
             time.sleep(0.005)
-            sim._on_realtime_timer()
         assert sim.command_stamp_ns == ns and sim.command == 1e-3
         assert sim.counters["polled_commands"] >= 1
