@@ -7,6 +7,7 @@ Channels are matched by name, never by index. Parsing raises
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable, Mapping
 
 import numpy as np
@@ -25,6 +26,26 @@ from ehydraulic_control.data.topics import (
 #: a reader that falls behind for a moment (a loaded machine, a bag flush) still gets
 #: every message; the writer never blocks, it overwrites only what is a second old.
 CYCLE_HISTORY = 1000
+
+
+#: Fast DDS's transports for every node run_node starts, unless the environment names its
+#: own (``FASTDDS_BUILTIN_TRANSPORTS``, or a profiles file). Its default adds shared
+#: memory, and a writer that meets a new shared-memory reader (``ros2 topic echo``, a
+#: bag, a viewer) checks the reader's port before its first send: the check can sleep a
+#: third of the reader's ``healthy_check_timeout_ms`` (1 s unless it says otherwise)
+#: inside publish, so a loop stops for 333 ms when a node joins (the reader's own
+#: setting: a profile on our side cannot shorten it). UDP makes no such check. Under
+#: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps installs its own transports
+#: (shared memory among them) and this choice has no effect.
+LOOP_TRANSPORTS = "UDPv4"
+TRANSPORT_ENVIRONMENT = ("FASTDDS_BUILTIN_TRANSPORTS", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                         "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def choose_transports(environ: dict[str, str] | os._Environ) -> None:
+    """Set :data:`LOOP_TRANSPORTS` in ``environ`` unless it chooses the transports itself."""
+    if not any(environ.get(name) for name in TRANSPORT_ENVIRONMENT):
+        environ["FASTDDS_BUILTIN_TRANSPORTS"] = LOOP_TRANSPORTS
 
 
 def loop_qos():
@@ -67,6 +88,7 @@ __all__ = [
     "STATUS_TOPIC",
     "JointStateBytes",
     "MessageError",
+    "choose_transports",
     "diagnostic_array",
     "diagnostic_status",
     "durations_ms",
@@ -259,7 +281,6 @@ def make_executor(context=None, choice: str | None = None, default: str = "singl
     ``events`` is rclpy's EventsExecutor (rclpy.experimental): less CPU and a
     shorter latency tail (benchmarks/latency.py, sim_rate.py measure both).
     """
-    import os
 
     choice = choice or os.environ.get("EHYDRAULIC_EXECUTOR", default)
     if choice not in EXECUTORS:
@@ -276,20 +297,21 @@ def make_executor(context=None, choice: str | None = None, default: str = "singl
 def run_node(factory, args: list[str] | None = None, executor: str | None = None,
              default_executor: str = "single") -> None:
     """Init rclpy, spin the node (or nodes) ``factory()`` returns, shut down cleanly on
-    SIGINT/SIGTERM.
+    SIGINT/SIGTERM. The DDS transports are :data:`LOOP_TRANSPORTS` unless the
+    environment chooses.
 
     Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
     before the try so that ``finally`` only touches what exists. The executor
     comes from :func:`make_executor` (``executor`` overrides the environment, which
     overrides ``default_executor``).
     """
-    import os
     import sys
 
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
 
+    choose_transports(os.environ)
     rclpy.init(args=args)
     try:
         made = factory()  # a node, or several spun by one executor
