@@ -31,7 +31,7 @@ RIG = default_rig()
 
 def radau_hold(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """integrate_hold's signature, the hold integrated by Radau."""
-    y = start_state(state, i_v, plant)
+    y = start_state(state, i_v, rig_vec, plant)
     out = np.empty(6)
 
     def rates(tt, yy):

@@ -63,7 +63,7 @@ INSIDE = 0.3  # |v| below this many v_ε: slope within 9 % of its value at 0
 def if_rk4(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """Lawson RK4 with dv/dt ≈ −λ v, λ = F_f'(v_n)/m, integrated exactly."""
     n = state.shape[0]
-    y = start_state(state, i_v, plant)
+    y = start_state(state, i_v, rig_vec, plant)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -109,7 +109,7 @@ def _explicit(t, y, i_v, F_L, rig_vec, plant, out):
 def ars233(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """ARS(2,3,3): the friction implicit, the rest explicit."""
     n = state.shape[0]
-    y = start_state(state, i_v, plant)
+    y = start_state(state, i_v, rig_vec, plant)
     e1 = np.empty(n)
     e2 = np.empty(n)
     e3 = np.empty(n)
@@ -177,7 +177,7 @@ def make_regime(inside: float):
     @njit
     def regime(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
         n = state.shape[0]
-        y = start_state(state, i_v, plant)
+        y = start_state(state, i_v, rig_vec, plant)
         k1 = np.empty(n)
         k2 = np.empty(n)
         k3 = np.empty(n)
@@ -211,7 +211,7 @@ def make_regime(inside: float):
 @njit(cache=True)
 def frozen(state, t, i_v, F_L, dt, n_sub, rig_vec, plant):
     """A plant that does not move: the runner's cost without the integrator."""
-    return start_state(state, i_v, plant)
+    return start_state(state, i_v, rig_vec, plant)
 
 
 def runner_seconds(kernel, step: float, rig, duration: float = 1.0) -> float:

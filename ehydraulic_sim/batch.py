@@ -20,12 +20,14 @@ from numba import njit, prange
 
 from ehydraulic_control.core.integrator import (
     DEFAULT_MAX_STEP,
+    N_STATE,
     PlantOptions,
     advance_hold,
     check_integrator,
+    initial_state,
+    plant_supply_pressure,
     regime_step_for,
     substeps_for,
-    supply_pressure,
 )
 from ehydraulic_control.core.integrator import true_rig as make_true_rig
 from ehydraulic_control.core.law_registry import POSITION_STRUCTURES
@@ -52,7 +54,6 @@ from ehydraulic_control.core.model import (
     I_V_OFF,
     P_R,
     pressure_force,
-    static_equilibrium,
 )
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
@@ -109,7 +110,7 @@ def _run_one(code: int, gains: np.ndarray, nominal: np.ndarray, true: np.ndarray
                 overshoot = over
         if keep:
             trace[k] = x_p
-        p_S = supply_pressure(t, true, plant)
+        p_S = plant_supply_pressure(t, y, true, plant)
         if code == 2:
             pe = x_d - x_p
             F_p = pressure_force(p_b, p_t, nominal)
@@ -234,14 +235,13 @@ def run_batch(structure: str, nominal: RigParameters,
     cache: dict[PlantOptions, tuple[np.ndarray, np.ndarray, int, float]] = {}
     true = np.empty((n_runs, len(nominal.vector())))
     plant = np.empty((n_runs, len(PlantOptions().vector())))
-    state0 = np.empty((n_runs, 6))
+    state0 = np.empty((n_runs, N_STATE))
     n_sub = np.empty(n_runs, dtype=np.int64)
     long_step = np.zeros(n_runs)  # 0: RK4 at the short step
     for j, opt in enumerate(per_run):
         if opt not in cache:
             rig = make_true_rig(nominal, opt)
-            p_b, p_t, i_eq = static_equilibrium(rig)
-            cache[opt] = (rig.vector(), np.array([x0, 0.0, p_b, p_t, i_eq, 0.0]),
+            cache[opt] = (rig.vector(), initial_state(rig, opt, x0),
                           substeps_for(dt, rig, opt, max_step),
                           regime_step_for(dt, rig, opt) if integrator == "regime" else 0.0)
         true[j], state0[j], n_sub[j], long_step[j] = cache[opt]

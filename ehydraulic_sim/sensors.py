@@ -9,7 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["POSITION_FAULTS", "PRESSURE_FAULTS", "Reading", "SensorOptions", "Sensors"]
+__all__ = ["POSITION_FAULTS", "PRESSURE_FAULTS", "SENSOR_RANGES", "Reading", "SensorOptions",
+           "Sensors"]
 
 POSITION_FAULTS = ("none", "stuck", "dropout", "noise_burst")
 PRESSURE_FAULTS = ("none", "fail", "dropout")
@@ -43,6 +44,14 @@ class SensorOptions:
     (0 = off). delay_samples: whole samples of transport delay. seed: noise
     generator seed (runs are reproducible). noise_burst_std [m]: extra
     position noise while the ``noise_burst`` fault is active.
+
+    The transducers' own errors (docs/plant.md, with typical values):
+    position_resolution [m]: the position sensor's step (0 = continuous).
+    position_nonlinearity: its largest deviation from the straight line, as a share of
+    position_range, a bow R·NL·sin(π x/R) (zero at the middle and the ends).
+    pressure_offset_b, pressure_offset_t [Pa], pressure_gain_error_b,
+    pressure_gain_error_t: each pressure transducer's zero and span errors,
+    p (1 + gain error) + offset.
     """
 
     position_noise_std: float = 0.0
@@ -54,6 +63,12 @@ class SensorOptions:
     delay_samples: int = 0
     seed: int = 0
     noise_burst_std: float = 1.0e-3
+    position_resolution: float = 0.0
+    position_nonlinearity: float = 0.0
+    pressure_offset_b: float = 0.0
+    pressure_offset_t: float = 0.0
+    pressure_gain_error_b: float = 0.0
+    pressure_gain_error_t: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("position_noise_std", "velocity_noise_std", "pressure_noise_std",
@@ -67,9 +82,26 @@ class SensorOptions:
                 raise ValueError(f"{name} = {value!r} must be positive")
         if not isinstance(self.adc_bits, int) or not 0 <= self.adc_bits <= 32:
             raise ValueError(f"adc_bits = {self.adc_bits!r} must be an integer in 0..32")
+        for name, (low, high, unit) in SENSOR_RANGES.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or not low <= value <= high:
+                raise ValueError(f"{name} = {value!r} must lie in [{low:g}, {high:g}] "
+                                 f"{unit}".rstrip())
         if not isinstance(self.delay_samples, int) or not 0 <= self.delay_samples <= 1000:
             raise ValueError(f"delay_samples = {self.delay_samples!r} must be an integer "
                              f"in 0..1000")
+
+
+#: the physical range of each transducer error: low, high, unit
+SENSOR_RANGES: dict[str, tuple[float, float, str]] = {
+    "position_resolution": (0.0, 1.0e-3, "m"),
+    "position_nonlinearity": (0.0, 0.01, "of position_range"),
+    "pressure_offset_b": (-1.0e6, 1.0e6, "Pa"),
+    "pressure_offset_t": (-1.0e6, 1.0e6, "Pa"),
+    "pressure_gain_error_b": (-0.05, 0.05, ""),
+    "pressure_gain_error_t": (-0.05, 0.05, ""),
+}
 
 
 def _quantise(value: float, low: float, high: float, bits: int) -> float:
@@ -103,6 +135,11 @@ class Sensors:
         """Readings for the true ``state`` [x_p, v_p, p_b, p_t, ...] and valve pressures."""
         o = self.options
         x, v, p_b, p_t = (float(state[0]), float(state[1]), float(state[2]), float(state[3]))
+        if o.position_nonlinearity > 0.0:
+            R = o.position_range
+            x += R * o.position_nonlinearity * math.sin(math.pi * x / R)
+        p_b = p_b * (1.0 + o.pressure_gain_error_b) + o.pressure_offset_b
+        p_t = p_t * (1.0 + o.pressure_gain_error_t) + o.pressure_offset_t
         if o.position_noise_std > 0.0:
             x += o.position_noise_std * self._rng.standard_normal()
         if o.velocity_noise_std > 0.0:
@@ -111,6 +148,8 @@ class Sensors:
             p_b += o.pressure_noise_std * self._rng.standard_normal()
             p_t += o.pressure_noise_std * self._rng.standard_normal()
         x = _quantise(x, -o.position_range, o.position_range, o.adc_bits)
+        if o.position_resolution > 0.0:
+            x = round(x / o.position_resolution) * o.position_resolution
         p_b = _quantise(p_b, 0.0, o.pressure_range, o.adc_bits)
         p_t = _quantise(p_t, 0.0, o.pressure_range, o.adc_bits)
         reading = Reading(x, v, p_b, p_t, p_S, p_R, True)

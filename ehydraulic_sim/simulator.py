@@ -11,17 +11,21 @@ import math
 import numpy as np
 
 from ehydraulic_control.core.integrator import (
+    ACCUMULATOR,
     DEFAULT_MAX_STEP,
+    LOAD_V,
+    LOAD_X,
+    PLAY,
     PlantOptions,
     check_integrator,
+    initial_state,
     integrate_hold,
     integrate_hold_by_regime,
+    plant_supply_pressure,
     regime_step_for,
     substeps_for,
-    supply_pressure,
     true_rig,
 )
-from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_sim.sensors import Reading, SensorOptions, Sensors
 
@@ -74,7 +78,21 @@ class PlantSimulator:
         self.reset()
 
     def set_options(self, options: PlantOptions) -> None:
-        """Change realism or faults live (the true rig follows the scale factors)."""
+        """Change realism or faults live (the true rig follows the scale factors). A
+        state that an option switched on brings starts where the plant is: the load at
+        rest on its spring, moving with the piston; the accumulator at p_S; the play at
+        the last command."""
+        before = getattr(self, "options", None)
+        if before is not None and hasattr(self, "state"):
+            y = self.state
+            if options.load_mass > 0.0 and before.load_mass <= 0.0:
+                y[LOAD_X] = y[0] - self.nominal.g / (2.0 * math.pi
+                                                    * options.load_frequency_hz) ** 2
+                y[LOAD_V] = y[1]
+            if options.accumulator_gas_volume > 0.0 and before.accumulator_gas_volume <= 0.0:
+                y[ACCUMULATOR] = self.nominal.p_S
+            if not (before.valve_hysteresis_ratio or before.valve_threshold_ratio):
+                y[PLAY] = self.last_command
         self.options = options
         self.rig = true_rig(self.nominal, options)
         self._rig_vector = self.rig.vector()
@@ -90,8 +108,7 @@ class PlantSimulator:
         if not (math.isfinite(x0) and abs(x0) < self.rig.stroke):
             raise ValueError(f"initial position {x0!r} m must lie within ±stroke = "
                              f"±{self.rig.stroke} m")
-        p_b, p_t, i_eq = static_equilibrium(self.rig)
-        self.state = np.array([x0, 0.0, p_b, p_t, i_eq, 0.0])
+        self.state = initial_state(self.rig, self.options, x0)
         self.step_index = 0
         self.last_command = 0.0
         self.sensors.reset()
@@ -103,7 +120,8 @@ class PlantSimulator:
 
     def supply_pressure(self) -> float:
         """p_S at the valve now [Pa]."""
-        return float(supply_pressure(self.time, self._rig_vector, self._plant_vector))
+        return float(plant_supply_pressure(self.time, self.state, self._rig_vector,
+                                           self._plant_vector))
 
     def read(self) -> Reading:
         """Sensor readings at t_k."""

@@ -54,7 +54,7 @@ def _replay(kind: str, commands: np.ndarray, rig, options: PlantOptions) -> np.n
                 plant_rhs(tt, yy, i_v, rig.F_L, rv, pv, out)
                 return out.copy()
 
-            sol = solve_ivp(rates, (t, t + DT), start_state(y, i_v, pv), method="Radau",
+            sol = solve_ivp(rates, (t, t + DT), start_state(y, i_v, rv, pv), method="Radau",
                             rtol=1e-10, atol=[1e-12, 1e-10, 1e-2, 1e-2, 1e-12, 1e-9])
             assert sol.success
             y = sol.y[:, -1].copy()

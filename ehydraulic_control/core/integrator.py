@@ -1,13 +1,19 @@
 """Integration of the paper's actuator model plus the realism a rig has.
 
-State vector ``[x_p, v_p, p_b, p_t, i_s, di_s]`` (m, m/s, Pa, Pa, A, A/s):
-the paper's four states, Eqs. (1)-(3), (7)-(9), (11), (12), and the spool
-position expressed as an equivalent current i_s with its rate. With the
-ideal valve (the paper's assumption, ``valve_bandwidth_hz = 0``) i_s equals
-the held command; otherwise i_s follows the command plus a null offset
-through a second-order lag (bandwidth, damping). Also modelled, each
-switchable by :class:`PlantOptions`: supply pressure dip and ripple, supply
-loss, a stuck spool, end stops at ±stroke and a pressure floor.
+State vector ``[x_p, v_p, p_b, p_t, i_s, di_s, x_L, v_L, p_A, i_h]`` (m, m/s,
+Pa, Pa, A, A/s, m, m/s, Pa, A): the paper's four states, Eqs. (1)-(3), (7)-(9),
+(11), (12); the spool position expressed as an equivalent current i_s with its
+rate; the load mass behind a compliant load path; the accumulator's pressure; and
+the command after the valve's hysteresis and threshold. With the ideal valve (the
+paper's assumption, ``valve_bandwidth_hz = 0``) i_s equals the held command;
+otherwise i_s follows the command plus a null offset through a second-order lag
+(bandwidth, damping). Also modelled, each switchable by :class:`PlantOptions`:
+supply pressure dip and ripple, supply loss, a stuck spool, end stops at ±stroke
+and a pressure floor; and what the law's model lacks (docs/plant.md): a compliant
+load path, valve lap, hysteresis, threshold and saturation, line volumes, a
+supply accumulator that sags with flow, and the oil warming over a run. A state
+vector of the paper's six (as the tools that linearize the plant use) is stepped
+as before, the options beyond them left out.
 
 Fixed-step classical Runge-Kutta (RK4), compiled with numba, over each
 zero-order-hold interval; the step stays below half of 2.78/|λ| of the
@@ -31,15 +37,22 @@ from ehydraulic_control.core.model import (
     A_B,
     A_T,
     BETA_E,
+    C_LEAK,
+    GRAVITY,
+    I_RATED,
+    I_V_OFF,
     M_P,
     P_R,
     P_S,
+    SIGMA,
     STROKE,
     V_EPS,
     acceleration,
     chamber_volumes,
     friction_slope,
+    orifice_flows,
     pressure_derivatives,
+    static_equilibrium,
 )
 from ehydraulic_control.core.rig import RigParameters
 
@@ -52,15 +65,19 @@ __all__ = [
     "advance_hold",
     "check_integrator",
     "hydraulic_frequency",
+    "initial_state",
     "integrate_hold",
     "integrate_hold_by_regime",
     "max_stable_step",
+    "oil_rig",
     "plant_rhs",
+    "plant_supply_pressure",
     "regime_step_for",
     "start_state",
     "substeps_for",
     "supply_pressure",
     "true_rig",
+    "valve_opening",
 ]
 
 #: Default upper bound on the RK4 step [s] (accuracy figures in benchmarks/), and the
@@ -77,7 +94,9 @@ REGIME_OUTSIDE = 3.0
 #: inside this many v_ε (at rest) the slope is within 9 % of its value at v = 0
 REGIME_INSIDE = 0.3
 
-N_STATE = 6
+N_STATE = 10
+#: the states beyond the paper's and the spool's
+LOAD_X, LOAD_V, ACCUMULATOR, PLAY = 6, 7, 8, 9
 
 
 class PlantOptionError(ValueError):
@@ -102,6 +121,32 @@ class PlantOptions:
     end_stop_stiffness, end_stop_damping: contact at ±stroke [N/m, N·s/m].
     pressure_floor: lowest absolute chamber pressure [Pa].
     beta_e_scale, friction_scale, mass_scale: true/nominal factors for the plant.
+
+    What the law's model lacks (off by default; each in its range, :data:`RANGES`;
+    sources and typical values in docs/plant.md):
+
+    load_mass [kg], load_frequency_hz, load_damping_ratio: the piston drives a mass
+        through a spring-damper (the specimen or fixture); the frequency is the
+        load's on a piston held still. On the oil column's spring the two masses
+        have two modes, the lower one near that frequency while the oil is the
+        stiffer spring. Gravity acts on the load too.
+    valve_lap_ratio: spool lap as a share of the rated current: > 0 an overlap (a
+        dead band of ± that share), < 0 an underlap (twice the flow gain within it).
+    valve_hysteresis_ratio: the width of the spool's play on the command.
+    valve_threshold_ratio: the smallest change of command that moves the spool.
+    valve_saturation_ratio: the spool's stop (0 = none): no more flow than this
+        share of the rated current gives (1 = the rated flow).
+    line_volume_b, line_volume_t [m³]: hose and pipe volume between the valve and
+        each chamber, beyond the rig file's.
+    accumulator_gas_volume [m³] (0 = a stiff supply), pump_flow [m³/s],
+        pump_pressure_droop [Pa]: p_S is an accumulator's pressure (isothermal gas,
+        that volume at the nominal p_S), filled by a pressure-compensated pump
+        (full flow this far below p_S) and drained by the valve.
+    oil_temperature_rise [K], oil_warm_up_time [s], beta_e_temperature_coefficient,
+        viscosity_temperature_coefficient [1/K]: the oil warms by the rise as
+        1 − e^(−t/τ); β_e falls by its coefficient per kelvin, the viscosity by
+        e^(−b ΔT): the leakage C_L grows as 1/viscosity, the viscous friction σ
+        falls with it.
     """
 
     valve_bandwidth_hz: float = 0.0
@@ -120,6 +165,22 @@ class PlantOptions:
     beta_e_scale: float = 1.0
     friction_scale: float = 1.0
     mass_scale: float = 1.0
+    load_mass: float = 0.0
+    load_frequency_hz: float = 100.0
+    load_damping_ratio: float = 0.05
+    valve_lap_ratio: float = 0.0
+    valve_hysteresis_ratio: float = 0.0
+    valve_threshold_ratio: float = 0.0
+    valve_saturation_ratio: float = 0.0
+    line_volume_b: float = 0.0
+    line_volume_t: float = 0.0
+    accumulator_gas_volume: float = 0.0
+    pump_flow: float = 1.0e-3
+    pump_pressure_droop: float = 1.0e6
+    oil_temperature_rise: float = 0.0
+    oil_warm_up_time: float = 600.0
+    beta_e_temperature_coefficient: float = 0.005
+    viscosity_temperature_coefficient: float = 0.03
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -145,6 +206,14 @@ class PlantOptions:
             raise PlantOptionError(f"friction_scale = {self.friction_scale} must not be negative")
         if not 0.0 <= self.supply_scale <= 1.0:
             raise PlantOptionError(f"supply_scale = {self.supply_scale} must lie in [0, 1]")
+        for name, (low, high, unit) in RANGES.items():
+            value = getattr(self, name)
+            if name in OFF_AT_ZERO and value == 0.0:
+                continue
+            if not low <= value <= high:
+                off = " (or 0, off)" if name in OFF_AT_ZERO else ""
+                raise PlantOptionError(f"{name} = {value:g} must lie in [{low:g}, {high:g}]"
+                                       f"{off} {unit}".rstrip())
 
     def vector(self) -> np.ndarray:
         """The options as a float array for the compiled kernels."""
@@ -153,6 +222,28 @@ class PlantOptions:
     def as_dict(self) -> dict[str, float | bool]:
         return asdict(self)
 
+
+#: the physical range of each option the law's model lacks: low, high, unit
+RANGES: dict[str, tuple[float, float, str]] = {
+    "load_mass": (0.0, 1000.0, "kg"),
+    "load_frequency_hz": (5.0, 1000.0, "Hz"),
+    "load_damping_ratio": (0.001, 2.0, ""),
+    "valve_lap_ratio": (-0.2, 0.2, "of the rated current"),
+    "valve_hysteresis_ratio": (0.0, 0.1, "of the rated current"),
+    "valve_threshold_ratio": (0.0, 0.05, "of the rated current"),
+    "valve_saturation_ratio": (0.5, 3.0, "of the rated current"),
+    "line_volume_b": (0.0, 5.0e-3, "m³"),
+    "line_volume_t": (0.0, 5.0e-3, "m³"),
+    "accumulator_gas_volume": (1.0e-5, 0.1, "m³"),
+    "pump_flow": (1.0e-5, 0.05, "m³/s"),
+    "pump_pressure_droop": (1.0e4, 1.0e7, "Pa"),
+    "oil_temperature_rise": (0.0, 60.0, "K"),
+    "oil_warm_up_time": (1.0, 1.0e5, "s"),
+    "beta_e_temperature_coefficient": (0.0, 0.02, "1/K"),
+    "viscosity_temperature_coefficient": (0.0, 0.1, "1/K"),
+}
+#: options whose 0 means off, outside their range
+OFF_AT_ZERO = ("valve_saturation_ratio", "accumulator_gas_volume")
 
 PLANT_VECTOR_FIELDS = tuple(f.name for f in fields(PlantOptions))
 VALVE_BW = PLANT_VECTOR_FIELDS.index("valve_bandwidth_hz")
@@ -168,11 +259,28 @@ VALVE_STUCK = PLANT_VECTOR_FIELDS.index("valve_stuck")
 STOP_K = PLANT_VECTOR_FIELDS.index("end_stop_stiffness")
 STOP_C = PLANT_VECTOR_FIELDS.index("end_stop_damping")
 P_FLOOR = PLANT_VECTOR_FIELDS.index("pressure_floor")
+LOAD_MASS = PLANT_VECTOR_FIELDS.index("load_mass")
+LOAD_HZ = PLANT_VECTOR_FIELDS.index("load_frequency_hz")
+LOAD_ZETA = PLANT_VECTOR_FIELDS.index("load_damping_ratio")
+LAP = PLANT_VECTOR_FIELDS.index("valve_lap_ratio")
+HYSTERESIS = PLANT_VECTOR_FIELDS.index("valve_hysteresis_ratio")
+THRESHOLD = PLANT_VECTOR_FIELDS.index("valve_threshold_ratio")
+SATURATION = PLANT_VECTOR_FIELDS.index("valve_saturation_ratio")
+GAS_VOLUME = PLANT_VECTOR_FIELDS.index("accumulator_gas_volume")
+PUMP_FLOW = PLANT_VECTOR_FIELDS.index("pump_flow")
+PUMP_DROOP = PLANT_VECTOR_FIELDS.index("pump_pressure_droop")
+OIL_RISE = PLANT_VECTOR_FIELDS.index("oil_temperature_rise")
+OIL_TAU = PLANT_VECTOR_FIELDS.index("oil_warm_up_time")
+BETA_TC = PLANT_VECTOR_FIELDS.index("beta_e_temperature_coefficient")
+VISCOSITY_TC = PLANT_VECTOR_FIELDS.index("viscosity_temperature_coefficient")
 
 
 def true_rig(nominal: RigParameters, options: PlantOptions) -> RigParameters:
-    """The plant's true parameters: the nominal rig with the mismatch factors applied."""
+    """The plant's true parameters: the nominal rig with the mismatch factors and the
+    line volumes applied."""
     return nominal.replace(
+        V_b0=nominal.V_b0 + options.line_volume_b,
+        V_t0=nominal.V_t0 + options.line_volume_t,
         beta_e=nominal.beta_e * options.beta_e_scale,
         m_p=nominal.m_p * options.mass_scale,
         F_c=nominal.F_c * options.friction_scale,
@@ -181,10 +289,28 @@ def true_rig(nominal: RigParameters, options: PlantOptions) -> RigParameters:
     )
 
 
+def initial_state(rig: RigParameters, options: PlantOptions, x_p: float = 0.0) -> np.ndarray:
+    """The plant at rest at ``x_p`` [m] (``rig`` the true one, :func:`true_rig`): the
+    pressures and current that hold the piston and the load at rest
+    (:func:`model.static_equilibrium`, the load's weight carried through the load path,
+    whose spring it compresses), the accumulator at the nominal p_S."""
+    weight = options.load_mass * rig.g
+    p_b, p_t, i_eq = static_equilibrium(rig, F_L=rig.F_L + weight)
+    y = np.zeros(N_STATE)
+    y[:6] = (x_p, 0.0, p_b, p_t, i_eq, 0.0)
+    sag = 0.0
+    if options.load_mass > 0.0:
+        sag = rig.g / (2.0 * math.pi * options.load_frequency_hz) ** 2
+    y[LOAD_X] = x_p - sag
+    y[ACCUMULATOR] = rig.p_S
+    y[PLAY] = i_eq
+    return y
+
+
 @njit(cache=True)
-def supply_pressure(t: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
-    """Supply pressure at the valve p_S(t) [Pa]: dip, ripple and supply loss."""
-    p_S = rig_vec[P_S]
+def _supply(t: float, p_source: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
+    """p_S at the valve [Pa] from the source's pressure: dip, ripple and supply loss."""
+    p_S = p_source
     depth = plant[DIP_DEPTH]
     if depth > 0.0:
         u = (t - plant[DIP_START]) / plant[DIP_DURATION]
@@ -196,23 +322,87 @@ def supply_pressure(t: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def supply_pressure(t: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
+    """Supply pressure at the valve p_S(t) [Pa] of a stiff supply: dip, ripple and
+    supply loss (:func:`plant_supply_pressure` with an accumulator)."""
+    return _supply(t, rig_vec[P_S], rig_vec, plant)
+
+
+@njit(cache=True)
+def plant_supply_pressure(t: float, state: np.ndarray, rig_vec: np.ndarray,
+                          plant: np.ndarray) -> float:
+    """p_S(t) at the valve [Pa] of the plant in ``state``: the accumulator's pressure
+    when there is one, else the rig's."""
+    if plant[GAS_VOLUME] > 0.0 and state.shape[0] > ACCUMULATOR:
+        return _supply(t, state[ACCUMULATOR], rig_vec, plant)
+    return _supply(t, rig_vec[P_S], rig_vec, plant)
+
+
+@njit(cache=True)
+def oil_rig(rig_vec: np.ndarray, plant: np.ndarray, t: float) -> np.ndarray:
+    """The rig vector with the oil at its temperature at ``t`` [s]: ΔT = rise (1 −
+    e^(−t/τ)), β_e (1 − a ΔT), C_L e^(b ΔT), σ e^(−b ΔT) (the leakage is laminar, as
+    the viscous friction is: both go with the viscosity, ν ∝ e^(−b ΔT)); ``rig_vec``
+    itself when the oil does not warm."""
+    rise = plant[OIL_RISE]
+    if rise <= 0.0:
+        return rig_vec
+    dT = rise * (1.0 - math.exp(-t / plant[OIL_TAU]))
+    out = rig_vec.copy()
+    out[BETA_E] = rig_vec[BETA_E] * (1.0 - plant[BETA_TC] * dT)
+    thinning = math.exp(-plant[VISCOSITY_TC] * dT)
+    out[C_LEAK] = rig_vec[C_LEAK] / thinning
+    out[SIGMA] = rig_vec[SIGMA] * thinning
+    return out
+
+
+@njit(cache=True)
+def valve_opening(i_spool: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
+    """The equivalent current the orifices see for the spool at ``i_spool`` [A]: its
+    stop (saturation), then its lap, both about the hydraulic null i_v,off."""
+    rated = rig_vec[I_RATED]
+    ibar = i_spool - rig_vec[I_V_OFF]
+    stop = plant[SATURATION] * rated
+    if stop > 0.0:
+        ibar = min(max(ibar, -stop), stop)
+    lap = plant[LAP] * rated
+    if lap > 0.0:  # overlap: no opening within ±lap
+        ibar = max(ibar - lap, 0.0) if ibar >= 0.0 else min(ibar + lap, 0.0)
+    elif lap < 0.0:  # underlap: both edges open within ±|lap|, twice the gain
+        if abs(ibar) < -lap:
+            ibar = 2.0 * ibar
+        else:
+            ibar = ibar - lap if ibar >= 0.0 else ibar + lap
+    return rig_vec[I_V_OFF] + ibar
+
+
+@njit(cache=True)
 def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.ndarray,
               plant: np.ndarray, out: np.ndarray) -> None:
-    """Right-hand side d/dt [x_p, v_p, p_b, p_t, i_s, di_s] written into ``out``.
+    """Right-hand side d/dt of the state written into ``out`` (module docstring).
 
     Eqs. (8), (9) for the motion with end-stop contact, (1), (2) for the
     pressures with the valve flow of the spool current i_s, and the spool lag
-    ï_s = ω² (i_v + offset − i_s) − 2 ζ ω i̇_s when the valve is not ideal.
+    ï_s = ω² (u + offset − i_s) − 2 ζ ω i̇_s when the valve is not ideal (u the
+    command after the play, :func:`start_state`). With a load path the spring-damper
+    force k (x_p − x_L) + c (v_p − v_L) pulls the piston and drives the load; with an
+    accumulator ṗ_A = (q_pump − q_S) p_A² / (V_g p_S,nom), q_S the flow the valve
+    takes from the supply.
     """
+    n = state.shape[0]
     x_p = state[0]
     v_p = state[1]
     p_b = state[2]
     p_t = state[3]
     ideal = plant[VALVE_BW] <= 0.0
     stuck = plant[VALVE_STUCK] != 0.0
-    i_spool = i_v + plant[NULL_OFFSET] if (ideal and not stuck) else state[4]
-    p_S = supply_pressure(t, rig_vec, plant)
-    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_spool, p_S, rig_vec[P_R], rig_vec)
+    u = i_v
+    if n > PLAY and (plant[HYSTERESIS] > 0.0 or plant[THRESHOLD] > 0.0):
+        u = state[PLAY]
+    i_spool = u + plant[NULL_OFFSET] if (ideal and not stuck) else state[4]
+    i_open = valve_opening(i_spool, rig_vec, plant)
+    p_S = plant_supply_pressure(t, state, rig_vec, plant)
+    dp_b, dp_t = pressure_derivatives(x_p, v_p, p_b, p_t, i_open, p_S, rig_vec[P_R], rig_vec)
     if p_b <= plant[P_FLOOR] and dp_b < 0.0:
         dp_b = 0.0
     if p_t <= plant[P_FLOOR] and dp_t < 0.0:
@@ -227,6 +417,26 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.n
         contact = plant[STOP_K] * (x_p + stroke) + plant[STOP_C] * v_p
         if contact < 0.0:
             accel -= contact / rig_vec[M_P]
+    if n > LOAD_V:
+        out[LOAD_X] = 0.0
+        out[LOAD_V] = 0.0
+        out[ACCUMULATOR] = 0.0
+        out[PLAY] = 0.0
+        m_L = plant[LOAD_MASS]
+        if m_L > 0.0:
+            w = 2.0 * math.pi * plant[LOAD_HZ]
+            spring = (m_L * w * w * (x_p - state[LOAD_X])
+                      + 2.0 * plant[LOAD_ZETA] * m_L * w * (v_p - state[LOAD_V]))
+            accel -= spring / rig_vec[M_P]
+            out[LOAD_X] = state[LOAD_V]
+            out[LOAD_V] = spring / m_L - rig_vec[GRAVITY]
+        if plant[GAS_VOLUME] > 0.0:
+            q_b, q_t = orifice_flows(i_open, p_b, p_t, p_S, rig_vec[P_R], rig_vec)
+            q_S = q_b if i_open >= rig_vec[I_V_OFF] else -q_t
+            p_A = state[ACCUMULATOR]
+            share = min(max((rig_vec[P_S] - p_A) / plant[PUMP_DROOP], 0.0), 1.0)
+            out[ACCUMULATOR] = ((plant[PUMP_FLOW] * share - q_S) * p_A * p_A
+                                / (plant[GAS_VOLUME] * rig_vec[P_S]))
     out[0] = v_p
     out[1] = accel
     out[2] = dp_b
@@ -237,17 +447,29 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.n
     else:
         w = 2.0 * math.pi * plant[VALVE_BW]
         out[4] = state[5]
-        out[5] = (w * w * (i_v + plant[NULL_OFFSET] - state[4])
+        out[5] = (w * w * (u + plant[NULL_OFFSET] - state[4])
                   - 2.0 * plant[VALVE_ZETA] * w * state[5])
 
 
 @njit(cache=True)
-def start_state(state: np.ndarray, i_v: float, plant: np.ndarray) -> np.ndarray:
-    """A copy of ``state`` to step from; with the ideal valve the spool is where the
-    command puts it (every integrator of the plant starts a hold here)."""
+def start_state(state: np.ndarray, i_v: float, rig_vec: np.ndarray,
+                plant: np.ndarray) -> np.ndarray:
+    """A copy of ``state`` to step a hold of ``i_v`` from (every integrator of the
+    plant starts a hold here): the command through the valve's play (hysteresis: the
+    output stays within half the width of the command) and threshold (it moves only
+    for a change of at least that), then, with the ideal valve, the spool where the
+    command puts it."""
     y = state.copy()
+    u = i_v
+    if y.shape[0] > PLAY and (plant[HYSTERESIS] > 0.0 or plant[THRESHOLD] > 0.0):
+        rated = rig_vec[I_RATED]
+        half = 0.5 * plant[HYSTERESIS] * rated
+        target = min(max(y[PLAY], i_v - half), i_v + half)
+        if abs(target - y[PLAY]) >= plant[THRESHOLD] * rated:
+            y[PLAY] = target
+        u = y[PLAY]
     if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
-        y[4] = i_v + plant[NULL_OFFSET]
+        y[4] = u + plant[NULL_OFFSET]
         y[5] = 0.0
     return y
 
@@ -280,9 +502,11 @@ def _rk4_step(y: np.ndarray, ts: float, h: float, i_v: float, F_L: float,
 @njit(cache=True)
 def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
                    n_sub: int, rig_vec: np.ndarray, plant: np.ndarray) -> np.ndarray:
-    """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps."""
+    """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps
+    (the oil's temperature that of the hold's start: it drifts over minutes)."""
     n = state.shape[0]
-    y = start_state(state, i_v, plant)
+    rig_vec = oil_rig(rig_vec, plant, t)
+    y = start_state(state, i_v, rig_vec, plant)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -362,7 +586,8 @@ def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float
     h |v̇| + h²/2 |Ḟ_p|/m_p (Eq. (9) with the force's rate from (1), (2)).
     """
     n = state.shape[0]
-    y = start_state(state, i_v, plant)
+    rig_vec = oil_rig(rig_vec, plant, t)
+    y = start_state(state, i_v, rig_vec, plant)
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -427,8 +652,24 @@ def max_stable_step(rig: RigParameters, options: PlantOptions | None = None) -> 
     lam = (rig.F_s / rig.v_eps + rig.sigma) / rig.m_p
     if options is not None:
         lam = max(lam, options.end_stop_damping / rig.m_p,
-                  math.sqrt(options.end_stop_stiffness / rig.m_p))
+                  math.sqrt(options.end_stop_stiffness / rig.m_p), _fast_modes(rig, options))
     return 2.78 / lam
+
+
+def _fast_modes(rig: RigParameters, options: PlantOptions) -> float:
+    """|λ| of the options' own modes [1/s]: the load path's spring on the two masses,
+    √(k_L/m_L + k_L/m_p) (its damping's part added; the oil column's own mode is far
+    inside the step's bound), and the accumulator's refill, (q_pump/droop) p_S/V_g at
+    the nominal p_S."""
+    lam = 0.0
+    if options.load_mass > 0.0:
+        w = 2.0 * math.pi * options.load_frequency_hz
+        lam = w * math.sqrt(1.0 + options.load_mass / rig.m_p) \
+            * (1.0 + options.load_damping_ratio)
+    if options.accumulator_gas_volume > 0.0:
+        lam = max(lam, options.pump_flow / options.pump_pressure_droop * rig.p_S
+                  / options.accumulator_gas_volume)
+    return lam
 
 
 def substeps_for(dt: float, rig: RigParameters, options: PlantOptions | None = None,
@@ -446,6 +687,8 @@ def regime_step_for(dt: float, rig: RigParameters, options: PlantOptions | None 
     h = min(regime_step, dt)
     if options is not None and options.valve_bandwidth_hz > 0.0:
         h = min(h, REGIME_OMEGA_H / (2.0 * math.pi * options.valve_bandwidth_hz))
+    if options is not None and _fast_modes(rig, options) > 0.0:
+        h = min(h, REGIME_OMEGA_H / _fast_modes(rig, options))
     return h
 
 
