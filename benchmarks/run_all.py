@@ -37,6 +37,10 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "delay_margin": ["delay_margin.py"],
         "quick_start": ["quick_start.py", "--seconds", "5" if quick else "30", "--runs",
                         "1" if quick else "10"],
+        "sim_gaps": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
+                     "1" if quick else "3"],
+        "sim_gaps_subnet": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
+                            "1" if quick else "3", "--range", "subnet"],
         "sample_rate": ["sample_rate.py"],
         "can_bus": ["can_bus.py", "--seconds", "3"],
         "can_chain": ["can_chain.py", "--repeats", "1" if quick else "3"],
@@ -57,6 +61,8 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "fair": ["fair.py", "--out", str(Path(tempfile.gettempdir()) / "fair-quick") if quick
                  else str(HERE.parent / "docs" / "fair"), "--budget",
                  "8" if quick else "30", "--draws", "4" if quick else "20"],
+        # the tuned points of docs/fair/fair.json with each unmodelled item alone
+        "fair_unmodelled": ["fair.py", "--unmodelled", "--out", str(HERE.parent / "docs" / "fair")],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
                             "--repeats", "1" if quick else "3"],
     }
