@@ -360,6 +360,8 @@ def oil_rig(rig_vec: np.ndarray, plant: np.ndarray, t: float) -> np.ndarray:
 def valve_opening(i_spool: float, rig_vec: np.ndarray, plant: np.ndarray) -> float:
     """The equivalent current the orifices see for the spool at ``i_spool`` [A]: its
     stop (saturation), then its lap, both about the hydraulic null i_v,off."""
+    if plant[SATURATION] <= 0.0 and plant[LAP] == 0.0:
+        return i_spool  # the paper's valve, bit for bit
     rated = rig_vec[I_RATED]
     ibar = i_spool - rig_vec[I_V_OFF]
     stop = plant[SATURATION] * rated

@@ -26,7 +26,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from dataclasses import fields, replace
+from dataclasses import replace
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptionError, PlantOptions
+from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 from ehydraulic_control.ros.io import (
@@ -58,6 +58,14 @@ from ehydraulic_control.ros.io import (
     time_from_ns,
 )
 from ehydraulic_control.ros.params import declare, install_int_to_double
+from ehydraulic_sim.ros.realism import (
+    PLANT_PREFIX,
+    SENSOR_PREFIX,
+    check_one,
+    declare_realism,
+    plant_options,
+    sensor_options,
+)
 from ehydraulic_sim.sensors import POSITION_FAULTS, PRESSURE_FAULTS, SensorOptions
 from ehydraulic_sim.simulator import COMMAND_POLICIES, PlantSimulator
 
@@ -67,8 +75,6 @@ MODES = ("realtime", "lockstep")
 #: the boundaries' thread wakes this long after a boundary, so that the boundary is due
 #: by the time it looks (a sleep never ends early, but the float sum may round)
 BOUNDARY_MARGIN_S = 20e-6
-PLANT_PREFIX = "plant."
-SENSOR_PREFIX = "sensors."
 
 
 class PlantSimNode(Node):
@@ -109,10 +115,7 @@ class PlantSimNode(Node):
                                 low=0.0, high=10.0)
         policy = declare(self, "command_policy", "hold_last",
                          "What replaces a refused command.", choices=COMMAND_POLICIES)
-        for f in fields(PlantOptions):
-            declare(self, PLANT_PREFIX + f.name, f.default, f"Plant realism: {f.name}.")
-        for f in fields(SensorOptions):
-            declare(self, SENSOR_PREFIX + f.name, f.default, f"Sensor realism: {f.name}.")
+        declare_realism(self)
         declare(self, "fault.position", "none", "Position sensor fault.",
                 choices=POSITION_FAULTS)
         declare(self, "fault.pressure", "none", "Pressure sensor fault.",
@@ -124,13 +127,13 @@ class PlantSimNode(Node):
 
         try:
             rig = rig_or_default(rig_file)
-        except RigParameterError as exc:
+            self.sim = PlantSimulator(rig, 1.0 / self.rate, options=self._plant_options(),
+                                      sensor_options=self._sensor_options(),
+                                      initial_position=initial_position,
+                                      command_limit=command_limit, command_policy=policy,
+                                      integrator=integrator)
+        except (RigParameterError, ValueError) as exc:  # PlantOptionError among them
             raise SystemExit(f"plant_sim: {exc}") from None
-        self.sim = PlantSimulator(rig, 1.0 / self.rate, options=self._plant_options(),
-                                  sensor_options=self._sensor_options(),
-                                  initial_position=initial_position,
-                                  command_limit=command_limit, command_policy=policy,
-                                  integrator=integrator)
         self.sim.warm_up()
         self._apply_faults()
 
@@ -201,9 +204,7 @@ class PlantSimNode(Node):
     # ------------------------------------------------------------ parameters
 
     def _plant_options(self, overrides: dict[str, object] | None = None) -> PlantOptions:
-        values = {f.name: self._param(PLANT_PREFIX + f.name, overrides)
-                  for f in fields(PlantOptions)}
-        options = PlantOptions(**values)
+        options = plant_options(lambda name: self._param(name, overrides))
         if self._param("fault.supply_loss", overrides):
             options = replace(options, supply_scale=0.0)
         if self._param("fault.valve_stuck", overrides):
@@ -211,8 +212,7 @@ class PlantSimNode(Node):
         return options
 
     def _sensor_options(self, overrides: dict[str, object] | None = None) -> SensorOptions:
-        return SensorOptions(**{f.name: self._param(SENSOR_PREFIX + f.name, overrides)
-                                for f in fields(SensorOptions)})
+        return sensor_options(lambda name: self._param(name, overrides))
 
     def _param(self, name: str, overrides: dict[str, object] | None) -> object:
         if overrides and name in overrides:
@@ -241,13 +241,12 @@ class PlantSimNode(Node):
                 raise ValueError(f"fault.pressure = {value!r} must be one of {PRESSURE_FAULTS}")
             if name == "publish_rate_hz" and not partial:
                 raise ValueError("publish_rate_hz is fixed at start; restart the node")
+            if partial:
+                check_one(name, value)
         if partial:
             return
         if any(n.startswith(PLANT_PREFIX) or n.startswith("fault.") for n in overrides):
-            try:
-                self._plant_options(overrides)
-            except PlantOptionError as exc:
-                raise ValueError(str(exc)) from None
+            self._plant_options(overrides)
         if any(n.startswith(SENSOR_PREFIX) for n in overrides):
             self._sensor_options(overrides)
 

@@ -17,6 +17,7 @@ from ehydraulic_control.canopen.master import BusSettings
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros.io import diagnostic_array, diagnostic_status, run_node
 from ehydraulic_control.ros.params import declare, install_int_to_double
+from ehydraulic_sim.ros.realism import declare_realism, plant_options, sensor_options
 from ehydraulic_sim.simulator import PlantSimulator
 from ehydraulic_sim.virtual_devices import VirtualDevices
 
@@ -56,15 +57,20 @@ class VirtualRigNode(Node):
         declare(self, "fault.device_reset", "none", "This device resets now: it forgets "
                 "its set-up and boots again.", choices=DEVICES)
         declare(self, "fault.garbage", False, "Unknown and wrong-length frames every SYNC.")
+        # the plant's and sensors' realism, set at start: the compiled SYNC answer holds
+        # the plant's arrays from its first SYNC on
+        declare_realism(self, read_only=True)
         try:
             devices = load_devices(device_file or default_device_file())
             rig = rig_or_default(rig_file)
-        except (ConfigError, RigParameterError) as exc:
+            value = lambda name: self.get_parameter(name).value  # noqa: E731
+            sim = PlantSimulator(rig, 1.0 / rate, options=plant_options(value),
+                                 sensor_options=sensor_options(value))
+        except (ConfigError, RigParameterError, ValueError) as exc:
             raise SystemExit(f"virtual_rig: {exc}") from None
         self.devices = VirtualDevices(devices, BusSettings(interface=interface,
                                                            channel=channel),
-                                      PlantSimulator(rig, 1.0 / rate), sync_loss,
-                                      fifo_priority=fifo)
+                                      sim, sync_loss, fifo_priority=fifo)
         try:
             self.devices.open()
         except Exception as exc:
