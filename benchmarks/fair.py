@@ -45,6 +45,11 @@ leaves the finite numbers.
 
 ``--explain`` runs each tuned setting of ``fair.json`` on the nominal model with
 one realism item at a time (RMS step / sine [mm], ``explain.md``): what limits it.
+``--unmodelled`` does the same with the items the law's model lacks (docs/plant.md),
+each alone at a typical value, for the PID and the valve-aware law at one sample of
+delay (``unmodelled.md``).
+
+    .venv/bin/python benchmarks/fair.py --unmodelled [--out docs/fair]
 """
 
 from __future__ import annotations
@@ -310,14 +315,80 @@ EXPLAIN = {  # one realism item at a time on the nominal model (--explain)
 }
 
 
+UNMODELLED = {  # what the law's model lacks, one at a time, typical values (docs/plant.md)
+    "none": ({}, {}),
+    "load 5 kg, 150 Hz": ({"load_mass": 5.0, "load_frequency_hz": 150.0,
+                           "load_damping_ratio": 0.03}, {}),
+    "load 20 kg, 80 Hz": ({"load_mass": 20.0, "load_frequency_hz": 80.0,
+                           "load_damping_ratio": 0.03}, {}),
+    "overlap 3 %": ({"valve_lap_ratio": 0.03}, {}),
+    "underlap 3 %": ({"valve_lap_ratio": -0.03}, {}),
+    "hysteresis 3 %": ({"valve_hysteresis_ratio": 0.03}, {}),
+    "threshold 0.5 %": ({"valve_threshold_ratio": 0.005}, {}),
+    "spool stop at rated flow": ({"valve_saturation_ratio": 1.0}, {}),
+    "hoses 2 × 0.1 L": ({"line_volume_b": 1e-4, "line_volume_t": 1e-4}, {}),
+    "accumulator 0.5 L, pump 30 L/min": ({"accumulator_gas_volume": 5e-4,
+                                          "pump_flow": 5e-4}, {}),
+    "oil +20 K (τ 1 s)": ({"oil_temperature_rise": 20.0, "oil_warm_up_time": 1.0}, {}),
+    "position 1 µm, 0.02 % linearity": ({}, {"position_resolution": 1e-6,
+                                             "position_nonlinearity": 2e-4}),
+    "pressure 0.1 MPa, 0.5 %": ({}, {"pressure_offset_b": 1e5, "pressure_offset_t": -1e5,
+                                     "pressure_gain_error_b": 0.005,
+                                     "pressure_gain_error_t": -0.005}),
+}
+UNMODELLED_STRUCTURES = ("pid", "valve_aware")
+
+
 def explain(structure: str, x: list[float], rate: float, delay: int, item: str
             ) -> dict[str, float]:
     """RMS [mm] of the tuned ``structure`` with one realism ``item`` (``EXPLAIN``)."""
-    extra, noisy = EXPLAIN[item]
+    return {ref: out["rms_mm"] for ref, out in one_item(structure, x, rate, delay,
+                                                        item).items()}
+
+
+def one_item(structure: str, x: list[float], rate: float, delay: int, item: str
+             ) -> dict[str, dict[str, float]]:
+    """run_case of the tuned ``structure`` on the nominal model with one item of
+    ``EXPLAIN`` or ``UNMODELLED``, both references."""
+    if item in EXPLAIN:
+        extra, noisy = EXPLAIN[item]
+        sensor_extra = NOISE if noisy else {}
+    else:
+        extra, sensor_extra = UNMODELLED[item]
     options = PlantOptions(**({"valve_bandwidth_hz": NOMINAL_VALVE_HZ} | extra))
-    sensors = SensorOptions(delay_samples=delay, seed=1, **(NOISE if noisy else {}))
+    sensors = SensorOptions(delay_samples=delay, seed=1, **sensor_extra)
     s = settings_for(structure, np.array(x), rate, delay)
-    return {ref: run_case(structure, s, ref, options, sensors)["rms_mm"] for ref in REFS}
+    return {ref: run_case(structure, s, ref, options, sensors) for ref in REFS}
+
+
+def unmodelled_table(path: Path, workers: int, scheduler: str | None
+                     ) -> tuple[str, list[dict[str, object]]]:
+    """The PID and the valve-aware law, tuned (``fair.json``, one sample of delay), with
+    each item the law's model lacks alone (``--unmodelled``): the table, the rows."""
+    rows = [r for r in json.loads((path / "fair.json").read_text())["rows"]
+            if r["delay"] == 1]
+    tasks = [(n, row["tuning"][n]["x"], row["rate_hz"], row["delay"], item)
+             for row in rows for n in UNMODELLED_STRUCTURES for item in UNMODELLED]
+    done, _ = run_tasks(one_item, tasks, workers, scheduler)
+    out = {(t[0], t[2], t[4]): r for t, r in zip(tasks, done, strict=True)}
+
+    def cell(run: dict[str, float]) -> str:  # † the run would trip the interlocks
+        return f"{run['rms_mm']:.4f}" + (" †" if run["tripped"] else "")
+
+    lines = ["| item (alone) | " + " | ".join(
+        f"{row['rate_hz'] / 1000:g} kHz + 1: PID / valve-aware, step [mm] | sine [mm]"
+        for row in rows) + " |", "|---|" + "---|---|" * len(rows)]
+    results = []
+    for item in UNMODELLED:
+        cells = []
+        for row in rows:
+            pid, law = (out[(n, row["rate_hz"], item)] for n in UNMODELLED_STRUCTURES)
+            cells += [f"{cell(pid['step'])} / {cell(law['step'])}",
+                      f"{cell(pid['sine'])} / {cell(law['sine'])}"]
+            results.append({"item": item, "rate_hz": row["rate_hz"], "pid": pid,
+                            "valve_aware": law})
+        lines.append(f"| {item} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n", results
 
 
 def explain_table(path: Path, workers: int, scheduler: str | None) -> str:
@@ -350,7 +421,16 @@ def main() -> None:
     parser.add_argument("--explain", action="store_true",
                         help="instead: the tuned settings in --out/fair.json with one "
                         "realism item at a time (--out/explain.md)")
+    parser.add_argument("--unmodelled", action="store_true",
+                        help="instead: the tuned PID and valve-aware law of --out/fair.json "
+                        "with each item the law's model lacks (--out/unmodelled.md)")
     args = parser.parse_args()
+    if args.unmodelled:
+        text, results = unmodelled_table(args.out, args.workers, args.scheduler)
+        (args.out / "unmodelled.md").write_text(text)
+        print(json.dumps({"table": str(args.out / "unmodelled.md"), "runs": results},
+                         default=float))
+        return
     if args.explain:
         text = explain_table(args.out, args.workers, args.scheduler)
         (args.out / "explain.md").write_text(text)
