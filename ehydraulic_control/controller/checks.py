@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -11,10 +12,11 @@ from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
 from ehydraulic_control.core.loop_poles import MIN_DAMPING, largest_stable_pole, loop_check
 from ehydraulic_control.core.model import static_equilibrium
-from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.rig import RigParameterError, RigParameters
 from ehydraulic_control.core.tuning import cascade_gains
 
-__all__ = ["covered_delays", "gain_check", "largest_stable_a", "loop_poles", "warm_up"]
+__all__ = ["covered_delays", "gain_check", "largest_stable_a", "loop_poles", "margin_check",
+           "warm_up"]
 
 #: how far past the settings' delay the covered range is looked for [samples]
 COVER_SEARCH = 6
@@ -24,6 +26,12 @@ COVER_SEARCH = 6
 #: 30 ms), with a margin for a plant damped less than the model. Near-IO set for 0
 #: samples has 0.003-0.007 at rest at 1-3, and its moving loop diverges there.
 HOLD_DAMPING = 0.02
+#: how many standard errors of an identified parameter the law must hold (|error| ≤ 3 σ
+#: is what identify's errors cover, docs/commissioning.md), and the relative spread below
+#: which the loop is not checked: the comparison tunes for ±20 % in β_e and ±30 % in
+#: friction, so 1 % is far inside what the law is built to hold
+MARGIN_SIGMAS = 3.0
+MARGIN_FLOOR = 0.01
 
 
 def largest_stable_a(rig: RigParameters, settings: ControllerSettings,
@@ -89,6 +97,51 @@ def gain_check(rig: RigParameters, settings: ControllerSettings,
             f"(36): ehydraulic tune --pole {best:.0f} --rate {rate:g} --delay {delay})"
             if best > 0 else "; no a on the rule (36) passes here")
     return f"{poles.problem} at {rate:g} Hz with {delay} sample(s) of delay{hint}"
+
+
+def margin_check(rig: RigParameters, settings: ControllerSettings,
+                 std_errors: dict[str, float]) -> list[str]:
+    """The identified parameters whose uncertainty the law cannot hold, one line each.
+
+    ``rig``: the identified rig the law is built on; ``std_errors``: the standard errors
+    ``identify`` wrote with it. For each parameter whose ``MARGIN_SIGMAS`` σ exceeds
+    ``MARGIN_FLOOR`` of its value, the law of ``rig`` is closed on a plant with the
+    parameter at ± that many σ (:func:`loop_poles.loop_check`, the settings' rate, delay
+    and valve); a loop that fails its rule flags the parameter, as does a spread that
+    takes it past its own bounds (a positive parameter to zero)."""
+    if settings.structure == "force":
+        return []
+    flags = []
+    values = rig.as_dict()
+    for name, se in sorted(std_errors.items()):
+        value = values.get(name)
+        if value is None or value == 0.0 or not (isinstance(se, (int, float))
+                                                 and math.isfinite(se) and se > 0.0):
+            continue
+        spread = MARGIN_SIGMAS * se
+        if spread <= MARGIN_FLOOR * abs(value):
+            continue
+        share = f"{name} = {value:.4g} ± {MARGIN_SIGMAS:g} σ ({spread / abs(value):.1%})"
+        for side in (-1.0, 1.0):
+            try:
+                plant = rig.replace(**{name: value + side * spread})
+            except RigParameterError as exc:
+                flags.append(f"{share}: at {value + side * spread:.4g} the rig breaks its "
+                             f"rules ({exc})")
+                break
+            try:
+                poles = loop_check(lambda _plant: make_law(rig, settings), plant,
+                                   settings.control_rate, settings.delay_samples,
+                                   valve=_valve(settings))
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+                flags.append(f"{share}: the loop cannot be linearised at "
+                             f"{value + side * spread:.4g} ({exc})")
+                break
+            if not poles.ok:
+                flags.append(f"{share}: the law's loop fails on a rig at "
+                             f"{value + side * spread:.4g}: {poles.problem}")
+                break
+    return flags
 
 
 def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[int, int]:

@@ -34,6 +34,7 @@ __all__ = [
     "read_yaml",
     "rig_from_mapping",
     "rig_or_default",
+    "rig_std_errors",
 ]
 
 
@@ -261,6 +262,30 @@ def load_rig(path: str | Path, node: str | None = None) -> RigParameters:
     if "rig" not in params:
         raise RigParameterError(f"{path}: missing 'rig' in ros__parameters")
     return rig_from_mapping(params["rig"], source=str(path))
+
+
+def rig_std_errors(path: str | Path | None, node: str | None = None) -> dict[str, float]:
+    """The standard errors ``ehydraulic identify`` wrote with the rig of ``path``
+    (``identification.std_error``) for the rig's own parameters; empty for a rig file
+    without them (or no file). A value that is not a number, or is negative, is a
+    :class:`RigParameterError` naming it; a kept parameter's (null) is left out."""
+    if not path:
+        return {}
+    found = load_ros_parameters(path, node).get("identification", {})
+    errors = found.get("std_error", {}) if isinstance(found, dict) else {}
+    if not isinstance(errors, dict):
+        raise RigParameterError(f"{path}: identification.std_error must be a mapping")
+    fields = set(RIG_VECTOR_FIELDS)
+    out = {}
+    for name, value in errors.items():
+        if value is None or name not in fields:
+            continue  # kept, or the valve's (not the rig's)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value) or value < 0.0:
+            raise RigParameterError(f"{path}: identification.std_error.{name} = {value!r} "
+                                    f"must be a number >= 0")
+        out[str(name)] = float(value)
+    return out
 
 
 def packaged_config(name: str) -> Path | None:

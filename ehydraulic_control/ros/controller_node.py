@@ -32,7 +32,12 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.controller.checks import covered_delays, gain_check, warm_up
+from ehydraulic_control.controller.checks import (
+    covered_delays,
+    gain_check,
+    margin_check,
+    warm_up,
+)
 from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples, range_text
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
 from ehydraulic_control.controller.settings import (
@@ -41,7 +46,7 @@ from ehydraulic_control.controller.settings import (
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.controller.timing import Timing, TimingSettings
 from ehydraulic_control.core.laws import GainError
-from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.core.rig import RigParameterError, rig_or_default, rig_std_errors
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
 from ehydraulic_control.cycle.blocks import ACTION_CODES
 from ehydraulic_control.cycle.kernel import RECORD
@@ -121,6 +126,15 @@ class ControllerNode(Node):
         # the delay the loop has, from the valve side's reports, and the range the law covers
         self.delay = DelayMonitor(settings.limits.delay_periods)
         self.covered = covered_delays(self.rig, settings)
+        # an identified rig file carries its standard errors: flag the parameters whose
+        # uncertainty the law, at these settings, cannot hold
+        try:
+            errors = rig_std_errors(self.get_parameter("rig_file").value)
+        except RigParameterError as exc:
+            raise SystemExit(f"controller: {exc}") from None
+        self.rig_flags = margin_check(self.rig, settings, errors)
+        for flag in self.rig_flags:
+            self.get_logger().warning(f"rig_file: {flag}")
         self.autostart = self.get_parameter("autostart").value
 
         self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, CYCLE_HISTORY)
@@ -585,7 +599,8 @@ class ControllerNode(Node):
             level, message = "WARN", f"{core.state}; last problem: {self.last_problem}"
         values = {"state": core.state, "structure": core.settings.structure,
                   "fault_cause": core.fault_cause or "none",
-                  "fault_action": core.fault_action or "none", **self.counters}
+                  "fault_action": core.fault_action or "none", **self.counters,
+                  "rig_margins": "; ".join(self.rig_flags) or "ok"}
         if self.loop is None:  # on topics: the delay the valve side reports
             low, high = self.covered
             values |= self.delay.stats() | {"delay_covered": f"{low}..{high}",

@@ -466,3 +466,22 @@ def test_the_stale_timer_takes_the_samples_no_event_announced(ros_domain):
         executor.add_node(sensor)
         assert spin_until(executor, lambda: answers, 5.0)
         assert answers[0].header.stamp == time_from_ns(ns)
+
+
+def test_an_identified_rig_whose_errors_the_law_cannot_hold_is_flagged(ros_domain, tmp_path):
+    """A rig file from ``identify`` carries its standard errors: at start the controller
+    names each parameter whose ±3 σ its law's loop cannot hold (checks.margin_check),
+    in its log and on /diagnostics (``rig_margins``), and runs on."""
+    import yaml
+
+    from ehydraulic_control.ros.controller_node import ControllerNode
+
+    rig = {k: float(v) for k, v in RIG.as_dict().items()}
+    path = tmp_path / "identified.yaml"
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"rig": rig, "identification": {
+        "std_error": {"beta_e": 0.2e9, "F_c": 0.5, "v_s": None}}}}}))
+    with in_process(ros_domain, ["--ros-args", "-p", f"rig_file:={path}"]) as (_, made):
+        controller = ControllerNode()
+        made.append(controller)
+        assert len(controller.rig_flags) == 1, controller.rig_flags
+        assert controller.rig_flags[0].startswith("beta_e = 1e+09 ± 3 σ (60.0%): the law's")
