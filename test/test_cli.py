@@ -297,3 +297,27 @@ def test_plant_rig_runs_the_laws_on_another_plant(capsys):
     readme = str(Path(__file__).resolve().parent.parent / "README.md")
     code, _, err = _run(capsys, "compare", "--plant-rig", readme)
     assert code == 2 and "not valid YAML" in err and err.count("\n") == 1, err
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--rig"], ["tune", "--pole", "250", "--rig"], ["compare", "--plant-rig"],
+    ["demo", "--excitation", "--plant-rig"], ["identify", "x.mcap", "--rig"],
+])
+def test_a_binary_file_as_rig_names_the_option_and_the_file(capsys, tmp_path, argv):
+    """A PNG given where a rig file goes: one line naming the option and the file,
+    refused while the options are read (nothing starts)."""
+    png = tmp_path / "run.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    code, _, err = _run(capsys, *argv, str(png))
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"argument {argv[-1]}: {png}: not a text file" in err, err
+
+
+def test_the_domain_range_is_the_same_everywhere(capsys):
+    from ehydraulic_control.tools.processes import DOMAIN_MAX
+
+    for command in ("demo", "param"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        out = capsys.readouterr().out
+        assert f"0..{DOMAIN_MAX}" in " ".join(out.split()), out

@@ -226,6 +226,9 @@ def load_ros_parameters(path: str | Path, node: str | None = None) -> dict[str, 
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise RigParameterError(f"{path}: cannot read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise RigParameterError(f"{path}: not a text file (byte {exc.object[exc.start]:#04x} "
+                                f"at {exc.start}); a params file is YAML") from None
     try:
         doc = read_yaml(text)
     except yaml.YAMLError as exc:

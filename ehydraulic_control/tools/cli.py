@@ -37,6 +37,7 @@ from ehydraulic_control.core.tuning import (
     io_gains_from_poles,
 )
 from ehydraulic_control.data.bag import BagError
+from ehydraulic_control.tools.processes import DOMAIN_MAX
 
 __all__ = ["OneLineParser", "UsageError", "build_parser", "main"]
 
@@ -670,14 +671,25 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------ main
 
 
+def _rig_file(text: str) -> Path:
+    """A rig params file that loads and keeps its rules: checked as the options are read,
+    so that a bad one names its option and nothing starts."""
+    path = Path(text)
+    try:
+        load_rig(path)
+    except RigParameterError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return path
+
+
 def _add_rig(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--rig", type=Path, help="rig params file (default: the packaged "
+    p.add_argument("--rig", type=_rig_file, help="rig params file (default: the packaged "
                    "config/rig.yaml)")
 
 
 def _add_sim_options(p: argparse.ArgumentParser) -> None:
     _add_rig(p)
-    p.add_argument("--plant-rig", type=Path, help="the plant's own rig file, when it is not "
+    p.add_argument("--plant-rig", type=_rig_file, help="the plant's own rig file, when it is not "
                    "the one the laws are built from (--rig): e.g. --rig identified.yaml "
                    "against the rig it was identified on")
     p.add_argument("--pole", type=_pole, help="all three poles at -A [rad/s] (36); "
@@ -795,8 +807,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = command("demo", "the ROS demo: plant_sim + controller + recorder", _cmd_demo)
     demo.add_argument("--out-dir", default="runs", help="folder for the bag and the logs")
-    demo.add_argument("--domain", help="ROS_DOMAIN_ID, 0..101 (default: $ROS_DOMAIN_ID, "
-                      "else 1 + PID mod 100)")
+    demo.add_argument("--domain", help=f"ROS_DOMAIN_ID, 0..{DOMAIN_MAX} (default: "
+                      "$ROS_DOMAIN_ID, else 1 + PID mod 100)")
     demo.add_argument("--pole", type=_pole, default=250.0,
                       help="all three poles at -A [rad/s]")
     demo.add_argument("--station-port", type=_integer(0, 65535, ""), default=8765,
@@ -806,7 +818,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--excitation", action="store_true",
                       help="instead: a commissioning run (the PID on the excitation "
                       "reference) for ehydraulic identify")
-    demo.add_argument("--plant-rig", type=Path, help="--excitation: the plant's true rig "
+    demo.add_argument("--plant-rig", type=_rig_file, help="--excitation: the plant's true rig "
                       "file (the controller keeps the packaged one)")
     demo.add_argument("--plant-param", type=_plant_param, action="append", default=[],
                       metavar="NAME:=VALUE", help="--excitation: a plant_sim plant.* or "

@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from ehydraulic_control.core.rig import read_yaml
+from ehydraulic_control.tools.processes import DOMAIN_MAX
 
 __all__ = ["add_param_command", "parameter_from_text", "run_param"]
 
@@ -23,7 +24,7 @@ def add_param_command(p: argparse.ArgumentParser) -> None:
     p.add_argument("node", help="the node, e.g. /controller")
     p.add_argument("name", nargs="?", help="the parameter (get, set)")
     p.add_argument("value", nargs="?", help="set: the value, as ros2 param set reads it")
-    p.add_argument("--domain", help="ROS_DOMAIN_ID, 0..101 (default: $ROS_DOMAIN_ID)")
+    p.add_argument("--domain", help=f"ROS_DOMAIN_ID, 0..{DOMAIN_MAX} (default: $ROS_DOMAIN_ID)")
     p.add_argument("--timeout", type=float, default=5.0,
                    help="s to wait for the node's parameter services")
 
