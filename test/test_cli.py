@@ -321,3 +321,14 @@ def test_the_domain_range_is_the_same_everywhere(capsys):
             main([command, "--help"])
         out = capsys.readouterr().out
         assert f"0..{DOMAIN_MAX}" in " ".join(out.split()), out
+
+
+def test_a_reader_gone_early_is_no_error():
+    """``ehydraulic … | head``: the reader gone before the first line, every write meets a
+    closed pipe; no traceback, no error line, exit 0."""
+    proc = subprocess.Popen([sys.executable, "-m", "ehydraulic_control.tools.cli", "tune",
+                             "--pole", "250", "--mass", "11.12"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0 and err == "", err

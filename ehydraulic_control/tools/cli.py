@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -953,7 +954,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return 0
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # here, so that a reader gone early is met in this try
+        return code
+    except BrokenPipeError:
+        # the reader stopped early (| head): what it took was what it wanted. Point
+        # stdout at /dev/null, or the interpreter's own flush at exit fails again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (UsageError, GainError, TuningError, RigParameterError, ReferenceError,
             BagError, ValueError, OSError) as exc:
         print(f"{command}: error: {exc}", file=sys.stderr)

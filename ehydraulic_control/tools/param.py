@@ -72,6 +72,15 @@ def _describe(value) -> str:
     return f"{label} {'is' if 'values' not in label else 'are'}: {shown}"
 
 
+def _did_you_mean(name: str, names: list[str]) -> str:
+    """``; did you mean k_p?`` for the names closest to ``name`` (case aside), or ``""``."""
+    import difflib
+
+    lower = {n.lower(): n for n in names}
+    close = difflib.get_close_matches(name.lower(), list(lower), n=3, cutoff=0.6)
+    return f"; did you mean {' or '.join(lower[c] for c in close)}?" if close else ""
+
+
 def run_param(args: argparse.Namespace) -> int:
     """The command; 0 done, 2 bad input or a refused value, 1 no such node."""
     from ehydraulic_control.tools.processes import domain_id, ros_probe, spin_until
@@ -102,10 +111,15 @@ def run_param(args: argparse.Namespace) -> int:
                 raise TimeoutError(f"{node_name} did not answer in {args.timeout:g} s")
             return future.result()
 
+        names = sorted(wait(client.list_parameters()).result.names)
         if args.action == "list":
-            for name in sorted(wait(client.list_parameters()).result.names):
+            for name in names:
                 print(f"  {name}")
             return 0
+        if args.name not in names:
+            print(f"ehydraulic param: {node_name} has no parameter {args.name!r}"
+                  + _did_you_mean(args.name, names), file=sys.stderr)
+            return 2
         if args.action == "get":
             values = wait(client.get_parameters([args.name])).values
             text = _describe(values[0]) if values else "Parameter not set."

@@ -41,7 +41,23 @@ def test_param_lists_gets_sets_and_shows_the_nodes_refusal(launch, ros_domain):
     wrong_type = _param(ros_domain, "set", "/controller", "structure", "3")
     assert wrong_type.returncode == 2 and "Setting parameter failed" in wrong_type.stderr
     missing = _param(ros_domain, "get", "/controller", "no_such_parameter")
-    assert missing.returncode == 2 and missing.stdout.strip() == "Parameter not set.", missing
+    assert missing.returncode == 2 and missing.stderr.strip() == (
+        "ehydraulic param: /controller has no parameter 'no_such_parameter'"), missing
+    # a name mistyped (the case, a letter): one line with the names meant, nothing set
+    for action in (("get", "kp"), ("set", "k_P", "3e5")):
+        typo = _param(ros_domain, action[0], "/controller", *action[1:])
+        assert typo.returncode == 2 and typo.stdout == "", typo
+        assert typo.stderr.count("\n") == 1 and typo.stderr.startswith(
+            f"ehydraulic param: /controller has no parameter {action[1]!r}; did you mean "), typo
+        assert "k_p" in typo.stderr.split("did you mean")[1], typo.stderr
+    # a reader that stops early (| head): here it has gone before the first line, so
+    # every write meets a closed pipe; no traceback, no error line, exit 0
+    head = subprocess.Popen([sys.executable, "-m", "ehydraulic_control.tools.cli", "param",
+                             "list", "/controller", "--timeout", "20"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ros_env(ros_domain))
+    head.stdout.close()
+    err = head.stderr.read()
+    assert head.wait(timeout=120) == 0 and err == "", err
     assert proc.running()
     gone = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.cli", "param",
                            "list", "/nobody", "--timeout", "1"], capture_output=True, text=True,
