@@ -56,7 +56,10 @@ def test_tune_inverse_and_forward(capsys):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["tune", "--pole", "-250", "--mass", "11.12"], "'-250' must be > 0 and <= 100000 rad/s"),
+    (["tune", "--pole", "-250", "--mass", "11.12"],
+     "'-250' must be > 0 and <= 100000 rad/s (the poles are at -A: give the magnitude, 250)"),
+    (["compare", "--plot", "/nonexistent/x.png"], "argument --plot: no folder /nonexistent"),
+    (["analyze", "x.mcap", "--plot", "/nonexistent/x.png"], "argument --plot: no folder"),
     (["tune", "--pole", "0", "--mass", "11.12"], "'0' must be > 0"),
     (["tune", "--pole", "abc", "--mass", "11.12"], "'abc' is not a number"),
     (["tune", "--mass", "11.12"], "give exactly one of"),

@@ -136,7 +136,22 @@ def _integer(low: int, high: int, unit: str) -> Callable[[str], int]:
 
 _rate = _bounded(*RATE_HZ, "Hz")
 _duration = _bounded(0.0, DURATION_S, "s", above=True)
-_pole = _bounded(0.0, POLE_MAX, "rad/s", above=True)
+_pole_range = _bounded(0.0, POLE_MAX, "rad/s", above=True)
+
+
+def _pole(text: str) -> float:
+    """A pole's magnitude a (the poles are at −a, as the README writes them)."""
+    try:
+        return _pole_range(text)
+    except argparse.ArgumentTypeError as exc:
+        value = _number(text)
+        if value < 0.0 and -value <= POLE_MAX:
+            raise argparse.ArgumentTypeError(
+                f"{exc} (the poles are at -A: give the magnitude, {-value:g})") from None
+        raise
+
+
+_pole.__name__ = "number"
 
 
 def _range(text: str):
@@ -683,6 +698,18 @@ def _rig_file(text: str) -> Path:
     return path
 
 
+def _output_file(text: str) -> Path:
+    """A file to write: its folder must exist, checked as the options are read, so that
+    a run is not made for nothing."""
+    path = Path(text)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(f"no folder {folder} for {path}")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a folder, not a file")
+    return path
+
+
 def _add_rig(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rig", type=_rig_file, help="rig params file (default: the packaged "
                    "config/rig.yaml)")
@@ -804,7 +831,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare = command("compare", "offline comparison of the three structures", _cmd_compare)
     _add_sim_options(compare)
     compare.add_argument("--out-dir", default="runs", help="folder for the CSV traces")
-    compare.add_argument("--plot", type=Path, help="write a PNG overlaying the structures")
+    compare.add_argument("--plot", type=_output_file, help="write a PNG overlaying the structures")
 
     demo = command("demo", "the ROS demo: plant_sim + controller + recorder", _cmd_demo)
     demo.add_argument("--out-dir", default="runs", help="folder for the bag and the logs")
@@ -827,7 +854,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ana = command("analyze", "metrics and plots of a recorded run (MCAP)", _cmd_analyze)
     ana.add_argument("bag", type=Path, help="the .mcap (ours or ros2 bag record -s mcap)")
-    ana.add_argument("--plot", type=Path, help="write a PNG of the run")
+    ana.add_argument("--plot", type=_output_file, help="write a PNG of the run")
     ana.add_argument("--json", action="store_true", help="machine-readable output")
     _add_rig(ana)
 
@@ -894,7 +921,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="keep these at the start rig's values; any of " + ", ".join(FREE))
     idf.add_argument("--out", type=Path, default=Path("identified.yaml"),
                      help="the identified rig (config/rig.yaml's layout)")
-    idf.add_argument("--plot", type=Path, help="PNG: measured against the model")
+    idf.add_argument("--plot", type=_output_file, help="PNG: measured against the model")
     idf.add_argument("--json", action="store_true", help="machine-readable output")
     _add_rig(idf)
 
