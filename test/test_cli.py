@@ -335,3 +335,13 @@ def test_a_reader_gone_early_is_no_error():
     proc.stdout.close()
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 0 and err == "", err
+
+
+@pytest.mark.parametrize(("option", "value"), [("--pole", "5000"), ("--k-p-factor", "100")])
+def test_demo_gains_the_controller_would_refuse_are_refused_before_anything_starts(
+        capsys, tmp_path, option, value):
+    runs = tmp_path / "runs"
+    code, _, err = _run(capsys, "demo", option, value, "--out-dir", str(runs))
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"{option} {value}: the controller's gain check refuses it: " in err, err
+    assert not runs.exists()  # no process started, nothing on disk

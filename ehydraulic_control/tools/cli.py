@@ -496,7 +496,12 @@ def _plant_param(text: str) -> str:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from ehydraulic_control.tools.ros_demo import DemoError, run_excitation_demo, run_ros_demo
+    from ehydraulic_control.tools.ros_demo import (
+        DemoError,
+        demo_gain_problem,
+        run_excitation_demo,
+        run_ros_demo,
+    )
 
     if not args.excitation and (args.plant_rig or args.plant_param):
         raise UsageError("--plant-rig and --plant-param go with --excitation (the demo's "
@@ -511,6 +516,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             run_excitation_demo(args.out_dir, domain=args.domain, plant_rig=args.plant_rig,
                                 plant_params=args.plant_param)
             return 0
+        if problem := demo_gain_problem(args.pole, args.k_p_factor):
+            raise UsageError(problem)  # before anything starts
         run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
                      station_port=args.station_port or None,
                      k_p_factor=args.k_p_factor)

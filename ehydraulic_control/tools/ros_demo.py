@@ -116,6 +116,29 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
         yield node, executor, procs, sim_time, alive, station, codes
 
 
+def demo_gain_problem(pole: float, k_p_factor: float) -> str:
+    """Why the controller would refuse the demo's gains (the poles at −``pole``, then k_p
+    times ``k_p_factor`` live), as its gain check does at 1 kHz with no delay (lockstep);
+    empty when both pass. Run before anything starts."""
+    from dataclasses import replace
+
+    from ehydraulic_control.controller.checks import gain_check
+    from ehydraulic_control.controller.settings import ControllerSettings
+    from ehydraulic_control.core.rig import default_rig
+    from ehydraulic_control.core.tuning import cascade_gains
+
+    rig = default_rig()
+    gains = cascade_gains(pole, rig.m_p)
+    for option, value, tried in (("--pole", pole, gains),
+                                 ("--k-p-factor", k_p_factor,
+                                  replace(gains, k_p=gains.k_p * k_p_factor))):
+        problem = gain_check(rig, ControllerSettings(structure="io_linearizing", gains=tried,
+                                                     delay_samples=0))
+        if problem:
+            return f"{option} {value:g}: the controller's gain check refuses it: {problem}"
+    return ""
+
+
 def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, station_port: int | None = 8765,
