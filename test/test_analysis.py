@@ -166,3 +166,28 @@ def test_a_reference_at_rest_between_two_gain_changes_is_no_segment():
                   gain_changes=[GainChange(0.4, "k_p", 1.0), GainChange(0.5, "k_v", 1.0)])
     kinds = [(round(s.t0, 3), s.kind) for s in segments(run, RIG.i_rated)]
     assert kinds == [(0.0, "step")], kinds
+
+
+def test_analyze_names_each_state_change_and_a_faults_cause(tmp_path, capsys):
+    """A run that latched FAULT: analyze says when, and why (the cause the status
+    announced between cycles), in words."""
+    path = tmp_path / "fault.mcap"
+    bag = BagWriter(path)
+    bag.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    names = ("x_d", "x_p", "i_v", "state")
+    for k in range(300):
+        t = 1000.0 + k * 1e-3
+        state = 1.0 if k < 50 else (2.0 if k < 200 else 3.0)
+        if k == 200:  # announced between cycles: the state and its cause (tracking error)
+            bag.write("/controller/status", joint_state_cdr(t, ("state", "cause"),
+                                                           (3.0, 3.0)), 1000 + k)
+        bag.write("/controller/status", joint_state_cdr(t, names, (0.0, 0.0, 0.0, state)), k)
+    bag.close()
+    code = cli_main(["analyze", str(path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    lines = [line.strip() for line in out.splitlines() if line.strip().startswith("state at")]
+    assert lines == ["state at 0.000 s: HOLD", "state at 0.050 s: RUN",
+                     "state at 0.200 s: FAULT (tracking_error)"], out
+    data = report(load_run(path))
+    assert [c["state"] for c in data["state_changes"]] == [1.0, 2.0, 3.0]

@@ -203,10 +203,35 @@ def segments(run: RunData, i_rated: float | None = None, min_samples: int = 20
     return out
 
 
+def state_changes(run: RunData) -> list[dict[str, float]]:
+    """The controller's state over the run, each change once: its time [s], the state's
+    and the cause's codes (/controller/status: ``state``, and ``cause`` where the status
+    carries one; NaN where it does not). The cycles' own column and the announcements
+    between cycles are merged, so that a FAULT the loop latched shows with its cause."""
+    points = [(float(t), float(state), float(cause)) for t, state, cause in run.events]
+    if "state" in run.status:
+        causes = run.status.get("cause")
+        changed = np.flatnonzero(np.diff(run.status["state"], prepend=np.nan) != 0.0)
+        points += [(float(run.status_t[k]), float(run.status["state"][k]),
+                    float(causes[k]) if causes is not None else math.nan) for k in changed]
+    points.sort(key=lambda p: p[0])
+    out: list[dict[str, float]] = []
+    for t, state, cause in points:
+        if not math.isfinite(state):
+            continue
+        if not out or state != out[-1]["state"]:
+            out.append({"t": t, "state": state, "cause": cause})
+        elif not math.isfinite(out[-1]["cause"]) and math.isfinite(cause):
+            out[-1]["cause"] = cause
+    return out
+
+
 def report(run: RunData, i_rated: float | None = None) -> dict[str, object]:
-    """Everything ``ehydraulic analyze`` prints: segments, pressures, gain changes."""
+    """Everything ``ehydraulic analyze`` prints: segments, pressures, gain changes, the
+    controller's state changes."""
     p = run.pressures
     return {
+        "state_changes": state_changes(run),
         "bag": run.path, "truncated": run.truncated,
         "truncation": run.truncation_reason, "messages": run.counts,
         "duration_s": float(run.status_t[-1] - run.status_t[0]) if run.status_t.size else 0.0,

@@ -527,6 +527,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _state_words(change: dict[str, float]) -> str:
+    """``FAULT (tracking_error)`` for a state change of ``analysis.state_changes``."""
+    from ehydraulic_control.controller.supervisor import FAULT_CAUSES, STATES
+
+    code, cause = change["state"], change["cause"]
+    name = STATES[int(code)] if code.is_integer() and 0 <= code < len(STATES) else f"{code:g}"
+    if name == "FAULT":
+        known = cause == cause and cause.is_integer() and 0 <= cause < len(FAULT_CAUSES)
+        name += f" ({FAULT_CAUSES[int(cause)] if known else 'cause not recorded'})"
+    return name
+
+
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from ehydraulic_control.data.analysis import load_run, plot, report
 
@@ -563,6 +575,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
               f"p_t {data['peak_p_t_Pa'] / 1e6:.2f} MPa")
     for c in data["gain_changes"]:
         print(f"  gain change at {c['t'] - run.status_t[0]:.3f} s: {c['name']} = {c['value']}")
+    for change in data["state_changes"]:
+        print(f"  state at {change['t'] - run.status_t[0]:.3f} s: {_state_words(change)}")
     if args.plot:
         print(f"  plot: {args.plot}")
     return 0
