@@ -107,7 +107,10 @@ def test_identify_from_a_bag_writes_a_rig_every_command_loads(recorded, capsys):
     code = cli_main(["identify", str(bag), "--out", str(out), "--plot", str(plot)])
     printed = capsys.readouterr()
     assert code == 0, printed.err
-    assert "8 samples with NaN skipped" in printed.out, printed.out
+    # the lost cycles named as missing, the sensor's NaN as skipped; 3 is no warning
+    assert f"3 of {len(x)} cycles missing from the bag" in printed.out, printed.out
+    assert "5 samples with NaN skipped" in printed.out, printed.out
+    assert "missing from the bag:" not in printed.out
     rig = load_rig(out)  # what --rig and rig_file read
     assert abs(rig.beta_e / true.rig.beta_e - 1.0) < 0.03
     assert abs(rig.F_c / true.rig.F_c - 1.0) < 0.10
@@ -166,3 +169,13 @@ def test_a_fixed_key_keeps_its_start_value_and_no_ramps_are_named(recorded):
     assert found.rig.C_L == 7e-13
     assert any("friction not identified" in w for w in found.warnings), found.warnings
     assert not found.estimates["F_c"].identified and found.rig.F_c == start.F_c
+
+
+def test_cycles_missing_beyond_a_share_are_a_warning():
+    from ehydraulic_control.tools.identify import MISSING_WARN_SHARE, missing_warning
+
+    assert missing_warning(0, 20000) == ""
+    assert missing_warning(int(MISSING_WARN_SHARE * 20000), 20000) == ""
+    warning = missing_warning(586, 20000)
+    assert warning.startswith("586 of 20000 cycles (2.9%) are missing from the bag: the "
+                              "recorder lost them"), warning

@@ -976,8 +976,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         print(f"  {name:<19} {e['value']:<12.6g} {rel}{flag}")
     print("  residual RMS: " + ", ".join(f"{k} {v:.4g}" for k, v in
                                          summary["residual_rms"].items()))
-    if summary["skipped_samples"]:
-        print(f"  {summary['skipped_samples']} samples with NaN skipped")
+    if summary["missing_cycles"]:
+        print(f"  {summary['missing_cycles']} of {summary['cycles']} cycles missing from "
+              f"the bag")
+    if (glitches := summary["skipped_samples"] - summary["missing_cycles"]) > 0:
+        print(f"  {glitches} samples with NaN skipped")
     for w in summary["warnings"]:
         print(f"  warning: {w}")
     print(f"  wrote {summary['out']}" + (f", plot {summary['plot']}" if "plot" in summary

@@ -33,11 +33,32 @@ from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.data.analysis import load_run
 from ehydraulic_control.data.bag import BagError
 
-__all__ = ["recording_from_bag", "run_identify", "write_identified"]
+__all__ = ["missing_warning", "read_bag", "recording_from_bag", "run_identify",
+           "write_identified"]
+
+
+#: the share of the run's cycles missing from the bag beyond which identify warns
+MISSING_WARN_SHARE = 0.01
 
 
 def recording_from_bag(path: str | Path) -> Recording:
     """The run's samples on its cycle grid; a missing cycle is a row of NaN (skipped)."""
+    return read_bag(path)[0]
+
+
+def missing_warning(missing: int, cycles: int) -> str:
+    """The warning for ``missing`` of ``cycles`` cycles missing from the bag; empty when
+    they are within ``MISSING_WARN_SHARE``."""
+    if cycles <= 0 or missing <= MISSING_WARN_SHARE * cycles:
+        return ""
+    return (f"{missing} of {cycles} cycles ({missing / cycles:.1%}) are missing from the "
+            f"bag: the recorder lost them (its /diagnostics in the bag count what it "
+            f"dropped); the fit skips them, but a run recorded whole is worth more")
+
+
+def read_bag(path: str | Path) -> tuple[Recording, int, int]:
+    """:func:`recording_from_bag`, and how many of the run's cycles are missing from the
+    bag (no status or no pressures on the cycle's stamp) of how many."""
     run = load_run(path)
     for name in ("x_p", "i_v"):
         if name not in run.status:
@@ -67,9 +88,14 @@ def recording_from_bag(path: str | Path) -> Recording:
 
     p_index = np.round((run.pressures_t - t[0]) / dt).astype(np.int64)
     p_S = grid(run.pressures["p_S"], p_index) if "p_S" in run.pressures else None
+    present = np.zeros(n, dtype=bool)
+    present[index] = True
+    pressed = np.zeros(n, dtype=bool)
+    pressed[p_index[(p_index >= 0) & (p_index < n)]] = True
+    missing = int(np.count_nonzero(~(present & pressed)))
     return Recording(dt, grid(run.status["x_p"], index), grid(run.pressures["p_b"], p_index),
                      grid(run.pressures["p_t"], p_index), grid(run.status["i_v"], index),
-                     p_S)
+                     p_S), missing, n
 
 
 def write_identified(result: Identification, path: str | Path, source: str) -> None:
@@ -141,12 +167,15 @@ def run_identify(bag: Path, start: RigParameters, fix: list[str], out: Path,
     if unknown:  # before the bag is read
         raise IdentificationError(f"--fix {unknown[0]}: not a parameter identify estimates "
                                   f"(one of {', '.join(FREE)})")
-    rec = recording_from_bag(bag)
+    rec, missing, cycles = read_bag(bag)
     result = identify(rec, start, fix)
+    if warning := missing_warning(missing, cycles):
+        result.warnings.append(warning)
     write_identified(result, out, str(bag))
     if plot is not None:
         plot_fit(rec, result, plot)
     summary = result.as_dict()
+    summary["missing_cycles"], summary["cycles"] = missing, cycles
     summary["out"] = str(out)
     if plot is not None:
         summary["plot"] = str(plot)
