@@ -2,7 +2,7 @@
 
 Argv are drawn from each command's own options and values, good and bad, with
 junk between. The slow engines behind a valid command (the ROS demo, the paper's
-figures, the sweep, the Monte Carlo's cluster, a node's parameter services) are
+figures, the sweep, the Monte Carlo's cluster, a node's parameter and Trigger services) are
 replaced by fast stand-ins that keep their argument checks; simulate and compare
 run for real, on 20 ms.
 """
@@ -58,6 +58,8 @@ VOCABULARY = {
                    "--duration", "--rate", "--workers", "65", "--scheduler",
                    "tcp://127.0.0.1:1", "nowhere", "--json", "--out", "--integrator",
                    "regime", "euler", *NUMBERS],
+    "call": ["/controller", "controller", "/plant_sim", "enable", "start", "hold", "disable",
+             "reset", "stop", "--domain", "500", "--timeout", *NUMBERS],
     "param": ["list", "get", "set", "/controller", "controller", "k_p", "0.5", "[1, a]",
               "{a: 1}", "true", "--domain", "500", "--timeout", *NUMBERS],
 }

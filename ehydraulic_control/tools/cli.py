@@ -950,8 +950,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("bag", type=Path, help="the .mcap to recover")
     rec.add_argument("-o", "--out", type=Path, help="output (default: NAME-recovered.mcap)")
 
+    from ehydraulic_control.tools.call import add_call_command
     from ehydraulic_control.tools.param import add_param_command
 
+    add_call_command(command("call", "call a running node's service (as ros2 service call): "
+                             "enable, start, hold, disable, reset", _cmd_call))
     add_param_command(command("param", "list, get or set a running node's parameters "
                               "(as ros2 param)", _cmd_param))
     return parser
@@ -986,6 +989,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     print(f"  wrote {summary['out']}" + (f", plot {summary['plot']}" if "plot" in summary
                                           else ""))
     return 0
+
+
+def _cmd_call(args: argparse.Namespace) -> int:
+    from ehydraulic_control.tools.call import run_call
+
+    return run_call(args)
 
 
 def _cmd_param(args: argparse.Namespace) -> int:

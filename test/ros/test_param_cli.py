@@ -63,3 +63,27 @@ def test_param_lists_gets_sets_and_shows_the_nodes_refusal(launch, ros_domain):
                            "list", "/nobody", "--timeout", "1"], capture_output=True, text=True,
                           env=ros_env(ros_domain), timeout=60)
     assert gone.returncode == 1 and "no node /nobody answers" in gone.stderr, gone
+
+
+def _call(domain: int, *argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.cli", "call",
+                           *argv], capture_output=True, text=True, env=ros_env(domain),
+                          timeout=120)
+
+
+def test_call_enables_and_shows_the_nodes_refusal(launch, ros_domain):
+    """``ehydraulic call``: the quick start's ``ros2 service call`` with only the venv."""
+    launch("plant_sim")  # enable needs a measurement
+    proc = launch("controller")
+    refused = _call(ros_domain, "/controller", "start", "--timeout", "60")  # not enabled
+    assert refused.returncode == 2 and refused.stdout == "", refused
+    assert refused.stderr.startswith("/controller/start refused: "), refused.stderr
+    deadline = time.monotonic() + 60.0
+    done = _call(ros_domain, "controller", "enable", "--timeout", "20")
+    while done.returncode != 0 and time.monotonic() < deadline:  # the first measurement
+        time.sleep(0.5)
+        done = _call(ros_domain, "controller", "enable", "--timeout", "20")
+    assert done.returncode == 0 and done.stdout.startswith("/controller/enable: "), done
+    assert proc.running()
+    gone = _call(ros_domain, "/nobody", "reset", "--timeout", "1")
+    assert gone.returncode == 1 and "no service /nobody/reset answers" in gone.stderr, gone
