@@ -506,9 +506,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.excitation and (args.plant_rig or args.plant_param):
         raise UsageError("--plant-rig and --plant-param go with --excitation (the demo's "
                          "plant is the packaged rig)")
-    if args.excitation and _given(args) & {"pole", "k_p_factor", "station_port"}:
-        raise UsageError("--pole, --k-p-factor and --station-port are the tanh-step demo's; the "
-                         "excitation run uses the PID and no station")
+    if args.excitation and _given(args) & {"pole", "k_p_factor", "station_port",
+                                           "keep_running"}:
+        raise UsageError("--pole, --k-p-factor, --station-port and --keep-running are the "
+                         "tanh-step demo's; the excitation run uses the PID and no station")
     try:
         if args.excitation:
             if args.plant_rig:
@@ -520,7 +521,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             raise UsageError(problem)  # before anything starts
         run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
                      station_port=args.station_port or None,
-                     k_p_factor=args.k_p_factor)
+                     k_p_factor=args.k_p_factor, keep_running=args.keep_running)
     except DemoError as exc:
         print(f"ehydraulic demo: {exc}", file=sys.stderr)
         return 1
@@ -864,6 +865,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the Foxglove station's port; 0: no station")
     demo.add_argument("--k-p-factor", type=_bounded(0.0, 100.0, "", above=True), default=0.5,
                       help="k_p is multiplied by this mid-run")
+    demo.add_argument("--keep-running", action="store_true",
+                      help="after the scripted steps the rig runs on until Ctrl-C, for the "
+                      "station, `ehydraulic param` and `ehydraulic call`")
     demo.add_argument("--excitation", action="store_true",
                       help="instead: a commissioning run (the PID on the excitation "
                       "reference) for ehydraulic identify")

@@ -116,6 +116,26 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
         yield node, executor, procs, sim_time, alive, station, codes
 
 
+def _run_on(executor, alive, log) -> None:
+    """The rig runs on until SIGINT or SIGTERM (``--keep-running``); a node that dies
+    ends it as in the scripted part (``alive`` raises)."""
+    log("  running on until Ctrl-C: tune it live with `ehydraulic param set /controller "
+        "k_p 347500.0`, `ehydraulic call /controller hold`, or the station")
+    stop = []
+    # both by hand: a shell's background job starts with SIGINT ignored, and Python then
+    # raises no KeyboardInterrupt for it
+    previous = {sig: signal.signal(sig, lambda *_: stop.append(True))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop:
+            alive()
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    log("  stopping")
+
+
 def demo_gain_problem(pole: float, k_p_factor: float) -> str:
     """Why the controller would refuse the demo's gains (the poles at −``pole``, then k_p
     times ``k_p_factor`` live), as its gain check does at 1 kHz with no delay (lockstep);
@@ -142,11 +162,15 @@ def demo_gain_problem(pole: float, k_p_factor: float) -> str:
 def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
                  pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, station_port: int | None = 8765,
-                 log=print) -> DemoResult:
+                 keep_running: bool = False, log=print) -> DemoResult:
     """Run the demo; returns the bag, its metrics per segment and the exit codes.
 
     ``station_port``: the Foxglove station's port (None: no station). The
     station is a bystander: if it cannot serve (a port in use), the demo runs on.
+    ``keep_running``: after the scripted part, the rig runs on (simulated time
+    advancing, the controller holding the last reference) until Ctrl-C (SIGINT) or
+    SIGTERM, so that the station, ``ehydraulic param`` and ``ehydraulic call`` can be
+    used on it; then it stops and reports as usual.
     """
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -209,6 +233,9 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
                 raise DemoError(f"{what} refused: {response.message}")
         t_end = sim_time[0] + settle_time
         _wait(executor, at(t_end), 60.0, f"simulated time {t_end:.2f} s", logs)
+        if keep_running:
+            _run_on(executor, alive, log)
+            t_end = sim_time[0]
         wall = time.monotonic() - wall0
         for name in ("plant_sim", "controller", "recorder"):
             if name == "recorder":

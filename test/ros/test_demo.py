@@ -84,3 +84,45 @@ def test_an_excitation_run_on_plant_sim_identifies_the_plant(ros_domain, tmp_pat
     for name, share in (("beta_e", 0.03), ("C_v1", 0.03), ("C_v4", 0.03), ("F_c", 0.10)):
         assert abs(getattr(found, name) / getattr(true.rig, name) - 1.0) < share, name
     assert abs(extra["valve_bandwidth_hz"] / true.valve_bandwidth_hz - 1.0) < 0.10
+
+
+def test_the_demo_keeps_running_for_live_tuning_until_ctrl_c(ros_domain, tmp_path):
+    """``ehydraulic demo --keep-running``: after the scripted steps the rig runs on; a
+    gain set with ``ehydraulic param`` lands in the bag; Ctrl-C (SIGINT) ends it with the
+    usual report and exit 0."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ehydraulic_control.tools.processes import ros_env
+
+    cli = [sys.executable, "-m", "ehydraulic_control.tools.cli"]
+    demo = subprocess.Popen([*cli, "demo", "--keep-running", "--station-port", "0",
+                             "--domain", str(ros_domain), "--out-dir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=ros_env(ros_domain))
+    try:
+        lines = []
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline:
+            line = demo.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "running on until Ctrl-C" in line:
+                break
+        assert "running on until Ctrl-C" in "".join(lines), "".join(lines) + demo.stderr.read()
+        assert demo.poll() is None  # it runs on
+        tuned = subprocess.run([*cli, "param", "set", "/controller", "k_p", "300000.0",
+                                "--timeout", "20"], capture_output=True, text=True,
+                               env=ros_env(ros_domain), timeout=120)
+        assert tuned.returncode == 0, tuned
+        demo.send_signal(signal.SIGINT)
+        out, err = demo.communicate(timeout=120)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+    assert demo.returncode == 0, err
+    assert "exit codes plant_sim 0, controller 0, recorder 0" in out, out
+    assert "k_p=300000 at" in out, out  # the live change, read back from the bag
