@@ -401,7 +401,7 @@ class PlantSimNode(Node):
 
     def _run_realtime(self) -> None:
         """The boundaries' thread: sleep to the next boundary, then serve it."""
-        while not self._stop.is_set():
+        while not self._stop.is_set() and self.context.ok():
             with self._lock:
                 wake = self._boundary(self._published_step + 1)[0] + BOUNDARY_MARGIN_S
             delay = wake - time.monotonic()
@@ -410,6 +410,8 @@ class PlantSimNode(Node):
             try:
                 self._on_realtime_timer()
             except Exception as exc:  # the rig must not fall silent
+                if self._stop.is_set() or not self.context.ok():
+                    return  # a SIGINT/SIGTERM shut the context down: the publishers with it
                 self.get_logger().error(f"boundary failed: {exc!r}",
                                         throttle_duration_sec=1.0)
 

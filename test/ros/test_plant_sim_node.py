@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import numpy as np
@@ -228,3 +229,19 @@ def test_realtime_takes_the_commands_no_event_announced(ros_domain):
             time.sleep(0.005)
         assert sim.command_stamp_ns == ns and sim.command == 1e-3
         assert sim.counters["polled_commands"] >= 1
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_realtime_plant_sim_stops_quietly(launch, sig):
+    """Stopped as launch and systemd stop it: exit 0, and no ERROR line (the boundaries'
+    thread meets the context shut down under it: it ends, it does not complain). The race
+    is the thread's publish against the signal's shutdown, so three stops each."""
+    for _ in range(3):
+        sim = launch("plant_sim")
+        deadline = time.monotonic() + 60.0
+        while "plant_sim: realtime" not in sim.log() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "plant_sim: realtime" in sim.log(), sim.log()
+        time.sleep(0.3)  # the boundaries run
+        assert sim.stop(sig=sig) == 0, sim.log()
+        assert "[ERROR]" not in sim.log() and "Traceback" not in sim.log(), sim.log()
