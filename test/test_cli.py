@@ -165,6 +165,10 @@ def _run_help(capsys, *argv):
     (["demo", "--excitation", "--pole", "100"], "the excitation run uses the PID"),
     (["demo", "--excitation", "--plant-param", "k_p:=1"],
      "is not a plant_sim plant.* or sensors.* parameter"),
+    (["demo", "--excitation", "--plant-param", "plant.load_mass:=-5"],
+     "argument --plant-param: plant.load_mass = -5 must lie in [0, 1000] kg"),
+    (["demo", "--excitation", "--plant-param", "sensors.adc_bits:=1.5"],
+     "argument --plant-param: sensors.adc_bits = 1.5 must be an integer in 0..32"),
     (["identify", "run.mcap", "--fix", "beta"], "--fix beta: not a parameter"),
     (["simulate", "--amplitude", "10"], "x_d reaches 10 m, beyond the soft limits [-0.07, "
      "0.07] m; positions are in metres (10 mm is 0.01 m)"),
@@ -211,7 +215,7 @@ def test_version_bare_command_and_help(capsys):
 
     names = next(a for a in build_parser()._actions if a.dest == "command").choices
     assert set(names) == {"tune", "simulate", "compare", "demo", "analyze", "paper", "sweep",
-                          "montecarlo", "identify", "recover", "param"}
+                          "montecarlo", "identify", "recover", "param", "call"}
     for name in names:  # every subcommand listed with its help line, each help works
         assert f"    {name}" in out, name
         code, text, _ = _run_help(capsys, name)

@@ -351,6 +351,9 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
         if rclpy.ok():
             raise
     finally:
-        for each in nodes:
-            each.destroy_node()
+        try:
+            for each in nodes:
+                each.destroy_node()
+        except KeyboardInterrupt:  # a second Ctrl-C while the nodes close: close no more
+            pass
         rclpy.try_shutdown()

@@ -31,7 +31,19 @@ def declare(node: Node, name: str, default: object, description: str, *,
         elif isinstance(default, int) and not isinstance(default, bool):
             descriptor.integer_range = [
                 IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+    if isinstance(default, float):
+        _integer_override_as_double(node, name)
     return node.declare_parameter(name, default, descriptor).value
+
+
+def _integer_override_as_double(node: Node, name: str) -> None:
+    """``--ros-args -p k_o:=250`` for a double: rclpy reads 250 as an integer and refuses
+    it at declaration (the set-time conversion, :func:`install_int_to_double`, is not
+    consulted for overrides). Taken as 250.0 here, as ``ros2 param set`` takes it."""
+    overrides = getattr(node, "_parameter_overrides", None)
+    given = overrides.get(name) if isinstance(overrides, dict) else None
+    if given is not None and given.type_ == Parameter.Type.INTEGER:
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(given.value))
 
 
 def install_int_to_double(node: Node) -> None:

@@ -28,7 +28,13 @@ from ehydraulic_control.core.reference import (
     make_reference,
     reach_problem,
 )
-from ehydraulic_control.core.rig import RigParameterError, RigParameters, load_rig, rig_or_default
+from ehydraulic_control.core.rig import (
+    RigParameterError,
+    RigParameters,
+    load_rig,
+    read_yaml,
+    rig_or_default,
+)
 from ehydraulic_control.core.tuning import (
     Decomposition,
     TuningError,
@@ -492,6 +498,19 @@ def _plant_param(text: str) -> str:
         raise argparse.ArgumentTypeError(f"{name!r} is not a plant_sim plant.* or sensors.* "
                                           f"parameter (e.g. plant.valve_bandwidth_hz, "
                                           f"sensors.delay_samples)")
+    kind, field = (PlantOptions, name[6:]) if name.startswith("plant.") else \
+        (SensorOptions, name[8:])
+    try:
+        parsed = read_yaml(value)
+    except Exception:  # yaml's errors have no common base worth naming
+        parsed = value
+    default = next(f.default for f in fields(kind) if f.name == field)
+    if isinstance(default, float) and isinstance(parsed, int) and not isinstance(parsed, bool):
+        parsed = float(parsed)  # plant_sim takes 150 for 150.0 too
+    try:
+        kind(**{field: parsed})  # its rule and range, before anything starts
+    except (ValueError, TypeError) as exc:
+        raise argparse.ArgumentTypeError(f"{name.split('.')[0]}.{exc}") from None
     return text
 
 

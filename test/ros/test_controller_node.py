@@ -485,3 +485,17 @@ def test_an_identified_rig_whose_errors_the_law_cannot_hold_is_flagged(ros_domai
         made.append(controller)
         assert len(controller.rig_flags) == 1, controller.rig_flags
         assert controller.rig_flags[0].startswith("beta_e = 1e+09 ± 3 σ (60.0%): the law's")
+
+
+def test_an_integer_given_for_a_double_parameter_is_taken_as_a_double(ros_domain):
+    """``--ros-args -p k_o:=300``: rclpy reads 300 as an integer, which the declaration of
+    a double would refuse; the nodes take it as 300.0, as ``ros2 param set`` does."""
+    from ehydraulic_control.ros.controller_node import ControllerNode
+
+    with in_process(ros_domain, ["--ros-args", "-p", "k_o:=300", "-p",
+                                 "structure:=cascade"]) as (_, made):
+        controller = ControllerNode()
+        made.append(controller)
+        value = controller.get_parameter("k_o").value
+        assert isinstance(value, float) and value == 300.0
+        assert controller.core.settings.gains.k_o == 300.0
