@@ -349,3 +349,18 @@ def test_demo_gains_the_controller_would_refuse_are_refused_before_anything_star
     assert code == 2 and err.count("\n") == 1, err
     assert f"{option} {value}: the controller's gain check refuses it: " in err, err
     assert not runs.exists()  # no process started, nothing on disk
+
+
+def test_a_taken_station_port_is_seen_before_the_station_starts():
+    """The demo says at once that its station's port is another's (it used to print
+    ws://127.0.0.1:8765 for a port another demo's station held)."""
+    import socket
+
+    from ehydraulic_control.tools.ros_demo import port_free
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert not port_free(port)
+    assert port_free(port)  # closed: free again

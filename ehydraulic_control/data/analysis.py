@@ -226,6 +226,20 @@ def state_changes(run: RunData) -> list[dict[str, float]]:
     return out
 
 
+def recorder_counts(path: str | os.PathLike) -> dict[str, int] | None:
+    """The recorder's own account in its last /diagnostics report in the bag: messages
+    written, dropped (a publisher's sequence numbers that never arrived) and lost (taken
+    but not written); None when the bag holds no such report."""
+    last = None
+    for item in read_messages(path, ["/diagnostics"]):
+        for status in item.message.status:
+            if status.name == "recorder":
+                last = {kv.key: kv.value for kv in status.values}
+    if last is None:
+        return None
+    return {key: int(float(last.get(key, "0"))) for key in ("messages", "dropped", "lost")}
+
+
 def report(run: RunData, i_rated: float | None = None) -> dict[str, object]:
     """Everything ``ehydraulic analyze`` prints: segments, pressures, gain changes, the
     controller's state changes."""

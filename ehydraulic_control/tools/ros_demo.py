@@ -19,7 +19,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from ehydraulic_control.data.analysis import RunData, Segment, load_run, segments
+from ehydraulic_control.data.analysis import (
+    RunData,
+    Segment,
+    load_run,
+    recorder_counts,
+    segments,
+)
 from ehydraulic_control.tools.processes import (
     NodeProcess,
     domain_id,
@@ -48,6 +54,49 @@ class DemoResult:
 def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
     if not spin_until(executor, condition, timeout):
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
+
+
+def _say_recorder(bag: Path, log) -> None:
+    """The recorder's written, dropped and lost counts, from its last report in the bag."""
+    counts = recorder_counts(bag)
+    if counts is None:
+        log("  recorder: no report of its own in the bag")
+        return
+    log(f"  recorder: {counts['messages']} messages written, {counts['dropped']} dropped, "
+        f"{counts['lost']} lost (its last report, up to a second before the end)"
+        + ("" if counts["dropped"] == counts["lost"] == 0 else
+           "; the run's data has gaps: ehydraulic analyze and identify name them"))
+
+
+def port_free(port: int) -> bool:
+    """Whether a server could listen on 127.0.0.1:``port`` now (the station's address)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+#: how long a demo looks for another controller on its domain before it starts [s]
+LOOK_AROUND_S = 1.0
+
+
+def refuse_a_running_controller(domain: int) -> None:
+    """DemoError when a node named ``controller`` already answers on ``domain``: the
+    demo's own would share its topics and services with it, and its services answer
+    one or the other. Looked for ``LOOK_AROUND_S`` before anything is made."""
+    with ros_probe(domain, "ehydraulic_demo_look") as (node, executor):
+        def found() -> bool:
+            return any(name == "controller" for name, _ in
+                       node.get_node_names_and_namespaces())
+
+        if spin_until(executor, found, LOOK_AROUND_S, 0.05):
+            raise DemoError(f"a controller already runs on ROS_DOMAIN_ID {domain}; stop it, "
+                            f"or give the demo another --domain")
 
 
 def _run_files(out_dir: str | os.PathLike, prefix: str) -> tuple[Path, Path]:
@@ -81,6 +130,10 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
             # lockstep applies each command from its own sample: no delay to predict
             "controller", "--ros-args", "-p", "use_sim_time:=true", "-p", "autostart:=true",
             "-p", "delay_samples:=0", *controller_args, domain=domain, log_dir=logs)
+        if station_port is not None and not port_free(station_port):
+            log(f"  station: port {station_port} on 127.0.0.1 is taken (another demo's "
+                f"station?); this demo runs without one (--station-port N for another)")
+            station_port = None
         if station_port is not None:
             station = procs["station"] = NodeProcess(
                 "station", "--ros-args", "-p", f"port:={station_port}", "-p",
@@ -183,6 +236,7 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     gains = cascade_gains(pole, rig.m_p)
     k_p_after = gains.k_p * k_p_factor
     domain = domain_id(domain, "--domain")
+    refuse_a_running_controller(domain)
     bag, logs = _run_files(out_dir, "demo")
     log(f"ROS demo on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz) + controller "
         f"(io_linearizing, poles -{pole:g}) + recorder, as separate processes")
@@ -262,6 +316,7 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
                         else f"{c.name}={c.value} at {c.t:.3f} s" for c in run.gain_changes)
     log(f"  gain changes in the bag: {changes or 'none'}")
     total = sum(run.counts.values())
+    _say_recorder(bag, log)
     log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
     return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes)
 
@@ -281,6 +336,7 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
     reference = Excitation(amplitude=amplitude, ramp_velocity=ramp_velocity,
                            ramp_travel=ramp_travel)
     domain = domain_id(domain, "--domain")
+    refuse_a_running_controller(domain)
     bag, logs = _run_files(out_dir, "excitation")
     log(f"excitation run on ROS_DOMAIN_ID {domain}: plant_sim (lockstep, 1 kHz"
         f"{', rig ' + str(plant_rig) if plant_rig else ''}) + controller (pid, reference "
@@ -311,5 +367,6 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
             codes[name] = procs[name].stop(sig=signal.SIGINT)
     log(f"  {t_end:.1f} s simulated in {wall:.1f} s wall time; exit codes "
         + ", ".join(f"{k} {v}" for k, v in codes.items()))
+    _say_recorder(bag, log)
     log(f"bag: {bag} (logs in {logs})")
     return bag

@@ -18,6 +18,9 @@ def test_ros_demo(ros_domain, tmp_path):
     result = run_ros_demo(tmp_path, domain=ros_domain, log=lines.append)
     assert result.exit_codes == {"plant_sim": 0, "controller": 0, "recorder": 0}
     assert result.bag.is_file() and not result.run.truncated
+    # the recorder's own account, from its last report in the bag
+    said = [line for line in lines if line.startswith("  recorder: ")]
+    assert len(said) == 1 and " messages written, " in said[0] and " lost " in said[0], lines
     (change,) = [c for c in result.run.gain_changes if c.name == "k_p"]
     assert change.value == pytest.approx(result.k_p_after)
     # (seen once with both cores busy: one segment; the message says what the bag held)
@@ -126,3 +129,25 @@ def test_the_demo_keeps_running_for_live_tuning_until_ctrl_c(ros_domain, tmp_pat
     assert demo.returncode == 0, err
     assert "exit codes plant_sim 0, controller 0, recorder 0" in out, out
     assert "k_p=300000 at" in out, out  # the live change, read back from the bag
+
+
+def test_a_demo_refuses_a_domain_with_a_controller_already_on_it(launch, ros_domain,
+                                                                  tmp_path):
+    """Two demos on one exported ROS_DOMAIN_ID would share topics and services (both
+    ended in FAULT once); the second refuses before anything is made."""
+    import time
+
+    from ehydraulic_control.tools.processes import ros_probe, spin_until
+    from ehydraulic_control.tools.ros_demo import DemoError
+
+    other = launch("controller")
+    with ros_probe(ros_domain, "look") as (node, executor):  # the other one is seen
+        assert spin_until(executor, lambda: any(
+            n == "controller" for n, _ in node.get_node_names_and_namespaces()), 60.0)
+    runs = tmp_path / "runs"
+    t0 = time.monotonic()
+    with pytest.raises(DemoError, match=f"a controller already runs on ROS_DOMAIN_ID "
+                       f"{ros_domain}; stop it, or give the demo another --domain"):
+        run_ros_demo(runs, domain=ros_domain, log=lambda line: None)
+    assert not runs.exists() and time.monotonic() - t0 < 30.0
+    assert other.running()
