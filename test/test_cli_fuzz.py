@@ -78,7 +78,10 @@ def _montecarlo(structure, rig, gains, *, cases, **kwargs):  # no cluster: the r
 
 
 def _demo(out_dir, *, domain=None, **kwargs):  # the real one checks the domain first
+    from types import SimpleNamespace
+
     processes.domain_id(domain, "--domain")
+    return SimpleNamespace(verdict="ok")
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

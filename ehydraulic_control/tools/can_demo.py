@@ -32,6 +32,7 @@ from pathlib import Path
 
 from ehydraulic_control.canopen.udp_frames import DEFAULT_PORT
 from ehydraulic_control.tools.processes import (
+    DEGRADED_EXIT,
     NodeProcess,
     child_pids,
     cpu_seconds,
@@ -47,7 +48,6 @@ __all__ = ["bus_channel", "chain_counterpart", "in_netns", "netns_problem", "rec
 
 NETNS_MARK = "EHYDRAULIC_NETNS"
 INTERRUPTED_EXIT = 130  # Ctrl-C, as a shell reports it
-DEGRADED_EXIT = 3  # the run worked and is outside its bands (verdict)
 GROUP = "239.74.163.2"
 
 

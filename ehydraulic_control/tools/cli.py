@@ -44,7 +44,7 @@ from ehydraulic_control.core.tuning import (
     io_gains_from_poles,
 )
 from ehydraulic_control.data.bag import BagError
-from ehydraulic_control.tools.processes import DOMAIN_MAX
+from ehydraulic_control.tools.processes import DEGRADED_EXIT, DOMAIN_MAX
 
 __all__ = ["OneLineParser", "UsageError", "build_parser", "main"]
 
@@ -538,13 +538,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             return 0
         if problem := demo_gain_problem(args.pole, args.k_p_factor):
             raise UsageError(problem)  # before anything starts
-        run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
-                     station_port=args.station_port or None,
-                     k_p_factor=args.k_p_factor, keep_running=args.keep_running)
+        result = run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,
+                              station_port=args.station_port or None,
+                              k_p_factor=args.k_p_factor, keep_running=args.keep_running)
     except DemoError as exc:
         print(f"ehydraulic demo: {exc}", file=sys.stderr)
         return 1
-    return 0
+    return 0 if result.verdict == "ok" else DEGRADED_EXIT
 
 
 def _state_words(change: dict[str, float]) -> str:

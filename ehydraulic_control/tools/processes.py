@@ -24,6 +24,8 @@ __all__ = ["DOMAIN_MAX", "NodeProcess", "child_pids", "cpu_seconds", "domain_id"
 #: The largest ROS_DOMAIN_ID DDS can map to ports (a larger one fails in Fast DDS's port
 #: arithmetic); above 101 a domain's ports can meet Linux's ephemeral range (32768+).
 DOMAIN_MAX = 232
+#: a demo's exit when the run worked and is outside its bands (its verdict line)
+DEGRADED_EXIT = 3
 DOMAIN_SAFE_MAX = 101
 
 BIN = Path(sys.executable).parent

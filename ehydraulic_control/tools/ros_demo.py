@@ -19,6 +19,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ehydraulic_control.data.analysis import (
     RunData,
     Segment,
@@ -49,11 +51,57 @@ class DemoResult:
     k_p_before: float
     k_p_after: float
     exit_codes: dict[str, int]
+    verdict: str = "ok"  # or "degraded" (the verdict line says why)
 
 
 def _wait(executor, condition, timeout: float, what: str, logs: Path) -> None:
     if not spin_until(executor, condition, timeout):
         raise DemoError(f"timed out after {timeout:g} s waiting for {what}; logs in {logs}")
+
+
+#: lockstep applies each command from its own sample, as the offline runner does: the
+#: first step's x_p agrees with it to rounding, far inside this band [m]
+OFFLINE_BAND_M = 1e-9
+
+
+def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
+             codes: dict[str, int], recorded: dict[str, int] | None) -> tuple[str, str]:
+    """("ok" or "degraded", the line) of the ROS demo: its first step against the offline
+    runner's of the same law, the exit codes, a FAULT, the recorder's losses."""
+    from ehydraulic_control.core.law_registry import make_position_law
+    from ehydraulic_control.core.reference import TanhStep
+    from ehydraulic_sim.runner import run_closed_loop
+
+    problems, said = [], []
+    before = settle_time - 0.05  # the first step, before the live change
+    offline = run_closed_loop(make_position_law("io_linearizing", rig, 1e-3, cascade=gains),
+                              TanhStep(amplitude=step), rig, duration=before,
+                              control_rate=1000.0)
+    t = run.status_t
+    first = t <= before + 1e-9
+    k = np.round(t[first] * 1000.0).astype(int)
+    if first.any() and k.max() < offline.x_p.size:
+        worst = float(np.max(np.abs(run.status["x_p"][first] - offline.x_p[k])))
+        said.append(f"the first step equals the offline model (largest difference "
+                    f"{worst:.1e} m, band ≤ {OFFLINE_BAND_M:g} m)")
+        if not worst <= OFFLINE_BAND_M:
+            problems.append(f"the first step is {worst:.3g} m off the offline model")
+    else:
+        problems.append("the bag holds no first step to judge")
+    bad = {name: code for name, code in codes.items() if code != 0}
+    said.append("exit codes 0")
+    if bad:
+        problems.append("exit codes " + ", ".join(f"{n} {c}" for n, c in bad.items()))
+    if "state" in run.status and np.any(run.status["state"] == 3.0):
+        problems.append("the controller went to FAULT (ehydraulic analyze names the cause)")
+    if recorded is not None:
+        said.append(f"recorder {recorded['dropped']} dropped, {recorded['lost']} lost")
+        if recorded["dropped"] or recorded["lost"]:
+            problems.append(f"the recorder dropped {recorded['dropped']} and lost "
+                            f"{recorded['lost']}")
+    if problems:
+        return "degraded", "DEGRADED: " + "; ".join(problems)
+    return "ok", "ok: " + "; ".join(said)
 
 
 def _say_recorder(bag: Path, log) -> None:
@@ -318,7 +366,9 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     total = sum(run.counts.values())
     _say_recorder(bag, log)
     log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
-    return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes)
+    verdict, line = _verdict(run, rig, gains, step, settle_time, codes, recorder_counts(bag))
+    log(f"  verdict: {line}")
+    return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes, verdict)
 
 
 def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
