@@ -200,7 +200,7 @@ def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, m
             return "plant_sim" in seen
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.update(
             {s.name: _values(s) for s in m.status}), 10)
-        assert spin_until(executor, counted, 10.0)
+        assert spin_until(executor, counted, 10.0), sim.log()[-3000:]
         assert int(seen["plant_sim"]["late_commands"]) >= late
 
 
