@@ -152,7 +152,7 @@ def test_live_horizon_settings_keep_the_spool_estimate_and_the_commands_in_fligh
                            horizon=4, rate_penalty=0.1, friction_slope_max=2e3)
     core = ControllerCore(RIG, s)
     law = core.law
-    law._spools.append((1e-3, 0.5))  # a spool in motion
+    law.state[-2:] = (1e-3, 0.5)  # a spool in motion
     before = law.law_state().copy()
     core.apply(replace(s, rate_penalty=0.3, horizon=6, horizon_moves=3))
     assert core.law is law

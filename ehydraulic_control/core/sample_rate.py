@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections import deque
 
 import numpy as np
+from numba import njit
 
 from ehydraulic_control.core.force_horizon import (
     force_targets,
@@ -61,10 +61,34 @@ from ehydraulic_control.core.model import F_LOAD, P_R, P_S, g_F_branches, pressu
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
-__all__ = ["SAMPLED_STRUCTURES", "SampledController", "check_valve_horizon", "predict_state",
-           "sampled_force_current"]
+__all__ = ["LAW_PARAMETERS", "LAW_STATE", "MAX_DELAY", "SAMPLED_STRUCTURES", "SampledController",
+           "check_valve_horizon", "law_state_size", "predict_state", "sampled_force_current",
+           "sampled_law_step"]
 
 SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
+IO_CODE, CASCADE_CODE, FORCE_CODE = range(len(SAMPLED_STRUCTURES))
+#: the largest delay [samples] the predictor covers
+MAX_DELAY = 50
+#: the law's settings as one float vector (:func:`sampled_law_step`; the rig cycle's
+#: kernel holds a copy in its settings block)
+LAW_PARAMETERS = ("structure", "k_o", "k_p", "k_v", "k1", "k2", "k3", "k_i", "integral_limit",
+                  "friction_slope_max", "delay", "sampled", "valve", "horizon",
+                  "horizon_moves", "rate_penalty", "iterations", "n_sub", "g_min", "i_rated",
+                  "i_v_off", "dt", "F_L")
+(Q_STRUCTURE, Q_K_O, Q_K_P, Q_K_V, Q_K1, Q_K2, Q_K3, Q_K_I, Q_INTEGRAL_LIMIT,
+ Q_FRICTION_SLOPE_MAX, Q_DELAY, Q_SAMPLED, Q_VALVE, Q_HORIZON, Q_HORIZON_MOVES,
+ Q_RATE_PENALTY, Q_ITERATIONS, Q_N_SUB, Q_G_MIN, Q_I_RATED, Q_I_V_OFF, Q_DT,
+ Q_F_L) = range(len(LAW_PARAMETERS))
+#: the law's state: these, then the ``delay`` commands in flight (oldest first), then
+#: the nominal spool (i_s, di_s) at the last delay + 1 samples (oldest first)
+LAW_STATE = ("integral", "last_command", "i_s", "di_s", "residual", "F_target")
+L_INTEGRAL, L_LAST_COMMAND, L_I_S, L_DI_S, L_RESIDUAL, L_F_TARGET = range(len(LAW_STATE))
+L_COMMANDS = len(LAW_STATE)
+
+
+def law_state_size(delay: int) -> int:
+    """The length of the law's state for ``delay`` samples (:data:`LAW_STATE`)."""
+    return L_COMMANDS + delay + 2 * (delay + 1)
 #: Gauss-Newton iterations of the horizon force loop (the model is near linear
 #: in the current over a few samples: two reach the fixed point to < 1e-6 N)
 HORIZON_ITERATIONS = 2
@@ -111,6 +135,15 @@ def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig_vec: np.n
     return y
 
 
+@njit(cache=True)
+def _force_miss(y: np.ndarray, i: float, F_target: float, dt: float, n_sub: int,
+                rig_vec: np.ndarray, plant: np.ndarray) -> float:
+    """G(i) = F_p(t + dt; i) − F_target [N] (:func:`sampled_force_current`)."""
+    z = integrate_hold(y, 0.0, i, rig_vec[F_LOAD], dt, n_sub, rig_vec, plant)
+    return pressure_force(z[2], z[3], rig_vec) - F_target
+
+
+@njit(cache=True)
 def sampled_force_current(y: np.ndarray, F_target: float, i_start: float, i_limit: float,
                           dt: float, n_sub: int, rig_vec: np.ndarray, plant: np.ndarray,
                           iterations: int = 4, tolerance: float = 1e-6
@@ -122,30 +155,116 @@ def sampled_force_current(y: np.ndarray, F_target: float, i_start: float, i_limi
     |G| < ``tolerance`` N or after ``iterations`` model integrations beyond
     the first. Returns (current [A], final |G| [N], integrations used).
     """
-    F_L = rig_vec[F_LOAD]
-
-    def G(i: float) -> float:
-        z = integrate_hold(y, 0.0, i, F_L, dt, n_sub, rig_vec, plant)
-        return float(pressure_force(z[2], z[3], rig_vec)) - F_target
-
     i0 = min(max(i_start, -i_limit), i_limit)
-    g0 = G(i0)
+    g0 = _force_miss(y, i0, F_target, dt, n_sub, rig_vec, plant)
     used = 1
     if abs(g0) < tolerance:
         return i0, abs(g0), used
     step = max(1e-3 * abs(i0), 1e-7)  # the secant's first step [A]
     i1 = i0 + (step if g0 < 0.0 else -step)
     i1 = min(max(i1, -i_limit), i_limit)
-    g1 = G(i1)
+    g1 = _force_miss(y, i1, F_target, dt, n_sub, rig_vec, plant)
     used += 1
     while used <= iterations + 1 and abs(g1) >= tolerance and g1 != g0:
         i2 = i1 - g1 * (i1 - i0) / (g1 - g0)
         i2 = min(max(i2, -i_limit), i_limit)
         i0, g0 = i1, g1
         i1 = i2
-        g1 = G(i1)
+        g1 = _force_miss(y, i1, F_target, dt, n_sub, rig_vec, plant)
         used += 1
     return i1, abs(g1), used
+
+
+@njit(cache=True)
+def sampled_law_step(Q: np.ndarray, L: np.ndarray, rig_vec: np.ndarray, plant: np.ndarray,
+                     weights: np.ndarray, x_d: float, dx_d: float, ddx_d: float,
+                     dddx_d: float, x_p: float, v_p: float, p_b: float, p_t: float,
+                     p_S: float, p_R: float, out: np.ndarray) -> None:
+    """One sample of :class:`SampledController`: its parameters ``Q`` (:data:`LAW_PARAMETERS`),
+    its state ``L`` (:data:`LAW_STATE`, then the commands in flight and the spools),
+    updated in place; ``out`` = i_v, ī_v, w, F_p,d, Ḟ_p,d, sign (:class:`ControlOutput`).
+
+    The force structure takes F_p,d and Ḟ_p,d as ``x_d`` and ``dx_d``. Compiled, so that
+    the rig cycle's kernel runs the same law as the offline runner, sample for sample.
+    """
+    delay = int(Q[Q_DELAY])
+    dt = Q[Q_DT]
+    n_sub = int(Q[Q_N_SUB])
+    structure = int(Q[Q_STRUCTURE])
+    k_o, k_i = Q[Q_K_O], Q[Q_K_I]
+    F_L = Q[Q_F_L]
+    vec = rig_vec.copy()
+    vec[P_S] = p_S
+    vec[P_R] = p_R
+    spools = L_COMMANDS + delay  # the spool at the last delay + 1 samples, oldest first
+    # the predictor (Eq. (9)-(12) integrated over the commands in flight)
+    y = np.empty(6)
+    y[0], y[1], y[2], y[3] = x_p, v_p, p_b, p_t
+    y[4], y[5] = L[spools], L[spools + 1]
+    for k in range(delay):
+        y = integrate_hold(y, k * dt, L[L_COMMANDS + k], vec[F_LOAD], dt, n_sub, vec, plant)
+    L[L_I_S], L[L_DI_S] = y[4], y[5]
+    if delay > 0:
+        x_p, v_p, p_b, p_t = y[0], y[1], y[2], y[3]
+    F_p = pressure_force(p_b, p_t, vec)
+    e = 0.0
+    if structure == FORCE_CODE:
+        F_pd, dF_pd = x_d, dx_d
+        w = dF_pd - k_o * (F_p - F_pd)
+        F_target = F_pd + dF_pd * dt + math.exp(-k_o * dt) * (F_p - F_pd)
+    else:
+        e = x_p - x_d
+        F_pd, dF_pd = cascade_force_demand(Q[Q_K_P], Q[Q_K_V], x_d, dx_d, ddx_d, dddx_d, x_p,
+                                           v_p, p_b, p_t, F_L, 0.0, vec,
+                                           Q[Q_FRICTION_SLOPE_MAX])
+        if structure == IO_CODE and k_i == 0.0:
+            w = io_force_rate_target(Q[Q_K1], Q[Q_K2], Q[Q_K3], x_d, dx_d, ddx_d, dddx_d,
+                                     x_p, v_p, p_b, p_t, F_L, 0.0, vec,
+                                     Q[Q_FRICTION_SLOPE_MAX])
+            F_target = F_p + w * dt
+        else:  # cascade (and near-IO with integral action, in its cascade form)
+            F_pd -= k_i * L[L_INTEGRAL]
+            dF_pd -= k_i * e
+            w = dF_pd - k_o * (F_p - F_pd)
+            F_target = F_pd + dF_pd * dt + math.exp(-k_o * dt) * (F_p - F_pd)
+    # the force loop: the continuous inversion, then over the hold or the horizon
+    i_rated, g_min = Q[Q_I_RATED], Q[Q_G_MIN]
+    i_unsat, sign = linearizing_current(w, x_p, v_p, p_b, p_t, p_S, p_R, SIGN_EXACT, 1.0,
+                                        g_min, vec)
+    horizon = int(Q[Q_HORIZON])
+    if horizon > 0:
+        g_pos, g_neg = g_F_branches(x_p, p_b, p_t, p_S, p_R, vec)
+        g = max(0.5 * (g_pos + g_neg), g_min)  # smooth through ī_v = 0
+        targets = force_targets(F_p, F_pd, dF_pd, k_o, dt, horizon)
+        L[L_F_TARGET] = targets[0]
+        i_unsat, residual = horizon_current(
+            y, targets, weights[:horizon], int(Q[Q_HORIZON_MOVES]), L[L_LAST_COMMAND],
+            i_unsat, Q[Q_RATE_PENALTY] * (g * dt) ** 2, 2.0 * i_rated, dt, n_sub, vec, plant,
+            HORIZON_ITERATIONS)
+        L[L_RESIDUAL] = abs(residual)
+        sign = 1.0 if i_unsat - Q[Q_I_V_OFF] >= 0.0 else -1.0
+    elif Q[Q_SAMPLED] != 0.0:
+        L[L_F_TARGET] = F_target
+        i_unsat, L[L_RESIDUAL], _ = sampled_force_current(
+            y, F_target, i_unsat, 2.0 * i_rated, dt, n_sub, vec, plant, int(Q[Q_ITERATIONS]))
+        sign = 1.0 if i_unsat - Q[Q_I_V_OFF] >= 0.0 else -1.0
+    # what the next sample needs: the integral, the command in flight, the spool
+    i_v = saturate(i_unsat, i_rated)
+    if k_i > 0.0 and i_v == i_unsat:  # conditional integration
+        limit = Q[Q_INTEGRAL_LIMIT] / k_i
+        L[L_INTEGRAL] = min(max(L[L_INTEGRAL] + e * dt, -limit), limit)
+    if delay > 0:
+        for k in range(delay - 1):
+            L[L_COMMANDS + k] = L[L_COMMANDS + k + 1]
+        L[L_COMMANDS + delay - 1] = i_v
+    L[L_LAST_COMMAND] = i_v
+    if Q[Q_VALVE] != 0.0:  # advance the nominal spool with the command
+        z = integrate_hold(y, 0.0, i_v, F_L, dt, n_sub, vec, plant)
+        for k in range(spools, spools + 2 * delay):
+            L[k] = L[k + 2]
+        L[spools + 2 * delay] = z[4]
+        L[spools + 2 * delay + 1] = z[5]
+    out[0], out[1], out[2], out[3], out[4], out[5] = i_v, i_unsat, w, F_pd, dF_pd, sign
 
 
 class SampledController:
@@ -174,8 +293,8 @@ class SampledController:
                  terminal_share: float = 1.0) -> None:
         if structure not in SAMPLED_STRUCTURES:
             raise GainError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
-        if not (isinstance(delay, int) and 0 <= delay <= 50):
-            raise GainError(f"delay = {delay!r} samples must be an integer in 0..50")
+        if not (isinstance(delay, int) and 0 <= delay <= MAX_DELAY):
+            raise GainError(f"delay = {delay!r} samples must be an integer in 0..{MAX_DELAY}")
         if not (math.isfinite(k_i) and k_i >= 0.0):
             raise GainError(f"k_i = {k_i} N/(m·s) must be finite and ≥ 0")
         if not friction_slope_max > 0.0:
@@ -184,7 +303,6 @@ class SampledController:
                             rate_penalty)
         options = _nominal_options(valve_bandwidth_hz, valve_damping)
         self.rig = rig
-        self.gains = gains
         self.dt = check_positive("dt", dt, "s")
         self.structure = structure
         self.delay = delay
@@ -197,150 +315,111 @@ class SampledController:
         self._plant = options.vector()
         self.valve_bandwidth_hz = float(valve_bandwidth_hz)
         self.valve_damping = float(valve_damping)
-        self.horizon = horizon
-        self.rate_penalty = float(rate_penalty)
-        self.horizon_moves = horizon_moves
         if not 0.0 < terminal_share <= 1.0:
             raise GainError(f"terminal_share = {terminal_share} must be in (0, 1]")
         self.terminal_share = float(terminal_share)
         self._n_sub = substeps_for(self.dt, rig, options)
         self._g_min = g_floor(rig)
-        self.last_residual = 0.0
-        self.last_F_target = math.nan
+        self._q = np.zeros(len(LAW_PARAMETERS))
+        self._weights = np.zeros(1)
+        self._out = np.zeros(6)
+        self._gains = gains
+        self._horizon = horizon
+        self._horizon_moves = horizon_moves
+        self._rate_penalty = float(rate_penalty)
+        self._pack()
         self.reset()
+
+    def _pack(self) -> None:
+        """The parameter vector and the horizon's weights from the attributes."""
+        q, g, io = self._q, self._gains, io_gains(self._gains, self.rig.m_p)
+        values = {"structure": SAMPLED_STRUCTURES.index(self.structure), "k_o": g.k_o,
+                  "k_p": g.k_p, "k_v": g.k_v, "k1": io.k1, "k2": io.k2, "k3": io.k3,
+                  "k_i": self.k_i, "integral_limit": self.integral_limit,
+                  "friction_slope_max": self.friction_slope_max, "delay": self.delay,
+                  "sampled": float(self.sampled), "valve": float(self.valve_bandwidth_hz > 0.0),
+                  "horizon": self._horizon, "horizon_moves": self._horizon_moves,
+                  "rate_penalty": self._rate_penalty, "iterations": self.iterations,
+                  "n_sub": self._n_sub, "g_min": self._g_min, "i_rated": self.rig.i_rated,
+                  "i_v_off": self.rig.i_v_off, "dt": self.dt, "F_L": self.rig.F_L}
+        for k, name in enumerate(LAW_PARAMETERS):
+            q[k] = values[name]
+        self._weights = _horizon_weights(self._horizon, self.terminal_share) \
+            if self._horizon > 0 else np.zeros(1)
+
+    def parameters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What :func:`sampled_law_step` takes besides the state and the sample: the
+        parameter vector, the rig's vector, the nominal plant's and the horizon's weights."""
+        return self._q, self._rig_vector, self._plant, self._weights
+
+    # the live settings (ControllerCore.apply): the state stays
+    gains = property(lambda self: self._gains,
+                     lambda self, v: (setattr(self, "_gains", v), self._pack()))
+    horizon = property(lambda self: self._horizon,
+                       lambda self, v: (setattr(self, "_horizon", v), self._pack()))
+    horizon_moves = property(lambda self: self._horizon_moves,
+                             lambda self, v: (setattr(self, "_horizon_moves", v),
+                                              self._pack()))
+    rate_penalty = property(lambda self: self._rate_penalty,
+                            lambda self, v: (setattr(self, "_rate_penalty", float(v)),
+                                             self._pack()))
 
     @property
     def io(self) -> IOGains:
         return io_gains(self.gains, self.rig.m_p)
 
     def reset(self) -> None:
-        """Forget the commands sent and the integral."""
-        self._commands: deque[float] = deque([0.0] * self.delay, maxlen=max(self.delay, 1))
-        # the nominal spool state at each of the last delay+1 samples (valve lag only)
-        self._spools: deque[tuple[float, float]] = deque([(0.0, 0.0)] * (self.delay + 1),
-                                                         maxlen=self.delay + 1)
-        self.integral = 0.0
-        self.last_command = 0.0  # u_{−1} of the horizon's rate penalty
-        self.spool_estimate = (0.0, 0.0)  # the nominal spool at the present sample [A, A/s]
+        """Forget the commands sent, the spool estimate and the integral."""
+        self.state = np.zeros(law_state_size(self.delay))
+
+    # what the telemetry and the tests read
+    integral = property(lambda self: float(self.state[L_INTEGRAL]))
+    last_command = property(lambda self: float(self.state[L_LAST_COMMAND]))
+    last_residual = property(lambda self: float(self.state[L_RESIDUAL]))
+    last_F_target = property(lambda self: float(self.state[L_F_TARGET]))
+    spool_estimate = property(lambda self: (float(self.state[L_I_S]),
+                                            float(self.state[L_DI_S])))  # [A, A/s] now
 
     # the closed-loop linearisation of loop_poles.py perturbs these
     def law_state(self) -> np.ndarray:
         """Commands in flight (the predictor's), the integral when k_i > 0, the nominal
         spool at the last delay + 1 samples when the valve has dynamics, the last
         command when the horizon penalises its rate."""
-        integral = [self.integral] if self.k_i > 0.0 else []
-        spool = [v for pair in self._spools for v in pair] if self.valve_bandwidth_hz > 0.0 \
-            else []
-        last = [self.last_command] if self.horizon > 0 else []
-        return np.array([*list(self._commands)[:self.delay], *integral, *spool, *last])
+        s, d = self.state, self.delay
+        integral = [s[L_INTEGRAL]] if self.k_i > 0.0 else []
+        spool = list(s[L_COMMANDS + d:]) if self.valve_bandwidth_hz > 0.0 else []
+        last = [s[L_LAST_COMMAND]] if self.horizon > 0 else []
+        return np.array([*s[L_COMMANDS:L_COMMANDS + d], *integral, *spool, *last])
 
     def set_law_state(self, values: np.ndarray) -> None:
-        self._commands = deque([float(v) for v in values[:self.delay]],
-                               maxlen=max(self.delay, 1))
-        k = self.delay
+        s, d = self.state, self.delay
+        s[L_COMMANDS:L_COMMANDS + d] = values[:d]
+        k = d
         if self.k_i > 0.0:
-            self.integral = float(values[k])
+            s[L_INTEGRAL] = values[k]
             k += 1
         if self.valve_bandwidth_hz > 0.0:
-            n = self.delay + 1
-            self._spools = deque([(float(values[k + 2 * j]), float(values[k + 2 * j + 1]))
-                                  for j in range(n)], maxlen=n)
-            k += 2 * n
+            n = 2 * (d + 1)
+            s[L_COMMANDS + d:] = values[k:k + n]
+            k += n
         if self.horizon > 0:
-            self.last_command = float(values[k])
+            s[L_LAST_COMMAND] = values[k]
 
-    def _predicted(self, m: Measurement) -> tuple[Measurement, np.ndarray]:
-        rig_vec = self._rig_vector.copy()
-        rig_vec[P_S], rig_vec[P_R] = m.p_S, m.p_R
-        self._y = predict_state(m, list(self._commands)[:self.delay], self.dt, self._n_sub,
-                                rig_vec, self._plant, self._spools[0])
-        self.spool_estimate = (float(self._y[4]), float(self._y[5]))  # i_s, di_s now
-        if self.delay == 0:
-            return m, rig_vec
-        y = self._y
-        return Measurement(float(y[0]), float(y[1]), float(y[2]), float(y[3]), m.p_S,
-                           m.p_R), rig_vec
-
-    def _finish(self, i_unsat: float, w: float, F_pd: float, dF_pd: float, sign: float,
-                e: float) -> ControlOutput:
-        i_v = saturate(i_unsat, self.rig.i_rated)
-        if self.k_i > 0.0 and i_v == i_unsat:  # conditional integration
-            limit = self.integral_limit / self.k_i
-            self.integral = min(max(self.integral + e * self.dt, -limit), limit)
-        if self.delay > 0:
-            self._commands.append(i_v)
-        self.last_command = i_v
-        if self.valve_bandwidth_hz > 0.0:  # advance the nominal spool with the command
-            z = integrate_hold(self._y, 0.0, i_v, self.rig.F_L, self.dt, self._n_sub,
-                               self._pred_rig, self._plant)
-            self._spools.append((float(z[4]), float(z[5])))
-        return ControlOutput(i_v, i_unsat, w, F_pd, dF_pd, sign)
-
-    def _current(self, m: Measurement, rig_vec: np.ndarray, w: float, F_target: float,
-                 F_p: float = math.nan, F_pd: float = math.nan, dF_pd: float = math.nan
-                 ) -> tuple[float, float]:
-        i0, sign = linearizing_current(w, m.x_p, m.v_p, m.p_b, m.p_t, m.p_S, m.p_R,
-                                       SIGN_EXACT, 1.0, self._g_min, rig_vec)
-        y = self._y
-        if self.horizon > 0:
-            g_pos, g_neg = g_F_branches(m.x_p, m.p_b, m.p_t, m.p_S, m.p_R, rig_vec)
-            g = max(0.5 * (g_pos + g_neg), self._g_min)  # smooth through ī_v = 0
-            targets = force_targets(F_p, F_pd, dF_pd, self.gains.k_o, self.dt, self.horizon)
-            self.last_F_target = float(targets[0])
-            i, self.last_residual = horizon_current(
-                y, targets, _horizon_weights(self.horizon, self.terminal_share),
-                self.horizon_moves, self.last_command, i0,
-                self.rate_penalty * (g * self.dt) ** 2, 2.0 * self.rig.i_rated, self.dt,
-                self._n_sub, rig_vec, self._plant, HORIZON_ITERATIONS)
-            self.last_residual = abs(self.last_residual)
-            return i, (1.0 if i - self.rig.i_v_off >= 0.0 else -1.0)
-        if not self.sampled:
-            return i0, sign
-        self.last_F_target = F_target
-        i, self.last_residual, _ = sampled_force_current(
-            y, F_target, i0, 2.0 * self.rig.i_rated, self.dt, self._n_sub, rig_vec,
-            self._plant, self.iterations)
-        return i, (1.0 if i - self.rig.i_v_off >= 0.0 else -1.0)
+    def _step(self, x_d: float, dx_d: float, ddx_d: float, dddx_d: float,
+              m: Measurement) -> ControlOutput:
+        out = self._out
+        sampled_law_step(self._q, self.state, self._rig_vector, self._plant, self._weights,
+                         x_d, dx_d, ddx_d, dddx_d, m.x_p, m.v_p, m.p_b, m.p_t, m.p_S, m.p_R,
+                         out)
+        return ControlOutput(float(out[0]), float(out[1]), float(out[2]), float(out[3]),
+                             float(out[4]), float(out[5]))
 
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
         """Current for the reference sample and the (delayed) measurement."""
         if self.structure == "force":
             raise GainError("the force structure takes update_force(F_pd, dF_pd, m)")
-        p, rig_vec = self._predicted(m)
-        self._pred_rig = rig_vec
-        g = self.gains
-        e = p.x_p - ref.x
-        F_p = float(pressure_force(p.p_b, p.p_t, rig_vec))
-        if self.structure == "io_linearizing" and self.k_i == 0.0:
-            io = self.io
-            w = io_force_rate_target(io.k1, io.k2, io.k3, ref.x, ref.dx, ref.ddx, ref.dddx,
-                                     p.x_p, p.v_p, p.p_b, p.p_t, self.rig.F_L, 0.0, rig_vec,
-                                     self.friction_slope_max)
-            F_target = F_p + w * self.dt
-            # for the record only: the equivalent cascade's F_p,d (35)-(36), as plotted
-            F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx,
-                                               ref.dddx, p.x_p, p.v_p, p.p_b, p.p_t,
-                                               self.rig.F_L, 0.0, rig_vec,
-                                               self.friction_slope_max)
-        else:  # cascade (and near-IO with integral action, in its cascade form)
-            F_pd, dF_pd = cascade_force_demand(g.k_p, g.k_v, ref.x, ref.dx, ref.ddx,
-                                               ref.dddx, p.x_p, p.v_p, p.p_b, p.p_t,
-                                               self.rig.F_L, 0.0, rig_vec,
-                                               self.friction_slope_max)
-            F_pd -= self.k_i * self.integral
-            dF_pd -= self.k_i * e
-            w = dF_pd - g.k_o * (F_p - F_pd)
-            decay = math.exp(-g.k_o * self.dt)
-            F_target = F_pd + dF_pd * self.dt + decay * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig_vec, w, F_target, F_p, F_pd, dF_pd)
-        return self._finish(i_unsat, w, F_pd, dF_pd, sign, e)
+        return self._step(ref.x, ref.dx, ref.ddx, ref.dddx, m)
 
     def update_force(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:
         """Force structure: current for the desired force F_p,d [N] and its rate [N/s]."""
-        p, rig_vec = self._predicted(m)
-        self._pred_rig = rig_vec
-        F_p = float(pressure_force(p.p_b, p.p_t, rig_vec))
-        w = dF_pd - self.gains.k_o * (F_p - F_pd)
-        F_target = F_pd + dF_pd * self.dt + math.exp(-self.gains.k_o * self.dt) * (F_p - F_pd)
-        i_unsat, sign = self._current(p, rig_vec, w, F_target, F_p, F_pd, dF_pd)
-        return self._finish(i_unsat, w, F_pd, dF_pd, sign, 0.0)
+        return self._step(F_pd, dF_pd, 0.0, 0.0, m)
