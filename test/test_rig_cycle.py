@@ -86,7 +86,7 @@ class Twin:
 
     def sample(self, k: int, x_p: float, p_b: float, p_t: float, bad: bool = False) -> float:
         """Both sides step; the core's x_d."""
-        t = k * DT
+        t = k / self.core.settings.control_rate
         blk = self.cycle.blocks
         args = (blk["settings"], blk["counters"], blk["state"])
         x_d = math.nan
@@ -109,11 +109,12 @@ class Twin:
         return x_d
 
 
-def _check(twin: Twin) -> None:
+def _check(twin: Twin, exact: bool = False) -> None:
     """Same state and cause each sample; zero where the core gives zero; else the same
     current to 1e-12 of the rated current (the kernel's reference is taken at m·dt, the
-    core's at t − t0: their last bits differ)."""
-    scale = twin.core.rig.i_rated
+    core's at t − t0: their last bits differ), or bit for bit when ``exact`` (a binary
+    period, 2⁻¹⁰ s, makes both times exact)."""
+    scale = 0.0 if exact else twin.core.rig.i_rated
     for n, (state, cause, i_core, i_kernel, k_state, k_cause) in enumerate(twin.rows):
         assert k_state == STATE_CODES[state] and k_cause == cause, (n, state, cause, k_state)
         if i_core == 0.0:
@@ -121,7 +122,7 @@ def _check(twin: Twin) -> None:
         else:
             assert abs(i_kernel - i_core) <= 1e-12 * scale, (n, i_core, i_kernel)
     # what the kernel records (x_d, ẋ_d, e, the unsaturated current) as the core has it
-    tolerance = np.array([1e-12, 1e-9, 1e-12, 1e-9 * scale])
+    tolerance = np.array([1e-12, 1e-9, 1e-12, 1e-9 * scale]) * (0.0 if exact else 1.0)
     for n, (core, kern) in enumerate(twin.values):
         assert np.all(np.abs(core - kern) <= tolerance), (n, core, kern)
 
@@ -137,14 +138,34 @@ def _stream(rig, n: int, seed: int = 1):
     return x, p_b, p_t
 
 
+#: the laws the kernel runs besides the PID, as the tuned points use them: the valve-aware
+#: law (near-IO, one sample of delay, the nominal valve, the force loop over a horizon with
+#: a rate penalty and integral action) and the cascade's sampled force loop on the observer
+SAMPLED_LAWS = {
+    "valve_aware": dict(structure="io_linearizing", delay_samples=1, valve_bandwidth_hz=150.0,
+                        horizon=4, horizon_moves=4, rate_penalty=0.1, k_i=2e6,
+                        friction_slope_max=2e3),
+    "cascade_sampled": dict(structure="cascade", delay_samples=2, sampled_force_loop=True,
+                            velocity_estimator="observer"),
+}
+#: a live change of each at sample 600: gains (the state kept), or a new law (afresh)
+SAMPLED_CHANGES = {"valve_aware": dict(rate_penalty=0.3, horizon=6),
+                   "cascade_sampled": dict(delay_samples=1, velocity_cutoff_hz=100.0)}
+
+
+@pytest.mark.parametrize("law", ["pid", *SAMPLED_LAWS])
 @pytest.mark.parametrize("reference", ["tanh_step", "sine", "chirp", "excitation"])
-def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, reference):
+def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, reference, law):
     pid = PIDGains(p=3.0, i=30.0, d=0.002, ff=0.018, aff=1e-5, dp=1e-8)
     settings = ControllerSettings(structure="pid", pid=pid,
                                   reference=ReferenceSettings(type=reference,
                                                               amplitude=0.004),
                                   limits=InterlockLimits(tracking_error_max=0.004,
                                                          saturation_time_max=0.02))
+    if law != "pid":  # on a binary period: the same compiled law, bit for bit; these
+        # pressures follow no plant, so the model-based laws saturate: a longer time allowed
+        settings = replace(settings, control_rate=1024.0, **SAMPLED_LAWS[law],
+                           limits=replace(settings.limits, saturation_time_max=0.5))
     # a reference table of 64 rows: the kernel's rows wrap many times in a run
     twin = Twin(rig, settings, reference_rows=64)
     x, p_b, p_t = _stream(rig, 1600)
@@ -159,7 +180,9 @@ def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, refere
               720: "reset", 730: "enable", 740: "start", 900: "hold", 910: "start",
               1120: "reset", 1130: "enable", 1140: "start", 1320: "reset", 1330: "enable",
               1340: "start", 1500: "reset", 1550: "disable"}
-    gains = {600: replace(settings, pid=replace(pid, p=5.0, i=10.0))}
+    gains = {600: replace(settings, pid=replace(pid, p=5.0, i=10.0)) if law == "pid" else
+             replace(settings, gains=replace(settings.gains, k_p=0.8 * settings.gains.k_p),
+                     **SAMPLED_CHANGES[law])}
     refused = []
     follow = 0.0  # the piston one sample behind the reference
     lost = {250, 251, 252, 800, 1200}  # samples that never came: the grid goes on
@@ -176,9 +199,9 @@ def test_kernel_tracks_the_python_supervisor_through_every_interlock(rig, refere
         x_d = twin.sample(k, follow + x[k], p_b[k], p_t[k], bad=k in bad)
         if twin.core.state in ("HOLD", "RUN"):  # (a fault's hold is where it tripped)
             follow = x_d
-    _check(twin)
-    assert refused == [], refused
+    _check(twin, exact=law != "pid")
     causes = {c for _, c, *_ in twin.rows}
+    assert refused == [], refused
     for kind in ("position", "pressure", "tracking_error", "bad_input"):
         assert CAUSE_CODES[kind] in causes, kind
     assert twin.rows[twin.at[1450]][:2] == ("FAULT", CAUSE_CODES["pressure"])
@@ -530,9 +553,14 @@ def test_a_trip_request_latches_its_cause_and_action_as_the_core_does(rig):
 
 
 def test_the_kernel_refuses_the_laws_it_does_not_run(rig):
-    assert "io_linearizing" in kernel_problem(ControllerSettings())
-    with pytest.raises(ValueError, match="compiled rig cycle runs pid"):
+    # the continuous near-IO (no sample of delay) and the force loop run in Python only
+    assert "not its continuous form" in kernel_problem(ControllerSettings())
+    with pytest.raises(ValueError, match="runs io_linearizing as the sample-rate law"):
         RigCycle(DEVICES, rig, ControllerSettings(), valve_rated=0.01, full_scale=16384)
+    assert "not structure 'force'" in kernel_problem(
+        ControllerSettings(structure="force", delay_samples=1))
+    for structure in ("pid", "io_linearizing", "cascade"):
+        assert kernel_problem(ControllerSettings(structure=structure, delay_samples=1)) == ""
     c = RigCycle(DEVICES, rig, ControllerSettings(structure="pid"), 0.01, 16384)
     with pytest.raises(ValueError, match="SYNC period"):
         c.apply(ControllerSettings(structure="pid", control_rate=2000.0))
@@ -814,7 +842,7 @@ def test_a_torn_settings_write_is_never_taken():
     reader takes mixes two writes."""
     blk = b.new_blocks(4)
     s, k = blk["settings"], blk["counters"]
-    applied, scratch, spare = (np.zeros(len(b.SETTINGS)) for _ in range(3))
+    applied, scratch, spare = (np.zeros(b.SETTINGS_LENGTH) for _ in range(3))
     _hammer(s, spare, 1)
     _reader(s, applied, scratch, k, 1)  # compiled before the race
     writer = threading.Thread(target=_hammer, args=(s, spare, 3_000_000), daemon=True)

@@ -26,7 +26,8 @@ from ehydraulic_control.core.reference import Hold, reach_problem
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
-__all__ = ["CAUSE_CODES", "FAULT_CAUSES", "STATES", "STATE_CODES", "ControllerCore", "StepResult"]
+__all__ = ["CAUSE_CODES", "FAULT_CAUSES", "STATES", "STATE_CODES", "ControllerCore", "StepResult",
+           "law_kept", "same_law_settings"]
 
 STATES = ("DISABLED", "HOLD", "RUN", "FAULT")
 STATE_CODES = {name: n for n, name in enumerate(STATES)}
@@ -34,6 +35,28 @@ STATE_CODES = {name: n for n, name in enumerate(STATES)}
 FAULT_CAUSES = ("none", "position", "pressure", "tracking_error", "force_error", "saturation",
                 "stale_data", "bad_input", "external", "overrun", "delay")
 CAUSE_CODES = {name: n for n, name in enumerate(FAULT_CAUSES)}
+
+
+VELOCITY_SETTINGS = ("velocity_estimator", "velocity_cutoff_hz", "velocity_observer_hz")
+
+
+def same_law_settings(old: ControllerSettings, new: ControllerSettings) -> bool:
+    """Whether ``new`` differs from ``old`` only in what a running law takes without a
+    fresh start: the gains, the reference, the limits, the velocity estimate, the
+    horizon's settings (they keep the spool estimate and the commands in flight) and,
+    for the PID, the nominal valve (only its gain check sees it)."""
+    velocity = {name: getattr(new, name) for name in VELOCITY_SETTINGS}
+    horizon = {name: getattr(new, name) for name in HORIZON_SETTINGS}
+    valve = {name: getattr(new, name) for name in ("valve_bandwidth_hz", "valve_damping")
+             } if new.structure == "pid" else {}
+    return replace(old, gains=new.gains, pid=new.pid, reference=new.reference,
+                   limits=new.limits, **velocity, **horizon, **valve) == new
+
+
+def law_kept(old: ControllerSettings, new: ControllerSettings) -> bool:
+    """Whether :meth:`ControllerCore.apply` keeps the law's state (the same law, and the
+    sample-rate variant neither turned on nor off)."""
+    return same_law_settings(old, new) and old.uses_sampled == new.uses_sampled
 
 
 class _PrefilteredSetpoint:
@@ -87,25 +110,15 @@ class ControllerCore:
     def apply(self, settings: ControllerSettings) -> None:
         """Take new settings from the next cycle; gain-only changes keep the law's state."""
         old = self.settings
-        velocity = {name: getattr(settings, name) for name in (
-            "velocity_estimator", "velocity_cutoff_hz", "velocity_observer_hz")}
-        if any(getattr(old, name) != value for name, value in velocity.items()):
+        if any(getattr(old, name) != getattr(settings, name) for name in VELOCITY_SETTINGS):
             estimator = settings.make_velocity_estimator(self.rig)
             estimator.continue_from(self.velocity)
             self.velocity = estimator
-        # the horizon's settings keep the spool estimate and the commands in flight
-        horizon = {name: getattr(settings, name) for name in HORIZON_SETTINGS}
-        # the PID ignores the nominal valve (only its gain check sees it)
-        valve = {name: getattr(settings, name) for name in ("valve_bandwidth_hz",
-                                                            "valve_damping")
-                 } if settings.structure == "pid" else {}
-        same_law = replace(old, gains=settings.gains, pid=settings.pid,
-                           reference=settings.reference, limits=settings.limits,
-                           **velocity, **horizon, **valve) == settings
+        same_law = same_law_settings(old, settings)
         if same_law and settings.uses_sampled and old.uses_sampled:
             self.law.gains = settings.gains
-            for name, value in horizon.items():
-                setattr(self.law, name, value)
+            for name in HORIZON_SETTINGS:
+                setattr(self.law, name, getattr(settings, name))
         elif same_law and (settings.uses_sampled or old.uses_sampled):
             self.law = self._make_law(settings)  # the horizon turned the sampled law on/off
         elif same_law:

@@ -13,7 +13,14 @@ interpreter and a front in another process can map them:
 - the **counters** (int64, :data:`COUNTERS`): written by the kernel only,
   except ``stop``, ``front_beat`` and ``ref_written``, written by the front only.
 - the **kernel state** (float64, :data:`STATE`): the law's and the
-  supervisor's floats (the last sample, the hold position, the PID's state).
+  supervisor's floats (the last sample, the hold position, the PID's state, the
+  velocity estimate's), then the sampled law's state (:data:`Z_LAW`,
+  :data:`sample_rate.LAW_STATE`).
+
+The settings block ends with four regions the sampled law reads (the near-IO,
+cascade and valve-aware laws, :func:`sample_rate.sampled_law_step`): its
+parameter vector (:data:`S_LAW_Q`), the rig's vector (:data:`S_RIG`), the
+nominal plant's (:data:`S_PLANT`) and the horizon's weights (:data:`S_WEIGHTS`).
 
 The reference is a fourth array, ``reference`` (rows of x, ẋ, ẍ, x⃛): the
 front evaluates the reference generator (:mod:`core.reference`, the same
@@ -28,6 +35,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ehydraulic_control.core.estimation import ESTIMATE
+from ehydraulic_control.core.integrator import PLANT_VECTOR_FIELDS
+from ehydraulic_control.core.rig import RIG_VECTOR_FIELDS
+from ehydraulic_control.core.sample_rate import LAW_PARAMETERS, MAX_DELAY, law_state_size
+
 __all__ = ["ACTION_CODES", "COUNTERS", "REQUESTS", "SETTINGS", "STATE", "new_blocks",
            "write_settings"]
 
@@ -39,13 +51,24 @@ SETTINGS = ("seq", "p", "i", "d", "ff", "tau", "anti_windup", "tracking_time", "
             "saturation_action", "stale_periods", "stale_action", "input_action",
             "late_limit", "valve_rated", "full_scale", "armed",
             "front_timeout_periods", "front_action", "request_seq", "request", "request_arg",
-            "request_cause")
+            "request_cause", "law", "law_epoch", "estimator", "v_tau", "v_omega", "F_L")
 (S_SEQ, S_P, S_I, S_D, S_FF, S_TAU, S_ANTI_WINDUP, S_TRACKING_TIME, S_AFF, S_DP, S_DP_ALPHA,
  S_I_OFF, S_I_RATED, S_DT, S_A_B, S_A_T, S_POS_MIN, S_POS_MAX, S_POS_ACTION, S_P_MIN,
  S_P_MAX, S_P_ACTION, S_TRACK_MAX, S_TRACK_ACTION, S_SAT_MAX, S_SAT_ACTION, S_STALE_PERIODS,
  S_STALE_ACTION, S_INPUT_ACTION, S_LATE_LIMIT, S_VALVE_RATED, S_FULL_SCALE, S_ARMED,
  S_FRONT_TIMEOUT, S_FRONT_ACTION, S_REQUEST_SEQ, S_REQUEST, S_REQUEST_ARG,
- S_REQUEST_CAUSE) = range(len(SETTINGS))
+ S_REQUEST_CAUSE, S_LAW, S_LAW_EPOCH, S_ESTIMATOR, S_V_TAU, S_V_OMEGA,
+ S_F_L) = range(len(SETTINGS))
+#: the law the kernel runs (``law``): the PID family, or the sampled law
+LAW_PID, LAW_SAMPLED = 0.0, 1.0
+#: the largest horizon [samples] (sample_rate.check_valve_horizon)
+MAX_HORIZON = 50
+#: where the sampled law's regions start in the settings block, and its length
+S_LAW_Q = len(SETTINGS)
+S_RIG = S_LAW_Q + len(LAW_PARAMETERS)
+S_PLANT = S_RIG + len(RIG_VECTOR_FIELDS)
+S_WEIGHTS = S_PLANT + len(PLANT_VECTOR_FIELDS)
+SETTINGS_LENGTH = S_WEIGHTS + MAX_HORIZON
 
 #: the counters' fields (kernel-written, but ``stop``, ``front_beat``, ``ref_written``)
 COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", "late",
@@ -62,9 +85,15 @@ COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", 
 
 #: the kernel's floats
 STATE = ("have_x", "last_x", "last_t", "last_F", "hold_x", "ref_mode", "sat_since",
-         "integral", "d_term", "e_prev", "dp_term", "F_prev", "run_t0")
+         "integral", "d_term", "e_prev", "dp_term", "F_prev", "run_t0", "law_epoch",
+         "last_v", *(f"estimate.{name}" for name in ESTIMATE))
 (Z_HAVE_X, Z_LAST_X, Z_LAST_T, Z_LAST_F, Z_HOLD_X, Z_REF_MODE, Z_SAT_SINCE, Z_INTEGRAL,
- Z_D_TERM, Z_E_PREV, Z_DP_TERM, Z_F_PREV, Z_RUN_T0) = range(len(STATE))
+ Z_D_TERM, Z_E_PREV, Z_DP_TERM, Z_F_PREV, Z_RUN_T0, Z_LAW_EPOCH,
+ Z_LAST_V) = range(len(STATE) - len(ESTIMATE))
+#: the velocity estimate's state (estimation.ESTIMATE), then the sampled law's
+Z_ESTIMATE = STATE.index("estimate.v")
+Z_LAW = len(STATE)
+STATE_LENGTH = Z_LAW + law_state_size(MAX_DELAY)
 
 #: the requests (``request``), the supervisor's commands
 REQUESTS = ("none", "enable", "start", "hold", "disable", "reset", "trip")
@@ -75,10 +104,10 @@ REF_HOLD, REF_TABLE = 0.0, 1.0  # Z_REF_MODE: hold Z_HOLD_X, or the reference ta
 
 def new_blocks(reference_rows: int = 8192) -> dict[str, np.ndarray]:
     """Fresh blocks in this process's memory (settings, counters, state, reference)."""
-    state = np.zeros(len(STATE))
+    state = np.zeros(STATE_LENGTH)
     state[Z_SAT_SINCE] = np.nan
     state[Z_E_PREV] = state[Z_F_PREV] = np.nan
-    return {"settings": np.zeros(len(SETTINGS)), "counters": np.zeros(len(COUNTERS), np.int64),
+    return {"settings": np.zeros(SETTINGS_LENGTH), "counters": np.zeros(len(COUNTERS), np.int64),
             "state": state, "reference": np.zeros((reference_rows, 4))}
 
 

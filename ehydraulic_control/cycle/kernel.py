@@ -41,8 +41,11 @@ from ehydraulic_control.canopen.frames import (
     read_field,
     write_field,
 )
+from ehydraulic_control.core.estimation import ESTIMATE, estimate_velocity
 from ehydraulic_control.core.laws import pid_current
 from ehydraulic_control.core.limits import saturate
+from ehydraulic_control.core.model import P_R, P_S
+from ehydraulic_control.core.sample_rate import Q_K_I, Q_K_O, Q_K_P, Q_K_V, sampled_law_step
 from ehydraulic_control.cycle import libc
 from ehydraulic_control.cycle.blocks import (
     K_ACTION,
@@ -77,6 +80,7 @@ from ehydraulic_control.cycle.blocks import (
     K_TORN,
     K_UNKNOWN,
     K_WRONG_LENGTH,
+    LAW_SAMPLED,
     R_DISABLE,
     R_ENABLE,
     R_HOLD,
@@ -94,6 +98,8 @@ from ehydraulic_control.cycle.blocks import (
     S_DP,
     S_DP_ALPHA,
     S_DT,
+    S_ESTIMATOR,
+    S_F_L,
     S_FF,
     S_FRONT_ACTION,
     S_FRONT_TIMEOUT,
@@ -103,10 +109,14 @@ from ehydraulic_control.cycle.blocks import (
     S_I_RATED,
     S_INPUT_ACTION,
     S_LATE_LIMIT,
+    S_LAW,
+    S_LAW_EPOCH,
+    S_LAW_Q,
     S_P,
     S_P_ACTION,
     S_P_MAX,
     S_P_MIN,
+    S_PLANT,
     S_POS_ACTION,
     S_POS_MAX,
     S_POS_MIN,
@@ -114,6 +124,7 @@ from ehydraulic_control.cycle.blocks import (
     S_REQUEST_ARG,
     S_REQUEST_CAUSE,
     S_REQUEST_SEQ,
+    S_RIG,
     S_SAT_ACTION,
     S_SAT_MAX,
     S_SEQ,
@@ -123,17 +134,24 @@ from ehydraulic_control.cycle.blocks import (
     S_TRACK_ACTION,
     S_TRACK_MAX,
     S_TRACKING_TIME,
+    S_V_OMEGA,
+    S_V_TAU,
     S_VALVE_RATED,
+    S_WEIGHTS,
     Z_D_TERM,
     Z_DP_TERM,
     Z_E_PREV,
+    Z_ESTIMATE,
     Z_F_PREV,
     Z_HAVE_X,
     Z_HOLD_X,
     Z_INTEGRAL,
     Z_LAST_F,
     Z_LAST_T,
+    Z_LAST_V,
     Z_LAST_X,
+    Z_LAW,
+    Z_LAW_EPOCH,
     Z_REF_MODE,
     Z_RUN_T0,
     Z_SAT_SINCE,
@@ -159,7 +177,7 @@ CW_ACTIVE, CW_HOLD = 0x7, 0x3  # canopen.devices: D H M, D H
 #: (x_p and i_v again, so that a status carries them as ControllerCore's does; the gains
 #: the cycle ran with, so that a live change shows at the cycle that took it)
 RECORD = ("x_d", "dx_d", "e", "i_unsat", "state", "cause", "late", "latency_us", "answer_us",
-          "x_p", "i_v", "pid.p", "pid.i", "pid.d", "pid.ff")
+          "x_p", "i_v", "pid.p", "pid.i", "pid.d", "pid.ff", "k_o", "k_p", "k_v", "k_i", "v_p")
 _RECORDED = float(len(RECORD))
 _NAMES_ID, _COUNT, _VALUES = 4, 5, 6  # controller.cycle_ring's columns
 _WRITTEN = 0  # controller.cycle_ring's header: rows written
@@ -183,14 +201,21 @@ def _trip(K, Z, action: int, cause: int) -> None:
 
 
 @njit(nogil=True, cache=True)
-def _enter_hold(K, Z) -> None:
-    Z[Z_HOLD_X] = Z[Z_LAST_X]
-    Z[Z_REF_MODE] = REF_HOLD
+def _reset_law(Z) -> None:
+    """The law afresh (its ``reset``, or a new law): the PID's state and the sampled law's."""
     Z[Z_INTEGRAL] = 0.0
     Z[Z_D_TERM] = 0.0
     Z[Z_E_PREV] = np.nan
     Z[Z_DP_TERM] = 0.0
     Z[Z_F_PREV] = np.nan
+    Z[Z_LAW:] = 0.0
+
+
+@njit(nogil=True, cache=True)
+def _enter_hold(K, Z) -> None:
+    Z[Z_HOLD_X] = Z[Z_LAST_X]
+    Z[Z_REF_MODE] = REF_HOLD
+    _reset_law(Z)
     K[K_STATE] = HOLD
 
 
@@ -238,10 +263,20 @@ def request(S, K, Z, fresh: bool) -> int:
 @njit(nogil=True, cache=True)
 def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
               out: np.ndarray) -> float:
-    """One sample through the supervisor and the PID (ControllerCore.step); the current.
+    """One sample through the supervisor and the law (ControllerCore.step); the current.
 
-    ``out`` gets x_d, ẋ_d, e and the unsaturated current (:data:`RECORD`'s first four).
+    The law is the PID family (:func:`core.laws.pid_current`) or the sampled law
+    (:func:`core.sample_rate.sampled_law_step`: near-IO, cascade, valve-aware), the
+    same compiled functions ControllerCore's laws call. ``out`` gets x_d, ẋ_d, e
+    and the unsaturated current (:data:`RECORD`'s first four).
     """
+    if S[S_LAW_EPOCH] != Z[Z_LAW_EPOCH]:  # a new law (ControllerCore.apply): afresh
+        _reset_law(Z)
+        Z[Z_LAW_EPOCH] = S[S_LAW_EPOCH]
+    rig = S[S_RIG:S_PLANT]
+    v = estimate_velocity(Z[Z_ESTIMATE:Z_ESTIMATE + len(ESTIMATE)], S[S_ESTIMATOR] != 0.0,
+                          S[S_V_TAU], S[S_V_OMEGA], t, x_p, p_b, p_t, S[S_F_L], rig)
+    Z[Z_LAST_V] = v
     F_p = S[S_A_B] * p_b - S[S_A_T] * p_t
     Z[Z_LAST_X] = x_p
     Z[Z_LAST_T] = t
@@ -255,7 +290,7 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
         if not S[S_P_MIN] <= p_t <= S[S_P_MAX]:
             _trip(K, Z, int(S[S_P_ACTION]), PRESSURE)
     state = K[K_STATE]
-    x_d, dx_d, ddx_d = x_p, 0.0, 0.0
+    x_d, dx_d, ddx_d, dddx_d = x_p, 0.0, 0.0, 0.0
     i_law, u = 0.0, 0.0
     driven = False
     if state == HOLD or state == RUN or (state == FAULT and K[K_ACTION] == HOLD_ACTION):
@@ -269,22 +304,29 @@ def supervise(S, K, Z, R, t: float, x_p: float, p_b: float, p_t: float,
                 x_d, dx_d, ddx_d = Z[Z_HOLD_X], 0.0, 0.0
             else:
                 row = m % rows
-                x_d, dx_d, ddx_d = R[row, 0], R[row, 1], R[row, 2]
+                x_d, dx_d, ddx_d, dddx_d = R[row, 0], R[row, 1], R[row, 2], R[row, 3]
             K[K_RUN_INDEX] = m + 1
         else:
             x_d = Z[Z_HOLD_X]
         if K[K_STATE] == RUN and abs(x_p - x_d) > S[S_TRACK_MAX]:
             _trip(K, Z, int(S[S_TRACK_ACTION]), TRACKING)
             if K[K_ACTION] == HOLD_ACTION:
-                x_d, dx_d, ddx_d = Z[Z_HOLD_X], 0.0, 0.0
-        e = x_d - x_p
-        i_law, u, Z[Z_INTEGRAL], Z[Z_D_TERM], Z[Z_DP_TERM] = pid_current(
-            e, Z[Z_E_PREV], dx_d, Z[Z_INTEGRAL], Z[Z_D_TERM], S[S_P], S[S_I], S[S_D],
-            S[S_FF], S[S_TAU], S[S_DT], S[S_I_OFF], S[S_I_RATED], int(S[S_ANTI_WINDUP]),
-            S[S_TRACKING_TIME], ddx_d, S[S_AFF], F_p, Z[Z_F_PREV], Z[Z_DP_TERM], S[S_DP],
-            S[S_DP_ALPHA])
-        Z[Z_E_PREV] = e
-        Z[Z_F_PREV] = F_p
+                x_d, dx_d, ddx_d, dddx_d = Z[Z_HOLD_X], 0.0, 0.0, 0.0
+        if S[S_LAW] == LAW_SAMPLED:
+            law = np.empty(6)  # i_v, ī_v, w, F_p,d, Ḟ_p,d, sign
+            sampled_law_step(S[S_LAW_Q:S_RIG], Z[Z_LAW:], rig, S[S_PLANT:S_WEIGHTS],
+                             S[S_WEIGHTS:], x_d, dx_d, ddx_d, dddx_d, x_p, v, p_b, p_t,
+                             rig[P_S], rig[P_R], law)
+            i_law, u = law[0], law[1]
+        else:
+            e = x_d - x_p
+            i_law, u, Z[Z_INTEGRAL], Z[Z_D_TERM], Z[Z_DP_TERM] = pid_current(
+                e, Z[Z_E_PREV], dx_d, Z[Z_INTEGRAL], Z[Z_D_TERM], S[S_P], S[S_I], S[S_D],
+                S[S_FF], S[S_TAU], S[S_DT], S[S_I_OFF], S[S_I_RATED], int(S[S_ANTI_WINDUP]),
+                S[S_TRACKING_TIME], ddx_d, S[S_AFF], F_p, Z[Z_F_PREV], Z[Z_DP_TERM], S[S_DP],
+                S[S_DP_ALPHA])
+            Z[Z_E_PREV] = e
+            Z[Z_F_PREV] = F_p
         driven = True
         if abs(u) >= S[S_I_RATED]:
             if Z[Z_SAT_SINCE] != Z[Z_SAT_SINCE]:
@@ -347,7 +389,7 @@ def _setpoint(S, K, frame, rpdo, i_v: float, word: int) -> None:
 @njit(nogil=True, cache=True)
 def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: float,
             p_t: float, i_v: float, out, state: int, cause: int, late: int,
-            latency_ns: int, answer_ns: int, A) -> None:
+            latency_ns: int, answer_ns: int, A, v_p: float) -> None:
     cap = ring_stamps.shape[0]
     w = ring_header[_WRITTEN]
     k = w % cap
@@ -373,6 +415,11 @@ def _record(ring_header, ring_stamps, ring_rows, stamp: int, x_p: float, p_b: fl
     ring_rows[k, _VALUES + 12] = A[S_I]
     ring_rows[k, _VALUES + 13] = A[S_D]
     ring_rows[k, _VALUES + 14] = A[S_FF]
+    ring_rows[k, _VALUES + 15] = A[S_LAW_Q + Q_K_O]
+    ring_rows[k, _VALUES + 16] = A[S_LAW_Q + Q_K_P]
+    ring_rows[k, _VALUES + 17] = A[S_LAW_Q + Q_K_V]
+    ring_rows[k, _VALUES + 18] = A[S_LAW_Q + Q_K_I]
+    ring_rows[k, _VALUES + 19] = v_p
 
 
 @njit(nogil=True, cache=True)
@@ -544,7 +591,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                     K[K_LATENCY_MAX] = latency
                 _record(ring_header, ring_stamps, ring_rows, stamp, values[0], values[1],
                         values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency,
-                        arrived - sync_sent, A)
+                        arrived - sync_sent, A, Z[Z_LAST_V])
                 libc.clock_gettime(libc.CLOCK_MONOTONIC, ts.ctypes)  # the rows first, then
                 ring_header[_WRITTEN] += 1  # the count (an opaque call between them)
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC

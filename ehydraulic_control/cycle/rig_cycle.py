@@ -17,7 +17,9 @@ it in a thread of its own. From other threads it
   ``front_timeout_s`` trips the supervisor with ``front_action`` (hold by
   default).
 
-The kernel runs the PID family; the other laws still run in
+The kernel runs the PID family and the sample-rate law (near-IO or cascade with
+its predictor, sampled force loop, integral, nominal valve and horizon: the
+valve-aware law); the force structure and the continuous forms still run in
 :class:`controller.rig_loop.RigLoop`, and a setting for them is refused here.
 """
 
@@ -33,16 +35,18 @@ import numpy as np
 from ehydraulic_control.canopen.devices import BridgeDevices
 from ehydraulic_control.canopen.frames import pdo_layout
 from ehydraulic_control.controller.cycle_ring import CycleRing
-from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.controller.settings import ControllerSettings, make_law
+from ehydraulic_control.controller.supervisor import law_kept
 from ehydraulic_control.core.laws import ANTI_WINDUP_CODES, highpass_alpha
 from ehydraulic_control.core.reference import reach_problem
 from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.sample_rate import Q_K_I, Q_K_O, Q_K_P, Q_K_V
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel
 
 __all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables"]
 
-KERNEL_STRUCTURES = ("pid",)
+KERNEL_STRUCTURES = ("pid", "io_linearizing", "cascade")
 ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
 
 
@@ -51,7 +55,12 @@ def kernel_problem(settings: ControllerSettings) -> str:
     if settings.structure not in KERNEL_STRUCTURES:
         return (f"the compiled rig cycle runs {', '.join(KERNEL_STRUCTURES)}, not "
                 f"structure {settings.structure!r}")
-    return ""  # (the PID takes no delay_samples: only its gain check reads them)
+    if settings.structure != "pid" and not settings.uses_sampled:
+        # the continuous forms are the paper's laws without a sample of delay: a rig has one
+        return (f"the compiled rig cycle runs {settings.structure} as the sample-rate law "
+                f"(delay_samples ≥ 1, or another of its additions), not its continuous "
+                f"form (delay_samples 0)")
+    return ""
 
 
 def channel_table(devices: BridgeDevices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -125,7 +134,8 @@ class RigCycle:
                        "front_timeout_periods": float(math.ceil(
                            front_timeout_s * settings.control_rate))}
         self._lock = threading.Lock()  # one writer of the settings block
-        self._values = np.zeros(len(b.SETTINGS))
+        self._values = np.zeros(b.SETTINGS_LENGTH)
+        self._law_epoch = 0.0
         self._reference = None  # the generator of the run being filled
         self._filled = 0
         self._thread: threading.Thread | None = None
@@ -138,10 +148,16 @@ class RigCycle:
     # ------------------------------------------------------------ settings
 
     def settings_values(self, s: ControllerSettings) -> dict[str, float]:
-        """The settings block's values for ``s`` (the PID's, the limits', the rig's)."""
+        """The settings block's fields for ``s`` (the PID's, the limits', the rig's, the
+        velocity estimate's); the sampled law's regions: :meth:`_write_law`."""
         g, lim, dt = s.pid, s.limits, 1.0 / s.control_rate
         action = b.ACTION_CODES
         return {
+            "law": b.LAW_PID if s.structure == "pid" else b.LAW_SAMPLED,
+            "law_epoch": self._law_epoch,
+            "estimator": float(s.velocity_estimator == "observer"),
+            "v_tau": 1.0 / (2.0 * math.pi * s.velocity_cutoff_hz),
+            "v_omega": 2.0 * math.pi * s.velocity_observer_hz, "F_L": self.rig.F_L,
             "p": g.p, "i": g.i, "d": g.d, "ff": g.ff,
             "tau": 1.0 / (2.0 * math.pi * g.d_filter_hz),
             "anti_windup": float(ANTI_WINDUP_CODES[g.anti_windup]),
@@ -166,6 +182,23 @@ class RigCycle:
             self._values[b.SETTINGS.index(name)] = value
         b.write_settings(self.blocks["settings"], self._values)
 
+    def _pack_law(self, s: ControllerSettings) -> None:
+        """The regions the kernel's laws read: the sampled law's parameters (the same
+        :class:`SampledController` packs them), the rig's and the nominal plant's vectors
+        and the horizon's weights (written with the next :meth:`_write`)."""
+        v = self._values
+        v[b.S_RIG:b.S_PLANT] = self.rig.vector()
+        if s.structure == "pid":  # its record still carries the cascade gains set
+            for k, value in ((Q_K_O, s.gains.k_o), (Q_K_P, s.gains.k_p),
+                             (Q_K_V, s.gains.k_v), (Q_K_I, s.k_i)):
+                v[b.S_LAW_Q + k] = value
+            return
+        q, _, plant, weights = make_law(self.rig, s).parameters()
+        v[b.S_LAW_Q:b.S_RIG] = q
+        v[b.S_PLANT:b.S_WEIGHTS] = plant
+        v[b.S_WEIGHTS:] = 0.0
+        v[b.S_WEIGHTS:b.S_WEIGHTS + weights.size] = weights
+
     def apply(self, settings: ControllerSettings) -> None:
         """New settings from the next cycle boundary; the law keeps its state.
 
@@ -177,7 +210,10 @@ class RigCycle:
             raise ValueError(f"control_rate = {settings.control_rate:g} Hz: the cycle runs "
                              f"at {1e9 / self.period_ns:g} Hz (the bridge's SYNC period)")
         with self._lock:
+            if not law_kept(self.settings, settings):
+                self._law_epoch += 1.0  # the kernel starts the law afresh, as the core does
             self.settings = settings
+            self._pack_law(settings)
             self._write(**self.settings_values(settings))
 
     def set_full_scale(self, full_scale: int) -> None:
