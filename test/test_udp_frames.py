@@ -3,9 +3,9 @@
 ``udp_frames_check.py`` runs inside ``unshare -n`` (multicast stays on this machine):
 a frame reaches the other buses and not its sender, ``drop_ids`` drops by id before a
 Message is built, a datagram that is no frame is counted, a socket filter passes the
-loop's ids only; then the compiled rig cycle
-(CanBridge + RigCycle) runs the PID against the compiled virtual rig (VirtualDevices
-with its SYNC answer compiled), and the valve's EMCY trips the bridge, the kernel's
+loop's ids only; then the compiled rig cycle (CanBridge + RigCycle) runs the PID and
+the valve-aware law against the compiled virtual rig (VirtualDevices with its SYNC
+answer compiled), and the valve's EMCY trips the bridge, the kernel's
 supervisor and the virtual valve. Counts, never timings, are asserted.
 """
 
@@ -45,8 +45,11 @@ def test_frames_reach_the_others_by_id_and_malformed_ones_are_counted(seen):
     assert bus["filtered"] == [0x181, 0x282]  # the OS's socket filter: the loop's ids only
 
 
-def test_the_compiled_cycle_runs_against_the_compiled_virtual_rig(seen):
-    chain = seen["chain"]
+@pytest.mark.parametrize("law", ["chain", "valve_aware"])
+def test_the_compiled_cycle_runs_against_the_compiled_virtual_rig(seen, law):
+    """The PID, and the valve-aware law (the sampled law in the kernel)."""
+    chain = seen[law]
+    assert chain["law"] == (0.0 if law == "chain" else 1.0), chain
     assert chain["compiled"] is True
     assert chain["active"] and chain["enabled"] and chain["started"] and chain["ran"]
     assert chain["samples"] > 600 and chain["commands"] == chain["samples"]

@@ -9,6 +9,7 @@ import tempfile
 from pathlib import Path
 
 import can
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -65,12 +66,19 @@ def _filtered(sender) -> list[int]:
         sockets.close()
 
 
-def chain_check() -> dict:
+#: the valve-aware law as the tuned points run it (near-IO, one sample of delay, the nominal
+#: valve, the force loop over a 4-sample horizon with a rate penalty and integral action)
+VALVE_AWARE = dict(structure="io_linearizing", delay_samples=1, valve_bandwidth_hz=150.0,
+                   horizon=4, horizon_moves=4, rate_penalty=0.1, k_i=2e6)
+
+
+def chain_check(law: dict | None = None) -> dict:
     from ehydraulic_control.canopen.devices import load_devices
     from ehydraulic_control.canopen.master import BusSettings, CanBridge
     from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings
     from ehydraulic_control.core.rig import default_rig
     from ehydraulic_control.cycle import blocks as b
+    from ehydraulic_control.cycle.kernel import RECORD
     from ehydraulic_control.cycle.rig_cycle import RigCycle
     from ehydraulic_control.tools.can_demo import simulated_device_file
     from ehydraulic_sim.simulator import PlantSimulator
@@ -84,7 +92,8 @@ def chain_check() -> dict:
     virtual = VirtualDevices(devices, bus, PlantSimulator(rig, 1e-3), sync_loss_periods=10_000)
     virtual.open()
     bridge = CanBridge(devices, bus, lambda s: None)
-    settings = ControllerSettings(structure="pid", reference=ReferenceSettings(amplitude=1e-3))
+    settings = ControllerSettings(**(law or {"structure": "pid"}),
+                                  reference=ReferenceSettings(amplitude=1e-3))
     cycle = RigCycle(devices, rig, settings, devices.valve.rated_current, 16384,
                      late_limit=10**9, front_timeout_s=60.0)
     bridge.cycle = cycle
@@ -105,6 +114,10 @@ def chain_check() -> dict:
                                    20.0) and \
             virtual.valve_sm.state
         k = cycle.counters
+        _, rows = cycle.ring.read()
+        e = rows[:, 6 + list(RECORD).index("e")]
+        out["law"] = float(cycle.blocks["settings"][b.S_LAW])
+        out["rms_e_mm"] = float(np.sqrt(np.nanmean(e ** 2)) * 1e3) if e.size else None
         out |= {"samples": k["samples"], "syncs": k["syncs"], "commands": k["commands"],
                 "wrong_length": k["wrong_length"], "answers": int(virtual.block[-1]),
                 "cause": k["cause"], "rpdo": virtual.counters["rpdo"]}
@@ -157,4 +170,5 @@ def socket_check() -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps({"bus": bus_check(), "chain": chain_check(), "socket": socket_check()}))
+    print(json.dumps({"bus": bus_check(), "chain": chain_check(),
+                      "valve_aware": chain_check(VALVE_AWARE), "socket": socket_check()}))

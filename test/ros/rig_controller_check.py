@@ -98,7 +98,7 @@ def main() -> None:
         out["bad_ok"], out["bad_reason"] = bad[0].successful, bad[0].reason
         if interface == "udp_frames":  # a law the kernel does not run: refused, named
             law = set_params(node, executor, "/controller",
-                             [Parameter("structure", value="io_linearizing")])
+                             [Parameter("structure", value="force")])
             out["law_ok"], out["law_reason"] = law[0].successful, law[0].reason
         n = len(status)
         spin_until(executor, lambda: len(status) > n + 200, 10.0, 0.05)

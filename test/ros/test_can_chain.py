@@ -207,9 +207,8 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, inter
     # every cycle's status carries its sample's stamp (a few more: state changes between)
     assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
     # the OS refused SCHED_FIFO and mlockall (setpriv): named, WARN, and the loop ran on
-    if compiled:  # the kernel runs the PID family only: another law is refused, named
-        assert not seen["law_ok"] and "compiled rig cycle runs pid" in seen["law_reason"], \
-            seen
+    if compiled:  # the kernel does not run the force loop alone: refused, named
+        assert not seen["law_ok"] and "not structure 'force'" in seen["law_reason"], seen
     diag = seen["controller_diagnostics"]
     # (the compiled cycle's kernel thread sends the SYNCs: there is no SYNC thread)
     for item in ("fifo_loop", "mlockall") if compiled else ("fifo_loop", "fifo_sync",
