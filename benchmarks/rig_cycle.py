@@ -59,22 +59,33 @@ def _gil_load(stop: threading.Event, ms: float) -> None:
             sum(range(200))
 
 
-def _settings(reference: str, rate: float):
+def _settings(reference: str, rate: float, law: str = "pid"):
+    """As the CAN demo's PID, or the valve-aware law at its published tuned point
+    (docs/fair/fair.json at the rate, one sample of delay: ``benchmarks/fair.py``); the
+    interlocks wide: a run is measured, not tripped on."""
+    from dataclasses import replace
+
     from ehydraulic_control.controller.settings import (
         ControllerSettings,
         InterlockLimits,
         ReferenceSettings,
     )
 
-    # as the CAN demo's PID; the interlocks wide: a run is measured, not tripped on
-    return ControllerSettings(structure="pid", control_rate=rate, delay_samples=1,
-                              reference=ReferenceSettings(type=reference),
-                              limits=InterlockLimits(tracking_error_max=0.02,
-                                                     saturation_time_max=5.0))
+    common = dict(reference=ReferenceSettings(type=reference),
+                  limits=InterlockLimits(tracking_error_max=0.02, saturation_time_max=5.0))
+    if law == "pid":
+        return ControllerSettings(structure="pid", control_rate=rate, delay_samples=1,
+                                  **common)
+    from benchmarks.fair import settings_for
+
+    rows = json.loads((ROOT / "docs" / "fair" / "fair.json").read_text())["rows"]
+    row = next(r for r in rows if r["rate_hz"] == rate and r["delay"] == 1)
+    tuned = settings_for("valve_aware", np.array(row["tuning"]["valve_aware"]["x"]), rate, 1)
+    return replace(tuned, **common)
 
 
 def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder: Path,
-             domain: int, gil_load_ms: float, fifo: int = 0) -> dict:
+             domain: int, gil_load_ms: float, fifo: int = 0, law: str = "pid") -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehydraulic_control.canopen.devices import load_devices
@@ -99,7 +110,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     rig = default_rig()
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
     devices = load_devices(device_file)
-    settings = _settings(reference, rate)
+    settings = _settings(reference, rate, law)
     bus = BusSettings(interface="udp_frames", channel=CHANNEL, sync_period_s=1.0 / rate,
                       command_timeout_s=0.1, state_timeout_s=5.0)
     with ros_probe(domain, "rig_cycle_bench") as (node, executor), node_group() as procs:
@@ -223,12 +234,14 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             "rms_error_mm": float(np.sqrt(np.mean(e * e))) * 1e3 if e.size else None}
 
 
-def offline(reference: str, rate: float, seconds: float) -> dict:
-    """The chain's offline model of the run (the same PID, one SYNC of command delay)."""
+def offline(reference: str, rate: float, seconds: float, law: str = "pid") -> dict:
+    """The chain's offline model of the run (the same law, one SYNC of command delay)."""
     from ehydraulic_control.tools.can_demo import chain_counterpart
 
-    m = chain_counterpart("pid", 1, rate, 0.5, reference=reference).metrics()
-    long = chain_counterpart("pid", 1, rate, seconds, reference=reference).metrics()
+    s = _settings(reference, rate, law)
+    m = chain_counterpart("pid", 1, rate, 0.5, reference=reference, settings=s).metrics()
+    long = chain_counterpart("pid", 1, rate, seconds, reference=reference,
+                             settings=s).metrics()
     return {"max_abs_error_mm": m.max_abs_error * 1e3, "rms_error_mm": long.rms_error * 1e3}
 
 
@@ -244,6 +257,8 @@ def main() -> int:
     parser.add_argument("--loops", nargs="+", default=["python", "kernel"],
                         choices=["python", "kernel"])
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
+    parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
+                        help="the PID, or the valve-aware law at its tuned point")
     parser.add_argument("--busy", type=int, nargs="+", default=[0, 2],
                         help="processes spinning beside the run (0: none)")
     parser.add_argument("--gil-load-ms", type=float, nargs="+", default=[2.0],
@@ -262,34 +277,35 @@ def main() -> int:
     results: dict[str, object] = {"bus_load": {
         f"{rate:g} Hz": round(bus_load(devices, 1.0 / rate, 1_000_000).load, 3)
         for rate in args.rates}}
-    for rate in args.rates:
-        for reference in args.references:
-            results[f"offline {reference} {rate:g} Hz"] = offline(reference, rate,
-                                                                  args.seconds)
-            cases = [(busy, gil, fifo, loop_kind) for busy in args.busy
-                     for gil in args.gil_load_ms for fifo in args.fifo
-                     for loop_kind in args.loops]
-            for busy, gil, fifo, loop_kind in cases:
-                runs = []
-                for _ in range(args.repeats):
-                    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-                                for _ in range(busy)]
-                    try:
-                        with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
-                            runs.append(run_once(loop_kind, reference, rate, args.seconds,
-                                                 Path(folder), domain, gil, fifo))
-                    except RuntimeError as exc:
-                        runs.append({"error": str(exc)})
-                    finally:
-                        for p in spinners:
-                            p.kill()
-                            p.wait()
-                    print(json.dumps(runs[-1]), file=sys.stderr)
-                key = f"{loop_kind} {reference} {rate:g} Hz" + (f", {busy} busy" if busy
-                                                                else "")
-                key += "" if gil == 2.0 else f", Python load {gil:g} ms/10 ms"
-                key += f", SCHED_FIFO {fifo}" if fifo else ""
-                results[key] = runs
+    for rate, reference, law in ((r, ref, law) for r in args.rates
+                                 for ref in args.references for law in args.laws):
+        named = "" if law == "pid" else f" {law}"
+        results[f"offline{named} {reference} {rate:g} Hz"] = offline(
+            reference, rate, args.seconds, law)
+        cases = [(busy, gil, fifo, loop_kind) for busy in args.busy
+                 for gil in args.gil_load_ms for fifo in args.fifo
+                 for loop_kind in args.loops]
+        for busy, gil, fifo, loop_kind in cases:
+            runs = []
+            for _ in range(args.repeats):
+                spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                            for _ in range(busy)]
+                try:
+                    with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
+                        runs.append(run_once(loop_kind, reference, rate, args.seconds,
+                                             Path(folder), domain, gil, fifo, law))
+                except RuntimeError as exc:
+                    runs.append({"error": str(exc)})
+                finally:
+                    for p in spinners:
+                        p.kill()
+                        p.wait()
+                print(json.dumps(runs[-1]), file=sys.stderr)
+            key = f"{loop_kind}{named} {reference} {rate:g} Hz" + (
+                f", {busy} busy" if busy else "")
+            key += "" if gil == 2.0 else f", Python load {gil:g} ms/10 ms"
+            key += f", SCHED_FIFO {fifo}" if fifo else ""
+            results[key] = runs
     print(json.dumps(results))
     return 0
 
