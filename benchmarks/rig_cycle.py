@@ -85,7 +85,8 @@ def _settings(reference: str, rate: float, law: str = "pid"):
 
 
 def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder: Path,
-             domain: int, gil_load_ms: float, fifo: int = 0, law: str = "pid") -> dict:
+             domain: int, gil_load_ms: float, fifo: int = 0, law: str = "pid",
+             plant_valve_hz: float = 0.0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehydraulic_control.canopen.devices import load_devices
@@ -120,7 +121,8 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             "virtual_rig", "--ros-args", "-p", "interface:=udp_frames", "-p",
             f"channel:={CHANNEL}", "-p", f"device_file:={device_file}", "-p",
             f"control_rate_hz:={rate!r}", "-p", "sync_loss_periods:=1000.0", "-p",
-            f"answer_fifo_priority:={fifo}", domain=domain, log_dir=folder)
+            f"answer_fifo_priority:={fifo}", "-p",
+            f"plant.valve_bandwidth_hz:={plant_valve_hz!r}", domain=domain, log_dir=folder)
         if not spin_until(executor, lambda: bool(seen), 60.0, 0.05):
             raise RuntimeError("virtual_rig did not come up")
         bridge = CanBridge(devices, bus, lambda s: None)
@@ -234,14 +236,19 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             "rms_error_mm": float(np.sqrt(np.mean(e * e))) * 1e3 if e.size else None}
 
 
-def offline(reference: str, rate: float, seconds: float, law: str = "pid") -> dict:
-    """The chain's offline model of the run (the same law, one SYNC of command delay)."""
+def offline(reference: str, rate: float, seconds: float, law: str = "pid",
+            plant_valve_hz: float = 0.0) -> dict:
+    """The chain's offline model of the run (the same law and valve, one SYNC of command
+    delay)."""
+    from ehydraulic_control.core.integrator import PlantOptions
     from ehydraulic_control.tools.can_demo import chain_counterpart
 
     s = _settings(reference, rate, law)
-    m = chain_counterpart("pid", 1, rate, 0.5, reference=reference, settings=s).metrics()
-    long = chain_counterpart("pid", 1, rate, seconds, reference=reference,
-                             settings=s).metrics()
+    options = PlantOptions(valve_bandwidth_hz=plant_valve_hz)
+    m = chain_counterpart("pid", 1, rate, 0.5, reference=reference, settings=s,
+                          options=options).metrics()
+    long = chain_counterpart("pid", 1, rate, seconds, reference=reference, settings=s,
+                             options=options).metrics()
     return {"max_abs_error_mm": m.max_abs_error * 1e3, "rms_error_mm": long.rms_error * 1e3}
 
 
@@ -259,6 +266,9 @@ def main() -> int:
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
     parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
                         help="the PID, or the valve-aware law at its tuned point")
+    parser.add_argument("--plant-valve-hz", type=float, default=0.0,
+                        help="virtual_rig's servovalve bandwidth (0: ideal; the valve-aware "
+                        "law's nominal valve is 150 Hz)")
     parser.add_argument("--busy", type=int, nargs="+", default=[0, 2],
                         help="processes spinning beside the run (0: none)")
     parser.add_argument("--gil-load-ms", type=float, nargs="+", default=[2.0],
@@ -279,9 +289,10 @@ def main() -> int:
         for rate in args.rates}}
     for rate, reference, law in ((r, ref, law) for r in args.rates
                                  for ref in args.references for law in args.laws):
-        named = "" if law == "pid" else f" {law}"
+        named = ("" if law == "pid" else f" {law}") + (
+            f", valve {args.plant_valve_hz:g} Hz" if args.plant_valve_hz else "")
         results[f"offline{named} {reference} {rate:g} Hz"] = offline(
-            reference, rate, args.seconds, law)
+            reference, rate, args.seconds, law, args.plant_valve_hz)
         cases = [(busy, gil, fifo, loop_kind) for busy in args.busy
                  for gil in args.gil_load_ms for fifo in args.fifo
                  for loop_kind in args.loops]
@@ -293,7 +304,8 @@ def main() -> int:
                 try:
                     with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
                         runs.append(run_once(loop_kind, reference, rate, args.seconds,
-                                             Path(folder), domain, gil, fifo, law))
+                                             Path(folder), domain, gil, fifo, law,
+                                             args.plant_valve_hz))
                 except RuntimeError as exc:
                     runs.append({"error": str(exc)})
                 finally:

@@ -156,11 +156,12 @@ def _monitor_mode(params: Sequence[str]) -> str:
 
 def chain_counterpart(structure: str, delay_samples: int, rate: float, duration: float,
                       velocity_estimator: str = "difference", sampled: bool = False,
-                      reference: str = "tanh_step", settings=None):
+                      reference: str = "tanh_step", settings=None, options=None):
     """The offline runner as the SYNC-locked CAN chain sees the loop (same law and gains).
 
     The controller node's defaults for ``structure`` and ``delay_samples`` (or the whole
-    ``settings``, a :class:`ControllerSettings`, when given);
+    ``settings``, a :class:`ControllerSettings`, when given; ``options``: the plant's
+    :class:`PlantOptions`, when not the ideal one);
     the command applied one SYNC late (``command_delay`` 1), 15-bit inputs (the
     device file's 4–20 mA channels: 0..32767 over each range),
     the velocity estimated as the node does without a velocity channel.
@@ -184,7 +185,7 @@ def chain_counterpart(structure: str, delay_samples: int, rate: float, duration:
                                       reference=ReferenceSettings(type=reference))
     return run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
                            duration=duration, control_rate=rate, command_delay=1,
-                           sensor_options=SensorOptions(adc_bits=15),
+                           sensor_options=SensorOptions(adc_bits=15), options=options,
                            velocity_estimator=settings.make_velocity_estimator(rig))
 
 
