@@ -107,6 +107,17 @@ def test_analyze_bad_bags(tmp_path, offline, capsys):
     assert cli_main(["analyze", str(tmp_path / "empty.mcap")]) == 2
     err = capsys.readouterr().err
     assert "no /controller/status messages" in err and "/ehydraulic/joint_states" in err
+    # a run that failed before its first cycle: the controller's states, none a cycle
+    states = BagWriter(tmp_path / "states.mcap")
+    states.add_topic("/controller/status", JS, message_definition(JS, SHARE))
+    for k, (state, cause) in enumerate([(0.0, 0.0), (1.0, 0.0), (3.0, 6.0)]):
+        states.write("/controller/status",
+                     joint_state_cdr(0.1 * k, ("state", "cause"), (state, cause)), k + 1)
+    states.close()
+    assert cli_main(["analyze", str(tmp_path / "states.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "3 state message(s) and no control cycle" in err, err
+    assert "last state FAULT (stale_data)" in err and "topics found" not in err, err
     size = _bag(tmp_path / "full.mcap", offline).stat().st_size
     cut = _bag(tmp_path / "cut.mcap", offline, cut=size // 2)
     assert cli_main(["analyze", str(cut)]) == 0

@@ -78,6 +78,15 @@ def _series(rows: list[tuple[float, dict[str, float]]]) -> tuple[np.ndarray, dic
     return t, {n: np.array([values.get(n, np.nan) for _, values in rows]) for n in names}
 
 
+class NoCyclesError(BagError):
+    """A bag whose controller announced states but ran no cycle; ``last``: its last
+    state and cause codes (the CLI names them)."""
+
+    def __init__(self, message: str, last: dict[str, float]) -> None:
+        super().__init__(message)
+        self.last = last
+
+
 def load_run(path: str | os.PathLike, node_name: str = "/controller",
              progress: bool = False) -> RunData:
     """Load the controller status, pressures and gain changes of the bag at ``path``."""
@@ -111,6 +120,11 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
             for p in msg.changed_parameters:
                 if p.name in GAIN_NAMES or p.name.startswith("reference."):
                     changes.append(GainChange(t, p.name, _parameter_value(p.value)))
+    if not status_rows and events:  # the controller spoke, but no cycle ran
+        _, state, cause = max(events)
+        raise NoCyclesError(f"{path}: {STATUS_TOPIC} has {len(events)} state message(s) and no "
+                       f"control cycle: the run ended before the controller's first "
+                       f"sample; nothing to analyse", {"state": state, "cause": cause})
     if not status_rows:
         raise BagError(f"{path}: no {STATUS_TOPIC} messages (topics found: "
                        f"{', '.join(sorted(counts)) or 'none'}); record the controller's "

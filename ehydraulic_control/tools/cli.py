@@ -560,10 +560,13 @@ def _state_words(change: dict[str, float]) -> str:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from ehydraulic_control.data.analysis import load_run, plot, report
+    from ehydraulic_control.data.analysis import NoCyclesError, load_run, plot, report
 
     rig = rig_or_default(args.rig)
-    run = load_run(args.bag, progress=not args.json)
+    try:
+        run = load_run(args.bag, progress=not args.json)
+    except NoCyclesError as exc:  # a run that failed before its first cycle: its last state
+        raise BagError(f"{exc} (last state {_state_words(exc.last)})") from None
     data = report(run, rig.i_rated)
     if args.plot:
         plot(run, args.plot, rig.i_rated, (rig.p_S, rig.p_R))
