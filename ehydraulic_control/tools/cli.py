@@ -533,9 +533,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if args.excitation:
             if args.plant_rig:
                 rig_or_default(args.plant_rig)  # its rules, before anything starts
-            run_excitation_demo(args.out_dir, domain=args.domain, plant_rig=args.plant_rig,
-                                plant_params=args.plant_param)
-            return 0
+            result = run_excitation_demo(args.out_dir, domain=args.domain,
+                                         plant_rig=args.plant_rig,
+                                         plant_params=args.plant_param)
+            return 0 if result.verdict == "ok" else DEGRADED_EXIT
         if problem := demo_gain_problem(args.pole, args.k_p_factor):
             raise UsageError(problem)  # before anything starts
         result = run_ros_demo(args.out_dir, domain=args.domain, pole=args.pole,

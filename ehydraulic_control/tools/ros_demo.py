@@ -36,7 +36,7 @@ from ehydraulic_control.tools.processes import (
     spin_until,
 )
 
-__all__ = ["DemoError", "DemoResult", "run_excitation_demo", "run_ros_demo"]
+__all__ = ["DemoError", "DemoResult", "ExcitationResult", "run_excitation_demo", "run_ros_demo"]
 
 
 class DemoError(RuntimeError):
@@ -51,6 +51,12 @@ class DemoResult:
     k_p_before: float
     k_p_after: float
     exit_codes: dict[str, int]
+    verdict: str = "ok"  # or "degraded" (the verdict line says why)
+
+
+@dataclass
+class ExcitationResult:
+    bag: Path
     verdict: str = "ok"  # or "degraded" (the verdict line says why)
 
 
@@ -92,8 +98,8 @@ def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
     said.append("exit codes 0")
     if bad:
         problems.append("exit codes " + ", ".join(f"{n} {c}" for n, c in bad.items()))
-    if "state" in run.status and np.any(run.status["state"] == 3.0):
-        problems.append("the controller went to FAULT (ehydraulic analyze names the cause)")
+    if fault := _fault_said(run):
+        problems.append(fault)
     if recorded is not None:
         said.append(f"recorder {recorded['dropped']} dropped, {recorded['lost']} lost")
         if recorded["dropped"] or recorded["lost"]:
@@ -102,6 +108,67 @@ def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
     if problems:
         return "degraded", "DEGRADED: " + "; ".join(problems)
     return "ok", "ok: " + "; ".join(said)
+
+
+def _fault_said(run: RunData) -> str:
+    """"the controller went to FAULT at 0.306 s: tracking_error", or "" without one."""
+    from ehydraulic_control.controller.supervisor import FAULT_CAUSES
+
+    state = run.status.get("state")
+    if state is None or not np.any(state == 3.0):
+        return ""
+    k = int(np.argmax(state == 3.0))
+    cause = run.status.get("cause", np.full(state.size, np.nan))[k]
+    known = np.isfinite(cause) and 0 < int(cause) < len(FAULT_CAUSES)
+    return (f"the controller went to FAULT at {run.status_t[k] - run.status_t[0]:.3f} s: "
+            f"{FAULT_CAUSES[int(cause)] if known else 'cause not recorded'}")
+
+
+def _excitation_verdict(run: RunData, codes: dict[str, int], recorded: dict[str, int] | None,
+                        duration: float, rate: float = 1000.0) -> tuple[str, str]:
+    """("ok" or "degraded", the line) of the excitation run: its cycles in RUN against the
+    excitation's length, the exit codes, a FAULT, the recorder's losses."""
+    problems, said = [], []
+    running = int(np.sum(run.status["state"] == 2.0)) if "state" in run.status else 0
+    expected = round(duration * rate)
+    said.append(f"{running} cycles of the {duration:.1f} s excitation in RUN (of {expected})")
+    if running < expected:
+        problems.append(f"{running} of the excitation's {expected} cycles in RUN")
+    bad = {name: code for name, code in codes.items() if code != 0}
+    said.append("exit codes 0")
+    if bad:
+        problems.append("exit codes " + ", ".join(f"{n} {c}" for n, c in bad.items()))
+    if fault := _fault_said(run):
+        problems.append(fault)
+    if recorded is not None:
+        said.append(f"recorder {recorded['dropped']} dropped, {recorded['lost']} lost")
+        if recorded["dropped"] or recorded["lost"]:
+            problems.append(f"the recorder dropped {recorded['dropped']} and lost "
+                            f"{recorded['lost']}: identify names the missing cycles")
+    if problems:
+        return "degraded", "DEGRADED: " + "; ".join(problems)
+    return "ok", "ok: " + "; ".join(said)
+
+
+@contextmanager
+def _bag_on_failure(bag: Path, log):
+    """A run that fails (its processes stopped): its bag is removed when it holds no
+    control cycle (nothing to analyse or identify, and a glob over the runs would take
+    it), else kept and named."""
+    from ehydraulic_control.data.bag import BagError
+
+    try:
+        yield
+    except Exception:
+        if bag.exists():
+            try:
+                load_run(bag)
+            except (BagError, OSError, ValueError):
+                bag.unlink()
+                log(f"  no control cycle was recorded: {bag.name} removed")
+            else:
+                log(f"  the run's bag up to the failure was kept: {bag}")
+        raise
 
 
 def _say_recorder(bag: Path, log) -> None:
@@ -303,8 +370,8 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
         return (clients["params"].services_are_ready() and clients["hold"].service_is_ready()
                 and clients["start"].service_is_ready())
 
-    with _lockstep_chain(domain, logs, bag, controller_args, [], station_port, log,
-                         make_clients) as chain:
+    with _bag_on_failure(bag, log), _lockstep_chain(domain, logs, bag, controller_args, [],
+                                                   station_port, log, make_clients) as chain:
         _, executor, procs, sim_time, alive, station, codes = chain
         params, hold, start = clients["params"], clients["hold"], clients["start"]
         wall0 = time.monotonic()
@@ -375,12 +442,12 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
                         domain: int | str | None = None, plant_rig: str | None = None,
                         plant_params: Sequence[str] = (), amplitude: float = 0.005,
                         ramp_velocity: float = 0.0025, ramp_travel: float = 0.008,
-                        pid_p: float = 1.5, log=print) -> Path:
+                        pid_p: float = 1.5, log=print) -> ExcitationResult:
     """A commissioning run on plant_sim (lockstep): the PID tracks the excitation
     reference (:class:`core.reference.Excitation`) on the plant ``plant_rig`` (the
     rig file of the truth; default: the packaged one) with ``plant_params``
     (``plant.valve_bandwidth_hz:=150``, ``sensors.position_noise_std:=1e-6`` …),
-    while the controller knows only the packaged rig; returns the bag."""
+    while the controller knows only the packaged rig; returns the bag and the verdict."""
     from ehydraulic_control.core.reference import Excitation
 
     reference = Excitation(amplitude=amplitude, ramp_velocity=ramp_velocity,
@@ -399,8 +466,9 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
     plant_args = [arg for p in plant_params for arg in ("-p", p)]
     if plant_rig:
         plant_args += ["-p", f"rig_file:={Path(plant_rig).resolve()}"]
-    with _lockstep_chain(domain, logs, bag, controller_args, plant_args, None, log,
-                         lambda node: True) as chain:
+    with _bag_on_failure(bag, log), _lockstep_chain(domain, logs, bag, controller_args,
+                                                   plant_args, None, log,
+                                                   lambda node: True) as chain:
         _, executor, procs, sim_time, alive, _, codes = chain
         wall0 = time.monotonic()
         t_end = reference.duration + 0.5
@@ -419,4 +487,8 @@ def run_excitation_demo(out_dir: str | os.PathLike = "runs", *,
         + ", ".join(f"{k} {v}" for k, v in codes.items()))
     _say_recorder(bag, log)
     log(f"bag: {bag} (logs in {logs})")
-    return bag
+    verdict, line = _excitation_verdict(load_run(bag), codes, recorder_counts(bag),
+                                        reference.duration)
+    log(f"  verdict: {line}")
+    log(f"next: ehydraulic identify {bag} --out identified.yaml")
+    return ExcitationResult(bag, verdict)

@@ -79,9 +79,17 @@ def test_an_excitation_run_on_plant_sim_identifies_the_plant(ros_domain, tmp_pat
               f"plant.valve_damping:={true.valve_damping!r}",
               "sensors.position_noise_std:=1e-06", "sensors.pressure_noise_std:=10000.0",
               "sensors.adc_bits:=16", f"sensors.delay_samples:={true.delay_samples}"]
-    bag = run_excitation_demo(tmp_path, domain=ros_domain, plant_rig=str(rig_file),
-                              plant_params=params, ramp_velocity=0.004, ramp_travel=0.006,
-                              log=lambda line: None)
+    said: list[str] = []
+    result = run_excitation_demo(tmp_path, domain=ros_domain, plant_rig=str(rig_file),
+                                 plant_params=params, ramp_velocity=0.004,
+                                 ramp_travel=0.006, log=said.append)
+    bag = result.bag
+    # the verdict: every cycle of the excitation in RUN, exit codes 0, nothing lost; the
+    # next command with the bag's own path
+    assert result.verdict == "ok", said
+    assert any(line.startswith("  verdict: ok: ") and "cycles of the" in line
+               for line in said), said
+    assert said[-1] == f"next: ehydraulic identify {bag} --out identified.yaml", said
     out = tmp_path / "identified.yaml"
     assert cli_main(["identify", str(bag), "--out", str(out)]) == 0, capsys.readouterr().err
     found = load_rig(out)
