@@ -40,6 +40,7 @@ from ehydraulic_control.controller.checks import (
 )
 from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples, range_text
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
+from ehydraulic_control.controller.sample_times import SampleTimes
 from ehydraulic_control.controller.settings import (
     ControllerSettings,
 )
@@ -126,6 +127,7 @@ class ControllerNode(Node):
         # the delay the loop has, from the valve side's reports, and the range the law covers
         self.delay = DelayMonitor(settings.limits.delay_periods)
         self.covered = covered_delays(self.rig, settings)
+        self.sample_times = SampleTimes()  # on topics: the rig's rate, from the stamps
         # an identified rig file carries its standard errors: flag the parameters whose
         # uncertainty the law, at these settings, cannot hold
         try:
@@ -290,6 +292,9 @@ class ControllerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         if self.loop is not None and (problem := self.loop.refuses(settings)):
             return SetParametersResult(successful=False, reason=problem)
+        if self.loop is None and "control_rate_hz" in changes and \
+                (problem := self.sample_times.problem(settings.control_rate)):
+            return SetParametersResult(successful=False, reason=problem)
         old = self.core.settings
         covered = self.covered
         if replace(settings, reference=old.reference, limits=old.limits) != old:
@@ -372,6 +377,7 @@ class ControllerNode(Node):
             self._bad(str(exc), msg)
             return
         p = self._pressures
+        self.sample_times.add(ns)
         now = self.get_clock().now().nanoseconds * 1e-9
         s = self.core.settings
         limit_ns = s.limits.stale_periods / s.control_rate * 1e9
@@ -463,6 +469,13 @@ class ControllerNode(Node):
         stays beyond the covered range trips (:meth:`DelayMonitor.report`)."""
         return self.delay.percentile(50)
 
+    def _start_problem(self) -> str:
+        """Why a start is refused on topics (the rate or the delay); empty when none."""
+        if self.loop is None and (problem := self.sample_times.problem(
+                self.core.settings.control_rate)):
+            return f"start refused: {problem}"
+        return self._delay_problem()
+
     def _delay_problem(self) -> str:
         """Why the measured delay forbids a start; empty when covered or not measured."""
         measured = self.measured_delay()
@@ -498,7 +511,7 @@ class ControllerNode(Node):
 
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-            problem = self._delay_problem() if name == "start" else ""
+            problem = self._start_problem() if name == "start" else ""
             if problem:
                 ok, message = False, problem
             elif name == "enable":
@@ -605,7 +618,9 @@ class ControllerNode(Node):
             low, high = self.covered
             values |= self.delay.stats() | {"delay_covered": f"{low}..{high}",
                                             "delay_samples": core.settings.delay_samples}
-            if (problem := self._delay_problem()) and level == "OK":
+            rate = self.sample_times.rate()
+            values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
+            if (problem := self._start_problem()) and level == "OK":
                 level, message = "WARN", f"{core.state}; " + problem.replace(
                     "start refused: ", "")
         if self.timing is not None:

@@ -361,6 +361,31 @@ def test_sample_rate_parameters(controller):
     assert proc.proc.poll() is None
 
 
+def test_a_control_rate_that_differs_from_the_samples_is_refused(controller):
+    """The samples' stamps give the rig's rate: a live control_rate_hz that differs from
+    it is refused naming both, and so is a start when the rig's rate changed."""
+    _, rig = controller
+    for _ in range(60):  # the probe's samples come every 1 ms
+        rig.send(wait=False)
+        rig.executor.spin_once(timeout_sec=0.0)
+    rig.send()
+    (result,) = _set(rig, Parameter("control_rate_hz", value=500.0))
+    assert not result.successful
+    assert result.reason == ("control_rate_hz = 500 Hz, but the samples come at 1000 Hz "
+                             "(their stamps): set control_rate_hz to the rig's rate"), result
+    (result,) = _set(rig, Parameter("control_rate_hz", value=1020.0))  # within 5 %
+    assert result.successful, result.reason
+    assert rig.service("enable").success
+    for _ in range(1100):  # the rig now samples every 2 ms
+        rig.k += 1
+        rig.send(wait=False)
+        rig.executor.spin_once(timeout_sec=0.0)
+    refused = rig.service("start")
+    assert not refused.success
+    assert refused.message.startswith("start refused: control_rate_hz = 1020 Hz, but the "
+                                      "samples come at 500 Hz"), refused.message
+
+
 def test_the_measured_delay_is_reported_and_start_refuses_an_uncovered_one(controller):
     """The valve side's reports give the delay (/diagnostics); ~/start and the gain check
     take the median; a lasting delay outside what the law covers trips as 'delay'."""
