@@ -202,3 +202,21 @@ def test_analyze_names_each_state_change_and_a_faults_cause(tmp_path, capsys):
                      "state at 0.200 s: FAULT (tracking_error)"], out
     data = report(load_run(path))
     assert [c["state"] for c in data["state_changes"]] == [1.0, 2.0, 3.0]
+
+
+def test_the_law_line_gives_the_structure_the_poles_and_the_rate():
+    from ehydraulic_control.core.tuning import io_gains
+    from ehydraulic_control.data.analysis import GainChange, RunData, law_line
+
+    io = io_gains(cascade_gains(250.0, RIG.m_p), RIG.m_p)
+    n = 100
+    status = {"k1": np.full(n, io.k1), "k2": np.full(n, io.k2), "k3": np.full(n, io.k3)}
+    run = RunData("run.mcap", np.arange(n) * 5e-4, status, np.empty(0), {},
+                  structure="io_linearizing")
+    assert law_line(run) == "io_linearizing, poles -250.0, -250.0, -250.0 rad/s, 2000 Hz"
+    # a live change of structure is the one that ran last; the PID has no such poles
+    run.gain_changes.append(GainChange(0.01, "structure", "pid"))
+    assert law_line(run) == "pid, 2000 Hz"
+    bare = RunData("run.mcap", np.arange(3) * 1e-3, {}, np.empty(0), {})
+    assert law_line(bare) == "structure not recorded, 1000 Hz"
+

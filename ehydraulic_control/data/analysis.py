@@ -30,8 +30,8 @@ from ehydraulic_control.data.topics import (
     STATUS_TOPIC,
 )
 
-__all__ = ["GainChange", "RunData", "Segment", "load_run", "plot", "plot_overlay", "report",
-           "segment_metrics", "segments"]
+__all__ = ["GainChange", "RunData", "Segment", "law_line", "load_run", "plot", "plot_overlay",
+           "report", "segment_metrics", "segments"]
 
 GAIN_NAMES = frozenset({"k_o", "k_p", "k_v", "k1", "k2", "k3", "pid.p", "pid.i", "pid.d",
                         "pid.ff", "structure", "gains_source"})
@@ -61,6 +61,8 @@ class RunData:
     truncation_reason: str = ""
     #: status between cycles (a state change, or no input): (t [s], state, cause code)
     events: list[tuple[float, float, float]] = field(default_factory=list)
+    #: the controller's structure when the bag saw it declared or set ("" if never)
+    structure: str = ""
 
 
 def _stamp(msg) -> float:
@@ -97,6 +99,7 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
     changes: list[GainChange] = []
     events: list[tuple[float, float, float]] = []
     counts: dict[str, int] = {}
+    structure = ""
     topics = (STATUS_TOPIC, PRESSURES_TOPIC, PARAMETER_EVENTS_TOPIC, JOINT_STATES_TOPIC)
     items = read_messages(path, topics, report)
     if progress and Path(path).stat().st_size > 20_000_000:  # long bags: a progress bar
@@ -117,6 +120,9 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
             pressure_rows.append((_stamp(msg), dict(zip(msg.name, msg.effort, strict=False))))
         elif item.topic == PARAMETER_EVENTS_TOPIC and msg.node == node_name:
             t = msg.stamp.sec + msg.stamp.nanosec * 1e-9
+            for p in msg.new_parameters:  # declared while the recorder ran: the start
+                if p.name == "structure" and not structure:
+                    structure = str(_parameter_value(p.value))
             for p in msg.changed_parameters:
                 if p.name in GAIN_NAMES or p.name.startswith("reference."):
                     changes.append(GainChange(t, p.name, _parameter_value(p.value)))
@@ -134,7 +140,7 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
     status_t, status = _series(status_rows)
     pressures_t, pressures = _series(pressure_rows) if pressure_rows else (np.empty(0), {})
     return RunData(str(path), status_t, status, pressures_t, pressures, changes, counts,
-                   report.truncated, report.reason, sorted(events))
+                   report.truncated, report.reason, sorted(events), structure)
 
 
 def segment_metrics(run: RunData, boundaries: Iterable[float], i_rated: float | None = None,
@@ -271,6 +277,31 @@ def report(run: RunData, i_rated: float | None = None) -> dict[str, object]:
     }
 
 
+def law_line(run: RunData) -> str:
+    """"io_linearizing, poles −250.0, −250.0, −250.0 rad/s, 1000 Hz": the structure (as
+    the bag saw it declared or last set), the poles of the k1..k3 the first cycle ran
+    (Eq. (29); not for the PID) and the rate of the status stamps."""
+    from ehydraulic_control.core.laws import IOGains
+    from ehydraulic_control.core.tuning import io_poles
+
+    changed = [c.value for c in run.gain_changes if c.name == "structure"]
+    structure = str(changed[-1]) if changed else run.structure
+    parts = [structure or "structure not recorded"]
+    s = run.status
+    if structure != "pid" and all(k in s and np.isfinite(s[k][0]) for k in ("k1", "k2", "k3")):
+        try:
+            poles = io_poles(IOGains(float(s["k1"][0]), float(s["k2"][0]), float(s["k3"][0])))
+        except ValueError:
+            poles = None
+        if poles is not None:
+            parts.append("poles " + ", ".join(
+                f"{p.real:.1f}" + (f"{p.imag:+.1f}j" if abs(p.imag) > 0.05 else "")
+                for p in sorted(poles, key=lambda p: (p.real, p.imag))) + " rad/s")
+    if run.status_t.size > 2:
+        parts.append(f"{1.0 / float(np.median(np.diff(run.status_t))):.4g} Hz")
+    return ", ".join(parts)
+
+
 def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None,
          supply: tuple[float, float] | None = None) -> None:
     """x_d and x_p, e, v_p, the current (unsaturated and applied, ±i_rated), the
@@ -285,7 +316,7 @@ def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None,
     import matplotlib.pyplot as plt
 
     s, t = run.status, run.status_t - run.status_t[0]
-    fig, ax = plt.subplots(6, 1, figsize=(10, 14), sharex=True)
+    fig, ax = plt.subplots(6, 1, figsize=(11.5, 14), sharex=True)
     ax[0].plot(t, s["x_d"] * 1e3, label="x_d", color="k", ls="--", lw=1.0)
     ax[0].plot(t, s["x_p"] * 1e3, label="x_p", color="C0")
     ax[0].set_ylabel("position [mm]")
@@ -333,10 +364,11 @@ def plot(run: RunData, path: str | os.PathLike, i_rated: float | None = None,
                        xytext=(3, 0), textcoords="offset points")
     for a in ax:
         a.grid(alpha=0.3)
-        if a.get_legend_handles_labels()[0]:
-            a.legend(loc="upper right", fontsize=8)
+        if a.get_legend_handles_labels()[0]:  # beside the axes: never over the data
+            a.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8,
+                     borderaxespad=0.0)
     title = Path(run.path).name + (" (truncated: the readable part)" if run.truncated else "")
-    ax[0].set_title(title)
+    ax[0].set_title(title + "\n" + law_line(run), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

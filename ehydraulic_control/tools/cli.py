@@ -561,7 +561,13 @@ def _state_words(change: dict[str, float]) -> str:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from ehydraulic_control.data.analysis import NoCyclesError, load_run, plot, report
+    from ehydraulic_control.data.analysis import (
+        NoCyclesError,
+        law_line,
+        load_run,
+        plot,
+        report,
+    )
 
     rig = rig_or_default(args.rig)
     try:
@@ -577,6 +583,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         return 0
     print(f"{run.path}: {data['duration_s']:.3f} s, "
           + ", ".join(f"{k} {v}" for k, v in sorted(run.counts.items())))
+    print(f"  law: {law_line(run)}")
     if run.truncated:
         print(f"  the bag is cut ({run.truncation_reason}): analysed the readable part "
               f"(ehydraulic recover makes it a complete file)")
