@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ehydraulic_control.controller.checks import HOLD_DAMPING, covered_delays, loop_poles
+from ehydraulic_control.controller.checks import HOLD_DAMPING, covered_delays, settings_poles
 from ehydraulic_control.controller.parameters import settings_from_values
 from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
 from ehydraulic_control.core.laws import CascadeGains
@@ -97,8 +97,8 @@ def grid() -> dict[str, object]:
                                friction_slope_max=guard, horizon=horizon,
                                rate_penalty=0.1 if horizon else 0.0)
         # the gain check at its own delay, the covered range's bound one sample on
-        ok = [loop_poles(RIG, s, ds).ok,
-              loop_poles(RIG, s, ds + 1, min_damping=HOLD_DAMPING).ok]
+        ok = [settings_poles(RIG, s, ds).ok,
+              settings_poles(RIG, s, ds + 1, min_damping=HOLD_DAMPING).ok]
         both += all(ok)
         rows.append({"a": a, "k_o_share": ko, "delay_samples": ds, "sampled": sampled,
                      "friction_slope_max": None if np.isinf(guard) else guard,
@@ -114,7 +114,7 @@ def main() -> None:
                                     "delay_samples": s.delay_samples,
                                     "covered": covered_delays(RIG, s), "delays": {}}
         for d in range(4):
-            lp = loop_poles(RIG, s, d)
+            lp = settings_poles(RIG, s, d)
             row = {"gain_check": lp.problem or "passes", "largest_z": float(lp.radius)}
             for reference in ("tanh_step", "sine"):
                 e, p_t = run(s, reference, d)

@@ -71,7 +71,7 @@ from ehydraulic_control.controller.settings import ControllerSettings, Interlock
 from ehydraulic_control.controller.settings import make_law as settings_law
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains
-from ehydraulic_control.core.laws import GainError, Measurement, PIDGains
+from ehydraulic_control.core.laws import Measurement, PIDGains, SettingsError
 from ehydraulic_control.core.loop_poles import loop_check
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
@@ -180,7 +180,7 @@ def nominal_score(structure: str, x: np.ndarray, rate: float, delay: int) -> flo
     ``PENALTY_MM`` when the settings are invalid, diverge or trip."""
     try:
         s = settings_for(structure, x, rate, delay)
-    except GainError:
+    except SettingsError:
         return PENALTY_MM
     sensors = SensorOptions(delay_samples=delay, seed=1, **NOISE)
     total = 0.0

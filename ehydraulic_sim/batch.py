@@ -35,7 +35,7 @@ from ehydraulic_control.core.laws import (
     ANTI_WINDUP_CODES,
     SIGN_EXACT,
     CascadeGains,
-    GainError,
+    SettingsError,
     PIDGains,
     ReferenceSample,
     cascade_force_demand,
@@ -180,7 +180,7 @@ class BatchResult:
 def _gain_rows(structure: str, nominal: RigParameters, cascade, pid, dt: float) -> np.ndarray:
     if structure in ("io_linearizing", "cascade"):
         if not cascade:
-            raise GainError(f"{structure} needs a list of cascade gains")
+            raise SettingsError(f"{structure} needs a list of cascade gains")
         rows = []
         for g in cascade:
             if structure == "io_linearizing":
@@ -190,7 +190,7 @@ def _gain_rows(structure: str, nominal: RigParameters, cascade, pid, dt: float) 
                 rows.append((g.k_o, g.k_p, g.k_v, 0, 0, 0, 0, 0, 0, 0))
         return np.array(rows, dtype=float)
     if not pid:
-        raise GainError("pid needs a list of PID gains")
+        raise SettingsError("pid needs a list of PID gains")
     return np.array([(g.p, g.i, g.d, g.ff, 1.0 / (2.0 * math.pi * g.d_filter_hz),
                       ANTI_WINDUP_CODES[g.anti_windup], g.tracking_time_s, g.aff, g.dp,
                       highpass_alpha(g.dp_highpass_hz, dt)) for g in pid])
@@ -212,9 +212,9 @@ def run_batch(structure: str, nominal: RigParameters,
     ``integrator`` as in the offline runner (``rk4`` or ``regime``).
     """
     if structure not in BATCH_STRUCTURES:
-        raise GainError(f"structure = {structure!r} must be one of {tuple(BATCH_STRUCTURES)}")
+        raise SettingsError(f"structure = {structure!r} must be one of {tuple(BATCH_STRUCTURES)}")
     if derivative not in ("analytic", "numerical"):
-        raise GainError(f"derivative = {derivative!r} must be analytic or numerical")
+        raise SettingsError(f"derivative = {derivative!r} must be analytic or numerical")
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration = {duration!r} s must be positive")
     if not (math.isfinite(control_rate) and control_rate > 0.0):

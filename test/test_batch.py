@@ -9,7 +9,7 @@ import pytest
 
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains, make_position_law
-from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.tuning import cascade_gains
@@ -68,9 +68,9 @@ def test_unstable_runs_are_flagged_not_raised():
 
 
 def test_bad_batch_input():
-    with pytest.raises(GainError, match="structure"):
+    with pytest.raises(SettingsError, match="structure"):
         run_batch("fuzzy", RIG, TanhStep(), duration=0.1, control_rate=1000.0)
-    with pytest.raises(GainError, match="cascade gains"):
+    with pytest.raises(SettingsError, match="cascade gains"):
         run_batch("cascade", RIG, TanhStep(), duration=0.1, control_rate=1000.0)
     with pytest.raises(ValueError, match="plant options for 1 runs"):
         run_batch("cascade", RIG, TanhStep(), duration=0.1, control_rate=1000.0,

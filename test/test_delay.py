@@ -14,12 +14,12 @@ from ehydraulic_control.controller.checks import (
     HOLD_DAMPING,
     covered_delays,
     gain_check,
-    loop_poles,
+    settings_poles,
 )
 from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
 from ehydraulic_control.controller.parameters import settings_from_values
 from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
-from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.runner import applied_commands, run_closed_loop
 from ehydraulic_sim.sensors import SensorOptions
@@ -129,7 +129,7 @@ def test_the_covered_range_is_where_every_mode_decays():
     # it as a design, the range takes it); at 6 a pole decays at 0.17 rad/s
     assert covered_delays(RIG, replace(near_io, structure="pid")) == (0, 5)
     # and near-IO set for 0 at one sample: at rest ζ 0.007 (moving it diverges)
-    at_one = loop_poles(RIG, replace(near_io, delay_samples=0), 1, min_damping=HOLD_DAMPING)
+    at_one = settings_poles(RIG, replace(near_io, delay_samples=0), 1, min_damping=HOLD_DAMPING)
     assert "has damping 0.007" in at_one.problem and "(at rest)" in at_one.problem
     # the gain check at a measured delay the settings do not predict names both
     problem = gain_check(RIG, replace(near_io, delay_samples=0), delay=1)
@@ -138,7 +138,7 @@ def test_the_covered_range_is_where_every_mode_decays():
 
 
 def test_settings_from_a_params_file_refuse_an_unknown_name():
-    with pytest.raises(GainError, match="not controller settings"):
+    with pytest.raises(SettingsError, match="not controller settings"):
         settings_from_values({"delay_sample": 1}, RIG.m_p)
 
 

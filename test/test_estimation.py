@@ -10,7 +10,7 @@ import pytest
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import VelocityEstimator
-from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_sim.simulator import PlantSimulator
 
 
@@ -49,7 +49,7 @@ def test_observer_coasts_over_a_bad_pressure_and_refuses_bad_settings(rig):
         VelocityEstimator(rig, "kalman")
     with pytest.raises(ValueError, match="observer_hz"):
         VelocityEstimator(rig, "observer", observer_hz=0.0)
-    with pytest.raises(GainError, match="velocity_estimator = 'kalman'"):
+    with pytest.raises(SettingsError, match="velocity_estimator = 'kalman'"):
         ControllerSettings(velocity_estimator="kalman")
 
 

@@ -25,7 +25,7 @@ from ehydraulic_control.controller.supervisor import (
     STATE_CODES,
     ControllerCore,
 )
-from ehydraulic_control.core.laws import CascadeGains, GainError, Measurement, ReferenceSample
+from ehydraulic_control.core.laws import CascadeGains, Measurement, ReferenceSample, SettingsError
 from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import default_rig
 
@@ -448,7 +448,7 @@ def test_current_never_leaves_the_rated_range_in_either_direction():
     ("saturation_time_max", 0.0, "saturation_time_max"),
 ])
 def test_interlock_limits_refuse_bad_values(field, value, message):
-    with pytest.raises(GainError, match=message):
+    with pytest.raises(SettingsError, match=message):
         InterlockLimits(**{field: value})
 
 

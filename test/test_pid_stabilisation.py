@@ -11,7 +11,7 @@ import pytest
 from ehydraulic_control.controller.checks import gain_check
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.core.law_registry import default_pid_gains, make_position_law
-from ehydraulic_control.core.laws import GainError, PIDGains, highpass_alpha, pid_current
+from ehydraulic_control.core.laws import PIDGains, SettingsError, highpass_alpha, pid_current
 from ehydraulic_control.core.reference import TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.runner import run_closed_loop
@@ -69,7 +69,7 @@ def test_delta_p_feedback_damps_the_oil_column_and_the_gain_check_judges_it():
 
 def test_the_new_gains_are_checked_and_live_in_the_settings():
     for bad in ({"dp": -1e-6}, {"aff": math.nan}, {"dp_highpass_hz": 0.0}):
-        with pytest.raises(GainError):
+        with pytest.raises(SettingsError):
             PIDGains(p=3.0, **bad)
     s = ControllerSettings(structure="pid", pid=replace(BASE, dp=3e-7, aff=2e-5))
     law = make_position_law("pid", RIG, 1e-3, pid=s.pid)

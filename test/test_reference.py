@@ -128,13 +128,13 @@ def test_bad_excitation_settings_are_refused(bad):
 
 def test_the_controller_takes_an_excitation_within_its_rate_and_limits():
     from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings
-    from ehydraulic_control.core.laws import GainError
+    from ehydraulic_control.core.laws import SettingsError
 
     ok = ControllerSettings(reference=ReferenceSettings(type="excitation"))
     assert ok.reference.build(0.0).span() == (-0.02, 0.02)
-    with pytest.raises(GainError, match="below half the control rate"):
+    with pytest.raises(SettingsError, match="below half the control rate"):
         ControllerSettings(control_rate=100.0,
                            reference=ReferenceSettings(type="excitation"))
-    with pytest.raises(GainError, match="more than the soft limits allow"):
+    with pytest.raises(SettingsError, match="more than the soft limits allow"):
         ControllerSettings(reference=ReferenceSettings(type="excitation",
                                                        excitation_ramp_travel=0.1))

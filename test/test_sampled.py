@@ -11,7 +11,7 @@ from ehydraulic_control.controller.checks import gain_check
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import make_law, make_position_law
-from ehydraulic_control.core.laws import GainError, Measurement, ReferenceSample
+from ehydraulic_control.core.laws import Measurement, ReferenceSample, SettingsError
 from ehydraulic_control.core.loop_poles import closed_loop_poles, largest_stable_pole, loop_check
 from ehydraulic_control.core.model import pressure_force
 from ehydraulic_control.core.reference import Hold, Sine, TanhStep
@@ -110,11 +110,11 @@ def test_friction_guard_bounds_the_feedforward():
 
 
 def test_bad_sampled_settings_are_refused():
-    with pytest.raises(GainError, match="delay"):
+    with pytest.raises(SettingsError, match="delay"):
         SampledController(RIG, GAINS, 1e-3, delay=-1)
-    with pytest.raises(GainError, match="k_i"):
+    with pytest.raises(SettingsError, match="k_i"):
         SampledController(RIG, GAINS, 1e-3, k_i=math.nan)
-    with pytest.raises(GainError, match="structure"):
+    with pytest.raises(SettingsError, match="structure"):
         SampledController(RIG, GAINS, 1e-3, structure="pid")
 
 

@@ -12,7 +12,7 @@ from ehydraulic_control.controller.settings import (
     ReferenceSettings,
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
-from ehydraulic_control.core.laws import CascadeGains, GainError
+from ehydraulic_control.core.laws import CascadeGains, SettingsError
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator
 
@@ -85,9 +85,9 @@ def test_a_reference_beyond_the_soft_limits_is_refused_where_it_would_start():
     """The command line's reach check (core.reference.reach_problem), on the controller:
     settings refuse a move wider than the limits; start refuses one that would leave them
     from where the piston is, and stays in HOLD with the valve held."""
-    with pytest.raises(GainError, match=r"x_d moves over 0\.2 m, more than the soft limits"):
+    with pytest.raises(SettingsError, match=r"x_d moves over 0\.2 m, more than the soft limits"):
         ControllerSettings(reference=ReferenceSettings(amplitude=0.2))
-    with pytest.raises(GainError, match=r"moves over 0\.16 m"):  # a sine: 2 |A|
+    with pytest.raises(SettingsError, match=r"moves over 0\.16 m"):  # a sine: 2 |A|
         ControllerSettings(reference=ReferenceSettings(type="sine", amplitude=0.08))
     ControllerSettings(structure="force", reference=ReferenceSettings(amplitude=0.2))  # N
     rig = default_rig()

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains
+from ehydraulic_control.core.laws import CascadeGains, IOGains, SettingsError
 from ehydraulic_control.core.tuning import (
     TuningError,
     cascade_decompositions,
@@ -73,7 +73,7 @@ def test_complex_outer_poles_give_one_decomposition():
 
 
 def test_unstable_gains_have_no_decomposition():
-    with pytest.raises(GainError, match="unstable"):
+    with pytest.raises(SettingsError, match="unstable"):
         IOGains(k1=1e9, k2=1.0, k3=1.0)
 
 

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ehydraulic_control.controller.checks import gain_check, loop_poles
+from ehydraulic_control.controller.checks import gain_check, settings_poles
 from ehydraulic_control.controller.parameters import settings_from_parameters
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.integrator import PlantOptions
-from ehydraulic_control.core.laws import GainError, Measurement
+from ehydraulic_control.core.laws import Measurement, SettingsError
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.sample_rate import SampledController
@@ -123,26 +123,26 @@ def test_the_gain_check_sees_the_valve():
 def test_bad_valve_and_horizon_parameters_are_refused_with_the_reason(name, value, says):
     s = ControllerSettings(structure="cascade")
     values = {"horizon": 8, "valve_bandwidth_hz": VALVE} | {name: value}
-    with pytest.raises(GainError, match=says.replace(".", r"\.")):
+    with pytest.raises(SettingsError, match=says.replace(".", r"\.")):
         replace(s, **values)
     # the parameter layer (ros2 param set) refuses the same, through the same check
     defaults = {"structure": "cascade", "control_rate_hz": 1000.0} | values
     specs = {p.name: p.default for p in
              __import__("ehydraulic_control.controller.parameters",
                         fromlist=["parameter_specs"]).parameter_specs(RIG.m_p)}
-    with pytest.raises(GainError, match=says.replace(".", r"\.")):
+    with pytest.raises(SettingsError, match=says.replace(".", r"\.")):
         settings_from_parameters(lambda n: defaults.get(n, specs[n]), RIG.m_p)
 
 
 def test_the_pid_takes_no_horizon_and_its_gain_check_sees_the_valve():
     """The PID has no force loop to run over a horizon; its gain check linearises
     through the nominal valve like the others' (the PID law itself ignores it)."""
-    with pytest.raises(GainError, match="the pid has no force loop"):
+    with pytest.raises(SettingsError, match="the pid has no force loop"):
         ControllerSettings(structure="pid", horizon=4)
     pid = ControllerSettings(structure="pid", valve_bandwidth_hz=VALVE)
     assert type(make_law(RIG, pid)) is type(make_law(RIG, replace(pid, valve_bandwidth_hz=0.0)))
-    ideal = loop_poles(RIG, replace(pid, valve_bandwidth_hz=0.0))
-    through = loop_poles(RIG, pid)
+    ideal = settings_poles(RIG, replace(pid, valve_bandwidth_hz=0.0))
+    through = settings_poles(RIG, pid)
     assert through.z.size == ideal.z.size + 2  # the spool's two states
     assert through.radius != pytest.approx(ideal.radius, abs=1e-4)
 
@@ -183,6 +183,6 @@ def test_the_terminal_weights_count_the_horizons_end():
     assert horizon_weights(8, 0.25).tolist() == [0, 0, 0, 0, 0, 0, 1, 1]
     assert horizon_weights(4).tolist() == [1, 1, 1, 1]
     assert horizon_weights(3, 0.01).tolist() == [0, 0, 1]  # at least the last sample
-    with pytest.raises(GainError, match=r"terminal_share = 0\.0"):
+    with pytest.raises(SettingsError, match=r"terminal_share = 0\.0"):
         SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3, horizon=8,
                           terminal_share=0.0)

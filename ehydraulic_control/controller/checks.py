@@ -15,8 +15,14 @@ from ehydraulic_control.core.model import static_equilibrium
 from ehydraulic_control.core.rig import RigParameterError, RigParameters
 from ehydraulic_control.core.tuning import cascade_gains
 
-__all__ = ["covered_delays", "gain_check", "largest_stable_a", "loop_poles", "margin_check",
-           "warm_up"]
+__all__ = [
+    "covered_delays",
+    "gain_check",
+    "largest_stable_a",
+    "margin_check",
+    "settings_poles",
+    "warm_up",
+]
 
 #: how far past the settings' delay the covered range is looked for [samples]
 COVER_SEARCH = 6
@@ -48,7 +54,7 @@ def _valve(settings: ControllerSettings) -> tuple[float, float]:
     return settings.valve_bandwidth_hz, settings.valve_damping
 
 
-def loop_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None,
+def settings_poles(rig: RigParameters, settings: ControllerSettings, delay: int | None = None,
                min_damping: float = MIN_DAMPING):
     """:func:`loop_poles.loop_check` of the settings' law; ``delay``: the loop's transport
     delay when it differs from the one the law predicts (``delay_samples``)."""
@@ -82,7 +88,7 @@ def gain_check(rig: RigParameters, settings: ControllerSettings,
     measured = "" if delay == settings.delay_samples else \
         f" (measured; the law predicts {settings.delay_samples})"
     try:
-        poles = loop_poles(rig, settings, delay)
+        poles = settings_poles(rig, settings, delay)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
         return f"cannot linearise the loop: {exc}"
     if poles.ok:
@@ -147,7 +153,7 @@ def margin_check(rig: RigParameters, settings: ControllerSettings,
 def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[int, int]:
     """The loop delays [samples] the settings cover: the range around ``delay_samples``
     over which every delay keeps the loop's poles decaying with damping
-    ``HOLD_DAMPING`` (:func:`loop_poles`), both ends included; (d, d) when only their
+    ``HOLD_DAMPING`` (:func:`settings_poles`), both ends included; (d, d) when only their
     own does, and so for the force structure."""
     d = settings.delay_samples
     if settings.structure == "force":
@@ -155,7 +161,7 @@ def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[in
 
     def passes(delay: int) -> bool:
         try:
-            return loop_poles(rig, settings, delay, min_damping=HOLD_DAMPING).ok
+            return settings_poles(rig, settings, delay, min_damping=HOLD_DAMPING).ok
         except (ValueError, FloatingPointError, np.linalg.LinAlgError):
             return False
 

@@ -27,9 +27,9 @@ from ehydraulic_control.core.laws import (
     DERIVATIVES,
     SIGN_RULES,
     CascadeGains,
-    GainError,
     IOGains,
     PIDGains,
+    SettingsError,
 )
 from ehydraulic_control.core.reference import REFERENCE_TYPES
 from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
@@ -208,7 +208,7 @@ def parameter_specs(m_p: float) -> list[ParamSpec]:
 
 
 def settings_from_parameters(value: Callable[[str], object], m_p: float) -> ControllerSettings:
-    """The settings the parameters describe (``value(name)``); a bad one raises GainError."""
+    """The settings the parameters describe (``value(name)``); a bad one raises SettingsError."""
     if value("gains_source") == "io":
         io = IOGains(value("k1"), value("k2"), value("k3"))
         gains = cascade_decompositions(io, m_p)[0].gains
@@ -220,7 +220,8 @@ def settings_from_parameters(value: Callable[[str], object], m_p: float) -> Cont
         if group == "reference":
             flat = list(kwargs["segments"])
             if len(flat) % 2 == 1 and flat != [0.0]:
-                raise GainError("reference.segments must hold pairs [target_m, duration_s, ...]")
+                raise SettingsError("reference.segments must hold pairs "
+                                    "[target_m, duration_s, ...]")
             kwargs["segments"] = tuple((float(flat[i]), float(flat[i + 1]))
                                        for i in range(0, len(flat) - 1, 2))
         parts[group] = cls(**kwargs)
@@ -232,11 +233,11 @@ def settings_from_parameters(value: Callable[[str], object], m_p: float) -> Cont
 
 def settings_from_values(values: Mapping[str, object], m_p: float) -> ControllerSettings:
     """The settings a node started with ``values`` (a params file's ros__parameters)
-    runs, its defaults for the rest; a name it does not have raises GainError."""
+    runs, its defaults for the rest; a name it does not have raises SettingsError."""
     defaults = _defaults(m_p)
     unknown = set(values) - set(defaults) - NODE_ONLY
     if unknown:
-        raise GainError(f"not controller settings: {sorted(unknown)}")
+        raise SettingsError(f"not controller settings: {sorted(unknown)}")
     return settings_from_parameters(lambda name: values.get(name, defaults[name]), m_p)
 
 

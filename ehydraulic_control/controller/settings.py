@@ -1,7 +1,7 @@
 """The controller's settings: one frozen object per change, validated on construction (no rclpy).
 
 A live change builds a new :class:`ControllerSettings` (refused with a
-:class:`GainError` naming the value) and hands it to the supervisor whole.
+:class:`SettingsError` naming the value) and hands it to the supervisor whole.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
 from ehydraulic_control.core.law_registry import STRUCTURES, uses_sample_rate_law
 from ehydraulic_control.core.law_registry import make_law as registry_make_law
-from ehydraulic_control.core.laws import CascadeGains, GainError, PIDGains
+from ehydraulic_control.core.laws import CascadeGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import ReferenceError, make_reference
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.sample_rate import check_valve_horizon
@@ -95,21 +95,22 @@ class InterlockLimits:
         for name in ("position_action", "pressure_action", "tracking_action", "stale_action",
                      "input_action", "saturation_action", "delay_action"):
             if getattr(self, name) not in ACTIONS:
-                raise GainError(f"{name} = {getattr(self, name)!r} must be one of {ACTIONS}")
+                raise SettingsError(f"{name} = {getattr(self, name)!r} must be one of {ACTIONS}")
         if not self.position_min < self.position_max:
-            raise GainError(f"position_min = {self.position_min} m must be below "
+            raise SettingsError(f"position_min = {self.position_min} m must be below "
                             f"position_max = {self.position_max} m")
         if not self.pressure_min < self.pressure_max:
-            raise GainError(f"pressure_min = {self.pressure_min} Pa must be below "
+            raise SettingsError(f"pressure_min = {self.pressure_min} Pa must be below "
                             f"pressure_max = {self.pressure_max} Pa")
         if not self.tracking_error_max > 0.0:
-            raise GainError(f"tracking_error_max = {self.tracking_error_max} m must be positive")
+            raise SettingsError(f"tracking_error_max = {self.tracking_error_max} m must be "
+                                f"positive")
         if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
-            raise GainError(f"stale_periods = {self.stale_periods!r} must be an integer ≥ 1")
+            raise SettingsError(f"stale_periods = {self.stale_periods!r} must be an integer ≥ 1")
         if not (isinstance(self.delay_periods, int) and self.delay_periods >= 1):
-            raise GainError(f"delay_periods = {self.delay_periods!r} must be an integer ≥ 1")
+            raise SettingsError(f"delay_periods = {self.delay_periods!r} must be an integer ≥ 1")
         if not self.saturation_time_max > 0.0:
-            raise GainError(f"saturation_time_max = {self.saturation_time_max} s must be "
+            raise SettingsError(f"saturation_time_max = {self.saturation_time_max} s must be "
                             f"positive")
 
 
@@ -162,42 +163,42 @@ class ControllerSettings:
 
     def __post_init__(self) -> None:
         if self.structure not in STRUCTURES:
-            raise GainError(f"structure = {self.structure!r} must be one of {STRUCTURES}")
+            raise SettingsError(f"structure = {self.structure!r} must be one of {STRUCTURES}")
         if not (math.isfinite(self.control_rate) and self.control_rate > 0.0):
-            raise GainError(f"control_rate = {self.control_rate} Hz must be positive")
+            raise SettingsError(f"control_rate = {self.control_rate} Hz must be positive")
         try:
             check_estimator(self.velocity_estimator, self.velocity_cutoff_hz,
                             self.velocity_observer_hz)
         except ValueError as exc:
-            raise GainError(str(exc)) from None
+            raise SettingsError(str(exc)) from None
         try:
             low, high = self.reference.build(0.0).span()
         except ReferenceError as exc:
-            raise GainError(f"reference: {exc}") from None
+            raise SettingsError(f"reference: {exc}") from None
         if self.reference.type == "excitation" and \
                 self.reference.excitation_f_hi >= 0.5 * self.control_rate:
-            raise GainError(f"reference: excitation_f_hi = {self.reference.excitation_f_hi:g} "
+            raise SettingsError(f"reference: excitation_f_hi = {self.reference.excitation_f_hi:g} "
                             f"Hz must be below half the control rate "
                             f"({0.5 * self.control_rate:g} Hz)")
         width = self.limits.position_max - self.limits.position_min
         if self.structure != "force" and high - low > width:  # from any start: start() checks
-            raise GainError(f"reference: x_d moves over {high - low:g} m, more than the soft "
+            raise SettingsError(f"reference: x_d moves over {high - low:g} m, more than the soft "
                             f"limits allow ({self.limits.position_min:g} to "
                             f"{self.limits.position_max:g} m); positions are in metres")
         if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 20):
-            raise GainError(f"delay_samples = {self.delay_samples!r} must be 0..20")
+            raise SettingsError(f"delay_samples = {self.delay_samples!r} must be 0..20")
         if not (math.isfinite(self.k_i) and self.k_i >= 0.0):
-            raise GainError(f"k_i = {self.k_i} N/(m·s) must be finite and ≥ 0")
+            raise SettingsError(f"k_i = {self.k_i} N/(m·s) must be finite and ≥ 0")
         if not self.integral_limit > 0.0:
-            raise GainError(f"integral_limit = {self.integral_limit} N must be positive")
+            raise SettingsError(f"integral_limit = {self.integral_limit} N must be positive")
         if not self.friction_slope_max > 0.0:
-            raise GainError(f"friction_slope_max = {self.friction_slope_max} N·s/m must be "
+            raise SettingsError(f"friction_slope_max = {self.friction_slope_max} N·s/m must be "
                             f"positive (inf = no bound)")
         check_valve_horizon(1.0 / self.control_rate, self.valve_bandwidth_hz,
                             self.valve_damping, self.horizon, self.horizon_moves,
                             self.rate_penalty)
         if self.structure == "pid" and self.horizon > 0:
-            raise GainError("horizon is the model-based laws' (io_linearizing, cascade, "
+            raise SettingsError("horizon is the model-based laws' (io_linearizing, cascade, "
                             "force); the pid has no force loop")
 
 

@@ -13,10 +13,10 @@ from ehydraulic_control.core.laws import (
     CascadeController,
     CascadeGains,
     ForceController,
-    GainError,
     NearIOController,
     PIDController,
     PIDGains,
+    SettingsError,
 )
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.sample_rate import SampledController
@@ -42,19 +42,19 @@ def make_position_law(structure: str, rig: RigParameters, dt: float, *,
     """
     if structure == "io_linearizing":
         if cascade is None:
-            raise GainError("io_linearizing needs cascade gains k_o, k_p, k_v")
+            raise SettingsError("io_linearizing needs cascade gains k_o, k_p, k_v")
         return NearIOController(rig, io_gains(cascade, rig.m_p), dt, sign_rule=sign_rule,
                                 equivalent=cascade)
     if structure == "cascade":
         if cascade is None:
-            raise GainError("cascade needs gains k_o, k_p, k_v")
+            raise SettingsError("cascade needs gains k_o, k_p, k_v")
         return CascadeController(rig, cascade, dt, derivative=derivative,
                                  cutoff_hz=cutoff_hz, sign_rule=sign_rule)
     if structure == "pid":
         if pid is None:
-            raise GainError("pid needs PID gains")
+            raise SettingsError("pid needs PID gains")
         return PIDController(rig, pid, dt)
-    raise GainError(f"structure = {structure!r} must be one of {POSITION_STRUCTURES}")
+    raise SettingsError(f"structure = {structure!r} must be one of {POSITION_STRUCTURES}")
 
 
 def uses_sample_rate_law(structure: str, delay_samples: int = 0,
@@ -79,7 +79,7 @@ def make_law(structure: str, rig: RigParameters, dt: float, *,
     if uses_sample_rate_law(structure, delay_samples, sampled_force_loop, k_i,
                             friction_slope_max, valve_bandwidth_hz, horizon):
         if cascade is None:
-            raise GainError(f"{structure} needs cascade gains k_o, k_p, k_v")
+            raise SettingsError(f"{structure} needs cascade gains k_o, k_p, k_v")
         return SampledController(rig, cascade, dt, structure=structure, delay=delay_samples,
                                  sampled=sampled_force_loop, k_i=k_i,
                                  integral_limit=integral_limit,
@@ -89,7 +89,7 @@ def make_law(structure: str, rig: RigParameters, dt: float, *,
                                  horizon_moves=horizon_moves, rate_penalty=rate_penalty)
     if structure == "force":
         if cascade is None:
-            raise GainError("force needs the gain k_o")
+            raise SettingsError("force needs the gain k_o")
         return ForceController(rig, cascade.k_o, dt, sign_rule=sign_rule)
     return make_position_law(structure, rig, dt, cascade=cascade, pid=pid, sign_rule=sign_rule,
                              derivative=derivative, cutoff_hz=cutoff_hz)

@@ -35,13 +35,13 @@ __all__ = [
     "CascadeGains",
     "ControlOutput",
     "ForceController",
-    "GainError",
     "IOGains",
     "Measurement",
     "NearIOController",
     "PIDController",
     "PIDGains",
     "ReferenceSample",
+    "SettingsError",
     "cascade_force_demand",
     "filtered_derivative",
     "first_sample_derivative",
@@ -62,16 +62,17 @@ SIGN_RULES: dict[str, int] = {"exact": SIGN_EXACT, "previous": SIGN_PREVIOUS}
 G_F_FLOOR_SHARE = 1e-3
 
 
-class GainError(ValueError):
-    """A controller gain or setting breaks its rule."""
+class SettingsError(ValueError):
+    """A controller setting (a gain, a limit, an interlock's action, the sample-rate law's
+    additions) breaks its rule."""
 
 
 def check_positive(name: str, value: float, unit: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise GainError(f"{name} = {value!r} must be a number in {unit}")
+        raise SettingsError(f"{name} = {value!r} must be a number in {unit}")
     value = float(value)
     if not math.isfinite(value) or value <= 0.0:
-        raise GainError(f"{name} = {value} {unit} must be positive and finite")
+        raise SettingsError(f"{name} = {value} {unit} must be positive and finite")
     return value
 
 
@@ -101,7 +102,7 @@ class IOGains:
         for name, unit in (("k1", "1/s³"), ("k2", "1/s²"), ("k3", "1/s")):
             object.__setattr__(self, name, check_positive(name, getattr(self, name), unit))
         if self.k3 * self.k2 <= self.k1:
-            raise GainError(
+            raise SettingsError(
                 f"k1 = {self.k1:.4g}, k2 = {self.k2:.4g}, k3 = {self.k3:.4g}: "
                 f"e''' + k3 ë + k2 ė + k1 e = 0 is unstable (needs k3·k2 > k1)"
             )
@@ -295,7 +296,7 @@ def highpass_alpha(cutoff_hz: float, dt: float) -> float:
 
 def _sign_rule_code(sign_rule: str) -> int:
     if sign_rule not in SIGN_RULES:
-        raise GainError(f"sign_rule = {sign_rule!r} must be one of {sorted(SIGN_RULES)}")
+        raise SettingsError(f"sign_rule = {sign_rule!r} must be one of {sorted(SIGN_RULES)}")
     return SIGN_RULES[sign_rule]
 
 
@@ -307,7 +308,7 @@ def g_floor(rig: RigParameters) -> float:
 
 def _check_dt(dt: float) -> float:
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-        raise GainError(f"dt = {dt!r} s must be positive and finite")
+        raise SettingsError(f"dt = {dt!r} s must be positive and finite")
     return float(dt)
 
 
@@ -413,7 +414,7 @@ class CascadeController(_LinearizingLaw):
                  sign_rule: str = "exact") -> None:
         super().__init__(rig, dt, sign_rule)
         if derivative not in DERIVATIVES:
-            raise GainError(f"derivative = {derivative!r} must be one of {DERIVATIVES}")
+            raise SettingsError(f"derivative = {derivative!r} must be one of {DERIVATIVES}")
         self.gains = gains
         self.derivative = derivative
         self.cutoff_hz = check_positive("cutoff_hz", cutoff_hz, "Hz")
@@ -489,7 +490,7 @@ class PIDGains:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) \
                     or not math.isfinite(value) or value < 0.0:
-                raise GainError(f"PID gain {name} = {value!r} must be finite and ≥ 0")
+                raise SettingsError(f"PID gain {name} = {value!r} must be finite and ≥ 0")
             object.__setattr__(self, name, float(value))
         object.__setattr__(self, "d_filter_hz",
                            check_positive("d_filter_hz", self.d_filter_hz, "Hz"))
@@ -498,7 +499,7 @@ class PIDGains:
         object.__setattr__(self, "dp_highpass_hz",
                            check_positive("dp_highpass_hz", self.dp_highpass_hz, "Hz"))
         if self.anti_windup not in ANTI_WINDUP:
-            raise GainError(f"anti_windup = {self.anti_windup!r} must be one of {ANTI_WINDUP}")
+            raise SettingsError(f"anti_windup = {self.anti_windup!r} must be one of {ANTI_WINDUP}")
 
 
 class PIDController:

@@ -46,10 +46,10 @@ from ehydraulic_control.core.laws import (
     SIGN_EXACT,
     CascadeGains,
     ControlOutput,
-    GainError,
     IOGains,
     Measurement,
     ReferenceSample,
+    SettingsError,
     cascade_force_demand,
     check_positive,
     g_floor,
@@ -105,21 +105,21 @@ def _nominal_options(valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7
 
 def check_valve_horizon(dt: float, valve_bandwidth_hz: float, valve_damping: float,
                         horizon: int, horizon_moves: int, rate_penalty: float) -> None:
-    """Refuse, with the reason, a nominal valve or horizon the law cannot run (GainError)."""
+    """Refuse, with the reason, a nominal valve or horizon the law cannot run (SettingsError)."""
     if isinstance(horizon, bool) or not (isinstance(horizon, int) and 0 <= horizon <= 50):
-        raise GainError(f"horizon = {horizon!r} samples must be an integer in 0..50")
+        raise SettingsError(f"horizon = {horizon!r} samples must be an integer in 0..50")
     if isinstance(horizon_moves, bool) or not (isinstance(horizon_moves, int)
                                                and 1 <= horizon_moves <= 10):
-        raise GainError(f"horizon_moves = {horizon_moves!r} must be an integer in 1..10")
+        raise SettingsError(f"horizon_moves = {horizon_moves!r} must be an integer in 1..10")
     if not (math.isfinite(rate_penalty) and rate_penalty >= 0.0):
-        raise GainError(f"rate_penalty = {rate_penalty} must be finite and ≥ 0")
+        raise SettingsError(f"rate_penalty = {rate_penalty} must be finite and ≥ 0")
     nyquist = 0.5 / check_positive("dt", dt, "s")
     if not (math.isfinite(valve_bandwidth_hz) and 0.0 <= valve_bandwidth_hz < nyquist):
-        raise GainError(f"valve_bandwidth_hz = {valve_bandwidth_hz} Hz must be ≥ 0 (0 = "
+        raise SettingsError(f"valve_bandwidth_hz = {valve_bandwidth_hz} Hz must be ≥ 0 (0 = "
                         f"ideal valve) and below the sample rate's Nyquist {nyquist:g} Hz: "
                         f"the spool estimate cannot follow a faster valve")
     if not (math.isfinite(valve_damping) and 0.05 <= valve_damping <= 5.0):
-        raise GainError(f"valve_damping = {valve_damping} must be in 0.05..5")
+        raise SettingsError(f"valve_damping = {valve_damping} must be in 0.05..5")
 
 
 def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig_vec: np.ndarray,
@@ -292,13 +292,13 @@ class SampledController:
                  horizon: int = 0, rate_penalty: float = 0.0, horizon_moves: int = 4,
                  terminal_share: float = 1.0) -> None:
         if structure not in SAMPLED_STRUCTURES:
-            raise GainError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
+            raise SettingsError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
         if not (isinstance(delay, int) and 0 <= delay <= MAX_DELAY):
-            raise GainError(f"delay = {delay!r} samples must be an integer in 0..{MAX_DELAY}")
+            raise SettingsError(f"delay = {delay!r} samples must be an integer in 0..{MAX_DELAY}")
         if not (math.isfinite(k_i) and k_i >= 0.0):
-            raise GainError(f"k_i = {k_i} N/(m·s) must be finite and ≥ 0")
+            raise SettingsError(f"k_i = {k_i} N/(m·s) must be finite and ≥ 0")
         if not friction_slope_max > 0.0:
-            raise GainError(f"friction_slope_max = {friction_slope_max} N·s/m must be > 0")
+            raise SettingsError(f"friction_slope_max = {friction_slope_max} N·s/m must be > 0")
         check_valve_horizon(dt, valve_bandwidth_hz, valve_damping, horizon, horizon_moves,
                             rate_penalty)
         options = _nominal_options(valve_bandwidth_hz, valve_damping)
@@ -316,7 +316,7 @@ class SampledController:
         self.valve_bandwidth_hz = float(valve_bandwidth_hz)
         self.valve_damping = float(valve_damping)
         if not 0.0 < terminal_share <= 1.0:
-            raise GainError(f"terminal_share = {terminal_share} must be in (0, 1]")
+            raise SettingsError(f"terminal_share = {terminal_share} must be in (0, 1]")
         self.terminal_share = float(terminal_share)
         self._n_sub = substeps_for(self.dt, rig, options)
         self._g_min = g_floor(rig)
@@ -417,7 +417,7 @@ class SampledController:
     def update(self, ref: ReferenceSample, m: Measurement) -> ControlOutput:
         """Current for the reference sample and the (delayed) measurement."""
         if self.structure == "force":
-            raise GainError("the force structure takes update_force(F_pd, dF_pd, m)")
+            raise SettingsError("the force structure takes update_force(F_pd, dF_pd, m)")
         return self._step(ref.x, ref.dx, ref.ddx, ref.dddx, m)
 
     def update_force(self, F_pd: float, dF_pd: float, m: Measurement) -> ControlOutput:

@@ -331,9 +331,10 @@ class CanBridgeNode(LifecycleNode):
         """Samples queued longer than STRANDED_S: their guard-condition wake did not bring
         them out, so the check (every 10 ms) publishes them, and counts them.
 
-        A fresh-clone CI run once saw it: a sample formed (counted, both TPDOs in),
-        never published, while the check's timer ran on and resent the last sample
-        published, answered already; the lockstep chain waited out its 60 s.
+        A guard condition's wake can be lost under load: the sample is formed (counted,
+        both TPDOs in) and never published, while the check's timer resends the last
+        sample, answered already, and a lockstep chain would wait for ever
+        (docs/testing.md).
         """
         if self._samples and time.monotonic() - self._samples[0][1] > STRANDED_S:
             self.wakes_missed += len(self._samples)

@@ -46,7 +46,7 @@ from ehydraulic_control.controller.settings import (
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.controller.timing import Timing, TimingSettings
-from ehydraulic_control.core.laws import GainError
+from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default, rig_std_errors
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
 from ehydraulic_control.cycle.blocks import ACTION_CODES
@@ -89,8 +89,6 @@ from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
 
-REFERENCE_TYPES = ("tanh_step", "sine", "chirp", "hold", "segments")
-
 
 class ControllerNode(Node):
     """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
@@ -112,7 +110,7 @@ class ControllerNode(Node):
         self._declare_parameters(loop_mode)
         try:
             settings = self._settings({})
-        except (GainError, TuningError, ValueError) as exc:
+        except (SettingsError, TuningError, ValueError) as exc:
             raise SystemExit(f"controller: {exc}") from None
         self.loop: RigLoopPort | None = None
         self.loop_note = ""  # why the rig loop is not the compiled one
@@ -288,7 +286,7 @@ class ControllerNode(Node):
                        "set gains_source to io to set them directly")
         try:
             settings = self._settings(changes)
-        except (GainError, TuningError, ValueError, TypeError) as exc:
+        except (SettingsError, TuningError, ValueError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         if self.loop is not None and (problem := self.loop.refuses(settings)):
             return SetParametersResult(successful=False, reason=problem)

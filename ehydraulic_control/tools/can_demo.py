@@ -338,8 +338,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                 # once the recorder's own subscriptions are matched (not the graph's word)
                 # to every publisher of the cycles, so that the bag holds the first cycle:
                 # with the monitoring process, the controller node's status and current
-                # publishers and the monitor's (a CI run whose recorder had matched only
-                # the node's lost the first 10 commands and statuses)
+                # publishers and the monitor's (a recorder matched to the node's only
+                # misses the monitor's first commands and statuses)
                 both = 1 if _monitor_mode(params) == "thread" else 2
                 recorded = {STATUS_TOPIC: both, SERVOVALVE_TOPIC: both, JOINT_STATES_TOPIC: 1,
                             PRESSURES_TOPIC: 1}

@@ -21,7 +21,7 @@ from ehydraulic_control.core.law_registry import (
     default_pid_gains,
     make_position_law,
 )
-from ehydraulic_control.core.laws import CascadeGains, GainError, IOGains, PIDGains
+from ehydraulic_control.core.laws import CascadeGains, IOGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import (
     REFERENCE_TYPES,
     ReferenceError,
@@ -299,7 +299,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, object]:
     """The controller's discrete-time check for the first decomposition (issue: sample rate)."""
-    from ehydraulic_control.controller.checks import largest_stable_a, loop_poles
+    from ehydraulic_control.controller.checks import largest_stable_a, settings_poles
     from ehydraulic_control.controller.settings import ControllerSettings
 
     rig = rig_or_default(args.rig)
@@ -314,7 +314,7 @@ def _discrete_check(args: argparse.Namespace, gains: CascadeGains) -> dict[str, 
                                   valve_damping=args.valve_damping, horizon=args.horizon,
                                   horizon_moves=args.horizon_moves,
                                   rate_penalty=args.rate_penalty)
-    poles = loop_poles(rig, settings, delay=args.delay)
+    poles = settings_poles(rig, settings, delay=args.delay)
     best = largest_stable_a(rig, settings, delay=args.delay)
     law = args.structure + (", sampled-data force loop" if args.sampled else "") + \
         (f", predictor over {args.delay}" if settings.delay_samples else "") + \
@@ -1056,7 +1056,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # stdout at /dev/null, or the interpreter's own flush at exit fails again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (UsageError, GainError, TuningError, RigParameterError, ReferenceError,
+    except (UsageError, SettingsError, TuningError, RigParameterError, ReferenceError,
             BagError, ValueError, OSError) as exc:
         print(f"{command}: error: {exc}", file=sys.stderr)
         return 2

@@ -113,7 +113,7 @@ def main() -> None:
         spin_until(executor, lambda: min(len(stamps["joints"]), len(stamps["current"])) > 300,
                    20.0, 0.05)
         # counted where all three are heard: a subscription DDS matched later than the
-        # others misses the first cycles (a CI run: 171 currents fewer than joint states)
+        # others misses the first cycles, so a count over all of them would differ
         loop = (stamps["joints"], stamps["current"])  # one each per cycle, on its stamp
         start = max(v[0] for v in loop) if all(loop) else 0
         end = min(v[-1] for v in loop) if all(loop) else 0

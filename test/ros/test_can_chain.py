@@ -80,9 +80,9 @@ def test_lockstep_chain_across_processes_is_its_offline_model(netns_ok, ros_doma
                                     "recorder": 0}
     assert result["bridge"] == "running", result
     # every sample answered before the next SYNC (late_answers: misses answered later)
-    # one line pytest prints whole: what the miss was (a 60 s wait in a CI run: a sample
-    # formed and never published, its wake lost; the bridge's check now publishes such a
-    # sample and counts it in wakes_missed)
+    # one line pytest prints whole: what the miss was (a sample formed and never
+    # published, its wake lost, is published by the bridge's check and counted in
+    # wakes_missed: docs/testing.md)
     assert result["lockstep_misses"] == 0, "; ".join(f"{k} {result[k]}" for k in (
         "lockstep_misses", "late_answers", "last_miss", "resent", "wakes_missed",
         "longest_wait_ms",
@@ -148,7 +148,7 @@ def test_demo_can_runs_the_rig_loop_and_records_every_cycle(netns_ok, ros_domain
     assert result["bridge_fault"] == "", result
     assert result["sample_to_command_ms"] is not None, result
     # how well it tracks needs the loop to keep its rate, which a loaded machine breaks
-    # (a suite run here: a trip on tracking error 0.128 s into RUN): that is measured in
+    # (a trip on tracking error is possible): that is measured in
     # benchmarks/can_chain.py and rig_controller.py. Here: a trip, if any, is named.
     trip = result["controller_trip"]
     assert trip is None or trip[1] in FAULT_CAUSES[1:], result
