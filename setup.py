@@ -1,14 +1,19 @@
 """ament_python package ehydraulic_control (colcon build, or pip install .)."""
 
+import re
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 package_name = "ehydraulic_control"
+# the one version string is package.xml's (ROS reads it there)
+version = re.search(r"<version>([^<]+)</version>",
+                    (Path(__file__).parent / "package.xml").read_text()).group(1)
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version=version,
     packages=find_packages(include=["ehydraulic_control*", "ehydraulic_sim*"]),
     package_data={"ehydraulic_control": ["py.typed"]},
     data_files=[

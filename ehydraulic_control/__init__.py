@@ -6,4 +6,9 @@ controller, its equivalent cascade, the tuning rule, and a PID baseline.
 The math modules (rig, model, laws, tuning, reference, limits) do not import rclpy.
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:  # package.xml's, as setup.py installed it
+    __version__ = version("ehydraulic_control")
+except PackageNotFoundError:  # a tree that was never installed
+    __version__ = "unknown"

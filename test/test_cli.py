@@ -206,9 +206,16 @@ def test_first_contact_mistakes_are_one_line_exit_2(capsys, argv, message):
 
 
 def test_version_bare_command_and_help(capsys):
+    import re
+    from pathlib import Path
+
+    # the one version string, package.xml's: setup.py installs it, the package reports it
+    xml = (Path(__file__).resolve().parents[1] / "package.xml").read_text()
+    version = re.search(r"<version>([^<]+)</version>", xml).group(1)
     with pytest.raises(SystemExit) as exit_info:
         main(["--version"])
-    assert exit_info.value.code == 0 and capsys.readouterr().out.strip() == "ehydraulic 0.1.0"
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"ehydraulic {version}"
     code, out, err = _run(capsys)  # bare: the help, not an error
     assert code == 0 and err == "" and out.startswith("usage: ehydraulic")
     from ehydraulic_control.tools.cli import build_parser

@@ -15,6 +15,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ehydraulic_control import __version__
 from ehydraulic_control.core.integrator import INTEGRATORS
 from ehydraulic_control.core.law_registry import (
     POSITION_STRUCTURES,
@@ -48,7 +49,6 @@ from ehydraulic_control.tools.processes import DEGRADED_EXIT, DOMAIN_MAX
 
 __all__ = ["OneLineParser", "UsageError", "build_parser", "main"]
 
-VERSION = "0.1.0"  # as setup.py and package.xml
 DESCRIPTION = ("Nonlinear position control of a servo-hydraulic rig: tuning, offline "
                "simulation, the ROS demo, analysis of recorded runs, live parameters.")
 
@@ -823,7 +823,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="ehydraulic", description=DESCRIPTION,
                      epilog="ehydraulic COMMAND --help: that command's options. "
                      "Reference: docs/cli.md.")
-    parser.add_argument("--version", action="version", version=f"ehydraulic {VERSION}")
+    parser.add_argument("--version", action="version", version=f"ehydraulic {__version__}")
     sub = parser.add_subparsers(dest="command", parser_class=OneLineParser, metavar="COMMAND",
                                 title="commands")
 
