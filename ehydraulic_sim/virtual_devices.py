@@ -231,6 +231,14 @@ class VirtualDevices:
         while not self.block[dc.D_RUNNING] and time.monotonic() < deadline:
             time.sleep(0.005)
 
+    def __enter__(self) -> VirtualDevices:
+        """``with VirtualDevices(…) as rig``: on the bus, and off it however the block ends."""
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         if self.network is None:
             return

@@ -90,7 +90,6 @@ def chain_check(law: dict | None = None) -> dict:
                                                  "can_devices.yaml"))
     bus = BusSettings(interface="udp_frames", channel=CHANNEL, state_timeout_s=5.0)
     virtual = VirtualDevices(devices, bus, PlantSimulator(rig, 1e-3), sync_loss_periods=10_000)
-    virtual.open()
     bridge = CanBridge(devices, bus, lambda s: None)
     settings = ControllerSettings(**(law or {"structure": "pid"}),
                                   reference=ReferenceSettings(amplitude=1e-3))
@@ -98,8 +97,8 @@ def chain_check(law: dict | None = None) -> dict:
                      late_limit=10**9, front_timeout_s=60.0)
     bridge.cycle = cycle
     out: dict[str, object] = {"compiled": virtual.compiled}
-    try:
-        bridge.open()
+    # (both as context managers: off the bus however the run ends, the bridge stopped)
+    with virtual, bridge:
         bridge.identify()
         bridge.start()
         out["active"] = bridge.wait_sequence(20.0) and bridge.active
@@ -121,10 +120,6 @@ def chain_check(law: dict | None = None) -> dict:
         out |= {"samples": k["samples"], "syncs": k["syncs"], "commands": k["commands"],
                 "wrong_length": k["wrong_length"], "answers": int(virtual.block[-1]),
                 "cause": k["cause"], "rpdo": virtual.counters["rpdo"]}
-    finally:
-        bridge.stop()
-        bridge.close()
-        virtual.close()
     return out
 
 

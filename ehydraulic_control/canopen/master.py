@@ -347,6 +347,18 @@ class CanBridge:
             self.close()
             raise ConfigError(str(exc)) from None
 
+    def __enter__(self) -> CanBridge:
+        """``with CanBridge(…) as bridge``: opened, and closed however the block ends (as
+        python-can's bus); a bridge that was started is stopped first."""
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self.stop()  # nothing to do when it never ran
+        finally:
+            self.close()
+
     def close(self) -> None:
         if self._loop_sockets is not None:
             self._loop_sockets.close()

@@ -33,9 +33,6 @@ from ehydraulic_control.data.topics import (
 __all__ = ["GainChange", "RunData", "Segment", "law_line", "load_run", "plot", "plot_overlay",
            "report", "segment_metrics", "segments"]
 
-GAIN_NAMES = frozenset({"k_o", "k_p", "k_v", "k1", "k2", "k3", "pid.p", "pid.i", "pid.d",
-                        "pid.ff", "structure", "gains_source"})
-
 
 @dataclass(frozen=True)
 class GainChange:
@@ -123,14 +120,15 @@ def load_run(path: str | os.PathLike, node_name: str = "/controller",
             for p in msg.new_parameters:  # declared while the recorder ran: the start
                 if p.name == "structure" and not structure:
                     structure = str(_parameter_value(p.value))
-            for p in msg.changed_parameters:
-                if p.name in GAIN_NAMES or p.name.startswith("reference."):
-                    changes.append(GainChange(t, p.name, _parameter_value(p.value)))
+            # every parameter the controller accepted: each may change the law's run
+            # (a hand list of gain names falls behind the settings)
+            changes += [GainChange(t, p.name, _parameter_value(p.value))
+                        for p in msg.changed_parameters]
     if not status_rows and events:  # the controller spoke, but no cycle ran
         _, state, cause = max(events)
-        raise NoCyclesError(f"{path}: {STATUS_TOPIC} has {len(events)} state message(s) and no "
-                       f"control cycle: the run ended before the controller's first "
-                       f"sample; nothing to analyse", {"state": state, "cause": cause})
+        raise NoCyclesError(f"{path}: {STATUS_TOPIC} has {len(events)} state message(s) and "
+                            f"no control cycle: the run ended before the controller's first "
+                            f"sample; nothing to analyse", {"state": state, "cause": cause})
     if not status_rows:
         raise BagError(f"{path}: no {STATUS_TOPIC} messages (topics found: "
                        f"{', '.join(sorted(counts)) or 'none'}); record the controller's "
