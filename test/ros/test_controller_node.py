@@ -365,10 +365,8 @@ def test_a_control_rate_that_differs_from_the_samples_is_refused(controller):
     """The samples' stamps give the rig's rate: a live control_rate_hz that differs from
     it is refused naming both, and so is a start when the rig's rate changed."""
     _, rig = controller
-    for _ in range(60):  # the probe's samples come every 1 ms
-        rig.send(wait=False)
-        rig.executor.spin_once(timeout_sec=0.0)
-    rig.send()
+    for _ in range(60):  # the probe's samples come every 1 ms (each answered: none lost)
+        rig.send()
     (result,) = _set(rig, Parameter("control_rate_hz", value=500.0))
     assert not result.successful
     assert result.reason == ("control_rate_hz = 500 Hz, but the samples come at 1000 Hz "
@@ -376,10 +374,9 @@ def test_a_control_rate_that_differs_from_the_samples_is_refused(controller):
     (result,) = _set(rig, Parameter("control_rate_hz", value=1020.0))  # within 5 %
     assert result.successful, result.reason
     assert rig.service("enable").success
-    for _ in range(1100):  # the rig now samples every 2 ms
+    for _ in range(600):  # the rig now samples every 2 ms: most of the last 1000
         rig.k += 1
-        rig.send(wait=False)
-        rig.executor.spin_once(timeout_sec=0.0)
+        rig.send()
     refused = rig.service("start")
     assert not refused.success
     assert refused.message.startswith("start refused: control_rate_hz = 1020 Hz, but the "
