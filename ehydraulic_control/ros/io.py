@@ -305,14 +305,23 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     comes from :func:`make_executor` (``executor`` overrides the environment, which
     overrides ``default_executor``).
     """
+    import signal
     import sys
 
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 
     choose_transports(os.environ)
-    rclpy.init(args=args)
+    # A stop while the node starts would land anywhere in its constructor: a
+    # KeyboardInterrupt in a compile (a traceback, or swallowed by numba's callbacks, and
+    # the node runs on), or a context shut down under its next publisher. So rclpy's
+    # handlers come only once the node is made; until then a stop is held, then taken.
+    held: list[int] = []
+    previous = {sig: signal.signal(sig, lambda sig, frame: held.append(sig))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         made = factory()  # a node, or several spun by one executor
     except SystemExit as exc:
@@ -322,6 +331,7 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
         rclpy.try_shutdown()
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
     # Everything made so far (modules, numba dispatchers, the node) lives as long as the
     # process: keep it out of the collector's scans, which then stay short at 1 kHz.
     import gc
@@ -330,7 +340,12 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     gc.freeze()
     nodes = list(made) if isinstance(made, (list, tuple)) else [made]
     node = nodes[0]
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+    install_signal_handlers(SignalHandlerOptions.ALL)
     try:
+        if held:  # stopped while it started: it ends as a stop, quietly
+            raise ExternalShutdownException()
         spinner = make_executor(choice=executor, default=default_executor)
         for each in nodes:
             spinner.add_node(each)

@@ -435,6 +435,7 @@ def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | Non
     log(f"bag: {bag} ({total} messages of the run; logs in {logs})")
     verdict, line = _verdict(run, rig, gains, step, settle_time, codes, recorder_counts(bag))
     log(f"  verdict: {line}")
+    log(f"next: ehydraulic analyze {bag} --plot run.png")
     return DemoResult(bag, run, pieces, gains.k_p, k_p_after, codes, verdict)
 
 

@@ -275,7 +275,20 @@ def test_a_stopped_demo_can_stops_every_process_it_started(netns_ok, ros_domain,
             time.sleep(0.5)
         else:
             raise AssertionError(f"the demo's nodes did not all start: {names}")
-        time.sleep(2.0)
+
+        def status_recorded() -> bool:  # the recorder flushes its bag every second
+            for bag in tmp_path.rglob("*.mcap"):
+                try:
+                    return any(True for _ in read_messages(bag, ["/controller/status"]))
+                except Exception:  # a file the recorder has only begun: not yet a bag
+                    return False
+            return False
+
+        # interrupted once the loop runs and its status is in the bag (not after a fixed
+        # time: a loaded machine may still be setting up the devices)
+        deadline = time.monotonic() + 90.0
+        while not status_recorded() and time.monotonic() < deadline:
+            time.sleep(0.5)
         started |= _descendants(demo.pid)
         if how == "SIGTERM":
             demo.send_signal(signal.SIGTERM)

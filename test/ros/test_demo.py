@@ -22,8 +22,9 @@ def test_ros_demo(ros_domain, tmp_path):
     said = [line for line in lines if line.startswith("  recorder: ")]
     assert len(said) == 1 and " messages written, " in said[0] and " lost " in said[0], lines
     # its verdict: the first step is the offline model's, to rounding
-    assert result.verdict == "ok" and lines[-1].startswith(
+    assert result.verdict == "ok" and lines[-2].startswith(
         "  verdict: ok: the first step equals the offline model (largest difference "), lines
+    assert lines[-1] == f"next: ehydraulic analyze {result.bag} --plot run.png", lines
     (change,) = [c for c in result.run.gain_changes if c.name == "k_p"]
     assert change.value == pytest.approx(result.k_p_after)
     # (seen once with both cores busy: one segment; the message says what the bag held)
