@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.identification import Recording
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains, make_law
@@ -61,7 +62,7 @@ def draw_rig(nominal: RigParameters, seed: int) -> TrueRig:
                    int(rng.integers(0, 3)))
 
 
-def record_excitation(true: TrueRig, nominal: RigParameters, *, rate: float = 1000.0,
+def record_excitation(true: TrueRig, nominal: RigParameters, *, rate: float = DEFAULT_RATE_HZ,
                       reference: Excitation | None = None, pid_p: float = 1.5,
                       position_noise: float = 1e-6, pressure_noise: float = 1e4,
                       adc_bits: int = 16, seed: int = 0

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
 from ehydraulic_control.core.law_registry import STRUCTURES, uses_sample_rate_law
 from ehydraulic_control.core.law_registry import make_law as registry_make_law
@@ -128,7 +129,7 @@ class ControllerSettings:
     sign_rule: str = "exact"
     derivative: str = "analytic"
     cutoff_hz: float = 200.0
-    control_rate: float = 1000.0
+    control_rate: float = DEFAULT_RATE_HZ
     velocity_cutoff_hz: float = 200.0
     velocity_estimator: str = "difference"
     velocity_observer_hz: float = 200.0

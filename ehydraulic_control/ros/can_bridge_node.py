@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
 from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
@@ -81,7 +82,7 @@ class CanBridgeNode(LifecycleNode):
                 low=10_000, high=8_000_000, read_only=True)
         declare(self, "device_file", "", "Device file (YAML + EDS); empty = packaged "
                 "config/can_devices.yaml.", read_only=True)
-        declare(self, "control_rate_hz", 1000.0, "SYNC rate [Hz].", low=1.0, high=10000.0,
+        declare(self, "control_rate_hz", DEFAULT_RATE_HZ, "SYNC rate [Hz].", low=1.0, high=10000.0,
                 read_only=True)
         declare(self, "command_timeout_s", 0.1, "No command for this long: set-point 0 and "
                 "HOLD [s].", low=0.001, high=60.0, read_only=True)

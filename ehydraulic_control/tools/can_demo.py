@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ehydraulic_control.canopen.udp_frames import DEFAULT_PORT
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.tools.processes import (
     DEGRADED_EXIT,
     NodeProcess,
@@ -218,7 +219,7 @@ def simulated_device_file(out_dir: Path, heartbeat_timeout_s: float = 1.0,
 
 
 def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
-                 delay_samples: int = 1, rate: float = 1000.0, structure: str = "pid",
+                 delay_samples: int = 1, rate: float = DEFAULT_RATE_HZ, structure: str = "pid",
                  sync: str = "periodic", velocity: str = "difference", sampled: bool = False,
                  loop: str = "rig", reference: str = "tanh_step",
                  params: tuple[str, ...] = (), fifo: int = 0, log=print) -> dict[str, object]:
@@ -567,7 +568,7 @@ def _main(parser, argv: list[str]) -> int:
                                                                 "cascade"))
     parser.add_argument("--delay", type=int, default=1, help="the controller's "
                         "delay_samples (predictor; the chain has one)")
-    parser.add_argument("--rate", type=float, default=1000.0, help="SYNC rate [Hz]")
+    parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, help="SYNC rate [Hz]")
     parser.add_argument("--loop", default="rig", choices=("rig", "topics"),
                         help="rig: rig_controller, the law in the bridge's CAN thread (a "
                         "rig's set-up); topics: can_bridge and controller processes")

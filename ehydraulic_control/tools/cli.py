@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ehydraulic_control import __version__
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS
 from ehydraulic_control.core.law_registry import (
     POSITION_STRUCTURES,
@@ -814,7 +815,7 @@ def _add_sim_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--initial-position", type=_number, default=0.0, help="x_p(0) [m]")
     p.add_argument("--duration", type=_duration, default=0.5,
                    help=f"simulated time [s], at most {DURATION_S:g}")
-    p.add_argument("--control-rate", type=_rate, default=1000.0,
+    p.add_argument("--control-rate", type=_rate, default=DEFAULT_RATE_HZ,
                    help=f"[Hz], {RATE_HZ[0]:g}..{RATE_HZ[1]:g}")
 
 
@@ -928,7 +929,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sweep this gain by --factors around the rule at --pole")
     swp.add_argument("--factors", type=_range, default="0.5:4:0.5",
                      help="START:STOP:STEP (with --vary)")
-    swp.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
+    swp.add_argument("--rate", type=_rate, default=DEFAULT_RATE_HZ, help="control rate [Hz]")
     swp.add_argument("--realistic", action="store_true",
                      help="150 Hz valve, β_e −20 %%, friction +30 %%")
     swp.add_argument("--structure", default="io_linearizing",
@@ -957,7 +958,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="x_d(t): the 10 mm step or a 5 mm 2 Hz sine")
     mc.add_argument("--duration", type=_bounded(0.0, 10.0, "s", above=True), default=0.5,
                     help="[s] per case")
-    mc.add_argument("--rate", type=_rate, default=1000.0, help="control rate [Hz]")
+    mc.add_argument("--rate", type=_rate, default=DEFAULT_RATE_HZ, help="control rate [Hz]")
     mc.add_argument("--integrator", default="rk4", choices=INTEGRATORS,
                     help="the plant's: rk4 (100 µs steps, the reference) or regime (longer "
                          "steps where the friction allows, 1.6-1.7x faster; docs/results.md)")

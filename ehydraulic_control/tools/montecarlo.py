@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import DEFAULT_MAX_STEP, PlantOptions, check_integrator
 from ehydraulic_control.core.laws import CascadeGains, PIDGains
 from ehydraulic_control.core.reference import Sine, TanhStep
@@ -80,7 +81,7 @@ class MonteCarloResult:
 
 def montecarlo(structure: str, rig: RigParameters, gains: CascadeGains | PIDGains, *,
                cases: int, seed: int = 1, reference: str = "tanh_step",
-               duration: float = 0.5, rate: float = 1000.0, workers: int = 2,
+               duration: float = 0.5, rate: float = DEFAULT_RATE_HZ, workers: int = 2,
                scheduler: str | None = None, chunk: int = 64,
                integrator: str = "rk4") -> MonteCarloResult:
     """Run ``cases`` random rigs as Dask tasks of ``chunk`` cases each

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.data.analysis import (
     RunData,
     Segment,
@@ -80,12 +81,14 @@ def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
 
     problems, said = [], []
     before = settle_time - 0.05  # the first step, before the live change
-    offline = run_closed_loop(make_position_law("io_linearizing", rig, 1e-3, cascade=gains),
+    rate = DEFAULT_RATE_HZ  # plant_sim's, in lockstep
+    offline = run_closed_loop(make_position_law("io_linearizing", rig, 1.0 / rate,
+                                                cascade=gains),
                               TanhStep(amplitude=step), rig, duration=before,
-                              control_rate=1000.0)
+                              control_rate=rate)
     t = run.status_t
     first = t <= before + 1e-9
-    k = np.round(t[first] * 1000.0).astype(int)
+    k = np.round(t[first] * rate).astype(int)
     if first.any() and k.max() < offline.x_p.size:
         worst = float(np.max(np.abs(run.status["x_p"][first] - offline.x_p[k])))
         said.append(f"the first step equals the offline model (largest difference "
@@ -125,7 +128,7 @@ def _fault_said(run: RunData) -> str:
 
 
 def _excitation_verdict(run: RunData, codes: dict[str, int], recorded: dict[str, int] | None,
-                        duration: float, rate: float = 1000.0) -> tuple[str, str]:
+                        duration: float, rate: float = DEFAULT_RATE_HZ) -> tuple[str, str]:
     """("ok" or "degraded", the line) of the excitation run: its cycles in RUN against the
     excitation's length, the exit codes, a FAULT, the recorder's losses."""
     problems, said = [], []

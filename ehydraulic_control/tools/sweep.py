@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.reference import TanhStep
 from ehydraulic_control.core.rig import RigParameters, default_rig
 from ehydraulic_control.core.tuning import cascade_gains
@@ -59,7 +60,7 @@ def sweep_case(structure: str, rig: RigParameters, gains, options, duration: flo
             "radius": float(verdict.radius)}
 
 
-def sweep(poles: np.ndarray, *, rate: float = 1000.0, realistic: bool = False,
+def sweep(poles: np.ndarray, *, rate: float = DEFAULT_RATE_HZ, realistic: bool = False,
           structure: str = "io_linearizing", duration: float = 0.4,
           rig: RigParameters | None = None, out: str | os.PathLike | None = None,
           vary: str | None = None, factors: np.ndarray | None = None, workers: int = 2,

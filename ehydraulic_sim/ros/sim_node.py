@@ -35,6 +35,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
@@ -87,7 +88,7 @@ class PlantSimNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         rig_file = declare(self, "rig_file", "", "Rig params file; empty = packaged default.",
                            read_only=True)
-        self.rate = declare(self, "publish_rate_hz", 1000.0, "Measurement rate [Hz].",
+        self.rate = declare(self, "publish_rate_hz", DEFAULT_RATE_HZ, "Measurement rate [Hz].",
                             low=1.0, high=100000.0, read_only=True)
         self.mode = declare(self, "mode", "realtime", "Time base.", choices=MODES,
                             read_only=True)

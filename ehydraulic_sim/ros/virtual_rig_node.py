@@ -14,6 +14,7 @@ from rclpy.node import Node
 
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
 from ehydraulic_control.canopen.master import BusSettings
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.ros.io import diagnostic_array, diagnostic_status, run_node
 from ehydraulic_control.ros.params import declare, install_int_to_double
@@ -41,8 +42,9 @@ class VirtualRigNode(Node):
                               read_only=True)
         rig_file = declare(self, "rig_file", "", "Rig params file; empty = packaged.",
                            read_only=True)
-        rate = declare(self, "control_rate_hz", 1000.0, "SYNC rate the plant steps at [Hz].",
-                       low=1.0, high=10000.0, read_only=True)
+        rate = declare(self, "control_rate_hz", DEFAULT_RATE_HZ,
+                       "SYNC rate the plant steps at [Hz].", low=1.0, high=10000.0,
+                       read_only=True)
         fifo = declare(self, "answer_fifo_priority", 0, "SCHED_FIFO priority of the compiled "
                        "SYNC answer's thread (udp_frames), 1–98; 0: off.", low=0, high=98,
                        read_only=True)
