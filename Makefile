@@ -24,9 +24,12 @@ $(VENV)/.deps-installed: requirements.txt
 
 # A plain `pip install .` so that data_files (config/, launch/, the ament
 # index marker) land under $(VENV)/share; redone whenever a source changes.
+# Then numba's kernels into its cache, from the installed copy (-P: not this tree), so
+# that no node's first start waits for the compiler.
 $(VENV)/.project-installed: $(VENV)/.deps-installed $(SOURCES)
 	rm -rf build/lib build/bdist.*  # setuptools' in-tree build would bring back moved modules
 	$(VPY) -m pip install --quiet --no-deps --force-reinstall .
+	$(VPY) -P -m ehydraulic_control.tools.warm
 	touch $@
 
 demo: venv
