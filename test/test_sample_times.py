@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ehydraulic_control.controller.sample_times import RATE_MIN_INTERVALS, SampleTimes
 
 
@@ -26,4 +28,16 @@ def test_no_rate_is_judged_before_enough_intervals():
         times.add(k * 2_000_000)
     assert times.rate() is None and times.problem(1000.0) == ""
     times.add(RATE_MIN_INTERVALS * 2_000_000)
+    assert times.rate() == 500.0 and "come at 500 Hz" in times.problem(1000.0)
+
+
+def test_a_stream_that_lost_many_samples_is_not_judged():
+    times = SampleTimes()
+    rng = np.random.default_rng(3)
+    kept = np.flatnonzero(rng.random(400) < 0.5)  # half the samples lost, at random
+    for k in kept:
+        times.add(int(k) * 1_000_000)
+    assert times.rate() is None and times.problem(500.0) == ""
+    for k in range(400, 1500):  # then a regular 500 Hz rig
+        times.add(k * 2_000_000)
     assert times.rate() == 500.0 and "come at 500 Hz" in times.problem(1000.0)

@@ -1,5 +1,8 @@
 """The rate the samples come at, from their stamps (no rclpy).
 
+Judged on a regular stream only (most intervals near their median): a stream with
+many samples lost could be a slower rig or a lossy path, which stamps cannot tell.
+
 On topics the rig's rate is plant_sim's (``publish_rate_hz``) or the bridge's,
 and the controller's ``control_rate_hz`` is a separate setting: the laws'
 discrete parts (the predictor's delay, the sampled force loop, the PID's
@@ -21,6 +24,10 @@ RATE_WINDOW = 1000
 RATE_MIN_INTERVALS = 50
 #: the share by which control_rate_hz may differ from the samples' rate
 RATE_TOLERANCE = 0.05
+#: the share of intervals within RATE_TOLERANCE of their median for the stream to be
+#: judged: a stream that lost many samples (a burst a reader's queue dropped) has no
+#: rate of its own to tell, and is not judged
+REGULAR_SHARE = 0.8
 
 
 class SampleTimes:
@@ -39,10 +46,15 @@ class SampleTimes:
             self._last = stamp_ns
 
     def rate(self) -> float | None:
-        """The samples' rate [Hz]; None before :data:`RATE_MIN_INTERVALS` intervals."""
+        """The samples' rate [Hz]; None before :data:`RATE_MIN_INTERVALS` intervals, or
+        while fewer than :data:`REGULAR_SHARE` of them lie near their median."""
         if len(self.intervals) < RATE_MIN_INTERVALS:
             return None
-        return 1e9 / float(np.median(np.fromiter(self.intervals, np.int64)))
+        intervals = np.fromiter(self.intervals, np.int64)
+        median = float(np.median(intervals))
+        if np.mean(np.abs(intervals - median) <= RATE_TOLERANCE * median) < REGULAR_SHARE:
+            return None
+        return 1e9 / median
 
     def problem(self, control_rate: float) -> str:
         """Why ``control_rate`` [Hz] does not fit the samples ("" when it does or no rate
