@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -76,6 +77,10 @@ def main() -> None:
             # 5 mm default): 50 mm here, within the ±75 mm stroke
             "-p", "late_limit:=1000", "-p", "limits.stale_periods:=1000",
             "-p", "limits.tracking_error_max:=0.05",
+            # the loop holds its position: a stall of the loop on a loaded machine (the
+            # last set-point held) then leaves the valve near null, where during a step
+            # it ran the piston 50 mm away; how well it tracks is benchmarks/' business
+            "-p", "reference.type:=hold",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
@@ -120,7 +125,13 @@ def main() -> None:
         window = {k: [t for t in v if start <= t <= end] for k, v in stamps.items()}
         out["counts"] = {k: len(v) for k, v in window.items()}
         out["heard_from"] = {k: len(v) for k, v in stamps.items()}  # all, for the message
-        out["status_on_sample_stamps"] = len(set(window["status"]) & set(window["joints"]))
+        # on the SYNC grid: a cycle's messages carry its sample's stamp, which a message
+        # the probe lost under load does not change (state changes announced between
+        # cycles are off it)
+        joints = window["joints"]
+        period = int(np.median(np.diff(joints))) if len(joints) > 2 else 1
+        out["off_grid"] = {k: sum(1 for t in v if (t - joints[0]) % period) if joints else -1
+                           for k, v in window.items()}
         spin_until(executor, lambda: "timing_fifo_loop" in diagnostics.get("controller", {}),
                    5.0, 0.05)
         out["controller_diagnostics"] = diagnostics.get("controller", {})

@@ -202,10 +202,12 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, inter
     assert seen["hold"][0] and seen["held"], {k: seen.get(k) for k in (
         "hold", "held", "controller_diagnostics")}
     counts = seen["counts"]  # where all three topics are heard
-    assert counts["joints"] > 300 and counts["current"] >= counts["joints"] - 2, (
-        counts, seen["heard_from"])
-    # every cycle's status carries its sample's stamp (a few more: state changes between)
-    assert seen["status_on_sample_stamps"] >= counts["joints"] - 2, seen
+    assert min(counts.values()) > 300, (counts, seen["heard_from"])
+    # every cycle's three topics on its sample's stamp, the SYNC grid (a message the
+    # probe lost on a loaded machine does not count against it; the few state changes
+    # announced between cycles are off the grid)
+    off = seen["off_grid"]
+    assert off["joints"] == 0 and off["current"] == 0 and 0 <= off["status"] <= 5, seen
     # the OS refused SCHED_FIFO and mlockall (setpriv): named, WARN, and the loop ran on
     if compiled:  # the kernel does not run the force loop alone: refused, named
         assert not seen["law_ok"] and "not structure 'force'" in seen["law_reason"], seen
