@@ -97,20 +97,7 @@ def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
             problems.append(f"the first step is {worst:.3g} m off the offline model")
     else:
         problems.append("the bag holds no first step to judge")
-    bad = {name: code for name, code in codes.items() if code != 0}
-    said.append("exit codes 0")
-    if bad:
-        problems.append("exit codes " + ", ".join(f"{n} {c}" for n, c in bad.items()))
-    if fault := _fault_said(run):
-        problems.append(fault)
-    if recorded is not None:
-        said.append(f"recorder {recorded['dropped']} dropped, {recorded['lost']} lost")
-        if recorded["dropped"] or recorded["lost"]:
-            problems.append(f"the recorder dropped {recorded['dropped']} and lost "
-                            f"{recorded['lost']}")
-    if problems:
-        return "degraded", "DEGRADED: " + "; ".join(problems)
-    return "ok", "ok: " + "; ".join(said)
+    return _judged(problems, said, run, codes, recorded)
 
 
 def _fault_said(run: RunData) -> str:
@@ -137,6 +124,14 @@ def _excitation_verdict(run: RunData, codes: dict[str, int], recorded: dict[str,
     said.append(f"{running} cycles of the {duration:.1f} s excitation in RUN (of {expected})")
     if running < expected:
         problems.append(f"{running} of the excitation's {expected} cycles in RUN")
+    return _judged(problems, said, run, codes, recorded,
+                   ": identify names the missing cycles")
+
+
+def _judged(problems: list[str], said: list[str], run: RunData, codes: dict[str, int],
+            recorded: dict[str, int] | None, losses_note: str = "") -> tuple[str, str]:
+    """Both demos' verdict from what each judged, plus what they share: the exit codes, a
+    FAULT, the recorder's losses (``losses_note`` after them)."""
     bad = {name: code for name, code in codes.items() if code != 0}
     said.append("exit codes 0")
     if bad:
@@ -147,7 +142,7 @@ def _excitation_verdict(run: RunData, codes: dict[str, int], recorded: dict[str,
         said.append(f"recorder {recorded['dropped']} dropped, {recorded['lost']} lost")
         if recorded["dropped"] or recorded["lost"]:
             problems.append(f"the recorder dropped {recorded['dropped']} and lost "
-                            f"{recorded['lost']}: identify names the missing cycles")
+                            f"{recorded['lost']}{losses_note}")
     if problems:
         return "degraded", "DEGRADED: " + "; ".join(problems)
     return "ok", "ok: " + "; ".join(said)
