@@ -824,10 +824,11 @@ def _hammer(block, scratch, n: int) -> None:
 
 
 @njit(nogil=True)
-def _reader(block, applied, scratch, counters, n: int) -> tuple[int, int]:
-    """n takes; (taken, mixed: copies holding two writes)."""
+def _reader(block, applied, scratch, counters, last: float) -> tuple[int, int]:
+    """Takes until the copy holds the write whose sequence is ``last``; (taken, mixed:
+    copies holding two writes)."""
     taken = mixed = 0
-    for _ in range(n):
+    while applied[0] != last:
         if kernel._take_settings(block, applied, scratch, counters):
             taken += 1
             for j in range(2, applied.shape[0]):
@@ -839,15 +840,18 @@ def _reader(block, applied, scratch, counters, n: int) -> tuple[int, int]:
 
 def test_a_torn_settings_write_is_never_taken():
     """A compiled writer and the kernel's reader on both cores at once: no copy the
-    reader takes mixes two writes."""
+    reader takes mixes two writes. The reader runs until it holds the last write, not
+    for a count of takes: on a loaded machine the writer's thread may start late."""
     blk = b.new_blocks(4)
     s, k = blk["settings"], blk["counters"]
     applied, scratch, spare = (np.zeros(b.SETTINGS_LENGTH) for _ in range(3))
     _hammer(s, spare, 1)
-    _reader(s, applied, scratch, k, 1)  # compiled before the race
-    writer = threading.Thread(target=_hammer, args=(s, spare, 3_000_000), daemon=True)
+    _reader(s, applied, scratch, k, s[b.S_SEQ])  # compiled before the race
+    writes = 3_000_000
+    last = s[b.S_SEQ] + 2 * writes
+    writer = threading.Thread(target=_hammer, args=(s, spare, writes), daemon=True)
     writer.start()
-    taken, mixed = _reader(s, applied, scratch, k, 3_000_000)
+    taken, mixed = _reader(s, applied, scratch, k, last)
     writer.join()
-    assert mixed == 0
-    assert taken > 0 and k[b.K_TORN] + taken > 0
+    assert mixed == 0, (mixed, taken)
+    assert taken > 0 and applied[1] == writes

@@ -311,16 +311,24 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions, install_signal_handlers
+    from rclpy.signals import SignalHandlerOptions
 
     choose_transports(os.environ)
-    # A stop while the node starts would land anywhere in its constructor: a
-    # KeyboardInterrupt in a compile (a traceback, or swallowed by numba's callbacks, and
-    # the node runs on), or a context shut down under its next publisher. So rclpy's
-    # handlers come only once the node is made; until then a stop is held, then taken.
-    held: list[int] = []
-    previous = {sig: signal.signal(sig, lambda sig, frame: held.append(sig))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    # rclpy's own handlers shut the context down at the signal, before the nodes
+    # close: whatever a node then says (a recorder's "closed … N messages") fails on
+    # rosout as an ERROR, and a stop while the node starts lands anywhere in its
+    # constructor. So a stop only sets a flag; the spin loop sees it within one
+    # timeout, the nodes close on a live context, then it shuts down. A second stop
+    # while they close ends the closing.
+    stops: list[int] = []
+    closing = False
+
+    def on_stop(sig, frame) -> None:
+        stops.append(sig)
+        if closing:
+            raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, on_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         made = factory()  # a node, or several spun by one executor
@@ -340,20 +348,15 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     gc.freeze()
     nodes = list(made) if isinstance(made, (list, tuple)) else [made]
     node = nodes[0]
-    for sig, handler in previous.items():
-        signal.signal(sig, handler)
-    install_signal_handlers(SignalHandlerOptions.ALL)
     try:
-        if held:  # stopped while it started: it ends as a stop, quietly
-            raise ExternalShutdownException()
         spinner = make_executor(choice=executor, default=default_executor)
         for each in nodes:
             spinner.add_node(each)
-        # spin_once in a loop, not spin(): the EventsExecutor's spin() blocks in C++
-        # and never sees SIGINT/SIGTERM; between calls the signal handlers run.
+        # spin_once with a timeout, not spin(): the EventsExecutor's spin() blocks in
+        # C++, and the stop flag is read between calls.
         from rclpy.impl.implementation_singleton import rclpy_implementation
 
-        while rclpy.ok():
+        while rclpy.ok() and not stops:
             try:
                 spinner.spin_once(timeout_sec=0.1)
             except rclpy_implementation.RCLError as exc:
@@ -362,13 +365,16 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
                 node.get_logger().error(f"request refused: {exc}")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:  # the signal handler may invalidate the context mid-wait
+    except Exception:  # a context shut down from elsewhere may fail a wait
         if rclpy.ok():
             raise
     finally:
+        closing = True
         try:
             for each in nodes:
                 each.destroy_node()
         except KeyboardInterrupt:  # a second Ctrl-C while the nodes close: close no more
             pass
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -8,6 +8,8 @@ import signal
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import Log
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
 from ehydraulic_control.tools.processes import spin_until
 
@@ -43,5 +45,13 @@ def test_each_node_stops_quietly_with_exit_0(ros, launch, tmp_path, sig):
         return {"controller", "recorder"} <= reported and "station" in node.get_node_names()
 
     assert spin_until(executor, up, 60.0, 0.1), {n: p.log() for n, p in procs.items()}
+    # what a node says as it closes reaches /rosout: its context lives until the node
+    # has closed (rclpy's own handlers shut it down first, and the line failed as ERROR)
+    said: list[str] = []
+    node.create_subscription(Log, "/rosout", lambda m: said.append(f"{m.name}: {m.msg}"),
+                             QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
+                                        durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
     for name, proc in procs.items():
         _quiet(name, proc.stop(sig=sig), proc.log())
+    assert spin_until(executor, lambda: any(
+        line.startswith("recorder: closed ") for line in said), 10.0, 0.05), said

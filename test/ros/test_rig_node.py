@@ -45,7 +45,10 @@ def _rig(domain: int, *extra: str, sync_loss_periods: float = 1000.0):
     rclpy.init(context=context, domain_id=domain, args=[
         "--ros-args", "-p", "interface:=virtual", "-p", f"channel:={channel}",
         "-p", f"device_file:={device_file}", "-p", "autostart:=true",
-        "-p", "state_timeout_s:=5.0", "-p", "structure:=pid", *extra])
+        "-p", "state_timeout_s:=5.0", "-p", "structure:=pid",
+        # late answers on a loaded machine make the tanh step lag, by how much depends on
+        # the load: the tracking interlock has its own test, which sets its own limit
+        "-p", "limits.tracking_error_max:=0.05", *extra])
     bridge, controller = make_nodes(context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(bridge)
@@ -73,10 +76,8 @@ def test_an_executor_stall_leaves_the_loop_cycling_and_loses_no_cycle(ros_domain
     """200 ms without the executor (a callback that holds the interpreter): the loop goes
     on in the CAN thread, and every cycle is published afterwards or counted as dropped,
     by the monitoring process or by the executor's thread (``loop_monitor``)."""
-    # the stall makes late answers, and how far the tanh step then lags depends on the
-    # machine's load: the tracking interlock is not this test's subject
-    with _rig(ros_domain, "-p", f"loop_monitor:={monitor}",
-              "-p", "limits.tracking_error_max:=0.05") as (bridge, controller, executor, _):
+    with _rig(ros_domain, "-p", f"loop_monitor:={monitor}") as (
+            bridge, controller, executor, _):
         _running(bridge, controller, executor)
         loop = controller.loop
         before = loop.cycles
