@@ -12,6 +12,10 @@ sample, test_lockstep.py, where the delay is 0); the ratio is the realtime run's
 max |e| (tanh step) or RMS e (sine) over it.
 
     .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10] [--replays]
+        [--fifo-priority P] [--busy N]
+
+``--busy 2`` adds two processes that spin on both cores; ``--fifo-priority 0`` runs the
+two loop processes at the ordinary policy, the baseline of the nodes' SCHED_FIFO.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import json
 import math
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -60,7 +65,7 @@ def offline(reference: str, seconds: float) -> dict[str, float]:
 
 
 def one_run(reference: str, seconds: float, domain: int, logs: Path,
-            replays: bool = False) -> dict[str, object]:
+            replays: bool = False, fifo: int | None = None) -> dict[str, object]:
     """One run; the probe reads /diagnostics (1 Hz) and the services' answers only, and
     the status comes from the bag afterwards: a user's quick start has no 1 kHz reader
     beside the recorder, and one in rclpy costs a third of a core on a machine the
@@ -81,10 +86,13 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
         topics = json.dumps([*DEFAULT_TOPICS, *([APPLIED_TOPIC] if replays else [])])
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         "-p", f"topics:={topics}", domain=domain, log_dir=logs)
-        procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
+        # fifo None: the nodes' own default, as the quick start runs them
+        priority = () if fifo is None else ("-p", f"fifo_priority:={fifo}")
+        procs["plant_sim"] = NodeProcess("plant_sim", "--ros-args", *priority, domain=domain,
+                                         log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",
-            f"reference.type:={reference}", domain=domain, log_dir=logs)
+            f"reference.type:={reference}", *priority, domain=domain, log_dir=logs)
         clients = {name: node.create_client(Trigger, f"/controller/{name}")
                    for name in ("enable", "start")}
 
@@ -148,18 +156,33 @@ def main() -> None:
     parser.add_argument("--domain", type=int, default=170 + os.getpid() % 30)
     parser.add_argument("--replays", action="store_true",
                         help="record /ehydraulic/servovalve_applied too (offline replays)")
+    parser.add_argument("--fifo-priority", type=int, default=None, metavar="P",
+                        help="plant_sim's and the controller's fifo_priority (default: "
+                             "theirs; 0 = the ordinary policy)")
+    parser.add_argument("--busy", type=int, default=0, metavar="N",
+                        help="N processes beside the run that spin on the cores")
     args = parser.parse_args()
     logs = Path(tempfile.mkdtemp(prefix="ehydraulic-quickstart-"))
     out: dict[str, object] = {"machine": platform.platform(), "cpus": os.cpu_count(),
                               "seconds": args.seconds, "runs": args.runs,
-                              "config": "config/controller.yaml", "references": {}}
+                              "config": "config/controller.yaml",
+                              "fifo_priority": args.fifo_priority, "busy": args.busy,
+                              "references": {}}
     for reference in args.references:
         base = offline(reference, args.seconds)
         key = "max_e_mm" if reference == "tanh_step" else "rms_e_mm"
         runs = []
         for i in range(args.runs):
             t0 = time.monotonic()
-            r = one_run(reference, args.seconds, args.domain, logs, args.replays)
+            spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                        for _ in range(args.busy)]
+            try:
+                r = one_run(reference, args.seconds, args.domain, logs, args.replays,
+                            args.fifo_priority)
+            finally:
+                for p in spinners:
+                    p.kill()
+                    p.wait()
             r["wall_s"] = round(time.monotonic() - t0, 1)
             if key in r:
                 r["ratio"] = r[key] / base[key]

@@ -37,6 +37,13 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "delay_margin": ["delay_margin.py"],
         "quick_start": ["quick_start.py", "--seconds", "5" if quick else "30", "--runs",
                         "1" if quick else "10"],
+        # the same beside two processes that spin on both cores, at the nodes' SCHED_FIFO
+        # and at the ordinary policy (the baseline, in the same hour)
+        "quick_start_loaded": ["quick_start.py", "--seconds", "5" if quick else "30",
+                               "--runs", "1" if quick else "3", "--busy", "2"],
+        "quick_start_loaded_ordinary": ["quick_start.py", "--seconds", "5" if quick else "30",
+                                        "--runs", "1" if quick else "3", "--busy", "2",
+                                        "--fifo-priority", "0"],
         "sim_gaps": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
                      "1" if quick else "3"],
         "sim_gaps_subnet": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",

@@ -46,6 +46,7 @@ from ehydraulic_control.controller.settings import (
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.controller.timing import Timing, TimingSettings
+from ehydraulic_control.core.defaults import DEFAULT_FIFO_PRIORITY
 from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default, rig_std_errors
 from ehydraulic_control.core.tuning import TuningError, io_gains, io_poles
@@ -76,6 +77,7 @@ from ehydraulic_control.ros.io import (
     loop_qos,
     parse_position,
     parse_pressures,
+    realtime_process,
     run_node,
     stamp_to_ns,
     take_waiting,
@@ -161,6 +163,15 @@ class ControllerNode(Node):
         self.create_subscription(JointState, SETPOINT_TOPIC, self._on_setpoint, 10)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
+        # on topics each sample waits for this process to be scheduled; once every thread
+        # the node needs exists (rig_controller sets its loop's own, loop_fifo_priority).
+        # Under use_sim_time a lockstep plant waits for the answer: no deadline, and a
+        # loop that runs as fast as it can at SCHED_FIFO takes a core from the rest
+        self.fifo = "off (rig_controller: loop_fifo_priority)" if loop_mode else (
+            "off (use_sim_time)" if self.get_parameter("use_sim_time").value
+            else realtime_process(self.get_parameter("fifo_priority").value))
+        if self.fifo.startswith("refused"):
+            self.get_logger().warning(f"fifo_priority: {self.fifo}")
 
         self._pressures: dict[str, float] | None = None
         self._pressures_ns = -1
@@ -227,6 +238,12 @@ class ControllerNode(Node):
                                    ParameterDescriptor(description="rig_controller: CPUs "
                                                        "of the loop's and the SYNC thread "
                                                        "(unset = any).", read_only=True))
+        if not loop_mode:
+            declare(self, "fifo_priority", DEFAULT_FIFO_PRIORITY, "On topics in real time: "
+                    "SCHED_FIFO priority of this process's threads (the executor, the DDS "
+                    "transport), 0 = the ordinary policy; not under use_sim_time. Without "
+                    "CAP_SYS_NICE or an rtprio limit it is refused, said on /diagnostics, "
+                    "and the node runs on.", low=0, high=98, read_only=True)
         declare(self, "status_idle_hz", 10.0, "Status rate while no measurement arrives "
                 "[Hz], so that a viewer never reads a stale state.", low=0.1, high=1000.0,
                 read_only=True)
@@ -618,6 +635,10 @@ class ControllerNode(Node):
                                             "delay_samples": core.settings.delay_samples}
             rate = self.sample_times.rate()
             values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
+            values["fifo"] = self.fifo
+            if self.fifo.startswith("refused") and level == "OK":
+                level, message = "WARN", (f"{core.state}; on topics at the ordinary "
+                                          f"policy: SCHED_FIFO refused")
             if (problem := self._start_problem()) and level == "OK":
                 level, message = "WARN", f"{core.state}; " + problem.replace(
                     "start refused: ", "")

@@ -267,6 +267,32 @@ def diagnostic_array(stamp: Time, statuses: Iterable[DiagnosticStatus]) -> Diagn
     return msg
 
 
+def realtime_process(priority: int) -> str:
+    """SCHED_FIFO at ``priority`` (1..98; 0 = off) for every thread of this process, the
+    executor's and the DDS transport's, and so for each thread made after (a thread
+    inherits its maker's policy); what the OS granted, or its refusal, in words.
+
+    A loop on topics waits for two processes to be scheduled each sample: at the
+    ordinary policy every other process on the machine comes first now and then.
+    """
+    if priority == 0:
+        return "off"
+    param = os.sched_param(priority)
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+    except PermissionError:
+        return (f"refused: SCHED_FIFO priority {priority} needs CAP_SYS_NICE or an rtprio "
+                f"limit (ulimit -r) of at least {priority}; the process runs at the "
+                f"ordinary policy")
+    except OSError as exc:
+        return f"refused: {exc.strerror or exc} (errno {exc.errno})"
+    return f"SCHED_FIFO priority {priority}"
+
+
 EXECUTORS = ("single", "events")
 #: the executor of the nodes in the 1 kHz loop on topics (plant_sim, controller): on the
 #: SingleThreadedExecutor the two take ~0.9 of a core each and half the answers miss the

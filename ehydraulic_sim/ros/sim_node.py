@@ -35,7 +35,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
+from ehydraulic_control.core.defaults import DEFAULT_FIFO_PRIORITY, DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
 from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
@@ -53,6 +53,7 @@ from ehydraulic_control.ros.io import (
     joint_state,
     loop_qos,
     parse_current,
+    realtime_process,
     run_node,
     stamp_to_ns,
     take_waiting,
@@ -125,6 +126,12 @@ class PlantSimNode(Node):
         declare(self, "fault.valve_stuck", False, "Servovalve spool stuck where it is.")
         self.diagnostics_period = declare(self, "diagnostics_period_s", 1.0,
                                           "Period of /diagnostics [s].", low=0.01, high=60.0)
+        fifo_priority = declare(
+            self, "fifo_priority", DEFAULT_FIFO_PRIORITY, "Realtime: SCHED_FIFO priority of "
+            "this process's threads (the boundaries, the executor, the DDS transport), "
+            "0 = the ordinary policy. Without CAP_SYS_NICE or an rtprio limit it is "
+            "refused, said on /diagnostics, and the node runs on.", low=0, high=98,
+            read_only=True)
 
         try:
             rig = rig_or_default(rig_file)
@@ -191,8 +198,15 @@ class PlantSimNode(Node):
         else:
             self._start_timer = self.create_timer(0.0, self._start_boundaries)
         self.create_timer(self.diagnostics_period, self._publish_diagnostics)
+        # last, so that every thread the node made has it; the boundaries' thread, made at
+        # the first spin, inherits it. Lockstep has no deadline, and a busy loop at
+        # SCHED_FIFO would take a core from everything else.
+        self.fifo = (realtime_process(fifo_priority) if self.mode == "realtime"
+                     else "off (lockstep)")
         self.get_logger().info(
             f"plant_sim: {self.mode} at {self.rate:g} Hz, {self.sim.n_sub} RK4 sub-steps")
+        if self.fifo.startswith("refused"):
+            self.get_logger().warning(f"fifo_priority: {self.fifo}")
 
     def destroy_node(self) -> None:
         self._stop.set()
@@ -541,7 +555,9 @@ class PlantSimNode(Node):
             level = "WARN" if level == "OK" else level
             message = f"faults injected: {', '.join(faults)}" + (
                 f"; {message}" if message != "running" else "")
-        values = {"mode": self.mode, "sim_time_s": f"{self.sim.time:.6f}",
+        if self.fifo.startswith("refused") and level == "OK":
+            level, message = "WARN", "running at the ordinary policy: SCHED_FIFO refused"
+        values = {"mode": self.mode, "fifo": self.fifo, "sim_time_s": f"{self.sim.time:.6f}",
                   "step_rate_hz": f"{self.step_rate:.1f}",
                   "realtime_factor": f"{self.realtime_factor:.3f}",
                   "command_a": f"{self.command:.6g}",
