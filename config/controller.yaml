@@ -5,6 +5,8 @@
 # predict (docs/tuning.md#the-loops-delay-measured-and-jitter). Commission, then switch:
 # ros2 param set /controller structure io_linearizing. Its gains below: all poles at
 # -250 rad/s for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
+# On topics in real time the node, as plant_sim, runs its process at SCHED_FIFO
+# (fifo_priority, its default; 0 = the ordinary policy): docs/nodes.md.
 controller:
   ros__parameters:
     structure: pid                 # io_linearizing | cascade | pid
