@@ -186,12 +186,19 @@ def test_the_recorder_takes_the_delay_reports_only_when_named():
     the topics name them (their statistics are on /diagnostics)."""
     from types import SimpleNamespace
 
-    from ehydraulic_control.data.topics import APPLIED_TOPIC
+    from ehydraulic_control.data.topics import APPLIED, APPLIED_TOPIC, absolute
     from ehydraulic_control.ros.recorder_node import DEFAULT_TOPICS, RecorderNode
 
-    def wanted(patterns, topic):
-        return RecorderNode._wanted(SimpleNamespace(patterns=patterns), topic)
+    def wanted(patterns, topic, namespace="/"):  # as the node resolves them
+        return RecorderNode._wanted(SimpleNamespace(
+            patterns=[absolute(p, namespace) for p in patterns],
+            _unless_named=(absolute(APPLIED, namespace),)), topic)
 
     assert not wanted(DEFAULT_TOPICS, APPLIED_TOPIC)
     assert wanted(DEFAULT_TOPICS, "/ehydraulic/joint_states")
     assert wanted([*DEFAULT_TOPICS, APPLIED_TOPIC], APPLIED_TOPIC)
+    # under a namespace: its own rig, not the root's
+    assert wanted(DEFAULT_TOPICS, "/ch1/ehydraulic/joint_states", "/ch1")
+    assert not wanted(DEFAULT_TOPICS, "/ehydraulic/joint_states", "/ch1")
+    assert not wanted(DEFAULT_TOPICS, "/ch1/ehydraulic/servovalve_applied", "/ch1")
+    assert wanted(DEFAULT_TOPICS, "/diagnostics", "/ch1")

@@ -32,12 +32,15 @@ from std_srvs.srv import Trigger
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
 from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
 from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
-from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
+from ehydraulic_control.data.topics import (
+    APPLIED,
+    APPLIED_NAMES,
+    JOINT_STATES,
+    PRESSURES,
+    SERVOVALVE,
+)
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
-    JOINT_STATES_TOPIC,
-    PRESSURES_TOPIC,
-    SERVOVALVE_TOPIC,
     JointStateBytes,
     MessageError,
     diagnostic_array,
@@ -107,7 +110,7 @@ class CanBridgeNode(LifecycleNode):
         self._resume = False
         self._pub_joints = self._pub_press = self._pub_clock = None
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._pub_applied = self.create_publisher(JointState, APPLIED_TOPIC, CYCLE_HISTORY)
+        self._pub_applied = self.create_publisher(JointState, APPLIED, CYCLE_HISTORY)
         self._samples: deque[tuple[Sample, float]] = deque(maxlen=100)  # and when queued
         self._pressures_bytes = JointStateBytes(("p_b", "p_t"), "effort")
         self._joints_bytes = JointStateBytes(("piston",), "position")
@@ -171,8 +174,8 @@ class CanBridgeNode(LifecycleNode):
             self.bridge = None
             return self._failed("configure", exc)
         if self.publish_measurements:
-            self._pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
-            self._pub_press = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
+            self._pub_joints = self.create_publisher(JointState, JOINT_STATES, CYCLE_HISTORY)
+            self._pub_press = self.create_publisher(JointState, PRESSURES, CYCLE_HISTORY)
         if bus.sync_mode == "lockstep":  # simulated time, as plant_sim in lockstep
             self._pub_clock = self.create_publisher(Clock, "/clock", 10)
             wanted = self.get_parameter("lockstep_min_subscribers").value
@@ -182,16 +185,16 @@ class CanBridgeNode(LifecycleNode):
                     return self.count_subscribers(topic)
             else:  # matched to our own publishers
                 def subscribers(topic: str) -> int:
-                    return (joints if topic == JOINT_STATES_TOPIC else
+                    return (joints if topic == JOINT_STATES else
                             pressures).get_subscription_count()
             # the first SYNC once the controller hears both topics and the bridge hears it
             # (as plant_sim's lockstep): the controller answers the run's first sample
             self.bridge.ready = lambda: (
-                subscribers(JOINT_STATES_TOPIC) >= wanted
-                and subscribers(PRESSURES_TOPIC) >= min(wanted, 1)
-                and self.count_publishers(SERVOVALVE_TOPIC) >= min(wanted, 1))
+                subscribers(JOINT_STATES) >= wanted
+                and subscribers(PRESSURES) >= min(wanted, 1)
+                and self.count_publishers(SERVOVALVE) >= min(wanted, 1))
         if self._loop_bind is None:  # rig_controller: the loop commands, not a topic
-            self._sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
+            self._sub = self.create_subscription(JointState, SERVOVALVE,
                                                  self._on_command, 10)
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""
@@ -297,7 +300,7 @@ class CanBridgeNode(LifecycleNode):
         if self.bridge is None or not self.bridge.running:
             return
         try:
-            i_v = parse_current(msg)
+            i_v = parse_current(msg, self._sub.topic_name)
         except MessageError as exc:
             self.problem = str(exc)
             return

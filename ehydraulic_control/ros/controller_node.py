@@ -60,14 +60,18 @@ from ehydraulic_control.cycle.loops import (
     RigLoopPort,
     loop_choice,
 )
-from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC, SETPOINT_TOPIC
+from ehydraulic_control.data.topics import (
+    APPLIED,
+    APPLIED_NAMES,
+    JOINT_STATES,
+    PRESSURES,
+    SERVOVALVE,
+    SETPOINT,
+    STATUS,
+)
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
-    JOINT_STATES_TOPIC,
     LOOP_EXECUTOR,
-    PRESSURES_TOPIC,
-    SERVOVALVE_TOPIC,
-    STATUS_TOPIC,
     JointStateBytes,
     MessageError,
     diagnostic_array,
@@ -139,8 +143,8 @@ class ControllerNode(Node):
             self.get_logger().warning(f"rig_file: {flag}")
         self.autostart = self.get_parameter("autostart").value
 
-        self.pub_current = self.create_publisher(JointState, SERVOVALVE_TOPIC, CYCLE_HISTORY)
-        self.pub_status = self.create_publisher(JointState, STATUS_TOPIC, CYCLE_HISTORY)
+        self.pub_current = self.create_publisher(JointState, SERVOVALVE, CYCLE_HISTORY)
+        self.pub_status = self.create_publisher(JointState, STATUS, CYCLE_HISTORY)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._bridge_node = None
         self.monitor: MonitorProcess | None = None
@@ -154,13 +158,16 @@ class ControllerNode(Node):
             # the newest sample only, best effort (loop_qos); the stale timer also takes
             # what waits in the readers (take_waiting: the executor may have no event)
             self._sample_subs = (
-                self.create_subscription(JointState, PRESSURES_TOPIC, self._on_pressures,
+                self.create_subscription(JointState, PRESSURES, self._on_pressures,
                                          loop_qos()),
-                self.create_subscription(JointState, JOINT_STATES_TOPIC,
+                self.create_subscription(JointState, JOINT_STATES,
                                          self._on_joint_states, loop_qos()))
-            self.create_subscription(JointState, APPLIED_TOPIC, self._on_applied,
+            self.create_subscription(JointState, APPLIED, self._on_applied,
                                      CYCLE_HISTORY)
-        self.create_subscription(JointState, SETPOINT_TOPIC, self._on_setpoint, 10)
+        self.create_subscription(JointState, SETPOINT, self._on_setpoint, 10)
+        # the names under this node's namespace, for the messages that name a topic
+        self._joints_topic = self.resolve_topic_name(JOINT_STATES)
+        self._pressures_topic = self.resolve_topic_name(PRESSURES)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
         # on topics each sample waits for this process to be scheduled; once every thread
@@ -355,7 +362,7 @@ class ControllerNode(Node):
 
     def _on_pressures(self, msg: JointState) -> None:
         try:
-            pressures = parse_pressures(msg)
+            pressures = parse_pressures(msg, self._pressures_topic)
         except MessageError as exc:
             self._bad(str(exc))
             return
@@ -385,7 +392,7 @@ class ControllerNode(Node):
     def _control(self, msg: JointState) -> None:
         ns = stamp_to_ns(msg.header.stamp)
         try:
-            x, v = parse_position(msg)
+            x, v = parse_position(msg, self._joints_topic)
             if self._pressures is None:
                 raise MessageError("no pressure measurement yet")
         except MessageError as exc:
@@ -470,7 +477,8 @@ class ControllerNode(Node):
             delay = delay_in_samples(values[APPLIED_NAMES[1]], self.core.settings.control_rate)
         except (KeyError, ValueError, TypeError) as exc:
             self.counters["bad_reports"] += 1
-            self.last_problem = f"{APPLIED_TOPIC}: {exc} (names {list(msg.name)})"
+            self.last_problem = (f"{self.resolve_topic_name(APPLIED)}: {exc} "
+                                 f"(names {list(msg.name)})")
             return
         reason = self.delay.report(delay, self.covered)
         if reason and self.core.state in ("HOLD", "RUN"):
@@ -506,14 +514,15 @@ class ControllerNode(Node):
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
-            x, _ = parse_position(msg, SETPOINT_TOPIC)
+            x, _ = parse_position(msg, self.resolve_topic_name(SETPOINT))
         except MessageError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=1.0)
             return
         try:
             self._core(lambda: self.core.set_setpoint(x))
         except ValueError as exc:  # the compiled loop takes none
-            self.get_logger().error(f"{SETPOINT_TOPIC}: {exc}", throttle_duration_sec=5.0)
+            self.get_logger().error(f"{self.resolve_topic_name(SETPOINT)}: {exc}",
+                                    throttle_duration_sec=5.0)
 
     def _on_stale_timer(self) -> None:
         for sub in self._sample_subs:  # pressures first: a position waits for its pressures
@@ -559,8 +568,8 @@ class ControllerNode(Node):
         self._bridge_node = bridge_node
         if self.get_parameter("loop_monitor").value != DEFAULT_MONITOR_MODE:
             return
-        topics = {"joints": bridge_node.resolve_topic_name(JOINT_STATES_TOPIC),
-                  "pressures": bridge_node.resolve_topic_name(PRESSURES_TOPIC),
+        topics = {"joints": bridge_node.resolve_topic_name(JOINT_STATES),
+                  "pressures": bridge_node.resolve_topic_name(PRESSURES),
                   "current": self.pub_current.topic_name,
                   "status": self.pub_status.topic_name}
         try:

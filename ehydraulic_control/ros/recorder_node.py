@@ -1,7 +1,8 @@
 """The ``recorder`` node: the run's topics as raw serialized messages into one MCAP bag.
 
-Topics are chosen by name patterns (``fnmatch``, default /ehydraulic/*,
-/controller/*, /diagnostics, /parameter_events, /rosout). The contract's
+Topics are chosen by name patterns (``fnmatch``, default ehydraulic/* and
+controller/* under the recorder's namespace, /diagnostics, /parameter_events,
+/rosout). The contract's
 topics are subscribed at start-up with their known types, so a lockstep run
 is heard from its first sample; other matches are found by graph discovery.
 The bag is flushed every ``flush_period_s`` (≤ 1 s), so after SIGKILL all but
@@ -39,12 +40,16 @@ from ehydraulic_control.data.bag import (
     message_definition,
     qos_profiles_yaml,
 )
-from ehydraulic_control.data.topics import APPLIED_TOPIC, SETPOINT_TOPIC
+from ehydraulic_control.data.topics import (
+    APPLIED,
+    JOINT_STATES,
+    PRESSURES,
+    SERVOVALVE,
+    SETPOINT,
+    STATUS,
+    absolute,
+)
 from ehydraulic_control.ros.io import (
-    JOINT_STATES_TOPIC,
-    PRESSURES_TOPIC,
-    SERVOVALVE_TOPIC,
-    STATUS_TOPIC,
     diagnostic_array,
     diagnostic_status,
     run_node,
@@ -54,16 +59,18 @@ from ehydraulic_control.ros.params import declare
 
 __all__ = ["DEFAULT_TOPICS", "RecorderNode", "main"]
 
-DEFAULT_TOPICS = ["/ehydraulic/*", "/controller/*", "/diagnostics", "/parameter_events",
+#: relative patterns are resolved under the recorder's namespace, as its topics are
+DEFAULT_TOPICS = ["ehydraulic/*", "controller/*", "/diagnostics", "/parameter_events",
                   "/rosout"]
 #: matched by a pattern, recorded only when named exactly: the valve side's per-period
 #: delay reports (their statistics are on /diagnostics), a fifth 1 kHz stream the
 #: recorder would have to keep up with
-UNLESS_NAMED = (APPLIED_TOPIC,)
+UNLESS_NAMED = (APPLIED,)
 JOINT_STATE = "sensor_msgs/msg/JointState"
+#: the contract's topics (relative: under the recorder's namespace) and their types
 KNOWN_TYPES = {
-    JOINT_STATES_TOPIC: JOINT_STATE, PRESSURES_TOPIC: JOINT_STATE,
-    SERVOVALVE_TOPIC: JOINT_STATE, STATUS_TOPIC: JOINT_STATE, SETPOINT_TOPIC: JOINT_STATE,
+    JOINT_STATES: JOINT_STATE, PRESSURES: JOINT_STATE, SERVOVALVE: JOINT_STATE,
+    STATUS: JOINT_STATE, SETPOINT: JOINT_STATE,
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
     "/rosout": "rcl_interfaces/msg/Log",
@@ -114,9 +121,11 @@ class RecorderNode(Node):
         output = declare(self, "output", "", "Bag file (.mcap); empty = "
                          "ehydraulic_<UTC time>.mcap in the working directory.",
                          read_only=True) or default_output()
-        self.patterns = list(declare(self, "topics", DEFAULT_TOPICS,
-                                     "Topic name patterns to record (fnmatch).",
-                                     read_only=True))
+        namespace = self.get_namespace()
+        self.patterns = [absolute(p, namespace) for p in declare(
+            self, "topics", DEFAULT_TOPICS, "Topic name patterns to record (fnmatch); a "
+            "relative one under the recorder's namespace.", read_only=True)]
+        self._unless_named = tuple(absolute(t, namespace) for t in UNLESS_NAMED)
         compression = declare(self, "compression", "zstd", "Chunk compression.",
                               choices=tuple(COMPRESSIONS), read_only=True)
         chunk_size = declare(self, "chunk_size", DEFAULT_CHUNK_SIZE,
@@ -144,7 +153,8 @@ class RecorderNode(Node):
         self.unsupported: dict[str, str] = {}
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._drained = Drained()
-        for topic, type_name in KNOWN_TYPES.items():
+        for name, type_name in KNOWN_TYPES.items():
+            topic = absolute(name, namespace)
             if self._wanted(topic):
                 self._subscribe(topic, type_name)
         self._discover()
@@ -154,7 +164,7 @@ class RecorderNode(Node):
         self.create_timer(1.0, self._publish_diagnostics)
 
     def _wanted(self, topic: str) -> bool:
-        if topic in UNLESS_NAMED:
+        if topic in self._unless_named:
             return topic in self.patterns
         return any(fnmatchcase(topic, p) for p in self.patterns)
 

@@ -42,6 +42,7 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.supervisor import STATE_CODES
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
+from ehydraulic_control.data.topics import JOINT_STATES, PRESSURES, SERVOVALVE, STATUS
 from ehydraulic_control.ros.io import (
     JOINT_STATES_TOPIC,
     PRESSURES_TOPIC,
@@ -170,8 +171,11 @@ class StationNode(Node):
         self.port = self.server.port
         self.get_logger().info(f"Foxglove WebSocket on ws://{host}:{self.port} "
                                f"(open it in Foxglove: Open connection, Foxglove WebSocket)")
-        for topic in (JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC, STATUS_TOPIC):
-            self.create_subscription(JointState, topic, self._forwarder(topic), 50, raw=True)
+        # the rig under this node's namespace (relative names); the app's channels keep the
+        # root names, so that one layout serves the station of every namespace
+        for name, channel in ((JOINT_STATES, JOINT_STATES_TOPIC), (PRESSURES, PRESSURES_TOPIC),
+                              (SERVOVALVE, SERVOVALVE_TOPIC), (STATUS, STATUS_TOPIC)):
+            self.create_subscription(JointState, name, self._forwarder(channel), 50, raw=True)
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         self.create_subscription(ParameterEvent, "/parameter_events", self._on_events, 50)
         self._loaded = False

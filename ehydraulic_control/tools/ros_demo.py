@@ -29,6 +29,7 @@ from ehydraulic_control.data.analysis import (
     recorder_counts,
     segments,
 )
+from ehydraulic_control.data.topics import JOINT_STATES_TOPIC, SERVOVALVE_TOPIC, STATUS_TOPIC
 from ehydraulic_control.tools.processes import (
     NodeProcess,
     domain_id,
@@ -234,7 +235,7 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
         # the simulated time from the samples' stamps: plant_sim's lockstep waits for this
         # subscription (lockstep_min_subscribers), so the probe sees the run from its first
         # sample; a /clock subscription could match seconds late on a busy machine
-        node.create_subscription(JointState, "/ehydraulic/joint_states", lambda m: (
+        node.create_subscription(JointState, JOINT_STATES_TOPIC, lambda m: (
             sim_time.__setitem__(0, m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)), 10)
         codes: dict[str, int] = {}
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
@@ -264,13 +265,13 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
         def ready() -> bool:
             alive()
             return (ready_extra(node)
-                    and node.count_subscribers("/controller/status") >= 1
-                    and node.count_subscribers("/ehydraulic/servovalve_current") >= 1
+                    and node.count_subscribers(STATUS_TOPIC) >= 1
+                    and node.count_subscribers(SERVOVALVE_TOPIC) >= 1
                     # the controller, the recorder and this probe
-                    and node.count_subscribers("/ehydraulic/joint_states") >= 3
+                    and node.count_subscribers(JOINT_STATES_TOPIC) >= 3
                     # the station up too (or gone): its start-up must not slow the run
                     and (station is None or not station.running()
-                         or node.count_subscribers("/ehydraulic/joint_states") >= 4))
+                         or node.count_subscribers(JOINT_STATES_TOPIC) >= 4))
 
         _wait(executor, ready, 60.0, "the controller and the recorder", logs)
         procs["plant_sim"] = NodeProcess(

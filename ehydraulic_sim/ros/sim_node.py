@@ -38,13 +38,16 @@ from std_srvs.srv import Trigger
 from ehydraulic_control.core.defaults import DEFAULT_FIFO_PRIORITY, DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS, PlantOptions
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default
-from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
+from ehydraulic_control.data.topics import (
+    APPLIED,
+    APPLIED_NAMES,
+    JOINT_STATES,
+    PRESSURES,
+    SERVOVALVE,
+)
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
-    JOINT_STATES_TOPIC,
     LOOP_EXECUTOR,
-    PRESSURES_TOPIC,
-    SERVOVALVE_TOPIC,
     JointStateBytes,
     MessageError,
     diagnostic_array,
@@ -145,10 +148,10 @@ class PlantSimNode(Node):
         self.sim.warm_up()
         self._apply_faults()
 
-        self.pub_pressures = self.create_publisher(JointState, PRESSURES_TOPIC, CYCLE_HISTORY)
-        self.pub_joints = self.create_publisher(JointState, JOINT_STATES_TOPIC, CYCLE_HISTORY)
+        self.pub_pressures = self.create_publisher(JointState, PRESSURES, CYCLE_HISTORY)
+        self.pub_joints = self.create_publisher(JointState, JOINT_STATES, CYCLE_HISTORY)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10)
-        self.pub_applied = self.create_publisher(JointState, APPLIED_TOPIC, CYCLE_HISTORY)
+        self.pub_applied = self.create_publisher(JointState, APPLIED, CYCLE_HISTORY)
         self._applied_bytes = JointStateBytes(APPLIED_NAMES)  # every period: bytes made once
         from diagnostic_msgs.msg import DiagnosticArray
 
@@ -160,10 +163,10 @@ class PlantSimNode(Node):
             self._reader_node = Node("_plant_sim_commands", namespace=self.get_namespace(),
                                      context=self.context)
             self._command_sub = self._reader_node.create_subscription(
-                JointState, SERVOVALVE_TOPIC, self._on_command, loop_qos())
+                JointState, SERVOVALVE, self._on_command, loop_qos())
         else:
             self._reader_node = None
-            self._command_sub = self.create_subscription(JointState, SERVOVALVE_TOPIC,
+            self._command_sub = self.create_subscription(JointState, SERVOVALVE,
                                                          self._on_command, loop_qos())
         self.create_service(Trigger, "~/reset", self._on_reset)
 
@@ -304,7 +307,7 @@ class PlantSimNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            value = parse_current(msg)
+            value = parse_current(msg, self._command_sub.topic_name)
         except MessageError as exc:
             self.counters["malformed_commands"] += 1
             self.last_problem = str(exc)
@@ -478,7 +481,7 @@ class PlantSimNode(Node):
     def _lockstep_ready(self) -> bool:
         return (self.pub_joints.get_subscription_count() >= self.min_subscribers
                 and self.pub_pressures.get_subscription_count() > 0
-                and self.count_publishers(SERVOVALVE_TOPIC) > 0)
+                and self.count_publishers(SERVOVALVE) > 0)
 
     def _on_lockstep_timer(self) -> None:
         now = time.monotonic()

@@ -1,0 +1,69 @@
+"""A rig under a namespace: ``--ros-args -r __ns:=/ch1`` moves plant_sim, the controller
+and the recorder to /ch1/ehydraulic/* and /ch1/controller/*; the loop closes there, the
+bag holds those names, and nothing is left on the root's topics."""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ehydraulic_control.data.bag import read_messages
+from ehydraulic_control.data.topics import (
+    JOINT_STATES_TOPIC,
+    PRESSURES_TOPIC,
+    SERVOVALVE_TOPIC,
+    STATUS_TOPIC,
+    absolute,
+)
+from ehydraulic_control.tools.processes import spin_until
+
+NS = ("-r", "__ns:=/ch1")
+ROOT_NAMES = (JOINT_STATES_TOPIC, PRESSURES_TOPIC, SERVOVALVE_TOPIC, STATUS_TOPIC)
+
+
+def test_a_rig_under_a_namespace_closes_its_loop_there(ros, launch, tmp_path):
+    node, executor = ros
+    reports: dict[str, dict[str, str]] = {}
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reports.update(
+        {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
+    bag = tmp_path / "ch1.mcap"
+    procs = {"plant_sim": launch("plant_sim", "--ros-args", *NS),
+             "controller": launch("controller", "--ros-args", *NS, "-p", "autostart:=true",
+                                  "-p", "reference.type:=hold"),
+             "recorder": launch("recorder", "--ros-args", *NS, "-p", f"output:={bag}")}
+
+    def cycling() -> bool:
+        for name, proc in procs.items():
+            if not proc.running():
+                raise AssertionError(f"{name} ended: {proc.log()}")
+        return int(reports.get("controller", {}).get("cycles", "0")) > 200
+
+    assert spin_until(executor, cycling, 60.0), {n: p.log() for n, p in procs.items()}
+    names = dict(node.get_topic_names_and_types())
+    for root in ROOT_NAMES:
+        moved = absolute(root.lstrip("/"), "/ch1")
+        assert moved in names, (moved, sorted(names))
+        assert root not in names, (root, sorted(names))
+    # each side on its own: plant_sim publishes the samples the controller reads, and
+    # the controller the currents plant_sim reads
+    def published(name: str) -> set[str]:
+        return {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/ch1")}
+
+    def read(name: str) -> set[str]:
+        return {t for t, _ in node.get_subscriber_names_and_types_by_node(name, "/ch1")}
+
+    assert {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
+            "/ch1/ehydraulic/servovalve_applied"} <= published("plant_sim")
+    assert {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
+            "/ch1/ehydraulic/servovalve_applied", "/ch1/controller/setpoint"} <= read(
+        "controller")
+    assert {"/ch1/ehydraulic/servovalve_current", "/ch1/controller/status"} <= published(
+        "controller")
+    assert "/ch1/ehydraulic/servovalve_current" in read("_plant_sim_commands")
+    assert reports["controller"]["state"] == "RUN", reports["controller"]
+    for proc in procs.values():
+        assert proc.stop() == 0, proc.log()
+    recorded = {m.topic for m in read_messages(bag)}
+    assert {"/ch1/controller/status", "/ch1/ehydraulic/joint_states",
+            "/ch1/ehydraulic/pressures", "/ch1/ehydraulic/servovalve_current"} <= recorded, \
+        recorded
+    assert not recorded & set(ROOT_NAMES), recorded
