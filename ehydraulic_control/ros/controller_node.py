@@ -170,15 +170,8 @@ class ControllerNode(Node):
         self._pressures_topic = self.resolve_topic_name(PRESSURES)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
-        # on topics each sample waits for this process to be scheduled; once every thread
-        # the node needs exists (rig_controller sets its loop's own, loop_fifo_priority).
-        # Under use_sim_time a lockstep plant waits for the answer: no deadline, and a
-        # loop that runs as fast as it can at SCHED_FIFO takes a core from the rest
-        self.fifo = "off (rig_controller: loop_fifo_priority)" if loop_mode else (
-            "off (use_sim_time)" if self.get_parameter("use_sim_time").value
-            else realtime_process(self.get_parameter("fifo_priority").value))
-        if self.fifo.startswith("refused"):
-            self.get_logger().warning(f"fifo_priority: {self.fifo}")
+        self.fifo = ("off (rig_controller: loop_fifo_priority)" if loop_mode
+                     else "off (not its own process)")  # until on_own_process
 
         self._pressures: dict[str, float] | None = None
         self._pressures_ns = -1
@@ -205,6 +198,20 @@ class ControllerNode(Node):
         self._log_gains()
 
     # ------------------------------------------------------------ parameters
+
+    def on_own_process(self) -> None:
+        """SCHED_FIFO for the whole process on topics (``fifo_priority``), by ``run_node``
+        once the node is made: each sample waits for this process to be scheduled. Never
+        for a node made inside another program's process (a test's, rig_controller's,
+        whose loop has its own, ``loop_fifo_priority``). Under use_sim_time a lockstep
+        plant waits for the answer: no deadline, and a loop that runs as fast as it can
+        at SCHED_FIFO takes a core from the rest."""
+        if self.loop is not None:
+            return
+        self.fifo = ("off (use_sim_time)" if self.get_parameter("use_sim_time").value
+                     else realtime_process(self.get_parameter("fifo_priority").value))
+        if self.fifo.startswith("refused"):
+            self.get_logger().warning(f"fifo_priority: {self.fifo}")
 
     def _declare_parameters(self, loop_mode: bool) -> None:
         """The settings' parameters (:mod:`controller.parameters`), then the node's own."""

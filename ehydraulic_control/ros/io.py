@@ -323,8 +323,9 @@ def make_executor(context=None, choice: str | None = None, default: str = "singl
 def run_node(factory, args: list[str] | None = None, executor: str | None = None,
              default_executor: str = "single") -> None:
     """Init rclpy, spin the node (or nodes) ``factory()`` returns, shut down cleanly on
-    SIGINT/SIGTERM. The DDS transports are :data:`LOOP_TRANSPORTS` unless the
-    environment chooses.
+    SIGINT/SIGTERM. A node's ``on_own_process()``, if it has one, runs once it is made
+    (SCHED_FIFO for the whole process: :func:`realtime_process`). The DDS transports are
+    :data:`LOOP_TRANSPORTS` unless the environment chooses.
 
     Jazzy's ``rclpy.init()`` returns None, so no ``with``; the node is created
     before the try so that ``finally`` only touches what exists. The executor
@@ -374,6 +375,10 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     gc.freeze()
     nodes = list(made) if isinstance(made, (list, tuple)) else [made]
     node = nodes[0]
+    for each in nodes:  # what only a node that is its process's own may do
+        hook = getattr(each, "on_own_process", None)
+        if hook is not None:
+            hook()
     try:
         spinner = make_executor(choice=executor, default=default_executor)
         for each in nodes:

@@ -201,13 +201,19 @@ class PlantSimNode(Node):
         else:
             self._start_timer = self.create_timer(0.0, self._start_boundaries)
         self.create_timer(self.diagnostics_period, self._publish_diagnostics)
-        # last, so that every thread the node made has it; the boundaries' thread, made at
-        # the first spin, inherits it. Lockstep has no deadline, and a busy loop at
-        # SCHED_FIFO would take a core from everything else.
-        self.fifo = (realtime_process(fifo_priority) if self.mode == "realtime"
-                     else "off (lockstep)")
+        self._fifo_priority = fifo_priority
+        self.fifo = "off (not its own process)"  # until on_own_process
         self.get_logger().info(
             f"plant_sim: {self.mode} at {self.rate:g} Hz, {self.sim.n_sub} RK4 sub-steps")
+
+    def on_own_process(self) -> None:
+        """SCHED_FIFO for the whole process (``fifo_priority``), by ``run_node`` once the
+        node is made: every thread it made has it, and the boundaries' thread, made at the
+        first spin, inherits it. Never for a node made inside another program's process
+        (a test's, say), whose threads are not its own. Lockstep has no deadline, and a
+        busy loop at SCHED_FIFO would take a core from everything else."""
+        self.fifo = (realtime_process(self._fifo_priority) if self.mode == "realtime"
+                     else "off (lockstep)")
         if self.fifo.startswith("refused"):
             self.get_logger().warning(f"fifo_priority: {self.fifo}")
 

@@ -45,9 +45,9 @@ def test_the_realtime_loop_runs_every_thread_at_sched_fifo(ros, launch):
                       and int(reports["plant_sim"][2]["steps"]) > 100, 60.0), \
         {n: p.log() for n, p in procs.items()}
     for name, proc in procs.items():
-        level, message, values = reports[name]
+        _, message, values = reports[name]
         assert values["fifo"] == f"SCHED_FIFO priority {DEFAULT_FIFO_PRIORITY}", values
-        assert level == b"\x00", message
+        assert "SCHED_FIFO" not in message, message  # (the watchdog may still WARN)
         policies = _policies(proc.pid)
         assert len(policies) > 3, policies  # the executor's, the DDS transport's, …
         assert set(policies.values()) == {(os.SCHED_FIFO, DEFAULT_FIFO_PRIORITY)}, \
@@ -92,3 +92,29 @@ def test_no_deadline_or_priority_0_leaves_the_ordinary_policy(ros, launch, case)
     for name, proc in procs.items():
         assert reports[name][2]["fifo"] == said[name], reports[name]
         assert {p for p, _ in _policies(proc.pid).values()} == {os.SCHED_OTHER}
+
+
+def test_a_node_made_inside_another_process_leaves_its_threads_alone(ros_domain):
+    """Only a node that is its process's own (``run_node``) takes SCHED_FIFO: one made in
+    a test's process would put the test, and every process it starts after, at it."""
+    import rclpy
+
+    from ehydraulic_control.ros.controller_node import ControllerNode
+    from ehydraulic_sim.ros.sim_node import PlantSimNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    made: list = []
+    try:
+        made.append(ControllerNode(context=context))
+        # plant_sim takes the process's default context: its own, here
+        rclpy.init(domain_id=ros_domain)
+        made.append(PlantSimNode())
+        for node in made:
+            assert node.fifo == "off (not its own process)", node.fifo
+        assert {p for p, _ in _policies(os.getpid()).values()} == {os.SCHED_OTHER}
+    finally:
+        for node in made:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        rclpy.shutdown(context=context)
