@@ -1,6 +1,6 @@
 """The README's quick start, timed: realtime plant_sim + controller with the shipped files; JSON.
 
-Each run starts the nodes as a user does (``plant_sim`` with its defaults,
+Each run starts the nodes as a user does (``plant_sim -p fifo_priority:=40``,
 ``controller --ros-args --params-file config/controller.yaml``, ``recorder``), calls
 ``~/enable`` and ``~/start`` and follows /controller/status for ``--seconds`` of
 RUN (kept as bytes and decoded after the run, so that the probe adds little load):
@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ehydraulic_control.core.defaults import LOOP_FIFO_PRIORITY
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
@@ -86,10 +87,12 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
         topics = json.dumps([*DEFAULT_TOPICS, *([APPLIED_TOPIC] if replays else [])])
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         "-p", f"topics:={topics}", domain=domain, log_dir=logs)
-        # fifo None: the nodes' own default, as the quick start runs them
+        # fifo None: as the README's quick start starts them (plant_sim -p fifo_priority:=40,
+        # the controller's from config/controller.yaml)
         priority = () if fifo is None else ("-p", f"fifo_priority:={fifo}")
-        procs["plant_sim"] = NodeProcess("plant_sim", "--ros-args", *priority, domain=domain,
-                                         log_dir=logs)
+        procs["plant_sim"] = NodeProcess(
+            "plant_sim", "--ros-args", "-p", f"fifo_priority:={LOOP_FIFO_PRIORITY}", *priority,
+            domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",
             f"reference.type:={reference}", *priority, domain=domain, log_dir=logs)
@@ -158,7 +161,7 @@ def main() -> None:
                         help="record /ehydraulic/servovalve_applied too (offline replays)")
     parser.add_argument("--fifo-priority", type=int, default=None, metavar="P",
                         help="plant_sim's and the controller's fifo_priority (default: "
-                             "theirs; 0 = the ordinary policy)")
+                             "the quick start's, 40; 0 = the ordinary policy)")
     parser.add_argument("--busy", type=int, default=0, metavar="N",
                         help="N processes beside the run that spin on the cores")
     args = parser.parse_args()

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehydraulic_control.core.defaults import LOOP_FIFO_PRIORITY
 from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
@@ -97,7 +98,9 @@ def one_run(seconds: float, domain: int, logs: Path) -> dict[str, object]:
         node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
         procs["recorder"] = NodeProcess("recorder", "--ros-args", "-p", f"output:={bag}",
                                         domain=domain, log_dir=logs)
-        procs["plant_sim"] = NodeProcess("plant_sim", domain=domain, log_dir=logs)
+        procs["plant_sim"] = NodeProcess(  # as the README's quick start starts it
+            "plant_sim", "--ros-args", "-p", f"fifo_priority:={LOOP_FIFO_PRIORITY}",
+            domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",
             "reference.type:=sine", domain=domain, log_dir=logs)

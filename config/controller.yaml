@@ -5,8 +5,6 @@
 # predict (docs/tuning.md#the-loops-delay-measured-and-jitter). Commission, then switch:
 # ros2 param set /controller structure io_linearizing. Its gains below: all poles at
 # -250 rad/s for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
-# On topics in real time the node, as plant_sim, runs its process at SCHED_FIFO
-# (fifo_priority, its default; 0 = the ordinary policy): docs/nodes.md.
 controller:
   ros__parameters:
     structure: pid                 # io_linearizing | cascade | pid
@@ -18,6 +16,10 @@ controller:
     derivative: analytic           # cascade only: analytic | numerical
     cutoff_hz: 200.0
     control_rate_hz: 1000.0
+    # on topics in real time: the whole process at SCHED_FIFO 40, as plant_sim is started
+    # in the quick start (0 = the ordinary policy, the node's default; refused without
+    # CAP_SYS_NICE or an rtprio limit, said, and it runs on): docs/nodes.md
+    fifo_priority: 40
     # v_p when the position message has no velocity: difference (filtered, cutoff) or
     # observer (model acceleration from the pressures, corrected by the position)
     velocity_estimator: difference

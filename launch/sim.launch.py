@@ -14,6 +14,8 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, Pyth
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
+from ehydraulic_control.core.defaults import LOOP_FIFO_PRIORITY
+
 PKG = "ehydraulic_control"
 
 
@@ -38,9 +40,14 @@ def generate_launch_description() -> LaunchDescription:
                         "period: 1)"),
         DeclareLaunchArgument("rig_file", default_value=PathJoinSubstitution([config,
                                                                               "rig.yaml"])),
+        DeclareLaunchArgument("fifo_priority", default_value=str(LOOP_FIFO_PRIORITY),
+                              description="plant_sim's SCHED_FIFO priority in realtime (0 = "
+                                          "the ordinary policy); the controller's is in "
+                                          "controller.yaml"),
         Node(package=PKG, executable="plant_sim", name="plant_sim", output="screen",
              parameters=[{"mode": mode, "rig_file": LaunchConfiguration("rig_file"),
-                          "lockstep_min_subscribers": 2}]),
+                          "lockstep_min_subscribers": 2,
+                          "fifo_priority": LaunchConfiguration("fifo_priority")}]),
         Node(package=PKG, executable="controller", name="controller", output="screen",
              parameters=[PathJoinSubstitution([config, "controller.yaml"]),
                          {"rig_file": LaunchConfiguration("rig_file"),

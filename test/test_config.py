@@ -14,6 +14,7 @@ from ehydraulic_control.controller.parameters import (
     settings_from_parameters,
 )
 from ehydraulic_control.controller.settings import ControllerSettings
+from ehydraulic_control.core.defaults import LOOP_FIFO_PRIORITY
 from ehydraulic_control.core.rig import default_rig
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "controller.yaml"
@@ -24,6 +25,8 @@ def test_every_key_of_the_controller_file_is_the_settings_default():
     params = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
     defaults = {s.name: s.default for s in parameter_specs(M_P)}
     assert len(params) > 25
+    # the node's own: the quick start's SCHED_FIFO, whose one source is core/defaults
+    assert params.pop("fifo_priority") == LOOP_FIFO_PRIORITY
     for key, value in params.items():
         assert key in defaults, f"{key} is no controller parameter"
         assert value == defaults[key], key

@@ -46,7 +46,7 @@ GAIN_SOURCES = ("cascade", "io")
 NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "structure": "pid"}
 #: the node's parameters that are no settings (ros.controller_node declares them)
 NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
-                       "status_idle_hz", "use_sim_time"})
+                       "status_idle_hz", "use_sim_time", "fifo_priority"})
 RENAMED = {"control_rate": "control_rate_hz"}  # field → parameter, where the unit is named
 GROUPS = {"pid": PIDGains, "reference": ReferenceSettings, "limits": InterlockLimits}
 

@@ -3,12 +3,17 @@ each default"; a test fails on the same value typed as a default elsewhere)."""
 
 from __future__ import annotations
 
-__all__ = ["DEFAULT_FIFO_PRIORITY", "DEFAULT_RATE_HZ"]
+__all__ = ["DEFAULT_FIFO_PRIORITY", "DEFAULT_RATE_HZ", "LOOP_FIFO_PRIORITY"]
 
 #: the control and SYNC rate a node, a tool or a run takes unless told [Hz]
 DEFAULT_RATE_HZ = 1000.0
 
-#: the SCHED_FIFO priority of a loop on topics in real time, plant_sim's and the
-#: controller's processes (1..98; 0 = the ordinary policy): below rig_controller's loop
-#: and the kernel's interrupt threads (50), above every ordinary process
-DEFAULT_FIFO_PRIORITY = 40
+#: a node's SCHED_FIFO priority unless told (``fifo_priority``): the ordinary policy. A
+#: realtime loop on topics costs about a core in Python on both sides, and at SCHED_FIFO
+#: it would take that from every ordinary process: the files that start such a loop ask
+#: for it (LOOP_FIFO_PRIORITY)
+DEFAULT_FIFO_PRIORITY = 0
+#: the priority config/controller.yaml, sim.launch.py and the README's quick start give
+#: plant_sim and the controller on topics (1..98): below rig_controller's loop and the
+#: kernel's interrupt threads (50), above every ordinary process
+LOOP_FIFO_PRIORITY = 40

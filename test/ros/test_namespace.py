@@ -44,21 +44,28 @@ def test_a_rig_under_a_namespace_closes_its_loop_there(ros, launch, tmp_path):
         assert moved in names, (moved, sorted(names))
         assert root not in names, (root, sorted(names))
     # each side on its own: plant_sim publishes the samples the controller reads, and
-    # the controller the currents plant_sim reads
-    def published(name: str) -> set[str]:
-        return {t for t, _ in node.get_publisher_names_and_types_by_node(name, "/ch1")}
+    # the controller the currents plant_sim reads (the graph names a node's endpoints
+    # once discovery has reached it: a loaded machine takes its time)
+    def endpoints(query, name: str) -> set[str]:
+        try:
+            return {t for t, _ in query(name, "/ch1")}
+        except Exception:  # not in this probe's graph yet
+            return set()
 
-    def read(name: str) -> set[str]:
-        return {t for t, _ in node.get_subscriber_names_and_types_by_node(name, "/ch1")}
-
-    assert {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
-            "/ch1/ehydraulic/servovalve_applied"} <= published("plant_sim")
-    assert {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
-            "/ch1/ehydraulic/servovalve_applied", "/ch1/controller/setpoint"} <= read(
-        "controller")
-    assert {"/ch1/ehydraulic/servovalve_current", "/ch1/controller/status"} <= published(
-        "controller")
-    assert "/ch1/ehydraulic/servovalve_current" in read("_plant_sim_commands")
+    wanted = [
+        (node.get_publisher_names_and_types_by_node, "plant_sim",
+         {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
+          "/ch1/ehydraulic/servovalve_applied"}),
+        (node.get_subscriber_names_and_types_by_node, "controller",
+         {"/ch1/ehydraulic/joint_states", "/ch1/ehydraulic/pressures",
+          "/ch1/ehydraulic/servovalve_applied", "/ch1/controller/setpoint"}),
+        (node.get_publisher_names_and_types_by_node, "controller",
+         {"/ch1/ehydraulic/servovalve_current", "/ch1/controller/status"}),
+        (node.get_subscriber_names_and_types_by_node, "_plant_sim_commands",
+         {"/ch1/ehydraulic/servovalve_current"})]
+    assert spin_until(executor, lambda: all(topics <= endpoints(query, name)
+                                            for query, name, topics in wanted), 30.0), [
+        (name, endpoints(query, name)) for query, name, _ in wanted]
     assert reports["controller"]["state"] == "RUN", reports["controller"]
     for proc in procs.values():
         assert proc.stop() == 0, proc.log()

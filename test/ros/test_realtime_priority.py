@@ -1,7 +1,8 @@
-"""A loop on topics in real time runs its two processes at SCHED_FIFO (``fifo_priority``):
-every thread of plant_sim and of the controller, also those made after the node
-(plant_sim's boundaries); refused without the privilege, said, and the nodes run on;
-off where there is no deadline (lockstep, use_sim_time)."""
+"""A loop on topics in real time, started as the quick start starts it, runs its two
+processes at SCHED_FIFO (``fifo_priority``): every thread of plant_sim and of the
+controller, also those made after the node (plant_sim's boundaries); refused without the
+privilege, said, and the nodes run on; off where there is no deadline (lockstep,
+use_sim_time) and by the nodes' own default."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ import os
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from ehydraulic_control.core.defaults import DEFAULT_FIFO_PRIORITY
+from ehydraulic_control.core.defaults import LOOP_FIFO_PRIORITY
 from ehydraulic_control.tools.processes import spin_until
 
 # the bounding set without CAP_SYS_NICE: root's rtprio limit is 0, so SCHED_FIFO is refused
 REFUSING = ("setpriv", "--bounding-set=-sys_nice", "--")
+FIFO = ("--ros-args", "-p", f"fifo_priority:={LOOP_FIFO_PRIORITY}")  # the quick start's
 
 
 def _policies(pid: int) -> dict[int, tuple[int, int]]:
@@ -40,25 +42,25 @@ def _reports(node) -> dict[str, tuple[bytes, str, dict[str, str]]]:
 def test_the_realtime_loop_runs_every_thread_at_sched_fifo(ros, launch):
     node, executor = ros
     reports = _reports(node)
-    procs = {"plant_sim": launch("plant_sim"), "controller": launch("controller")}
+    procs = {"plant_sim": launch("plant_sim", *FIFO), "controller": launch("controller", *FIFO)}
     assert spin_until(executor, lambda: {"plant_sim", "controller"} <= set(reports)
                       and int(reports["plant_sim"][2]["steps"]) > 100, 60.0), \
         {n: p.log() for n, p in procs.items()}
     for name, proc in procs.items():
         _, message, values = reports[name]
-        assert values["fifo"] == f"SCHED_FIFO priority {DEFAULT_FIFO_PRIORITY}", values
+        assert values["fifo"] == f"SCHED_FIFO priority {LOOP_FIFO_PRIORITY}", values
         assert "SCHED_FIFO" not in message, message  # (the watchdog may still WARN)
         policies = _policies(proc.pid)
         assert len(policies) > 3, policies  # the executor's, the DDS transport's, …
-        assert set(policies.values()) == {(os.SCHED_FIFO, DEFAULT_FIFO_PRIORITY)}, \
+        assert set(policies.values()) == {(os.SCHED_FIFO, LOOP_FIFO_PRIORITY)}, \
             (name, policies)
 
 
 def test_a_refused_priority_is_said_and_the_loop_runs_on(ros, launch):
     node, executor = ros
     reports = _reports(node)
-    procs = {"plant_sim": launch("plant_sim", prefix=REFUSING),
-             "controller": launch("controller", prefix=REFUSING)}
+    procs = {"plant_sim": launch("plant_sim", *FIFO, prefix=REFUSING),
+             "controller": launch("controller", *FIFO, prefix=REFUSING)}
     assert spin_until(executor, lambda: {"plant_sim", "controller"} <= set(reports)
                       and int(reports["plant_sim"][2]["steps"]) > 100
                       and int(reports["controller"][2]["cycles"]) > 100, 60.0), \
@@ -72,18 +74,16 @@ def test_a_refused_priority_is_said_and_the_loop_runs_on(ros, launch):
         assert {p for p, _ in _policies(proc.pid).values()} == {os.SCHED_OTHER}
 
 
-@pytest.mark.parametrize("case", ["lockstep", "priority 0"])
-def test_no_deadline_or_priority_0_leaves_the_ordinary_policy(ros, launch, case):
+@pytest.mark.parametrize("case", ["lockstep", "the nodes' default"])
+def test_no_deadline_or_the_default_leaves_the_ordinary_policy(ros, launch, case):
     node, executor = ros
     reports = _reports(node)
     if case == "lockstep":
-        procs = {"plant_sim": launch("plant_sim", "--ros-args", "-p", "mode:=lockstep"),
-                 "controller": launch("controller", "--ros-args", "-p",
-                                      "use_sim_time:=true")}
+        procs = {"plant_sim": launch("plant_sim", *FIFO, "-p", "mode:=lockstep"),
+                 "controller": launch("controller", *FIFO, "-p", "use_sim_time:=true")}
         said = {"plant_sim": "off (lockstep)", "controller": "off (use_sim_time)"}
     else:
-        procs = {name: launch(name, "--ros-args", "-p", "fifo_priority:=0")
-                 for name in ("plant_sim", "controller")}
+        procs = {name: launch(name) for name in ("plant_sim", "controller")}
         said = {"plant_sim": "off", "controller": "off"}
     assert spin_until(executor, lambda: all(
         reports.get(name, (0, "", {}))[2].get("fifo") is not None for name in procs)
