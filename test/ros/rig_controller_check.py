@@ -94,11 +94,14 @@ def main() -> None:
             out["controller_then"] = diagnostics.get("controller", {}).get("message", "")
             out["bridge_then"] = diagnostics.get("can_bridge", {}).get("message", "")
         k_p = [s[gain] for s in status if gain in s][-1]
-        ok = set_params(node, executor, "/controller", [Parameter(gain, value=k_p * 1.5)])
+        # a lower gain: the set must show at a cycle boundary, and a PID that held keeps
+        # holding with less gain, whatever delay a loaded machine gives the Python loop;
+        # a higher one can take the loop past the delay it covers
+        ok = set_params(node, executor, "/controller", [Parameter(gain, value=k_p * 0.75)])
         out["set_ok"], out["set_reason"] = ok[0].successful, ok[0].reason
         n = len(status)
         out["applied"] = spin_until(executor, lambda: any(
-            s.get(gain) == k_p * 1.5 for s in status[n:]), 10.0, 0.05)
+            s.get(gain) == k_p * 0.75 for s in status[n:]), 10.0, 0.05)
         bad = set_params(node, executor, "/controller", [Parameter("k_p", value=-1.0)])
         out["bad_ok"], out["bad_reason"] = bad[0].successful, bad[0].reason
         if interface == "udp_frames":  # a law the kernel does not run: refused, named

@@ -132,8 +132,10 @@ def test_a_lost_monitoring_process_is_reported_and_the_loop_runs_on(ros_domain):
         assert report.level == b"\x01" and "monitoring process ended" in report.message, \
             report.message
         assert "exit code -9" in report.message
+        # the report was made a moment ago: it counts at most what has been handed since
+        # the kill, and the cycles handed before it are counted
         lost = int(values["monitoring_dropped"])
-        assert lost >= monitor.handed - monitor.ring.published - monitor.ring.dropped > 300
+        assert 300 < lost <= monitor.handed - monitor.ring.published - monitor.ring.dropped
 
 
 def test_interlocks_trip_from_inside_the_loop(ros_domain):
