@@ -37,7 +37,18 @@ def test_a_rig_under_a_namespace_closes_its_loop_there(ros, launch, tmp_path):
                 raise AssertionError(f"{name} ended: {proc.log()}")
         return int(reports.get("controller", {}).get("cycles", "0")) > 200
 
-    assert spin_until(executor, cycling, 60.0), {n: p.log() for n, p in procs.items()}
+    # and the recorder's readers matched to the controller's writers (its diagnostics
+    # say so): a loaded machine's discovery takes longer than the first cycles
+    def matched() -> bool:
+        recorder = reports.get("recorder", {})
+        return all(recorder.get(f"matched /ch1/{t}", "0") not in ("", "0")
+                   for t in ("controller/status", "ehydraulic/servovalve_current"))
+
+    assert spin_until(executor, lambda: cycling() and matched(), 60.0), (
+        reports.get("recorder"), {n: p.log() for n, p in procs.items()})
+    cycles = int(reports["controller"]["cycles"])
+    assert spin_until(executor, lambda: int(reports["controller"]["cycles"]) > cycles + 200,
+                      30.0)
     names = dict(node.get_topic_names_and_types())
     for root in ROOT_NAMES:
         moved = absolute(root.lstrip("/"), "/ch1")
