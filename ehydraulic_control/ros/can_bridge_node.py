@@ -196,6 +196,7 @@ class CanBridgeNode(LifecycleNode):
         if self._loop_bind is None:  # rig_controller: the loop commands, not a topic
             self._sub = self.create_subscription(JointState, SERVOVALVE,
                                                  self._on_command, 10)
+            self._command_topic = self._sub.topic_name  # resolved once, for messages
         self._timer = self.create_timer(0.01, self._on_check)
         self.problem = ""
         self.get_logger().info(f"configured: {bus.interface}:{bus.channel}, valve node "
@@ -300,7 +301,7 @@ class CanBridgeNode(LifecycleNode):
         if self.bridge is None or not self.bridge.running:
             return
         try:
-            i_v = parse_current(msg, self._sub.topic_name)
+            i_v = parse_current(msg, self._command_topic)
         except MessageError as exc:
             self.problem = str(exc)
             return

@@ -166,8 +166,11 @@ class ControllerNode(Node):
                                      CYCLE_HISTORY)
         self.create_subscription(JointState, SETPOINT, self._on_setpoint, 10)
         # the names under this node's namespace, for the messages that name a topic
+        # (resolved once: the samples' callbacks pass them every cycle)
         self._joints_topic = self.resolve_topic_name(JOINT_STATES)
         self._pressures_topic = self.resolve_topic_name(PRESSURES)
+        self._applied_topic = self.resolve_topic_name(APPLIED)
+        self._setpoint_topic = self.resolve_topic_name(SETPOINT)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
         self.fifo = ("off (rig_controller: loop_fifo_priority)" if loop_mode
@@ -484,7 +487,7 @@ class ControllerNode(Node):
             delay = delay_in_samples(values[APPLIED_NAMES[1]], self.core.settings.control_rate)
         except (KeyError, ValueError, TypeError) as exc:
             self.counters["bad_reports"] += 1
-            self.last_problem = (f"{self.resolve_topic_name(APPLIED)}: {exc} "
+            self.last_problem = (f"{self._applied_topic}: {exc} "
                                  f"(names {list(msg.name)})")
             return
         reason = self.delay.report(delay, self.covered)
@@ -521,14 +524,14 @@ class ControllerNode(Node):
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
-            x, _ = parse_position(msg, self.resolve_topic_name(SETPOINT))
+            x, _ = parse_position(msg, self._setpoint_topic)
         except MessageError as exc:
             self.get_logger().error(str(exc), throttle_duration_sec=1.0)
             return
         try:
             self._core(lambda: self.core.set_setpoint(x))
         except ValueError as exc:  # the compiled loop takes none
-            self.get_logger().error(f"{self.resolve_topic_name(SETPOINT)}: {exc}",
+            self.get_logger().error(f"{self._setpoint_topic}: {exc}",
                                     throttle_duration_sec=5.0)
 
     def _on_stale_timer(self) -> None:

@@ -168,6 +168,7 @@ class PlantSimNode(Node):
             self._reader_node = None
             self._command_sub = self.create_subscription(JointState, SERVOVALVE,
                                                          self._on_command, loop_qos())
+        self._command_topic = self._command_sub.topic_name  # resolved once, for messages
         self.create_service(Trigger, "~/reset", self._on_reset)
 
         self.command = 0.0
@@ -313,7 +314,7 @@ class PlantSimNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         try:
-            value = parse_current(msg, self._command_sub.topic_name)
+            value = parse_current(msg, self._command_topic)
         except MessageError as exc:
             self.counters["malformed_commands"] += 1
             self.last_problem = str(exc)
