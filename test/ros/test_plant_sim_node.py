@@ -177,12 +177,18 @@ def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, m
     from its own sample (0). Every report names the command held: its stamp, its value."""
     node, executor = ros
     sent, applied = _answer_and_watch_applied(node)
+    # each status with the time it was published at (the clock the test's node reads)
+    statuses: list[tuple[int, dict[str, str]]] = []
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: statuses.extend(
+        (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, _values(s))
+        for s in m.status if s.name == "plant_sim"), 10)
     sim = launch("plant_sim", "--ros-args", "-p", f"mode:={mode}",
                  "-p", "diagnostics_period_s:=0.2")
     assert spin_until(executor, lambda: len(applied) > 1500, 60.0), sim.log()
-    delays = np.array([v["delay_s"] for _, v in applied]) * 1e3  # [samples] at 1 kHz
+    taken = list(applied)
+    delays = np.array([v["delay_s"] for _, v in taken]) * 1e3  # [samples] at 1 kHz
     np.testing.assert_allclose(delays, np.round(delays), atol=1e-6)
-    for stamp, values in applied:
+    for stamp, values in taken:
         assert values["i_v"] == sent[stamp]
     if mode == "lockstep":
         assert delays.max() == 0.0
@@ -190,18 +196,17 @@ def test_each_command_is_held_from_a_stated_boundary_and_reported(ros, launch, m
         assert delays.min() >= 1.0
         # the late ones (held two periods or more after their sample) are counted
         first = {}
-        for (stamp, _), d in zip(applied, delays, strict=True):
+        for (stamp, _), d in zip(taken, delays, strict=True):
             first.setdefault(stamp, d)
         late = sum(d >= 2 for d in first.values())
-        seen = {}
+        # every command counted was latched before its report reached us, so before now;
+        # a status made after one stamped now or later counts them all
+        now = node.get_clock().now().nanoseconds
 
-        def counted() -> bool:
-            executor.spin_once(timeout_sec=0.05)
-            return "plant_sim" in seen
-        node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.update(
-            {s.name: _values(s) for s in m.status}), 10)
-        assert spin_until(executor, counted, 10.0), sim.log()[-3000:]
-        assert int(seen["plant_sim"]["late_commands"]) >= late
+        def after() -> list[dict[str, str]]:
+            return [v for t, v in statuses if t >= now][1:]
+        assert spin_until(executor, lambda: bool(after()), 30.0), sim.log()[-3000:]
+        assert int(after()[0]["late_commands"]) >= late
 
 
 def test_realtime_takes_the_commands_no_event_announced(ros_domain):
