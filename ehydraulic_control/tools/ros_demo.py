@@ -199,18 +199,25 @@ def port_free(port: int) -> bool:
 LOOK_AROUND_S = 1.0
 
 
+def _controllers(node) -> int:
+    """How many nodes named ``controller`` in the root namespace ``node`` sees."""
+    return sum(name == "controller" and ns == "/"
+               for name, ns in node.get_node_names_and_namespaces())
+
+
+def _shared_domain(domain: int) -> DemoError:
+    return DemoError(f"a controller already runs on ROS_DOMAIN_ID {domain}; stop it, "
+                     f"or give the demo another --domain")
+
+
 def refuse_a_running_controller(domain: int) -> None:
     """DemoError when a node named ``controller`` already answers on ``domain``: the
     demo's own would share its topics and services with it, and its services answer
-    one or the other. Looked for ``LOOK_AROUND_S`` before anything is made."""
+    one or the other. Looked for ``LOOK_AROUND_S`` before anything is made; one that
+    discovery shows later is caught by the run's own watch (``_lockstep_chain``)."""
     with ros_probe(domain, "ehydraulic_demo_look") as (node, executor):
-        def found() -> bool:
-            return any(name == "controller" for name, _ in
-                       node.get_node_names_and_namespaces())
-
-        if spin_until(executor, found, LOOK_AROUND_S, 0.05):
-            raise DemoError(f"a controller already runs on ROS_DOMAIN_ID {domain}; stop it, "
-                            f"or give the demo another --domain")
+        if spin_until(executor, lambda: _controllers(node) > 0, LOOK_AROUND_S, 0.05):
+            raise _shared_domain(domain)
 
 
 def _run_files(out_dir: str | os.PathLike, prefix: str) -> tuple[Path, Path]:
@@ -261,10 +268,15 @@ def _lockstep_chain(domain: int, logs: Path, bag: Path, controller_args: list[st
             for name, p in procs.items():
                 if not p.running() and name != "station":  # a bystander
                     raise DemoError(f"{name} exited with {p.proc.returncode}:\n{p.log()}")
+            # discovery on a loaded machine can show another one only after the look
+            # before the start: two answer the same services, so the run ends
+            if _controllers(node) > 1:
+                raise _shared_domain(domain)
 
         def ready() -> bool:
             alive()
             return (ready_extra(node)
+                    and _controllers(node) >= 1  # its own, not only another's readers
                     and node.count_subscribers(STATUS_TOPIC) >= 1
                     and node.count_subscribers(SERVOVALVE_TOPIC) >= 1
                     # the controller, the recorder and this probe

@@ -143,12 +143,17 @@ def test_the_demo_keeps_running_for_live_tuning_until_ctrl_c(ros_domain, tmp_pat
     assert "k_p=300000 at" in out, out  # the live change, read back from the bag
 
 
+@pytest.mark.parametrize("seen", ["before", "during"])
 def test_a_demo_refuses_a_domain_with_a_controller_already_on_it(launch, ros_domain,
-                                                                  tmp_path):
+                                                                  tmp_path, monkeypatch,
+                                                                  seen):
     """Two demos on one exported ROS_DOMAIN_ID would share topics and services (both
-    ended in FAULT once); the second refuses before anything is made."""
+    ended in FAULT once). One seen before the start is refused before anything is made
+    (here the look lasts until discovery shows it); one that discovery shows only
+    later ends the run with the same error, the other left running."""
     import time
 
+    from ehydraulic_control.tools import ros_demo
     from ehydraulic_control.tools.processes import ros_probe, spin_until
     from ehydraulic_control.tools.ros_demo import DemoError
 
@@ -156,10 +161,15 @@ def test_a_demo_refuses_a_domain_with_a_controller_already_on_it(launch, ros_dom
     with ros_probe(ros_domain, "look") as (node, executor):  # the other one is seen
         assert spin_until(executor, lambda: any(
             n == "controller" for n, _ in node.get_node_names_and_namespaces()), 60.0)
+    if seen == "before":
+        monkeypatch.setattr(ros_demo, "LOOK_AROUND_S", 60.0)
+    else:
+        monkeypatch.setattr(ros_demo, "refuse_a_running_controller", lambda domain: None)
     runs = tmp_path / "runs"
     t0 = time.monotonic()
     with pytest.raises(DemoError, match=f"a controller already runs on ROS_DOMAIN_ID "
                        f"{ros_domain}; stop it, or give the demo another --domain"):
         run_ros_demo(runs, domain=ros_domain, log=lambda line: None)
-    assert not runs.exists() and time.monotonic() - t0 < 30.0
+    if seen == "before":
+        assert not runs.exists() and time.monotonic() - t0 < 60.0
     assert other.running()
