@@ -81,6 +81,13 @@ def main() -> None:
             # last set-point held) then leaves the valve near null, where during a step
             # it ran the piston 50 mm away; how well it tracks is benchmarks/' business
             "-p", "reference.type:=hold",
+            # and with half the shipped PID's gains (crossover near p/ff = 83 rad/s,
+            # not 167): a loaded machine's Python loop answers some samples tens of ms
+            # late, and the shipped gains then ring up to the tracking limit; this check
+            # is about the one process's parameters, services, stamps and trips; the gain
+            # check (one sample of delay) would refuse them, as the oil-column pair's
+            # damping then falls under 0.05 (0.04): it is off
+            "-p", "pid.p:=1.5", "-p", "pid.i:=15.0", "-p", "validate_gains:=false",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
