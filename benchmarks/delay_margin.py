@@ -24,9 +24,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ehydraulic_control.controller.checks import HOLD_DAMPING, covered_delays, settings_poles
+from ehydraulic_control.controller.checks import (
+    HOLD_DAMPING,
+    covered_delays,
+    following,
+    settings_poles,
+)
 from ehydraulic_control.controller.parameters import settings_from_values
-from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
+from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings
 from ehydraulic_control.core.laws import CascadeGains
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_control.core.tuning import cascade_gains
@@ -41,6 +46,9 @@ def shipped() -> dict[str, ControllerSettings]:
     return {"controller.yaml": settings_from_values(values, RIG.m_p),
             "controller.yaml, structure io_linearizing": settings_from_values(
                 values | {"structure": "io_linearizing"}, RIG.m_p),
+            "controller.yaml, structure io_linearizing, delay_follow false":
+                settings_from_values(values | {"structure": "io_linearizing",
+                                               "delay_follow": False}, RIG.m_p),
             "make demo (lockstep)": settings_from_values(
                 {"structure": "io_linearizing", "delay_samples": 0}, RIG.m_p),
             "make demo-can (PID)": settings_from_values({"structure": "pid",
@@ -48,9 +56,13 @@ def shipped() -> dict[str, ControllerSettings]:
 
 
 def run(s: ControllerSettings, reference: str, delay, duration: float = 1.0):
+    """The settings as a node on topics runs them: a predictor with ``delay_follow``
+    follows the delay the runner reports."""
     s = replace(s, reference=ReferenceSettings(type=reference))
-    r = run_closed_loop(make_law(RIG, s), s.reference.build(0.0), RIG, duration=duration,
-                        control_rate=s.control_rate, command_delay=delay)
+    law, on_applied = following(RIG, s)
+    r = run_closed_loop(law, s.reference.build(0.0), RIG, duration=duration,
+                        control_rate=s.control_rate, command_delay=delay,
+                        on_applied=on_applied)
     return r.error, r.p_t
 
 

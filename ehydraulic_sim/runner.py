@@ -77,7 +77,8 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
                     sensor_options: SensorOptions | None = None,
                     max_step: float = DEFAULT_MAX_STEP, integrator: str = "rk4",
                     command_delay: int | Sequence[int] = 0,
-                    velocity_estimator: VelocityEstimator | None = None
+                    velocity_estimator: VelocityEstimator | None = None,
+                    on_applied: Callable[[int], None] | None = None
                     ) -> SimulationResult:
     """Simulate ``law`` tracking ``reference`` on the rig ``plant_rig``.
 
@@ -90,7 +91,10 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
     sequence gives each period's own delay (jitter, :func:`applied_commands`).
     ``velocity_estimator``: None, the law sees the measured velocity; else
     it sees this estimate from the position and pressure readings, as the
-    controller node computes it when no velocity is measured. ``integrator``:
+    controller node computes it when no velocity is measured. ``on_applied``: called
+    before each update with the delay [samples] of the command in force over the period
+    before, as plant_sim and the CAN bridge report it (none before the first arrives;
+    :class:`~ehydraulic_control.controller.delay.DelayFollower` takes them). ``integrator``:
     ``rk4`` (RK4 at ``max_step``) or ``regime`` (longer steps out of the friction's
     stiff band, :func:`~ehydraulic_control.core.integrator.integrate_hold_by_regime`).
     """
@@ -117,6 +121,8 @@ def run_closed_loop(law: PositionLaw, reference: Callable[[float], ReferenceSamp
         if reading.position_valid or last is None:
             last = reading
         ref = reference(t)
+        if on_applied is not None and k > 0 and in_force[k - 1] >= 0:
+            on_applied(k - 1 - int(in_force[k - 1]))
         v_seen = last.v_p if velocity_estimator is None else \
             velocity_estimator.update(t, last.x_p, last.p_b, last.p_t)
         out = law.update(ref, Measurement(last.x_p, v_seen, last.p_b, last.p_t,

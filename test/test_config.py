@@ -39,7 +39,7 @@ def test_the_parameters_round_trip_to_the_settings():
     # node's path has, one sample, and the law that rides out its jitter)
     assert settings_from_parameters(values.__getitem__, M_P) == replace(
         ControllerSettings(), **NODE_DEFAULTS)
-    assert NODE_DEFAULTS == {"delay_samples": 1, "structure": "pid"}
+    assert NODE_DEFAULTS == {"delay_samples": 1, "delay_follow": True, "structure": "pid"}
     assert len(specs) == len(INFO)
     for s in specs:
         assert s.description.strip(), s.name

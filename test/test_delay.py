@@ -13,10 +13,18 @@ import yaml
 from ehydraulic_control.controller.checks import (
     HOLD_DAMPING,
     covered_delays,
+    followed_delays,
+    following,
     gain_check,
     settings_poles,
 )
-from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples
+from ehydraulic_control.controller.delay import (
+    FOLLOW_MAX,
+    FOLLOW_NEEDED,
+    DelayFollower,
+    DelayMonitor,
+    delay_in_samples,
+)
 from ehydraulic_control.controller.parameters import settings_from_values
 from ehydraulic_control.controller.settings import ControllerSettings, ReferenceSettings, make_law
 from ehydraulic_control.core.laws import SettingsError
@@ -179,6 +187,102 @@ def test_each_shipped_configuration_rides_out_jitter(name, kind):
     assert jittered < 3.0 * steady and p_t < 23e6, (steady, jittered, p_t)
     tail, tail_steady = np.max(np.abs(e[-400:])), np.max(np.abs(e_steady[-400:]))
     assert tail < 1.1 * tail_steady, (tail_steady, tail)
+
+
+# ------------------------------------------------------------- a predictor that follows
+
+def test_the_follower_moves_on_a_lasting_delay_and_never_on_jitter():
+    """8 of the last 10 reports at another allowed delay move it, on the 8th; the
+    measured realtime path's jitter (6 % late by 1..5) and one late in a hundred never
+    do; a delay it may not take is the interlock's."""
+    rng = np.random.default_rng(3)
+    follower = DelayFollower(1, (1, 2, 3, 4))
+    for d in np.where(rng.random(5000) < 0.94, 1, 1 + rng.integers(1, 6, 5000)):
+        assert follower.report(int(d)) is None
+    for d in jitter("1_in_100", 1, 2000):
+        assert follower.report(int(d)) is None
+    moves = [follower.report(2) for _ in range(FOLLOW_NEEDED)]
+    assert moves == [None] * (FOLLOW_NEEDED - 1) + [2] and follower.delay == 2
+    assert all(follower.report(FOLLOW_MAX + 1) is None for _ in range(100))
+    assert follower.delay == 2 and follower.moves == 1
+
+
+def test_a_predictor_moved_keeps_the_newest_commands_in_flight():
+    """set_delay: a shorter delay keeps the newest commands, a longer one repeats the
+    oldest kept; the integral and the rest of the state stay."""
+    s = replace(shipped("controller.yaml"), structure="io_linearizing", delay_samples=3,
+                k_i=1e5)
+    law = make_law(RIG, s)
+    law.state[6:9] = (1e-3, 2e-3, 3e-3)  # the commands in flight, oldest first
+    law.state[0] = 0.5  # the integral
+    law.set_delay(2)
+    assert law.delay == 2 and list(law.state[6:8]) == [2e-3, 3e-3] and law.state[0] == 0.5
+    law.set_delay(4)
+    assert list(law.state[6:10]) == [2e-3, 2e-3, 2e-3, 3e-3]
+    assert len(law.state) == len(make_law(RIG, replace(s, delay_samples=4)).state)
+    with pytest.raises(SettingsError, match="delay = 51"):
+        law.set_delay(51)
+
+
+def test_a_core_moves_its_predictor_in_place_or_starts_one_from_the_current_held():
+    """ControllerCore.follow_delay: the continuous law (delay 0) gives way to the predictor,
+    its commands in flight the current last sent; a predictor moves in place; the PID,
+    and a move to 0 or to where it is, change nothing."""
+    from ehydraulic_control.controller.supervisor import ControllerCore
+    from ehydraulic_control.core.model import static_equilibrium
+
+    p_b, p_t, _ = static_equilibrium(RIG)
+    s = replace(shipped("controller.yaml"), structure="io_linearizing", delay_samples=0,
+                reference=ReferenceSettings(type="sine"))
+    core = ControllerCore(RIG, s)
+    core.step(0.0, 0.0, 0.0, p_b, p_t)
+    core.enable()
+    core.start()
+    sent = [core.step(k / 1000, 0.0, 0.0, p_b, p_t).i_v for k in range(1, 30)][-1]
+    assert sent != 0.0 and not hasattr(core.law, "set_delay")
+    assert core.follow_delay(2) and core.settings.delay_samples == 2
+    assert core.law.delay == 2 and list(core.law.state[6:8]) == [sent, sent]
+    assert core.law.last_command == sent
+    law = core.law
+    assert core.follow_delay(3) and core.law is law and law.delay == 3
+    assert not core.follow_delay(3) and not core.follow_delay(0)
+    pid = ControllerCore(RIG, shipped("controller.yaml"))
+    assert not pid.follow_delay(2) and pid.settings.delay_samples == 1
+
+
+def test_what_may_be_followed():
+    """Every delay 1..FOLLOW_MAX the near-IO settings pass the gain check at, each with
+    its covered range; nothing for the PID, a law without the predictor, or off."""
+    s = replace(shipped("controller.yaml"), structure="io_linearizing")
+    followed = followed_delays(RIG, s)
+    assert followed == {1: (0, 1), 2: (2, 2), 3: (3, 3), 4: (4, 4)}
+    assert followed_delays(RIG, shipped("controller.yaml")) == {}  # the PID
+    assert followed_delays(RIG, replace(s, delay_follow=False)) == {}
+    # from the continuous law (the lockstep demo's) it may move on, never back
+    assert followed_delays(RIG, replace(s, delay_samples=0)) == {0: (0, 0)} | followed
+
+
+@pytest.mark.parametrize(("start", "extra"), [(1, 1), (1, 2), (0, 1)])
+def test_a_following_predictor_holds_a_delay_that_grows_for_good(start, extra):
+    """Near-IO set for ``start`` (1: config/controller.yaml after commissioning; 0: the
+    lockstep demo's continuous law), on the sine, with ``extra`` samples more from 0.5 s
+    on, for good: following, the error stays within 10 % of the run at its own delay;
+    set where it is, the loop is lost."""
+    s = replace(shipped("controller.yaml"), structure="io_linearizing", delay_samples=start,
+                reference=ReferenceSettings(type="sine"))
+    delays = np.full(2001, start)
+    delays[500:] = start + extra
+
+    def max_e(settings, command_delay) -> float:
+        law, on_applied = following(RIG, settings)
+        r = run_closed_loop(law, settings.reference.build(0.0), RIG, duration=2.0,
+                            control_rate=settings.control_rate, command_delay=command_delay,
+                            on_applied=on_applied)
+        return float(np.max(np.abs(r.error)))
+
+    own = max_e(s, start)
+    assert max_e(s, delays) < 1.1 * own < 1.5e-3, own
+    assert max_e(replace(s, delay_follow=False), delays) > 5e-3
 
 
 def test_the_recorder_takes_the_delay_reports_only_when_named():

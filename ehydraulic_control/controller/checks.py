@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 
+from ehydraulic_control.controller.delay import FOLLOW_MAX, DelayFollower
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import ControllerCore
 from ehydraulic_control.core.estimation import ESTIMATORS, VelocityEstimator
@@ -17,6 +19,8 @@ from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = [
     "covered_delays",
+    "followed_delays",
+    "following",
     "gain_check",
     "largest_stable_a",
     "margin_check",
@@ -172,6 +176,56 @@ def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[in
     while high < min(d + COVER_SEARCH, 20) and passes(high + 1):
         high += 1
     return low, high
+
+
+def followed_delays(rig: RigParameters, settings: ControllerSettings,
+                    validate: bool = True) -> dict[int, tuple[int, int]]:
+    """The delays [samples] a predictor with ``delay_follow`` may take, each with the
+    range it then covers (:func:`covered_delays`): its own, and 1..``FOLLOW_MAX`` where the
+    settings at that delay pass the gain check there (all of them unless ``validate``).
+    From 0, the continuous law, it may move to 1.., never back (:meth:`ControllerCore.
+    follow_delay`). Empty when nothing follows: ``delay_follow`` off, the PID (no
+    predictor), the force structure."""
+    if not settings.delay_follow or settings.structure in ("pid", "force"):
+        return {}
+    out = {settings.delay_samples: covered_delays(rig, settings)}
+    for delay in range(1, FOLLOW_MAX + 1):
+        at = replace(settings, delay_samples=delay)
+        if delay != settings.delay_samples and (not validate or not gain_check(rig, at, delay)):
+            out[delay] = covered_delays(rig, at)
+    return dict(sorted(out.items()))
+
+
+class _FollowingLaw:
+    """The law a core runs now (a followed predictor may be a new one), as the runner
+    takes a law: ``dt`` and ``update``."""
+
+    def __init__(self, core: ControllerCore) -> None:
+        self.core = core
+        self.dt = core.law.dt
+
+    def update(self, ref, m):
+        out = self.core.law.update(ref, m)
+        self.core._last_current = out.i_v
+        return out
+
+
+def following(rig: RigParameters, settings: ControllerSettings
+              ) -> tuple[object, Callable[[int], None] | None]:
+    """Offline, the law as the node runs it on topics: with ``delay_follow``, a law and
+    a callback for :func:`~ehydraulic_sim.runner.run_closed_loop`'s ``on_applied`` that
+    moves its predictor as :class:`DelayFollower` says (:meth:`ControllerCore.
+    follow_delay`, the node's own); else the settings' law and None."""
+    followed = followed_delays(rig, settings)
+    if not followed:
+        return make_law(rig, settings), None
+    follower = DelayFollower(settings.delay_samples, tuple(d for d in followed if d > 0))
+    core = ControllerCore(rig, settings)
+
+    def on_applied(delay: int) -> None:
+        if (to := follower.report(delay)) is not None:
+            core.follow_delay(to)
+    return _FollowingLaw(core), on_applied
 
 
 def warm_up(rig: RigParameters, settings: ControllerSettings) -> None:

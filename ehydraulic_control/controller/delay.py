@@ -19,10 +19,20 @@ from collections import deque
 
 import numpy as np
 
-__all__ = ["DELAY_WINDOW", "DelayMonitor", "delay_in_samples", "range_text"]
+__all__ = ["DELAY_WINDOW", "FOLLOW_MAX", "FOLLOW_NEEDED", "FOLLOW_WINDOW", "DelayFollower",
+           "DelayMonitor", "delay_in_samples", "range_text"]
 
 #: reports the statistics look back over (one second at 1 kHz)
 DELAY_WINDOW = 1000
+#: the delays [samples] a following predictor may take: 0 is the continuous law, another
+#: law; past 4 the loop on topics is stalled, not delayed, and the interlock's to judge
+FOLLOW_MAX = 4
+#: a following predictor moves to a delay when this many of the last FOLLOW_WINDOW
+#: reports show it: a late command now and then (jitter, ridden out as it is) never
+#: does, a delay that lasts does within about ten periods, before the near-IO law's
+#: error grows (it passes 1 mm 62 ms after a lasting extra sample, docs/tuning.md)
+FOLLOW_WINDOW = 10
+FOLLOW_NEEDED = 8
 
 
 def delay_in_samples(delay_s: float, rate: float) -> int:
@@ -100,3 +110,30 @@ def range_text(covered: tuple[int, int]) -> str:
     """A range of delays as the messages write it: 1, or 0..1."""
     low, high = covered
     return f"{low}" if low == high else f"{low}..{high}"
+
+
+class DelayFollower:
+    """The delay [samples] a predictor should use, from the reported ones.
+
+    ``allowed``: the delays it may move to (those whose settings pass the gain check
+    there); ``delay``: the one it starts with. :meth:`report` takes each period's
+    delay and returns the new one when :data:`FOLLOW_NEEDED` of the last
+    :data:`FOLLOW_WINDOW` show an allowed delay other than the present one, else None.
+    """
+
+    def __init__(self, delay: int, allowed: tuple[int, ...]) -> None:
+        self.delay = delay
+        self.allowed = frozenset(allowed)
+        self._last: deque[int] = deque(maxlen=FOLLOW_WINDOW)
+        self.moves = 0
+
+    def report(self, delay: int) -> int | None:
+        last = self._last
+        last.append(delay)
+        if delay == self.delay or delay not in self.allowed or len(last) < FOLLOW_WINDOW:
+            return None
+        if sum(d == delay for d in last) < FOLLOW_NEEDED:
+            return None
+        self.delay = delay
+        self.moves += 1
+        return delay

@@ -43,7 +43,7 @@ GAIN_SOURCES = ("cascade", "io")
 #: sample a synchronous RPDO waits for (a realtime plant_sim, a CAN rig), and a loop on
 #: topics is late now and then by a few more, which the PID covers (0..5 samples) and the
 #: paper's laws do not (docs/tuning.md): a node starts on the PID until commissioned
-NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "structure": "pid"}
+NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "delay_follow": True, "structure": "pid"}
 #: the node's parameters that are no settings (ros.controller_node declares them)
 NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
                        "status_idle_hz", "use_sim_time", "fifo_priority"})
@@ -87,6 +87,10 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "setpoint_bandwidth_hz": ("/controller/setpoint prefilter bandwidth [Hz].", 1e-3, 1e3),
     "delay_samples": ("Known transport delay the predictor covers [samples]; 0 = no "
                       "predictor.", 0, 20),
+    "delay_follow": ("On topics, the predictor follows the measured delay: the one most of "
+                     "the last reports show, within 1..4 samples where the gain check passes "
+                     "there (delay_samples is where it starts; /diagnostics law_delay is the "
+                     "one it uses).", None, None),
     "sampled_force_loop": ("Sampled-data force loop: the current that makes the nominal "
                            "model reach the force target at the next sample "
                            "(io_linearizing, cascade, force).", None, None),

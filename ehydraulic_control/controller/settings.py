@@ -138,6 +138,7 @@ class ControllerSettings:
     limits: InterlockLimits = field(default_factory=InterlockLimits)
     # the sample-rate additions (core.sample_rate); all off = the paper's continuous laws
     delay_samples: int = 0
+    delay_follow: bool = False  # the predictor follows the measured delay (DelayFollower)
     sampled_force_loop: bool = False
     k_i: float = 0.0
     integral_limit: float = 2000.0
@@ -188,6 +189,8 @@ class ControllerSettings:
                             f"{self.limits.position_max:g} m); positions are in metres")
         if not (isinstance(self.delay_samples, int) and 0 <= self.delay_samples <= 20):
             raise SettingsError(f"delay_samples = {self.delay_samples!r} must be 0..20")
+        if not isinstance(self.delay_follow, bool):
+            raise SettingsError(f"delay_follow = {self.delay_follow!r} must be true or false")
         if not (math.isfinite(self.k_i) and self.k_i >= 0.0):
             raise SettingsError(f"k_i = {self.k_i} N/(m·s) must be finite and ≥ 0")
         if not self.integral_limit > 0.0:

@@ -368,6 +368,36 @@ class SampledController:
     def io(self) -> IOGains:
         return io_gains(self.gains, self.rig.m_p)
 
+    def hold_in_flight(self, command: float) -> None:
+        """The commands in flight and the last one sent are all ``command`` (a law that
+        takes over a running loop: the valve holds what the one before it sent)."""
+        self.state[L_COMMANDS:L_COMMANDS + self.delay] = command
+        self.state[L_LAST_COMMAND] = command
+
+    def set_delay(self, delay: int) -> None:
+        """Predict over ``delay`` samples from the next update on, the state kept: the
+        commands in flight are the newest ``delay`` sent, the oldest repeated where
+        fewer were kept (a longer delay holds the oldest longer), and so the spools."""
+        if not (isinstance(delay, int) and 0 <= delay <= MAX_DELAY):
+            raise SettingsError(f"delay = {delay!r} samples must be an integer in 0..{MAX_DELAY}")
+        old, d = self.state, self.delay
+        if delay == d:
+            return
+        new = np.zeros(law_state_size(delay))
+        new[:L_COMMANDS] = old[:L_COMMANDS]
+        # oldest first: pad at the old end with the oldest kept (or the last command)
+        commands = old[L_COMMANDS:L_COMMANDS + d] if d else old[L_LAST_COMMAND:L_LAST_COMMAND + 1]
+        new[L_COMMANDS:L_COMMANDS + delay] = np.concatenate(
+            (np.full(max(0, delay - len(commands)), commands[0]), commands))[-delay:] \
+            if delay else []
+        spools = old[L_COMMANDS + d:].reshape(-1, 2)
+        new[L_COMMANDS + delay:] = np.concatenate(
+            (np.repeat(spools[:1], max(0, delay + 1 - len(spools)), axis=0),
+             spools))[-(delay + 1):].ravel()
+        self.delay = delay
+        self.state = new
+        self._pack()
+
     def reset(self) -> None:
         """Forget the commands sent, the spool estimate and the integral."""
         self.state = np.zeros(law_state_size(self.delay))

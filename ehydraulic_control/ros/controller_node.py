@@ -34,11 +34,19 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.checks import (
     covered_delays,
+    followed_delays,
     gain_check,
     margin_check,
     warm_up,
 )
-from ehydraulic_control.controller.delay import DelayMonitor, delay_in_samples, range_text
+from ehydraulic_control.controller.delay import (
+    FOLLOW_NEEDED,
+    FOLLOW_WINDOW,
+    DelayFollower,
+    DelayMonitor,
+    delay_in_samples,
+    range_text,
+)
 from ehydraulic_control.controller.parameters import parameter_specs, settings_from_parameters
 from ehydraulic_control.controller.sample_times import SampleTimes
 from ehydraulic_control.controller.settings import (
@@ -131,6 +139,8 @@ class ControllerNode(Node):
         # the delay the loop has, from the valve side's reports, and the range the law covers
         self.delay = DelayMonitor(settings.limits.delay_periods)
         self.covered = covered_delays(self.rig, settings)
+        # on topics, a predictor may follow the delay (the rig cycle's is the bus's)
+        self._follow(self._followed(settings, self.get_parameter("validate_gains").value))
         self.sample_times = SampleTimes()  # on topics: the rig's rate, from the stamps
         # an identified rig file carries its standard errors: flag the parameters whose
         # uncertainty the law, at these settings, cannot hold
@@ -302,7 +312,22 @@ class ControllerNode(Node):
         return changes[name] if name in changes else self.get_parameter(name).value
 
     def _settings(self, changes: dict[str, object]) -> ControllerSettings:
-        return settings_from_parameters(lambda name: self._p(name, changes), self.rig.m_p)
+        settings = settings_from_parameters(lambda name: self._p(name, changes), self.rig.m_p)
+        if getattr(self, "follower", None) is not None and settings.delay_follow and \
+                "delay_samples" not in changes:
+            # the delay followed, not the one it started with: a gain change keeps it
+            settings = replace(settings, delay_samples=self.core.settings.delay_samples)
+        return settings
+
+    def _followed(self, settings: ControllerSettings, validate: bool
+                  ) -> dict[int, tuple[int, int]]:
+        return followed_delays(self.rig, settings, validate) if self.loop is None else {}
+
+    def _follow(self, followed: dict[int, tuple[int, int]]) -> None:
+        """The delays the predictor may follow, each with its covered range (none: off)."""
+        self.followed = followed
+        self.follower = DelayFollower(self.core.settings.delay_samples,
+                                      tuple(d for d in followed if d > 0)) if followed else None
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         if not hasattr(self, "core"):
@@ -328,23 +353,32 @@ class ControllerNode(Node):
                 (problem := self.sample_times.problem(settings.control_rate)):
             return SetParametersResult(successful=False, reason=problem)
         old = self.core.settings
-        covered = self.covered
+        covered, followed = self.covered, self.followed
         if replace(settings, reference=old.reference, limits=old.limits) != old:
-            if self._p("validate_gains", changes):
-                problem = gain_check(self.rig, settings, self.measured_delay())
+            validate = self._p("validate_gains", changes)
+            if validate:
+                # a following predictor is checked at the delay it follows (_settings):
+                # the median of the last second's reports lags its moves
+                measured = settings.delay_samples if followed and settings.delay_follow \
+                    else self.measured_delay()
+                problem = gain_check(self.rig, settings, measured)
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
             covered = covered_delays(self.rig, settings)
-        self._candidate = settings, covered
+            followed = self._followed(settings, validate)
+        self._candidate = settings, covered, followed
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not hasattr(self, "core") or not hasattr(self, "_candidate"):
             return
-        candidate, self.covered = self._candidate
+        candidate, self.covered, followed = self._candidate
         if candidate.limits.delay_periods != self.delay.periods:
             self.delay.set_periods(candidate.limits.delay_periods)
         self._core(lambda: self.core.apply(candidate))
+        if followed != self.followed or (self.follower is not None and
+                                         self.follower.delay != candidate.delay_samples):
+            self._follow(followed)
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
         self.get_logger().info("parameters set: " + ", ".join(
@@ -490,6 +524,14 @@ class ControllerNode(Node):
             self.last_problem = (f"{self._applied_topic}: {exc} "
                                  f"(names {list(msg.name)})")
             return
+        if self.follower is not None and (to := self.follower.report(delay)) is not None:
+            before = self.core.settings.delay_samples
+            if self._core(lambda: self.core.follow_delay(to)):
+                self.covered = self.followed[to]
+                self.get_logger().info(
+                    f"delay followed: {FOLLOW_NEEDED} of the last {FOLLOW_WINDOW} commands "
+                    f"applied {to} sample(s) after their sample; the predictor moves from "
+                    f"{before} to {to} (covers {range_text(self.covered)})")
         reason = self.delay.report(delay, self.covered)
         if reason and self.core.state in ("HOLD", "RUN"):
             self.core.trip(reason, self.core.settings.limits.delay_action, "delay")
@@ -650,8 +692,11 @@ class ControllerNode(Node):
                   "rig_margins": "; ".join(self.rig_flags) or "ok"}
         if self.loop is None:  # on topics: the delay the valve side reports
             low, high = self.covered
-            values |= self.delay.stats() | {"delay_covered": f"{low}..{high}",
-                                            "delay_samples": core.settings.delay_samples}
+            values |= self.delay.stats() | {
+                "delay_covered": f"{low}..{high}", "delay_samples": core.settings.delay_samples,
+                "delay_follow": ("off" if self.follower is None else
+                                 ",".join(map(str, sorted(self.followed)))),
+                "delay_moves": 0 if self.follower is None else self.follower.moves}
             rate = self.sample_times.rate()
             values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
             values["fifo"] = self.fifo

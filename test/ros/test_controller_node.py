@@ -390,7 +390,9 @@ def test_the_measured_delay_is_reported_and_start_refuses_an_uncovered_one(contr
     from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 
     proc, rig = controller
-    (result,) = _set(rig, Parameter("delay_samples", value=1))  # nothing measured yet
+    # a predictor that stays where it is set (delay_follow off; the next test follows)
+    (result,) = _set(rig, Parameter("delay_samples", value=1),  # nothing measured yet
+                     Parameter("delay_follow", value=False), atomically=True)
     assert result.successful, result.reason
     pub = rig.node.create_publisher(JointState, APPLIED_TOPIC, 1000)
     assert spin_until(rig.executor, lambda: pub.get_subscription_count() > 0, 20.0)
@@ -446,6 +448,54 @@ def test_the_measured_delay_is_reported_and_start_refuses_an_uncovered_one(contr
     assert spin_until(rig.executor, lambda: "controller" in rig.diag and "transport delay: "
                       "51 of the last 100" in rig.diag["controller"].message, 10.0)
     assert proc.proc.poll() is None
+
+
+def test_a_following_predictor_moves_to_the_measured_delay(controller):
+    """delay_follow (the node's default): reports of a lasting delay the law covers once
+    it predicts over it move the predictor there (/diagnostics delay_samples, the log),
+    start is taken and a gain change is checked there; one past FOLLOW_MAX still trips."""
+    from ehydraulic_control.controller.delay import FOLLOW_MAX
+    from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
+    from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
+
+    proc, rig = controller
+    (result,) = _set(rig, Parameter("delay_samples", value=1))
+    assert result.successful, result.reason
+    pub = rig.node.create_publisher(JointState, APPLIED_TOPIC, 1000)
+    assert spin_until(rig.executor, lambda: pub.get_subscription_count() > 0, 20.0)
+
+    def report(n: int, delay: int) -> None:
+        for _ in range(n):
+            pub.publish(joint_state(time_from_ns(rig.k * 1_000_000), APPLIED_NAMES,
+                                    position=(0.0, delay * 1e-3)))
+            rig.executor.spin_once(timeout_sec=0.0)
+
+    def diag(**expected) -> bool:
+        rig.send(wait=False)
+        if "controller" not in rig.diag:
+            return False
+        values = {kv.key: kv.value for kv in rig.diag["controller"].values}
+        return all(values.get(k) == str(v) for k, v in expected.items())
+
+    assert spin_until(rig.executor, lambda: diag(delay_follow="1,2,3,4", delay_moves=0,
+                                                 delay_samples=1), 20.0), rig.diag
+    report(300, 3)
+    assert spin_until(rig.executor, lambda: diag(delay_samples=3, delay_moves=1,
+                                                 delay_covered="3..3"), 20.0), rig.diag
+    assert "the predictor moves from 1 to 3" in proc.log()
+    assert rig.service("enable").success
+    assert rig.service("start").success  # covered now: nothing refused
+    (result,) = _set(rig, Parameter("k_p", value=6.0e5))  # checked at 3, and kept there
+    assert result.successful, result.reason
+    assert spin_until(rig.executor, lambda: diag(delay_samples=3), 20.0), rig.diag
+    report(60, FOLLOW_MAX + 2)  # past what it may follow: the interlock's
+
+    def tripped() -> bool:
+        return any(v["state"] == STATE_CODES["FAULT"] for _, v in rig.events)
+
+    assert spin_until(rig.executor, tripped, 20.0)
+    fault = next(v for _, v in rig.events if v["state"] == STATE_CODES["FAULT"])
+    assert fault["cause"] == CAUSE_CODES["delay"]
 
 
 def test_the_stale_timer_takes_the_samples_no_event_announced(ros_domain):
