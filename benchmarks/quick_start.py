@@ -12,10 +12,12 @@ sample, test_lockstep.py, where the delay is 0); the ratio is the realtime run's
 max |e| (tanh step) or RMS e (sine) over it.
 
     .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10] [--replays]
-        [--fifo-priority P] [--busy N]
+        [--fifo-priority P] [--busy N] [--set NAME:=VALUE ...]
 
 ``--busy 2`` adds two processes that spin on both cores; ``--fifo-priority 0`` runs the
 two loop processes at the ordinary policy, the baseline of the nodes' SCHED_FIFO.
+``--set structure:=io_linearizing``: a controller parameter over the file's, on the node
+(``-p``) and offline alike (the law after commissioning, as ``ros2 param set`` makes it).
 """
 
 from __future__ import annotations
@@ -41,32 +43,49 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
 REFERENCES = ("tanh_step", "sine")
 
 
-def shipped_settings(reference: str):
-    """The settings config/controller.yaml gives the node (its defaults for the rest)."""
+def overrides(pairs: list[str]) -> dict[str, object]:
+    """``NAME:=VALUE`` pairs as a params file would hold them (VALUE read as YAML)."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition(":=")
+        if not sep:
+            raise SystemExit(f"quick_start: --set {pair!r}: write NAME:=VALUE")
+        out[name] = yaml.safe_load(value)
+    return out
+
+
+def shipped_settings(reference: str, extra: dict[str, object] | None = None):
+    """The settings config/controller.yaml gives the node (its defaults for the rest),
+    with ``extra`` over them."""
     from ehydraulic_control.controller.parameters import settings_from_values
     from ehydraulic_control.core.rig import default_rig
 
     rig = default_rig()
     values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
-    return rig, settings_from_values(values | {"reference.type": reference}, rig.m_p)
+    return rig, settings_from_values(values | (extra or {}) | {"reference.type": reference},
+                                     rig.m_p)
 
 
-def offline(reference: str, seconds: float) -> dict[str, float]:
-    """The same law on the offline loop with one sample of delay."""
-    from ehydraulic_control.controller.settings import make_law
+def offline(reference: str, seconds: float, extra: dict[str, object] | None = None
+            ) -> dict[str, float]:
+    """The same law on the offline loop with one sample of delay (following it, as the
+    node does on topics, where the settings say so)."""
+    from ehydraulic_control.controller.checks import following
     from ehydraulic_sim.runner import run_closed_loop
 
-    rig, settings = shipped_settings(reference)
-    result = run_closed_loop(make_law(rig, settings), settings.reference.build(0.0), rig,
+    rig, settings = shipped_settings(reference, extra)
+    law, on_applied = following(rig, settings)
+    result = run_closed_loop(law, settings.reference.build(0.0), rig,
                              duration=seconds, control_rate=settings.control_rate,
-                             command_delay=1)
+                             command_delay=1, on_applied=on_applied)
     e = result.error
     return {"max_e_mm": float(np.max(np.abs(e)) * 1e3),
             "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3)}
 
 
 def one_run(reference: str, seconds: float, domain: int, logs: Path,
-            replays: bool = False, fifo: int | None = None) -> dict[str, object]:
+            replays: bool = False, fifo: int | None = None,
+            extra: dict[str, object] | None = None) -> dict[str, object]:
     """One run; the probe reads /diagnostics (1 Hz) and the services' answers only, and
     the status comes from the bag afterwards: a user's quick start has no 1 kHz reader
     beside the recorder, and one in rclpy costs a third of a core on a machine the
@@ -95,7 +114,9 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
             domain=domain, log_dir=logs)
         procs["controller"] = NodeProcess(
             "controller", "--ros-args", "--params-file", str(CONFIG), "-p",
-            f"reference.type:={reference}", *priority, domain=domain, log_dir=logs)
+            f"reference.type:={reference}", *priority,
+            *(a for k, v in (extra or {}).items() for a in ("-p", f"{k}:={json.dumps(v)}")),
+            domain=domain, log_dir=logs)
         clients = {name: node.create_client(Trigger, f"/controller/{name}")
                    for name in ("enable", "start")}
 
@@ -132,7 +153,8 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
     start = next((k for k, s in enumerate(status) if int(s["state"]) == 2), None)
     if start is None:
         return {"error": "no RUN in the bag", "messages": messages, "controller": controller}
-    run = status[start:start + round(seconds * shipped_settings(reference)[1].control_rate)]
+    run = status[start:start + round(seconds * shipped_settings(reference, extra)[1]
+                                     .control_rate)]
     trip = next((k for k, s in enumerate(run) if int(s["state"]) == 3), None)
     if trip is not None:
         run = run[:trip + 1]
@@ -144,6 +166,8 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
         "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3),
         "delay_p50": controller.get("delay_p50"), "delay_p99": controller.get("delay_p99"),
         "delay_max": controller.get("delay_max"),
+        "law_delay": controller.get("delay_samples"),
+        "delay_moves": controller.get("delay_moves"),
         "late_commands": int(plant.get("late_commands", -1)),
         "polled_commands": int(plant.get("polled_commands", -1)),
         "plant_steps": int(plant.get("steps", -1)),
@@ -164,15 +188,19 @@ def main() -> None:
                              "the quick start's, 40; 0 = the ordinary policy)")
     parser.add_argument("--busy", type=int, default=0, metavar="N",
                         help="N processes beside the run that spin on the cores")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a controller parameter over config/controller.yaml's")
     args = parser.parse_args()
+    extra = overrides(args.set)
     logs = Path(tempfile.mkdtemp(prefix="ehydraulic-quickstart-"))
     out: dict[str, object] = {"machine": platform.platform(), "cpus": os.cpu_count(),
                               "seconds": args.seconds, "runs": args.runs,
                               "config": "config/controller.yaml",
                               "fifo_priority": args.fifo_priority, "busy": args.busy,
+                              "set": extra,
                               "references": {}}
     for reference in args.references:
-        base = offline(reference, args.seconds)
+        base = offline(reference, args.seconds, extra)
         key = "max_e_mm" if reference == "tanh_step" else "rms_e_mm"
         runs = []
         for i in range(args.runs):
@@ -181,7 +209,7 @@ def main() -> None:
                         for _ in range(args.busy)]
             try:
                 r = one_run(reference, args.seconds, args.domain, logs, args.replays,
-                            args.fifo_priority)
+                            args.fifo_priority, extra)
             finally:
                 for p in spinners:
                     p.kill()
