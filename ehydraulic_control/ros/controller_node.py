@@ -700,12 +700,14 @@ class ControllerNode(Node):
             rate = self.sample_times.rate()
             values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
             values["fifo"] = self.fifo
-            if self.fifo.startswith("refused") and level == "OK":
-                level, message = "WARN", (f"{core.state}; on topics at the ordinary "
-                                          f"policy: SCHED_FIFO refused")
-            if (problem := self._start_problem()) and level == "OK":
-                level, message = "WARN", f"{core.state}; " + problem.replace(
-                    "start refused: ", "")
+            # said beside any other problem, which passes
+            notes = ["on topics at the ordinary policy: SCHED_FIFO refused"] \
+                if self.fifo.startswith("refused") else []
+            if problem := self._start_problem():
+                notes.append(problem.replace("start refused: ", ""))
+            if notes:
+                level, message = ("WARN", f"{core.state}; " + "; ".join(notes)) \
+                    if level == "OK" else (level, f"{message}; " + "; ".join(notes))
         if self.timing is not None:
             self.timing.collect()  # off the loop: the young generations, timed
             values |= {f"timing_{k}": v for k, v in self.timing.report.items()}

@@ -565,8 +565,10 @@ class PlantSimNode(Node):
             level = "WARN" if level == "OK" else level
             message = f"faults injected: {', '.join(faults)}" + (
                 f"; {message}" if message != "running" else "")
-        if self.fifo.startswith("refused") and level == "OK":
-            level, message = "WARN", "running at the ordinary policy: SCHED_FIFO refused"
+        if self.fifo.startswith("refused"):  # said beside any other problem, which passes
+            refused = "running at the ordinary policy: SCHED_FIFO refused"
+            level, message = ("WARN", refused) if level == "OK" else (
+                level, f"{message}; {refused}")
         values = {"mode": self.mode, "fifo": self.fifo, "sim_time_s": f"{self.sim.time:.6f}",
                   "step_rate_hz": f"{self.step_rate:.1f}",
                   "realtime_factor": f"{self.realtime_factor:.3f}",

@@ -74,6 +74,18 @@ def test_a_refused_priority_is_said_and_the_loop_runs_on(ros, launch):
         assert {p for p, _ in _policies(proc.pid).values()} == {os.SCHED_OTHER}
 
 
+def test_a_refused_priority_is_said_beside_another_problem(ros, launch):
+    """plant_sim alone: its command watchdog WARNs (no controller), and the refusal is
+    still named in the same message, not hidden behind it."""
+    node, executor = ros
+    reports = _reports(node)
+    sim = launch("plant_sim", *FIFO, prefix=REFUSING)
+    assert spin_until(executor, lambda: "plant_sim" in reports
+                      and "command watchdog" in reports["plant_sim"][1], 60.0), sim.log()
+    level, message, _ = reports["plant_sim"]
+    assert level == b"\x01" and "SCHED_FIFO refused" in message, (level, message)
+
+
 @pytest.mark.parametrize("case", ["lockstep", "the nodes' default"])
 def test_no_deadline_or_the_default_leaves_the_ordinary_policy(ros, launch, case):
     node, executor = ros
