@@ -326,8 +326,14 @@ class ControllerNode(Node):
     def _follow(self, followed: dict[int, tuple[int, int]]) -> None:
         """The delays the predictor may follow, each with its covered range (none: off)."""
         self.followed = followed
-        self.follower = DelayFollower(self.core.settings.delay_samples,
-                                      tuple(d for d in followed if d > 0)) if followed else None
+        allowed = tuple(d for d in followed if d > 0)
+        if not followed:
+            self.follower = None
+        elif getattr(self, "follower", None) is None:
+            self.follower = DelayFollower(self.core.settings.delay_samples, allowed)
+        else:  # new settings: what it may take, from where it is; its moves go on counting
+            self.follower.allowed = frozenset(allowed)
+            self.follower.delay = self.core.settings.delay_samples
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         if not hasattr(self, "core"):
@@ -532,7 +538,7 @@ class ControllerNode(Node):
                     f"delay followed: {FOLLOW_NEEDED} of the last {FOLLOW_WINDOW} commands "
                     f"applied {to} sample(s) after their sample; the predictor moves from "
                     f"{before} to {to} (covers {range_text(self.covered)})")
-        reason = self.delay.report(delay, self.covered)
+        reason = self.delay.report(delay, self.judged())
         if reason and self.core.state in ("HOLD", "RUN"):
             self.core.trip(reason, self.core.settings.limits.delay_action, "delay")
             self._announce()
@@ -551,16 +557,26 @@ class ControllerNode(Node):
             return f"start refused: {problem}"
         return self._delay_problem()
 
+    def judged(self) -> tuple[int, int]:
+        """The delays the start and the delay interlock accept: those the law covers, and
+        with a follower those it can follow to (from the lowest any of them covers to the
+        highest): a path that goes back and forth between 1 and 2 is followed both ways,
+        each move after 8 of 10, and the commands before a move do not add up to a trip."""
+        if self.follower is None:
+            return self.covered
+        ranges = self.followed.values()
+        return min(low for low, _ in ranges), max(high for _, high in ranges)
+
     def _delay_problem(self) -> str:
         """Why the measured delay forbids a start; empty when covered or not measured."""
         measured = self.measured_delay()
-        low, high = self.covered
+        low, high = self.judged()
         if measured is None or low <= measured <= high:
             return ""
         s = self.delay.stats()
         return (f"start refused: the loop's measured delay is {measured} samples (median; "
                 f"p99 {s['delay_p99']}, max {s['delay_max']}), the law covers "
-                f"{range_text(self.covered)} "
+                f"{range_text((low, high))} "
                 f"(delay_samples {self.core.settings.delay_samples}): set delay_samples to "
                 f"{measured} or use a law that covers it")
 
@@ -696,7 +712,8 @@ class ControllerNode(Node):
                 "delay_covered": f"{low}..{high}", "delay_samples": core.settings.delay_samples,
                 "delay_follow": ("off" if self.follower is None else
                                  ",".join(map(str, sorted(self.followed)))),
-                "delay_moves": 0 if self.follower is None else self.follower.moves}
+                "delay_moves": 0 if self.follower is None else self.follower.moves,
+                "delay_accepted": range_text(self.judged())}
             rate = self.sample_times.rate()
             values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
             values["fifo"] = self.fifo
