@@ -90,6 +90,15 @@ class DelayMonitor:
                     f"(last {delay}; limit {self.periods})")
         return ""
 
+    def forgive(self, delay: int, last: int) -> None:
+        """A predictor moved to ``delay``: of the ``last`` reports, those at it no longer
+        count as outside (they made the move; what the law covers from now on is judged
+        from the next report)."""
+        for k in range(1, min(last, len(self._outside), len(self.delays)) + 1):
+            if self.delays[-k] == delay and self._outside[-k]:
+                self._outside[-k] = False
+                self._outside_count -= 1
+
     def percentile(self, q: float) -> int | None:
         """The ``q``-th percentile of the delays [samples] (a delay that was seen, the
         higher of two); None when none."""

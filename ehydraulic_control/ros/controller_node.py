@@ -533,12 +533,15 @@ class ControllerNode(Node):
         if self.follower is not None and (to := self.follower.report(delay)) is not None:
             before = self.core.settings.delay_samples
             if self._core(lambda: self.core.follow_delay(to)):
+                # the reports that made the move were outside the range before it: a path
+                # that goes back and forth is followed both ways, not tripped on
+                self.delay.forgive(to, FOLLOW_WINDOW - 1)
                 self.covered = self.followed[to]
                 self.get_logger().info(
                     f"delay followed: {FOLLOW_NEEDED} of the last {FOLLOW_WINDOW} commands "
                     f"applied {to} sample(s) after their sample; the predictor moves from "
                     f"{before} to {to} (covers {range_text(self.covered)})")
-        reason = self.delay.report(delay, self.judged())
+        reason = self.delay.report(delay, self.covered)
         if reason and self.core.state in ("HOLD", "RUN"):
             self.core.trip(reason, self.core.settings.limits.delay_action, "delay")
             self._announce()
@@ -557,26 +560,16 @@ class ControllerNode(Node):
             return f"start refused: {problem}"
         return self._delay_problem()
 
-    def judged(self) -> tuple[int, int]:
-        """The delays the start and the delay interlock accept: those the law covers, and
-        with a follower those it can follow to (from the lowest any of them covers to the
-        highest): a path that goes back and forth between 1 and 2 is followed both ways,
-        each move after 8 of 10, and the commands before a move do not add up to a trip."""
-        if self.follower is None:
-            return self.covered
-        ranges = self.followed.values()
-        return min(low for low, _ in ranges), max(high for _, high in ranges)
-
     def _delay_problem(self) -> str:
         """Why the measured delay forbids a start; empty when covered or not measured."""
         measured = self.measured_delay()
-        low, high = self.judged()
+        low, high = self.covered
         if measured is None or low <= measured <= high:
             return ""
         s = self.delay.stats()
         return (f"start refused: the loop's measured delay is {measured} samples (median; "
                 f"p99 {s['delay_p99']}, max {s['delay_max']}), the law covers "
-                f"{range_text((low, high))} "
+                f"{range_text(self.covered)} "
                 f"(delay_samples {self.core.settings.delay_samples}): set delay_samples to "
                 f"{measured} or use a law that covers it")
 
@@ -712,8 +705,7 @@ class ControllerNode(Node):
                 "delay_covered": f"{low}..{high}", "delay_samples": core.settings.delay_samples,
                 "delay_follow": ("off" if self.follower is None else
                                  ",".join(map(str, sorted(self.followed)))),
-                "delay_moves": 0 if self.follower is None else self.follower.moves,
-                "delay_accepted": range_text(self.judged())}
+                "delay_moves": 0 if self.follower is None else self.follower.moves}
             rate = self.sample_times.rate()
             values["sample_rate_hz"] = f"{rate:.1f}" if rate is not None else "none"
             values["fifo"] = self.fifo

@@ -487,8 +487,7 @@ def test_a_following_predictor_moves_to_the_measured_delay(controller):
     assert rig.service("start").success  # covered now: nothing refused
     (result,) = _set(rig, Parameter("k_p", value=6.0e5))  # checked at 3, and kept there
     assert result.successful, result.reason
-    assert spin_until(rig.executor, lambda: diag(delay_samples=3, delay_accepted="0..4"),
-                      20.0), rig.diag
+    assert spin_until(rig.executor, lambda: diag(delay_samples=3), 20.0), rig.diag
     for _ in range(6):  # a path that goes back and forth: followed both ways, no trip
         report(12, 2)
         report(12, 1)
