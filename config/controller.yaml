@@ -30,7 +30,7 @@ controller:
     # rig (a command takes the valve at the next period boundary); the controller measures
     # the delay it has and refuses ~/start when this does not cover it (docs/nodes.md)
     delay_samples: 1
-    # the predictor follows the delay it measures (8 of the last 10 reports), within 1..4
+    # the predictor follows the delay it measures (35 of the last 50 reports), within 1..4
     # samples where the gain check passes: a delay that grows for good on topics is
     # followed, not tripped on (docs/tuning.md); the PID has no predictor to move
     delay_follow: true

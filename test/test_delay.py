@@ -192,15 +192,17 @@ def test_each_shipped_configuration_rides_out_jitter(name, kind):
 # ------------------------------------------------------------- a predictor that follows
 
 def test_the_follower_moves_on_a_lasting_delay_and_never_on_jitter():
-    """8 of the last 10 reports at another allowed delay move it, on the 8th; the
-    measured realtime path's jitter (6 % late by 1..5) and one late in a hundred never
-    do; a delay it may not take is the interlock's."""
+    """FOLLOW_NEEDED of the last FOLLOW_WINDOW reports at another allowed delay move it,
+    on the last of them; the measured realtime path's jitter (6 % late by 1..5), one late
+    in a hundred, 30 in a row and a 30 ms stall never do; a delay it may not take is the
+    interlock's."""
     rng = np.random.default_rng(3)
     follower = DelayFollower(1, (1, 2, 3, 4))
     for d in np.where(rng.random(5000) < 0.94, 1, 1 + rng.integers(1, 6, 5000)):
         assert follower.report(int(d)) is None
-    for d in jitter("1_in_100", 1, 2000):
-        assert follower.report(int(d)) is None
+    for kind in ("1_in_100", "burst_30ms", "stall_30ms"):  # ridden out as they are
+        for d in jitter(kind, 1, 2000):
+            assert follower.report(int(d)) is None, kind
     moves = [follower.report(2) for _ in range(FOLLOW_NEEDED)]
     assert moves == [None] * (FOLLOW_NEEDED - 1) + [2] and follower.delay == 2
     assert all(follower.report(FOLLOW_MAX + 1) is None for _ in range(100))

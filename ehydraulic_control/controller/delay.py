@@ -28,11 +28,13 @@ DELAY_WINDOW = 1000
 #: law; past 4 the loop on topics is stalled, not delayed, and the interlock's to judge
 FOLLOW_MAX = 4
 #: a following predictor moves to a delay when this many of the last FOLLOW_WINDOW
-#: reports show it: a late command now and then (jitter, ridden out as it is) never
-#: does, a delay that lasts does within about ten periods, before the near-IO law's
-#: error grows (it passes 1 mm 62 ms after a lasting extra sample, docs/tuning.md)
-FOLLOW_WINDOW = 10
-FOLLOW_NEEDED = 8
+#: reports show it: a delay that lasts is followed within 35 periods, before the near-IO
+#: law's error grows (set where it is, it passes 1 mm 62 ms after a lasting extra
+#: sample, docs/tuning.md); jitter, and bursts shorter than that, are ridden out as they
+#: are: a burst followed would leave the law a sample off for as long when it ends (a
+#: realtime path on topics is late in bursts of a few to tens of periods)
+FOLLOW_WINDOW = 50
+FOLLOW_NEEDED = 35
 
 
 def delay_in_samples(delay_s: float, rate: float) -> int:

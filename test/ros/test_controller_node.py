@@ -454,7 +454,7 @@ def test_a_following_predictor_moves_to_the_measured_delay(controller):
     """delay_follow (the node's default): reports of a lasting delay the law covers once
     it predicts over it move the predictor there (/diagnostics delay_samples, the log),
     start is taken and a gain change is checked there; one past FOLLOW_MAX still trips."""
-    from ehydraulic_control.controller.delay import FOLLOW_MAX
+    from ehydraulic_control.controller.delay import FOLLOW_MAX, FOLLOW_NEEDED
     from ehydraulic_control.controller.supervisor import CAUSE_CODES, STATE_CODES
     from ehydraulic_control.data.topics import APPLIED_NAMES, APPLIED_TOPIC
 
@@ -489,8 +489,8 @@ def test_a_following_predictor_moves_to_the_measured_delay(controller):
     assert result.successful, result.reason
     assert spin_until(rig.executor, lambda: diag(delay_samples=3), 20.0), rig.diag
     for _ in range(6):  # a path that goes back and forth: followed both ways, no trip
-        report(12, 2)
-        report(12, 1)
+        report(FOLLOW_NEEDED + 5, 2)
+        report(FOLLOW_NEEDED + 5, 1)
     assert spin_until(rig.executor, lambda: diag(delay_samples=1, delay_moves=13), 20.0), \
         rig.diag
     rig.send()
