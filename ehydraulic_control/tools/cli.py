@@ -18,11 +18,7 @@ from pathlib import Path
 from ehydraulic_control import __version__
 from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS
-from ehydraulic_control.core.law_registry import (
-    POSITION_STRUCTURES,
-    default_pid_gains,
-    make_position_law,
-)
+from ehydraulic_control.core.law_registry import POSITION_STRUCTURES, default_pid_gains
 from ehydraulic_control.core.laws import CascadeGains, IOGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import (
     REFERENCE_TYPES,
@@ -424,12 +420,14 @@ def _check_sim_options(args: argparse.Namespace, structure: str | None) -> None:
 
 
 def _simulate(structure: str, args: argparse.Namespace, rig: RigParameters):
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_sim.runner import run_closed_loop
 
-    dt = 1.0 / args.control_rate
-    law = make_position_law(structure, rig, dt, cascade=_cascade_from_args(args, rig.m_p),
-                            pid=_pid_from_args(args, rig), sign_rule=args.sign_rule,
-                            derivative=args.derivative, cutoff_hz=args.cutoff_hz)
+    # the node's way to its law: settings, then the one make_law
+    law = make_law(rig, ControllerSettings(
+        structure=structure, gains=_cascade_from_args(args, rig.m_p),
+        pid=_pid_from_args(args, rig), sign_rule=args.sign_rule, derivative=args.derivative,
+        cutoff_hz=args.cutoff_hz, control_rate=args.control_rate))
     plant = rig_or_default(args.plant_rig) if args.plant_rig else rig
     return run_closed_loop(law, _reference_from_args(args), plant, duration=args.duration,
                            control_rate=args.control_rate, x0=args.initial_position)

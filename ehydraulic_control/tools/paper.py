@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.core.law_registry import make_position_law
+from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.core.laws import CascadeGains
 from ehydraulic_control.core.reference import TanhStep
 from ehydraulic_control.core.rig import RigParameters, default_rig
@@ -34,7 +34,7 @@ def _run(structure: str, rig: RigParameters, gains: CascadeGains, rate: float,
          duration: float):
     from ehydraulic_sim.runner import run_closed_loop
 
-    law = make_position_law(structure, rig, 1.0 / rate, cascade=gains)
+    law = make_law(rig, ControllerSettings(structure=structure, gains=gains, control_rate=rate))
     return run_closed_loop(law, TanhStep(), rig, duration=duration, control_rate=rate)
 
 

@@ -76,15 +76,16 @@ def _verdict(run: RunData, rig, gains, step: float, settle_time: float,
              codes: dict[str, int], recorded: dict[str, int] | None) -> tuple[str, str]:
     """("ok" or "degraded", the line) of the ROS demo: its first step against the offline
     runner's of the same law, the exit codes, a FAULT, the recorder's losses."""
-    from ehydraulic_control.core.law_registry import make_position_law
+    from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_control.core.reference import TanhStep
     from ehydraulic_sim.runner import run_closed_loop
 
     problems, said = [], []
     before = settle_time - 0.05  # the first step, before the live change
     rate = DEFAULT_RATE_HZ  # plant_sim's, in lockstep
-    offline = run_closed_loop(make_position_law("io_linearizing", rig, 1.0 / rate,
-                                                cascade=gains),
+    law = make_law(rig, ControllerSettings(structure="io_linearizing", gains=gains,
+                                           control_rate=rate))
+    offline = run_closed_loop(law,
                               TanhStep(amplitude=step), rig, duration=before,
                               control_rate=rate)
     t = run.status_t
