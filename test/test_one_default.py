@@ -77,3 +77,33 @@ declare(self, "publish_rate_hz", 1000.0, "Measurement rate [Hz].", high=1000.0)
 declare(self, "timeout_s", 1000.0, "not a rate")
 '''
     assert typed_copies(source, 1000.0, "rate") == [2, 2, 3, 5]
+
+
+#: a node whose parameters mirror a settings dataclass: each such parameter's default is
+#: read from the dataclass (``declare(self, name, settings.name, …)``), never typed
+MIRRORS = [("ehydraulic_control/ros/can_bridge_node.py",
+            "ehydraulic_control.canopen.master", "BusSettings")]
+
+
+def typed_mirrors(source: str, names: set[str]) -> list[tuple[str, int]]:
+    """The ``declare`` calls of ``source`` that type a literal default for one of ``names``."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "declare" and \
+                len(node.args) >= 3 and isinstance(node.args[1], ast.Constant) and \
+                node.args[1].value in names and isinstance(node.args[2], ast.Constant):
+            out.append((node.args[1].value, node.args[2].lineno))
+    return out
+
+
+@pytest.mark.parametrize(("path", "module", "cls"), MIRRORS)
+def test_a_node_takes_its_settings_defaults_from_the_dataclass(path, module, cls):
+    import dataclasses
+    import importlib
+
+    names = {f.name for f in dataclasses.fields(getattr(importlib.import_module(module), cls))}
+    source = (ROOT / path).read_text()
+    assert typed_mirrors(source, names) == [], f"{path} types {cls} defaults"
+    # the check sees one: the same call with the value typed
+    assert typed_mirrors('declare(self, "channel", "can0", "python-can channel.")',
+                         names) == [("channel", 1)]

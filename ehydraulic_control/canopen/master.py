@@ -61,6 +61,7 @@ from ehydraulic_control.canopen.devices import (
     setpoint_to_current,
     state_of_status,
 )
+from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 
 __all__ = ["SYNC_MODES", "UDP_SOCKET_BUFFER", "BusSettings", "CanBridge", "Sample",
            "widen_socket_buffers"]
@@ -82,7 +83,7 @@ class BusSettings:
     interface: str = "socketcan"
     channel: str = "can0"
     bitrate: int = 1_000_000
-    sync_period_s: float = 0.001
+    sync_period_s: float = 1.0 / DEFAULT_RATE_HZ
     command_timeout_s: float = 0.1
     sync_mode: str = "periodic"
     lockstep_timeout_s: float = 0.5

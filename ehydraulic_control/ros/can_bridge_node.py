@@ -77,30 +77,32 @@ class CanBridgeNode(LifecycleNode):
         # monitoring process): no publishers of them here
         self.publish_measurements = True
         install_int_to_double(self)
-        declare(self, "interface", "socketcan", "python-can interface (socketcan on a rig, "
+        bus = BusSettings()  # the defaults of the settings the parameters make
+        declare(self, "interface", bus.interface, "python-can interface (socketcan on a rig, "
                 "udp_multicast or virtual without hardware).", read_only=True)
-        declare(self, "channel", "can0", "python-can channel (can0; a multicast group for "
+        declare(self, "channel", bus.channel, "python-can channel (can0; a multicast group for "
                 "udp_multicast).", read_only=True)
-        declare(self, "bitrate", 1_000_000, "Bit rate for interfaces that take one [bit/s].",
+        declare(self, "bitrate", bus.bitrate, "Bit rate for interfaces that take one [bit/s].",
                 low=10_000, high=8_000_000, read_only=True)
         declare(self, "device_file", "", "Device file (YAML + EDS); empty = packaged "
                 "config/can_devices.yaml.", read_only=True)
         declare(self, "control_rate_hz", DEFAULT_RATE_HZ, "SYNC rate [Hz].", low=1.0, high=10000.0,
                 read_only=True)
-        declare(self, "command_timeout_s", 0.1, "No command for this long: set-point 0 and "
-                "HOLD [s].", low=0.001, high=60.0, read_only=True)
-        declare(self, "sync_mode", "periodic", "periodic: SYNC every period (a rig); "
+        declare(self, "command_timeout_s", bus.command_timeout_s, "No command for this "
+                "long: set-point 0 and HOLD [s].", low=0.001, high=60.0, read_only=True)
+        declare(self, "sync_mode", bus.sync_mode, "periodic: SYNC every period (a rig); "
                 "lockstep: the next SYNC once the last sample is answered (a simulated rig "
                 "locked to the SYNC, virtual_rig).", choices=SYNC_MODES, read_only=True)
-        declare(self, "lockstep_timeout_s", 0.5, "lockstep: longest wait for the answering "
-                "command before the next SYNC [s].", low=0.001, high=60.0, read_only=True)
+        declare(self, "lockstep_timeout_s", bus.lockstep_timeout_s, "lockstep: longest "
+                "wait for the answering command before the next SYNC [s].", low=0.001,
+                high=60.0, read_only=True)
         declare(self, "lockstep_min_subscribers", 1, "lockstep: subscribers of joint_states "
                 "to wait for before the first SYNC (2 = controller and recorder).", low=0,
                 high=100, read_only=True)
         declare(self, "sdo_timeout_s", 0.5, "SDO answer timeout at configure and activate "
                 "[s].", low=0.01, high=10.0, read_only=True)
-        declare(self, "state_timeout_s", 0.5, "Longest wait for the valve to confirm a "
-                "requested state in its status word [s].", low=0.005, high=10.0,
+        declare(self, "state_timeout_s", bus.state_timeout_s, "Longest wait for the "
+                "valve to confirm a requested state in its status word [s].", low=0.005, high=10.0,
                 read_only=True)
         self.bridge: CanBridge | None = None
         self._retry = False  # the last configure failed for a device that did not answer
