@@ -81,13 +81,14 @@ def main() -> None:
             # last set-point held) then leaves the valve near null, where during a step
             # it ran the piston 50 mm away; how well it tracks is benchmarks/' business
             "-p", "reference.type:=hold",
-            # and with half the shipped PID's gains (crossover near p/ff = 83 rad/s,
-            # not 167): a loaded machine's Python loop answers some samples tens of ms
-            # late, and the shipped gains then ring up to the tracking limit; this check
-            # is about the one process's parameters, services, stamps and trips; the gain
-            # check (one sample of delay) would refuse them, as the oil-column pair's
-            # damping then falls under 0.05 (0.04): it is off
-            "-p", "pid.p:=1.5", "-p", "pid.i:=15.0", "-p", "validate_gains:=false",
+            # and a tenth of the shipped PID's gains (crossover near p/ff = 17 rad/s, not
+            # 167): a loaded machine's Python loop answers samples tens of ms late for a
+            # while, the valve holding the last current at each SYNC meanwhile, and the
+            # shipped gains (and half of them, in a fresh-clone run) then rang up to the
+            # tracking limit; this check is about the one process's parameters, services,
+            # stamps and trips. The gain check (one sample of delay) would refuse them, as
+            # the oil-column pair's damping falls under 0.05: it is off
+            "-p", "pid.p:=0.3", "-p", "pid.i:=3.0", "-p", "validate_gains:=false",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
@@ -120,6 +121,11 @@ def main() -> None:
         out["k_p_after_bad"] = sorted({s.get(gain) for s in status[n:]})
         hold = trigger(node, executor, "/controller/hold")
         out["hold"] = (hold.success, hold.message)
+        if not hold.success:  # how it got there: the run up to the fault, coarsely
+            fault = next((k for k, v in enumerate(status) if v.get("state") == 3.0), None)
+            out["before_fault"] = [{k: v.get(k) for k in ("x_p", "x_d", "i_v", "state")}
+                                   for v in status[max(0, (fault or len(status)) - 400):
+                                                   (fault or len(status)) + 1:20]]
         n = len(status)
         out["held"] = spin_until(executor, lambda: any(s.get("state") == 1.0
                                                        for s in status[n:]), 10.0, 0.05)

@@ -200,7 +200,7 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, inter
     assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
     assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
     assert seen["hold"][0] and seen["held"], {k: seen.get(k) for k in (
-        "hold", "held", "controller_diagnostics")}
+        "hold", "held", "controller_diagnostics", "before_fault")}
     counts = seen["counts"]  # where all three topics are heard
     assert min(counts.values()) > 300, (counts, seen["heard_from"])
     # every cycle's three topics on its sample's stamp, the SYNC grid (a message the
