@@ -26,9 +26,13 @@ def test_a_rig_under_a_namespace_closes_its_loop_there(ros, launch, tmp_path):
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: reports.update(
         {s.name: {kv.key: kv.value for kv in s.values} for s in m.status}), 50)
     bag = tmp_path / "ch1.mcap"
-    procs = {"plant_sim": launch("plant_sim", "--ros-args", *NS),
+    # in lockstep (each command answers its own sample, /clock the time): the loop holds
+    # on a loaded machine, where a realtime one on topics may trip on its delay, which
+    # is not what this test is about
+    procs = {"plant_sim": launch("plant_sim", "--ros-args", *NS, "-p", "mode:=lockstep"),
              "controller": launch("controller", "--ros-args", *NS, "-p", "autostart:=true",
-                                  "-p", "reference.type:=hold"),
+                                  "-p", "reference.type:=hold", "-p", "use_sim_time:=true",
+                                  "-p", "delay_samples:=0"),
              "recorder": launch("recorder", "--ros-args", *NS, "-p", f"output:={bag}")}
 
     def cycling() -> bool:
@@ -72,7 +76,7 @@ def test_a_rig_under_a_namespace_closes_its_loop_there(ros, launch, tmp_path):
           "/ch1/ehydraulic/servovalve_applied", "/ch1/controller/setpoint"}),
         (node.get_publisher_names_and_types_by_node, "controller",
          {"/ch1/ehydraulic/servovalve_current", "/ch1/controller/status"}),
-        (node.get_subscriber_names_and_types_by_node, "_plant_sim_commands",
+        (node.get_subscriber_names_and_types_by_node, "plant_sim",  # lockstep: its own
          {"/ch1/ehydraulic/servovalve_current"})]
     assert spin_until(executor, lambda: all(topics <= endpoints(query, name)
                                             for query, name, topics in wanted), 30.0), [
