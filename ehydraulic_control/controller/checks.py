@@ -179,16 +179,18 @@ def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[in
 
 
 def followed_delays(rig: RigParameters, settings: ControllerSettings,
-                    validate: bool = True) -> dict[int, tuple[int, int]]:
+                    validate: bool = True, own: tuple[int, int] | None = None
+                    ) -> dict[int, tuple[int, int]]:
     """The delays [samples] a predictor with ``delay_follow`` may take, each with the
     range it then covers (:func:`covered_delays`): its own, and 1..``FOLLOW_MAX`` where the
     settings at that delay pass the gain check there (all of them unless ``validate``).
     From 0, the continuous law, it may move to 1.., never back (:meth:`ControllerCore.
-    follow_delay`). Empty when nothing follows: ``delay_follow`` off, the PID (no
-    predictor), the force structure."""
+    follow_delay`). ``own``: the settings' covered range when the caller has it. Empty
+    when nothing follows: ``delay_follow`` off, the PID (no predictor), the force
+    structure."""
     if not settings.delay_follow or settings.structure in ("pid", "force"):
         return {}
-    out = {settings.delay_samples: covered_delays(rig, settings)}
+    out = {settings.delay_samples: own or covered_delays(rig, settings)}
     for delay in range(1, FOLLOW_MAX + 1):
         at = replace(settings, delay_samples=delay)
         if delay != settings.delay_samples and (not validate or not gain_check(rig, at, delay)):
@@ -206,7 +208,7 @@ class _FollowingLaw:
 
     def update(self, ref, m):
         out = self.core.law.update(ref, m)
-        self.core._last_current = out.i_v
+        self.core.last_current = out.i_v
         return out
 
 

@@ -87,10 +87,10 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "setpoint_bandwidth_hz": ("/controller/setpoint prefilter bandwidth [Hz].", 1e-3, 1e3),
     "delay_samples": ("Known transport delay the predictor covers [samples]; 0 = no "
                       "predictor.", 0, 20),
-    "delay_follow": ("On topics, the predictor follows the measured delay: the one most of "
-                     "the last reports show, within 1..4 samples where the gain check passes "
-                     "there (delay_samples is where it starts; /diagnostics law_delay is the "
-                     "one it uses).", None, None),
+    "delay_follow": ("On topics, the predictor follows the measured delay: one that 35 of "
+                     "the last 50 reports show, within 1..4 samples where the gain check "
+                     "passes there (delay_samples is where it starts; /diagnostics "
+                     "delay_samples is the one it uses).", None, None),
     "sampled_force_loop": ("Sampled-data force loop: the current that makes the nominal "
                            "model reach the force target at the next sample "
                            "(io_linearizing, cascade, force).", None, None),

@@ -94,7 +94,7 @@ class ControllerCore:
         self._last_F = 0.0
         self._saturated_since: float | None = None
         self.last_measurement_time: float | None = None
-        self._last_current = 0.0  # the last i_v sent (a predictor that starts takes it)
+        self.last_current = 0.0  # the last i_v sent (a predictor that starts takes it)
         self.settings = settings
         self.law = self._make_law(settings)
         self.velocity = settings.make_velocity_estimator(rig)
@@ -148,7 +148,7 @@ class ControllerCore:
             self.law.set_delay(delay)
         else:
             self.law = self._make_law(to)
-            self.law.hold_in_flight(self._last_current)
+            self.law.hold_in_flight(self.last_current)
         self.settings = to
         return True
 
@@ -330,7 +330,7 @@ class ControllerCore:
         if self.state == "FAULT" and self.fault_action == "disable":
             out = None
         i_v = saturate(out.i_v, self.rig.i_rated) if out is not None else 0.0
-        self._last_current = i_v
+        self.last_current = i_v
         if self.force_mode:  # the reference is a force: no x_d
             values = {"x_d": math.nan, "dx_d": math.nan, "ddx_d": math.nan,
                       "dddx_d": math.nan, "x_p": x_p, "v_p": v, "e": math.nan,

@@ -140,7 +140,8 @@ class ControllerNode(Node):
         self.delay = DelayMonitor(settings.limits.delay_periods)
         self.covered = covered_delays(self.rig, settings)
         # on topics, a predictor may follow the delay (the rig cycle's is the bus's)
-        self._follow(self._followed(settings, self.get_parameter("validate_gains").value))
+        self._follow(self._followed(settings, self.get_parameter("validate_gains").value,
+                                    self.covered))
         self.sample_times = SampleTimes()  # on topics: the rig's rate, from the stamps
         # an identified rig file carries its standard errors: flag the parameters whose
         # uncertainty the law, at these settings, cannot hold
@@ -319,9 +320,10 @@ class ControllerNode(Node):
             settings = replace(settings, delay_samples=self.core.settings.delay_samples)
         return settings
 
-    def _followed(self, settings: ControllerSettings, validate: bool
-                  ) -> dict[int, tuple[int, int]]:
-        return followed_delays(self.rig, settings, validate) if self.loop is None else {}
+    def _followed(self, settings: ControllerSettings, validate: bool,
+                  covered: tuple[int, int]) -> dict[int, tuple[int, int]]:
+        return followed_delays(self.rig, settings, validate, covered) if self.loop is None \
+            else {}
 
     def _follow(self, followed: dict[int, tuple[int, int]]) -> None:
         """The delays the predictor may follow, each with its covered range (none: off)."""
@@ -371,7 +373,7 @@ class ControllerNode(Node):
                 if problem:
                     return SetParametersResult(successful=False, reason=problem)
             covered = covered_delays(self.rig, settings)
-            followed = self._followed(settings, validate)
+            followed = self._followed(settings, validate, covered)
         self._candidate = settings, covered, followed
         return SetParametersResult(successful=True)
 
@@ -382,9 +384,7 @@ class ControllerNode(Node):
         if candidate.limits.delay_periods != self.delay.periods:
             self.delay.set_periods(candidate.limits.delay_periods)
         self._core(lambda: self.core.apply(candidate))
-        if followed != self.followed or (self.follower is not None and
-                                         self.follower.delay != candidate.delay_samples):
-            self._follow(followed)
+        self._follow(followed)
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
         self.get_logger().info("parameters set: " + ", ".join(
