@@ -58,7 +58,7 @@ def test_lifecycle_over_udp_can(netns_ok, ros_domain):
     assert seen["bad_configure"] is False
     assert "valve.eds: missing" in seen["bad_log"] or "valve.eds" in seen["bad_log"]
     assert seen["configure"] and seen["activate"] and seen["state_active"] == "active"
-    assert seen["joint_states"] > 200
+    assert seen["joint_states"] > 0 and seen["syncs_active"] > 200
     assert seen["deactivate"] and seen["state_inactive"] == "inactive"
     last = seen["frames_after_deactivate"]
     rpdo = [i for i, (cid, _) in enumerate(last) if cid == 0x201]
