@@ -11,11 +11,17 @@ loss and a closed socket.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +30,7 @@ from test_can import _wait
 
 from ehydraulic_control.canopen.devices import default_device_file, load_devices
 from ehydraulic_control.canopen.frames import decode_frame, encode_frame, pdo_layout
+from ehydraulic_control.controller.cycle_ring import VALUES, CycleRing
 from ehydraulic_control.controller.settings import (
     ControllerSettings,
     InterlockLimits,
@@ -35,6 +42,7 @@ from ehydraulic_control.controller.supervisor import (
     STATES,
     ControllerCore,
 )
+from ehydraulic_control.controller.timing import TimingSettings
 from ehydraulic_control.core.laws import PIDGains
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel, libc
@@ -721,6 +729,82 @@ def test_the_loop_answers_every_sample_and_records_it(loop):
     assert np.all(np.diff(stamps) % c.period_ns == 0)  # on the SYNC grid
     assert np.all(rows[:, 0] == pytest.approx(device.x, abs=1e-5))
     assert c.state == "RUN", c.counters
+
+
+def test_the_loop_in_a_process_of_its_own_answers_records_and_ends_with_zero_and_hold(loop):
+    """The kernel in its own process (cycle.loop_process): the front's requests, settings
+    and reference reach it through the shared blocks, its cycles come back in the ring,
+    and a stop ends it at a boundary with zero and HOLD."""
+    c, device, _ = loop(loop_process=TimingSettings())
+    pid = c.native_id
+    assert pid and pid != os.getpid() and os.path.exists(f"/proc/{pid}")
+    assert c.loop_report["fifo_loop"] == "off"  # what the child's OS granted, handed back
+    c.arm(True)
+    assert _wait(lambda: c.counters["samples"] > 50, 10.0)
+    assert c.request(b.R_ENABLE) and c.state == "HOLD"
+    ok, why = c.start_reference()
+    assert ok, why
+    c.apply(replace(c.settings, pid=replace(c.settings.pid, p=c.settings.pid.p * 2)))
+    assert _wait(lambda: c.counters["samples"] > 400, 10.0)
+    assert c.state == "RUN", c.counters
+    stamps, rows = c.ring.read()
+    assert len(stamps) > 300 and np.all(np.diff(stamps) % c.period_ns == 0)
+    p_column = VALUES + kernel.RECORD.index("pid.p")
+    assert rows[-1, p_column] == c.settings.pid.p  # the live change reached it
+    process = c._process
+    c.stop()
+    assert process.returncode == 0 and not c.running and c.counters["exit"] == 1
+    syncs = device.syncs
+    time.sleep(0.05)
+    assert device.syncs == syncs  # no SYNC after it (the bridge sends the disable)
+
+
+def test_the_front_killed_the_loop_holds_and_its_record_stays_readable(rig):
+    """SIGKILL of the front (loop_front_check.py, whose loop runs in its own process):
+    the loop goes on, its front watch trips HOLD (cause external, action hold), the
+    ring holds every cycle up to and past the kill, and a SIGTERM ends the orphan with
+    set-point 0 and HOLD."""
+    to_kernel, from_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    from_kernel, to_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    device = Device(to_device, from_device)
+    device.start()
+    front = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
+        "loop_front_check.py")), str(to_kernel.fileno()), str(from_kernel.fileno())],
+        stdout=subprocess.PIPE, text=True, pass_fds=(to_kernel.fileno(), from_kernel.fileno()))
+    said = {}
+    try:
+        said = json.loads(front.stdout.readline())
+        assert said["enabled"], said
+        ring = CycleRing.attach(said["ring"])
+        state, cause = (VALUES + kernel.RECORD.index(n) for n in ("state", "cause"))
+        front.kill()
+        front.wait()
+        before = len(device.setpoints)
+        assert _wait(lambda: len(device.setpoints) > before + 500, 10.0)  # it goes on
+        stamps, rows = ring.read()
+        assert np.all(np.diff(stamps) > 0)  # every cycle: DISABLED, HOLD, then FAULT
+        states = rows[:, state]
+        held = np.flatnonzero(states == STATE_CODES["HOLD"])
+        faulted = np.flatnonzero(states == STATE_CODES["FAULT"])
+        assert held.size and faulted.size and held[-1] < faulted[0] and \
+            faulted[-1] == len(states) - 1, states
+        assert rows[-1, cause] == CAUSE_CODES["external"]
+        assert device.setpoints[-1][0] == kernel.CW_ACTIVE  # held by the law, not dropped
+        os.kill(said["loop_pid"], signal.SIGTERM)
+        assert _wait(lambda: not os.path.exists(f"/proc/{said['loop_pid']}/stat") or
+                     open(f"/proc/{said['loop_pid']}/stat").read().split(")")[1].split()[0]
+                     == "Z", 10.0)
+        assert _wait(lambda: device.setpoints[-1] == (kernel.CW_HOLD, 0), 10.0)
+    finally:
+        front.kill()
+        if "loop_pid" in said and os.path.exists(f"/proc/{said['loop_pid']}"):
+            os.kill(said["loop_pid"], signal.SIGKILL)
+        if "ring" in said and os.path.exists(said["ring"]):
+            os.unlink(said["ring"])  # its owner was killed before it could
+        device.running = False
+        device.join(1.0)
+        for s in (to_kernel, from_device, from_kernel, to_device):
+            s.close()
 
 
 def test_a_late_sample_keeps_its_own_stamp(loop):

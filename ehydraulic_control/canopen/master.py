@@ -527,6 +527,8 @@ class CanBridge:
             self.cycle.arm(False)
             self.cycle.stop()
             was_running = True
+        elif self.cycle is not None:  # ended on its own: its process (if any) is reaped
+            self.cycle.stop()
         thread = getattr(self, "_sync_thread", None)
         if thread is not None:
             thread.join(1.0)
@@ -912,6 +914,10 @@ class CanBridge:
             # and HOLD as its last frames)
             self._trip(f"the rig cycle stopped: its socket failed ({k['bus_down']} bus "
                        f"down, {k['send_errors']} send errors)", CW_HOLD)
+            events.append(self.fault)
+        elif k is not None and not self.fault and (ended := self.cycle.process_ended):
+            # its process is gone without its last frames (killed): the bridge sends them
+            self._trip(f"{ended}: set-point 0, valve HOLD", CW_HOLD)
             events.append(self.fault)
         for name, seen in self.heartbeat.items():
             dev = getattr(self.devices, name)

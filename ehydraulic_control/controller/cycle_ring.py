@@ -43,11 +43,17 @@ class CycleRing:
     """The shared ring (module docstring); :meth:`create` by the writer, :meth:`attach`
     by the reader."""
 
-    def __init__(self, path: str, owner: bool) -> None:
+    def __init__(self, path: str, owner: bool, fd: int | None = None) -> None:
         self.path = path
         self.owner = owner
-        with open(path, "r+b") as f:
-            self.memory = mmap.mmap(f.fileno(), 0)
+        #: the writer's open file, which a loop process of its own maps (:meth:`from_fd`)
+        #: once the file is unlinked; None for a reader
+        self.fd = os.open(path, os.O_RDWR) if owner and fd is None else fd
+        if fd is None and not owner:
+            with open(path, "r+b") as f:
+                self.memory = mmap.mmap(f.fileno(), 0)
+        else:
+            self.memory = mmap.mmap(self.fd, 0)
         buf = self.memory
         self.header = np.ndarray((_HEADER,), np.int64, buf, 0)
         self.capacity = int(self.header[_CAPACITY])
@@ -84,6 +90,12 @@ class CycleRing:
     def attach(cls, path: str) -> CycleRing:
         """The ring another process made (its :attr:`path`)."""
         return cls(path, owner=False)
+
+    @classmethod
+    def from_fd(cls, fd: int) -> CycleRing:
+        """The writer's ring in a process that inherited its :attr:`fd` (the rig cycle's
+        loop process, :mod:`cycle.loop_process`): it writes, and removes nothing."""
+        return cls(f"/proc/self/fd/{fd}", owner=False, fd=fd)
 
     # ------------------------------------------------------------ the writer
 
@@ -179,4 +191,7 @@ class CycleRing:
         """Drop this process's view; the writer's also removes the file."""
         del self.header, self.stamps, self.rows
         self.memory.close()
+        if self.owner and self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
         self.unlink()

@@ -56,10 +56,12 @@ class TimingSettings:
                              f">= 0")
 
 
-def thread_cpu_seconds(native_id: int) -> float:
-    """User + system CPU of this process's thread ``native_id`` so far [s]; 0 once gone."""
+def thread_cpu_seconds(native_id: int, process: bool = False) -> float:
+    """User + system CPU of this process's thread ``native_id`` so far [s]; 0 once gone.
+    ``process``: of the process ``native_id`` instead (a child, all its threads)."""
     try:
-        with open(f"/proc/self/task/{native_id}/stat") as f:
+        with open(f"/proc/{native_id}/stat" if process else
+                  f"/proc/self/task/{native_id}/stat") as f:
             stat = f.read()
     except OSError:
         return 0.0

@@ -33,6 +33,9 @@ front stopped filling it) trips HOLD.
 
 from __future__ import annotations
 
+import mmap
+import os
+
 import numpy as np
 
 from ehydraulic_control.core.estimation import ESTIMATE
@@ -40,8 +43,8 @@ from ehydraulic_control.core.integrator import PLANT_VECTOR_FIELDS
 from ehydraulic_control.core.rig import RIG_VECTOR_FIELDS
 from ehydraulic_control.core.sample_rate import LAW_PARAMETERS, MAX_DELAY, law_state_size
 
-__all__ = ["ACTION_CODES", "COUNTERS", "REQUESTS", "SETTINGS", "STATE", "new_blocks",
-           "write_settings"]
+__all__ = ["ACTION_CODES", "COUNTERS", "REQUESTS", "SETTINGS", "STATE", "mapped_blocks",
+           "new_blocks", "shared_blocks", "write_settings"]
 
 #: the settings block's fields, in order (their indices are the constants below)
 SETTINGS = ("seq", "p", "i", "d", "ff", "tau", "anti_windup", "tracking_time", "aff", "dp",
@@ -109,6 +112,37 @@ def new_blocks(reference_rows: int = 8192) -> dict[str, np.ndarray]:
     state[Z_E_PREV] = state[Z_F_PREV] = np.nan
     return {"settings": np.zeros(SETTINGS_LENGTH), "counters": np.zeros(len(COUNTERS), np.int64),
             "state": state, "reference": np.zeros((reference_rows, 4))}
+
+
+def _blocks_size(reference_rows: int) -> int:
+    return 8 * (SETTINGS_LENGTH + len(COUNTERS) + STATE_LENGTH + 4 * reference_rows)
+
+
+def mapped_blocks(fd: int, reference_rows: int) -> tuple[mmap.mmap, dict[str, np.ndarray]]:
+    """The blocks in the memory file ``fd`` (:func:`shared_blocks`), as views of its
+    mapping: the front and the loop process each map the same one."""
+    memory = mmap.mmap(fd, _blocks_size(reference_rows))
+    at, out = 0, {}
+    for name, dtype, shape in (("settings", np.float64, (SETTINGS_LENGTH,)),
+                               ("counters", np.int64, (len(COUNTERS),)),
+                               ("state", np.float64, (STATE_LENGTH,)),
+                               ("reference", np.float64, (reference_rows, 4))):
+        out[name] = np.ndarray(shape, dtype, memory, at)
+        at += 8 * int(np.prod(shape))
+    return memory, out
+
+
+def shared_blocks(reference_rows: int = 8192) -> tuple[int, mmap.mmap, dict[str, np.ndarray]]:
+    """Fresh blocks in an anonymous memory file (``memfd_create``: no path, so nothing is
+    left behind however the processes end) that a child inherits by its descriptor; as
+    :func:`new_blocks` has them."""
+    fd = os.memfd_create("ehydraulic-rig-cycle")
+    os.ftruncate(fd, _blocks_size(reference_rows))  # zeros
+    memory, out = mapped_blocks(fd, reference_rows)
+    for name, fresh in new_blocks(1).items():
+        if name != "reference":
+            out[name][:] = fresh
+    return fd, memory, out
 
 
 def write_settings(block: np.ndarray, values: np.ndarray) -> None:

@@ -35,17 +35,19 @@ from ehydraulic_control.controller.cycle_ring import VALUES, CycleRing
 from ehydraulic_control.controller.rig_loop import Cycle, RigLoop
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, FAULT_CAUSES, STATES
-from ehydraulic_control.controller.timing import thread_cpu_seconds
+from ehydraulic_control.controller.timing import TimingSettings, thread_cpu_seconds
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle.kernel import RECORD
 from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
 
-__all__ = ["DEFAULT_LOOP_KERNEL", "LOOP_KERNELS", "CompiledLoop", "PythonLoop", "RigLoopPort",
-           "check_rate", "loop_choice"]
+__all__ = ["DEFAULT_LOOP_KERNEL", "DEFAULT_LOOP_PROCESS", "LOOP_KERNELS", "CompiledLoop",
+           "PythonLoop", "RigLoopPort", "check_rate", "loop_choice"]
 
 LOOP_KERNELS = ("auto", "compiled", "python")  # rig_controller's loop_kernel parameter
 DEFAULT_LOOP_KERNEL = LOOP_KERNELS[0]
+#: the compiled kernel in a process of its own (cycle.loop_process), the front in this one
+DEFAULT_LOOP_PROCESS = True
 RING_ROWS = 16384  # 16 s at 1 kHz: the front's 100 Hz reader is never that far behind
 LATENCY_WINDOW = 1000  # the cycles a report's sample → command percentiles cover
 
@@ -73,6 +75,11 @@ class RigLoopPort(Protocol):
 
     def command_zero(self) -> None:
         """Zero current now (a state change outside a cycle left the core idle)."""
+
+    @property
+    def timing_report(self) -> dict[str, str]:
+        """What the OS granted the loop where it runs in a process of its own (SCHED_FIFO,
+        CPUs, mlockall: :class:`controller.timing.Timing`'s report); empty in this one."""
 
 
 def loop_choice(choice: str, settings: ControllerSettings, sync_mode: str,
@@ -145,6 +152,10 @@ class PythonLoop(RigLoop):
     def command_zero(self) -> None:
         self._command_bridge(0.0, 0)
 
+    @property
+    def timing_report(self) -> dict[str, str]:
+        return {}  # the loop is a thread of this process: the node's Timing says it
+
     def _late_count(self) -> int:
         return self._bridge.counters.late_answers if self._bridge is not None else 0
 
@@ -171,9 +182,11 @@ class CompiledLoop:
     def __init__(self, rig: RigParameters, settings: ControllerSettings,
                  late_limit: int = 10, front_timeout_s: float = 0.5,
                  front_action: str = "hold",
-                 thread_setup: Callable[[str], Any] | None = None) -> None:
+                 thread_setup: Callable[[str], Any] | None = None,
+                 loop_process: TimingSettings | None = None) -> None:
         if problem := kernel_problem(settings):
             raise ValueError(problem)
+        self._loop_process = loop_process
         self.rig = rig
         self.settings = settings
         self.core = self
@@ -202,7 +215,8 @@ class CompiledLoop:
         self.cycle = RigCycle(bridge.devices, self.rig, self.settings, valve.rated_current,
                               bridge.full_scale, late_limit=self._late_limit,
                               front_timeout_s=self._front[0], front_action=self._front[1],
-                              ring=self.ring, thread_setup=self._thread_setup)
+                              ring=self.ring, thread_setup=self._thread_setup,
+                              loop_process=self._loop_process)
         self._bridge = bridge
         bridge.cycle = self.cycle
 
@@ -260,8 +274,9 @@ class CompiledLoop:
     def kernel_cpu_share(self) -> float:
         """The kernel thread's CPU since the last call, as a share of one core."""
         now = time.monotonic()
-        cpu = thread_cpu_seconds(self.cycle.native_id) if self.cycle is not None and \
-            self.cycle.native_id else 0.0
+        cycle = self.cycle
+        cpu = thread_cpu_seconds(cycle.native_id, cycle.loop_process is not None) \
+            if cycle is not None and cycle.native_id else 0.0
         (then, before), self._cpu_seen = self._cpu_seen, (now, cpu)
         return max(0.0, cpu - before) / (now - then) if now > then and cpu >= before else 0.0
 
@@ -272,7 +287,21 @@ class CompiledLoop:
                 "late_in_a_row": self.late_in_a_row, "latencies": self.latencies,
                 "dropped": self.dropped, "missing_samples": k.get("missing", 0),
                 "lost_samples": k.get("lost", 0), "torn_settings": k.get("torn", 0),
-                "front_lost": k.get("front_lost", 0)}
+                "front_lost": k.get("front_lost", 0), **self._process_report()}
+
+    def _process_report(self) -> dict[str, object]:
+        """The loop's own process: its pid, or why it is not running."""
+        cycle = self.cycle
+        if self._loop_process is None:
+            return {"loop_process": "off: a thread of this process"}
+        if cycle is None or not cycle.loop_report:
+            return {"loop_process": "not started"}
+        return {"loop_process": f"pid {cycle.native_id}" if cycle.running else
+                (cycle.process_ended or "stopped")}
+
+    @property
+    def timing_report(self) -> dict[str, str]:
+        return dict(self.cycle.loop_report) if self.cycle is not None else {}
 
     def command_zero(self) -> None:
         """Nothing to do: the kernel commands zero itself from its next cycle on."""

@@ -25,10 +25,17 @@ valve-aware law); the force structure and the continuous forms still run in
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import select
+import subprocess
+import sys
 import threading
 import time
+import weakref
 from collections.abc import Callable
+from dataclasses import asdict
 
 import numpy as np
 
@@ -37,17 +44,21 @@ from ehydraulic_control.canopen.frames import pdo_layout
 from ehydraulic_control.controller.cycle_ring import CycleRing
 from ehydraulic_control.controller.settings import ControllerSettings, make_law
 from ehydraulic_control.controller.supervisor import law_kept
+from ehydraulic_control.controller.timing import TimingSettings
 from ehydraulic_control.core.laws import ANTI_WINDUP_CODES, highpass_alpha
 from ehydraulic_control.core.reference import reach_problem
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.sample_rate import Q_K_I, Q_K_O, Q_K_P, Q_K_V
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel
+from ehydraulic_control.cycle.loop_process import TABLES
 
 __all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables"]
 
 KERNEL_STRUCTURES = ("pid", "io_linearizing", "cascade")
 ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
+#: the loop process's start [s]: Python and the modules, then the kernel from the cache
+PROCESS_START_S = 60.0
 
 
 def kernel_problem(settings: ControllerSettings) -> str:
@@ -115,7 +126,8 @@ class RigCycle:
                  late_limit: int = 10, front_timeout_s: float = 0.5,
                  front_action: str = "hold", ring: CycleRing | None = None,
                  reference_rows: int = 8192,
-                 thread_setup: Callable[[str], object] | None = None) -> None:
+                 thread_setup: Callable[[str], object] | None = None,
+                 loop_process: TimingSettings | None = None) -> None:
         if problem := kernel_problem(settings):
             raise ValueError(problem)
         if front_action not in b.ACTION_CODES:
@@ -125,7 +137,16 @@ class RigCycle:
         self.settings = settings
         self.period_ns = round(1e9 / settings.control_rate)
         self.tables = loop_tables(devices)
-        self.blocks = b.new_blocks(reference_rows)
+        #: the loop's own process (:mod:`cycle.loop_process`) with this timing, else a
+        #: thread of this one; its blocks are then in a memory file the child maps
+        self.loop_process = loop_process
+        self._process: subprocess.Popen | None = None
+        self.loop_report: dict[str, str] = {}  # what the OS granted the loop's process
+        if loop_process is None:
+            self._blocks_fd, self.blocks = -1, b.new_blocks(reference_rows)
+        else:
+            self._blocks_fd, self._memory, self.blocks = b.shared_blocks(reference_rows)
+            weakref.finalize(self, os.close, self._blocks_fd)
         self.ring = ring if ring is not None else CycleRing.create(
             capacity=16384, width=len(kernel.RECORD))
         self._fixed = {"valve_rated": valve_rated, "full_scale": float(full_scale),
@@ -370,9 +391,14 @@ class RigCycle:
         k = self.blocks["counters"]
         k[b.K_STOP] = 0
         k[b.K_EXIT] = 0
+        k[b.K_RUNNING] = 0
         start_ns = time.time_ns() if start_ns is None else start_ns
         ring = self.ring
         blk = self.blocks
+        if self.loop_process is not None:
+            self._start_process(fd_rx, fd_tx, start_ns)
+            self._serve(serve)
+            return
 
         def target() -> None:
             self.native_id = threading.get_native_id()  # (its CPU time: /proc's task entry)
@@ -390,13 +416,79 @@ class RigCycle:
             if time.monotonic() > deadline:
                 raise RuntimeError("the rig cycle did not start within 5 s")
             time.sleep(0.001)
+        self._serve(serve)
+
+    def _serve(self, serve: bool) -> None:
         if serve:
             self._front = threading.Thread(target=self.serve, name="rig cycle front",
                                            daemon=True)
             self._front.start()
 
+    def _start_process(self, fd_rx: int, fd_tx: int, start_ns: int) -> None:
+        """The kernel in a process of its own (:mod:`cycle.loop_process`): it inherits
+        the blocks, the ring and the two sockets, says what the OS granted it, and runs.
+        RuntimeError (one line) when it does not start."""
+        if self.ring.fd is None:
+            raise RuntimeError("the rig cycle's ring is not this process's to hand over")
+        spec = {"blocks_fd": self._blocks_fd, "reference_rows": self.blocks["reference"].shape[0],
+                "ring_fd": self.ring.fd, "fd_rx": fd_rx, "fd_tx": fd_tx,
+                "period_ns": self.period_ns, "start_ns": start_ns,
+                "tables": {name: self.tables[name].tolist() for name in TABLES},
+                "timing": asdict(self.loop_process)}
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "ehydraulic_control.cycle.loop_process"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            pass_fds=sorted({self._blocks_fd, self.ring.fd, fd_rx, fd_tx}),
+            start_new_session=True)  # a terminal's Ctrl-C goes to the front, which stops it
+        self._process.stdin.write(json.dumps(spec) + "\n")
+        self._process.stdin.close()
+        # its first line once the timing is set (the kernel loads from numba's cache,
+        # which warm_up has just filled: a cold one compiles for tens of seconds)
+        ready, _, _ = select.select([self._process.stdout], [], [], PROCESS_START_S)
+        line = self._process.stdout.readline() if ready else ""
+        try:
+            said = json.loads(line)
+        except ValueError:
+            self._end_process()
+            raise RuntimeError(f"the rig cycle's loop process did not start within "
+                               f"{PROCESS_START_S:g} s (exit code "
+                               f"{self._process.returncode})") from None
+        self.loop_report = {k: str(v) for k, v in said["timing"].items()}
+        self.native_id = said["pid"]
+        k = self.blocks["counters"]
+        deadline = time.monotonic() + PROCESS_START_S
+        while not k[b.K_RUNNING] and not k[b.K_EXIT]:
+            if time.monotonic() > deadline or self._process.poll() is not None:
+                self._end_process()
+                raise RuntimeError(f"the rig cycle's loop process did not start its cycle "
+                                   f"within {PROCESS_START_S:g} s (exit code "
+                                   f"{self._process.returncode})")
+            time.sleep(0.001)
+
+    def _end_process(self, timeout: float = 1.0) -> None:
+        process = self._process
+        if process is None:
+            return
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        process.stdout.close()
+
+    @property
+    def process_ended(self) -> str:
+        """Why the loop's process ended on its own (its exit code), "" while it runs or
+        when it runs in a thread."""
+        process = self._process
+        if process is None or process.poll() is None:
+            return ""
+        return f"the rig cycle's loop process ended (exit code {process.returncode})"
+
     @property
     def running(self) -> bool:
+        if self._process is not None and self._process.poll() is not None:
+            return False  # killed: its counters say what they said last
         return bool(self.blocks["counters"][b.K_RUNNING])
 
     def stop(self, timeout: float = 1.0) -> None:
@@ -405,3 +497,6 @@ class RigCycle:
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
+        if self._process is not None:
+            self._end_process(timeout)
+            self._process = None

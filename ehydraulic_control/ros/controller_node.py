@@ -62,6 +62,7 @@ from ehydraulic_control.cycle.blocks import ACTION_CODES
 from ehydraulic_control.cycle.kernel import RECORD
 from ehydraulic_control.cycle.loops import (
     DEFAULT_LOOP_KERNEL,
+    DEFAULT_LOOP_PROCESS,
     LOOP_KERNELS,
     CompiledLoop,
     PythonLoop,
@@ -250,9 +251,15 @@ class ControllerNode(Node):
                     "its own (process) or a thread of the loop's process (thread).",
                     choices=MONITOR_MODES, read_only=True)
             declare(self, "loop_kernel", DEFAULT_LOOP_KERNEL, "rig_controller: the rig "
-                    "loop: compiled (the kernel without the interpreter: the PID family, "
-                    "periodic SYNC, socketcan or udp_frames), python (every law and bus), "
-                    "or auto (compiled where it can run).", choices=LOOP_KERNELS,
+                    "loop: compiled (the kernel without the interpreter: the PID family "
+                    "and the sample-rate laws, periodic SYNC, socketcan or udp_frames), "
+                    "python (every law and bus), or auto (compiled where it can run).",
+                    choices=LOOP_KERNELS, read_only=True)
+            declare(self, "loop_process", DEFAULT_LOOP_PROCESS, "rig_controller, compiled "
+                    "loop: the kernel runs in a process of its own, this one's nodes talk "
+                    "to it through shared memory, and if this process dies it goes on "
+                    "and trips loop_front_action after loop_front_timeout_s (SIGTERM ends "
+                    "it with set-point 0 and HOLD); false: a thread of this process.",
                     read_only=True)
             declare(self, "loop_front_timeout_s", 0.5, "rig_controller, compiled loop: "
                     "no beat from this process's front for this long trips the kernel "
@@ -303,9 +310,11 @@ class ControllerNode(Node):
             raise SystemExit(f"controller: {exc}") from None
         late_limit = p("late_limit").value
         if kind == "compiled":
+            own = self._timing_settings() if p("loop_process").value else None
             return CompiledLoop(self.rig, settings, late_limit,
                                 p("loop_front_timeout_s").value, p("loop_front_action").value,
-                                thread_setup=self.timing.prepare_thread), why
+                                thread_setup=self.timing.prepare_thread,
+                                loop_process=own), why
         return PythonLoop(ControllerCore(self.rig, settings), late_limit,
                           thread_setup=self.timing.prepare_thread), why
 
@@ -719,9 +728,11 @@ class ControllerNode(Node):
                     if level == "OK" else (level, f"{message}; " + "; ".join(notes))
         if self.timing is not None:
             self.timing.collect()  # off the loop: the young generations, timed
-            values |= {f"timing_{k}": v for k, v in self.timing.report.items()}
+            # the loop's own process says its own (its priority, CPUs and memory lock)
+            report = self.timing.report | (self.loop.timing_report if self.loop else {})
+            values |= {f"timing_{k}": v for k, v in report.items()}
             values["gc_ms_max"] = f"{self.timing.gc_ms_max:.3f}"
-            refused = self.timing.refused
+            refused = {k: v for k, v in report.items() if v.startswith("refused")}
             if refused and level == "OK":
                 level, message = "WARN", f"{core.state}; the loop runs without " + \
                     "; ".join(f"{k}: {v}" for k, v in refused.items())

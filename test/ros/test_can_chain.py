@@ -217,6 +217,9 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, inter
                                                              "mlockall"):
         assert diag[f"timing_{item}"].startswith("refused:"), diag
     assert diag["level"] == "1" and "the loop runs without" in diag["message"], diag
+    # the kernel in a process of its own (loop_process), whose refusals are the ones named
+    if compiled:
+        assert diag["loop_process"].startswith("pid "), diag
     assert diag["timing_gc"].startswith("frozen"), diag
     # the rig killed: the heartbeat watch trips the bridge (1 s timeout in this device
     # file), which sends set-point 0 and DISABLED; the controller trips as stale
