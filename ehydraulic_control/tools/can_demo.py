@@ -282,6 +282,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             trips: list[tuple[float, float, float]] = []  # per 1 s report: p50, p99, max [ms]
             loop_times: list[tuple[float, float, float]] = []  # the rig loop's, as trips
             kernel = [""]  # the rig loop's kind: compiled or python (cycle.loops)
+            own = [""]  # the compiled loop's own process, "pid N", once a report says it
             fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
             kernel_cpu: list[float] = []  # the compiled loop's thread, per 1 s report [cores]
             dropped = [0]  # the rig loop's monitoring entries that found no room
@@ -303,6 +304,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                     if s.name == "controller":
                         cycles[0] = int(values.get("cycles", "0"))
                         kernel[0] = values.get("loop_kernel", kernel[0])
+                        if values.get("loop_process", "").startswith("pid"):
+                            own[0] = values["loop_process"]  # (the last says "stopped")
                         fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
                         if "kernel_cpu_share" in values and kernel[0] == "compiled":
                             kernel_cpu.append(float(values["kernel_cpu_share"]))
@@ -466,8 +469,11 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               if len(kernel_cpu) > 1 else None}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
-    where = ("the compiled rig cycle, no interpreter on the cycle's path" if kernel[0] ==
-             "compiled" else "the law in the CAN thread")
+    where = "the law in the CAN thread"
+    if kernel[0] == "compiled":
+        where = ("the compiled rig cycle in a process of its own" if own[0].startswith("pid")
+                 else "the compiled rig cycle in a thread") + \
+            ", no interpreter on the cycle's path"
     chain = (f"rig_controller (can_bridge and controller in one process, {where}: {law})"
              if loop == "rig" else f"can_bridge + controller ({law})")
     priority = (f"; the loop's thread: {fifo_said[0] or f'SCHED_FIFO {fifo}, not reported'}"
@@ -490,8 +496,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     if loop_times:
         rt = result["sample_to_command_ms"]
         share = result["kernel_cpu_share"]
-        cpu = f"; the kernel's thread {share * 100:.1f} % of a core" if share is not None \
-            else ""
+        cpu = f"; the kernel {share * 100:.1f} % of a core" if share is not None else ""
         log(f"  sample → command on the bus (in the loop): {rt['p50_median']:.3f} ms median, "
             f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms{cpu}")
     log(f"  exit codes {codes}; bag {bag}")
