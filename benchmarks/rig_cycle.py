@@ -2,13 +2,15 @@
 
 virtual_rig runs in its own process (the ``udp_frames`` bus, in a network
 namespace of its own). This process holds the CAN bridge (periodic SYNC) and
-one of two loops, the PID at the same gains:
+one of three loops, the PID at the same gains:
 
 - ``python``: today's :class:`controller.rig_loop.RigLoop`, the law in the
-  bridge's CAN thread (what ``rig_controller`` runs), the bridge's SYNC thread;
+  bridge's CAN thread (``rig_controller``'s ``loop_kernel python``), the bridge's SYNC thread;
 - ``kernel``: :class:`cycle.rig_cycle.RigCycle`, SYNC, sample, supervisor, law
   and set-point in one compiled thread without the interpreter, on sockets of
-  its own.
+  its own;
+- ``kernel_process``: the same kernel in a process of its own
+  (``loop_process``, what ``rig_controller`` runs), this process its front.
 
 Both carry the same Python load beside the loop: a thread that holds the
 interpreter for ``--gil-load-ms`` every 10 ms (the node's executor; 0: none, what
@@ -26,7 +28,7 @@ kernel's thread alone. The bus load of each rate is the device file's
 here, never asserted in a test.
 
     .venv/bin/python benchmarks/rig_cycle.py [--rates 1000 2000] [--seconds 20]
-        [--repeats 3] [--loops python kernel] [--busy 0 2] [--gil-load-ms 2 0]
+        [--repeats 3] [--loops python kernel kernel_process] [--busy 0 2] [--gil-load-ms 2 0]
         [--fifo 0 50]
 """
 
@@ -129,9 +131,11 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
         timing = Timing(TimingSettings(fifo_priority=fifo))  # the loop's threads
         bridge.thread_setup = timing.prepare_thread
         cycle = core = loop = None
-        if loop_kind == "kernel":
+        if loop_kind in ("kernel", "kernel_process"):
+            own = TimingSettings(fifo_priority=fifo) if loop_kind == "kernel_process" else None
             cycle = RigCycle(devices, rig, settings, devices.valve.rated_current, 16384,
-                             late_limit=1_000_000, thread_setup=timing.prepare_thread)
+                             late_limit=1_000_000, thread_setup=timing.prepare_thread,
+                             loop_process=own)
             cycle.warm_up()
             bridge.cycle = cycle
         else:
@@ -162,7 +166,8 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
                 loop.drain()
                 c0 = (bridge.counters.late_answers, bridge.counters.sync)
             cpu0, wall0 = cpu_seconds(os.getpid()), time.monotonic()
-            kcpu0 = thread_cpu_seconds(cycle.native_id) if cycle is not None else 0.0
+            process = cycle is not None and cycle.loop_process is not None
+            kcpu0 = thread_cpu_seconds(cycle.native_id, process) if cycle is not None else 0.0
             if cycle is not None:
                 ok, why = cycle.start_reference(timeout=5.0)
             else:
@@ -180,7 +185,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
                     rows.extend(loop.drain())
             cpu, wall = cpu_seconds(os.getpid()) - cpu0, time.monotonic() - wall0
             if cycle is not None:
-                kernel_cpu = thread_cpu_seconds(cycle.native_id) - kcpu0
+                kernel_cpu = thread_cpu_seconds(cycle.native_id, process) - kcpu0
                 k = cycle.counters
                 syncs, late = k["syncs"] - k0["syncs"], k["late"] - k0["late"]
                 missing = k["missing"] - k0["missing"]
@@ -217,7 +222,9 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     t = (stamps - stamps[0]) * 1e-9 if stamps.size else stamps
     window = t <= 0.5
     return {"loop": loop_kind, "reference": reference, "rate_hz": rate,
-            "gil_load_ms": gil_load_ms, "fifo": dict(timing.report), "seconds": wall,
+            "gil_load_ms": gil_load_ms,
+            "fifo": dict(timing.report) | (cycle.loop_report if cycle is not None else {}),
+            "seconds": wall,
             "syncs": syncs, "late": late,
             "late_share": late / max(syncs, 1),
             "missing_share": None if missing is None else missing / max(syncs, 1),
@@ -262,7 +269,9 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--loops", nargs="+", default=["python", "kernel"],
-                        choices=["python", "kernel"])
+                        choices=["python", "kernel", "kernel_process"],
+                        help="kernel: the compiled cycle in a thread of this process; "
+                        "kernel_process: in a process of its own (loop_process)")
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
     parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
                         help="the PID, or the valve-aware law at its tuned point")
@@ -293,31 +302,32 @@ def main() -> int:
             f", valve {args.plant_valve_hz:g} Hz" if args.plant_valve_hz else "")
         results[f"offline{named} {reference} {rate:g} Hz"] = offline(
             reference, rate, args.seconds, law, args.plant_valve_hz)
-        cases = [(busy, gil, fifo, loop_kind) for busy in args.busy
-                 for gil in args.gil_load_ms for fifo in args.fifo
-                 for loop_kind in args.loops]
-        for busy, gil, fifo, loop_kind in cases:
-            runs = []
-            for _ in range(args.repeats):
+        cases = [(busy, gil, fifo) for busy in args.busy for gil in args.gil_load_ms
+                 for fifo in args.fifo]
+        for busy, gil, fifo in cases:
+            runs: dict[str, list] = {loop_kind: [] for loop_kind in args.loops}
+            # the loops take turns within each repeat: the machine's load drifts alike
+            for _, loop_kind in ((r, k) for r in range(args.repeats) for k in args.loops):
                 spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                             for _ in range(busy)]
                 try:
                     with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
-                        runs.append(run_once(loop_kind, reference, rate, args.seconds,
-                                             Path(folder), domain, gil, fifo, law,
-                                             args.plant_valve_hz))
+                        runs[loop_kind].append(run_once(
+                            loop_kind, reference, rate, args.seconds, Path(folder), domain,
+                            gil, fifo, law, args.plant_valve_hz))
                 except RuntimeError as exc:
-                    runs.append({"error": str(exc)})
+                    runs[loop_kind].append({"error": str(exc)})
                 finally:
                     for p in spinners:
                         p.kill()
                         p.wait()
-                print(json.dumps(runs[-1]), file=sys.stderr)
-            key = f"{loop_kind}{named} {reference} {rate:g} Hz" + (
-                f", {busy} busy" if busy else "")
-            key += "" if gil == 2.0 else f", Python load {gil:g} ms/10 ms"
-            key += f", SCHED_FIFO {fifo}" if fifo else ""
-            results[key] = runs
+                print(json.dumps(runs[loop_kind][-1]), file=sys.stderr)
+            for loop_kind, made in runs.items():
+                key = f"{loop_kind}{named} {reference} {rate:g} Hz" + (
+                    f", {busy} busy" if busy else "")
+                key += "" if gil == 2.0 else f", Python load {gil:g} ms/10 ms"
+                key += f", SCHED_FIFO {fifo}" if fifo else ""
+                results[key] = made
     print(json.dumps(results))
     return 0
 
