@@ -12,12 +12,15 @@ sample, test_lockstep.py, where the delay is 0); the ratio is the realtime run's
 max |e| (tanh step) or RMS e (sine) over it.
 
     .venv/bin/python benchmarks/quick_start.py [--seconds 30] [--runs 10] [--replays]
-        [--fifo-priority P] [--busy N] [--set NAME:=VALUE ...]
+        [--fifo-priority P] [--busy N] [--set NAME:=VALUE ...] [--tune NAME:=VALUE ...]
 
 ``--busy 2`` adds two processes that spin on both cores; ``--fifo-priority 0`` runs the
 two loop processes at the ordinary policy, the baseline of the nodes' SCHED_FIFO.
 ``--set structure:=io_linearizing``: a controller parameter over the file's, on the node
 (``-p``) and offline alike (the law after commissioning, as ``ros2 param set`` makes it).
+``--tune pid.p:=0.5``: a live set halfway through RUN (``/controller/set_parameters``,
+what ``ros2 param set`` calls): whether it was taken, how long the node took to answer,
+and whether the run tripped after it (the offline run has no such change).
 """
 
 from __future__ import annotations
@@ -83,9 +86,31 @@ def offline(reference: str, seconds: float, extra: dict[str, object] | None = No
             "rms_e_mm": float(np.sqrt(np.mean(e ** 2)) * 1e3)}
 
 
+def set_live(node, executor, values: dict[str, object]) -> dict[str, object]:
+    """/controller/set_parameters with ``values`` now: taken or why not, and how long the
+    node took to answer [s] (its executor runs the checks meanwhile)."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = node.create_client(SetParameters, "/controller/set_parameters")
+    if not client.wait_for_service(timeout_sec=5.0):
+        return {"error": "no /controller/set_parameters"}
+    request = SetParameters.Request(parameters=[
+        Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+    t0 = time.monotonic()
+    future = client.call_async(request)
+    if not spin_until(executor, future.done, 10.0):
+        return {"error": "no answer within 10 s"}
+    results = future.result().results
+    return {"successful": all(r.successful for r in results),
+            "reason": "; ".join(r.reason for r in results if r.reason),
+            "answer_s": round(time.monotonic() - t0, 3)}
+
+
 def one_run(reference: str, seconds: float, domain: int, logs: Path,
             replays: bool = False, fifo: int | None = None,
-            extra: dict[str, object] | None = None) -> dict[str, object]:
+            extra: dict[str, object] | None = None,
+            tune: dict[str, object] | None = None) -> dict[str, object]:
     """One run; the probe reads /diagnostics (1 Hz) and the services' answers only, and
     the status comes from the bag afterwards: a user's quick start has no 1 kHz reader
     beside the recorder, and one in rclpy costs a third of a core on a machine the
@@ -142,7 +167,13 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
                 spin_until(executor, lambda: False, 1.5)  # the next diagnostics
                 return {"error": f"{name} refused", "messages": messages,
                         "controller": diag.get("controller", {})}
-        spin_until(executor, lambda: state() == "FAULT", seconds, 0.05)
+        tuned: dict[str, object] = {}
+        if tune:  # a live set halfway through RUN, as `ros2 param set` makes it
+            spin_until(executor, lambda: state() == "FAULT", seconds / 2, 0.05)
+            tuned = set_live(node, executor, tune)
+            spin_until(executor, lambda: state() == "FAULT", seconds / 2, 0.05)
+        else:
+            spin_until(executor, lambda: state() == "FAULT", seconds, 0.05)
         controller, plant = dict(diag.get("controller", {})), dict(diag.get("plant_sim", {}))
     # the nodes are stopped (the recorder closed the bag): the run from its status
     from ehydraulic_control.controller.supervisor import FAULT_CAUSES
@@ -160,6 +191,7 @@ def one_run(reference: str, seconds: float, domain: int, logs: Path,
         run = run[:trip + 1]
     e = np.array([s["e"] for s in run if not math.isnan(s.get("e", math.nan))])
     return {
+        **({"tuned": tuned} if tune else {}),
         "tripped": trip is not None,
         "cause": FAULT_CAUSES[int(run[-1]["cause"])] if trip is not None else "none",
         "cycles": len(run), "max_e_mm": float(np.max(np.abs(e)) * 1e3),
@@ -190,14 +222,17 @@ def main() -> None:
                         help="N processes beside the run that spin on the cores")
     parser.add_argument("--set", action="append", default=[], metavar="NAME:=VALUE",
                         help="a controller parameter over config/controller.yaml's")
+    parser.add_argument("--tune", action="append", default=[], metavar="NAME:=VALUE",
+                        help="a controller parameter set live halfway through RUN")
     args = parser.parse_args()
     extra = overrides(args.set)
+    tune = overrides(args.tune)
     logs = Path(tempfile.mkdtemp(prefix="ehydraulic-quickstart-"))
     out: dict[str, object] = {"machine": platform.platform(), "cpus": os.cpu_count(),
                               "seconds": args.seconds, "runs": args.runs,
                               "config": "config/controller.yaml",
                               "fifo_priority": args.fifo_priority, "busy": args.busy,
-                              "set": extra,
+                              "set": extra, "tune": tune,
                               "references": {}}
     for reference in args.references:
         base = offline(reference, args.seconds, extra)
@@ -209,7 +244,7 @@ def main() -> None:
                         for _ in range(args.busy)]
             try:
                 r = one_run(reference, args.seconds, args.domain, logs, args.replays,
-                            args.fifo_priority, extra)
+                            args.fifo_priority, extra, tune)
             finally:
                 for p in spinners:
                     p.kill()

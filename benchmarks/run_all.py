@@ -52,6 +52,14 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                                       "--runs", "1" if quick else "5",
                                       "--set", "structure:=io_linearizing",
                                       "--set", "delay_follow:=false"],
+        # a live set halfway through RUN (what `ros2 param set` calls), on the shipped PID
+        # and on near-IO following the delay: beside quick_start and quick_start_near_io
+        "quick_start_live_tune": ["quick_start.py", "--seconds", "5" if quick else "30",
+                                  "--runs", "1" if quick else "3", "--tune", "pid.p:=3.3"],
+        "quick_start_live_tune_near_io": ["quick_start.py", "--seconds", "5" if quick else "30",
+                                          "--runs", "1" if quick else "3",
+                                          "--set", "structure:=io_linearizing",
+                                          "--tune", "k_o:=200"],
         "sim_gaps": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
                      "1" if quick else "3"],
         "sim_gaps_subnet": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",

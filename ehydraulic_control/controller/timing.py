@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-__all__ = ["Timing", "TimingSettings", "thread_cpu_seconds"]
+__all__ = ["Timing", "TimingSettings", "ordinary_thread", "thread_cpu_seconds"]
 
 MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h>
 
@@ -67,6 +67,19 @@ def thread_cpu_seconds(native_id: int, process: bool = False) -> float:
         return 0.0
     fields = stat.rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def ordinary_thread() -> None:
+    """In the thread itself: the ordinary policy (SCHED_OTHER), whatever the process has.
+
+    A node on topics runs its whole process at SCHED_FIFO (``fifo_priority``); a thread
+    that computes off the cycle (the delay checks of a parameter set) must not hold a
+    core at that priority, so that the executor's thread takes the CPU whenever a
+    sample arrives. A policy the OS refuses to lower leaves it as it was."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
 
 
 def _os_error(exc: OSError) -> str:

@@ -20,7 +20,9 @@ buffer, or a monitoring process publishes them from the loop's ring.
 from __future__ import annotations
 
 import math
+import sys
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -53,7 +55,7 @@ from ehydraulic_control.controller.settings import (
     ControllerSettings,
 )
 from ehydraulic_control.controller.supervisor import ControllerCore
-from ehydraulic_control.controller.timing import Timing, TimingSettings
+from ehydraulic_control.controller.timing import Timing, TimingSettings, ordinary_thread
 from ehydraulic_control.core.defaults import DEFAULT_FIFO_PRIORITY
 from ehydraulic_control.core.laws import SettingsError
 from ehydraulic_control.core.rig import RigParameterError, rig_or_default, rig_std_errors
@@ -104,6 +106,11 @@ from ehydraulic_control.ros.params import declare, install_int_to_double
 
 __all__ = ["ControllerNode", "main"]
 
+# the GIL switch interval while a parameter set's delay checks run in their thread: a
+# sample that arrives meanwhile waits at most this long for the interpreter (a fifth of
+# a 1 kHz period; the default 5 ms would make its command late by five samples)
+CHECK_SWITCH_INTERVAL_S = 0.0002
+
 
 class ControllerNode(Node):
     """Near-IO / cascade / PID position controller with interlocks (module docstring)."""
@@ -140,6 +147,10 @@ class ControllerNode(Node):
         # the delay the loop has, from the valve side's reports, and the range the law covers
         self.delay = DelayMonitor(settings.limits.delay_periods)
         self.covered = covered_delays(self.rig, settings)
+        # a parameter set's delay checks (50-300 ms of pole computations) run here, off
+        # the executor, which must go on answering samples (_recheck_delays)
+        self._checks = ThreadPoolExecutor(1, "delay-checks", initializer=ordinary_thread)
+        self._delay_checks: tuple[ControllerSettings, Future] | None = None
         # on topics, a predictor may follow the delay (the rig cycle's is the bus's)
         self._follow(self._followed(settings, self.get_parameter("validate_gains").value,
                                     self.covered))
@@ -370,35 +381,84 @@ class ControllerNode(Node):
                 (problem := self.sample_times.problem(settings.control_rate)):
             return SetParametersResult(successful=False, reason=problem)
         old = self.core.settings
-        covered, followed = self.covered, self.followed
-        if replace(settings, reference=old.reference, limits=old.limits) != old:
-            validate = self._p("validate_gains", changes)
-            if validate:
-                # a following predictor is checked at the delay it follows (_settings):
-                # the median of the last second's reports lags its moves
-                measured = settings.delay_samples if followed and settings.delay_follow \
-                    else self.measured_delay()
-                problem = gain_check(self.rig, settings, measured)
-                if problem:
-                    return SetParametersResult(successful=False, reason=problem)
-            covered = covered_delays(self.rig, settings)
-            followed = self._followed(settings, validate, covered)
-        self._candidate = settings, covered, followed
+        validate = self._p("validate_gains", changes)
+        recheck = replace(settings, reference=old.reference, limits=old.limits) != old
+        if recheck and validate:
+            # a following predictor is checked at the delay it follows (_settings): the
+            # median of the last second's reports lags its moves
+            measured = settings.delay_samples if self.followed and settings.delay_follow \
+                else self.measured_delay()
+            problem = gain_check(self.rig, settings, measured)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        self._candidate = settings, recheck, validate
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         if not hasattr(self, "core") or not hasattr(self, "_candidate"):
             return
-        candidate, self.covered, followed = self._candidate
+        candidate, recheck, validate = self._candidate
         if candidate.limits.delay_periods != self.delay.periods:
             self.delay.set_periods(candidate.limits.delay_periods)
         self._core(lambda: self.core.apply(candidate))
-        self._follow(followed)
+        if recheck:
+            self._recheck_delays(candidate, validate)
+        elif self._delay_checks is None:
+            self._follow(self.followed)
         if any(p.name == "autostart" for p in parameters):
             self.autostart = self.get_parameter("autostart").value
         self.get_logger().info("parameters set: " + ", ".join(
             f"{p.name}={p.value}" for p in parameters))
         self._log_gains()
+
+    def _recheck_delays(self, settings: ControllerSettings, validate: bool) -> None:
+        """The delays new gains cover and may follow, computed in the checks' thread.
+
+        The gain check that refuses a bad set runs in the on-set callback, at the
+        measured delay; the ranges around it take longer than the executor may stop
+        answering samples (a 1 kHz loop whose commands wait 100 ms trips on delay).
+        Until they are in (:meth:`_take_recheck`), the old covered range stands and
+        the predictor makes no move."""
+        self._delay_checks = settings, self._checks.submit(self._delay_ranges, settings, validate)
+        if self.follower is not None:
+            self.follower.allowed = frozenset()
+            self.follower.delay = self.core.settings.delay_samples
+
+    def _delay_ranges(self, settings: ControllerSettings, validate: bool
+                      ) -> tuple[tuple[int, int], dict[int, tuple[int, int]]]:
+        """In the checks' thread: :func:`covered_delays` and :func:`followed_delays`.
+        A short switch interval while they run: the executor's thread, woken by a sample,
+        waits at most that long for the interpreter."""
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(interval, CHECK_SWITCH_INTERVAL_S))
+        try:
+            covered = covered_delays(self.rig, settings)
+            return covered, self._followed(settings, validate, covered)
+        finally:
+            sys.setswitchinterval(interval)
+
+    def _take_recheck(self, wait: bool = False) -> bool:
+        """Apply the delay checks of the last parameter set once they are in (``wait``:
+        wait for them); true while they are still running."""
+        if self._delay_checks is None:
+            return False
+        settings, future = self._delay_checks
+        if not (wait or future.done()):
+            return True
+        self._delay_checks = None
+        try:
+            covered, followed = future.result()
+        except Exception as exc:  # said; the old range stands and the predictor stays
+            self.get_logger().error(f"delay checks of the new parameters failed: {exc}; "
+                                    f"the predictor stays at {settings.delay_samples}")
+            return False
+        self.covered = covered
+        self._follow(followed)
+        self.get_logger().info(f"delay checks: the new parameters cover "
+                               f"{range_text(covered)}" + (
+                                   f", follow {','.join(map(str, sorted(followed)))}"
+                                   if followed else ""))
+        return False
 
     def _log_gains(self) -> None:
         """Log the gains, the derived k1..k3 and the poles; keep them for status."""
@@ -531,6 +591,7 @@ class ControllerNode(Node):
 
     def _on_applied(self, msg: JointState) -> None:
         """The valve side applied a command: its delay [samples], and the delay trip."""
+        self._take_recheck()
         try:
             values = dict(zip(msg.name, msg.position, strict=True))
             delay = delay_in_samples(values[APPLIED_NAMES[1]], self.core.settings.control_rate)
@@ -606,6 +667,13 @@ class ControllerNode(Node):
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
             problem = self._start_problem() if name == "start" else ""
+            if name == "start" and not problem and self._take_recheck(
+                    wait=self.core.state == "DISABLED"):
+                # running, the loop must not wait for them; nothing runs when disabled
+                problem = ("start refused: the delay checks of the parameters just set "
+                           "are still running (about 0.1 s): start again")
+            elif name == "start" and not problem:
+                problem = self._start_problem()  # against the range just computed
             if problem:
                 ok, message = False, problem
             elif name == "enable":
@@ -660,10 +728,12 @@ class ControllerNode(Node):
             self.monitor = None
         if isinstance(self.loop, CompiledLoop):
             self.loop.close()
+        self._checks.shutdown(wait=False, cancel_futures=True)
         super().destroy_node()
 
     def _publish_cycles(self) -> None:
         """The loop's cycles since the last call: measurements, current, status."""
+        self._take_recheck()
         cycles = self.loop.drain()
         advanced = self.loop.cycles != self._loop_seen
         self._loop_seen = self.loop.cycles
@@ -699,6 +769,7 @@ class ControllerNode(Node):
                 self.autostart = False
 
     def _publish_diagnostics(self) -> None:
+        checking = self._take_recheck()
         core = self.core
         level = {"FAULT": "ERROR", "DISABLED": "OK", "HOLD": "OK", "RUN": "OK"}[core.state]
         message = core.state if core.state != "FAULT" else f"FAULT: {core.fault_cause}"
@@ -711,7 +782,9 @@ class ControllerNode(Node):
         if self.loop is None:  # on topics: the delay the valve side reports
             low, high = self.covered
             values |= self.delay.stats() | {
-                "delay_covered": f"{low}..{high}", "delay_samples": core.settings.delay_samples,
+                "delay_covered": f"{low}..{high}" + (" (new gains: checking)" if checking
+                                                     else ""),
+                "delay_samples": core.settings.delay_samples,
                 "delay_follow": ("off" if self.follower is None else
                                  ",".join(map(str, sorted(self.followed)))),
                 "delay_moves": 0 if self.follower is None else self.follower.moves}

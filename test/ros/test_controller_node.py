@@ -485,9 +485,12 @@ def test_a_following_predictor_moves_to_the_measured_delay(controller):
     assert "the predictor moves from 1 to 3" in proc.log()
     assert rig.service("enable").success
     assert rig.service("start").success  # covered now: nothing refused
+    checked = proc.log().count("delay checks: ")
     (result,) = _set(rig, Parameter("k_p", value=6.0e5))  # checked at 3, and kept there
     assert result.successful, result.reason
-    assert spin_until(rig.executor, lambda: diag(delay_samples=3), 20.0), rig.diag
+    # the predictor moves again once the new gains' delay checks are in (their thread)
+    assert spin_until(rig.executor, lambda: diag(delay_samples=3) and
+                      proc.log().count("delay checks: ") > checked, 20.0), rig.diag
     for _ in range(6):  # a path that goes back and forth: followed both ways, no trip
         report(FOLLOW_NEEDED + 5, 2)
         report(FOLLOW_NEEDED + 5, 1)
@@ -578,3 +581,58 @@ def test_an_integer_given_for_a_double_parameter_is_taken_as_a_double(ros_domain
         value = controller.get_parameter("k_o").value
         assert isinstance(value, float) and value == 300.0
         assert controller.core.settings.gains.k_o == 300.0
+
+
+def test_a_live_set_leaves_the_delay_ranges_to_a_thread_of_their_own(ros_domain,
+                                                                      monkeypatch):
+    """The delays new gains cover and may follow take 50-300 ms of pole computations, longer
+    than a 1 kHz loop may wait for its commands: a set is answered (and its gains run)
+    without them, the gain check that refuses a bad set having run in the callback; the
+    old range stands and the predictor makes no move until they are in, then both are
+    taken. A start in HOLD meanwhile is refused, saying so."""
+    import threading
+
+    from std_srvs.srv import Trigger
+
+    from ehydraulic_control.controller.checks import followed_delays
+    from ehydraulic_control.ros import controller_node as module
+
+    release = threading.Event()
+    real = module.covered_delays
+
+    def held(rig, settings):
+        assert release.wait(60.0)
+        return real(rig, settings)
+
+    with in_process(ros_domain, ["--ros-args", "-p", "structure:=io_linearizing", "-p",
+                                 "delay_samples:=1"]) as (_, made):
+        controller = module.ControllerNode()
+        made.append(controller)
+        old = controller.covered
+        assert controller.follower is not None and controller.follower.allowed
+        monkeypatch.setattr(module, "covered_delays", held)
+        answers: list = []
+        setter = threading.Thread(target=lambda: answers.append(
+            controller.set_parameters([Parameter("delay_samples", value=2)])))
+        try:
+            setter.start()
+            setter.join(20.0)
+            assert answers and answers[0][0].successful, "the set waited for the checks"
+            assert controller.core.settings.delay_samples == 2  # the law predicts 2 now
+            assert controller.covered == old and controller.follower.allowed == frozenset()
+            assert controller._take_recheck()  # still running
+            controller.core.step(0.0, 0.0, 0.0, P_B, P_T)  # a sample, then HOLD: a
+            assert controller.core.enable(0.0)[0]  # start must not wait for the checks
+            response = controller._service("start")(Trigger.Request(), Trigger.Response())
+            assert not response.success
+            assert "delay checks of the parameters just set are still running" in \
+                response.message, response.message
+        finally:
+            release.set()
+        assert controller._take_recheck(wait=True) is False
+        new = real(controller.rig, controller.core.settings)
+        assert new != old  # the check below tells the new range from the old
+        assert controller.covered == new
+        followed = followed_delays(controller.rig, controller.core.settings, True, new)
+        assert controller.followed == followed
+        assert controller.follower.allowed == frozenset(d for d in followed if d > 0)
