@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ehydraulic_control.canopen.devices import (
+from ehydraulic_control.canopen.profiles.cia408 import (
     ACTIVE,
     CW_ACTIVE,
     CW_DISABLED,

@@ -41,13 +41,7 @@ import time
 
 import numpy as np
 
-from ehydraulic_control.canopen.devices import (
-    CONSUMER_HEARTBEAT,
-    CYCLE_PERIOD,
-    HOLD_SETPOINT,
-    REFERENCE_VALUE,
-    BridgeDevices,
-)
+from ehydraulic_control.canopen.devices import CONSUMER_HEARTBEAT, CYCLE_PERIOD, BridgeDevices
 from ehydraulic_control.canopen.frames import (
     FRAME_BYTES,
     PdoLayout,
@@ -56,6 +50,7 @@ from ehydraulic_control.canopen.frames import (
     signed_in,
 )
 from ehydraulic_control.canopen.master import BusSettings, widen_socket_buffers
+from ehydraulic_control.canopen.profiles.cia408 import HOLD_SETPOINT, REFERENCE_VALUE
 from ehydraulic_sim import device_cycle as dc
 from ehydraulic_sim.sensors import SensorOptions
 from ehydraulic_sim.simulator import PlantSimulator

@@ -731,6 +731,7 @@ class _Cycle:
     def __init__(self) -> None:
         self.armed: list[tuple[bool, str]] = []
         self.counters = {"exit": 0, "bus_down": 0, "send_errors": 0}
+        self.process_ended = ""  # its process, where it runs in one, is there
 
     def arm(self, armed: bool, trip: str = "") -> None:
         self.armed.append((armed, trip))
@@ -755,3 +756,17 @@ def test_a_compiled_cycle_that_ended_trips_the_bridge_naming_it():
     assert bridge.b.fault == ("the rig cycle stopped: its socket failed (1 bus down, 0 send "
                               "errors)")
     assert bridge.last() == (0, D | H)  # zero and HOLD, as the kernel's own last frames
+
+
+def test_a_loop_process_that_ended_unannounced_trips_the_bridge_which_sends_zero_and_hold():
+    """Killed, the loop's process sent no last frames: the bridge names it and sends them."""
+    bridge = Bridge()
+    cycle = bridge.b.cycle = _Cycle()
+    bridge.b.check()
+    assert bridge.b.fault == ""
+    cycle.process_ended = "the rig cycle's loop process ended (exit code -9)"
+    bridge.b.check()
+    assert bridge.b.fault == ("the rig cycle's loop process ended (exit code -9): set-point "
+                              "0, valve HOLD")
+    assert bridge.last() == (0, D | H)
+    assert cycle.armed[-1][0] is False

@@ -13,14 +13,9 @@ import numpy as np
 import pytest
 import yaml
 
-from ehydraulic_control.canopen.devices import (
-    ACTIVE,
-    CW_DISABLED,
-    ConfigError,
-    current_to_setpoint,
-    load_devices,
-)
+from ehydraulic_control.canopen.devices import ConfigError, load_devices
 from ehydraulic_control.canopen.master import BusSettings, CanBridge
+from ehydraulic_control.canopen.profiles.cia408 import ACTIVE, CW_DISABLED, current_to_setpoint
 from ehydraulic_control.controller.checks import warm_up
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.controller.supervisor import ControllerCore

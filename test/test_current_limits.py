@@ -10,12 +10,9 @@ import math
 
 import pytest
 
-from ehydraulic_control.canopen.devices import DEFAULT_FULL_SCALE as FULL_SCALE
-from ehydraulic_control.canopen.devices import (
-    Channel,
-    current_to_setpoint,
-    setpoint_to_current,
-)
+from ehydraulic_control.canopen.devices import Channel
+from ehydraulic_control.canopen.profiles.cia408 import DEFAULT_FULL_SCALE as FULL_SCALE
+from ehydraulic_control.canopen.profiles.cia408 import current_to_setpoint, setpoint_to_current
 from ehydraulic_control.core.limits import saturate
 from ehydraulic_control.core.rig import default_rig
 from ehydraulic_sim.simulator import PlantSimulator

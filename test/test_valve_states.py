@@ -13,7 +13,8 @@ import re
 import pytest
 from cia408_tables import STATUS, TRANSITIONS, D, H, M, R
 
-from ehydraulic_control.canopen.devices import Identity, path_to_active, state_of_status
+from ehydraulic_control.canopen.devices import Identity
+from ehydraulic_control.canopen.profiles.cia408 import path_to_active, state_of_status
 from ehydraulic_sim.valve_states import ValveStateMachine
 
 

@@ -42,20 +42,22 @@ from dataclasses import dataclass
 
 from ehydraulic_control.canopen.bus_load import check_bus_load
 from ehydraulic_control.canopen.devices import (
-    ACTIVE,
     CONSUMER_HEARTBEAT,
-    CW_ACTIVE,
-    CW_DISABLED,
-    CW_HOLD,
     CYCLE_PERIOD,
-    DEFAULT_FULL_SCALE,
-    FAULT_STATES,
-    HOLD_SETPOINT,
     NMT_NAMES,
-    REFERENCE_VALUE,
     BridgeDevices,
     ConfigError,
     Identity,
+)
+from ehydraulic_control.canopen.profiles.cia408 import (
+    ACTIVE,
+    CW_ACTIVE,
+    CW_DISABLED,
+    CW_HOLD,
+    DEFAULT_FULL_SCALE,
+    FAULT_STATES,
+    HOLD_SETPOINT,
+    REFERENCE_VALUE,
     current_to_setpoint,
     path_to_active,
     setpoint_to_current,

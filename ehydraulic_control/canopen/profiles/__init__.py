@@ -1,0 +1,1 @@
+"""The CANopen device profiles the bridge speaks (CiA 408)."""
