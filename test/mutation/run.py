@@ -10,7 +10,8 @@ as equivalent: each entry is one mutant, found by its position (module,
 row, column, operator) and checked against the line's text, with the reason
 it behaves as the original. An entry whose text no longer stands at its row
 (the code moved) or whose mutant was killed is listed as stale, with the
-row where that text stands now. Writes ``docs/mutants.md``; exits 1 when a
+row where that text stands now (``reanchor.py`` moves the entries an edit moved).
+Writes ``docs/mutants.md``; exits 1 when a
 target kills fewer than 90 % of its mutants or leaves an unexplained survivor.
 
     python test/mutation/run.py [--only NAME ...] [--jobs 2] [--out docs/mutants.md]
@@ -301,8 +302,11 @@ def report(outcomes: list[Outcome], command: str) -> str:
         "reason it behaves exactly as the original: one entry per mutant, found by its",
         "position (row, column, operator) and checked against the line's text, so that",
         "an entry never covers another mutant and one whose code moved is reported",
-        "stale. Target: at least 90 % killed of the mutants that are not equivalent, in",
-        "every module, and no unexplained survivor.",
+        "stale. An edit above an entry moves its line: `test/mutation/reanchor.py`",
+        "follows it through the module's git history and moves the entry with it, and",
+        "`make test` checks that every entry stands at its line",
+        "(`test_mutation_entries.py`). Target: at least 90 % killed of the mutants that",
+        "are not equivalent, in every module, and no unexplained survivor.",
         "",
         f"Made by `{command}` (cosmic-ray, the kernels as plain Python with",
         "`NUMBA_DISABLE_JIT=1`; about 50 min on 2 cores). The score is the killed share of",
