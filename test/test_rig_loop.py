@@ -15,7 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ehydraulic_control.canopen.master import Sample
+from ehydraulic_control.canopen.process_data import Sample
 from ehydraulic_control.controller.rig_loop import RigLoop
 from ehydraulic_control.controller.settings import ControllerSettings
 from ehydraulic_control.controller.supervisor import CAUSE_CODES, ControllerCore

@@ -154,20 +154,28 @@ def margin_check(rig: RigParameters, settings: ControllerSettings,
     return flags
 
 
+def covers_delay(rig: RigParameters, settings: ControllerSettings, delay: int) -> bool:
+    """Whether the settings hold a loop with ``delay`` [samples]: its poles all decay with
+    damping ``HOLD_DAMPING`` (:func:`settings_poles`); the force structure, its own only."""
+    if settings.structure == "force":
+        return delay == settings.delay_samples
+    try:
+        return settings_poles(rig, settings, delay, min_damping=HOLD_DAMPING).ok
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError):
+        return False
+
+
 def covered_delays(rig: RigParameters, settings: ControllerSettings) -> tuple[int, int]:
     """The loop delays [samples] the settings cover: the range around ``delay_samples``
     over which every delay keeps the loop's poles decaying with damping
-    ``HOLD_DAMPING`` (:func:`settings_poles`), both ends included; (d, d) when only their
+    ``HOLD_DAMPING`` (:func:`covers_delay`), both ends included; (d, d) when only their
     own does, and so for the force structure."""
     d = settings.delay_samples
     if settings.structure == "force":
         return d, d
 
     def passes(delay: int) -> bool:
-        try:
-            return settings_poles(rig, settings, delay, min_damping=HOLD_DAMPING).ok
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError):
-            return False
+        return covers_delay(rig, settings, delay)
 
     low = d
     while low > 0 and passes(low - 1):

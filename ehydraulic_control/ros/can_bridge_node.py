@@ -30,7 +30,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ehydraulic_control.canopen.devices import ConfigError, default_device_file, load_devices
-from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge, Sample
+from ehydraulic_control.canopen.master import SYNC_MODES, BusSettings, CanBridge
+from ehydraulic_control.canopen.process_data import Sample
 from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
 from ehydraulic_control.data.topics import (
     APPLIED,

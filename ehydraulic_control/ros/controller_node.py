@@ -36,6 +36,7 @@ from std_srvs.srv import Trigger
 
 from ehydraulic_control.controller.checks import (
     covered_delays,
+    covers_delay,
     followed_delays,
     gain_check,
     margin_check,
@@ -418,7 +419,8 @@ class ControllerNode(Node):
         measured delay; the ranges around it take longer than the executor may stop
         answering samples (a 1 kHz loop whose commands wait 100 ms trips on delay).
         Until they are in (:meth:`_take_recheck`), the old covered range stands and
-        the predictor makes no move."""
+        the predictor makes no move; a start judges the new settings at the measured
+        delay (:meth:`_delay_problem`)."""
         self._delay_checks = settings, self._checks.submit(self._delay_ranges, settings, validate)
         if self.follower is not None:
             self.follower.allowed = frozenset()
@@ -631,10 +633,18 @@ class ControllerNode(Node):
         return self._delay_problem()
 
     def _delay_problem(self) -> str:
-        """Why the measured delay forbids a start; empty when covered or not measured."""
+        """Why the measured delay forbids a start; empty when covered or not measured.
+        While a parameter set's ranges are being computed (:meth:`_recheck_delays`), a
+        delay outside the old range is judged by the new settings at that delay alone
+        (one pole computation, as the set's gain check): a script that sets and then
+        starts is neither refused on the old range nor kept waiting."""
+        self._take_recheck()
         measured = self.measured_delay()
         low, high = self.covered
         if measured is None or low <= measured <= high:
+            return ""
+        if self._delay_checks is not None and \
+                covers_delay(self.rig, self.core.settings, measured):
             return ""
         s = self.delay.stats()
         return (f"start refused: the loop's measured delay is {measured} samples (median; "
@@ -667,13 +677,6 @@ class ControllerNode(Node):
     def _service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
             problem = self._start_problem() if name == "start" else ""
-            if name == "start" and not problem and self._take_recheck(
-                    wait=self.core.state == "DISABLED"):
-                # running, the loop must not wait for them; nothing runs when disabled
-                problem = ("start refused: the delay checks of the parameters just set "
-                           "are still running (about 0.1 s): start again")
-            elif name == "start" and not problem:
-                problem = self._start_problem()  # against the range just computed
             if problem:
                 ok, message = False, problem
             elif name == "enable":

@@ -589,7 +589,8 @@ def test_a_live_set_leaves_the_delay_ranges_to_a_thread_of_their_own(ros_domain,
     than a 1 kHz loop may wait for its commands: a set is answered (and its gains run)
     without them, the gain check that refuses a bad set having run in the callback; the
     old range stands and the predictor makes no move until they are in, then both are
-    taken. A start in HOLD meanwhile is refused, saying so."""
+    taken. A start meanwhile judges the new settings at the measured delay, which the old
+    range does not cover here: it is taken at once."""
     import threading
 
     from std_srvs.srv import Trigger
@@ -621,12 +622,14 @@ def test_a_live_set_leaves_the_delay_ranges_to_a_thread_of_their_own(ros_domain,
             assert controller.core.settings.delay_samples == 2  # the law predicts 2 now
             assert controller.covered == old and controller.follower.allowed == frozenset()
             assert controller._take_recheck()  # still running
-            controller.core.step(0.0, 0.0, 0.0, P_B, P_T)  # a sample, then HOLD: a
-            assert controller.core.enable(0.0)[0]  # start must not wait for the checks
+            for _ in range(50):  # the loop's delay measured at 2, outside the old 0..1
+                controller.delay.report(2, (0, 5))
+            assert controller.measured_delay() == 2 and not old[0] <= 2 <= old[1]
+            controller.core.step(0.0, 0.0, 0.0, P_B, P_T)  # a sample, then HOLD
+            assert controller.core.enable(0.0)[0]
             response = controller._service("start")(Trigger.Request(), Trigger.Response())
-            assert not response.success
-            assert "delay checks of the parameters just set are still running" in \
-                response.message, response.message
+            assert response.success, response.message  # not refused on the old range
+            assert controller._take_recheck()  # and it did not wait for the checks
         finally:
             release.set()
         assert controller._take_recheck(wait=True) is False
