@@ -159,11 +159,13 @@ def test_bad_input_is_one_line_and_exit_2(recorded, capsys):
 
 
 def test_a_fixed_key_keeps_its_start_value_and_no_ramps_are_named(recorded):
-    _, rec, _ = recorded
+    true, rec, _ = recorded
     start = NOMINAL.replace(C_L=7e-13)
     n = round(8.0 / rec.dt)  # the multisine only: no ramps
     part = Recording(rec.dt, rec.x_p[:n], rec.p_b[:n], rec.p_t[:n], rec.i_v[:n])
-    found = identify(part, start, fix=["C_L"])
+    # at the true delay only: the search over delays is the draws' test, and each delay
+    # is a fit of its own (a quarter of the time)
+    found = identify(part, start, fix=["C_L"], delays=[true.delay_samples])
     assert found.estimates["C_L"].value == 7e-13 and math.isnan(
         found.estimates["C_L"].std_error)
     assert found.rig.C_L == 7e-13
