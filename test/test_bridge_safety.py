@@ -162,6 +162,56 @@ def test_command_timeout_sends_zero_and_hold_once(br):
     assert b.check() and b.counters.command_timeouts == 2 and not b.fault
 
 
+def test_a_hold_read_late_after_the_next_command_is_no_trip(br):
+    """A loaded bridge: a command timeout sends HOLD, the next command ACTIVE before the
+    valve's statuses of the SYNCs in between are read; two old ACTIVE ones confirm the
+    new ACTIVE word, then the HOLD the valve applied at the SYNC before it arrives. That
+    is the valve following the words in order (a fresh-clone run latched "left
+    DEVICE_MODE_ACTIVE by itself" here); it must still reach ACTIVE in time."""
+    b = br.b
+    b.command(RATED / 4)
+    br.advance(TIMEOUT + 1e-3)
+    assert b.check() == ["no command for 50 ms: set-point 0, valve HOLD"]
+    assert b.command(RATED / 4) and br.last() == (4096, D | H | M)
+    br.confirm(ACTIVE)  # read late: from the SYNCs before the HOLD word was applied
+    br.status(HOLD)  # the HOLD word, applied before the ACTIVE word came
+    assert not b.fault, b.fault
+    br.advance(STATE_TIMEOUT / 2)
+    br.status(ACTIVE)  # the ACTIVE word applied: confirmed
+    br.advance(STATE_TIMEOUT)
+    assert b.command(RATED / 4)
+    assert b.check() == [] and not b.fault
+
+
+def test_a_hold_that_stays_after_the_late_read_trips_in_time(br):
+    """The same late HOLD, but the valve never comes back to ACTIVE: tripped, named, once
+    the state timeout has passed since the ACTIVE word."""
+    b = br.b
+    b.command(RATED / 4)
+    br.advance(TIMEOUT + 1e-3)
+    b.check()
+    assert b.command(RATED / 4)
+    br.confirm(ACTIVE)
+    br.status(HOLD)
+    assert not b.fault
+    br.advance(STATE_TIMEOUT + 1e-3)
+    b.command(RATED / 4)
+    br.status(HOLD)
+    events = b.check()
+    assert b.fault.startswith(f"{VALVE} did not reach DEVICE_MODE_ACTIVE within 200 ms"), \
+        (b.fault, events)
+    assert br.last()[0] == 0
+
+
+def test_a_valve_that_leaves_active_with_no_word_owed_trips_at_once(br):
+    """HOLD reported when nothing asked for it and no earlier word's state is owed."""
+    b = br.b
+    b.command(RATED / 4)
+    br.status(HOLD)
+    assert b.fault == (f"{VALVE} left DEVICE_MODE_ACTIVE by itself: status word "
+                       f"{HOLD:#06x} (HOLD)"), b.fault
+
+
 def test_a_valve_that_stays_in_hold_after_a_command_trips(br):
     b = br.b
     br.advance(TIMEOUT + 1e-3)

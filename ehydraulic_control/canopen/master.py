@@ -208,6 +208,9 @@ class CanBridge(SyncProducer, ProcessData, ValveControl, Supervision):
         self._tpdos_seen = 0  # the devices' TPDOs read, passed on or not
         self._statuses = 0  # the valve's status TPDOs read while running
         self._word_statuses = 0  # _statuses when the last new control word went out
+        self._word_since = -math.inf  # when the last new control word went out [clock s]
+        self._word_state_seen = False  # a status has shown its state since
+        self._owed: str | None = None  # the state of the word before it, not shown yet
         self.last_sync_time = 0.0
         self.start_ns = 0
         self.last_command_time = -math.inf

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from ehydraulic_control.canopen.profiles.cia408 import (
     ACTIVE,
     CW_ACTIVE,
+    WORD_STATES,
     current_to_setpoint,
     setpoint_to_current,
     state_of_status,
@@ -55,6 +56,11 @@ class ProcessData:
         with self._lock:
             if word != self.control_word:
                 self._word_statuses = self._statuses
+                # the state of the word before, if no status has shown it yet: the valve
+                # may still apply it, and its status is owed before this word's
+                self._owed = None if self._word_state_seen else \
+                    WORD_STATES.get(self.control_word)
+                self._word_state_seen, self._word_since = False, self.clock()
             self.setpoint, self.control_word = setpoint, word
             self._transmit(setpoint, word)
 

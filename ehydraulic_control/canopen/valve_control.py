@@ -14,6 +14,7 @@ from ehydraulic_control.canopen.profiles.cia408 import (
     CW_DISABLED,
     CW_HOLD,
     FAULT_STATES,
+    WORD_STATES,
     path_to_active,
 )
 
@@ -122,6 +123,14 @@ class ValveControl:
             (1 if self.bus_settings.sync_mode == "lockstep" else 2)
         if fresh and self._expect is not None and state == self._expect[0]:
             self._expect = None
+        if state == WORD_STATES.get(self.control_word):
+            self._word_state_seen = True
+        # the word before the last one, applied at a SYNC before the last came and read
+        # only now (statuses that waited in the receiving thread count as fresh): the
+        # valve follows the words in order, and once it has shown that state it owes none
+        late = state == self._owed
+        if late:
+            self._owed = None
         if self.fault:
             if self._sequence == "reset" and fresh:
                 self._advance(state)
@@ -133,8 +142,10 @@ class ValveControl:
             if fresh:
                 self._advance(state)
         elif fresh and self.active and self._expect is None and \
-                state != ("HOLD" if self.control_word == CW_HOLD else ACTIVE):
+                state != (wanted := WORD_STATES.get(self.control_word, ACTIVE)):
+            if late:  # it must still reach the last word's state in time (check)
+                self._expect = (wanted, self._word_since)
+                return
             # nothing asked for it: an enable input dropped, the device re-initialised …
-            self._trip(f"{self._label('valve')} left "
-                       f"{'HOLD' if self.control_word == CW_HOLD else ACTIVE} by itself: "
+            self._trip(f"{self._label('valve')} left {wanted} by itself: "
                        f"status word {word:#06x} ({state})")

@@ -130,18 +130,13 @@ def test_periodic_chain_runs_end_to_end(netns_ok, ros_domain, tmp_path):
                                     "recorder": 0}
     assert Path(result["bag"]).is_file()
     # the demo's device file gives the simulated devices 1 s heartbeat timeouts, which a
-    # loaded 2-core machine keeps: no EMCY, bus error or lost heartbeat
+    # loaded 2-core machine keeps: the bridge must end without any latched fault, also
+    # where a stall tripped the controller and its commands stopped (the bridge then
+    # holds the valve and takes it back to ACTIVE with the next command; statuses read
+    # late once latched "left DEVICE_MODE_ACTIVE by itself" here, test_bridge_safety's
+    # test_a_hold_read_late_after_the_next_command_is_no_trip)
+    assert result["bridge_fault"] == "", result
     assert not any(w in result["bridge"] for w in ("EMCY", "bus error", "heartbeat")), result
-    if result["controller_trip"] is None:
-        assert result["bridge_fault"] == "", result  # the bridge ends without a fault
-    else:
-        # on topics the loop keeps its rate only on an idle machine (benchmarks/): a loaded
-        # one's stall trips the controller, its commands stop and the bridge holds the
-        # valve; what the bridge latched then is named (a fresh-clone run latched "valve
-        # (node 1) left DEVICE_MODE_ACTIVE by itself: status word 0x000b (HOLD)")
-        assert result["controller_trip"][1] in FAULT_CAUSES[1:], result
-        assert result["bridge_fault"] == "" or "valve (node 1)" in result["bridge_fault"], \
-            result
     assert result["lockstep_misses"] == 0 and result["sync_frames"] > 500, result
 
 

@@ -34,6 +34,7 @@ __all__ = [
     "REFERENCE_VALUE",
     "SETPOINT_MEANINGS",
     "STATUS_WORDS",
+    "WORD_STATES",
     "current_to_setpoint",
     "path_to_active",
     "setpoint_to_current",
@@ -50,6 +51,7 @@ ACTIVE = "DEVICE_MODE_ACTIVE"
 STATUS_WORDS = {"INIT": 0x8, "DISABLED": 0x9, "HOLD": 0xB, ACTIVE: 0xF,
                 "FAULT_DISABLED": 0x1, "FAULT_HOLD": 0x3, "FAULT_REACTION": 0x7}
 FAULT_STATES = ("FAULT_REACTION", "FAULT_HOLD", "FAULT_DISABLED")
+WORD_STATES = {CW_HOLD: "HOLD", CW_ACTIVE: ACTIVE}  # the state a running word holds
 FAULT_REACTIONS = {"disable": "FAULT_DISABLED", "hold": "FAULT_HOLD"}
 SETPOINT_MEANINGS = ("current", "spool_stroke")  # what 100 % of 0x6300 is (the vendor's)
 REFERENCE_VALUE = (0x6311, 1)  # the set-point at 100 %
