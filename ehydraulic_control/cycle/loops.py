@@ -199,7 +199,8 @@ class CompiledLoop:
         self._bridge = None
         self._names = {name: VALUES + k for k, name in enumerate(RECORD)}
         self._latency_seen = 0  # the ring's rows whose latency a report took
-        self._cpu_seen = (time.monotonic(), 0.0)  # the kernel thread's CPU at the last report
+        # the kernel's thread (or process) at the last report: its id, when, its CPU [s]
+        self._cpu_seen = (0, time.monotonic(), 0.0)
 
     def use_ring(self, ring: CycleRing) -> None:
         """Write the cycles into ``ring`` (the monitoring process's), not one's own: the
@@ -271,19 +272,24 @@ class CompiledLoop:
         rows = np.arange(written - n, written) % self.ring.rows.shape[0]
         return deque((self.ring.rows[rows, self._names["latency_us"]] * 1e-6).tolist())
 
-    def kernel_cpu_share(self) -> float:
-        """The kernel thread's CPU since the last call, as a share of one core."""
+    def kernel_cpu_share(self) -> float | None:
+        """The kernel thread's CPU since the last call, as a share of one core; None at
+        the first call that sees it (a loop process's start-up, its imports and numba's
+        cache, is no cycle's work), while there is none and once it is gone."""
         now = time.monotonic()
         cycle = self.cycle
-        cpu = thread_cpu_seconds(cycle.native_id, cycle.loop_process is not None) \
-            if cycle is not None and cycle.native_id else 0.0
-        (then, before), self._cpu_seen = self._cpu_seen, (now, cpu)
-        return max(0.0, cpu - before) / (now - then) if now > then and cpu >= before else 0.0
+        kernel = cycle.native_id if cycle is not None and cycle.native_id else 0
+        cpu = thread_cpu_seconds(kernel, cycle.loop_process is not None) if kernel else 0.0
+        (seen, then, before), self._cpu_seen = self._cpu_seen, (kernel, now, cpu)
+        if not kernel or kernel != seen or not now > then or cpu < before:
+            return None  # (less than before: the thread or process is gone)
+        return (cpu - before) / (now - then)
 
     def diagnostics(self) -> dict[str, object]:
         k = self.cycle.counters if self.cycle is not None else {}
         return {"loop_kernel": self.kind, "loop_cycles": self.cycles,
-                "kernel_cpu_share": f"{self.kernel_cpu_share():.3f}",
+                "kernel_cpu_share": "none" if (share := self.kernel_cpu_share()) is None
+                else f"{share:.3f}",
                 "late_in_a_row": self.late_in_a_row, "latencies": self.latencies,
                 "dropped": self.dropped, "missing_samples": k.get("missing", 0),
                 "lost_samples": k.get("lost", 0), "torn_settings": k.get("torn", 0),

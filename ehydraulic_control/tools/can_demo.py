@@ -307,7 +307,8 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                         if values.get("loop_process", "").startswith("pid"):
                             own[0] = values["loop_process"]  # (the last says "stopped")
                         fifo_said[0] = values.get("timing_fifo_loop", fifo_said[0])
-                        if "kernel_cpu_share" in values and kernel[0] == "compiled":
+                        if values.get("kernel_cpu_share", "none") != "none" and \
+                                kernel[0] == "compiled":
                             kernel_cpu.append(float(values["kernel_cpu_share"]))
                         dropped[0] = int(values.get("monitoring_dropped", "0"))
                         gc_ms[0] = float(values.get("gc_ms_max", "0"))
