@@ -30,6 +30,13 @@ from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_prob
 REFUSING = ("setpriv", "--bounding-set=-sys_nice,-ipc_lock", "--")
 
 
+def before_fault(status: list[dict[str, float]]) -> list[dict[str, float | None]]:
+    """How the loop got to its fault: the run up to it, coarsely."""
+    fault = next((k for k, v in enumerate(status) if v.get("state") == 3.0), len(status))
+    return [{k: v.get(k) for k in ("x_p", "x_d", "i_v", "state")}
+            for v in status[max(0, fault - 400):fault + 1:20]]
+
+
 def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
     interface = os.environ.get("RIG_LOOP_INTERFACE", "udp_multicast")
@@ -81,14 +88,15 @@ def main() -> None:
             # last set-point held) then leaves the valve near null, where during a step
             # it ran the piston 50 mm away; how well it tracks is benchmarks/' business
             "-p", "reference.type:=hold",
-            # and a tenth of the shipped PID's gains (crossover near p/ff = 17 rad/s, not
-            # 167): a loaded machine's Python loop answers samples tens of ms late for a
-            # while, the valve holding the last current at each SYNC meanwhile, and the
-            # shipped gains (and half of them, in a fresh-clone run) then rang up to the
-            # tracking limit; this check is about the one process's parameters, services,
-            # stamps and trips. The gain check (one sample of delay) would refuse them, as
-            # the oil-column pair's damping falls under 0.05: it is off
-            "-p", "pid.p:=0.3", "-p", "pid.i:=3.0", "-p", "validate_gains:=false",
+            # and a P loop of crossover p/ff = 1.1 rad/s (the shipped PID's is 167): a
+            # loaded machine's Python loop steps a backlog of samples, up to the stale
+            # interlock's second behind the rig, the valve holding the last current at
+            # each SYNC meanwhile. A second of delay leaves this loop 26° of phase margin;
+            # the shipped gains, and a tenth of them with the integrator (62 ms), rang up
+            # to the tracking limit on loaded runs. This check is about the one process's
+            # parameters, services, stamps and trips. The gain check (one sample of delay)
+            # would refuse the pair's damping under 0.05: it is off
+            "-p", "pid.p:=0.02", "-p", "pid.i:=0.0", "-p", "validate_gains:=false",
             "-p", "loop_lock_memory:=true", domain=domain, log_dir=logs, prefix=REFUSING)
 
         def running() -> bool:
@@ -101,6 +109,7 @@ def main() -> None:
             out["states"] = sorted({s.get("state") for s in status} - {None})
             out["controller_then"] = diagnostics.get("controller", {}).get("message", "")
             out["bridge_then"] = diagnostics.get("can_bridge", {}).get("message", "")
+            out["before_fault"] = before_fault(status)
         k_p = [s[gain] for s in status if gain in s][-1]
         # a lower gain: the set must show at a cycle boundary, and a PID that held keeps
         # holding with less gain, whatever delay a loaded machine gives the Python loop;
@@ -121,11 +130,8 @@ def main() -> None:
         out["k_p_after_bad"] = sorted({s.get(gain) for s in status[n:]})
         hold = trigger(node, executor, "/controller/hold")
         out["hold"] = (hold.success, hold.message)
-        if not hold.success:  # how it got there: the run up to the fault, coarsely
-            fault = next((k for k, v in enumerate(status) if v.get("state") == 3.0), None)
-            out["before_fault"] = [{k: v.get(k) for k in ("x_p", "x_d", "i_v", "state")}
-                                   for v in status[max(0, (fault or len(status)) - 400):
-                                                   (fault or len(status)) + 1:20]]
+        if not hold.success:
+            out["before_fault"] = before_fault(status)
         n = len(status)
         out["held"] = spin_until(executor, lambda: any(s.get("state") == 1.0
                                                        for s in status[n:]), 10.0, 0.05)

@@ -199,7 +199,8 @@ def test_rig_controller_runs_the_loop_in_one_process(netns_ok, ros_domain, inter
         del os.environ["RIG_LOOP_INTERFACE"]
     compiled = interface == "udp_frames"
     assert seen["loop_kernel"] == ("compiled" if compiled else "python"), seen
-    assert seen["ran"], {k: seen.get(k) for k in ("states", "controller_then", "bridge_then")}
+    assert seen["ran"], {k: seen.get(k) for k in ("states", "controller_then", "bridge_then",
+                                                  "before_fault")}
     assert seen["set_ok"] and seen["applied"], seen
     assert not seen["bad_ok"] and "k_p" in seen["bad_reason"], seen
     assert len(seen["k_p_after_bad"]) == 1, seen  # the refused set changed nothing
