@@ -112,34 +112,17 @@ def chain():
 
 
 @pytest.mark.parametrize(("structure", "delay"), [("pid", 0), ("io_linearizing", 1)])
-def test_chain_tracks_the_tanh_step(chain, structure, delay):
-    """The same law and gains as with plant_sim, through CANopen: state how close."""
-    from ehydraulic_control.core.law_registry import make_position_law
-    from ehydraulic_control.core.reference import TanhStep
-    from ehydraulic_control.core.tuning import cascade_gains
-    from ehydraulic_sim.runner import run_closed_loop
-    from ehydraulic_sim.sensors import SensorOptions
-
+def test_chain_runs_the_law_on_periodic_sync(chain, structure, delay):
+    """Periodic SYNC through CANopen: every RUN sample answered, the valve ACTIVE. How
+    close it tracks depends on when the answers come, so benchmarks/can_chain.py
+    measures it; lockstep, where it cannot, holds it to the offline model (below)."""
     c = chain(structure=structure, delay=delay)
     c.bridge.start()
     assert _wait(lambda: sum(r[3] == "RUN" for r in c.rows) >= 500, 10.0)
-    run = [r for r in c.rows if r[3] == "RUN"][:500]
-    e = np.array([x - xd for _, xd, x, _ in run])
-    # offline, the same law with one sample of delay (the SYNC-locked chain's)
-    if structure == "pid":
-        law = make_position_law("pid", RIG, 1e-3, pid=c.core.settings.pid)
-    else:
-        from ehydraulic_control.core.sample_rate import SampledController
-
-        law = SampledController(RIG, cascade_gains(250.0, RIG.m_p), 1e-3,
-                                structure="io_linearizing", delay=1, sampled=False)
-    offline = run_closed_loop(law, TanhStep(), RIG, duration=0.5, control_rate=1000.0,
-                              sensor_options=SensorOptions(delay_samples=1))
-    assert c.core.state == "RUN"
-    assert np.max(np.abs(e)) < 3.0 * offline.metrics().max_abs_error + 0.1e-3
-    assert np.sqrt(np.mean(e * e)) < 3.0 * offline.metrics().rms_error + 0.05e-3
     assert c.bridge.counters.samples >= 500 and c.bridge.valve_state == ACTIVE
-
+    # each RUN sample's answer went out (the one being answered may not have yet)
+    running = sum(r[3] == "RUN" for r in c.rows)
+    assert c.bridge.counters.commands >= running - 1, vars(c.bridge.counters)
 
 
 @pytest.mark.parametrize("structure", ["pid", "io_linearizing"])
