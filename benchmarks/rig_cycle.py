@@ -22,10 +22,11 @@ share of SYNCs answered late (the sample's set-point sent after the next
 SYNC), samples missing at their next SYNC, sample → set-point on the bus (p50,
 p99), the tanh step's max |e| over the first 0.5 s of RUN and the 2 Hz sine's
 RMS beside the chain's offline model (``can_demo.chain_counterpart``: the same
-PID, one SYNC of command delay), trips, and CPU: this process, and the
-kernel's thread alone. The bus load of each rate is the device file's
-(``canopen.bus_load``). Timings depend on the machine and its load: measured
-here, never asserted in a test.
+PID, one SYNC of command delay), trips, and CPU: this process, the
+kernel's thread alone, and of that the cycles' own work (the rest is the
+OS's). The bus load of each rate is the device file's (``canopen.bus_load``).
+Timings depend on the machine and its load: measured here, never asserted in a
+test.
 
     .venv/bin/python benchmarks/rig_cycle.py [--rates 1000 2000] [--seconds 20]
         [--repeats 3] [--loops python kernel kernel_process] [--busy 0 2] [--gil-load-ms 2 0]
@@ -168,6 +169,7 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             cpu0, wall0 = cpu_seconds(os.getpid()), time.monotonic()
             process = cycle is not None and cycle.loop_process is not None
             kcpu0 = thread_cpu_seconds(cycle.native_id, process) if cycle is not None else 0.0
+            work0 = cycle.counters["work_ns"] if cycle is not None else 0
             if cycle is not None:
                 ok, why = cycle.start_reference(timeout=5.0)
             else:
@@ -187,11 +189,12 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
             if cycle is not None:
                 kernel_cpu = thread_cpu_seconds(cycle.native_id, process) - kcpu0
                 k = cycle.counters
+                kernel_work = (k["work_ns"] - work0) * 1e-9
                 syncs, late = k["syncs"] - k0["syncs"], k["late"] - k0["late"]
                 missing = k["missing"] - k0["missing"]
                 trip = "" if k["cause"] == 0 else f"cause {k['cause']}"
             else:
-                kernel_cpu = None
+                kernel_cpu = kernel_work = None
                 late = bridge.counters.late_answers - c0[0]
                 syncs = bridge.counters.sync - c0[1]
                 missing = None
@@ -238,6 +241,10 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
                                   "max": float(answer.max())} if answer.size else None,
             "cpu_share_of_a_core": cpu / wall,
             "kernel_cpu_share_of_a_core": None if kernel_cpu is None else kernel_cpu / wall,
+            # of which the cycles' own work (sample → set-point frame, the record): the
+            # rest is the OS's, the bus's system calls and the wake-ups
+            "kernel_work_share_of_a_core": None if kernel_work is None else
+            kernel_work / wall,
             "run_cycles": int(e.size),
             "max_abs_error_mm": float(np.max(np.abs(e[window]))) * 1e3 if e.size else None,
             "rms_error_mm": float(np.sqrt(np.mean(e * e))) * 1e3 if e.size else None}

@@ -79,12 +79,12 @@ COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", 
             "cause", "action", "request_done", "request_result", "settings_seq", "torn",
             "status_word", "spool_actual", "run_index", "latency_max_ns", "start_ns",
             "commands", "clamped", "invalid_samples", "held", "exit", "unknown_frames",
-            "front_lost", "lost")
+            "front_lost", "lost", "work_ns")
 (K_STOP, K_FRONT_BEAT, K_REF_WRITTEN, K_RUNNING, K_SYNCS, K_SAMPLES, K_LATE, K_LATE_ROW,
  K_MISSING, K_WRONG_LENGTH, K_SEND_ERRORS, K_BUS_DOWN, K_STATE, K_CAUSE, K_ACTION,
  K_REQUEST_DONE, K_REQUEST_RESULT, K_SETTINGS_SEQ, K_TORN, K_STATUS_WORD, K_SPOOL,
  K_RUN_INDEX, K_LATENCY_MAX, K_START_NS, K_COMMANDS, K_CLAMPED, K_INVALID, K_HELD, K_EXIT,
- K_UNKNOWN, K_FRONT_LOST, K_LOST) = range(len(COUNTERS))
+ K_UNKNOWN, K_FRONT_LOST, K_LOST, K_WORK_NS) = range(len(COUNTERS))
 
 #: the kernel's floats
 STATE = ("have_x", "last_x", "last_t", "last_F", "hold_x", "ref_mode", "sat_since",

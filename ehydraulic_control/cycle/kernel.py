@@ -79,6 +79,7 @@ from ehydraulic_control.cycle.blocks import (
     K_SYNCS,
     K_TORN,
     K_UNKNOWN,
+    K_WORK_NS,
     K_WRONG_LENGTH,
     LAW_SAMPLED,
     R_DISABLE,
@@ -581,19 +582,26 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                     i_v = 0.0
                 if K[K_HELD] != 0:
                     _setpoint(A, K, frame, rpdo, 0.0, CW_HOLD)
+                    sending = _now(ts)
                     _send(fd_tx, frame, K)
                 else:
                     _setpoint(A, K, frame, rpdo, i_v, CW_ACTIVE)
+                    sending = _now(ts)
                     if _send(fd_tx, frame, K):
                         K[K_COMMANDS] += 1
-                latency = _now(ts) - arrived
+                sent = _now(ts)
+                latency = sent - arrived
                 if latency > K[K_LATENCY_MAX]:
                     K[K_LATENCY_MAX] = latency
                 _record(ring_header, ring_stamps, ring_rows, stamp, values[0], values[1],
                         values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency,
                         arrived - sync_sent, A, Z[Z_LAST_V])
-                libc.clock_gettime(libc.CLOCK_MONOTONIC, ts.ctypes)  # the rows first, then
-                ring_header[_WRITTEN] += 1  # the count (an opaque call between them)
+                # the rows first, then the count (an opaque call between them)
+                recorded = _now(ts)
+                ring_header[_WRITTEN] += 1
+                # the cycle's own work, without the OS's: the sample to its set-point
+                # frame, and its record (work_ns: where the kernel's CPU goes)
+                K[K_WORK_NS] += (sending - arrived) + (recorded - sent)
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC
         if not bus_ok:
             K[K_BUS_DOWN] += 1

@@ -200,7 +200,8 @@ class CompiledLoop:
         self._names = {name: VALUES + k for k, name in enumerate(RECORD)}
         self._latency_seen = 0  # the ring's rows whose latency a report took
         # the kernel's thread (or process) at the last report: its id, when, its CPU [s]
-        self._cpu_seen = (0, time.monotonic(), 0.0)
+        self._cpu_seen = (0, time.monotonic(), 0.0, 0.0)
+        self.kernel_work_share: float | None = None  # the last share's own-work part
 
     def use_ring(self, ring: CycleRing) -> None:
         """Write the cycles into ``ring`` (the monitoring process's), not one's own: the
@@ -280,9 +281,15 @@ class CompiledLoop:
         cycle = self.cycle
         kernel = cycle.native_id if cycle is not None and cycle.native_id else 0
         cpu = thread_cpu_seconds(kernel, cycle.loop_process is not None) if kernel else 0.0
-        (seen, then, before), self._cpu_seen = self._cpu_seen, (kernel, now, cpu)
+        work = cycle.counters["work_ns"] * 1e-9 if kernel else 0.0
+        (seen, then, before, worked), self._cpu_seen = self._cpu_seen, (kernel, now, cpu,
+                                                                        work)
         if not kernel or kernel != seen or not now > then or cpu < before:
+            self.kernel_work_share = None
             return None  # (less than before: the thread or process is gone)
+        # of which the cycles' own work (the kernel's work_ns): the rest is the OS's,
+        # the bus's system calls and the waits' wake-ups
+        self.kernel_work_share = (work - worked) / (now - then)
         return (cpu - before) / (now - then)
 
     def diagnostics(self) -> dict[str, object]:
@@ -290,6 +297,8 @@ class CompiledLoop:
         return {"loop_kernel": self.kind, "loop_cycles": self.cycles,
                 "kernel_cpu_share": "none" if (share := self.kernel_cpu_share()) is None
                 else f"{share:.3f}",
+                "kernel_work_share": "none" if share is None else
+                f"{self.kernel_work_share:.4f}",
                 "late_in_a_row": self.late_in_a_row, "latencies": self.latencies,
                 "dropped": self.dropped, "missing_samples": k.get("missing", 0),
                 "lost_samples": k.get("lost", 0), "torn_settings": k.get("torn", 0),

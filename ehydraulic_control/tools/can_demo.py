@@ -285,6 +285,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
             own = [""]  # the compiled loop's own process, "pid N", once a report says it
             fifo_said = [""]  # what the OS said to the loop's SCHED_FIFO
             kernel_cpu: list[float] = []  # the compiled loop's thread, per 1 s report [cores]
+            kernel_work: list[float] = []  # of which its cycles' own work (the rest: the OS)
             dropped = [0]  # the rig loop's monitoring entries that found no room
             gc_ms = [0.0]  # the rig loop's longest collection, off the loop [ms]
 
@@ -310,6 +311,7 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
                         if values.get("kernel_cpu_share", "none") != "none" and \
                                 kernel[0] == "compiled":
                             kernel_cpu.append(float(values["kernel_cpu_share"]))
+                            kernel_work.append(float(values.get("kernel_work_share", "nan")))
                         dropped[0] = int(values.get("monitoring_dropped", "0"))
                         gc_ms[0] = float(values.get("gc_ms_max", "0"))
                         if (reported := _durations(values, "sample_to_command")) is not None:
@@ -467,7 +469,9 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
               "fifo": fifo, "fifo_loop": fifo_said[0],
               # the reports of the run (the first one also has the start in it)
               "kernel_cpu_share": sorted(kernel_cpu[1:])[len(kernel_cpu[1:]) // 2]
-              if len(kernel_cpu) > 1 else None}
+              if len(kernel_cpu) > 1 else None,
+              "kernel_work_share": sorted(kernel_work[1:])[len(kernel_work[1:]) // 2]
+              if len(kernel_work) > 1 else None}
     law = (f"{structure}, delay_samples {delay_samples}, velocity {velocity}"
            f"{', sampled force loop' if sampled else ''}")
     where = "the law in the CAN thread"
@@ -497,7 +501,10 @@ def run_can_demo(out_dir: str | os.PathLike = "runs", duration: float = 0.5,
     if loop_times:
         rt = result["sample_to_command_ms"]
         share = result["kernel_cpu_share"]
-        cpu = f"; the kernel {share * 100:.1f} % of a core" if share is not None else ""
+        work = result["kernel_work_share"]
+        cpu = (f"; the kernel {share * 100:.1f} % of a core, its cycles' own work "
+               f"{work * 100:.2f} % (the rest: the OS's bus calls and wake-ups)"
+               if share is not None else "")
         log(f"  sample → command on the bus (in the loop): {rt['p50_median']:.3f} ms median, "
             f"p99 up to {rt['p99_worst']:.3f} ms, max {rt['max']:.2f} ms{cpu}")
     log(f"  exit codes {codes}; bag {bag}")
