@@ -77,6 +77,12 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                                      "--loops", "kernel", "--gil-load-ms", "0"],
         "rig_cycle_fifo": ["rig_cycle.py", "--rates", "1000", "--seconds", "3" if quick else "12",
                            "--repeats", "1" if quick else "3", "--fifo", "50"],
+        # the kernel in a process of its own (rig_controller's default), no Python load in
+        # it, idle and under two busy loops: its CPU and, of that, its own work
+        "rig_cycle_kernel_process": ["rig_cycle.py", "--rates", "1000", "2000", "--seconds",
+                                     "3" if quick else "20", "--repeats",
+                                     "1" if quick else "3", "--loops", "kernel_process",
+                                     "--busy", "0", "2", "--gil-load-ms", "0"],
         # the valve-aware law in the compiled cycle, beside the PID, on a 150 Hz valve
         "rig_cycle_valve_aware": ["rig_cycle.py", "--rates", "1000", "--seconds",
                                   "3" if quick else "12", "--repeats", "1" if quick else "3",
