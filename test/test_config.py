@@ -59,3 +59,21 @@ def test_io_gains_as_the_source():
     values["gains_source"] = "io"
     s = settings_from_parameters(values.__getitem__, M_P)
     assert s.gains.k_o == __import__("pytest").approx(250.0, rel=1e-9)
+
+
+def test_the_default_gains_are_computed_for_the_rigs_mass():
+    """The node's defaults on another rig put the three poles of Eq. (29) at the default
+    pole (Eq. (36) for that m_p), never the packaged rig's gains on another mass."""
+    import numpy as np
+
+    from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S
+    from ehydraulic_control.core.laws import IOGains
+    from ehydraulic_control.core.tuning import io_poles
+
+    for m_p in (M_P, 50.0):
+        defaults = {s.name: s.default for s in parameter_specs(m_p)}
+        assert defaults["k_p"] == DEFAULT_POLE_RAD_S ** 2 * m_p
+        assert defaults["k_v"] == 2.0 * DEFAULT_POLE_RAD_S * m_p
+        poles = io_poles(IOGains(defaults["k1"], defaults["k2"], defaults["k3"]))
+        np.testing.assert_allclose(poles.real, -DEFAULT_POLE_RAD_S, rtol=1e-3)
+    assert ControllerSettings().gains.k_p == DEFAULT_POLE_RAD_S ** 2 * M_P

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
+from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S, DEFAULT_RATE_HZ
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ehydraulic_control", "ehydraulic_sim")
 #: value, the word its names carry, and the one file allowed to write it
-KNOWN = [(DEFAULT_RATE_HZ, "rate", "ehydraulic_control/core/defaults.py")]
+KNOWN = [(DEFAULT_RATE_HZ, "rate", "ehydraulic_control/core/defaults.py"),
+         (DEFAULT_POLE_RAD_S, "pole", "ehydraulic_control/core/defaults.py")]
 
 
 def _is_value(node: ast.AST | None, value: float) -> bool:

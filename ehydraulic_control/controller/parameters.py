@@ -20,6 +20,7 @@ from ehydraulic_control.controller.settings import (
     ControllerSettings,
     InterlockLimits,
     ReferenceSettings,
+    default_gains,
 )
 from ehydraulic_control.core.estimation import ESTIMATORS
 from ehydraulic_control.core.laws import (
@@ -190,8 +191,9 @@ def _defaults(m_p: float) -> dict[str, object]:
     for f in fields(ControllerSettings):
         if f.name == "gains":
             out["gains_source"] = "cascade"
-            out |= {g.name: getattr(d.gains, g.name) for g in fields(CascadeGains)}
-            io = io_gains(d.gains, m_p)  # the default gains' near-IO reading on this rig
+            gains = default_gains(m_p)  # the default pole on this rig's mass
+            out |= {g.name: getattr(gains, g.name) for g in fields(CascadeGains)}
+            io = io_gains(gains, m_p)  # their near-IO reading
             out |= {"k1": io.k1, "k2": io.k2, "k3": io.k3}
         elif f.name in GROUPS:
             part = getattr(d, f.name)

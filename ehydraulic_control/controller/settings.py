@@ -8,20 +8,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cache
 
-from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
+from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S, DEFAULT_RATE_HZ
 from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
 from ehydraulic_control.core.law_registry import STRUCTURES, uses_sample_rate_law
 from ehydraulic_control.core.law_registry import make_law as registry_make_law
 from ehydraulic_control.core.laws import CascadeGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import ReferenceError, make_reference
-from ehydraulic_control.core.rig import RigParameters
+from ehydraulic_control.core.rig import RigParameters, default_rig
 from ehydraulic_control.core.sample_rate import check_valve_horizon
+from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = ["ACTIONS", "HORIZON_SETTINGS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
-           "ReferenceSettings", "make_law"]
+           "ReferenceSettings", "default_gains", "make_law"]
 
 ACTIONS = ("hold", "disable")
+
+
+@cache
+def _packaged_m_p() -> float:
+    """The packaged rig's moving mass [kg], which the default gains are computed for."""
+    return default_rig().m_p
+
+
+def default_gains(m_p: float) -> CascadeGains:
+    """The default cascade gains on a rig of moving mass ``m_p`` [kg]: the three poles at
+    −DEFAULT_POLE_RAD_S, Eq. (36)."""
+    return cascade_gains(DEFAULT_POLE_RAD_S, m_p)
 
 
 @dataclass(frozen=True)
@@ -124,7 +138,8 @@ class ControllerSettings:
     """Everything the controller needs besides the rig (one atomic unit for live tuning)."""
 
     structure: str = "io_linearizing"
-    gains: CascadeGains = field(default_factory=lambda: CascadeGains(250.0, 6.95e5, 5560.0))
+    # (on another rig, default_gains(rig.m_p): the nodes' parameters take that)
+    gains: CascadeGains = field(default_factory=lambda: default_gains(_packaged_m_p()))
     pid: PIDGains = field(default_factory=lambda: PIDGains(p=3.0, i=30.0, ff=0.018))
     sign_rule: str = "exact"
     derivative: str = "analytic"

@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ehydraulic_control import __version__
-from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
+from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S, DEFAULT_RATE_HZ
 from ehydraulic_control.core.integrator import INTEGRATORS
 from ehydraulic_control.core.law_registry import POSITION_STRUCTURES, default_pid_gains
 from ehydraulic_control.core.laws import CascadeGains, IOGains, PIDGains, SettingsError
@@ -340,7 +340,7 @@ def _cascade_from_args(args: argparse.Namespace, m_p: float) -> CascadeGains:
         if args.pole is not None:
             raise UsageError("give --pole or --k-o/--k-p/--k-v, not both")
         return CascadeGains(*explicit)
-    return cascade_gains(args.pole if args.pole is not None else 250.0, m_p)
+    return cascade_gains(args.pole if args.pole is not None else DEFAULT_POLE_RAD_S, m_p)
 
 
 def _pid_from_args(args: argparse.Namespace, rig: RigParameters) -> PIDGains:
@@ -888,7 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out-dir", default="runs", help="folder for the bag and the logs")
     demo.add_argument("--domain", help=f"ROS_DOMAIN_ID, 0..{DOMAIN_MAX} (default: "
                       "$ROS_DOMAIN_ID, else 1 + PID mod 100)")
-    demo.add_argument("--pole", type=_pole, default=250.0,
+    demo.add_argument("--pole", type=_pole, default=DEFAULT_POLE_RAD_S,
                       help="all three poles at -A [rad/s]")
     demo.add_argument("--station-port", type=_integer(0, 65535, ""), default=8765,
                       help="the Foxglove station's port; 0: no station")
@@ -942,7 +942,7 @@ def build_parser() -> argparse.ArgumentParser:
                  "percentiles (Dask)", _cmd_montecarlo)
     mc.add_argument("--structure", default="io_linearizing",
                     choices=("io_linearizing", "cascade", "pid"), help="the law")
-    mc.add_argument("--pole", type=_pole, default=250.0, help="all three poles at -A "
+    mc.add_argument("--pole", type=_pole, default=DEFAULT_POLE_RAD_S, help="all three poles at -A "
                     "[rad/s] (36), the model-based laws' gains")
     mc.add_argument("--pid-p", type=_number, help="PID P [A/m] (default: the rig's)")
     mc.add_argument("--pid-i", type=_number, help="PID I [A/(m·s)]")

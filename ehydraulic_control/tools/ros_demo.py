@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
+from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S, DEFAULT_RATE_HZ
 from ehydraulic_control.data.analysis import (
     RunData,
     Segment,
@@ -340,7 +340,7 @@ def demo_gain_problem(pole: float, k_p_factor: float) -> str:
 
 
 def run_ros_demo(out_dir: str | os.PathLike = "runs", *, domain: int | str | None = None,
-                 pole: float = 250.0, k_p_factor: float = 0.5, step: float = 0.01,
+                 pole: float = DEFAULT_POLE_RAD_S, k_p_factor: float = 0.5, step: float = 0.01,
                  settle_time: float = 0.5, station_port: int | None = 8765,
                  keep_running: bool = False, log=print) -> DemoResult:
     """Run the demo; returns the bag, its metrics per segment and the exit codes.
