@@ -34,7 +34,12 @@ from ehydraulic_control.canopen.loop_socket import LOOP_INTERFACES
 from ehydraulic_control.controller.cycle_ring import VALUES, CycleRing
 from ehydraulic_control.controller.rig_loop import Cycle, RigLoop
 from ehydraulic_control.controller.settings import ControllerSettings
-from ehydraulic_control.controller.supervisor import CAUSE_CODES, FAULT_CAUSES, STATES
+from ehydraulic_control.controller.supervisor import (
+    CAUSE_CODES,
+    FAULT_CAUSES,
+    STATES,
+    ControllerCore,
+)
 from ehydraulic_control.controller.timing import TimingSettings, thread_cpu_seconds
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.cycle import blocks as b
@@ -42,7 +47,7 @@ from ehydraulic_control.cycle.kernel import RECORD
 from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
 
 __all__ = ["DEFAULT_LOOP_KERNEL", "DEFAULT_LOOP_PROCESS", "LOOP_KERNELS", "CompiledLoop",
-           "PythonLoop", "RigLoopPort", "check_rate", "loop_choice"]
+           "PythonLoop", "RigLoopPort", "check_rate", "loop_choice", "make_rig_loop"]
 
 LOOP_KERNELS = ("auto", "compiled", "python")  # rig_controller's loop_kernel parameter
 DEFAULT_LOOP_KERNEL = LOOP_KERNELS[0]
@@ -100,6 +105,28 @@ def loop_choice(choice: str, settings: ControllerSettings, sync_mode: str,
     if why:
         raise ValueError(f"loop_kernel = compiled: {why}")
     return "compiled", ""
+
+
+def make_rig_loop(choice: str, rig: RigParameters, settings: ControllerSettings,
+                  bus: tuple[str, str], late_limit: int = 10, front_timeout_s: float = 0.5,
+                  front_action: str = "hold",
+                  thread_setup: Callable[[str], Any] | None = None,
+                  loop_process: TimingSettings | None = None) -> tuple[RigLoopPort, str]:
+    """The rig loop ``loop_kernel`` = ``choice`` asks for on ``bus`` (the bridge's sync_mode
+    and interface), and why it is not the compiled one ("" when it is).
+
+    ``loop_process``: the compiled kernel's own process and its timing (None: a thread of
+    this one). ValueError (one line) for a front action, or a compiled loop, that cannot
+    be."""
+    if front_action not in b.ACTION_CODES:  # checked whichever loop runs
+        raise ValueError(f"loop_front_action = {front_action!r} must be one of "
+                         f"{tuple(b.ACTION_CODES)}")
+    kind, why = loop_choice(choice, settings, *bus)
+    if kind == "compiled":
+        return CompiledLoop(rig, settings, late_limit, front_timeout_s, front_action,
+                            thread_setup=thread_setup, loop_process=loop_process), why
+    return PythonLoop(ControllerCore(rig, settings), late_limit,
+                      thread_setup=thread_setup), why
 
 
 def check_rate(settings: ControllerSettings, bridge) -> None:

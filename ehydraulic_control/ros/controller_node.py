@@ -68,9 +68,8 @@ from ehydraulic_control.cycle.loops import (
     DEFAULT_LOOP_PROCESS,
     LOOP_KERNELS,
     CompiledLoop,
-    PythonLoop,
     RigLoopPort,
-    loop_choice,
+    make_rig_loop,
 )
 from ehydraulic_control.data.topics import (
     APPLIED,
@@ -310,25 +309,17 @@ class ControllerNode(Node):
 
     def _rig_loop(self, settings: ControllerSettings,
                   bus: tuple[str, str]) -> tuple[RigLoopPort, str]:
-        """The loop ``loop_kernel`` asks for, and why it is not the compiled one."""
+        """The loop ``loop_kernel`` asks for, and why it is not the compiled one
+        (:func:`cycle.loops.make_rig_loop`)."""
         p = self.get_parameter
-        action = p("loop_front_action").value
-        if action not in ACTION_CODES:  # checked whichever loop runs: the file stays valid
-            raise SystemExit(f"controller: loop_front_action = {action!r} must be one of "
-                             f"{tuple(ACTION_CODES)}")
         try:
-            kind, why = loop_choice(p("loop_kernel").value, settings, *bus)
+            return make_rig_loop(
+                p("loop_kernel").value, self.rig, settings, bus, p("late_limit").value,
+                p("loop_front_timeout_s").value, p("loop_front_action").value,
+                thread_setup=self.timing.prepare_thread,
+                loop_process=self._timing_settings() if p("loop_process").value else None)
         except ValueError as exc:
             raise SystemExit(f"controller: {exc}") from None
-        late_limit = p("late_limit").value
-        if kind == "compiled":
-            own = self._timing_settings() if p("loop_process").value else None
-            return CompiledLoop(self.rig, settings, late_limit,
-                                p("loop_front_timeout_s").value, p("loop_front_action").value,
-                                thread_setup=self.timing.prepare_thread,
-                                loop_process=own), why
-        return PythonLoop(ControllerCore(self.rig, settings), late_limit,
-                          thread_setup=self.timing.prepare_thread), why
 
     def _p(self, name: str, changes: dict[str, object]) -> object:
         return changes[name] if name in changes else self.get_parameter(name).value

@@ -462,7 +462,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
              if args.plant_rig else "default rig" if not args.rig else str(args.rig))
     print(f"Offline closed loop, {where} (m_p = {rig.m_p} kg): tanh step "
           f"{args.amplitude * 1e3:g} mm, rise {args.rise_time * 1e3:g} ms, "
-          f"poles -{args.pole if args.pole else 250:g}, {args.control_rate:g} Hz control")
+          f"poles -{args.pole if args.pole else DEFAULT_POLE_RAD_S:g}, {args.control_rate:g} Hz "
+          f"control")
     traces = {}
     for structure in POSITION_STRUCTURES:
         result = _simulate(structure, args, rig)
