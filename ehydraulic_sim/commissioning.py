@@ -65,18 +65,22 @@ def draw_rig(nominal: RigParameters, seed: int) -> TrueRig:
 def record_excitation(true: TrueRig, nominal: RigParameters, *, rate: float = DEFAULT_RATE_HZ,
                       reference: Excitation | None = None, pid_p: float = 1.5,
                       position_noise: float = 1e-6, pressure_noise: float = 1e4,
-                      adc_bits: int = 16, seed: int = 0
+                      adc_bits: int = 16, seed: int = 0, plant: dict | None = None,
+                      sensors: dict | None = None
                       ) -> tuple[Recording, SimulationResult]:
     """An excitation run on ``true`` with the PID tuned for ``nominal``: what the law saw
-    (the noisy, quantised, delayed readings) and the command, plus the whole result."""
+    (the noisy, quantised, delayed readings) and the command, plus the whole result.
+    ``plant`` / ``sensors``: more of the true rig's :class:`PlantOptions` and
+    :class:`SensorOptions` (the dynamics the law's model lacks, docs/plant.md)."""
     reference = reference or Excitation(ramp_velocity=0.0025, ramp_travel=0.008)
     law = make_law("pid", nominal, 1.0 / rate,
                    pid=replace(default_pid_gains(nominal), p=pid_p))
     sensors = SensorOptions(position_noise_std=position_noise,
                             pressure_noise_std=pressure_noise, adc_bits=adc_bits,
-                            delay_samples=true.delay_samples, seed=seed)
+                            delay_samples=true.delay_samples, seed=seed,
+                            **(sensors or {}))
     options = PlantOptions(valve_bandwidth_hz=true.valve_bandwidth_hz,
-                           valve_damping=true.valve_damping)
+                           valve_damping=true.valve_damping, **(plant or {}))
     result = run_closed_loop(law, reference, true.rig, duration=reference.duration,
                              control_rate=rate, options=options, sensor_options=sensors)
     m = result.info["measured"]

@@ -181,3 +181,28 @@ def test_cycles_missing_beyond_a_share_are_a_warning():
     warning = missing_warning(586, 20000)
     assert warning.startswith("586 of 20000 cycles (2.9%) are missing from the bag: the "
                               "recorder lost them"), warning
+
+
+def test_every_stage_one_parameter_is_bounded_within_a_factor_of_100(monkeypatch):
+    """A rig with dynamics the model lacks (a load mode) once drove a log parameter of the
+    pressure fit past exp's range, and identify raised OverflowError: each log parameter
+    is bounded within a factor of 100 of its start (LOG_SPAN), the others as before."""
+    import ehydraulic_control.core.identification as ident
+
+    class SeenError(Exception):
+        pass
+
+    seen = []
+
+    def capture(fun, x0, bounds, **kwargs):
+        seen.append((np.asarray(x0), bounds))
+        raise SeenError
+
+    monkeypatch.setattr(ident, "least_squares", capture)
+    rec, _ = record_excitation(draw_rig(NOMINAL, 101), NOMINAL, seed=101)
+    with pytest.raises(SeenError):
+        identify(rec, NOMINAL)
+    x0, (lo, hi) = seen[0]
+    assert np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)), (lo, hi)
+    assert np.all(hi - lo <= 2 * math.log(100.0) + 1e-9) and np.all(lo < x0) and \
+        np.all(x0 < hi)

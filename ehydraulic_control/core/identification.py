@@ -52,6 +52,8 @@ _FRICTION = ("F_c", "F_s", "v_s", "sigma")
 _PRESSURE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off",
              "valve_bandwidth_hz", "valve_damping")
 # fitted as logarithms: positive, and a finite-difference step relative to the value
+#: how far [log] a log parameter may go from its start value (a factor of 100)
+LOG_SPAN = math.log(100.0)
 _LOG = frozenset({"beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "valve_bandwidth_hz",
                   "F_c", "F_s", "v_s", "sigma"})
 VALVE_MAX_HZ = 2000.0  # above this the fit calls the valve ideal at the run's rate
@@ -512,8 +514,12 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
             raise IdentificationError(f"the run has {len(fit.starts)} windows of {window} "
                                       f"valid samples; identification needs 10")
         theta0 = fit.theta0(values)
-        lo = np.array([lower.get(k, -np.inf) for k in free])
-        hi = np.array([upper.get(k, np.inf) for k in free])
+        # a log parameter within a factor LOG_SPAN of its start: no physical rig is further
+        # off its data sheet, and a step past it would overflow exp on a poor fit
+        lo = np.array([lower.get(k, t - LOG_SPAN if k in _LOG else -np.inf)
+                       for k, t in zip(free, theta0, strict=True)])
+        hi = np.array([upper.get(k, t + LOG_SPAN if k in _LOG else np.inf)
+                       for k, t in zip(free, theta0, strict=True)])
         theta0 = np.clip(theta0, lo + 1e-9, hi - 1e-9)
         result = least_squares(fit.residuals, theta0, bounds=(lo, hi), x_scale="jac",
                                method="trf", max_nfev=200)
@@ -632,9 +638,11 @@ def _refine(rec: Recording, rig: RigParameters, names: list[str], fixed: dict[st
         [math.log(start_values[n]) if n in _LOG else start_values[n] for n in names],
         np.zeros(3 * len(fit.starts))])
     g = len(names)
-    lo = np.concatenate([[lo_g.get(n, -np.inf) for n in names],
+    lo = np.concatenate([[lo_g.get(n, t - LOG_SPAN if n in _LOG else -np.inf)
+                          for n, t in zip(names, theta0, strict=False)],
                          np.full(3 * len(fit.starts), -np.inf)])
-    hi = np.concatenate([[upper.get(n, np.inf) for n in names],
+    hi = np.concatenate([[upper.get(n, t + LOG_SPAN if n in _LOG else np.inf)
+                          for n, t in zip(names, theta0, strict=False)],
                          np.full(3 * len(fit.starts), np.inf)])
     theta0 = np.clip(theta0, lo + 1e-9, hi - 1e-9)
     theta0 = _friction_grid(fit, theta0, names, about)
