@@ -102,6 +102,11 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                  "8" if quick else "30", "--draws", "4" if quick else "20"],
         # the tuned points of docs/fair/fair.json with each unmodelled item alone
         "fair_unmodelled": ["fair.py", "--unmodelled", "--out", str(HERE.parent / "docs" / "fair")],
+        # commission, then control: the law on the nominal rig file, on the rig identify
+        # returns from each held-out true rig, and on the truth, against the tuned PID
+        "commission": ["commission.py", "--rigs", "2" if quick else "20"],
+        # one of its rigs commissioned without each unmodelled item in turn
+        "commission_ablate": ["commission.py", "--ablate", "9005"],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
                             "--repeats", "1" if quick else "3"],
     }
