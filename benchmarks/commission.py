@@ -34,7 +34,7 @@ Judged as ``fair.py`` judges (its ``REFS`` and trip rule): the tanh step's and t
 sine's RMS error, per level the median and worst over the rigs and the ratio of the
 law's median to the PID's.
 
-    .venv/bin/python benchmarks/commission.py [--rigs 20] [--workers 2]
+    .venv/bin/python benchmarks/commission.py [--rigs 20] [--workers 2] [--delay-known]
     .venv/bin/python benchmarks/commission.py --ablate SEED
 """
 
@@ -134,16 +134,18 @@ ITEMS = {"load mode": ("load_mass", "load_frequency_hz", "load_damping_ratio"),
                                   "pressure_gain_error_b", "pressure_gain_error_t")}
 
 
-def one_rig(seed: int, tuned: dict, without: tuple[str, ...] = ()) -> dict[str, object]:
+def one_rig(seed: int, tuned: dict, without: tuple[str, ...] = (),
+            delay_known: bool = False) -> dict[str, object]:
     """Commission true rig ``seed``, then run the PID and the law at each level;
-    ``without``: the unmodelled items (``ITEMS``) left off."""
+    ``without``: the unmodelled items (``ITEMS``) left off; ``delay_known``: identify is
+    given the true sensor delay instead of choosing one."""
     true, plant, sensors = true_rig(seed)
     off = {key for item in without for key in ITEMS[item]}
     plant = {k: v for k, v in plant.items() if k not in off}
     sensors = {k: v for k, v in sensors.items() if k not in off}
     t0 = time.monotonic()
     rec, _ = record_excitation(true, RIG, rate=RATE, seed=seed, plant=plant, sensors=sensors)
-    found = identify(rec, RIG)
+    found = identify(rec, RIG, delays=[true.delay_samples] if delay_known else range(4))
     identify_s = time.monotonic() - t0
     pid = settings_for("pid", np.array(tuned["pid"]), RATE, DELAY)
     law = settings_for("valve_aware", np.array(tuned["valve_aware"]), RATE, DELAY)
@@ -211,6 +213,8 @@ def main() -> None:
                         f"{len(HELD_OUT)})")
     parser.add_argument("--workers", type=int, default=2, help="local Dask workers")
     parser.add_argument("--scheduler", help="a Dask scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--delay-known", action="store_true",
+                        help="identify is given each rig's true sensor delay")
     parser.add_argument("--ablate", type=int, metavar="SEED",
                         help="one rig instead: commissioned with all its unmodelled items, "
                         "with none, and without each in turn (what misleads identify)")
@@ -229,12 +233,13 @@ def main() -> None:
                           "workers": workers, "seconds": time.monotonic() - t0,
                           "runs": rows}))
         return
-    rows, workers = run_tasks(one_rig, [(seed, tuned) for seed in HELD_OUT[:args.rigs]],
+    rows, workers = run_tasks(one_rig, [(seed, tuned, (), args.delay_known)
+                                        for seed in HELD_OUT[:args.rigs]],
                               args.workers, args.scheduler)
     s = summary(rows)
     print(table(s), file=sys.stderr)
     print(json.dumps({"machine": platform.platform(), "rate_hz": RATE, "delay": DELAY,
-                      "rigs": args.rigs, "workers": workers,
+                      "rigs": args.rigs, "delay_known": args.delay_known, "workers": workers,
                       "seconds": time.monotonic() - t0, "summary": s, "table": table(s),
                       "runs": rows}))
 

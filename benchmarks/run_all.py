@@ -105,6 +105,9 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         # commission, then control: the law on the nominal rig file, on the rig identify
         # returns from each held-out true rig, and on the truth, against the tuned PID
         "commission": ["commission.py", "--rigs", "2" if quick else "20"],
+        # the same with identify given each rig's true delay
+        "commission_delay_known": ["commission.py", "--rigs", "2" if quick else "20",
+                                   "--delay-known"],
         # one of its rigs commissioned without each unmodelled item in turn
         "commission_ablate": ["commission.py", "--ablate", "9005"],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
