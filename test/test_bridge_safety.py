@@ -699,6 +699,21 @@ def test_an_old_status_does_not_confirm_a_return_to_active(br):
     assert b.fault == f"{VALVE} left DEVICE_MODE_ACTIVE by itself: status word 0x000b (HOLD)"
 
 
+def test_a_state_the_valve_showed_is_owed_no_more(br):
+    """HOLD asked and shown, then ACTIVE asked and confirmed: a HOLD after that is the
+    valve leaving ACTIVE by itself, tripped at once, not the HOLD word read late (which
+    it would be had no status shown HOLD before the ACTIVE word went out)."""
+    b = br.b
+    br.advance(TIMEOUT + 1e-3)
+    b.check()  # HOLD asked for
+    br.confirm(HOLD)  # and shown
+    assert b.command(RATED / 4)  # ACTIVE again: nothing is owed
+    br.confirm(ACTIVE)
+    assert not b.fault
+    br.status(HOLD)
+    assert b.fault == f"{VALVE} left DEVICE_MODE_ACTIVE by itself: status word 0x000b (HOLD)"
+
+
 def test_a_start_after_hold_waits_for_the_disable_to_land():
     """The valve still HOLD from before: the first status after D is the old one."""
     br = Bridge(active=False)
@@ -707,6 +722,16 @@ def test_a_start_after_hold_waits_for_the_disable_to_land():
     assert br.sent == [(0, D)]  # no plan from it
     br.status(DISABLED)
     assert br.sent == [(0, D), (0, D | H)]
+    # the same on a bridge that has read the valve's statuses before (a start after an
+    # earlier run): the count runs from the start's D, not from the bridge's first status
+    again = Bridge(active=False)
+    for _ in range(5):
+        again.status(HOLD)
+    again.b._start_sequence()
+    again.status(HOLD)  # old
+    assert again.sent == [(0, D)]
+    again.status(DISABLED)
+    assert again.sent == [(0, D), (0, D | H)]
 
 
 def test_a_refused_step_is_waited_for_not_taken():
