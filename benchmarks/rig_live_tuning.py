@@ -3,7 +3,8 @@
 virtual_rig + ``rig_controller`` (periodic SYNC, the 2 Hz sine, in a network
 namespace of its own); a probe sets parameters as ``ros2 param set`` does and
 calls the controller's services. The gain check of a set and the services run
-in the executor's thread, the law in the CAN thread: what they cost the loop is
+in the executor's thread, the law in the CAN thread (``--interface udp_frames``: in
+the compiled cycle's own process): what they cost the loop is
 the SYNCs answered late in each phase, from the bridge's counters on
 /diagnostics, beside a quiet phase of the same length in the same run:
 
@@ -17,6 +18,7 @@ Timings depend on the machine and its load: measured here, never asserted in
 a test.
 
     .venv/bin/python benchmarks/rig_live_tuning.py [--phase-seconds 10] [--repeats 3]
+        [--interface udp_multicast|udp_frames]
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 
-def run_once(phase_s: float, folder: Path, domain: int) -> dict:
+def run_once(phase_s: float, folder: Path, domain: int,
+             interface: str = "udp_multicast") -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
@@ -43,7 +46,7 @@ def run_once(phase_s: float, folder: Path, domain: int) -> dict:
     from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
-    bus = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}", "-p",
+    bus = ["-p", f"interface:={interface}", "-p", f"channel:={GROUP}", "-p",
            f"device_file:={device_file}"]
     bridge: dict[str, str] = {}
     controller: dict[str, str] = {}
@@ -122,6 +125,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--phase-seconds", type=float, default=10.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--interface", default="udp_multicast",
+                        choices=("udp_multicast", "udp_frames"),
+                        help="udp_multicast: the Python loop in the CAN thread; udp_frames: "
+                        "the compiled cycle in a process of its own (loop_kernel auto)")
     args = parser.parse_args()
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
@@ -132,8 +139,9 @@ def main() -> int:
     runs = []
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory(prefix="rig-live-") as folder:
-            runs.append(run_once(args.phase_seconds, Path(folder), domain))
-    print(json.dumps({"phase_seconds": args.phase_seconds, "runs": runs}, indent=1))
+            runs.append(run_once(args.phase_seconds, Path(folder), domain, args.interface))
+    print(json.dumps({"phase_seconds": args.phase_seconds, "interface": args.interface,
+                      "runs": runs}, indent=1))
     return 0
 
 
