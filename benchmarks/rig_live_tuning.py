@@ -42,11 +42,11 @@ def run_once(phase_s: float, folder: Path, domain: int,
     from rclpy.parameter_client import AsyncParameterClient
     from std_srvs.srv import Trigger
 
-    from ehydraulic_control.tools.can_demo import GROUP, simulated_device_file
+    from ehydraulic_control.tools.can_demo import bus_channel, simulated_device_file
     from ehydraulic_control.tools.processes import NodeProcess, node_group, ros_probe, spin_until
 
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
-    bus = ["-p", f"interface:={interface}", "-p", f"channel:={GROUP}", "-p",
+    bus = ["-p", f"interface:={interface}", "-p", f"channel:={bus_channel(interface)}", "-p",
            f"device_file:={device_file}"]
     bridge: dict[str, str] = {}
     controller: dict[str, str] = {}
@@ -72,7 +72,8 @@ def run_once(phase_s: float, folder: Path, domain: int,
             "-p", "reference.type:=sine", "-p", "late_limit:=100000",
             domain=domain, log_dir=folder)
         if not spin_until(executor, lambda: controller.get("state") == "RUN", 90.0, 0.05):
-            raise RuntimeError(f"rig_controller did not reach RUN: {bridge.get('message')}")
+            raise RuntimeError(f"rig_controller did not reach RUN: {bridge.get('message')}; "
+                               f"{procs['rig_controller'].log()[-2000:]}")
         params = AsyncParameterClient(node, "/controller")
         spin_until(executor, params.services_are_ready, 30.0)
         clients = {name: node.create_client(Trigger, f"/controller/{name}")

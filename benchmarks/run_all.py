@@ -112,6 +112,9 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "commission_ablate": ["commission.py", "--ablate", "9005"],
         "rig_live_tuning": ["rig_live_tuning.py", "--phase-seconds", "3" if quick else "10",
                             "--repeats", "1" if quick else "3"],
+        "rig_live_tuning_compiled": ["rig_live_tuning.py", "--phase-seconds",
+                                     "3" if quick else "10", "--repeats",
+                                     "1" if quick else "3", "--interface", "udp_frames"],
     }
 
 
