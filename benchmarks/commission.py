@@ -54,7 +54,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE.parent), str(HERE)]  # the working tree's package, and fair.py
 
-from fair import REFS, RIG, law_for, settings_for  # noqa: E402
+from fair import DIVERGED, REFS, RIG, judged, law_for, settings_for  # noqa: E402
 
 from ehydraulic_control.core.identification import identify  # noqa: E402
 from ehydraulic_control.core.integrator import PlantOptions  # noqa: E402
@@ -68,8 +68,6 @@ RATE, DELAY = 1000.0, 1
 HELD_OUT = tuple(range(9_001, 9_041))  # the held-out rigs' seeds (module docstring)
 LEVELS = ("nominal", "commissioned", "truth")
 NOISE = {"position_noise_std": 1e-6, "pressure_noise_std": 1e4}
-TRACKING_MAX = 5e-3  # the controller's default tracking interlock [m]
-PRESSURE_RANGE = (0.0, 23e6)  # [Pa], the default pressure interlocks
 
 
 def true_rig(seed: int):
@@ -112,17 +110,8 @@ def run(structure: str, settings, law_rig, true, plant: dict, sensors: dict, ref
                             sensor_options=sensor_options,
                             velocity_estimator=settings.make_velocity_estimator(law_rig))
     except (ValueError, FloatingPointError, ZeroDivisionError):
-        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
-    if not (np.all(np.isfinite(r.x_p)) and np.all(np.isfinite(r.p_b))):
-        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
-    e = r.x_p - r.x_d
-    sel = r.t >= skip
-    low, high = PRESSURE_RANGE
-    tripped = bool(np.max(np.abs(e)) > TRACKING_MAX or min(r.p_b.min(), r.p_t.min()) < low
-                   or max(r.p_b.max(), r.p_t.max()) > high)
-    return {"rms_mm": float(np.sqrt(np.mean(e[sel] ** 2)) * 1e3),
-            "max_mm": float(np.max(np.abs(e[sel])) * 1e3), "tripped": tripped,
-            "diverged": False}
+        return DIVERGED
+    return judged(r, skip)
 
 
 #: the unmodelled items by name, each the plant and sensor options it sets (--ablate)

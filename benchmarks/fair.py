@@ -154,9 +154,18 @@ def run_case(structure: str, settings: ControllerSettings, ref_name: str,
                             control_rate=settings.control_rate, options=options,
                             sensor_options=sensors)
     except (ValueError, FloatingPointError, ZeroDivisionError):
-        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
+        return DIVERGED
+    return judged(r, skip)
+
+
+DIVERGED = {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
+
+
+def judged(r, skip: float) -> dict[str, float]:
+    """A run's RMS and max |e| [mm] from ``skip`` [s] on, and whether it tripped (the
+    controller's default tracking and pressure interlocks) or diverged."""
     if not (np.all(np.isfinite(r.x_p)) and np.all(np.isfinite(r.p_b))):
-        return {"rms_mm": math.inf, "max_mm": math.inf, "tripped": True, "diverged": True}
+        return DIVERGED
     e = r.x_p - r.x_d
     sel = r.t >= skip
     tripped = bool(np.max(np.abs(e)) > LIMITS.tracking_error_max
