@@ -48,6 +48,47 @@ def choose_transports(environ: dict[str, str] | os._Environ) -> None:
         environ["FASTDDS_BUILTIN_TRANSPORTS"] = LOOP_TRANSPORTS
 
 
+#: Where Fast DDS keeps its shared-memory ports and segments on Linux (boost.interprocess).
+SHM_DIR = "/dev/shm"
+#: A segment still empty this long after it was made has lost its maker [s]: the maker
+#: sizes it in the same call that creates it.
+STALE_SEGMENT_AGE_S = 60.0
+
+
+def clear_stale_segments(shm_dir: str = SHM_DIR, min_age_s: float = STALE_SEGMENT_AGE_S,
+                         now: float | None = None) -> list[str]:
+    """Remove the Fast DDS shared-memory files a killed process left empty; their names.
+
+    Under ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps always adds the
+    shared-memory transport. boost.interprocess creates a port's file, then sizes it;
+    a process killed between the two leaves a file of 0 bytes and no lock file, which
+    Fast DDS's own zombie check (it looks at the lock) never clears, and every later
+    participant that opens that port waits for the size forever, inside ``create_node``.
+    A file that is still empty a minute after it was made can only be such a remnant.
+    """
+    import time
+
+    now = time.time() if now is None else now
+    removed = []
+    try:
+        names = os.listdir(shm_dir)
+    except OSError:
+        return removed
+    for name in names:
+        # lock files (_el, _sl) are empty by design; semaphores are named sem.*
+        if not name.startswith("fastrtps_") or name.endswith(("_el", "_sl")):
+            continue
+        path = os.path.join(shm_dir, name)
+        try:
+            info = os.stat(path)
+            if info.st_size == 0 and now - info.st_mtime > min_age_s:
+                os.unlink(path)
+                removed.append(name)
+        except OSError:  # gone meanwhile, or not ours to remove
+            continue
+    return removed
+
+
 def loop_qos():
     """The QoS of a loop's own reader (the controller's samples, plant_sim's commands):
     best effort, the newest only. A reliable reader delivers in order, so one sample
@@ -89,6 +130,7 @@ __all__ = [
     "JointStateBytes",
     "MessageError",
     "choose_transports",
+    "clear_stale_segments",
     "diagnostic_array",
     "diagnostic_status",
     "durations_ms",
@@ -341,6 +383,7 @@ def run_node(factory, args: list[str] | None = None, executor: str | None = None
     from rclpy.signals import SignalHandlerOptions
 
     choose_transports(os.environ)
+    clear_stale_segments()
     # rclpy's own handlers shut the context down at the signal, before the nodes
     # close: whatever a node then says (a recorder's "closed … N messages") fails on
     # rosout as an ERROR, and a stop while the node starts lands anywhere in its

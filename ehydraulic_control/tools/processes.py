@@ -150,6 +150,9 @@ def ros_probe(domain: int, name: str = "probe"):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
+    from ehydraulic_control.ros.io import clear_stale_segments
+
+    clear_stale_segments()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node(name, context=context)

@@ -29,6 +29,15 @@ GROUP = "239.74.163.2"
 BUS = ["-p", "interface:=udp_multicast", "-p", f"channel:={GROUP}"]
 
 
+START = time.monotonic()
+
+
+def step(what: str) -> None:
+    """One line on stderr per step, with the time since the start: a run that never ends
+    says where it stood (test_can_chain prints it)."""
+    print(f"{time.monotonic() - START:7.1f} s  {what}", file=sys.stderr, flush=True)
+
+
 def main() -> None:
     domain = int(os.environ["ROS_DOMAIN_ID"])
     logs = Path(tempfile.mkdtemp(prefix="can-lifecycle-"))
@@ -81,12 +90,16 @@ def main() -> None:
             client.wait_for_service(timeout_sec=30.0)
             return call(ex, client.call_async(GetState.Request()), 30.0).current_state.label
 
-        # the rig's devices are up once their heartbeats are on the bus
+        # the rig's devices answer once it says so (no heartbeat before a master sets
+        # 0x1017, so the bus itself shows nothing yet)
+        step("nodes started; waiting for the rig's devices")
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and not any(cid == 0x701 for cid, _ in list(seen)):
+        while time.monotonic() < deadline and "virtual_rig on" not in rig.log():
             time.sleep(0.05)
+        step("configure the bridge with a broken device file")
         out["bad_configure"] = change("bad_bridge", Transition.TRANSITION_CONFIGURE)
         out["bad_log"] = bad.log()
+        step("configure and activate the bridge")
         out["configure"] = change("can_bridge", Transition.TRANSITION_CONFIGURE)
         out["activate"] = change("can_bridge", Transition.TRANSITION_ACTIVATE)
         out["state_active"] = state("can_bridge")
@@ -94,10 +107,12 @@ def main() -> None:
         # and on a loaded machine the valve's HOLD may come later than state_timeout_s,
         # which trips the bridge and ends the samples (a fault passes none on). So the
         # samples are shown to flow, and the SYNC to keep its stream, which no trip stops
+        step("active: waiting for samples and SYNCs")
         first = syncs[0]
         spin_until(ex, lambda: len(joints) > 0 and syncs[0] - first > 200, 20.0)
         out["joint_states"] = len(joints)
         out["syncs_active"] = syncs[0] - first
+        step("deactivate")
         out["deactivate"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE)
         # three heartbeats of the valve after the last SYNC the spy heard prove that it has
         # heard the end of the SYNC stream (it may lag the bus on a loaded machine: the
@@ -115,6 +130,7 @@ def main() -> None:
         frames = [(cid, data) for cid, data in list(seen)
                   if not 0x701 <= cid <= 0x77F]  # heartbeats go on
         out["frames_after_deactivate"] = frames[-20:]
+        step("an invalid transition")
         out["state_inactive"] = state("can_bridge")
         try:  # deactivate again from inactive: refused, and the node lives on
             out["invalid_transition"] = change("can_bridge", Transition.TRANSITION_DEACTIVATE,
@@ -125,6 +141,7 @@ def main() -> None:
         n = len(joints)
         spin_until(ex, lambda: False, 0.3)
         out["joint_states_after_deactivate"] = len(joints) - n
+        step("done: stopping the nodes")
     finally:
         for p in (bridge, bad, rig):
             p.stop()

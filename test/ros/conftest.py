@@ -11,12 +11,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rosutil import NodeProcess, domain_id
 
+from ehydraulic_control.ros.io import clear_stale_segments
 from ehydraulic_control.tools.processes import ros_probe
 
 
 @pytest.fixture
 def ros_domain() -> int:
-    """Each test's own ROS_DOMAIN_ID."""
+    """Each test's own ROS_DOMAIN_ID, on a machine cleared of the shared-memory files a
+    killed node left empty (they hang the next participant on that port: ros.io)."""
+    clear_stale_segments()
     return domain_id()
 
 

@@ -33,14 +33,27 @@ def _netns(args: list[str], domain: int, timeout: float = 240.0,
     taken (a demo's degraded verdict, DEGRADED_EXIT, is a run that worked)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    out = subprocess.run([sys.executable, "-c",
-                          "import sys; from ehydraulic_control.tools.can_demo import in_netns; "
-                          "sys.exit(in_netns(sys.argv[1:]) or 0)", *args],
-                         capture_output=True, text=True, env=env, timeout=timeout)
-    assert out.returncode in codes, out.stdout[-3000:] + out.stderr[-3000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+    run = subprocess.Popen([sys.executable, "-c",
+                            "import sys; from ehydraulic_control.tools.can_demo import "
+                            "in_netns; sys.exit(in_netns(sys.argv[1:]) or 0)", *args],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        stdout, stderr = run.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        # a SIGTERM, which in_netns passes on, so that the run stops its nodes (a SIGKILL
+        # would leave them running) and what it printed so far says where it stood
+        run.terminate()
+        try:
+            stdout, stderr = run.communicate(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            stdout, stderr = run.communicate()
+        pytest.fail(f"no end within {timeout:.0f} s; it printed:\n{stdout[-2000:]}"
+                    f"\n{stderr[-4000:]}")
+    assert run.returncode in codes, stdout[-3000:] + stderr[-3000:]
+    result = json.loads(stdout.strip().splitlines()[-1])
     if "verdict" in result:  # the exit code says the verdict
-        assert out.returncode == (0 if result["verdict"] == "ok" else DEGRADED_EXIT), result
+        assert run.returncode == (0 if result["verdict"] == "ok" else DEGRADED_EXIT), result
     return result
 
 
