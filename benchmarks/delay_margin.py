@@ -43,16 +43,16 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
 
 def shipped() -> dict[str, ControllerSettings]:
     values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
-    return {"controller.yaml": settings_from_values(values, RIG.m_p),
+    return {"controller.yaml": settings_from_values(values, RIG),
             "controller.yaml, structure io_linearizing": settings_from_values(
-                values | {"structure": "io_linearizing"}, RIG.m_p),
+                values | {"structure": "io_linearizing"}, RIG),
             "controller.yaml, structure io_linearizing, delay_follow false":
                 settings_from_values(values | {"structure": "io_linearizing",
-                                               "delay_follow": False}, RIG.m_p),
+                                               "delay_follow": False}, RIG),
             "make demo (lockstep)": settings_from_values(
-                {"structure": "io_linearizing", "delay_samples": 0}, RIG.m_p),
+                {"structure": "io_linearizing", "delay_samples": 0}, RIG),
             "make demo-can (PID)": settings_from_values({"structure": "pid",
-                                                         "delay_samples": 1}, RIG.m_p)}
+                                                         "delay_samples": 1}, RIG)}
 
 
 def run(s: ControllerSettings, reference: str, delay, duration: float = 1.0):

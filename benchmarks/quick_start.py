@@ -66,7 +66,7 @@ def shipped_settings(reference: str, extra: dict[str, object] | None = None):
     rig = default_rig()
     values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
     return rig, settings_from_values(values | (extra or {}) | {"reference.type": reference},
-                                     rig.m_p)
+                                     rig)
 
 
 def offline(reference: str, seconds: float, extra: dict[str, object] | None = None

@@ -3,15 +3,15 @@
 # The quick start and the rig start on the PID: it holds at 0..5 samples of delay, which
 # a loop on topics passes through, while the paper's laws hold only at the delay they
 # predict (docs/tuning.md#the-loops-delay-measured-and-jitter). Commission, then switch:
-# ros2 param set /controller structure io_linearizing. Its gains below: all poles at
-# -250 rad/s for m_p = 11.12 kg by the paper's rule (36): ehydraulic tune --pole 250 --mass 11.12
+# ros2 param set /controller structure io_linearizing.
+# Not stated here, so computed for the rig the node loads (rig_file): the cascade gains
+# k_o, k_p, k_v (all poles at -250 rad/s for its m_p by the paper's rule (36); on the
+# packaged rig 250, 695000, 5560: ehydraulic tune --pole 250 --mass 11.12) and the PID's
+# feedforward pid.ff = 1/K_q (0.0179 A s/m there). Set them here to hold them.
 controller:
   ros__parameters:
     structure: pid                 # io_linearizing | cascade | pid
     gains_source: cascade          # cascade: k_o, k_p, k_v -> k1..k3 by (35)
-    k_o: 250.0
-    k_p: 695000.0
-    k_v: 5560.0
     sign_rule: exact
     derivative: analytic           # cascade only: analytic | numerical
     cutoff_hz: 200.0
@@ -46,7 +46,6 @@ controller:
     pid.p: 3.0
     pid.i: 30.0
     pid.d: 0.0
-    pid.ff: 0.018
     reference.type: tanh_step
     reference.amplitude: 0.01
     reference.start_time: 0.1

@@ -41,12 +41,12 @@ def shipped(name: str) -> ControllerSettings:
     """The settings each shipped path gives its controller."""
     if name == "controller.yaml":  # the quick start, rig.launch.py, sim.launch.py realtime
         values = yaml.safe_load(CONFIG.read_text())["controller"]["ros__parameters"]
-        return settings_from_values(values, RIG.m_p)
+        return settings_from_values(values, RIG)
     if name == "make demo":  # lockstep: tools/ros_demo.py sets near-IO, delay_samples 0
         return settings_from_values({"structure": "io_linearizing", "delay_samples": 0},
-                                    RIG.m_p)
+                                    RIG)
     if name == "make demo-can":  # tools/can_demo.py: the PID, one sample
-        return settings_from_values({"structure": "pid", "delay_samples": 1}, RIG.m_p)
+        return settings_from_values({"structure": "pid", "delay_samples": 1}, RIG)
     raise KeyError(name)
 
 
@@ -147,7 +147,7 @@ def test_the_covered_range_is_where_every_mode_decays():
 
 def test_settings_from_a_params_file_refuse_an_unknown_name():
     with pytest.raises(SettingsError, match="not controller settings"):
-        settings_from_values({"delay_sample": 1}, RIG.m_p)
+        settings_from_values({"delay_sample": 1}, RIG)
 
 
 # ------------------------------------------------------------- the shipped configurations

@@ -129,7 +129,7 @@ def test_bad_valve_and_horizon_parameters_are_refused_with_the_reason(name, valu
     defaults = {"structure": "cascade", "control_rate_hz": 1000.0} | values
     specs = {p.name: p.default for p in
              __import__("ehydraulic_control.controller.parameters",
-                        fromlist=["parameter_specs"]).parameter_specs(RIG.m_p)}
+                        fromlist=["parameter_specs"]).parameter_specs(RIG)}
     with pytest.raises(SettingsError, match=says.replace(".", r"\.")):
         settings_from_parameters(lambda n: defaults.get(n, specs[n]), RIG.m_p)
 

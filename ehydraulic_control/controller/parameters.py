@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from ehydraulic_control.controller.settings import (
     ACTIONS,
@@ -23,6 +23,7 @@ from ehydraulic_control.controller.settings import (
     default_gains,
 )
 from ehydraulic_control.core.estimation import ESTIMATORS
+from ehydraulic_control.core.law_registry import default_pid_gains
 from ehydraulic_control.core.laws import (
     ANTI_WINDUP,
     DERIVATIVES,
@@ -33,9 +34,11 @@ from ehydraulic_control.core.laws import (
     SettingsError,
 )
 from ehydraulic_control.core.reference import REFERENCE_TYPES
+from ehydraulic_control.core.rig import RigParameters, default_rig
 from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
 
-__all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "ParamSpec", "parameter_specs",
+__all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "RIG_DEPENDENT", "ParamSpec",
+           "parameter_specs",
            "settings_from_parameters", "settings_from_values"]
 
 GAIN_SOURCES = ("cascade", "io")
@@ -48,6 +51,10 @@ NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "delay_follow": True, "s
 #: the node's parameters that are no settings (ros.controller_node declares them)
 NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
                        "status_idle_hz", "use_sim_time", "fifo_priority"})
+#: the parameters whose defaults are computed from the rig: the cascade gains and their
+#: near-IO reading from m_p (Eq. (36), (35)), the PID's feedforward 1/K_q. A params file
+#: that states them holds them to the rig it was written for.
+RIG_DEPENDENT = frozenset({"k_o", "k_p", "k_v", "k1", "k2", "k3", "pid.ff"})
 RENAMED = {"control_rate": "control_rate_hz"}  # field → parameter, where the unit is named
 GROUPS = {"pid": PIDGains, "reference": ReferenceSettings, "limits": InterlockLimits}
 
@@ -184,16 +191,17 @@ def _to_parameter(name: str, value: object) -> object:
     return value
 
 
-def _defaults(m_p: float) -> dict[str, object]:
-    """Every parameter's default, from ``ControllerSettings()``, in declaration order."""
-    d = ControllerSettings()
+def _defaults(rig: RigParameters) -> dict[str, object]:
+    """Every parameter's default on ``rig``, in declaration order: ``ControllerSettings()``'s
+    but for those computed from the rig (:data:`RIG_DEPENDENT`)."""
+    d = replace(ControllerSettings(), pid=default_pid_gains(rig))  # ff = 1/K_q of this rig
     out: dict[str, object] = {}
     for f in fields(ControllerSettings):
         if f.name == "gains":
             out["gains_source"] = "cascade"
-            gains = default_gains(m_p)  # the default pole on this rig's mass
+            gains = default_gains(rig.m_p)  # the default pole on this rig's mass
             out |= {g.name: getattr(gains, g.name) for g in fields(CascadeGains)}
-            io = io_gains(gains, m_p)  # their near-IO reading
+            io = io_gains(gains, rig.m_p)  # their near-IO reading
             out |= {"k1": io.k1, "k2": io.k2, "k3": io.k3}
         elif f.name in GROUPS:
             part = getattr(d, f.name)
@@ -204,10 +212,10 @@ def _defaults(m_p: float) -> dict[str, object]:
     return {name: _to_parameter(name, value) for name, value in out.items()}
 
 
-def parameter_specs(m_p: float) -> list[ParamSpec]:
-    """The controller's parameters for a rig of mass ``m_p`` (the k1..k3 defaults)."""
+def parameter_specs(rig: RigParameters) -> list[ParamSpec]:
+    """The controller's parameters on ``rig`` (its gains' and ``pid.ff``'s defaults)."""
     specs = []
-    for name, default in _defaults(m_p).items():
+    for name, default in _defaults(rig).items():
         description, low, high = INFO[name]
         specs.append(ParamSpec(name, default, description, low, high, CHOICES.get(name, ())))
     return specs
@@ -237,16 +245,18 @@ def settings_from_parameters(value: Callable[[str], object], m_p: float) -> Cont
     return ControllerSettings(gains=gains, **parts, **plain)
 
 
-def settings_from_values(values: Mapping[str, object], m_p: float) -> ControllerSettings:
-    """The settings a node started with ``values`` (a params file's ros__parameters)
-    runs, its defaults for the rest; a name it does not have raises SettingsError."""
-    defaults = _defaults(m_p)
+def settings_from_values(values: Mapping[str, object],
+                         rig: RigParameters) -> ControllerSettings:
+    """The settings a node on ``rig`` started with ``values`` (a params file's
+    ros__parameters) runs, its defaults for the rest; a name it does not have raises
+    SettingsError."""
+    defaults = _defaults(rig)
     unknown = set(values) - set(defaults) - NODE_ONLY
     if unknown:
         raise SettingsError(f"not controller settings: {sorted(unknown)}")
-    return settings_from_parameters(lambda name: values.get(name, defaults[name]), m_p)
+    return settings_from_parameters(lambda name: values.get(name, defaults[name]), rig.m_p)
 
 
-_missing = set(_defaults(1.0)) ^ set(INFO)
+_missing = set(_defaults(default_rig())) ^ set(INFO)
 if _missing:  # a field without its line, or a line without its field
     raise RuntimeError(f"controller parameters without INFO or field: {sorted(_missing)}")

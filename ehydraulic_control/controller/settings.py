@@ -12,7 +12,11 @@ from functools import cache
 
 from ehydraulic_control.core.defaults import DEFAULT_POLE_RAD_S, DEFAULT_RATE_HZ
 from ehydraulic_control.core.estimation import VelocityEstimator, check_estimator
-from ehydraulic_control.core.law_registry import STRUCTURES, uses_sample_rate_law
+from ehydraulic_control.core.law_registry import (
+    STRUCTURES,
+    default_pid_gains,
+    uses_sample_rate_law,
+)
 from ehydraulic_control.core.law_registry import make_law as registry_make_law
 from ehydraulic_control.core.laws import CascadeGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import ReferenceError, make_reference
@@ -27,9 +31,9 @@ ACTIONS = ("hold", "disable")
 
 
 @cache
-def _packaged_m_p() -> float:
-    """The packaged rig's moving mass [kg], which the default gains are computed for."""
-    return default_rig().m_p
+def _packaged_rig() -> RigParameters:
+    """The packaged rig, which the dataclass's rig-dependent defaults are computed for."""
+    return default_rig()
 
 
 def default_gains(m_p: float) -> CascadeGains:
@@ -138,9 +142,10 @@ class ControllerSettings:
     """Everything the controller needs besides the rig (one atomic unit for live tuning)."""
 
     structure: str = "io_linearizing"
-    # (on another rig, default_gains(rig.m_p): the nodes' parameters take that)
-    gains: CascadeGains = field(default_factory=lambda: default_gains(_packaged_m_p()))
-    pid: PIDGains = field(default_factory=lambda: PIDGains(p=3.0, i=30.0, ff=0.018))
+    # on another rig, default_gains(rig.m_p) and default_pid_gains(rig) (ff = 1/K_q):
+    # the nodes' parameters take those (controller.parameters)
+    gains: CascadeGains = field(default_factory=lambda: default_gains(_packaged_rig().m_p))
+    pid: PIDGains = field(default_factory=lambda: default_pid_gains(_packaged_rig()))
     sign_rule: str = "exact"
     derivative: str = "analytic"
     cutoff_hz: float = 200.0

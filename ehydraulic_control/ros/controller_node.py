@@ -241,7 +241,7 @@ class ControllerNode(Node):
 
     def _declare_parameters(self, loop_mode: bool) -> None:
         """The settings' parameters (:mod:`controller.parameters`), then the node's own."""
-        for spec in parameter_specs(self.rig.m_p):
+        for spec in parameter_specs(self.rig):
             declare(self, spec.name, spec.default, spec.description, low=spec.low,
                     high=spec.high, choices=spec.choices)
         declare(self, "validate_gains", True,
