@@ -26,7 +26,7 @@ setup(
     python_requires=">=3.11",
     install_requires=["setuptools", "numpy", "scipy", "numba", "pyyaml", "mcap",
                       "mcap-ros2-support", "python-can", "canopen", "msgpack", "matplotlib",
-                      "tqdm", "foxglove-sdk", "dask[distributed]"],
+                      "tqdm", "foxglove-sdk", "dask[distributed]", "rainflow"],
     extras_require={"test": ["pytest", "hypothesis", "ruff"]},
     zip_safe=False,
     maintainer="ehydraulic_control maintainers",

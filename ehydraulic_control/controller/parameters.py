@@ -38,7 +38,7 @@ from ehydraulic_control.core.rig import RigParameters, default_rig
 from ehydraulic_control.core.tuning import cascade_decompositions, io_gains
 
 __all__ = ["GAIN_SOURCES", "INFO", "NODE_DEFAULTS", "RIG_DEPENDENT", "ParamSpec",
-           "parameter_specs",
+           "parameter_specs", "parameter_values",
            "settings_from_parameters", "settings_from_values"]
 
 GAIN_SOURCES = ("cascade", "io")
@@ -191,25 +191,31 @@ def _to_parameter(name: str, value: object) -> object:
     return value
 
 
-def _defaults(rig: RigParameters) -> dict[str, object]:
-    """Every parameter's default on ``rig``, in declaration order: ``ControllerSettings()``'s
-    but for those computed from the rig (:data:`RIG_DEPENDENT`)."""
-    d = replace(ControllerSettings(), pid=default_pid_gains(rig))  # ff = 1/K_q of this rig
+def parameter_values(s: ControllerSettings, m_p: float) -> dict[str, object]:
+    """The parameters that describe ``s`` on a rig of mass ``m_p``, in declaration order
+    (the way back of :func:`settings_from_parameters`; the cascade gains as the truth)."""
     out: dict[str, object] = {}
     for f in fields(ControllerSettings):
         if f.name == "gains":
             out["gains_source"] = "cascade"
-            gains = default_gains(rig.m_p)  # the default pole on this rig's mass
-            out |= {g.name: getattr(gains, g.name) for g in fields(CascadeGains)}
-            io = io_gains(gains, rig.m_p)  # their near-IO reading
+            out |= {g.name: getattr(s.gains, g.name) for g in fields(CascadeGains)}
+            io = io_gains(s.gains, m_p)  # their near-IO reading
             out |= {"k1": io.k1, "k2": io.k2, "k3": io.k3}
         elif f.name in GROUPS:
-            part = getattr(d, f.name)
+            part = getattr(s, f.name)
             out |= {f"{f.name}.{g.name}": getattr(part, g.name) for g in fields(GROUPS[f.name])}
         else:
-            out[RENAMED.get(f.name, f.name)] = getattr(d, f.name)
-    out |= NODE_DEFAULTS
+            out[RENAMED.get(f.name, f.name)] = getattr(s, f.name)
     return {name: _to_parameter(name, value) for name, value in out.items()}
+
+
+def _defaults(rig: RigParameters) -> dict[str, object]:
+    """Every parameter's default on ``rig``, in declaration order: ``ControllerSettings()``'s
+    but for those computed from the rig (:data:`RIG_DEPENDENT`) and :data:`NODE_DEFAULTS`."""
+    d = replace(ControllerSettings(), gains=default_gains(rig.m_p),  # the pole on its mass
+                pid=default_pid_gains(rig))  # ff = 1/K_q of this rig
+    return parameter_values(d, rig.m_p) | {name: _to_parameter(name, value)
+                                            for name, value in NODE_DEFAULTS.items()}
 
 
 def parameter_specs(rig: RigParameters) -> list[ParamSpec]:

@@ -26,6 +26,8 @@ __all__ = [
     "TanhStep",
     "make_reference",
     "reach_problem",
+    "septic",
+    "septic_integral",
 ]
 
 #: 10–90 % rise time of ½(1 + tanh(u)) in units of its time constant: 2 artanh(0.8).
@@ -177,8 +179,9 @@ class Sine:
         return self._chirp.span()  # type: ignore[attr-defined]
 
 
-def _septic(u: float) -> tuple[float, float, float, float]:
-    """7th-order smoothstep s(u) on [0, 1] with zero 1st–3rd derivatives at both ends."""
+def septic(u: float) -> tuple[float, float, float, float]:
+    """7th-order smoothstep s(u) on [0, 1] with zero 1st–3rd derivatives at both ends, and
+    those derivatives; ``u`` a number or a numpy array (the test programs' commands)."""
     u2 = u * u
     u3 = u2 * u
     s = u3 * u * (35.0 - 84.0 * u + 70.0 * u2 - 20.0 * u3)
@@ -222,7 +225,7 @@ class Segments:
             if t < start + duration:
                 if t < start:
                     return ReferenceSample(previous, 0.0, 0.0, 0.0)
-                s, ds, dds, ddds = _septic((t - start) / duration)
+                s, ds, dds, ddds = septic((t - start) / duration)
                 delta = target - previous
                 return ReferenceSample(previous + delta * s, delta * ds / duration,
                                        delta * dds / duration**2, delta * ddds / duration**3)
@@ -235,7 +238,7 @@ class Segments:
         return min(points), max(points)
 
 
-def _septic_integral(u: float) -> float:
+def septic_integral(u: float) -> float:
     """∫_0^u of the septic smoothstep (u in [0, 1]): 7u⁵ − 14u⁶ + 10u⁷ − 2.5u⁸; ½ at 1."""
     u5 = u ** 5
     return u5 * (7.0 - 14.0 * u + 10.0 * u * u - 2.5 * u ** 3)
@@ -339,9 +342,9 @@ class Excitation:
         dddx = -scale * float((c_ * omega**3).sum())
         # the window w: up over [0, fade], 1, down over the last fade
         if tau < fade:
-            w, dw, ddw, dddw = _septic(tau / fade)
+            w, dw, ddw, dddw = septic(tau / fade)
         elif tau > self.seconds - fade:
-            w, dw, ddw, dddw = _septic((self.seconds - tau) / fade)
+            w, dw, ddw, dddw = septic((self.seconds - tau) / fade)
             dw, dddw = -dw, -dddw
         else:
             w, dw, ddw, dddw = 1.0, 0.0, 0.0, 0.0
@@ -359,8 +362,8 @@ class Excitation:
                 return 0.0, 0.0, 0.0, 0.0
             if u >= 1.0:
                 return 0.5 + (u - 1.0), 1.0, 0.0, 0.0
-            s_, ds, dds, _ = _septic(u)
-            return _septic_integral(u), s_, ds, dds
+            s_, ds, dds, _ = septic(u)
+            return septic_integral(u), s_, ds, dds
 
         a = part(tau / ta)
         b = part((tau - ta - tc) / ta)

@@ -53,7 +53,8 @@ from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel
 from ehydraulic_control.cycle.loop_process import TABLES
 
-__all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables"]
+__all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables",
+           "pack_law", "settings_fields"]
 
 KERNEL_STRUCTURES = ("pid", "io_linearizing", "cascade")
 ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
@@ -118,6 +119,57 @@ def loop_tables(devices: BridgeDevices) -> dict[str, np.ndarray]:
             "rpdo": command}
 
 
+def settings_fields(rig: RigParameters, s: ControllerSettings, law_epoch: float,
+                    fixed: dict[str, float]) -> dict[str, float]:
+    """The settings block's fields for ``s`` on ``rig`` (the PID's, the limits', the rig's,
+    the velocity estimate's) and the ``fixed`` ones the loop sets (the valve's scaling,
+    the late limit, the front watch); the sampled law's regions: :func:`pack_law`."""
+    g, lim, dt = s.pid, s.limits, 1.0 / s.control_rate
+    action = b.ACTION_CODES
+    return {
+        "law": b.LAW_PID if s.structure == "pid" else b.LAW_SAMPLED,
+        "law_epoch": law_epoch,
+        "estimator": float(s.velocity_estimator == "observer"),
+        "v_tau": 1.0 / (2.0 * math.pi * s.velocity_cutoff_hz),
+        "v_omega": 2.0 * math.pi * s.velocity_observer_hz, "F_L": rig.F_L,
+        "p": g.p, "i": g.i, "d": g.d, "ff": g.ff,
+        "tau": 1.0 / (2.0 * math.pi * g.d_filter_hz),
+        "anti_windup": float(ANTI_WINDUP_CODES[g.anti_windup]),
+        "tracking_time": g.tracking_time_s, "aff": g.aff, "dp": g.dp,
+        "dp_alpha": highpass_alpha(g.dp_highpass_hz, dt), "i_v_off": rig.i_v_off,
+        "i_rated": rig.i_rated, "dt": dt, "A_b": rig.A_b, "A_t": rig.A_t,
+        "position_min": lim.position_min, "position_max": lim.position_max,
+        "position_action": action[lim.position_action],
+        "pressure_min": lim.pressure_min, "pressure_max": lim.pressure_max,
+        "pressure_action": action[lim.pressure_action],
+        "tracking_error_max": lim.tracking_error_max,
+        "tracking_action": action[lim.tracking_action],
+        "saturation_time_max": lim.saturation_time_max,
+        "saturation_action": action[lim.saturation_action],
+        "stale_periods": float(lim.stale_periods),
+        "stale_action": action[lim.stale_action],
+        "input_action": action[lim.input_action],
+    } | fixed
+
+
+def pack_law(values: np.ndarray, rig: RigParameters, s: ControllerSettings) -> None:
+    """Into the settings ``values``: the regions the kernel's laws read, the sampled law's
+    parameters (the same :class:`SampledController` packs them), the rig's and the nominal
+    plant's vectors and the horizon's weights."""
+    v = values
+    v[b.S_RIG:b.S_PLANT] = rig.vector()
+    if s.structure == "pid":  # its record still carries the cascade gains set
+        for k, value in ((Q_K_O, s.gains.k_o), (Q_K_P, s.gains.k_p),
+                         (Q_K_V, s.gains.k_v), (Q_K_I, s.k_i)):
+            v[b.S_LAW_Q + k] = value
+        return
+    q, _, plant, weights = make_law(rig, s).parameters()
+    v[b.S_LAW_Q:b.S_RIG] = q
+    v[b.S_PLANT:b.S_WEIGHTS] = plant
+    v[b.S_WEIGHTS:] = 0.0
+    v[b.S_WEIGHTS:b.S_WEIGHTS + weights.size] = weights
+
+
 class RigCycle:
     """The kernel's thread and blocks (module docstring)."""
 
@@ -169,34 +221,8 @@ class RigCycle:
     # ------------------------------------------------------------ settings
 
     def settings_values(self, s: ControllerSettings) -> dict[str, float]:
-        """The settings block's fields for ``s`` (the PID's, the limits', the rig's, the
-        velocity estimate's); the sampled law's regions: :meth:`_write_law`."""
-        g, lim, dt = s.pid, s.limits, 1.0 / s.control_rate
-        action = b.ACTION_CODES
-        return {
-            "law": b.LAW_PID if s.structure == "pid" else b.LAW_SAMPLED,
-            "law_epoch": self._law_epoch,
-            "estimator": float(s.velocity_estimator == "observer"),
-            "v_tau": 1.0 / (2.0 * math.pi * s.velocity_cutoff_hz),
-            "v_omega": 2.0 * math.pi * s.velocity_observer_hz, "F_L": self.rig.F_L,
-            "p": g.p, "i": g.i, "d": g.d, "ff": g.ff,
-            "tau": 1.0 / (2.0 * math.pi * g.d_filter_hz),
-            "anti_windup": float(ANTI_WINDUP_CODES[g.anti_windup]),
-            "tracking_time": g.tracking_time_s, "aff": g.aff, "dp": g.dp,
-            "dp_alpha": highpass_alpha(g.dp_highpass_hz, dt), "i_v_off": self.rig.i_v_off,
-            "i_rated": self.rig.i_rated, "dt": dt, "A_b": self.rig.A_b, "A_t": self.rig.A_t,
-            "position_min": lim.position_min, "position_max": lim.position_max,
-            "position_action": action[lim.position_action],
-            "pressure_min": lim.pressure_min, "pressure_max": lim.pressure_max,
-            "pressure_action": action[lim.pressure_action],
-            "tracking_error_max": lim.tracking_error_max,
-            "tracking_action": action[lim.tracking_action],
-            "saturation_time_max": lim.saturation_time_max,
-            "saturation_action": action[lim.saturation_action],
-            "stale_periods": float(lim.stale_periods),
-            "stale_action": action[lim.stale_action],
-            "input_action": action[lim.input_action],
-        } | self._fixed
+        """The settings block's fields for ``s`` (:func:`settings_fields`)."""
+        return settings_fields(self.rig, s, self._law_epoch, self._fixed)
 
     def _write(self, **values: float) -> None:
         for name, value in values.items():
@@ -204,21 +230,8 @@ class RigCycle:
         b.write_settings(self.blocks["settings"], self._values)
 
     def _pack_law(self, s: ControllerSettings) -> None:
-        """The regions the kernel's laws read: the sampled law's parameters (the same
-        :class:`SampledController` packs them), the rig's and the nominal plant's vectors
-        and the horizon's weights (written with the next :meth:`_write`)."""
-        v = self._values
-        v[b.S_RIG:b.S_PLANT] = self.rig.vector()
-        if s.structure == "pid":  # its record still carries the cascade gains set
-            for k, value in ((Q_K_O, s.gains.k_o), (Q_K_P, s.gains.k_p),
-                             (Q_K_V, s.gains.k_v), (Q_K_I, s.k_i)):
-                v[b.S_LAW_Q + k] = value
-            return
-        q, _, plant, weights = make_law(self.rig, s).parameters()
-        v[b.S_LAW_Q:b.S_RIG] = q
-        v[b.S_PLANT:b.S_WEIGHTS] = plant
-        v[b.S_WEIGHTS:] = 0.0
-        v[b.S_WEIGHTS:b.S_WEIGHTS + weights.size] = weights
+        """The sampled law's regions (:func:`pack_law`), written with the next :meth:`_write`."""
+        pack_law(self._values, self.rig, s)
 
     def apply(self, settings: ControllerSettings) -> None:
         """New settings from the next cycle boundary; the law keeps its state.
