@@ -24,7 +24,9 @@ WITHIN = {"beta_e": 0.03, "C_v1": 0.03, "C_v2": 0.03, "C_v3": 0.03, "C_v4": 0.03
           "F_c": 0.10, "F_s": 0.10, "sigma": 0.10, "valve_bandwidth_hz": 0.10}
 
 
-@pytest.fixture(scope="module", params=[101, 102, 103])
+# two draws: one that identifies well and the stick-slip one whose standard errors
+# under-cover (below); benchmarks/identify.py counts the shares over 20 (docs/commissioning.md)
+@pytest.fixture(scope="module", params=[101, 102])
 def draw(request):
     true = draw_rig(NOMINAL, request.param)
     rec, result = record_excitation(true, NOMINAL, seed=request.param)

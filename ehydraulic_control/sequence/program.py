@@ -196,6 +196,11 @@ def _span(seg: Segment) -> tuple[float, float]:
 
 def _check(seg: Segment, rig: RigLimits) -> None:
     key = f"test.{seg.path}"
+    low, high = _span(seg)
+    if low < rig.position_min or high > rig.position_max:
+        worst = high if high > rig.position_max else low
+        raise TestFileError(f"{key}: reaches {worst:g} m, beyond the soft limits "
+                            f"[{rig.position_min:g}, {rig.position_max:g}] m")
     nyquist = 0.5 * rig.control_rate
     s = seg.step
     frequency = s.frequency if isinstance(s, Cyclic) else \
@@ -221,11 +226,6 @@ def _check(seg: Segment, rig: RigLimits) -> None:
     if v > rig.velocity_max:
         raise TestFileError(f"{key}: needs {v:.4g} m/s, beyond the valve's "
                             f"{rig.velocity_max:.4g} m/s at the rated current")
-    low, high = _span(seg)
-    if low < rig.position_min or high > rig.position_max:
-        worst = high if high > rig.position_max else low
-        raise TestFileError(f"{key}: reaches {worst:g} m, beyond the soft limits "
-                            f"[{rig.position_min:g}, {rig.position_max:g}] m")
 
 
 def _segments(steps, prefix: str, start: float, t0: float, cycles: int,

@@ -1,5 +1,5 @@
 """The ``ehydraulic`` command line: tune, simulate, compare, demo, analyze, paper, sweep,
-montecarlo, identify, recover, call, param; one module per group of commands.
+montecarlo, identify, recover, call, param, test; one module per group of commands.
 
 Bad input gives one line on stderr, naming the option, the value and the rule, and
 exit code 2 (docs/cli.md).
@@ -18,12 +18,12 @@ from ehydraulic_control.core.reference import ReferenceError
 from ehydraulic_control.core.rig import RigParameterError
 from ehydraulic_control.core.tuning import TuningError
 from ehydraulic_control.data.bag import BagError
-from ehydraulic_control.tools.cli import analyse, param, rig, run, study, tune
+from ehydraulic_control.tools.cli import analyse, param, rig, run, study, testing, tune
 from ehydraulic_control.tools.cli.common import ARGV, DESCRIPTION, OneLineParser, UsageError
 
 __all__ = ["OneLineParser", "UsageError", "build_parser", "main"]
 
-GROUPS = (tune, run, analyse, study, rig, param)  # in the order of the help's list
+GROUPS = (tune, run, testing, analyse, study, rig, param)  # in the order of the help's list
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -144,7 +144,25 @@ def _print_metrics(label: str, result) -> None:
           f"saturated {m.saturated_share * 100:5.1f} %")
 
 
+#: simulate's options that a test file replaces (its steps are the reference; its gains
+#: come from --params-file)
+TEST_REPLACES = ("structure", "pole", "k_o", "k_p", "k_v", "pid_p", "pid_i", "pid_d",
+                 "pid_ff", "pid_aff", "pid_dp", "pid_dp_hz", "anti_windup", "sign_rule",
+                 "derivative", "cutoff_hz", "reference", "amplitude", "offset", "start_time",
+                 "rise_time", "frequency", "f1", "chirp_duration", "segments", "duration",
+                 "control_rate", "out", "plant_rig")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    if args.test is not None:
+        from ehydraulic_control.tools.cli.testing import run_test_command
+
+        refuse_unused(args, dict.fromkeys(TEST_REPLACES, "does not apply with --test (the "
+                                          "test file has the steps, --params-file the law)"))
+        return run_test_command(argparse.Namespace(
+            file=args.test, rig=args.rig, params_file=args.params_file,
+            start=args.initial_position, out_dir=args.out_dir, integrator="rk4", plot=None))
+    refuse_unused(args, dict.fromkeys(("params_file", "out_dir"), "applies with --test only"))
     _check_sim_options(args, args.structure)
     rig = rig_of(args)
     result = _simulate(args.structure, args, rig)
@@ -311,6 +329,11 @@ def add_commands(command: Command) -> None:
                      help="the law")
     _add_sim_options(sim)
     sim.add_argument("--out", type=Path, help="CSV file to write")
+    sim.add_argument("--test", type=Path, help="run this test file offline instead "
+                     "(ehydraulic test run; docs/tests.md)")
+    sim.add_argument("--params-file", type=Path, help="with --test: the controller's ROS "
+                     "params file (default: the node's defaults)")
+    sim.add_argument("--out-dir", default="runs/test", help="with --test: the captures' folder")
 
     compare = command("compare", "offline comparison of the three structures", _cmd_compare)
     _add_sim_options(compare)
