@@ -21,6 +21,8 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.eds")),
         (f"share/{package_name}/config/foxglove", glob("config/foxglove/*.json")),
+        (f"share/{package_name}/config/tests",
+         glob("config/tests/*.yaml") + glob("config/tests/*.csv")),
         (f"share/{package_name}/launch", glob("launch/*.py")),
     ],
     python_requires=">=3.11",

@@ -35,6 +35,10 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "latency": ["latency.py", "--seconds", "5" if quick else "60"],
         "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
         "delay_margin": ["delay_margin.py"],
+        # 10⁵ cycles of a 5 Hz sine offline (5.6 h of rig time), and with the regime plant
+        "test_program": ["test_program.py", "--cycles", "2000" if quick else "100000"],
+        "test_program_regime": ["test_program.py", "--cycles", "2000" if quick else "100000",
+                                "--integrator", "regime"],
         "quick_start": ["quick_start.py", "--seconds", "5" if quick else "30", "--runs",
                         "1" if quick else "10"],
         # the same beside two processes that spin on both cores, at the nodes' SCHED_FIFO

@@ -222,7 +222,7 @@ def test_version_bare_command_and_help(capsys):
 
     names = next(a for a in build_parser()._actions if a.dest == "command").choices
     assert set(names) == {"tune", "simulate", "compare", "demo", "analyze", "paper", "sweep",
-                          "montecarlo", "identify", "recover", "param", "call"}
+                          "montecarlo", "identify", "recover", "param", "call", "test"}
     for name in names:  # every subcommand listed with its help line, each help works
         assert f"    {name}" in out, name
         code, text, _ = _run_help(capsys, name)

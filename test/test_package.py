@@ -42,7 +42,8 @@ def test_launch_files_start_installed_executables(launch_file):
 
 
 def test_data_files_are_installed():
-    for name in ("package.xml", "config/rig.yaml", "config/controller.yaml"):
+    for name in ("package.xml", "config/rig.yaml", "config/controller.yaml",
+                 "config/tests/road_load.yaml", "config/tests/road_load.csv"):
         assert (SHARE / name).is_file(), name
     marker = Path(sys.prefix) / "share/ament_index/resource_index/packages/ehydraulic_control"
     assert marker.is_file()

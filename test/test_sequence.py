@@ -249,6 +249,8 @@ def test_a_stop_detector_tapers_to_the_safe_level_and_names_itself():
     assert run.duration == pytest.approx(trip.t + 0.3 + 0.2, abs=2e-3)
     # the taper's 0.3 s still cycles, fading: 1.5 cycles more at 5 Hz, counted
     assert run.cycles == 15 and len(run.peaks) == 16 and run.peaks[-1, 2] < 0.002
+    assert run.final_command == pytest.approx(-0.001, abs=1e-12)  # at the safe level
+    assert run.final_position == pytest.approx(-0.001, abs=1e-4)
 
 
 def test_a_hold_detector_holds_the_level_and_an_interlock_trips_the_supervisor():
@@ -260,6 +262,7 @@ def test_a_hold_detector_holds_the_level_and_an_interlock_trips_the_supervisor()
     held = run_test(program([cyclic(count=6)], detectors=[
         band | {"persistence": 0.005, "action": "hold"}]), RIG, SETTINGS)
     assert held.end == "held" and held.trips[0].value > 0.0035
+    assert 0.0035 < held.final_command < 0.004  # held where the command was at the trip
     tripped = run_test(program([cyclic(count=6)], detectors=[
         band | {"persistence": 0.005, "action": "interlock"}]), RIG, SETTINGS)
     assert tripped.end == "interlock" and "FAULT" in tripped.notes[-1]
@@ -289,3 +292,51 @@ def test_the_example_tests_load_and_lay_out(name):
     assert p.duration > 0 and p.segments
     data = yaml.safe_load((EXAMPLES / name).read_text())
     assert data["test"]["name"] == test.name
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def test_test_check_and_run_from_the_command_line(tmp_path, capsys):
+    from ehydraulic_control.tools.cli import main
+
+    path = tmp_path / "t.yaml"
+    path.write_text(yaml.safe_dump({"test": {"name": "cli", "steps": [
+        cyclic(count=6), {"dwell": {"time": 0.2}}], "detectors": [
+        {"signal": "cycles", "max": 3, "action": "stop"}]}}))
+    plot = tmp_path / "cmd.png"
+    assert main(["test", "check", str(path), "--plot", str(plot)]) == 0
+    out = capsys.readouterr().out
+    assert "test 'cli': 2 steps once unrolled" in out and "6 counted cycles" in out
+    assert plot.stat().st_size > 1000
+    folder = tmp_path / "out"
+    assert main(["simulate", "--test", str(path), "--out-dir", str(folder)]) == 3  # stopped
+    out = capsys.readouterr().out
+    assert "stopped: " in out and "detector 'cycles'" in out
+    for name in ("summary.json", "peaks.csv", "crossings.csv", "rainflow.csv",
+                 "full_cycles.csv"):
+        assert (folder / name).is_file(), name
+    assert yaml.safe_load((folder / "summary.json").read_text())["end"] == "stopped"
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["test", "check", "none.yaml"], "no test file none.yaml"),
+    (["test", "check", "{bad}"], "repeat.count = 0: must be a whole number"),
+    (["simulate", "--test", "{good}", "--amplitude", "0.1"],
+     "--amplitude does not apply with --test"),
+    (["simulate", "--params-file", "x.yaml"], "--params-file applies with --test only"),
+    (["test", "run", "{good}", "--params-file", "{good}"], "no controller's ros__parameters"),
+    (["test", "run", "{good}", "--start", "0.09"], "starts at 0.09 m, outside the soft"),
+])
+def test_bad_input_to_the_test_commands_is_one_line_and_exit_2(tmp_path, capsys, argv,
+                                                                says):
+    from ehydraulic_control.tools.cli import main
+
+    good, bad = tmp_path / "good.yaml", tmp_path / "bad.yaml"
+    good.write_text(yaml.safe_dump({"test": {"steps": [cyclic()]}}))
+    bad.write_text(yaml.safe_dump({"test": {"steps": [{"repeat": {"count": 0, "steps": [
+        cyclic()]}}]}}))
+    argv = [a.format(good=good, bad=bad) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1, err

@@ -85,6 +85,8 @@ class TestRun:
     full: np.ndarray  # FULL_RECORD rows of the cycles recorded in full
     max_error: float  # max |x_p − x_d| over the run [m]
     wall_s: float
+    final_command: float = math.nan  # x_d of the last sample [m]
+    final_position: float = math.nan  # x_p of the last sample [m]
     cause: str = ""  # the supervisor's, when it tripped
     notes: list[str] = field(default_factory=list)
 
@@ -95,6 +97,8 @@ class TestRun:
                 "program_cycles": self.program.cycles, "cycles": self.cycles,
                 "program_s": self.program.duration, "run_s": self.duration,
                 "samples": self.samples, "max_error_mm": self.max_error * 1e3,
+                "final_command_m": self.final_command,
+                "final_position_m": self.final_position,
                 "peaks": int(counted.sum()), "crossings": len(self.crossings),
                 "full_rows": len(self.full),
                 "trips": [t.line() for t in self.trips], "wall_s": self.wall_s}
@@ -189,6 +193,7 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     trips: list[Trip] = []
     silenced: set[int] = set()
     end, cause, max_error = "complete", "", 0.0
+    final = (math.nan, math.nan)
     end_m = program.samples - 1  # the last run sample's row (program time = end)
     stop_at_m: int | None = None  # after a hold, stop or interlock: the run's last row
     written = 0
@@ -276,6 +281,7 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
                 fill(min(m0 + j + 1 + 2 * n_chunk, last + 1))
                 break
         chunk = rec[:taken]
+        final = (float(chunk[-1, 1]), float(chunk[-1, 2]))
         tau_t, seg_t, done_t = tau[:taken], segment[:taken], completed[:taken]
         x_p_t = chunk[:, 2]
         max_error = max(max_error, float(np.max(np.abs(x_p_t - chunk[:, 1]))))
@@ -311,7 +317,7 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     span = max(high - low, 1e-9)
     run = TestRun(program, end, m0, m0 * dt, final_cycles, trips, peaks.finish(),
                   crossings.finish(), rainflow_count(reversals.finish(), span / RAINFLOW_BINS),
-                  full, max_error, time.perf_counter() - wall, cause)
+                  full, max_error, time.perf_counter() - wall, *final, cause)
     state = STATES[int(K[b.K_STATE])]
     run.notes.append(f"supervisor {state} at the end")
     return run
