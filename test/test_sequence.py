@@ -340,3 +340,74 @@ def test_bad_input_to_the_test_commands_is_one_line_and_exit_2(tmp_path, capsys,
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert says in err and err.count("\n") == 1, err
+
+
+# ------------------------------------------------------------------ playing it
+
+
+def _play(player, t0: float, t1: float, dt: float = 1e-3):
+    t = np.arange(round(t0 / dt), round(t1 / dt)) * dt
+    return t, np.array([tuple(player(tk)) for tk in t])
+
+
+def test_a_played_test_holds_and_resumes_without_a_jump_and_counts_once():
+    from ehydraulic_control.sequence.player import BLEND_S, TestPlayer
+
+    p = program([cyclic(count=10, ramp_in=1, ramp_out=1)])  # 2 s at 5 Hz
+    player = TestPlayer(p, RIG.A_b, RIG.A_t)
+    _, before = _play(player, 0.0, 0.512)
+    ok, _ = player.hold(0.512)
+    assert ok and player.state == "held"
+    held_count = player.cycles(0.512)
+    _, during = _play(player, 0.512, 1.5)
+    assert np.all(during[round(BLEND_S / 1e-3) + 1:, 0] == during[-1, 0])  # held still
+    assert player.cycles(1.4) == held_count == 2
+    ok, _ = player.resume(1.5)
+    t_r, after = _play(player, 1.5, 4.0)
+    x = np.concatenate([before[:, 0], during[:, 0], after[:, 0]])
+    v = np.concatenate([before[:, 1], during[:, 1], after[:, 1]])
+    a = np.concatenate([before[:, 2], during[:, 2], after[:, 2]])
+    # no jump in the command or its velocity: each step within its derivative's bound
+    assert np.max(np.abs(np.diff(x))) <= 1.01 * np.max(np.abs(v)) * 1e-3
+    assert np.max(np.abs(np.diff(v))) <= 1.01 * np.max(np.abs(a)) * 1e-3
+    # the program went on from where it was held: it ends 1.5 − 0.512 s later
+    assert player.state == "complete" and player.cycles(4.0) == 10
+    assert after[-1, 0] == pytest.approx(0.0, abs=1e-12)
+    late = (t_r > 1.5 + BLEND_S) & (t_r < 2.5)  # past the resume's blend: the program
+    np.testing.assert_allclose(after[late], p.command(t_r[late] - (1.5 - 0.512))[0],
+                               atol=1e-15)
+    assert player.program_time(1.6) == pytest.approx(0.612)
+    assert not player.resume(4.0)[0] and not player.hold(4.0)[0]
+
+
+def test_a_played_test_stops_on_its_detector_with_a_taper():
+    from ehydraulic_control.sequence.player import TestPlayer
+
+    p = program([cyclic(count=20)], safe_level=0.001, taper_time=0.4, detectors=[
+        {"name": "drift", "signal": "tracking_error", "max": 0.0005, "persistence": 0.003,
+         "action": "stop"}])
+    player = TestPlayer(p, RIG.A_b, RIG.A_t, batch=10)
+    trips = []
+    for k in range(1500):
+        t = k * 1e-3
+        x_d = player(t).x
+        drift = 0.001 if t > 0.7 else 0.0  # the position runs away from 0.7 s on
+        trips += player.observe(t, x_d + drift, x_d, 1e6, 1e6, 0.0)
+    (trip,) = trips
+    assert trip.detector.name == "drift" and 0.703 <= trip.t <= 0.704
+    assert player.state == "stopped"
+    assert player(1.5).x == pytest.approx(0.001, abs=1e-12)
+    assert player.status(1.5)["state"] == "stopped" and "drift" in player.status(1.5)["trips"][0]
+
+
+def test_an_interlock_detector_is_left_to_the_supervisor():
+    from ehydraulic_control.sequence.player import TestPlayer
+
+    p = program([cyclic(count=4)], detectors=[
+        {"signal": "pressure_b", "max": 2e7, "action": "interlock"}])
+    player = TestPlayer(p, RIG.A_b, RIG.A_t, batch=5)
+    found = []
+    for k in range(20):
+        found += player.observe(k * 1e-3, 0.0, 0.0, 2.5e7 if k == 7 else 1e6, 1e6, 0.0)
+    assert [t.detector.action for t in found] == ["interlock"]
+    assert player.state == "tripped"

@@ -9,7 +9,9 @@ detectors with actions, peak and valley capture (docs/tests.md).
   and an action;
 - :mod:`.cycles`: what a run's position did per commanded cycle (its peak and valley
   against the command's), level crossings, and a rainflow count of the measured signal;
-- :mod:`.run`: a test run offline through the compiled rig cycle's supervisor and law.
+- :mod:`.run`: a test run offline through the compiled rig cycle's supervisor and law;
+- :mod:`.player`: a test played sample by sample, as a node plays it, with hold, resume
+  and stop.
 
 No rclpy: the nodes adapt these.
 """
