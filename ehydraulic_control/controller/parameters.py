@@ -50,7 +50,7 @@ GAIN_SOURCES = ("cascade", "io")
 NODE_DEFAULTS: dict[str, object] = {"delay_samples": 1, "delay_follow": True, "structure": "pid"}
 #: the node's parameters that are no settings (ros.controller_node declares them)
 NODE_ONLY = frozenset({"rig_file", "validate_gains", "autostart", "late_limit",
-                       "status_idle_hz", "use_sim_time", "fifo_priority"})
+                       "status_idle_hz", "use_sim_time", "fifo_priority", "test_file"})
 #: the parameters whose defaults are computed from the rig: the cascade gains and their
 #: near-IO reading from m_p (Eq. (36), (35)), the PID's feedforward 1/K_q. A params file
 #: that states them holds them to the rig it was written for.

@@ -187,6 +187,36 @@ class ControllerCore:
         self.state = "RUN"
         return True, f"RUN {self.settings.reference.type} from {where}"
 
+    def start_with(self, reference, label: str) -> tuple[bool, str]:
+        """HOLD → RUN tracking ``reference`` (time since the start [s] → ReferenceSample,
+        as the settings' references are: a test's player), from the present position."""
+        if self.state != "HOLD":
+            return False, f"start needs HOLD, state is {self.state}"
+        if self.force_mode:
+            return False, "a test runs in position control, not structure force"
+        assert self._last_x is not None and self._last_t is not None
+        self._ref = reference
+        self._ref_t0 = self._last_t
+        self.state = "RUN"
+        return True, f"RUN {label} from x_p = {self._last_x:.6f} m"
+
+    def run_time(self) -> float | None:
+        """The last sample's time since RUN began [s] (the reference's own time); None
+        outside RUN."""
+        if self.state != "RUN" or self._last_t is None:
+            return None
+        return self._last_t - self._ref_t0
+
+    @property
+    def last_position(self) -> float | None:
+        """The last sample's x_p [m] (None before one)."""
+        return self._last_x
+
+    @property
+    def reference(self):
+        """What the core tracks now (a reference, a hold, a test's player)."""
+        return self._ref
+
     def hold(self) -> tuple[bool, str]:
         if self.state not in ("HOLD", "RUN"):
             return False, f"hold needs HOLD or RUN, state is {self.state}"

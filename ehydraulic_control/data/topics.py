@@ -13,7 +13,7 @@ from __future__ import annotations
 __all__ = ["APPLIED", "APPLIED_NAMES", "APPLIED_TOPIC", "JOINT_STATES", "JOINT_STATES_TOPIC",
            "PARAMETER_EVENTS_TOPIC", "PRESSURES", "PRESSURES_TOPIC", "SERVOVALVE",
            "SERVOVALVE_TOPIC", "SETPOINT", "SETPOINT_TOPIC", "STATUS", "STATUS_TOPIC",
-           "absolute"]
+           "TEST_STATUS", "TEST_STATUS_TOPIC", "absolute"]
 
 
 def absolute(name: str, namespace: str = "/") -> str:
@@ -32,6 +32,7 @@ APPLIED = "ehydraulic/servovalve_applied"
 APPLIED_NAMES = ("i_v", "delay_s")
 STATUS = "controller/status"  # every cycle's x_d, x_p, i_v, F_p … and the state
 SETPOINT = "controller/setpoint"  # an external position set-point [m]
+TEST_STATUS = "controller/test_status"  # a running test's step, count, times and state
 
 JOINT_STATES_TOPIC = absolute(JOINT_STATES)
 PRESSURES_TOPIC = absolute(PRESSURES)
@@ -39,4 +40,5 @@ SERVOVALVE_TOPIC = absolute(SERVOVALVE)
 APPLIED_TOPIC = absolute(APPLIED)
 STATUS_TOPIC = absolute(STATUS)
 SETPOINT_TOPIC = absolute(SETPOINT)
+TEST_STATUS_TOPIC = absolute(TEST_STATUS)
 PARAMETER_EVENTS_TOPIC = "/parameter_events"

@@ -79,6 +79,7 @@ from ehydraulic_control.data.topics import (
     SERVOVALVE,
     SETPOINT,
     STATUS,
+    TEST_STATUS,
 )
 from ehydraulic_control.ros.io import (
     CYCLE_HISTORY,
@@ -103,6 +104,7 @@ from ehydraulic_control.ros.monitor_process import (
     MonitorProcess,
 )
 from ehydraulic_control.ros.params import declare, install_int_to_double
+from ehydraulic_control.sequence.session import TestSession
 
 __all__ = ["ControllerNode", "main"]
 
@@ -196,6 +198,13 @@ class ControllerNode(Node):
         self._setpoint_topic = self.resolve_topic_name(SETPOINT)
         for name in ("enable", "start", "hold", "disable", "reset"):
             self.create_service(Trigger, f"~/{name}", self._service(name))
+        # a test program (docs/tests.md): played by the core on topics; the rig loop's
+        # kernel fills its reference ahead and does not play one yet
+        self.test = TestSession(self.rig)
+        self.pub_test = self.create_publisher(DiagnosticArray, TEST_STATUS, 10)
+        for name in ("load", "run", "hold", "resume", "stop"):
+            self.create_service(Trigger, f"~/test/{name}", self._test_service(name))
+        self.create_timer(0.1, self._publish_test_status)
         self.fifo = ("off (rig_controller: loop_fifo_priority)" if loop_mode
                      else "off (not its own process)")  # until on_own_process
 
@@ -290,6 +299,8 @@ class ControllerNode(Node):
                     "transport), 0 = the ordinary policy; not under use_sim_time. Without "
                     "CAP_SYS_NICE or an rtprio limit it is refused, said on /diagnostics, "
                     "and the node runs on.", low=0, high=98, read_only=True)
+        declare(self, "test_file", "", "The test file ~/test/load reads (docs/tests.md); "
+                "empty = none.")
         declare(self, "status_idle_hz", 10.0, "Status rate while no measurement arrives "
                 "[Hz], so that a viewer never reads a stale state.", low=0.1, high=1000.0,
                 read_only=True)
@@ -525,6 +536,9 @@ class ControllerNode(Node):
         t = (ns - self._epoch_ns) * 1e-9
         result = self.core.step(t, x, v, p["p_b"], p["p_t"], p.get("p_s"),
                                 p.get("p_r"), wall_time=now)
+        for trip in self.test.after_step(self.core, result.values, p["p_b"], p["p_t"]):
+            self.get_logger().warning(trip.line())
+            self._publish_test_status()
         if self.autostart and self.core.state == "DISABLED" and not self.core.fault_cause:
             self.core.enable()
             self.core.start()
@@ -687,6 +701,41 @@ class ControllerNode(Node):
                 self.get_logger().warning(f"{name}: {message}")
             return response
         return handler
+
+    def _test_service(self, name: str):
+        def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            if self.loop is not None:
+                ok, message = False, ("rig_controller does not play test programs yet: run "
+                                      "them on the topics controller (docs/tests.md)")
+            elif name == "run" and (problem := self._start_problem()):
+                ok, message = False, problem
+            elif name == "load":
+                level = self.core.last_position
+                ok, message = self.test.load(self.get_parameter("test_file").value,
+                                             self.core.settings,
+                                             0.0 if level is None else level)
+            else:
+                ok, message = getattr(self.test, name)(self.core)
+            response.success, response.message = ok, message
+            self._announce()
+            self._publish_test_status()
+            if ok:
+                self.get_logger().info(f"test/{name}: {message}")
+            else:
+                self.get_logger().warning(f"test/{name}: {message}")
+            return response
+        return handler
+
+    def _publish_test_status(self) -> None:
+        status = self.test.status(self.core)
+        trips = status.pop("trips", [])
+        values = {k: v for k, v in status.items() if k != "message"}
+        values |= {f"trip {n}": line for n, line in enumerate(trips)}
+        level = "WARN" if trips else "OK"
+        self.pub_test.publish(diagnostic_array(self.get_clock().now().to_msg(), [
+            diagnostic_status(f"{self.get_fully_qualified_name()}: test", level,
+                              str(status.get("message", status.get("state", ""))),
+                              values)]))
 
     # ------------------------------------------------------------ loop mode
 

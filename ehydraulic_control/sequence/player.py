@@ -97,11 +97,13 @@ class TestPlayer:
         self._silenced: set[int] = set()
         self._buffer: list[tuple[float, ...]] = []
         self.trips: list[Trip] = []
+        self.last_t = 0.0  # the last time the command was asked for [s]
 
     # ------------------------------------------------------------ the reference
 
     def __call__(self, t: float) -> ReferenceSample:
         """The command at ``t`` [s since the start]; collapses a finished blend."""
+        self.last_t = t
         if isinstance(self._mode, _Blend) and self._mode.done(t):
             self._mode = self._mode.b
             if self.state == "stopping":
@@ -193,8 +195,10 @@ class TestPlayer:
 
     # ------------------------------------------------------------ status
 
-    def status(self, t: float) -> dict[str, object]:
-        """What /controller/test_status says: the state, the step, the count, the times."""
+    def status(self, t: float | None = None) -> dict[str, object]:
+        """What /controller/test_status says: the state, the step, the count, the times;
+        at ``t``, else at the last sample the test played."""
+        t = self.last_t if t is None else t
         tau = self.program_time(t)
         seg = self.program.segments[int(self.program.segment_of(np.array([tau]))[0])]
         return {"test": self.program.test.name, "state": self.state, "step": seg.path,

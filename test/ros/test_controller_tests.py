@@ -1,0 +1,124 @@
+"""The controller plays a test program on topics: ~/test/load, run, hold, resume, stop,
+and ~/test_status; a detector's stop; a bad file refused with its one line."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rosutil import set_params, spin_until
+from test_controller_node import Rig
+
+from ehydraulic_control.core.law_registry import default_pid_gains
+from ehydraulic_control.core.rig import default_rig
+
+RIG = default_rig()
+K_Q = 1.0 / default_pid_gains(RIG).ff  # the valve's velocity gain [m/(s·A)]
+
+
+class Plant(Rig):
+    """The probe is an ideal valve and piston: v = K_q i_v, one sample at a time."""
+
+    def __init__(self, node, executor):
+        super().__init__(node, executor)
+        self.x = 0.0
+        self.test_status: dict[str, str] = {}
+        node.create_subscription(DiagnosticArray, "/controller/test_status",
+                                 self._on_test_status, 10)
+
+    def _on_test_status(self, msg):
+        for s in msg.status:
+            level = s.level[0] if isinstance(s.level, bytes) else int(s.level)
+            self.test_status = {kv.key: kv.value for kv in s.values} | {
+                "message": s.message, "level": level}
+
+    def run(self, samples: int) -> None:
+        for _ in range(samples):
+            i_v = self.send(x=self.x)
+            self.x += 1e-3 * K_Q * i_v
+
+    def call(self, name: str):
+        return self.service(f"test/{name}", x=self.x)
+
+    def wait_status(self, key: str, value: str) -> dict[str, str]:
+        assert spin_until(self.executor, lambda: self.test_status.get(key) == value, 10.0), \
+            self.test_status
+        return self.test_status
+
+
+@pytest.fixture
+def plant(ros, launch, tmp_path):
+    node, executor = ros
+    test = tmp_path / "test.yaml"
+    test.write_text(yaml.safe_dump({"test": {"name": "three cycles", "steps": [
+        {"cyclic": {"amplitude": 0.002, "frequency": 5.0, "count": 3, "ramp_in": 1,
+                    "ramp_out": 1}}, {"dwell": {"time": 0.1}}]}}))
+    # the probe answers each sample at once: no delay (the node's PID covers 0..5)
+    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
+                  "-p", "reference.type:=hold", "-p", f"test_file:={test}")
+    rig = Plant(node, executor)
+    rig.connect(proc)
+    return proc, rig, tmp_path
+
+
+def test_a_test_is_loaded_run_held_resumed_and_completes(plant):
+    _, rig, _ = plant
+    assert not rig.call("run").success  # nothing loaded yet
+    loaded = rig.call("load")
+    assert loaded.success and "3 counted cycles" in loaded.message, loaded.message
+    refused = rig.call("run")
+    assert not refused.success and "from HOLD, state is DISABLED" in refused.message
+    assert rig.service("enable", x=rig.x).success
+    started = rig.call("run")
+    assert started.success and "RUN test 'three cycles'" in started.message
+    rig.run(250)  # 1.25 cycles
+    held = rig.call("hold")
+    assert held.success and "cycle 1" in held.message, held.message
+    rig.run(200)
+    status = rig.wait_status("state", "held")
+    assert status["cycles"] == "1" and status["step"] == "steps[0]"
+    assert rig.call("resume").success
+    rig.run(100)
+    # a live set under the running test: the law changes, the test goes on
+    (result,) = set_params(rig.node, rig.executor, "/controller",
+                           [Parameter("pid.p", value=3.3)])
+    assert result.successful
+    assert rig.wait_status("state", "running")["step"] == "steps[0]"
+    rig.run(500)  # the rest: 1.75 cycles and the dwell
+    status = rig.wait_status("state", "complete")
+    assert status["cycles"] == "3" and status["cycles_total"] == "3"
+    last = rig.status[max(rig.status)]
+    assert last["state"] == 1.0  # HOLD: the test ended where it left the rig
+    assert abs(rig.x) < 2e-4
+    assert not rig.call("resume").success
+
+
+def test_a_detector_stops_the_test_and_a_bad_file_is_one_line(plant):
+    _, rig, folder = plant
+    stopping = folder / "stop.yaml"
+    stopping.write_text(yaml.safe_dump({"test": {
+        "name": "stops", "safe_level": 0.0, "taper_time": 0.2,
+        "detectors": [{"name": "two cycles", "signal": "cycles", "max": 1,
+                       "action": "stop"}],
+        "steps": [{"cyclic": {"amplitude": 0.002, "frequency": 5.0, "count": 10}}]}}))
+    bad = folder / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"test": {"steps": [
+        {"repeat": {"count": 0, "steps": [{"dwell": {"time": 1.0}}]}}]}}))
+    said = {}
+    for path, ok in ((bad, False), (stopping, True)):
+        (result,) = set_params(rig.node, rig.executor, "/controller",
+                               [Parameter("test_file", value=str(path))])
+        assert result.successful
+        loaded = rig.call("load")
+        assert loaded.success is ok, loaded.message
+        said[path.name] = loaded.message
+    assert said["bad.yaml"] == ("test.steps[0].repeat.count = 0: must be a whole number "
+                                "≥ 1")
+    assert rig.service("enable", x=rig.x).success
+    assert rig.call("run").success
+    rig.run(800)
+    status = rig.wait_status("state", "stopped")
+    assert "detector 'two cycles'" in status["trip 0"] and "cycle 2" in status["trip 0"]
+    assert status["level"] == 1  # WARN: a detector tripped
+    assert abs(rig.x) < 3e-4  # tapered to the safe level
