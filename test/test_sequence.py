@@ -411,3 +411,35 @@ def test_an_interlock_detector_is_left_to_the_supervisor():
         found += player.observe(k * 1e-3, 0.0, 0.0, 2.5e7 if k == 7 else 1e6, 1e6, 0.0)
     assert [t.detector.action for t in found] == ["interlock"]
     assert player.state == "tripped"
+
+
+def test_analyze_reports_a_bags_test_peaks_over_the_count(tmp_path, capsys):
+    """A recorded run with controller/test/peaks (as the controller publishes them):
+    analyze names the cycles and the largest peak and valley errors, and plots them."""
+    from bagutil import JS, SHARE, joint_state_cdr
+
+    from ehydraulic_control.data.bag import BagWriter, message_definition
+    from ehydraulic_control.data.topics import STATUS_TOPIC, TEST_PEAK_NAMES, TEST_PEAKS_TOPIC
+    from ehydraulic_control.tools.cli import main
+
+    path = tmp_path / "run.mcap"
+    bag = BagWriter(path)
+    for topic in (STATUS_TOPIC, TEST_PEAKS_TOPIC):
+        bag.add_topic(topic, JS, message_definition(JS, SHARE))
+    for k in range(400):
+        t = 100.0 + k * 1e-3
+        bag.write(STATUS_TOPIC, joint_state_cdr(
+            t, ("x_d", "dx_d", "x_p", "v_p", "e", "F_p", "F_pd", "i_unsat", "i_v", "state",
+                "cause"), (0.0, 0.0, 1e-5, 0.0, 1e-5, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0)),
+            round(t * 1e9))
+    for n in range(1, 4):
+        row = (n, 0.1 * n, 0.004 + 1e-5 * n, 0.004, 0.1 * n + 0.05, -0.004 - 3e-5, -0.004)
+        bag.write(TEST_PEAKS_TOPIC, joint_state_cdr(100.0 + 0.1 * n, TEST_PEAK_NAMES, row),
+                  round((100.0 + 0.1 * n) * 1e9))
+    bag.close()
+    plot = tmp_path / "run.png"
+    assert main(["analyze", str(path), "--plot", str(plot)]) == 0
+    out = capsys.readouterr().out
+    assert "test: 3 cycles: peak − command max 0.0300 mm" in out, out
+    assert "valley − command max 0.0300 mm" in out
+    assert (tmp_path / "run-peaks.png").stat().st_size > 1000

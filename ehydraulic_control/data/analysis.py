@@ -407,3 +407,57 @@ def plot_overlay(traces: dict[str, dict[str, np.ndarray]], path: str | os.PathLi
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def test_peaks(path: str | os.PathLike) -> np.ndarray:
+    """A bag's test peaks (``controller/test/peaks``, one message per counted cycle) as
+    rows of :data:`~ehydraulic_control.data.topics.TEST_PEAK_NAMES`; empty when it has
+    none."""
+    from ehydraulic_control.data.topics import TEST_PEAK_NAMES, TEST_PEAKS_TOPIC
+
+    rows = []
+    for m in read_messages(path, [TEST_PEAKS_TOPIC]):
+        values = dict(zip(m.message.name, m.message.position, strict=False))
+        rows.append([values.get(name, math.nan) for name in TEST_PEAK_NAMES])
+    return np.array(rows, dtype=float).reshape(-1, 7)
+
+
+def plot_peaks(peaks: np.ndarray, path: str | os.PathLike, title: str) -> None:
+    """Peaks and valleys against their commands over the cycle count (rows of
+    TEST_PEAK_NAMES), and their errors; a log count axis beyond 1000 cycles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = peaks
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    ax[0].plot(p[:, 0], p[:, 2] * 1e3, ".", ms=2, label="peak")
+    ax[0].plot(p[:, 0], p[:, 3] * 1e3, "-", lw=0.6, label="commanded peak")
+    ax[0].plot(p[:, 0], p[:, 5] * 1e3, ".", ms=2, label="valley")
+    ax[0].plot(p[:, 0], p[:, 6] * 1e3, "-", lw=0.6, label="commanded valley")
+    ax[0].set_ylabel("[mm]")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(p[:, 0], (p[:, 2] - p[:, 3]) * 1e3, ".", ms=2, label="peak − command")
+    ax[1].plot(p[:, 0], (p[:, 5] - p[:, 6]) * 1e3, ".", ms=2, label="valley − command")
+    ax[1].set_xlabel("cycle")
+    ax[1].set_ylabel("[mm]")
+    ax[1].legend(fontsize=8)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    if len(p) and p[-1, 0] > 1000:
+        ax[1].set_xscale("log")
+    fig.suptitle(f"{title}: peaks and valleys over the count")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def peak_errors(peaks: np.ndarray) -> dict[str, float]:
+    """The largest and the median |peak − command| and |valley − command| [m]."""
+    if not len(peaks):
+        return {}
+    peak, valley = np.abs(peaks[:, 2] - peaks[:, 3]), np.abs(peaks[:, 5] - peaks[:, 6])
+    return {"cycles": float(len(peaks)), "peak_max": float(np.max(peak)),
+            "peak_median": float(np.median(peak)), "valley_max": float(np.max(valley)),
+            "valley_median": float(np.median(valley))}

@@ -13,7 +13,9 @@ from __future__ import annotations
 __all__ = ["APPLIED", "APPLIED_NAMES", "APPLIED_TOPIC", "JOINT_STATES", "JOINT_STATES_TOPIC",
            "PARAMETER_EVENTS_TOPIC", "PRESSURES", "PRESSURES_TOPIC", "SERVOVALVE",
            "SERVOVALVE_TOPIC", "SETPOINT", "SETPOINT_TOPIC", "STATUS", "STATUS_TOPIC",
-           "TEST_STATUS", "TEST_STATUS_TOPIC", "absolute"]
+           "TEST_CROSSINGS", "TEST_CROSSINGS_TOPIC", "TEST_CROSSING_NAMES", "TEST_PEAKS",
+           "TEST_PEAKS_TOPIC", "TEST_PEAK_NAMES", "TEST_STATUS", "TEST_STATUS_TOPIC",
+           "absolute"]
 
 
 def absolute(name: str, namespace: str = "/") -> str:
@@ -33,6 +35,11 @@ APPLIED_NAMES = ("i_v", "delay_s")
 STATUS = "controller/status"  # every cycle's x_d, x_p, i_v, F_p … and the state
 SETPOINT = "controller/setpoint"  # an external position set-point [m]
 TEST_STATUS = "controller/test_status"  # a running test's step, count, times and state
+TEST_PEAKS = "controller/test/peaks"  # each counted cycle's peak and valley, by name
+TEST_PEAK_NAMES = ("cycle", "t_peak_s", "peak_m", "command_peak_m", "t_valley_s",
+                   "valley_m", "command_valley_m")
+TEST_CROSSINGS = "controller/test/crossings"  # each level crossing, by name
+TEST_CROSSING_NAMES = ("level_m", "t_s", "direction", "cycles")
 
 JOINT_STATES_TOPIC = absolute(JOINT_STATES)
 PRESSURES_TOPIC = absolute(PRESSURES)
@@ -41,4 +48,6 @@ APPLIED_TOPIC = absolute(APPLIED)
 STATUS_TOPIC = absolute(STATUS)
 SETPOINT_TOPIC = absolute(SETPOINT)
 TEST_STATUS_TOPIC = absolute(TEST_STATUS)
+TEST_PEAKS_TOPIC = absolute(TEST_PEAKS)
+TEST_CROSSINGS_TOPIC = absolute(TEST_CROSSINGS)
 PARAMETER_EVENTS_TOPIC = "/parameter_events"

@@ -79,6 +79,10 @@ from ehydraulic_control.data.topics import (
     SERVOVALVE,
     SETPOINT,
     STATUS,
+    TEST_CROSSING_NAMES,
+    TEST_CROSSINGS,
+    TEST_PEAK_NAMES,
+    TEST_PEAKS,
     TEST_STATUS,
 )
 from ehydraulic_control.ros.io import (
@@ -202,6 +206,9 @@ class ControllerNode(Node):
         # kernel fills its reference ahead and does not play one yet
         self.test = TestSession(self.rig)
         self.pub_test = self.create_publisher(DiagnosticArray, TEST_STATUS, 10)
+        # reliable, a second's history: a cycle's row is sent once
+        self.pub_peaks = self.create_publisher(JointState, TEST_PEAKS, CYCLE_HISTORY)
+        self.pub_crossings = self.create_publisher(JointState, TEST_CROSSINGS, CYCLE_HISTORY)
         for name in ("load", "run", "hold", "resume", "stop"):
             self.create_service(Trigger, f"~/test/{name}", self._test_service(name))
         self.create_timer(0.1, self._publish_test_status)
@@ -539,6 +546,8 @@ class ControllerNode(Node):
         for trip in self.test.after_step(self.core, result.values, p["p_b"], p["p_t"]):
             self.get_logger().warning(trip.line())
             self._publish_test_status()
+        if self.test.captures:
+            self._publish_captures(msg.header.stamp, *self.test.captures)
         if self.autostart and self.core.state == "DISABLED" and not self.core.fault_cause:
             self.core.enable()
             self.core.start()
@@ -725,6 +734,14 @@ class ControllerNode(Node):
                 self.get_logger().warning(f"test/{name}: {message}")
             return response
         return handler
+
+    def _publish_captures(self, stamp, peaks, crossings) -> None:
+        """Each finished cycle's peak and valley, each crossing: a message each (the
+        recorder takes controller/*)."""
+        for row in peaks:
+            self.pub_peaks.publish(joint_state(stamp, TEST_PEAK_NAMES, position=row))
+        for row in crossings:
+            self.pub_crossings.publish(joint_state(stamp, TEST_CROSSING_NAMES, position=row))
 
     def _publish_test_status(self) -> None:
         status = self.test.status(self.core)

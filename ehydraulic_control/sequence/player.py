@@ -27,6 +27,8 @@ import numpy as np
 
 from ehydraulic_control.core.laws import ReferenceSample
 from ehydraulic_control.core.reference import septic
+from ehydraulic_control.sequence.cycles import Crossings, CycleCapture
+from ehydraulic_control.sequence.definition import Cyclic, Sweep
 from ehydraulic_control.sequence.detectors import DetectorBank, Trip, signals
 from ehydraulic_control.sequence.program import Program
 
@@ -98,6 +100,15 @@ class TestPlayer:
         self._buffer: list[tuple[float, ...]] = []
         self.trips: list[Trip] = []
         self.last_t = 0.0  # the last time the command was asked for [s]
+        # the captures (peaks and valleys of each counted cycle, level crossings), their
+        # rows handed out once each (take_captures)
+        self._peaks = CycleCapture()
+        self._crossings = Crossings(program.test.level_crossings)
+        self._given = (0, 0)
+        self._last_tau = -1.0
+        self._counted = np.array([isinstance(g.step, Cyclic | Sweep)
+                                  for g in program.segments])
+        self._ends = np.array([g.t1 for g in program.segments])
 
     # ------------------------------------------------------------ the reference
 
@@ -162,14 +173,24 @@ class TestPlayer:
         """One sample's measurements; the trips found when a batch is full (and their
         actions taken: see the class docstring), else []."""
         self._buffer.append((t, x_p, x_d, p_b, p_t, i_v, self.program_time(t)))
-        if len(self._buffer) < self.batch or self.state not in ("running", "held"):
-            if self.state not in ("running", "held"):
-                self._buffer.clear()
+        ended = self.state not in ("running", "held")  # captured to the end, not judged
+        if len(self._buffer) < self.batch and not ended:
             return []
         rows = np.array(self._buffer)
         self._buffer.clear()
         t_, x_p_, x_d_, p_b_, p_t_, i_v_, tau = rows.T
         _, segment, completed = self.program.command(tau)
+        # a held stretch (the program's time stands) is no part of a cycle: left out, it
+        # neither closes the cycle it interrupts nor adds to it
+        moving = np.diff(np.r_[self._last_tau, tau]) > 0
+        self._last_tau = float(tau[-1])
+        counted = self._counted[segment] & (tau < self._ends[segment] - 1e-12)
+        if moving.any():  # an all-held batch leaves the cycle it interrupts open
+            self._peaks.feed(t_[moving], x_p_[moving], x_d_[moving], completed[moving] + 1,
+                             counted[moving])
+        self._crossings.feed(t_, x_p_, completed)
+        if ended:
+            return []
         values = signals(x_p_, x_d_, p_b_, p_t_, i_v_, completed, self.A_b, self.A_t)
         found: list[Trip] = []
         pos = 0
@@ -192,6 +213,22 @@ class TestPlayer:
         elif "hold" in actions and self.state == "running":
             self.hold(now)
         return found
+
+    @property
+    def pending(self) -> int:
+        """Samples observed and not yet run through the detectors and captures."""
+        return len(self._buffer)
+
+    def take_captures(self, final: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The peak rows (:class:`~.cycles.CycleCapture`'s, times since the start) and
+        crossing rows finished since the last call; ``final``: the cycle in progress too."""
+        peaks = self._peaks.finish() if final else \
+            np.array(self._peaks.rows, dtype=float).reshape(-1, 7)
+        crossings = np.array(sorted(self._crossings.rows, key=lambda r: r[1]),
+                             dtype=float).reshape(-1, 4)
+        new = peaks[self._given[0]:], crossings[self._given[1]:]
+        self._given = (len(peaks), len(crossings))
+        return new
 
     # ------------------------------------------------------------ status
 

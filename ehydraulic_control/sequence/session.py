@@ -37,6 +37,8 @@ class TestSession:
         self.test: TestDefinition | None = None
         self.player: TestPlayer | None = None
         self.last_message = "no test loaded"
+        #: the captures the last sample finished: peak rows, crossing rows (player's)
+        self.captures: tuple = ()
 
     def load(self, path: str, settings: ControllerSettings, level: float) -> tuple[bool, str]:
         """Read and check the test file ``path``, laid out from ``level`` [m] (the present
@@ -98,6 +100,10 @@ class TestSession:
         if player is None or t is None:
             return []
         trips = player.observe(t, values["x_p"], values["x_d"], p_b, p_t, values["i_v"])
+        self.captures = ()
+        if not player.pending:  # a batch was taken: what it finished
+            self.captures = player.take_captures(
+                final=player.state not in ("running", "held", "stopping"))
         if any(trip.detector.action == "interlock" for trip in trips):
             trip = next(tr for tr in trips if tr.detector.action == "interlock")
             core.trip(trip.line(), "disable", "external")

@@ -8,6 +8,7 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rosutil import set_params, spin_until
+from sensor_msgs.msg import JointState
 from test_controller_node import Rig
 
 from ehydraulic_control.core.law_registry import default_pid_gains
@@ -24,8 +25,12 @@ class Plant(Rig):
         super().__init__(node, executor)
         self.x = 0.0
         self.test_status: dict[str, str] = {}
+        self.peaks: list[dict[str, float]] = []
         node.create_subscription(DiagnosticArray, "/controller/test_status",
                                  self._on_test_status, 10)
+        node.create_subscription(JointState, "/controller/test/peaks", lambda m:
+                                 self.peaks.append(dict(zip(m.name, m.position,
+                                                            strict=True))), 100)
 
     def _on_test_status(self, msg):
         for s in msg.status:
@@ -88,6 +93,11 @@ def test_a_test_is_loaded_run_held_resumed_and_completes(plant):
     rig.run(500)  # the rest: 1.75 cycles and the dwell
     status = rig.wait_status("state", "complete")
     assert status["cycles"] == "3" and status["cycles_total"] == "3"
+    # each cycle's peak and valley once, the one the hold cut included, against 2 mm
+    assert spin_until(rig.executor, lambda: len(rig.peaks) >= 3, 5.0), rig.peaks
+    assert [p["cycle"] for p in rig.peaks] == [1.0, 2.0, 3.0]
+    assert rig.peaks[1]["command_peak_m"] == pytest.approx(0.002, rel=1e-3)
+    assert abs(rig.peaks[1]["peak_m"] - 0.002) < 1e-4
     last = rig.status[max(rig.status)]
     assert last["state"] == 1.0  # HOLD: the test ended where it left the rig
     assert abs(rig.x) < 2e-4

@@ -29,8 +29,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         NoCyclesError,
         law_line,
         load_run,
+        peak_errors,
         plot,
+        plot_peaks,
         report,
+        test_peaks,
     )
 
     rig = rig_or_default(args.rig)
@@ -39,9 +42,15 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     except NoCyclesError as exc:  # a run that failed before its first cycle: its last state
         raise BagError(f"{exc} (last state {_state_words(exc.last)})") from None
     data = report(run, rig.i_rated)
+    peaks = test_peaks(args.bag)  # a test's counted cycles, when the run played one
+    if len(peaks):
+        data["test_peaks"] = peak_errors(peaks)
     if args.plot:
         plot(run, args.plot, rig.i_rated, (rig.p_S, rig.p_R))
         data["plot"] = str(args.plot)
+        if len(peaks):
+            data["peaks_plot"] = str(args.plot.with_name(f"{args.plot.stem}-peaks.png"))
+            plot_peaks(peaks, data["peaks_plot"], Path(args.bag).name)
     if args.json:
         print(json.dumps(data, indent=2, default=str))
         return 0
@@ -72,8 +81,14 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  gain change at {c['t'] - run.status_t[0]:.3f} s: {c['name']} = {c['value']}")
     for change in data["state_changes"]:
         print(f"  state at {change['t'] - run.status_t[0]:.3f} s: {_state_words(change)}")
+    if len(peaks):
+        from ehydraulic_control.tools.cli.testing import peak_line
+
+        print(f"  test: {peak_line(peaks)}")
     if args.plot:
         print(f"  plot: {args.plot}")
+        if len(peaks):
+            print(f"  peaks plot: {data['peaks_plot']}")
     return 0
 
 

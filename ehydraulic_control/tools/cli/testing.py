@@ -23,7 +23,7 @@ from ehydraulic_control.tools.cli.common import (
     rig_of,
 )
 
-__all__ = ["add_commands", "add_test_options", "run_test_command"]
+__all__ = ["add_commands", "add_test_options", "peak_line", "run_test_command"]
 
 #: the drawing's samples at most: a longer program is drawn as each bin's min and max
 DRAWN = 4000
@@ -155,43 +155,23 @@ def run_test_command(args: argparse.Namespace) -> int:
           f"{len(run.peaks)} peaks, {len(run.crossings)} crossings, "
           f"{len(run.full)} rows in full; wrote {out}/")
     if len(run.peaks):
-        err = np.maximum(np.abs(run.peaks[:, 2] - run.peaks[:, 3]),
-                         np.abs(run.peaks[:, 5] - run.peaks[:, 6]))
-        print(f"  peak and valley against the command: max {np.max(err) * 1e3:.4f} mm, "
-              f"median {np.median(err) * 1e3:.4f} mm")
+        print(f"  {peak_line(run.peaks)}")
     if args.plot and len(run.peaks):
-        _plot_peaks(run, args.plot)
+        from ehydraulic_control.data.analysis import plot_peaks
+
+        plot_peaks(run.peaks, args.plot, program.test.name)
         print(f"wrote {args.plot}")
     return 0 if run.end == "complete" else 3
 
 
-def _plot_peaks(run, path: Path) -> None:
-    import matplotlib
+def peak_line(peaks: np.ndarray) -> str:
+    """The peaks and valleys against their commands, in one line."""
+    from ehydraulic_control.data.analysis import peak_errors
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    p = run.peaks
-    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
-    ax[0].plot(p[:, 0], p[:, 2] * 1e3, ".", ms=2, label="peak")
-    ax[0].plot(p[:, 0], p[:, 3] * 1e3, "-", lw=0.6, label="commanded peak")
-    ax[0].plot(p[:, 0], p[:, 5] * 1e3, ".", ms=2, label="valley")
-    ax[0].plot(p[:, 0], p[:, 6] * 1e3, "-", lw=0.6, label="commanded valley")
-    ax[0].set_ylabel("[mm]")
-    ax[0].legend(fontsize=8)
-    ax[1].plot(p[:, 0], (p[:, 2] - p[:, 3]) * 1e3, ".", ms=2, label="peak − command")
-    ax[1].plot(p[:, 0], (p[:, 5] - p[:, 6]) * 1e3, ".", ms=2, label="valley − command")
-    ax[1].set_xlabel("cycle")
-    ax[1].set_ylabel("[mm]")
-    ax[1].legend(fontsize=8)
-    for a in ax:
-        a.grid(True, alpha=0.3)
-    if p[-1, 0] > 1000:
-        ax[1].set_xscale("log")
-    fig.suptitle(f"{run.program.test.name}: peaks and valleys over the count")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    e = peak_errors(peaks)
+    return (f"{e['cycles']:.0f} cycles: peak − command max {e['peak_max'] * 1e3:.4f} mm "
+            f"(median {e['peak_median'] * 1e3:.4f}), valley − command max "
+            f"{e['valley_max'] * 1e3:.4f} mm (median {e['valley_median'] * 1e3:.4f})")
 
 
 def add_test_options(p: argparse.ArgumentParser) -> None:
