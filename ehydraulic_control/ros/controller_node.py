@@ -548,6 +548,8 @@ class ControllerNode(Node):
             self._publish_test_status()
         if self.test.captures:
             self._publish_captures(msg.header.stamp, *self.test.captures)
+        if self.test.player is not None:
+            self._set_step_gains()
         if self.autostart and self.core.state == "DISABLED" and not self.core.fault_cause:
             self.core.enable()
             self.core.start()
@@ -734,6 +736,22 @@ class ControllerNode(Node):
                 self.get_logger().warning(f"test/{name}: {message}")
             return response
         return handler
+
+    def _set_step_gains(self) -> None:
+        """A test step's own gains from its first sample, through the parameters' own
+        validation (as ros2 param set); the values they replaced after it. A set the
+        validation refuses stops the test."""
+        changes = self.test.gain_changes(self.core, lambda n: self.get_parameter(n).value)
+        if not changes:
+            return
+        results = self.set_parameters([Parameter(n, value=v) for n, v in changes.items()])
+        refused = [f"{n}: {r.reason}" for n, r in zip(changes, results, strict=True)
+                   if not r.successful]
+        if refused:
+            self.get_logger().error(f"test step gains refused, the test stops: "
+                                    f"{'; '.join(refused)}")
+            self.test.stop(self.core)
+        self._publish_test_status()
 
     def _publish_captures(self, stamp, peaks, crossings) -> None:
         """Each finished cycle's peak and valley, each crossing: a message each (the

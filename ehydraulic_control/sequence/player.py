@@ -130,6 +130,10 @@ class TestPlayer:
             return self._held_tau
         return min(max(t - self._play.shift, 0.0), self.program.duration)
 
+    def segment(self, t: float) -> int:
+        """The program's segment at ``t`` (the one a hold froze, while held)."""
+        return int(self.program.segment_of(np.array([self.program_time(t)]))[0])
+
     def cycles(self, t: float) -> int:
         """Counted cycles completed at ``t``."""
         return int(self.program.command(np.array([self.program_time(t)]))[2][0])

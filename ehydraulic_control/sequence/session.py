@@ -39,6 +39,8 @@ class TestSession:
         self.last_message = "no test loaded"
         #: the captures the last sample finished: peak rows, crossing rows (player's)
         self.captures: tuple = ()
+        self._segment = -1  # the segment whose gains are in force
+        self._before: dict[str, float] = {}  # what a step's gains replaced
 
     def load(self, path: str, settings: ControllerSettings, level: float) -> tuple[bool, str]:
         """Read and check the test file ``path``, laid out from ``level`` [m] (the present
@@ -110,6 +112,32 @@ class TestSession:
         elif player.state in ("complete", "stopped"):
             core.hold()  # the test ended: HOLD where it left the rig
         return trips
+
+    def gain_changes(self, core: ControllerCore, current) -> dict[str, float]:
+        """The controller parameters to set now (name → value) so that the step playing
+        has its own ``gains`` and the others the values they replaced; ``current(name)``
+        reads a parameter. After the test, everything it replaced, back."""
+        player, t, _ = self._running(core)
+        if player is None or t is None:
+            if self._segment == -1 and not self._before:
+                return {}
+            wanted: dict[str, float] = {}
+            self._segment = -1
+        else:
+            index = player.segment(t)
+            if index == self._segment:
+                return {}
+            self._segment = index
+            wanted = dict(player.program.segments[index].step.gains)
+        for name in wanted:
+            self._before.setdefault(name, float(current(name)))
+        changes = {name: value for name, value in wanted.items()
+                   if float(current(name)) != value}
+        for name in [n for n in self._before if n not in wanted]:
+            value = self._before.pop(name)
+            if float(current(name)) != value:
+                changes[name] = value
+        return changes
 
     def status(self, core: ControllerCore) -> dict[str, object]:
         """The test's status (``~/test_status``)."""

@@ -132,3 +132,26 @@ def test_a_detector_stops_the_test_and_a_bad_file_is_one_line(plant):
     assert "detector 'two cycles'" in status["trip 0"] and "cycle 2" in status["trip 0"]
     assert status["level"] == 1  # WARN: a detector tripped
     assert abs(rig.x) < 3e-4  # tapered to the safe level
+
+
+def test_a_steps_own_gains_hold_in_that_step_and_go_back_after(plant):
+    from rcl_interfaces.msg import ParameterEvent
+
+    _, rig, folder = plant
+    seen: list[float] = []
+    rig.node.create_subscription(ParameterEvent, "/parameter_events", lambda m: seen.extend(
+        p.value.double_value for p in m.changed_parameters if p.name == "pid.p")
+        if m.node == "/controller" else None, 100)
+    gains = folder / "gains.yaml"
+    gains.write_text(yaml.safe_dump({"test": {"name": "gains", "steps": [
+        {"dwell": {"time": 0.1}},
+        {"dwell": {"time": 0.2}, "gains": {"pid.p": 2.5}},
+        {"dwell": {"time": 0.1}}]}}))
+    (result,) = set_params(rig.node, rig.executor, "/controller",
+                           [Parameter("test_file", value=str(gains))])
+    assert result.successful and rig.call("load").success
+    assert rig.service("enable", x=rig.x).success and rig.call("run").success
+    rig.run(500)
+    rig.wait_status("state", "complete")
+    assert spin_until(rig.executor, lambda: len(seen) >= 2, 5.0), seen
+    assert seen == [2.5, 3.0]  # set at its step, the value it replaced after
