@@ -32,21 +32,37 @@ from ehydraulic_control.sequence.definition import Cyclic, Sweep
 from ehydraulic_control.sequence.detectors import DetectorBank, Trip, signals
 from ehydraulic_control.sequence.program import Program
 
-__all__ = ["BLEND_S", "PLAYER_STATES", "TestPlayer"]
+__all__ = ["BLEND_S", "BLOCK", "PLAYER_STATES", "TestPlayer"]
 
 #: a hold's and a resume's blend [s]
 BLEND_S = 0.05
+#: the program's rows evaluated at once for the samples ahead (a second at 1 kHz)
+BLOCK = 1000
 #: running, held (or being held), stopping (the taper), then complete, stopped or tripped
 PLAYER_STATES = ("running", "held", "stopping", "complete", "stopped", "tripped")
 _BINOMIAL = ((1,), (1, 1), (1, 2, 1), (1, 3, 3, 1))
 
 
 class _Play:
+    """The program at τ = t − shift. A sample on the control grid (τ within 0.1 µs of a
+    whole period) is read from a block of :data:`BLOCK` rows evaluated at once: a
+    program's command costs ~0.1 ms a call for one sample (numpy's per-call work) and
+    ~1 µs a sample in a block; off the grid it is evaluated alone."""
+
     def __init__(self, program: Program, shift: float) -> None:
         self.program, self.shift = program, shift
+        self.dt = 1.0 / program.control_rate
+        self._first, self._block = -1, np.zeros((0, 4))
 
     def rows(self, t: float) -> np.ndarray:
-        return self.program.command(np.array([t - self.shift]))[0][0]
+        tau = t - self.shift
+        k = round(tau / self.dt)
+        if abs(tau - k * self.dt) > 1e-7 or k < 0:
+            return self.program.command(np.array([tau]))[0][0]
+        if not self._first <= k < self._first + len(self._block):
+            self._first = k
+            self._block = self.program.command((k + np.arange(BLOCK)) * self.dt)[0]
+        return self._block[k - self._first]
 
 
 class _Level:
