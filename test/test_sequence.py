@@ -374,8 +374,9 @@ def test_a_played_test_holds_and_resumes_without_a_jump_and_counts_once():
     assert player.state == "complete" and player.cycles(4.0) == 10
     assert after[-1, 0] == pytest.approx(0.0, abs=1e-12)
     late = (t_r > 1.5 + BLEND_S) & (t_r < 2.5)  # past the resume's blend: the program
-    np.testing.assert_allclose(after[late], p.command(t_r[late] - (1.5 - 0.512))[0],
-                               rtol=1e-9, atol=1e-12)
+    expected = p.command(t_r[late] - (1.5 - 0.512))[0]
+    scale = np.max(np.abs(expected), axis=0)  # each derivative to its own size's rounding
+    assert np.all(np.abs(after[late] - expected) <= 1e-10 * scale)
     assert player.program_time(1.6) == pytest.approx(0.612)
     assert not player.resume(4.0)[0] and not player.hold(4.0)[0]
 
