@@ -444,3 +444,25 @@ def test_analyze_reports_a_bags_test_peaks_over_the_count(tmp_path, capsys):
     assert "test: 3 cycles: peak − command max 0.0300 mm" in out, out
     assert "valley − command max 0.0300 mm" in out
     assert (tmp_path / "run-peaks.png").stat().st_size > 1000
+
+
+def test_a_time_history_is_read_from_a_bags_joint_states(tmp_path):
+    """An MCAP's JointState topic (a recorded run's positions), by their stamps."""
+    from bagutil import JS, SHARE, joint_state_cdr
+
+    from ehydraulic_control.data.bag import BagWriter, message_definition
+
+    path = tmp_path / "run.mcap"
+    bag = BagWriter(path)
+    bag.add_topic("/ehydraulic/joint_states", JS, message_definition(JS, SHARE))
+    t = 50.0 + np.arange(501) * 2e-3  # 1 s at 500 Hz, stamped from 50 s
+    x = 0.002 * np.sin(2 * np.pi * (t - t[0])) ** 2
+    for tk, xk in zip(t, x, strict=True):
+        bag.write("/ehydraulic/joint_states", joint_state_cdr(tk, ("piston",), (xk,)),
+                  round(tk * 1e9))
+    bag.close()
+    p = program([{"time_history": {"file": str(path), "topic": "/ehydraulic/joint_states",
+                                   "rate_hz": 500}}])
+    assert p.duration == pytest.approx(1.0)
+    rows = p.command(t[::50] - t[0])[0]
+    np.testing.assert_allclose(rows[:, 0], x[::50], atol=1e-12)
