@@ -398,6 +398,11 @@ def test_a_played_test_stops_on_its_detector_with_a_taper():
     assert trip.detector.name == "drift" and 0.703 <= trip.t <= 0.704
     assert player.state == "stopped"
     assert player(1.5).x == pytest.approx(0.001, abs=1e-12)
+    # the rainflow count of what was measured: 3.5 cycles of 8 mm, drifting at the end
+    counts = player.rainflow()
+    assert sum(c for r, c in counts if r > 0.0075) == pytest.approx(3.5, abs=0.5), counts
+    status = player.status(1.5)
+    assert status["rainflow_largest_range_m"] > 0.0075
     assert player.status(1.5)["state"] == "stopped" and "drift" in player.status(1.5)["trips"][0]
 
 

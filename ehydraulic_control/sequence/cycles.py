@@ -16,7 +16,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-__all__ = ["Crossings", "CycleCapture", "Reversals", "full_cycle", "rainflow_count"]
+__all__ = ["RAINFLOW_BINS", "Crossings", "CycleCapture", "Reversals", "full_cycle",
+           "rainflow_count"]
+
+#: the rainflow count's bins over the program's span
+RAINFLOW_BINS = 50
 
 
 @dataclass

@@ -27,7 +27,13 @@ import numpy as np
 
 from ehydraulic_control.core.laws import ReferenceSample
 from ehydraulic_control.core.reference import septic
-from ehydraulic_control.sequence.cycles import Crossings, CycleCapture
+from ehydraulic_control.sequence.cycles import (
+    RAINFLOW_BINS,
+    Crossings,
+    CycleCapture,
+    Reversals,
+    rainflow_count,
+)
 from ehydraulic_control.sequence.definition import Cyclic, Sweep
 from ehydraulic_control.sequence.detectors import DetectorBank, Trip, signals
 from ehydraulic_control.sequence.program import Program
@@ -122,6 +128,10 @@ class TestPlayer:
         self._crossings = Crossings(program.test.level_crossings)
         self._given = (0, 0)
         self._last_tau = -1.0
+        low, high = program.span()
+        self._span = max(high - low, 1e-9)
+        # the measured position's reversals for its rainflow count (cycles.Reversals)
+        self._reversals = Reversals(gate=max(1e-7, 0.01 * self._span))
         self._counted = np.array([isinstance(g.step, Cyclic | Sweep)
                                   for g in program.segments])
         self._ends = np.array([g.t1 for g in program.segments])
@@ -209,6 +219,7 @@ class TestPlayer:
             self._peaks.feed(t_[moving], x_p_[moving], x_d_[moving], completed[moving] + 1,
                              counted[moving])
         self._crossings.feed(t_, x_p_, completed)
+        self._reversals.feed(x_p_)
         if ended:
             return []
         values = signals(x_p_, x_d_, p_b_, p_t_, i_v_, completed, self.A_b, self.A_t)
@@ -234,6 +245,12 @@ class TestPlayer:
             self.hold(now)
         return found
 
+    def rainflow(self) -> list[tuple[float, float]]:
+        """The rainflow count of the measured position so far: (range [m], cycles) in
+        :data:`~.cycles.RAINFLOW_BINS` bins of the program's span, empty bins left out."""
+        counts = rainflow_count(self._reversals.finish(), self._span / RAINFLOW_BINS)
+        return [(r, c) for r, c in counts if c > 0]
+
     @property
     def pending(self) -> int:
         """Samples observed and not yet run through the detectors and captures."""
@@ -258,7 +275,11 @@ class TestPlayer:
         t = self.last_t if t is None else t
         tau = self.program_time(t)
         seg = self.program.segments[int(self.program.segment_of(np.array([tau]))[0])]
+        counted = self.rainflow() if self.state not in ("running", "held") else []
         return {"test": self.program.test.name, "state": self.state, "step": seg.path,
+                **({"rainflow_cycles": sum(c for _, c in counted),
+                    "rainflow_largest_range_m": max(r for r, _ in counted)}
+                   if counted else {}),
                 "step_name": seg.step.name, "cycles": self.cycles(t),
                 "cycles_total": self.program.cycles, "program_s": tau,
                 "remaining_s": self.program.duration - tau,

@@ -45,6 +45,7 @@ from ehydraulic_control.cycle import kernel
 from ehydraulic_control.cycle.offline import run_samples
 from ehydraulic_control.cycle.rig_cycle import kernel_problem, pack_law, settings_fields
 from ehydraulic_control.sequence.cycles import (
+    RAINFLOW_BINS,
     Crossings,
     CycleCapture,
     Reversals,
@@ -63,8 +64,6 @@ HOLD_BLEND_S = 0.05
 AFTER_S = 0.2
 #: a row of a cycle recorded in full
 FULL_RECORD = ("t", "cycle", "x_d", "x_p", "p_b", "p_t", "i_v")
-#: the rainflow count's bins, as a share of the program's span
-RAINFLOW_BINS = 50
 
 
 @dataclass
