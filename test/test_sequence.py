@@ -346,8 +346,13 @@ def test_bad_input_to_the_test_commands_is_one_line_and_exit_2(tmp_path, capsys,
 
 
 def _play(player, t0: float, t1: float, dt: float = 1e-3):
+    """The command at each sample, the test moved on at each (as a node's samples do)."""
     t = np.arange(round(t0 / dt), round(t1 / dt)) * dt
-    return t, np.array([tuple(player(tk)) for tk in t])
+    rows = []
+    for tk in t:
+        rows.append(tuple(player(tk)))
+        player.advance(tk)
+    return t, np.array(rows)
 
 
 def test_a_played_test_holds_and_resumes_without_a_jump_and_counts_once():
@@ -355,6 +360,8 @@ def test_a_played_test_holds_and_resumes_without_a_jump_and_counts_once():
 
     p = program([cyclic(count=10, ramp_in=1, ramp_out=1)])  # 2 s at 5 Hz
     player = TestPlayer(p, RIG.A_b, RIG.A_t)
+    player(10.0)  # a reference table filled ahead asks early: the test does not end
+    assert player.state == "running"
     _, before = _play(player, 0.0, 0.512)
     ok, _ = player.hold(0.512)
     assert ok and player.state == "held"

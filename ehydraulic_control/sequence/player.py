@@ -139,16 +139,22 @@ class TestPlayer:
     # ------------------------------------------------------------ the reference
 
     def __call__(self, t: float) -> ReferenceSample:
-        """The command at ``t`` [s since the start]; collapses a finished blend."""
+        """The command at ``t`` [s since the start]. It changes nothing: a loop that fills
+        its reference ahead (the rig cycle's table) may ask for it early; the test moves
+        on as the samples it measured come in (:meth:`advance`)."""
+        return ReferenceSample(*(float(v) for v in self._mode.rows(t)))
+
+    def advance(self, t: float) -> None:
+        """The test at ``t``, a sample's own time: a finished blend gives way to what it
+        blended into, a stop's taper ends the test, the program's end completes it."""
         self.last_t = t
-        if isinstance(self._mode, _Blend) and self._mode.done(t):
+        while isinstance(self._mode, _Blend) and self._mode.done(t):
             self._mode = self._mode.b
-            if self.state == "stopping":
-                self.state = "stopped"
+        if self.state == "stopping" and not isinstance(self._mode, _Blend):
+            self.state = "stopped"
         if self._mode is self._play and self.state == "running" \
                 and t - self._play.shift >= self.program.duration:
             self.state = "complete"
-        return ReferenceSample(*(float(v) for v in self._mode.rows(t)))
 
     def program_time(self, t: float) -> float:
         """Where the program is [s]: frozen at the hold's time while held."""
@@ -202,6 +208,7 @@ class TestPlayer:
                 i_v: float) -> list[Trip]:
         """One sample's measurements; the trips found when a batch is full (and their
         actions taken: see the class docstring), else []."""
+        self.advance(t)
         self._buffer.append((t, x_p, x_d, p_b, p_t, i_v, self.program_time(t)))
         ended = self.state not in ("running", "held")  # captured to the end, not judged
         if len(self._buffer) < self.batch and not ended:
