@@ -59,8 +59,10 @@ def plant(ros, launch, tmp_path):
     test.write_text(yaml.safe_dump({"test": {"name": "three cycles", "steps": [
         {"cyclic": {"amplitude": 0.002, "frequency": 5.0, "count": 3, "ramp_in": 1,
                     "ramp_out": 1}}, {"dwell": {"time": 0.1}}]}}))
-    # the probe answers each sample at once: no delay (the node's PID covers 0..5)
-    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=1000",
+    # the probe answers each sample at once: no delay (the node's PID covers 0..5); it
+    # sends no sample while it waits for a service, a status or a parameter set, which on
+    # a loaded machine can take seconds: the stale-data watch at its longest (100 s)
+    proc = launch("controller", "--ros-args", "-p", "limits.stale_periods:=100000",
                   "-p", "reference.type:=hold", "-p", f"test_file:={test}")
     rig = Plant(node, executor)
     rig.connect(proc)
