@@ -478,3 +478,20 @@ def test_a_time_history_is_read_from_a_bags_joint_states(tmp_path):
     assert p.duration == pytest.approx(1.0)
     rows = p.command(t[::50] - t[0])[0]
     np.testing.assert_allclose(rows[:, 0], x[::50], atol=1e-12)
+
+
+def test_a_sweeps_partial_last_cycle_is_not_counted_nor_captured():
+    """1 to 7 Hz over 1.5 s, log: 4.6 cycles of phase, 4 counted, 4 peak rows."""
+    from ehydraulic_control.sequence.player import TestPlayer
+
+    p = program([{"sweep": {"amplitude": 0.001, "f_start": 1, "f_end": 7, "time": 1.5}}])
+    assert p.cycles == 4
+    run = run_test(p, RIG, SETTINGS)
+    assert run.cycles == 4 and run.peaks[:, 0].tolist() == [1, 2, 3, 4]
+    player = TestPlayer(p, RIG.A_b, RIG.A_t)
+    for k in range(1700):
+        t = k * 1e-3
+        x = player(t).x
+        player.observe(t, x, x, 1e6, 1e6, 0.0)
+    peaks, _ = player.take_captures(final=True)
+    assert peaks[:, 0].tolist() == [1, 2, 3, 4]

@@ -135,6 +135,7 @@ class TestPlayer:
         self._counted = np.array([isinstance(g.step, Cyclic | Sweep)
                                   for g in program.segments])
         self._ends = np.array([g.t1 for g in program.segments])
+        self._last_cycle = np.array([g.cycles_before + g.cycles for g in program.segments])
 
     # ------------------------------------------------------------ the reference
 
@@ -221,7 +222,8 @@ class TestPlayer:
         # neither closes the cycle it interrupts nor adds to it
         moving = np.diff(np.r_[self._last_tau, tau]) > 0
         self._last_tau = float(tau[-1])
-        counted = self._counted[segment] & (tau < self._ends[segment] - 1e-12)
+        counted = self._counted[segment] & (tau < self._ends[segment] - 1e-12) & \
+            (completed + 1 <= self._last_cycle[segment])  # a sweep's partial last: none
         if moving.any():  # an all-held batch leaves the cycle it interrupts open
             self._peaks.feed(t_[moving], x_p_[moving], x_d_[moving], completed[moving] + 1,
                              counted[moving])

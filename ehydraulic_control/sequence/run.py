@@ -183,6 +183,8 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     command = _Command(program)
     counted_kinds = np.array([isinstance(s.step, Cyclic | Sweep) for s in program.segments])
     segment_end = np.array([s.t1 for s in program.segments])
+    # the last counted cycle of each segment: a sweep's partial last cycle is none
+    last_cycle = np.array([s.cycles_before + s.cycles for s in program.segments])
     gains_of = [s.step.gains for s in program.segments]
     bank = DetectorBank(program)
     peaks, crossings = CycleCapture(), Crossings(program.test.level_crossings)
@@ -284,8 +286,9 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
         tau_t, seg_t, done_t = tau[:taken], segment[:taken], completed[:taken]
         x_p_t = chunk[:, 2]
         max_error = max(max_error, float(np.max(np.abs(x_p_t - chunk[:, 1]))))
-        counted = counted_kinds[seg_t] & (tau_t < segment_end[seg_t] - 1e-12)
         cycle_no = done_t + 1
+        counted = counted_kinds[seg_t] & (tau_t < segment_end[seg_t] - 1e-12) & \
+            (cycle_no <= last_cycle[seg_t])
         peaks.feed(tau_t, x_p_t, chunk[:, 1], cycle_no, counted)
         crossings.feed(tau_t, x_p_t, done_t)
         reversals.feed(x_p_t)
