@@ -103,3 +103,39 @@ def test_a_reference_beyond_the_soft_limits_is_refused_where_it_would_start():
     core.apply(ControllerSettings(reference=ReferenceSettings(amplitude=-0.05)))
     ok, message = core.start()  # 0.03 − 0.05 m: inside
     assert ok and core.state == "RUN", message
+
+
+def test_a_given_reference_runs_from_hold_with_its_own_time():
+    """start_with: only from HOLD and in position control; RUN tracks the reference at
+    the time since its start sample, which run_time gives; the last position and the
+    reference tracked are the core's own."""
+    from ehydraulic_control.core.laws import ReferenceSample
+
+    rig = default_rig()
+    seen: list[float] = []
+
+    def reference(t: float) -> ReferenceSample:
+        seen.append(t)
+        return ReferenceSample(0.001 * t, 0.001, 0.0, 0.0)
+
+    core = ControllerCore(rig, ControllerSettings(structure="pid", control_rate=RATE))
+    assert core.last_position is None and core.run_time() is None
+    ok, why = core.start_with(reference, "test 'x'")
+    assert not ok and why == "start needs HOLD, state is DISABLED"
+    core.step(2.0, 0.0005, 0.0, 5e6, 5e6)
+    assert core.last_position == 0.0005
+    assert core.enable()[0]
+    core.step(2.001, 0.0005, 0.0, 5e6, 5e6)
+    ok, why = core.start_with(reference, "test 'x'")
+    assert ok and why == "RUN test 'x' from x_p = 0.000500 m" and core.state == "RUN"
+    assert core.reference is reference and core.run_time() == 0.0
+    assert not core.start_with(reference, "again")[0]  # RUN is no HOLD
+    result = core.step(2.003, 0.0006, 0.0, 5e6, 5e6)
+    assert seen[-1] == pytest.approx(0.002) and core.run_time() == pytest.approx(0.002)
+    assert result.values["x_d"] == pytest.approx(0.000002)
+    assert core.hold()[0] and core.run_time() is None and core.reference is not reference
+    force = ControllerCore(rig, _force_settings(100.0))
+    force.step(0.0, 0.0, 0.0, 5e6, 5e6)
+    assert force.enable()[0]
+    ok, why = force.start_with(reference, "test")
+    assert not ok and why == "a test runs in position control, not structure force"
