@@ -702,16 +702,21 @@ class ControllerNode(Node):
                     self.delay.restart()
             else:
                 ok, message = self._core(getattr(self.core, name))
-            response.success = ok
-            response.message = message
-            self._announce()
-            # one call site per severity: rclpy refuses a second severity at the same line
-            if ok:
-                self.get_logger().info(f"{name}: {message}")
-            else:
-                self.get_logger().warning(f"{name}: {message}")
-            return response
+            return self._answer(response, name, ok, message)
         return handler
+
+    def _answer(self, response: Trigger.Response, name: str, ok: bool,
+                message: str) -> Trigger.Response:
+        """A service's answer: said in the response and the log, the state announced."""
+        response.success = ok
+        response.message = message
+        self._announce()
+        # one call site per severity: rclpy refuses a second severity at the same line
+        if ok:
+            self.get_logger().info(f"{name}: {message}")
+        else:
+            self.get_logger().warning(f"{name}: {message}")
+        return response
 
     def _test_service(self, name: str):
         def handler(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -727,14 +732,8 @@ class ControllerNode(Node):
                                              0.0 if level is None else level)
             else:
                 ok, message = getattr(self.test, name)(self.core)
-            response.success, response.message = ok, message
-            self._announce()
             self._publish_test_status()
-            if ok:
-                self.get_logger().info(f"test/{name}: {message}")
-            else:
-                self.get_logger().warning(f"test/{name}: {message}")
-            return response
+            return self._answer(response, f"test/{name}", ok, message)
         return handler
 
     def _set_step_gains(self) -> None:

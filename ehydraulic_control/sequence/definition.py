@@ -362,6 +362,14 @@ def _time_history(key: str, spec: Mapping, base: Path | None, common: dict) -> T
                        levels=tuple(y), relative=relative)
 
 
+def _oscillation(key: str, body: Mapping) -> dict[str, float]:
+    """A cyclic or sweep step's ``amplitude`` [m] and ``mean`` [m] (nan: the level it
+    starts at)."""
+    mean = _number(f"{key}.mean", body["mean"], "m") if "mean" in body else math.nan
+    return {"amplitude": _number(f"{key}.amplitude", body.get("amplitude"), "m",
+                                 positive=True), "mean": mean}
+
+
 def _step(key: str, spec: object, base: Path | None, depth: int) -> Step:
     spec = _mapping(key, spec)
     kinds = [k for k in spec if k in KINDS]
@@ -416,20 +424,13 @@ def _step(key: str, spec: object, base: Path | None, depth: int) -> Step:
         return Cyclic(**common,
                       waveform=_choice(f"{k}.waveform", body.get("waveform", "sine"),
                                        WAVEFORMS),
-                      amplitude=_number(f"{k}.amplitude", body.get("amplitude"), "m",
-                                        positive=True),
-                      mean=_number(f"{k}.mean", body["mean"], "m") if "mean" in body
-                      else math.nan,
+                      **_oscillation(k, body),
                       frequency=_number(f"{k}.frequency", body.get("frequency"), "Hz",
                                         positive=True),
                       count=count, ramp_in=ramp_in, ramp_out=ramp_out)
     if kind == "sweep":
         _only(k, body, ("amplitude", "mean", "f_start", "f_end", "time", "spacing"))
-        return Sweep(**common,
-                     amplitude=_number(f"{k}.amplitude", body.get("amplitude"), "m",
-                                       positive=True),
-                     mean=_number(f"{k}.mean", body["mean"], "m") if "mean" in body
-                     else math.nan,
+        return Sweep(**common, **_oscillation(k, body),
                      f_start=_number(f"{k}.f_start", body.get("f_start"), "Hz",
                                      positive=True),
                      f_end=_number(f"{k}.f_end", body.get("f_end"), "Hz", positive=True),
