@@ -84,13 +84,9 @@ class DetectorBank:
         n = t.size if stop_at is None else stop_at
         first, trips = -1, []
         found: list[tuple[int, int]] = []
-        for j, (d, where) in enumerate(self.detectors):
-            value = values[d.signal][:n]
-            if d.against_command:
-                outside = np.abs(value - x_d[:n]) > d.error
-            else:
-                outside = (value < d.low) | (value > d.high)
-            outside &= where[segment[:n]]
+        outs = [self._outside(d, where, values, x_d, segment, n)
+                for d, where in self.detectors]
+        for j, ((d, _), outside) in enumerate(zip(self.detectors, outs, strict=True)):
             if not outside.any():
                 continue
             before = not math.isnan(self._since[j])
@@ -109,19 +105,25 @@ class DetectorBank:
                     trips.append(Trip(d, float(t[k]), int(cycles[k]),
                                       float(values[d.signal][k]), f"test.{seg.path}"))
             n = first + 1
-        self._advance(t[:n], values, x_d[:n], segment[:n])
+        self._advance(t[:n], [out[:n] for out in outs])
         self.tripped += trips
         return first, trips
 
-    def _advance(self, t, values, x_d, segment) -> None:
+    @staticmethod
+    def _outside(d: Detector, where: np.ndarray, values: dict[str, np.ndarray],
+                 x_d: np.ndarray, segment: np.ndarray, n: int) -> np.ndarray:
+        """Whether each of the first ``n`` samples is outside ``d``'s limit, in its
+        segments."""
+        value = values[d.signal][:n]
+        outside = (np.abs(value - x_d[:n]) > d.error) if d.against_command else \
+            (value < d.low) | (value > d.high)
+        return outside & where[segment[:n]]
+
+    def _advance(self, t: np.ndarray, outs: list[np.ndarray]) -> None:
         """Each detector's 'outside since' at the end of these samples."""
         if t.size == 0:
             return
-        for j, (d, where) in enumerate(self.detectors):
-            value = values[d.signal][:t.size]
-            out = (np.abs(value - x_d) > d.error) if d.against_command else \
-                (value < d.low) | (value > d.high)
-            out &= where[segment]
+        for j, out in enumerate(outs):
             if not out[-1]:
                 self._since[j] = math.nan
                 continue

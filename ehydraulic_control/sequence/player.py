@@ -268,11 +268,13 @@ class TestPlayer:
     def take_captures(self, final: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """The peak rows (:class:`~.cycles.CycleCapture`'s, times since the start) and
         crossing rows finished since the last call; ``final``: the cycle in progress too."""
-        peaks = self._peaks.finish() if final else \
-            np.array(self._peaks.rows, dtype=float).reshape(-1, 7)
-        crossings = np.array(sorted(self._crossings.rows, key=lambda r: r[1]),
-                             dtype=float).reshape(-1, 4)
-        new = peaks[self._given[0]:], crossings[self._given[1]:]
+        if final:
+            self._peaks.finish()
+        # only the rows since the last call: a long test's lists are not copied each time
+        peaks, crossings = self._peaks.rows, self._crossings.rows
+        new = (np.array(peaks[self._given[0]:], dtype=float).reshape(-1, 7),
+               np.array(sorted(crossings[self._given[1]:], key=lambda r: r[1]),
+                        dtype=float).reshape(-1, 4))
         self._given = (len(peaks), len(crossings))
         return new
 

@@ -186,6 +186,11 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     # the last counted cycle of each segment: a sweep's partial last cycle is none
     last_cycle = np.array([s.cycles_before + s.cycles for s in program.segments])
     gains_of = [s.step.gains for s in program.segments]
+    # each segment's gains as a number (segments with equal gains share one): a chunk
+    # ends where it changes
+    kinds: dict[tuple, int] = {}
+    gains_key = np.array([kinds.setdefault(tuple(sorted(g.items())), len(kinds))
+                          for g in gains_of])
     bank = DetectorBank(program)
     peaks, crossings = CycleCapture(), Crossings(program.test.level_crossings)
     low, high = program.span()
@@ -202,15 +207,19 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     applied_gains: dict[str, float] = {}
     base_values = parameter_values(settings, rig.m_p)
 
-    def fill(upto: int) -> tuple[np.ndarray, np.ndarray]:
+    # beside the reference table, each row's segment and cycles done: the command is
+    # evaluated once, ahead, and its chunk's samples read them back
+    seg_ring = np.zeros(R.shape[0], dtype=np.int64)
+    done_ring = np.zeros(R.shape[0], dtype=np.int64)
+
+    def fill(upto: int) -> None:
         nonlocal written
         m = np.arange(written, upto)
         if m.size:
-            rows, _, _ = command.rows((m + 1) * dt)
-            R[m % R.shape[0]] = rows
+            at = m % R.shape[0]
+            R[at], seg_ring[at], done_ring[at] = command.rows((m + 1) * dt)
             written = upto
             K[b.K_REF_WRITTEN] = written
-        return m
 
     fill(min(n_chunk, end_m + 1))
     if not _request(S, K, Z, b.R_START):
@@ -227,8 +236,7 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
             s_now = settings_from_parameters(values.__getitem__, rig.m_p)
             S[:] = _settings_block(rig, replace(s_now, control_rate=settings.control_rate))
             applied_gains = dict(wanted)
-        seg_all = program.segment_of(tau)
-        change = np.flatnonzero(np.array([gains_of[j] != wanted for j in seg_all]))
+        change = np.flatnonzero(gains_key[program.segment_of(tau)] != gains_key[seg_first])
         if change.size:
             n = int(change[0])
             tau = tau[:n]
@@ -238,7 +246,8 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
                     long_step, rig_vec, plant_vec, rec)
         chunk = rec[:n]
         x_d, x_p, p_b, p_t, i_v = chunk[:, 1], chunk[:, 2], chunk[:, 4], chunk[:, 5], chunk[:, 6]
-        _, segment, completed = command.rows(tau)
+        at = np.arange(m0, m0 + n) % R.shape[0]
+        segment, completed = seg_ring[at], done_ring[at]
         values = signals(x_p, x_d, p_b, p_t, i_v, completed, rig.A_b, rig.A_t)
         taken = n
         if stop_at_m is None:

@@ -124,6 +124,10 @@ class TestSession:
             wanted: dict[str, float] = {}
             self._segment = -1
         else:
+            if self._segment >= 0:  # still in the same step: nothing to look up
+                seg = player.program.segments[self._segment]
+                if seg.t0 <= player.program_time(t) < seg.t1:
+                    return {}
             index = player.segment(t)
             if index == self._segment:
                 return {}
