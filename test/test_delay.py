@@ -248,6 +248,10 @@ def test_a_core_moves_its_predictor_in_place_or_starts_one_from_the_current_held
     law = core.law
     assert core.follow_delay(3) and core.law is law and law.delay == 3
     assert not core.follow_delay(3) and not core.follow_delay(0)
+    assert core.follow_delay(1) and law.delay == 1  # down too, to one sample
+    # a core that has sent no current yet starts its predictor with none in flight
+    fresh = ControllerCore(RIG, s)
+    assert fresh.follow_delay(2) and list(fresh.law.state[6:8]) == [0.0, 0.0]
     pid = ControllerCore(RIG, shipped("controller.yaml"))
     assert not pid.follow_delay(2) and pid.settings.delay_samples == 1
 

@@ -122,17 +122,17 @@ def test_a_given_reference_runs_from_hold_with_its_own_time():
     assert core.last_position is None and core.run_time() is None
     ok, why = core.start_with(reference, "test 'x'")
     assert not ok and why == "start needs HOLD, state is DISABLED"
-    core.step(2.0, 0.0005, 0.0, 5e6, 5e6)
+    core.step(0.0, 0.0005, 0.0, 5e6, 5e6)
     assert core.last_position == 0.0005
     assert core.enable()[0]
-    core.step(2.001, 0.0005, 0.0, 5e6, 5e6)
+    core.step(0.001, 0.0005, 0.0, 5e6, 5e6)
     ok, why = core.start_with(reference, "test 'x'")
     assert ok and why == "RUN test 'x' from x_p = 0.000500 m" and core.state == "RUN"
     assert core.reference is reference and core.run_time() == 0.0
     assert not core.start_with(reference, "again")[0]  # RUN is no HOLD
-    result = core.step(2.003, 0.0006, 0.0, 5e6, 5e6)
-    assert seen[-1] == pytest.approx(0.002) and core.run_time() == pytest.approx(0.002)
-    assert result.values["x_d"] == pytest.approx(0.000002)
+    result = core.step(0.0035, 0.0006, 0.0, 5e6, 5e6)
+    assert seen[-1] == pytest.approx(0.0025) and core.run_time() == pytest.approx(0.0025)
+    assert result.values["x_d"] == pytest.approx(0.0000025)
     assert core.hold()[0] and core.run_time() is None and core.reference is not reference
     force = ControllerCore(rig, _force_settings(100.0))
     force.step(0.0, 0.0, 0.0, 5e6, 5e6)
