@@ -926,7 +926,7 @@ def test_a_torn_settings_write_is_never_taken():
     """A compiled writer and the kernel's reader on both cores at once: no copy the
     reader takes mixes two writes. The reader runs until it holds the last write, not
     for a count of takes: on a loaded machine the writer's thread may start late."""
-    blk = b.new_blocks(4)
+    blk = b.actuator_blocks(b.new_blocks(4), 0)
     s, k = blk["settings"], blk["counters"]
     applied, scratch, spare = (np.zeros(b.SETTINGS_LENGTH) for _ in range(3))
     _hammer(s, spare, 1)

@@ -1,7 +1,9 @@
 """The memory the rig cycle shares with the front: settings in, counters and state out.
 
-Three flat arrays, so that the kernel reads and writes them without the
-interpreter and a front in another process can map them:
+Flat arrays, so that the kernel reads and writes them without the interpreter
+and a front in another process can map them. Every block but the bus's has the
+actuator as its first axis (one row per actuator on the bus, the same layout for
+each; :func:`actuator_blocks` gives one actuator's views):
 
 - the **settings block** (float64, :data:`SETTINGS`): gains, limits, actions,
   the valve's scaling, and one request (enable, start, hold, disable, reset,
@@ -10,8 +12,12 @@ interpreter and a front in another process can map them:
   The kernel copies it at a cycle boundary and takes the copy only when
   ``seq`` was even and the same before and after, so a torn write is never
   applied (it is counted and taken at a later boundary).
-- the **counters** (int64, :data:`COUNTERS`): written by the kernel only,
-  except ``stop``, ``front_beat`` and ``ref_written``, written by the front only.
+- the **bus's counters** (int64, :data:`BUS_COUNTERS`, one set: the SYNCs, the
+  samples, the late and lost ones, the frames refused): written by the kernel
+  only, except ``stop`` and ``front_beat``, written by the front only.
+- an **actuator's counters** (int64, :data:`COUNTERS`: its supervisor's state,
+  its requests, its valve's status, its commands): written by the kernel only,
+  except ``ref_written``, written by the front only.
 - the **kernel state** (float64, :data:`STATE`): the law's and the
   supervisor's floats (the last sample, the hold position, the PID's state, the
   velocity estimate's), then the sampled law's state (:data:`Z_LAW`,
@@ -22,7 +28,7 @@ cascade and valve-aware laws, :func:`sample_rate.sampled_law_step`): its
 parameter vector (:data:`S_LAW_Q`), the rig's vector (:data:`S_RIG`), the
 nominal plant's (:data:`S_PLANT`) and the horizon's weights (:data:`S_WEIGHTS`).
 
-The reference is a fourth array, ``reference`` (rows of x, ẋ, ẍ, x⃛): the
+The reference is the last block, ``reference`` (rows of x, ẋ, ẍ, x⃛): the
 front evaluates the reference generator (:mod:`core.reference`, the same
 objects as offline) for the samples ahead and advances ``ref_written``; row m is
 the reference (m + 1) periods after the start's sample, and the kernel takes the
@@ -43,8 +49,8 @@ from ehydraulic_control.core.integrator import PLANT_VECTOR_FIELDS
 from ehydraulic_control.core.rig import RIG_VECTOR_FIELDS
 from ehydraulic_control.core.sample_rate import LAW_PARAMETERS, MAX_DELAY, law_state_size
 
-__all__ = ["ACTION_CODES", "COUNTERS", "REQUESTS", "SETTINGS", "STATE", "mapped_blocks",
-           "new_blocks", "shared_blocks", "write_settings"]
+__all__ = ["ACTION_CODES", "BLOCKS", "BUS_COUNTERS", "COUNTERS", "REQUESTS", "SETTINGS", "STATE",
+           "actuator_blocks", "mapped_blocks", "new_blocks", "shared_blocks", "write_settings"]
 
 #: the settings block's fields, in order (their indices are the constants below)
 SETTINGS = ("seq", "p", "i", "d", "ff", "tau", "anti_windup", "tracking_time", "aff", "dp",
@@ -73,18 +79,20 @@ S_PLANT = S_RIG + len(RIG_VECTOR_FIELDS)
 S_WEIGHTS = S_PLANT + len(PLANT_VECTOR_FIELDS)
 SETTINGS_LENGTH = S_WEIGHTS + MAX_HORIZON
 
-#: the counters' fields (kernel-written, but ``stop``, ``front_beat``, ``ref_written``)
-COUNTERS = ("stop", "front_beat", "ref_written", "running", "syncs", "samples", "late",
-            "late_in_a_row", "missing", "wrong_length", "send_errors", "bus_down", "state",
-            "cause", "action", "request_done", "request_result", "settings_seq", "torn",
-            "status_word", "spool_actual", "run_index", "latency_max_ns", "start_ns",
-            "commands", "clamped", "invalid_samples", "held", "exit", "unknown_frames",
-            "front_lost", "lost", "work_ns")
-(K_STOP, K_FRONT_BEAT, K_REF_WRITTEN, K_RUNNING, K_SYNCS, K_SAMPLES, K_LATE, K_LATE_ROW,
- K_MISSING, K_WRONG_LENGTH, K_SEND_ERRORS, K_BUS_DOWN, K_STATE, K_CAUSE, K_ACTION,
- K_REQUEST_DONE, K_REQUEST_RESULT, K_SETTINGS_SEQ, K_TORN, K_STATUS_WORD, K_SPOOL,
- K_RUN_INDEX, K_LATENCY_MAX, K_START_NS, K_COMMANDS, K_CLAMPED, K_INVALID, K_HELD, K_EXIT,
- K_UNKNOWN, K_FRONT_LOST, K_LOST, K_WORK_NS) = range(len(COUNTERS))
+#: the bus's counters (kernel-written, but ``stop`` and ``front_beat``): one set a bus
+BUS_COUNTERS = ("stop", "front_beat", "running", "syncs", "samples", "late", "late_in_a_row",
+                "missing", "wrong_length", "send_errors", "bus_down", "latency_max_ns",
+                "start_ns", "exit", "unknown_frames", "front_lost", "lost", "work_ns")
+(B_STOP, B_FRONT_BEAT, B_RUNNING, B_SYNCS, B_SAMPLES, B_LATE, B_LATE_ROW, B_MISSING,
+ B_WRONG_LENGTH, B_SEND_ERRORS, B_BUS_DOWN, B_LATENCY_MAX, B_START_NS, B_EXIT, B_UNKNOWN,
+ B_FRONT_LOST, B_LOST, B_WORK_NS) = range(len(BUS_COUNTERS))
+#: an actuator's counters (kernel-written, but ``ref_written``): one row an actuator
+COUNTERS = ("ref_written", "state", "cause", "action", "request_done", "request_result",
+            "settings_seq", "torn", "status_word", "spool_actual", "run_index", "commands",
+            "clamped", "invalid_samples", "held")
+(K_REF_WRITTEN, K_STATE, K_CAUSE, K_ACTION, K_REQUEST_DONE, K_REQUEST_RESULT,
+ K_SETTINGS_SEQ, K_TORN, K_STATUS_WORD, K_SPOOL, K_RUN_INDEX, K_COMMANDS, K_CLAMPED,
+ K_INVALID, K_HELD) = range(len(COUNTERS))
 
 #: the kernel's floats
 STATE = ("have_x", "last_x", "last_t", "last_F", "hold_x", "ref_mode", "sat_since",
@@ -105,41 +113,63 @@ ACTION_CODES = {"hold": 0, "disable": 1}
 REF_HOLD, REF_TABLE = 0.0, 1.0  # Z_REF_MODE: hold Z_HOLD_X, or the reference table
 
 
-def new_blocks(reference_rows: int = 8192) -> dict[str, np.ndarray]:
-    """Fresh blocks in this process's memory (settings, counters, state, reference)."""
-    state = np.zeros(STATE_LENGTH)
-    state[Z_SAT_SINCE] = np.nan
-    state[Z_E_PREV] = state[Z_F_PREV] = np.nan
-    return {"settings": np.zeros(SETTINGS_LENGTH), "counters": np.zeros(len(COUNTERS), np.int64),
-            "state": state, "reference": np.zeros((reference_rows, 4))}
+#: each block's dtype and its shape for ``actuators`` and ``rows`` (the reference's)
+_LAYOUT = (("bus", np.int64, lambda n, rows: (len(BUS_COUNTERS),)),
+           ("settings", np.float64, lambda n, rows: (n, SETTINGS_LENGTH)),
+           ("counters", np.int64, lambda n, rows: (n, len(COUNTERS))),
+           ("state", np.float64, lambda n, rows: (n, STATE_LENGTH)),
+           ("reference", np.float64, lambda n, rows: (n, rows, 4)))
 
 
-def _blocks_size(reference_rows: int) -> int:
-    return 8 * (SETTINGS_LENGTH + len(COUNTERS) + STATE_LENGTH + 4 * reference_rows)
+#: the blocks in :func:`kernel.run_cycles`'s order
+BLOCKS = tuple(name for name, _, _ in _LAYOUT)
 
 
-def mapped_blocks(fd: int, reference_rows: int) -> tuple[mmap.mmap, dict[str, np.ndarray]]:
+def new_blocks(reference_rows: int = 8192, actuators: int = 1) -> dict[str, np.ndarray]:
+    """Fresh blocks in this process's memory: the bus's counters, and per actuator (the
+    first axis) its settings, counters, state and reference."""
+    if actuators < 1:
+        raise ValueError(f"actuators = {actuators}: need at least one")
+    out = {name: np.zeros(shape(actuators, reference_rows), dtype)
+           for name, dtype, shape in _LAYOUT}
+    state = out["state"]
+    state[:, Z_SAT_SINCE] = np.nan
+    state[:, Z_E_PREV] = state[:, Z_F_PREV] = np.nan
+    return out
+
+
+def actuator_blocks(blocks: dict[str, np.ndarray], a: int) -> dict[str, np.ndarray]:
+    """Actuator ``a``'s views of ``blocks`` (its settings, counters, state and reference,
+    one axis fewer) beside the bus's counters: what one actuator's front reads and writes."""
+    return {"bus": blocks["bus"]} | {name: blocks[name][a] for name in
+                                     ("settings", "counters", "state", "reference")}
+
+
+def _blocks_size(reference_rows: int, actuators: int) -> int:
+    return sum(8 * int(np.prod(shape(actuators, reference_rows))) for _, _, shape in _LAYOUT)
+
+
+def mapped_blocks(fd: int, reference_rows: int,
+                  actuators: int = 1) -> tuple[mmap.mmap, dict[str, np.ndarray]]:
     """The blocks in the memory file ``fd`` (:func:`shared_blocks`), as views of its
     mapping: the front and the loop process each map the same one."""
-    memory = mmap.mmap(fd, _blocks_size(reference_rows))
+    memory = mmap.mmap(fd, _blocks_size(reference_rows, actuators))
     at, out = 0, {}
-    for name, dtype, shape in (("settings", np.float64, (SETTINGS_LENGTH,)),
-                               ("counters", np.int64, (len(COUNTERS),)),
-                               ("state", np.float64, (STATE_LENGTH,)),
-                               ("reference", np.float64, (reference_rows, 4))):
-        out[name] = np.ndarray(shape, dtype, memory, at)
-        at += 8 * int(np.prod(shape))
+    for name, dtype, shape in _LAYOUT:
+        out[name] = np.ndarray(shape(actuators, reference_rows), dtype, memory, at)
+        at += out[name].nbytes
     return memory, out
 
 
-def shared_blocks(reference_rows: int = 8192) -> tuple[int, mmap.mmap, dict[str, np.ndarray]]:
+def shared_blocks(reference_rows: int = 8192, actuators: int = 1,
+                  ) -> tuple[int, mmap.mmap, dict[str, np.ndarray]]:
     """Fresh blocks in an anonymous memory file (``memfd_create``: no path, so nothing is
     left behind however the processes end) that a child inherits by its descriptor; as
     :func:`new_blocks` has them."""
     fd = os.memfd_create("ehydraulic-rig-cycle")
-    os.ftruncate(fd, _blocks_size(reference_rows))  # zeros
-    memory, out = mapped_blocks(fd, reference_rows)
-    for name, fresh in new_blocks(1).items():
+    os.ftruncate(fd, _blocks_size(reference_rows, actuators))  # zeros
+    memory, out = mapped_blocks(fd, reference_rows, actuators)
+    for name, fresh in new_blocks(1, actuators).items():
         if name != "reference":
             out[name][:] = fresh
     return fd, memory, out

@@ -48,39 +48,39 @@ from ehydraulic_control.core.model import P_R, P_S
 from ehydraulic_control.core.sample_rate import Q_K_I, Q_K_O, Q_K_P, Q_K_V, sampled_law_step
 from ehydraulic_control.cycle import libc
 from ehydraulic_control.cycle.blocks import (
+    B_BUS_DOWN,
+    B_EXIT,
+    B_FRONT_BEAT,
+    B_FRONT_LOST,
+    B_LATE,
+    B_LATE_ROW,
+    B_LATENCY_MAX,
+    B_LOST,
+    B_MISSING,
+    B_RUNNING,
+    B_SAMPLES,
+    B_SEND_ERRORS,
+    B_START_NS,
+    B_STOP,
+    B_SYNCS,
+    B_UNKNOWN,
+    B_WORK_NS,
+    B_WRONG_LENGTH,
     K_ACTION,
-    K_BUS_DOWN,
     K_CAUSE,
     K_CLAMPED,
     K_COMMANDS,
-    K_EXIT,
-    K_FRONT_BEAT,
-    K_FRONT_LOST,
     K_HELD,
     K_INVALID,
-    K_LATE,
-    K_LATE_ROW,
-    K_LATENCY_MAX,
-    K_LOST,
-    K_MISSING,
     K_REF_WRITTEN,
     K_REQUEST_DONE,
     K_REQUEST_RESULT,
     K_RUN_INDEX,
-    K_RUNNING,
-    K_SAMPLES,
-    K_SEND_ERRORS,
     K_SETTINGS_SEQ,
     K_SPOOL,
-    K_START_NS,
     K_STATE,
     K_STATUS_WORD,
-    K_STOP,
-    K_SYNCS,
     K_TORN,
-    K_UNKNOWN,
-    K_WORK_NS,
-    K_WRONG_LENGTH,
     LAW_SAMPLED,
     R_DISABLE,
     R_ENABLE,
@@ -185,7 +185,7 @@ _WRITTEN = 0  # controller.cycle_ring's header: rows written
 _POLL_MASK_BAD = libc.POLLERR | libc.POLLHUP | libc.POLLNVAL
 # channel table columns (cycle.rig_cycle.channel_table)
 C_TPDO, C_AT, C_SIZE, C_SIGNED, C_SCALE, C_OFFSET, C_LOW, C_HIGH, C_LIVE_LO, C_LIVE_HI, \
-    C_HAS_LIVE, C_ROLE = range(12)
+    C_HAS_LIVE, C_ROLE, C_ACTUATOR = range(13)
 
 
 @njit(nogil=True, cache=True)
@@ -360,9 +360,9 @@ def _now(ts) -> int:
 
 
 @njit(nogil=True, cache=True)
-def _send(fd: int, frame, K) -> bool:
+def _send(fd: int, frame, B) -> bool:
     if libc.send(fd, frame.ctypes, FRAME_BYTES, libc.MSG_DONTWAIT) != FRAME_BYTES:
-        K[K_SEND_ERRORS] += 1
+        B[B_SEND_ERRORS] += 1
         return False
     return True
 
@@ -439,17 +439,22 @@ def _take_settings(S, A, local, K) -> bool:
 
 
 @njit(nogil=True, cache=True)
-def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R,
-               tpdo_ids, tpdo_lengths, channels, valve, rpdo, ring_header, ring_stamps,
+def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, B, S, K, Z, R,
+               tpdo_ids, tpdo_lengths, channels, valve, rpdo, ring_headers, ring_stamps,
                ring_rows) -> int:
-    """The loop (module docstring) until ``counters[stop]``; returns the SYNCs sent.
+    """The loop (module docstring) until ``B[stop]``; returns the SYNCs sent.
 
+    ``B``: the bus's counters; ``S``, ``K``, ``Z``, ``R``: the settings, counters,
+    state and reference of each actuator (the first axis, :mod:`cycle.blocks`);
     ``tpdo_ids``/``tpdo_lengths``: the input devices' TPDOs; ``channels``: one
-    row per channel (the C_* columns); ``valve``: the valve's status TPDO (id,
-    length, status word at/size, actual spool at/size); ``rpdo``: the set-point
-    RPDO (id, length, control word at/size, set-point at/size). ``start_ns``:
-    the epoch stamp of the first SYNC (the grid the samples are stamped on).
+    row per measured channel (the C_* columns, its actuator among them); ``valve``:
+    per actuator its valve's status TPDO (id, length, status word at/size, actual
+    spool at/size); ``rpdo``: per actuator its set-point RPDO (id, length, control
+    word at/size, set-point at/size); the ring's header, stamps and rows: a tuple of
+    one each per actuator. ``start_ns``: the epoch stamp of the first SYNC (the grid
+    the samples are stamped on). Every actuator runs on every sample of the bus.
     """
+    n_act = S.shape[0]
     ts = np.zeros(2, np.int64)
     poll = np.zeros(2, np.int32)  # struct pollfd: fd, events | revents << 16
     poll_ts = np.zeros(2, np.int64)
@@ -457,33 +462,34 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
     rx = np.zeros(64, np.uint8)
     sync = np.zeros(FRAME_BYTES, np.uint8)
     put_header(sync, 0x080, 0)
-    A = np.zeros(S.shape[0])  # the settings in force
-    local = np.zeros(S.shape[0])
+    A = np.zeros(S.shape)  # the settings in force
+    local = np.zeros(S.shape[1])
     n_tpdo = tpdo_ids.shape[0]
     counts = np.zeros(n_tpdo, np.int64)
     raw = np.zeros(channels.shape[0], np.int64)
     out = np.zeros(4)
-    values = np.zeros(3)
+    values = np.zeros((n_act, 3))
     emitted = 0  # complete TPDO sets so far
     owed = 0  # SYNCs sent while armed whose sample has not come
     quiet = 0  # boundaries in a row without the last SYNC's sample
     behind = 0  # boundaries in a row that had a sample but still owed one (LOST_AFTER)
     came = 0  # samples in this period
-    armed = False
-    front_seen = K[K_FRONT_BEAT]
+    armed = False  # some actuator's valve is ACTIVE: the bus's samples are passed on
+    front_seen = B[B_FRONT_BEAT]
     front_since = 0
-    _take_settings(S, A, local, K)
-    A[S_REQUEST_SEQ] = S[S_REQUEST_SEQ]  # requests from before the start do not run
-    K[K_REQUEST_DONE] = int(A[S_REQUEST_SEQ])
-    K[K_START_NS] = start_ns
-    K[K_RUNNING] = 1
+    for a in range(n_act):
+        _take_settings(S[a], A[a], local, K[a])
+        A[a, S_REQUEST_SEQ] = S[a, S_REQUEST_SEQ]  # requests from before the start do not run
+        K[a, K_REQUEST_DONE] = int(A[a, S_REQUEST_SEQ])
+    B[B_START_NS] = start_ns
+    B[B_RUNNING] = 1
     poll[0] = fd_rx
     poll[1] = libc.POLLIN
     deadline = _now(ts)
     syncs = 0
     sync_sent = 0  # when the last SYNC went out [ns]: a sample's answer time runs from it
     bus_ok = True
-    while K[K_STOP] == 0:
+    while B[B_STOP] == 0:
         # ---- the boundary: wait for the deadline, receiving meanwhile
         deadline += period_ns
         while True:
@@ -506,16 +512,22 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 if got < 0:
                     break
                 if got != FRAME_BYTES:
-                    K[K_UNKNOWN] += 1
+                    B[B_UNKNOWN] += 1
                     continue
                 cid = read_field(rx, 0, 4, 0)
                 length = rx[4]
-                if cid == valve[0]:
-                    if length == valve[1]:
-                        K[K_STATUS_WORD] = read_field(rx, DATA_AT + valve[2], valve[3], 0)
-                        K[K_SPOOL] = read_field(rx, DATA_AT + valve[4], valve[5], 1)
+                status = -1
+                for a in range(n_act):
+                    if cid == valve[a, 0]:
+                        status = a
+                if status >= 0:
+                    if length == valve[status, 1]:
+                        K[status, K_STATUS_WORD] = read_field(
+                            rx, DATA_AT + valve[status, 2], valve[status, 3], 0)
+                        K[status, K_SPOOL] = read_field(
+                            rx, DATA_AT + valve[status, 4], valve[status, 5], 1)
                     else:
-                        K[K_WRONG_LENGTH] += 1
+                        B[B_WRONG_LENGTH] += 1
                     continue
                 which = -1
                 for j in range(n_tpdo):
@@ -524,7 +536,7 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 if which < 0:
                     continue  # SYNC, RPDO, heartbeats, SDO: the front's or our own
                 if length != tpdo_lengths[which]:
-                    K[K_WRONG_LENGTH] += 1  # no sample: counted, missing
+                    B[B_WRONG_LENGTH] += 1  # no sample: counted, missing
                     continue
                 for c in range(channels.shape[0]):
                     if channels[c, C_TPDO] == which:
@@ -538,121 +550,140 @@ def run_cycles(fd_rx: int, fd_tx: int, period_ns: int, start_ns: int, S, K, Z, R
                 if complete <= emitted:
                     continue  # another device's TPDO of this SYNC is on its way
                 emitted = complete
-                if A[S_ARMED] == 0.0 or owed == 0:
-                    continue  # not ACTIVE, or a SYNC's from before: not passed on
+                if not armed or owed == 0:
+                    continue  # no valve ACTIVE, or a SYNC's from before: not passed on
                 arrived = _now(ts)
-                # ---- a sample: the supervisor and the law, at once
+                # ---- a sample: each actuator's supervisor and law, at once
                 late = 1 if owed >= 2 else 0  # another SYNC went out after its own
                 index = syncs - owed  # the SYNC it answers, counted from the first
                 owed -= 1
                 quiet = 0
                 came += 1
-                n = K[K_SAMPLES]
+                B[B_SAMPLES] += 1
                 stamp = start_ns + index * period_ns
-                valid = True
-                for c in range(channels.shape[0]):
-                    r = raw[c]
-                    value = channels[c, C_OFFSET] + channels[c, C_SCALE] * r
-                    if channels[c, C_HAS_LIVE] != 0.0 and not (
-                            channels[c, C_LIVE_LO] <= r <= channels[c, C_LIVE_HI]):
-                        valid = False
-                    elif not channels[c, C_LOW] <= value <= channels[c, C_HIGH]:
-                        valid = False
-                    values[int(channels[c, C_ROLE])] = value
                 t = (stamp - start_ns) * 1e-9
-                if valid:
-                    i_v = supervise(A, K, Z, R, t, values[0], values[1], values[2], out)
-                else:
-                    K[K_INVALID] += 1
-                    i_v = bad_input(A, K, Z)
-                    out[0] = np.nan
-                    out[1] = np.nan
-                    out[2] = np.nan
-                    out[3] = 0.0
-                K[K_SAMPLES] = n + 1
                 if late:
-                    K[K_LATE] += 1
-                    K[K_LATE_ROW] += 1
+                    B[B_LATE] += 1
+                    B[B_LATE_ROW] += 1
                 else:
-                    K[K_LATE_ROW] = 0
-                if K[K_LATE_ROW] >= A[S_LATE_LIMIT] and K[K_STATE] != FAULT and \
-                        K[K_STATE] != DISABLED:
-                    _trip(K, Z, DISABLE_ACTION, OVERRUN)
-                    K[K_HELD] = 1
-                    i_v = 0.0
-                if K[K_HELD] != 0:
-                    _setpoint(A, K, frame, rpdo, 0.0, CW_HOLD)
-                    sending = _now(ts)
-                    _send(fd_tx, frame, K)
-                else:
-                    _setpoint(A, K, frame, rpdo, i_v, CW_ACTIVE)
-                    sending = _now(ts)
-                    if _send(fd_tx, frame, K):
-                        K[K_COMMANDS] += 1
-                sent = _now(ts)
-                latency = sent - arrived
-                if latency > K[K_LATENCY_MAX]:
-                    K[K_LATENCY_MAX] = latency
-                _record(ring_header, ring_stamps, ring_rows, stamp, values[0], values[1],
-                        values[2], i_v, out, K[K_STATE], K[K_CAUSE], late, latency,
-                        arrived - sync_sent, A, Z[Z_LAST_V])
-                # the rows first, then the count (an opaque call between them)
-                recorded = _now(ts)
-                ring_header[_WRITTEN] += 1
-                # the cycle's own work, without the OS's: the sample to its set-point
-                # frame, and its record (work_ns: where the kernel's CPU goes)
-                K[K_WORK_NS] += (sending - arrived) + (recorded - sent)
+                    B[B_LATE_ROW] = 0
+                began = arrived
+                for a in range(n_act):
+                    Aa, Ka, Za = A[a], K[a], Z[a]
+                    if Aa[S_ARMED] == 0.0:
+                        continue  # its valve is not ACTIVE
+                    valid = True
+                    for c in range(channels.shape[0]):
+                        if int(channels[c, C_ACTUATOR]) != a:
+                            continue
+                        r = raw[c]
+                        value = channels[c, C_OFFSET] + channels[c, C_SCALE] * r
+                        if channels[c, C_HAS_LIVE] != 0.0 and not (
+                                channels[c, C_LIVE_LO] <= r <= channels[c, C_LIVE_HI]):
+                            valid = False
+                        elif not channels[c, C_LOW] <= value <= channels[c, C_HIGH]:
+                            valid = False
+                        values[a, int(channels[c, C_ROLE])] = value
+                    if valid:
+                        i_v = supervise(Aa, Ka, Za, R[a], t, values[a, 0], values[a, 1],
+                                        values[a, 2], out)
+                    else:
+                        Ka[K_INVALID] += 1
+                        i_v = bad_input(Aa, Ka, Za)
+                        out[0] = np.nan
+                        out[1] = np.nan
+                        out[2] = np.nan
+                        out[3] = 0.0
+                    if B[B_LATE_ROW] >= Aa[S_LATE_LIMIT] and Ka[K_STATE] != FAULT and \
+                            Ka[K_STATE] != DISABLED:
+                        _trip(Ka, Za, DISABLE_ACTION, OVERRUN)
+                        Ka[K_HELD] = 1
+                        i_v = 0.0
+                    if Ka[K_HELD] != 0:
+                        _setpoint(Aa, Ka, frame, rpdo[a], 0.0, CW_HOLD)
+                        sending = _now(ts)
+                        _send(fd_tx, frame, B)
+                    else:
+                        _setpoint(Aa, Ka, frame, rpdo[a], i_v, CW_ACTIVE)
+                        sending = _now(ts)
+                        if _send(fd_tx, frame, B):
+                            Ka[K_COMMANDS] += 1
+                    sent = _now(ts)
+                    latency = sent - arrived
+                    if latency > B[B_LATENCY_MAX]:
+                        B[B_LATENCY_MAX] = latency
+                    _record(ring_headers[a], ring_stamps[a], ring_rows[a], stamp,
+                            values[a, 0], values[a, 1], values[a, 2], i_v, out, Ka[K_STATE],
+                            Ka[K_CAUSE], late, latency, arrived - sync_sent, Aa, Za[Z_LAST_V])
+                    # the rows first, then the count (an opaque call between them)
+                    recorded = _now(ts)
+                    ring_headers[a][_WRITTEN] += 1
+                    # the cycle's own work, without the OS's: from the sample (or the last
+                    # actuator's record) to the set-point frame, and the record
+                    # (work_ns: where the kernel's CPU goes)
+                    B[B_WORK_NS] += (sending - began) + (recorded - sent)
+                    began = _now(ts)
         # ---- the boundary's work: bus, front, settings, request, stale, SYNC
         if not bus_ok:
-            K[K_BUS_DOWN] += 1
-            _trip(K, Z, DISABLE_ACTION, EXTERNAL)
-            K[K_HELD] = 1
+            B[B_BUS_DOWN] += 1
+            for a in range(n_act):
+                _trip(K[a], Z[a], DISABLE_ACTION, EXTERNAL)
+                K[a, K_HELD] = 1
             break
-        if K[K_FRONT_BEAT] != front_seen:
-            front_seen = K[K_FRONT_BEAT]
+        if B[B_FRONT_BEAT] != front_seen:
+            front_seen = B[B_FRONT_BEAT]
             front_since = 0
         else:
             front_since += 1
-            if A[S_FRONT_TIMEOUT] > 0 and front_since == int(A[S_FRONT_TIMEOUT]) and \
-                    K[K_STATE] != DISABLED:
-                K[K_FRONT_LOST] += 1
-                _trip(K, Z, int(A[S_FRONT_ACTION]), EXTERNAL)
-        if _take_settings(S, A, local, K) and A[S_REQUEST_SEQ] != K[K_REQUEST_DONE]:
-            fresh = quiet <= A[S_STALE_PERIODS]
-            K[K_REQUEST_RESULT] = request(A, K, Z, fresh)
-            K[K_REQUEST_DONE] = int(A[S_REQUEST_SEQ])
+            for a in range(n_act):
+                if A[a, S_FRONT_TIMEOUT] > 0 and front_since == int(A[a, S_FRONT_TIMEOUT]) \
+                        and K[a, K_STATE] != DISABLED:
+                    B[B_FRONT_LOST] += 1
+                    _trip(K[a], Z[a], int(A[a, S_FRONT_ACTION]), EXTERNAL)
+        for a in range(n_act):
+            if _take_settings(S[a], A[a], local, K[a]) and \
+                    A[a, S_REQUEST_SEQ] != K[a, K_REQUEST_DONE]:
+                fresh = quiet <= A[a, S_STALE_PERIODS]
+                K[a, K_REQUEST_RESULT] = request(A[a], K[a], Z[a], fresh)
+                K[a, K_REQUEST_DONE] = int(A[a, S_REQUEST_SEQ])
         if armed and owed >= 1:
-            K[K_MISSING] += 1  # the last SYNC's sample is not complete
+            B[B_MISSING] += 1  # the last SYNC's sample is not complete
             quiet += 1
             behind = behind + 1 if came > 0 else 0
             if owed > LOST_AFTER or behind >= LOST_AFTER:
                 owed -= 1  # the oldest is lost: the samples to come answer the later SYNCs
-                K[K_LOST] += 1
+                B[B_LOST] += 1
                 behind = 0
-            if quiet > A[S_STALE_PERIODS] and K[K_STATE] != DISABLED and \
-                    K[K_STATE] != FAULT:
-                _trip(K, Z, int(A[S_STALE_ACTION]), STALE)
-                if K[K_ACTION] == DISABLE_ACTION:
-                    _setpoint(A, K, frame, rpdo, 0.0, CW_ACTIVE)
-                    _send(fd_tx, frame, K)
+            for a in range(n_act):
+                if A[a, S_ARMED] != 0.0 and quiet > A[a, S_STALE_PERIODS] and \
+                        K[a, K_STATE] != DISABLED and K[a, K_STATE] != FAULT:
+                    _trip(K[a], Z[a], int(A[a, S_STALE_ACTION]), STALE)
+                    if K[a, K_ACTION] == DISABLE_ACTION:
+                        _setpoint(A[a], K[a], frame, rpdo[a], 0.0, CW_ACTIVE)
+                        _send(fd_tx, frame, B)
         else:
             behind = 0
         came = 0
-        if A[S_ARMED] == 0.0 or not armed:
-            owed = 0  # nothing is owed before the valve is ACTIVE
+        now_armed = False
+        for a in range(n_act):
+            if A[a, S_ARMED] != 0.0:
+                now_armed = True
+        if not now_armed or not armed:
+            owed = 0  # nothing is owed before a valve is ACTIVE
             quiet = 0
-        armed = A[S_ARMED] != 0.0
+        armed = now_armed
         sync_sent = _now(ts)
-        if _send(fd_tx, sync, K):
+        if _send(fd_tx, sync, B):
             syncs += 1
-            K[K_SYNCS] = syncs
+            B[B_SYNCS] = syncs
             if armed:
                 owed += 1
         if _now(ts) - deadline > 5 * period_ns:  # far behind (a stall): afresh, no burst
             deadline = _now(ts)
-    if K[K_HELD] != 0 or not bus_ok:
-        _setpoint(A, K, frame, rpdo, 0.0, CW_HOLD)
-        _send(fd_tx, frame, K)
-    K[K_RUNNING] = 0
-    K[K_EXIT] = 1
+    for a in range(n_act):
+        if K[a, K_HELD] != 0 or not bus_ok:
+            _setpoint(A[a], K[a], frame, rpdo[a], 0.0, CW_HOLD)
+            _send(fd_tx, frame, B)
+    B[B_RUNNING] = 0
+    B[B_EXIT] = 1
     return syncs

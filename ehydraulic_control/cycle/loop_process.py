@@ -51,12 +51,12 @@ __all__ = ["TABLES", "main"]
 TABLES = ("tpdo_ids", "tpdo_lengths", "channels", "valve", "rpdo")
 
 
-def _wait_for_stop(counters: np.ndarray) -> None:
+def _wait_for_stop(blocks: dict[str, np.ndarray]) -> None:
     signal.sigwait({signal.SIGTERM, signal.SIGINT})
-    # no front sends the valve anything after this one: held, the kernel's last cycle and
+    # no front sends the valves anything after this one: held, the kernel's last cycle and
     # its exit send set-point 0 with HOLD (a stop by the front leaves that to the bridge)
-    counters[b.K_HELD] = 1
-    counters[b.K_STOP] = 1
+    blocks["counters"][:, b.K_HELD] = 1
+    blocks["bus"][b.B_STOP] = 1
 
 
 def main() -> int:
@@ -65,18 +65,19 @@ def main() -> int:
     except ValueError as exc:
         print(f"loop_process: no start line on stdin: {exc}", file=sys.stderr)
         return 2
-    _, blk = b.mapped_blocks(spec["blocks_fd"], spec["reference_rows"])
-    ring = CycleRing.from_fd(spec["ring_fd"])
+    _, blk = b.mapped_blocks(spec["blocks_fd"], spec["reference_rows"], spec["actuators"])
+    rings = [CycleRing.from_fd(fd) for fd in spec["ring_fds"]]
     tables = [np.array(spec["tables"][name], np.float64 if name == "channels" else np.int64)
               for name in TABLES]
-    threading.Thread(target=_wait_for_stop, args=(blk["counters"],), daemon=True).start()
+    threading.Thread(target=_wait_for_stop, args=(blk,), daemon=True).start()
     timing = Timing(TimingSettings(**(spec["timing"] | {"cpus": tuple(spec["timing"]["cpus"])})))
     timing.prepare_process()
     timing.prepare_thread("loop")
     print(json.dumps({"pid": os.getpid(), "timing": timing.report}), flush=True)
     kernel.run_cycles(spec["fd_rx"], spec["fd_tx"], spec["period_ns"], spec["start_ns"],
-                      blk["settings"], blk["counters"], blk["state"], blk["reference"],
-                      *tables, ring.header, ring.stamps, ring.rows)
+                      *(blk[name] for name in b.BLOCKS), *tables,
+                      tuple(r.header for r in rings), tuple(r.stamps for r in rings),
+                      tuple(r.rows for r in rings))
     return 0
 
 

@@ -277,7 +277,7 @@ class CompiledLoop:
 
     @property
     def cycles(self) -> int:
-        return self._counter(b.K_SAMPLES)
+        return self._counter(b.B_SAMPLES, "bus")
 
     @property
     def dropped(self) -> int:
@@ -285,7 +285,7 @@ class CompiledLoop:
 
     @property
     def late_in_a_row(self) -> int:
-        return self._counter(b.K_LATE_ROW)
+        return self._counter(b.B_LATE_ROW, "bus")
 
     @property
     def latencies(self) -> deque[float]:
@@ -348,8 +348,9 @@ class CompiledLoop:
     def command_zero(self) -> None:
         """Nothing to do: the kernel commands zero itself from its next cycle on."""
 
-    def _counter(self, index: int) -> int:
-        return int(self.cycle.blocks["counters"][index]) if self.cycle is not None else 0
+    def _counter(self, index: int, block: str = "counters") -> int:
+        """The actuator's counter ``index`` (blocks.K_*), or the bus's (blocks.B_*)."""
+        return int(self.cycle.blocks[block][index]) if self.cycle is not None else 0
 
     def _z(self, index: int) -> float:
         return float(self.cycle.blocks["state"][index]) if self.cycle is not None else math.nan

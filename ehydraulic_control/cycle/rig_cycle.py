@@ -75,8 +75,10 @@ def kernel_problem(settings: ControllerSettings) -> str:
     return ""
 
 
-def channel_table(devices: BridgeDevices) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The input TPDOs (ids, lengths) and one row per channel (kernel.C_* columns)."""
+def channel_table(devices: BridgeDevices,
+                  actuator: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The input TPDOs (ids, lengths) and one row per measured channel (kernel.C_*
+    columns), each of ``actuator``."""
     tpdos = [d.tpdo[0] for d in devices.inputs]
     rows = []
     for role, name in enumerate(ROLES):
@@ -89,7 +91,8 @@ def channel_table(devices: BridgeDevices) -> tuple[np.ndarray, np.ndarray, np.nd
                 live = channel.live or (0, 0)
                 rows.append((j, layout.offsets[k], layout.sizes[k], int(layout.signed[k]),
                              channel.scale, channel.offset, channel.low, channel.high,
-                             live[0], live[1], float(channel.live is not None), role))
+                             live[0], live[1], float(channel.live is not None), role,
+                             actuator))
                 break
         else:
             raise ValueError(f"channel {name} is in no input device's first TPDO")
@@ -107,14 +110,15 @@ def _entry(layout, pdo, obj: tuple[int, int]) -> tuple[int, int]:
 
 
 def loop_tables(devices: BridgeDevices) -> dict[str, np.ndarray]:
-    """Every table of :func:`kernel.run_cycles` for the device file."""
+    """Every table of :func:`kernel.run_cycles` for the device file: one actuator, the
+    valve's and the set-point's tables with a row for it."""
     ids, lengths, channels = channel_table(devices)
     status, rpdo = devices.valve.tpdo[0], devices.valve.rpdo[0]
     s_layout, r_layout = pdo_layout(status), pdo_layout(rpdo)
-    valve = np.array([status.cob_id, s_layout.length, *_entry(s_layout, status, (0x6041, 0)),
-                      *_entry(s_layout, status, (0x6301, 1))], np.int64)
-    command = np.array([rpdo.cob_id, r_layout.length, *_entry(r_layout, rpdo, (0x6040, 0)),
-                        *_entry(r_layout, rpdo, (0x6300, 1))], np.int64)
+    valve = np.array([[status.cob_id, s_layout.length, *_entry(s_layout, status, (0x6041, 0)),
+                       *_entry(s_layout, status, (0x6301, 1))]], np.int64)
+    command = np.array([[rpdo.cob_id, r_layout.length, *_entry(r_layout, rpdo, (0x6040, 0)),
+                         *_entry(r_layout, rpdo, (0x6300, 1))]], np.int64)
     return {"tpdo_ids": ids, "tpdo_lengths": lengths, "channels": channels, "valve": valve,
             "rpdo": command}
 
@@ -195,10 +199,12 @@ class RigCycle:
         self._process: subprocess.Popen | None = None
         self.loop_report: dict[str, str] = {}  # what the OS granted the loop's process
         if loop_process is None:
-            self._blocks_fd, self.blocks = -1, b.new_blocks(reference_rows)
+            self._blocks_fd, self.all_blocks = -1, b.new_blocks(reference_rows)
         else:
-            self._blocks_fd, self._memory, self.blocks = b.shared_blocks(reference_rows)
+            self._blocks_fd, self._memory, self.all_blocks = b.shared_blocks(reference_rows)
             weakref.finalize(self, os.close, self._blocks_fd)
+        #: the one actuator's views (blocks.actuator_blocks) and the bus's counters
+        self.blocks = b.actuator_blocks(self.all_blocks, 0)
         self.ring = ring if ring is not None else CycleRing.create(
             capacity=16384, width=len(kernel.RECORD))
         self._fixed = {"valve_rated": valve_rated, "full_scale": float(full_scale),
@@ -274,8 +280,10 @@ class RigCycle:
 
     @property
     def counters(self) -> dict[str, int]:
-        k = self.blocks["counters"]
-        return {name: int(k[i]) for i, name in enumerate(b.COUNTERS)}
+        """The bus's counters and the actuator's, by name."""
+        bus, k = self.blocks["bus"], self.blocks["counters"]
+        return {name: int(bus[i]) for i, name in enumerate(b.BUS_COUNTERS)} | {
+            name: int(k[i]) for i, name in enumerate(b.COUNTERS)}
 
     def request(self, code: int, timeout: float = 1.0, arg: float = 0.0,
                 cause: int = 0) -> bool:
@@ -341,7 +349,7 @@ class RigCycle:
 
     def beat(self) -> None:
         """The front is alive (the kernel's front watch)."""
-        self.blocks["counters"][b.K_FRONT_BEAT] += 1
+        self.blocks["bus"][b.B_FRONT_BEAT] += 1
 
     def serve(self, period_s: float = 0.01) -> None:
         """The front's duty until the kernel ends: beat and fill the reference every
@@ -361,7 +369,7 @@ class RigCycle:
         """Compile (or load) the kernels and run the supervisor once on scratch blocks:
         RuntimeError naming the law when they do not compile."""
         try:
-            scratch = b.new_blocks(4)
+            scratch = b.actuator_blocks(b.new_blocks(4), 0)
             s = scratch["settings"]
             s[:] = self._values
             kernel.supervise(s, scratch["counters"], scratch["state"], scratch["reference"],
@@ -379,12 +387,12 @@ class RigCycle:
         a, c = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         try:
             scratch = b.new_blocks(4)
-            scratch["counters"][b.K_STOP] = 1
+            scratch["bus"][b.B_STOP] = 1
             ring = self.ring
             kernel.run_cycles(a.fileno(), a.fileno(), self.period_ns, 0,
-                              scratch["settings"], scratch["counters"], scratch["state"],
-                              scratch["reference"], *self._table_args(), ring.header[:1] * 0,
-                              ring.stamps[:1] * 0, ring.rows[:1] * 0)
+                              *(scratch[name] for name in b.BLOCKS), *self._table_args(),
+                              (ring.header[:1] * 0,), (ring.stamps[:1] * 0,),
+                              (ring.rows[:1] * 0,))
         finally:
             a.close()
             c.close()
@@ -401,13 +409,13 @@ class RigCycle:
         if self.running:
             raise RuntimeError("the rig cycle runs already")
         self.warm_up()
-        k = self.blocks["counters"]
-        k[b.K_STOP] = 0
-        k[b.K_EXIT] = 0
-        k[b.K_RUNNING] = 0
+        bus = self.blocks["bus"]
+        bus[b.B_STOP] = 0
+        bus[b.B_EXIT] = 0
+        bus[b.B_RUNNING] = 0
         start_ns = time.time_ns() if start_ns is None else start_ns
         ring = self.ring
-        blk = self.blocks
+        blk = self.all_blocks
         if self.loop_process is not None:
             self._start_process(fd_rx, fd_tx, start_ns)
             self._serve(serve)
@@ -417,15 +425,14 @@ class RigCycle:
             self.native_id = threading.get_native_id()  # (its CPU time: /proc's task entry)
             if self.thread_setup is not None:
                 self.thread_setup("loop")
-            kernel.run_cycles(
-                fd_rx, fd_tx, self.period_ns, start_ns, blk["settings"], blk["counters"],
-                blk["state"], blk["reference"], *self._table_args(), ring.header,
-                ring.stamps, ring.rows)
+            kernel.run_cycles(fd_rx, fd_tx, self.period_ns, start_ns,
+                              *(blk[name] for name in b.BLOCKS), *self._table_args(),
+                              (ring.header,), (ring.stamps,), (ring.rows,))
 
         self._thread = threading.Thread(target=target, name="rig cycle", daemon=True)
         self._thread.start()
         deadline = time.monotonic() + 5.0
-        while not k[b.K_RUNNING] and not k[b.K_EXIT]:
+        while not bus[b.B_RUNNING] and not bus[b.B_EXIT]:
             if time.monotonic() > deadline:
                 raise RuntimeError("the rig cycle did not start within 5 s")
             time.sleep(0.001)
@@ -444,7 +451,8 @@ class RigCycle:
         if self.ring.fd is None:
             raise RuntimeError("the rig cycle's ring is not this process's to hand over")
         spec = {"blocks_fd": self._blocks_fd, "reference_rows": self.blocks["reference"].shape[0],
-                "ring_fd": self.ring.fd, "fd_rx": fd_rx, "fd_tx": fd_tx,
+                "actuators": self.all_blocks["settings"].shape[0],
+                "ring_fds": [self.ring.fd], "fd_rx": fd_rx, "fd_tx": fd_tx,
                 "period_ns": self.period_ns, "start_ns": start_ns,
                 "tables": {name: self.tables[name].tolist() for name in TABLES},
                 "timing": asdict(self.loop_process)}
@@ -468,9 +476,9 @@ class RigCycle:
                                f"{self._process.returncode})") from None
         self.loop_report = {k: str(v) for k, v in said["timing"].items()}
         self.native_id = said["pid"]
-        k = self.blocks["counters"]
+        bus = self.blocks["bus"]
         deadline = time.monotonic() + PROCESS_START_S
-        while not k[b.K_RUNNING] and not k[b.K_EXIT]:
+        while not bus[b.B_RUNNING] and not bus[b.B_EXIT]:
             if time.monotonic() > deadline or self._process.poll() is not None:
                 self._end_process()
                 raise RuntimeError(f"the rig cycle's loop process did not start its cycle "
@@ -502,11 +510,11 @@ class RigCycle:
     def running(self) -> bool:
         if self._process is not None and self._process.poll() is not None:
             return False  # killed: its counters say what they said last
-        return bool(self.blocks["counters"][b.K_RUNNING])
+        return bool(self.blocks["bus"][b.B_RUNNING])
 
     def stop(self, timeout: float = 1.0) -> None:
         """End the loop at its next boundary (set-point 0 and HOLD when it was held)."""
-        self.blocks["counters"][b.K_STOP] = 1
+        self.blocks["bus"][b.B_STOP] = 1
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None

@@ -161,7 +161,7 @@ def run_test(program: Program, rig: RigParameters, settings: ControllerSettings,
     options = options or PlantOptions()
     dt = 1.0 / settings.control_rate
     n_chunk = max(1, round(chunk_seconds / dt))
-    blocks = b.new_blocks(2 * n_chunk + 2)
+    blocks = b.actuator_blocks(b.new_blocks(2 * n_chunk + 2), 0)
     S, K, Z, R = blocks["settings"], blocks["counters"], blocks["state"], blocks["reference"]
     S[:] = _settings_block(rig, settings)
     true = make_true_rig(rig, options)
