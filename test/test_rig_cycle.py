@@ -46,7 +46,13 @@ from ehydraulic_control.controller.timing import TimingSettings
 from ehydraulic_control.core.laws import PIDGains
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel, libc
-from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
+from ehydraulic_control.cycle.rig_cycle import (
+    FILL_MARGIN_S,
+    FRONT_TIMEOUT_S,
+    RigCycle,
+    kernel_problem,
+    reference_rows_for,
+)
 
 DEVICES = load_devices(default_device_file())
 DT = 1e-3
@@ -880,6 +886,31 @@ def test_a_silent_front_trips_hold(loop):
     k = c.counters
     assert k["cause"] == CAUSE_CODES["external"] and k["front_lost"] == 1
     assert k["action"] == b.ACTION_CODES["hold"]
+
+
+def test_a_stalled_front_trips_its_watch_before_the_reference_runs_dry(loop):
+    """The front fills the reference past its watch: a front that stops (no beat, no
+    fill) is named by the watch, with the run's reference still in the table."""
+    c, _, _ = loop(front_timeout_s=0.2, serve=False)
+    assert c.fill_ahead_s > 0.2
+    assert c.blocks["reference"].shape[0] >= (c.fill_ahead_s + 1.0) / DT
+    c.arm(True)
+    assert _wait(lambda: c.counters["samples"] > 10, 10.0)
+    c.beat()
+    assert c.request(b.R_ENABLE)
+    ok, why = c.start_reference()  # fills ahead once; nothing fills or beats after it
+    assert ok, why
+    assert _wait(lambda: c.state == "FAULT", 10.0)
+    k = c.counters
+    assert k["cause"] == CAUSE_CODES["external"] and k["front_lost"] == 1
+    assert k["run_index"] < k["ref_written"]  # not dry: the watch tripped first
+
+
+def test_the_reference_table_holds_the_fill_ahead_at_any_rate(rig):
+    for rate in (1000.0, 2000.0, 5000.0):
+        for timeout in (FRONT_TIMEOUT_S, 10.0):
+            rows = reference_rows_for(rate, timeout)
+            assert rows >= (timeout + FILL_MARGIN_S + 1.0) * rate
 
 
 def test_a_closed_socket_sends_zero_and_hold_and_ends_the_loop(loop):

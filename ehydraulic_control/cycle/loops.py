@@ -44,7 +44,7 @@ from ehydraulic_control.controller.timing import TimingSettings, thread_cpu_seco
 from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle.kernel import RECORD
-from ehydraulic_control.cycle.rig_cycle import RigCycle, kernel_problem
+from ehydraulic_control.cycle.rig_cycle import FRONT_TIMEOUT_S, RigCycle, kernel_problem
 
 __all__ = ["DEFAULT_LOOP_KERNEL", "DEFAULT_LOOP_PROCESS", "LOOP_KERNELS", "CompiledLoop",
            "PythonLoop", "RigLoopPort", "check_rate", "loop_choice", "make_rig_loop"]
@@ -108,8 +108,8 @@ def loop_choice(choice: str, settings: ControllerSettings, sync_mode: str,
 
 
 def make_rig_loop(choice: str, rig: RigParameters, settings: ControllerSettings,
-                  bus: tuple[str, str], late_limit: int = 10, front_timeout_s: float = 0.5,
-                  front_action: str = "hold",
+                  bus: tuple[str, str], late_limit: int = 10,
+                  front_timeout_s: float = FRONT_TIMEOUT_S, front_action: str = "hold",
                   thread_setup: Callable[[str], Any] | None = None,
                   loop_process: TimingSettings | None = None) -> tuple[RigLoopPort, str]:
     """The rig loop ``loop_kernel`` = ``choice`` asks for on ``bus`` (the bridge's sync_mode
@@ -207,7 +207,7 @@ class CompiledLoop:
     force_mode = False
 
     def __init__(self, rig: RigParameters, settings: ControllerSettings,
-                 late_limit: int = 10, front_timeout_s: float = 0.5,
+                 late_limit: int = 10, front_timeout_s: float = FRONT_TIMEOUT_S,
                  front_action: str = "hold",
                  thread_setup: Callable[[str], Any] | None = None,
                  loop_process: TimingSettings | None = None) -> None:

@@ -53,13 +53,25 @@ from ehydraulic_control.cycle import blocks as b
 from ehydraulic_control.cycle import kernel
 from ehydraulic_control.cycle.loop_process import TABLES
 
-__all__ = ["KERNEL_STRUCTURES", "RigCycle", "channel_table", "kernel_problem", "loop_tables",
-           "pack_law", "settings_fields"]
+__all__ = ["FILL_MARGIN_S", "FRONT_TIMEOUT_S", "KERNEL_STRUCTURES", "RigCycle", "channel_table",
+           "kernel_problem", "loop_tables", "pack_law", "reference_rows_for", "settings_fields"]
 
 KERNEL_STRUCTURES = ("pid", "io_linearizing", "cascade")
 ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
 #: the loop process's start [s]: Python and the modules, then the kernel from the cache
 PROCESS_START_S = 60.0
+#: the front watch [s]: no beat from the front this long trips ``front_action``. A loaded
+#: machine can stall a Python front for half a second (a CI run did), and the kernel keeps
+#: every interlock meanwhile, so the watch is for a front that is gone, not a slow one
+FRONT_TIMEOUT_S = 2.0
+#: how much further ahead [s] than the front watch the front fills the reference, so that
+#: a stalled front trips the watch (named: the front) before the reference runs dry
+FILL_MARGIN_S = 0.5
+
+
+def reference_rows_for(rate_hz: float, front_timeout_s: float = FRONT_TIMEOUT_S) -> int:
+    """The reference table's rows at ``rate_hz``: the fill ahead and a second more."""
+    return max(8192, math.ceil((front_timeout_s + FILL_MARGIN_S + 1.0) * rate_hz))
 
 
 def kernel_problem(settings: ControllerSettings) -> str:
@@ -179,9 +191,9 @@ class RigCycle:
 
     def __init__(self, devices: BridgeDevices, rig: RigParameters,
                  settings: ControllerSettings, valve_rated: float, full_scale: int,
-                 late_limit: int = 10, front_timeout_s: float = 0.5,
+                 late_limit: int = 10, front_timeout_s: float = FRONT_TIMEOUT_S,
                  front_action: str = "hold", ring: CycleRing | None = None,
-                 reference_rows: int = 8192,
+                 reference_rows: int | None = None,
                  thread_setup: Callable[[str], object] | None = None,
                  loop_process: TimingSettings | None = None) -> None:
         if problem := kernel_problem(settings):
@@ -193,6 +205,10 @@ class RigCycle:
         self.settings = settings
         self.period_ns = round(1e9 / settings.control_rate)
         self.tables = loop_tables(devices)
+        #: how far ahead [s] :meth:`fill` evaluates the reference: past the front watch
+        self.fill_ahead_s = front_timeout_s + FILL_MARGIN_S
+        if reference_rows is None:
+            reference_rows = reference_rows_for(settings.control_rate, front_timeout_s)
         #: the loop's own process (:mod:`cycle.loop_process`) with this timing, else a
         #: thread of this one; its blocks are then in a memory file the child maps
         self.loop_process = loop_process
@@ -328,11 +344,12 @@ class RigCycle:
             return False, f"start needs HOLD, state is {self.state}"
         return True, f"RUN {self.settings.reference.type} from x_p = {x:.6f} m"
 
-    def fill(self, ahead: float = 0.5) -> int:
-        """Evaluate the reference ``ahead`` [s] of the kernel (never more than the
-        table holds); the rows written."""
+    def fill(self, ahead: float | None = None) -> int:
+        """Evaluate the reference ``ahead`` [s] of the kernel (``fill_ahead_s`` by
+        default; never more than the table holds); the rows written."""
         if self._reference is None:
             return 0
+        ahead = self.fill_ahead_s if ahead is None else ahead
         k, table = self.blocks["counters"], self.blocks["reference"]
         rows = table.shape[0]
         # before RUN begins the kernel's index is still the last run's

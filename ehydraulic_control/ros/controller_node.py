@@ -71,6 +71,7 @@ from ehydraulic_control.cycle.loops import (
     RigLoopPort,
     make_rig_loop,
 )
+from ehydraulic_control.cycle.rig_cycle import FRONT_TIMEOUT_S
 from ehydraulic_control.data.topics import (
     APPLIED,
     APPLIED_NAMES,
@@ -288,7 +289,7 @@ class ControllerNode(Node):
                     "and trips loop_front_action after loop_front_timeout_s (SIGTERM ends "
                     "it with set-point 0 and HOLD); false: a thread of this process.",
                     read_only=True)
-            declare(self, "loop_front_timeout_s", 0.5, "rig_controller, compiled loop: "
+            declare(self, "loop_front_timeout_s", FRONT_TIMEOUT_S, "rig_controller, compiled loop: "
                     "no beat from this process's front for this long trips the kernel "
                     "with loop_front_action [s].", low=0.01, high=60.0, read_only=True)
             declare(self, "loop_front_action", "hold", "rig_controller, compiled loop: "

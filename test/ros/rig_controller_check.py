@@ -84,7 +84,7 @@ def main() -> None:
             # 5 mm default): 50 mm here, within the ±75 mm stroke
             "-p", "late_limit:=1000", "-p", "limits.stale_periods:=1000",
             "-p", "limits.tracking_error_max:=0.05",
-            # and the compiled loop's front watch (0.5 s by default, its own test in
+            # and the compiled loop's front watch (2 s by default, its own test in
             # test_rig_cycle.py): a loaded machine stalled the front that long while the
             # rig was being killed, and the kernel tripped on the front, not the bridge
             "-p", "loop_front_timeout_s:=5.0",
