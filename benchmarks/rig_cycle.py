@@ -62,23 +62,30 @@ def _gil_load(stop: threading.Event, ms: float) -> None:
             sum(range(200))
 
 
-def _settings(reference: str, rate: float, law: str = "pid"):
-    """As the CAN demo's PID, or the valve-aware law at its published tuned point
-    (docs/fair/fair.json at the rate, one sample of delay: ``benchmarks/fair.py``); the
-    interlocks wide: a run is measured, not tripped on."""
+def _settings(reference: str, rate: float, law: str = "pid", pid: dict[str, float] | None = None):
+    """As the CAN demo's PID (with the gains ``pid`` changes), or the valve-aware law at
+    its published tuned point (docs/fair/fair.json at the rate, one sample of delay:
+    ``benchmarks/fair.py``); the interlocks wide: a run is measured, not tripped on. The
+    node's gain check must pass them: a run of settings the node refuses measures
+    nothing a user runs."""
     from dataclasses import replace
 
+    from ehydraulic_control.controller.checks import gain_check
     from ehydraulic_control.controller.settings import (
         ControllerSettings,
         InterlockLimits,
         ReferenceSettings,
     )
+    from ehydraulic_control.core.rig import default_rig
 
     common = dict(reference=ReferenceSettings(type=reference),
                   limits=InterlockLimits(tracking_error_max=0.02, saturation_time_max=5.0))
     if law == "pid":
-        return ControllerSettings(structure="pid", control_rate=rate, delay_samples=1,
-                                  **common)
+        s = ControllerSettings(structure="pid", control_rate=rate, delay_samples=1, **common)
+        s = replace(s, pid=replace(s.pid, **(pid or {})))
+        if problem := gain_check(default_rig(), s):
+            raise SystemExit(f"rig_cycle: the node refuses the PID at {rate:g} Hz: {problem}")
+        return s
     from benchmarks.fair import settings_for
 
     rows = json.loads((ROOT / "docs" / "fair" / "fair.json").read_text())["rows"]
@@ -89,7 +96,8 @@ def _settings(reference: str, rate: float, law: str = "pid"):
 
 def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder: Path,
              domain: int, gil_load_ms: float, fifo: int = 0, law: str = "pid",
-             plant_valve_hz: float = 0.0) -> dict:
+             plant_valve_hz: float = 0.0, beyond_bus: bool = False,
+             pid: dict[str, float] | None = None) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehydraulic_control.canopen.devices import load_devices
@@ -114,9 +122,10 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
     rig = default_rig()
     device_file = simulated_device_file(folder, 1.0, ROOT / "config" / "can_devices.yaml")
     devices = load_devices(device_file)
-    settings = _settings(reference, rate, law)
+    settings = _settings(reference, rate, law, pid)
     bus = BusSettings(interface="udp_frames", channel=CHANNEL, sync_period_s=1.0 / rate,
-                      command_timeout_s=0.1, state_timeout_s=5.0)
+                      command_timeout_s=0.1, state_timeout_s=5.0,
+                      check_load=not beyond_bus)
     with ros_probe(domain, "rig_cycle_bench") as (node, executor), node_group() as procs:
         seen: list[int] = []
         node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: seen.append(1), 10)
@@ -251,13 +260,13 @@ def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder
 
 
 def offline(reference: str, rate: float, seconds: float, law: str = "pid",
-            plant_valve_hz: float = 0.0) -> dict:
+            plant_valve_hz: float = 0.0, pid: dict[str, float] | None = None) -> dict:
     """The chain's offline model of the run (the same law and valve, one SYNC of command
     delay)."""
     from ehydraulic_control.core.integrator import PlantOptions
     from ehydraulic_control.tools.can_demo import chain_counterpart
 
-    s = _settings(reference, rate, law)
+    s = _settings(reference, rate, law, pid)
     options = PlantOptions(valve_bandwidth_hz=plant_valve_hz)
     m = chain_counterpart("pid", 1, rate, 0.5, reference=reference, settings=s,
                           options=options).metrics()
@@ -289,10 +298,26 @@ def main() -> int:
                         help="processes spinning beside the run (0: none)")
     parser.add_argument("--gil-load-ms", type=float, nargs="+", default=[2.0],
                         help="Python work every 10 ms in the loop's process (0: none)")
+    parser.add_argument("--pid", nargs="*", default=[], metavar="GAIN=VALUE",
+                        help="the PID's gains changed (e.g. dp=1e-6: the node's PID without "
+                        "ΔP stabilisation fails its gain check from 3 kHz on)")
+    parser.add_argument("--beyond-bus", action="store_true",
+                        help="run rates a 1 Mbit/s bus cannot carry (the loop and virtual_rig "
+                        "on the stand-in bus, which has no bit rate; the load is reported)")
     parser.add_argument("--fifo", type=int, nargs="+", default=[0],
                         help="SCHED_FIFO priority of the loop's and virtual_rig's answering "
                         "threads (0: off)")
     args = parser.parse_args()
+    try:
+        pid = {k: float(v) for k, v in (item.split("=", 1) for item in args.pid)}
+    except ValueError:
+        parser.error(f"--pid takes GAIN=VALUE, got {args.pid}")
+    from dataclasses import fields
+
+    from ehydraulic_control.core.laws import PIDGains
+
+    if unknown := set(pid) - {f.name for f in fields(PIDGains)}:
+        parser.error(f"--pid: no PID gain {sorted(unknown)}")
     code = in_netns([sys.executable, str(Path(__file__).resolve()), *sys.argv[1:]])
     if code is not None:
         return code
@@ -306,9 +331,10 @@ def main() -> int:
     for rate, reference, law in ((r, ref, law) for r in args.rates
                                  for ref in args.references for law in args.laws):
         named = ("" if law == "pid" else f" {law}") + (
-            f", valve {args.plant_valve_hz:g} Hz" if args.plant_valve_hz else "")
+            f", valve {args.plant_valve_hz:g} Hz" if args.plant_valve_hz else "") + (
+            f", PID {' '.join(args.pid)}" if pid and law == "pid" else "")
         results[f"offline{named} {reference} {rate:g} Hz"] = offline(
-            reference, rate, args.seconds, law, args.plant_valve_hz)
+            reference, rate, args.seconds, law, args.plant_valve_hz, pid)
         cases = [(busy, gil, fifo) for busy in args.busy for gil in args.gil_load_ms
                  for fifo in args.fifo]
         for busy, gil, fifo in cases:
@@ -321,7 +347,8 @@ def main() -> int:
                     with tempfile.TemporaryDirectory(prefix="rig-cycle-") as folder:
                         runs[loop_kind].append(run_once(
                             loop_kind, reference, rate, args.seconds, Path(folder), domain,
-                            gil, fifo, law, args.plant_valve_hz))
+                            gil, fifo, law, args.plant_valve_hz, args.beyond_bus,
+                            pid))
                 except RuntimeError as exc:
                     runs[loop_kind].append({"error": str(exc)})
                 finally:

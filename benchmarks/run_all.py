@@ -87,6 +87,14 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                                      "3" if quick else "20", "--repeats",
                                      "1" if quick else "3", "--loops", "kernel_process",
                                      "--busy", "0", "2", "--gil-load-ms", "0"],
+        # 5 kHz: the loop (in its own process) and virtual_rig alone, beyond what a
+        # 1 Mbit/s bus carries with these devices (180 %: the stand-in has no bit rate);
+        # the PID with ΔP stabilisation (dp), which the gain check passes at 5 kHz: without
+        # it the node refuses the PID from 3 kHz on (the oil column)
+        "rig_cycle_5k": ["rig_cycle.py", "--rates", "5000", "--seconds",
+                         "3" if quick else "20", "--repeats", "1" if quick else "3",
+                         "--loops", "kernel_process", "--busy", "0", "--gil-load-ms", "0",
+                         "--fifo", "0", "50", "--beyond-bus", "--pid", "dp=1e-6"],
         # the valve-aware law in the compiled cycle, beside the PID, on a 150 Hz valve
         "rig_cycle_valve_aware": ["rig_cycle.py", "--rates", "1000", "--seconds",
                                   "3" if quick else "12", "--repeats", "1" if quick else "3",

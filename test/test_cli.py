@@ -92,6 +92,19 @@ def test_simulate_writes_csv(capsys, tmp_path):
     assert float(rows[0]["x_p"]) == pytest.approx(0.001)
 
 
+def test_simulate_says_when_the_node_would_refuse_the_settings(capsys):
+    """The PID without ΔP stabilisation fails the node's gain check at 5 kHz (the oil
+    column); simulate still runs it, and says so in one line."""
+    code, out, err = _run(capsys, "simulate", "--structure", "pid", "--control-rate", "5000",
+                          "--duration", "0.05")
+    assert code == 0 and "max|e|" in out
+    assert err.startswith("note: the controller node refuses these pid settings: unstable")
+    assert len(err.splitlines()) == 1
+    code, out, err = _run(capsys, "simulate", "--structure", "pid", "--control-rate", "5000",
+                          "--pid-dp", "1e-6", "--duration", "0.05")
+    assert code == 0 and err == ""
+
+
 def test_console_script_exit_code():
     """The installed entry point: a bad value exits 2 with one line."""
     proc = subprocess.run([sys.executable, "-m", "ehydraulic_control.tools.cli", "tune", "--pole",

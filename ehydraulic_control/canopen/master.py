@@ -40,7 +40,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ehydraulic_control.canopen.bus_load import check_bus_load
+from ehydraulic_control.canopen.bus_load import bus_load, check_bus_load
 from ehydraulic_control.canopen.devices import (
     CONSUMER_HEARTBEAT,
     CYCLE_PERIOD,
@@ -84,6 +84,10 @@ class BusSettings:
     sync_mode: str = "periodic"
     lockstep_timeout_s: float = 0.5
     state_timeout_s: float = 0.5  # a valve state requested and not confirmed: a fault
+    #: False: the cycle's bus load is computed and not refused. For measuring the loop
+    #: beyond the bus's ceiling on a stand-in bus, which has no bit rate (benchmarks);
+    #: no node parameter sets it
+    check_load: bool = True
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.state_timeout_s) and self.state_timeout_s > 0.0):
@@ -187,7 +191,8 @@ class CanBridge(SyncProducer, ProcessData, ValveControl, Supervision):
         self.devices = devices
         self.bus_settings = bus
         # a cycle that cannot fit on the bus is refused here, with its load (ConfigError)
-        self.bus_load = check_bus_load(devices, bus.sync_period_s, bus.bitrate)
+        self.bus_load = (check_bus_load if bus.check_load else bus_load)(
+            devices, bus.sync_period_s, bus.bitrate)
         self.on_sample = on_sample
         self.thread_setup: Callable[[str], object] | None = None  # run by the SYNC thread
         self.last_miss = ""  # lockstep: what the last miss was

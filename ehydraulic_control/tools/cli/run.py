@@ -124,14 +124,20 @@ def _check_sim_options(args: argparse.Namespace, structure: str | None) -> None:
 
 
 def _simulate(structure: str, args: argparse.Namespace, rig: RigParameters):
+    from ehydraulic_control.controller.checks import gain_check
     from ehydraulic_control.controller.settings import ControllerSettings, make_law
     from ehydraulic_sim.runner import run_closed_loop
 
     # the node's way to its law: settings, then the one make_law
-    law = make_law(rig, ControllerSettings(
+    settings = ControllerSettings(
         structure=structure, gains=_cascade_from_args(args, rig.m_p),
         pid=_pid_from_args(args, rig), sign_rule=args.sign_rule, derivative=args.derivative,
-        cutoff_hz=args.cutoff_hz, control_rate=args.control_rate))
+        cutoff_hz=args.cutoff_hz, control_rate=args.control_rate)
+    if problem := gain_check(rig, settings):
+        # run anyway (a study of a bad loop is a use), but say what the node would do
+        print(f"note: the controller node refuses these {structure} settings: {problem}",
+              file=sys.stderr)
+    law = make_law(rig, settings)
     plant = rig_or_default(args.plant_rig) if args.plant_rig else rig
     return run_closed_loop(law, _reference_from_args(args), plant, duration=args.duration,
                            control_rate=args.control_rate, x0=args.initial_position)
