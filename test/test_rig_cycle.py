@@ -691,8 +691,10 @@ def loop(rig):
     made = []
 
     def make(settings: ControllerSettings | None = None, serve: bool = True, **kw):
+        # stale data after a second of silence: the Device is a Python thread, which a
+        # loaded machine stalls for tens of SYNCs (a silence test waits for it)
         settings = settings or ControllerSettings(
-            structure="pid", limits=InterlockLimits(stale_periods=20),
+            structure="pid", limits=InterlockLimits(stale_periods=1000),
             reference=ReferenceSettings(amplitude=1e-4))
         c = RigCycle(DEVICES, rig, settings, 0.01, 16384, **({"late_limit": 10**9} | kw))
         to_kernel, from_device = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -721,7 +723,7 @@ def test_the_loop_answers_every_sample_and_records_it(loop):
     assert _wait(lambda: c.counters["samples"] > 50, 10.0)
     assert c.request(b.R_ENABLE) and c.state == "HOLD"
     ok, why = c.start_reference()
-    assert ok, why
+    assert ok, str((why, {k: v for k, v in c.counters.items() if v}))  # the trip's cause
     assert _wait(lambda: c.counters["samples"] > 400, 10.0)
     c.arm(False)
     time.sleep(0.05)

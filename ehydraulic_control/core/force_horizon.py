@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ehydraulic_control.core.integrator import integrate_hold
+from ehydraulic_control.core.integrator import integrate_hold_into
 from ehydraulic_control.core.model import F_LOAD, pressure_force
 
 __all__ = ["force_targets", "horizon_current", "horizon_weights"]
@@ -53,16 +53,17 @@ def force_targets(F_p: float, F_pd: float, dF_pd: float, k_o: float, dt: float,
 @njit(cache=True)
 def _trajectory(u: np.ndarray, block: int, start: int, dt: float, n_sub: int,
                 rig_vec: np.ndarray, plant: np.ndarray, states: np.ndarray,
-                forces: np.ndarray) -> None:
+                forces: np.ndarray, work: np.ndarray) -> None:
     """Fill ``states[k+1]`` and ``forces[k]`` for samples k ≥ ``start`` (states[start]
-    given); sample k holds move min(k // block, M − 1)."""
+    given); sample k holds move min(k // block, M − 1). ``work``: the integrator's
+    scratch (:func:`integrate_hold_into`)."""
     F_L = rig_vec[F_LOAD]
-    z = states[start].copy()
     last = u.shape[0] - 1
     for k in range(start, forces.shape[0]):
-        z = integrate_hold(z, k * dt, u[min(k // block, last)], F_L, dt, n_sub, rig_vec,
-                           plant)
-        states[k + 1] = z
+        z = states[k + 1]
+        z[:] = states[k]
+        integrate_hold_into(z, k * dt, u[min(k // block, last)], F_L, dt, n_sub, rig_vec,
+                            plant, work)
         forces[k] = pressure_force(z[2], z[3], rig_vec)
 
 
@@ -90,20 +91,22 @@ def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, mo
     sens = np.zeros((n_samples, n))
     # first differences D u − d, d = (u_last, 0, …, 0): DᵀD and Dᵀd
     dtd = np.zeros((n, n))
+    work = np.empty((5, y0.shape[0]))  # every hold's scratch, once a call
     for k in range(n):
         dtd[k, k] = 2.0 if k < n - 1 else 1.0
         if k > 0:
             dtd[k, k - 1] = -1.0
             dtd[k - 1, k] = -1.0
     for _ in range(iterations):
-        _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces)
+        _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces, work)
         for j in range(n):
             step = max(1e-4 * abs(u[j]), 1e-6)
             saved = u[j]
             u[j] = saved + step
             first = j * block
             probe_states[first] = states[first]
-            _trajectory(u, block, first, dt, n_sub, rig_vec, plant, probe_states, probe)
+            _trajectory(u, block, first, dt, n_sub, rig_vec, plant, probe_states, probe,
+                        work)
             u[j] = saved
             for k in range(first, n_samples):
                 sens[k, j] = (probe[k] - forces[k]) / step
@@ -118,5 +121,5 @@ def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, mo
         delta = np.linalg.solve(lhs, rhs)
         for k in range(n):
             u[k] = min(max(u[k] + delta[k], -i_limit), i_limit)
-    _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces)
+    _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces, work)
     return u[0], forces[0] - targets[0]

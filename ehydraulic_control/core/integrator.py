@@ -68,12 +68,14 @@ __all__ = [
     "initial_state",
     "integrate_hold",
     "integrate_hold_by_regime",
+    "integrate_hold_into",
     "max_stable_step",
     "oil_rig",
     "plant_rhs",
     "plant_supply_pressure",
     "regime_step_for",
     "start_state",
+    "start_state_into",
     "substeps_for",
     "supply_pressure",
     "true_rig",
@@ -457,11 +459,19 @@ def plant_rhs(t: float, state: np.ndarray, i_v: float, F_L: float, rig_vec: np.n
 def start_state(state: np.ndarray, i_v: float, rig_vec: np.ndarray,
                 plant: np.ndarray) -> np.ndarray:
     """A copy of ``state`` to step a hold of ``i_v`` from (every integrator of the
-    plant starts a hold here): the command through the valve's play (hysteresis: the
-    output stays within half the width of the command) and threshold (it moves only
-    for a change of at least that), then, with the ideal valve, the spool where the
-    command puts it."""
+    plant starts a hold here): :func:`start_state_into` on the copy."""
     y = state.copy()
+    start_state_into(y, i_v, rig_vec, plant)
+    return y
+
+
+@njit(cache=True)
+def start_state_into(y: np.ndarray, i_v: float, rig_vec: np.ndarray,
+                     plant: np.ndarray) -> None:
+    """The state ``y``, in place, ready to step a hold of ``i_v`` from: the command
+    through the valve's play (hysteresis: the output stays within half the width of
+    the command) and threshold (it moves only for a change of at least that), then,
+    with the ideal valve, the spool where the command puts it."""
     u = i_v
     if y.shape[0] > PLAY and (plant[HYSTERESIS] > 0.0 or plant[THRESHOLD] > 0.0):
         rated = rig_vec[I_RATED]
@@ -473,7 +483,6 @@ def start_state(state: np.ndarray, i_v: float, rig_vec: np.ndarray,
     if plant[VALVE_BW] <= 0.0 and plant[VALVE_STUCK] == 0.0:
         y[4] = u + plant[NULL_OFFSET]
         y[5] = 0.0
-    return y
 
 
 @njit(cache=True)
@@ -505,21 +514,29 @@ def _rk4_step(y: np.ndarray, ts: float, h: float, i_v: float, F_L: float,
 def integrate_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
                    n_sub: int, rig_vec: np.ndarray, plant: np.ndarray) -> np.ndarray:
     """Advance ``state`` by ``dt`` [s] with the command ``i_v`` held, in ``n_sub`` RK4 steps
-    (the oil's temperature that of the hold's start: it drifts over minutes)."""
-    n = state.shape[0]
+    (the oil's temperature that of the hold's start: it drifts over minutes); a new
+    array (:func:`integrate_hold_into` on a copy)."""
+    y = state.copy()
+    integrate_hold_into(y, t, i_v, F_L, dt, n_sub, rig_vec, plant,
+                        np.empty((5, state.shape[0])))
+    return y
+
+
+@njit(cache=True)
+def integrate_hold_into(y: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
+                        n_sub: int, rig_vec: np.ndarray, plant: np.ndarray,
+                        work: np.ndarray) -> None:
+    """:func:`integrate_hold` in place: ``y`` advanced, ``work`` (5 rows of the state's
+    length) its scratch, so that a caller stepping many holds (the law's horizon, each
+    sample) allocates nothing per hold."""
     rig_vec = oil_rig(rig_vec, plant, t)
-    y = start_state(state, i_v, rig_vec, plant)
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    tmp = np.empty(n)
+    start_state_into(y, i_v, rig_vec, plant)
+    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     h = dt / n_sub
     for step in range(n_sub):
         ts = t + step * h
         plant_rhs(ts, y, i_v, F_L, rig_vec, plant, k1)
         _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
-    return y
 
 
 @njit(cache=True)

@@ -41,7 +41,12 @@ from ehydraulic_control.core.force_horizon import (
     horizon_current,
     horizon_weights,
 )
-from ehydraulic_control.core.integrator import PlantOptions, integrate_hold, substeps_for
+from ehydraulic_control.core.integrator import (
+    PlantOptions,
+    integrate_hold,
+    integrate_hold_into,
+    substeps_for,
+)
 from ehydraulic_control.core.laws import (
     SIGN_EXACT,
     CascadeGains,
@@ -199,10 +204,12 @@ def sampled_law_step(Q: np.ndarray, L: np.ndarray, rig_vec: np.ndarray, plant: n
     spools = L_COMMANDS + delay  # the spool at the last delay + 1 samples, oldest first
     # the predictor (Eq. (9)-(12) integrated over the commands in flight)
     y = np.empty(6)
+    work = np.empty((5, 6))  # the integrator's scratch, once a sample
     y[0], y[1], y[2], y[3] = x_p, v_p, p_b, p_t
     y[4], y[5] = L[spools], L[spools + 1]
     for k in range(delay):
-        y = integrate_hold(y, k * dt, L[L_COMMANDS + k], vec[F_LOAD], dt, n_sub, vec, plant)
+        integrate_hold_into(y, k * dt, L[L_COMMANDS + k], vec[F_LOAD], dt, n_sub, vec, plant,
+                            work)
     L[L_I_S], L[L_DI_S] = y[4], y[5]
     if delay > 0:
         x_p, v_p, p_b, p_t = y[0], y[1], y[2], y[3]
@@ -259,7 +266,8 @@ def sampled_law_step(Q: np.ndarray, L: np.ndarray, rig_vec: np.ndarray, plant: n
         L[L_COMMANDS + delay - 1] = i_v
     L[L_LAST_COMMAND] = i_v
     if Q[Q_VALVE] != 0.0:  # advance the nominal spool with the command
-        z = integrate_hold(y, 0.0, i_v, F_L, dt, n_sub, vec, plant)
+        z = y.copy()
+        integrate_hold_into(z, 0.0, i_v, F_L, dt, n_sub, vec, plant, work)
         for k in range(spools, spools + 2 * delay):
             L[k] = L[k + 2]
         L[spools + 2 * delay] = z[4]
