@@ -91,7 +91,9 @@ def _settings(reference: str, rate: float, law: str = "pid", pid: dict[str, floa
     rows = json.loads((ROOT / "docs" / "fair" / "fair.json").read_text())["rows"]
     row = next(r for r in rows if r["rate_hz"] == rate and r["delay"] == 1)
     tuned = settings_for("valve_aware", np.array(row["tuning"]["valve_aware"]["x"]), rate, 1)
-    return replace(tuned, **common)
+    # valve_aware_regime: the same law, its horizon's model by regime
+    return replace(tuned, horizon_integrator="regime" if law.endswith("_regime") else "rk4",
+                   **common)
 
 
 def run_once(loop_kind: str, reference: str, rate: float, seconds: float, folder: Path,
@@ -289,8 +291,10 @@ def main() -> int:
                         help="kernel: the compiled cycle in a thread of this process; "
                         "kernel_process: in a process of its own (loop_process)")
     parser.add_argument("--references", nargs="+", default=["tanh_step", "sine"])
-    parser.add_argument("--laws", nargs="+", default=["pid"], choices=["pid", "valve_aware"],
-                        help="the PID, or the valve-aware law at its tuned point")
+    parser.add_argument("--laws", nargs="+", default=["pid"],
+                        choices=["pid", "valve_aware", "valve_aware_regime"],
+                        help="the PID, or the valve-aware law at its tuned point (its "
+                        "horizon's model by RK4, or by regime)")
     parser.add_argument("--plant-valve-hz", type=float, default=0.0,
                         help="virtual_rig's servovalve bandwidth (0: ideal; the valve-aware "
                         "law's nominal valve is 150 Hz)")

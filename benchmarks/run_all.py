@@ -100,6 +100,14 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                                   "3" if quick else "12", "--repeats", "1" if quick else "3",
                                   "--laws", "valve_aware", "pid", "--plant-valve-hz", "150",
                                   "--busy", "0", "--fifo", "0", "50"],
+        # the valve-aware law with its horizon's model by RK4 and by regime, in turns, the
+        # kernel in its own process (rig_controller's default)
+        "rig_cycle_valve_aware_regime": ["rig_cycle.py", "--rates", "1000", "--seconds",
+                                         "3" if quick else "12", "--repeats",
+                                         "1" if quick else "3", "--laws", "valve_aware",
+                                         "valve_aware_regime", "--plant-valve-hz", "150",
+                                         "--busy", "0", "--fifo", "0", "50", "--loops",
+                                         "kernel_process", "--gil-load-ms", "0"],
         "rig_cycle_valve_aware_2k": ["rig_cycle.py", "--rates", "2000", "--seconds",
                                      "3" if quick else "12", "--repeats",
                                      "1" if quick else "3", "--laws", "valve_aware",

@@ -43,6 +43,7 @@ controller:
     horizon: 0                     # samples; 0 = the one-step force loop
     horizon_moves: 4
     rate_penalty: 0.0
+    horizon_integrator: rk4
     pid.p: 3.0
     pid.i: 30.0
     pid.d: 0.0

@@ -16,7 +16,7 @@ from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.laws import Measurement, SettingsError
 from ehydraulic_control.core.reference import Sine, TanhStep
 from ehydraulic_control.core.rig import default_rig
-from ehydraulic_control.core.sample_rate import SampledController
+from ehydraulic_control.core.sample_rate import Q_LONG_STEP, Q_N_SUB, SampledController
 from ehydraulic_control.core.tuning import cascade_gains
 from ehydraulic_sim.runner import run_closed_loop
 from ehydraulic_sim.sensors import SensorOptions
@@ -97,6 +97,28 @@ def test_through_the_valve_the_horizon_tracks_where_the_one_step_loop_rings():
     assert rms() > 0.5e-3
 
 
+def test_the_horizon_by_regime_tracks_as_rk4_does():
+    """The horizon's model by regime (longer steps where the friction allows) gives the
+    law of the RK4 model within 2 % on the sine through a 150 Hz valve, and steps it
+    with fewer model evaluations (its long step above the RK4 step)."""
+    g = cascade_gains(400.0, RIG.m_p)
+    options = PlantOptions(valve_bandwidth_hz=VALVE)
+    sensors = SensorOptions(delay_samples=1)
+    out = {}
+    for integrator in ("rk4", "regime"):
+        law = SampledController(RIG, g, 1e-3, delay=1, sampled=True, valve_bandwidth_hz=VALVE,
+                                friction_slope_max=2e3, horizon=4, rate_penalty=0.1,
+                                horizon_integrator=integrator)
+        q = law.parameters()[0]
+        out[integrator] = (_rms(run_closed_loop(
+            law, Sine(amplitude=0.01, frequency=2.0), RIG, duration=0.75, control_rate=1000.0,
+            options=options, sensor_options=sensors), 0.25), q[Q_LONG_STEP] * q[Q_N_SUB])
+    assert out["rk4"][1] == pytest.approx(1e-3)  # its step: the RK4 step
+    assert out["regime"][1] > 1.5e-3  # longer steps than RK4's
+    assert out["regime"][0] == pytest.approx(out["rk4"][0], rel=0.02), out
+    assert out["regime"][0] != out["rk4"][0]  # the regime's own steps: not RK4's numbers
+
+
 def test_the_gain_check_sees_the_valve():
     """The check linearises through the nominal valve: the one-step loop through it
     fails, the horizon passes; the same laws with an ideal valve both pass."""
@@ -119,6 +141,7 @@ def test_the_gain_check_sees_the_valve():
     ("valve_bandwidth_hz", 600.0, "Nyquist 500"),
     ("valve_bandwidth_hz", -1.0, "valve_bandwidth_hz = -1.0"),
     ("valve_damping", 0.0, "valve_damping = 0.0"),
+    ("horizon_integrator", "euler", "horizon_integrator = 'euler' must be one of rk4, regime"),
 ])
 def test_bad_valve_and_horizon_parameters_are_refused_with_the_reason(name, value, says):
     s = ControllerSettings(structure="cascade")

@@ -23,6 +23,7 @@ from ehydraulic_control.controller.settings import (
     default_gains,
 )
 from ehydraulic_control.core.estimation import ESTIMATORS
+from ehydraulic_control.core.integrator import INTEGRATORS
 from ehydraulic_control.core.law_registry import default_pid_gains
 from ehydraulic_control.core.laws import (
     ANTI_WINDUP,
@@ -116,6 +117,9 @@ INFO: dict[str, tuple[str, float | None, float | None]] = {
     "horizon_moves": ("Horizon: current moves, each held horizon/moves samples.", 1, 10),
     "rate_penalty": ("Horizon: penalty on current steps, relative to g_F T (0 = none).",
                      0.0, 1e6),
+    "horizon_integrator": ("Horizon: its model integrated by RK4 in the plant's steps, or "
+                           "by regime (longer steps where the friction allows: about half "
+                           "the law's time, its current within ~1 %).", None, None),
     "reference.type": ("Reference generator.", None, None),
     "reference.amplitude": ("Amplitude [m].", -0.2, 0.2),
     "reference.start_time": ("Tanh step centre after start [s].", 0.0, 1e4),
@@ -166,6 +170,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "structure": STRUCTURES, "gains_source": GAIN_SOURCES, "sign_rule": tuple(SIGN_RULES),
     "derivative": DERIVATIVES, "velocity_estimator": ESTIMATORS,
     "pid.anti_windup": ANTI_WINDUP, "reference.type": REFERENCE_TYPES,
+    "horizon_integrator": INTEGRATORS,
     **{f"limits.{f.name}": ACTIONS for f in fields(InterlockLimits) if f.name.endswith("_action")},
 }
 

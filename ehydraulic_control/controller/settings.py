@@ -21,7 +21,7 @@ from ehydraulic_control.core.law_registry import make_law as registry_make_law
 from ehydraulic_control.core.laws import CascadeGains, PIDGains, SettingsError
 from ehydraulic_control.core.reference import ReferenceError, make_reference
 from ehydraulic_control.core.rig import RigParameters, default_rig
-from ehydraulic_control.core.sample_rate import check_valve_horizon
+from ehydraulic_control.core.sample_rate import check_horizon_integrator, check_valve_horizon
 from ehydraulic_control.core.tuning import cascade_gains
 
 __all__ = ["ACTIONS", "HORIZON_SETTINGS", "STRUCTURES", "ControllerSettings", "InterlockLimits",
@@ -169,6 +169,7 @@ class ControllerSettings:
     horizon: int = 0
     horizon_moves: int = 4
     rate_penalty: float = 0.0
+    horizon_integrator: str = "rk4"  # the horizon's model: RK4, or by regime (faster)
 
     def make_velocity_estimator(self, rig: RigParameters) -> VelocityEstimator:
         """The estimate of v_p for measurements without one (:mod:`estimation`)."""
@@ -221,6 +222,7 @@ class ControllerSettings:
         check_valve_horizon(1.0 / self.control_rate, self.valve_bandwidth_hz,
                             self.valve_damping, self.horizon, self.horizon_moves,
                             self.rate_penalty)
+        check_horizon_integrator(self.horizon_integrator)
         if self.structure == "pid" and self.horizon > 0:
             raise SettingsError("horizon is the model-based laws' (io_linearizing, cascade, "
                             "force); the pid has no force loop")
@@ -236,4 +238,5 @@ def make_law(rig: RigParameters, s: ControllerSettings):
                              friction_slope_max=s.friction_slope_max,
                              valve_bandwidth_hz=s.valve_bandwidth_hz,
                              valve_damping=s.valve_damping, horizon=s.horizon,
-                             horizon_moves=s.horizon_moves, rate_penalty=s.rate_penalty)
+                             horizon_moves=s.horizon_moves, rate_penalty=s.rate_penalty,
+                             horizon_integrator=s.horizon_integrator)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ehydraulic_control.core.integrator import integrate_hold_into
+from ehydraulic_control.core.integrator import advance_hold_into
 from ehydraulic_control.core.model import F_LOAD, pressure_force
 
 __all__ = ["force_targets", "horizon_current", "horizon_weights"]
@@ -52,31 +52,32 @@ def force_targets(F_p: float, F_pd: float, dF_pd: float, k_o: float, dt: float,
 
 @njit(cache=True)
 def _trajectory(u: np.ndarray, block: int, start: int, dt: float, n_sub: int,
-                rig_vec: np.ndarray, plant: np.ndarray, states: np.ndarray,
-                forces: np.ndarray, work: np.ndarray) -> None:
+                long_step: float, rig_vec: np.ndarray, plant: np.ndarray,
+                states: np.ndarray, forces: np.ndarray, work: np.ndarray) -> None:
     """Fill ``states[k+1]`` and ``forces[k]`` for samples k ≥ ``start`` (states[start]
-    given); sample k holds move min(k // block, M − 1). ``work``: the integrator's
-    scratch (:func:`integrate_hold_into`)."""
+    given); sample k holds move min(k // block, M − 1). The model's holds by
+    :func:`integrator.advance_hold_into` (RK4 in ``n_sub`` steps, or by regime in steps
+    up to ``long_step``), ``work`` their scratch."""
     F_L = rig_vec[F_LOAD]
     last = u.shape[0] - 1
     for k in range(start, forces.shape[0]):
         z = states[k + 1]
         z[:] = states[k]
-        integrate_hold_into(z, k * dt, u[min(k // block, last)], F_L, dt, n_sub, rig_vec,
-                            plant, work)
+        advance_hold_into(z, k * dt, u[min(k // block, last)], F_L, dt, n_sub, long_step,
+                          rig_vec, plant, work)
         forces[k] = pressure_force(z[2], z[3], rig_vec)
 
 
 @njit(cache=True)
 def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, moves: int,
                     u_last: float, u_start: float, rate_weight: float, i_limit: float,
-                    dt: float, n_sub: int, rig_vec: np.ndarray, plant: np.ndarray,
-                    iterations: int) -> tuple[float, float]:
+                    dt: float, n_sub: int, long_step: float, rig_vec: np.ndarray,
+                    plant: np.ndarray, iterations: int) -> tuple[float, float]:
     """u_0 of the horizon problem (module docstring) and its first-sample residual [N].
 
     ``y0`` the (predicted) state with the spool, ``targets`` F_1..F_N [N] and
     their ``weights`` w_k, ``moves`` M ≤ N, ``rate_weight`` = ρ (g_F T)² [N²/A²]; every command is
-    clamped to ±``i_limit`` [A].
+    clamped to ±``i_limit`` [A]; the model integrated as :func:`_trajectory` has it.
     """
     n_samples = targets.shape[0]
     n = min(max(moves, 1), n_samples)
@@ -91,22 +92,22 @@ def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, mo
     sens = np.zeros((n_samples, n))
     # first differences D u − d, d = (u_last, 0, …, 0): DᵀD and Dᵀd
     dtd = np.zeros((n, n))
-    work = np.empty((5, y0.shape[0]))  # every hold's scratch, once a call
+    work = np.empty((7, y0.shape[0]))  # every hold's scratch, once a call
     for k in range(n):
         dtd[k, k] = 2.0 if k < n - 1 else 1.0
         if k > 0:
             dtd[k, k - 1] = -1.0
             dtd[k - 1, k] = -1.0
     for _ in range(iterations):
-        _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces, work)
+        _trajectory(u, block, 0, dt, n_sub, long_step, rig_vec, plant, states, forces, work)
         for j in range(n):
             step = max(1e-4 * abs(u[j]), 1e-6)
             saved = u[j]
             u[j] = saved + step
             first = j * block
             probe_states[first] = states[first]
-            _trajectory(u, block, first, dt, n_sub, rig_vec, plant, probe_states, probe,
-                        work)
+            _trajectory(u, block, first, dt, n_sub, long_step, rig_vec, plant, probe_states,
+                        probe, work)
             u[j] = saved
             for k in range(first, n_samples):
                 sens[k, j] = (probe[k] - forces[k]) / step
@@ -121,5 +122,5 @@ def horizon_current(y0: np.ndarray, targets: np.ndarray, weights: np.ndarray, mo
         delta = np.linalg.solve(lhs, rhs)
         for k in range(n):
             u[k] = min(max(u[k] + delta[k], -i_limit), i_limit)
-    _trajectory(u, block, 0, dt, n_sub, rig_vec, plant, states, forces, work)
+    _trajectory(u, block, 0, dt, n_sub, long_step, rig_vec, plant, states, forces, work)
     return u[0], forces[0] - targets[0]

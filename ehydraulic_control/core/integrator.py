@@ -63,11 +63,13 @@ __all__ = [
     "PlantOptionError",
     "PlantOptions",
     "advance_hold",
+    "advance_hold_into",
     "check_integrator",
     "hydraulic_frequency",
     "initial_state",
     "integrate_hold",
     "integrate_hold_by_regime",
+    "integrate_hold_by_regime_into",
     "integrate_hold_into",
     "max_stable_step",
     "oil_rig",
@@ -595,25 +597,32 @@ def _etd_rk4_step(y: np.ndarray, ts: float, h: float, lam: float, i_v: float, F_
 def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float,
                              dt: float, n_sub: int, long_step: float, rig_vec: np.ndarray,
                              plant: np.ndarray) -> np.ndarray:
-    """Advance ``state`` by ``dt`` [s] in steps of ``long_step`` (and ω_h h ≤
+    """Advance ``state`` by ``dt`` [s] in steps of ``long_step`` where the friction's
+    regime allows (:func:`integrate_hold_by_regime_into`); a new array."""
+    y = state.copy()
+    integrate_hold_by_regime_into(y, t, i_v, F_L, dt, n_sub, long_step, rig_vec, plant,
+                                  np.empty((7, state.shape[0])))
+    return y
+
+
+@njit(cache=True)
+def integrate_hold_by_regime_into(y: np.ndarray, t: float, i_v: float, F_L: float,
+                                  dt: float, n_sub: int, long_step: float,
+                                  rig_vec: np.ndarray, plant: np.ndarray,
+                                  work: np.ndarray) -> None:
+    """Advance ``y`` in place by ``dt`` [s] in steps of ``long_step`` (and ω_h h ≤
     ``REGIME_OMEGA_H`` at the step's position) where the friction's regime allows:
     RK4 while |v| stays above ``REGIME_OUTSIDE`` v_ε over the step, the exponential
     RK4 at rest while |v| stays below ``REGIME_INSIDE`` v_ε; else RK4 at ``dt / n_sub``,
-    and a quarter of that in end-stop contact or when the step would reach it.
+    and a quarter of that in end-stop contact or when the step would reach it. ``work``:
+    7 rows of the state's length, its scratch.
 
     How far v can move within a step h is bounded from the step's start by
     h |v̇| + h²/2 |Ḟ_p|/m_p (Eq. (9) with the force's rate from (1), (2)).
     """
-    n = state.shape[0]
     rig_vec = oil_rig(rig_vec, plant, t)
-    y = start_state(state, i_v, rig_vec, plant)
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    tmp = np.empty(n)
-    a = np.empty(n)
-    b = np.empty(n)
+    start_state_into(y, i_v, rig_vec, plant)
+    k1, k2, k3, k4, tmp, a, b = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
     short = dt / n_sub
     outside = REGIME_OUTSIDE * rig_vec[V_EPS]
     inside = REGIME_INSIDE * rig_vec[V_EPS]
@@ -647,7 +656,6 @@ def integrate_hold_by_regime(state: np.ndarray, t: float, i_v: float, F_L: float
         else:
             _rk4_step(y, ts, h, i_v, F_L, rig_vec, plant, k1, k2, k3, k4, tmp)
         elapsed += h
-    return y
 
 
 @njit(cache=True)
@@ -659,6 +667,19 @@ def advance_hold(state: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
         return integrate_hold_by_regime(state, t, i_v, F_L, dt, n_sub, long_step,
                                         rig_vec, plant)
     return integrate_hold(state, t, i_v, F_L, dt, n_sub, rig_vec, plant)
+
+
+@njit(cache=True)
+def advance_hold_into(y: np.ndarray, t: float, i_v: float, F_L: float, dt: float,
+                      n_sub: int, long_step: float, rig_vec: np.ndarray, plant: np.ndarray,
+                      work: np.ndarray) -> None:
+    """:func:`advance_hold` in place, ``work`` (7 rows of the state's length) its
+    scratch."""
+    if long_step * n_sub > dt * (1.0 + 1e-9):
+        integrate_hold_by_regime_into(y, t, i_v, F_L, dt, n_sub, long_step, rig_vec, plant,
+                                      work)
+    else:
+        integrate_hold_into(y, t, i_v, F_L, dt, n_sub, rig_vec, plant, work)
 
 
 def max_stable_step(rig: RigParameters, options: PlantOptions | None = None) -> float:

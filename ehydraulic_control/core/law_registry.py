@@ -73,7 +73,8 @@ def make_law(structure: str, rig: RigParameters, dt: float, *,
              delay_samples: int = 0, sampled_force_loop: bool = False, k_i: float = 0.0,
              integral_limit: float = 2000.0, friction_slope_max: float = math.inf,
              valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7, horizon: int = 0,
-             horizon_moves: int = 4, rate_penalty: float = 0.0):
+             horizon_moves: int = 4, rate_penalty: float = 0.0,
+             horizon_integrator: str = "rk4"):
     """Any law by name: the sample-rate variant when an addition is on, else the
     continuous law (:func:`make_position_law`, or the force loop (22) alone)."""
     if uses_sample_rate_law(structure, delay_samples, sampled_force_loop, k_i,
@@ -86,7 +87,8 @@ def make_law(structure: str, rig: RigParameters, dt: float, *,
                                  friction_slope_max=friction_slope_max,
                                  valve_bandwidth_hz=valve_bandwidth_hz,
                                  valve_damping=valve_damping, horizon=horizon,
-                                 horizon_moves=horizon_moves, rate_penalty=rate_penalty)
+                                 horizon_moves=horizon_moves, rate_penalty=rate_penalty,
+                                 horizon_integrator=horizon_integrator)
     if structure == "force":
         if cascade is None:
             raise SettingsError("force needs the gain k_o")

@@ -42,9 +42,11 @@ from ehydraulic_control.core.force_horizon import (
     horizon_weights,
 )
 from ehydraulic_control.core.integrator import (
+    INTEGRATORS,
     PlantOptions,
     integrate_hold,
     integrate_hold_into,
+    regime_step_for,
     substeps_for,
 )
 from ehydraulic_control.core.laws import (
@@ -67,8 +69,8 @@ from ehydraulic_control.core.rig import RigParameters
 from ehydraulic_control.core.tuning import io_gains
 
 __all__ = ["LAW_PARAMETERS", "LAW_STATE", "MAX_DELAY", "SAMPLED_STRUCTURES", "SampledController",
-           "check_valve_horizon", "law_state_size", "predict_state", "sampled_force_current",
-           "sampled_law_step"]
+           "check_horizon_integrator", "check_valve_horizon", "law_state_size",
+           "predict_state", "sampled_force_current", "sampled_law_step"]
 
 SAMPLED_STRUCTURES = ("io_linearizing", "cascade", "force")
 IO_CODE, CASCADE_CODE, FORCE_CODE = range(len(SAMPLED_STRUCTURES))
@@ -79,11 +81,11 @@ MAX_DELAY = 50
 LAW_PARAMETERS = ("structure", "k_o", "k_p", "k_v", "k1", "k2", "k3", "k_i", "integral_limit",
                   "friction_slope_max", "delay", "sampled", "valve", "horizon",
                   "horizon_moves", "rate_penalty", "iterations", "n_sub", "g_min", "i_rated",
-                  "i_v_off", "dt", "F_L")
+                  "i_v_off", "dt", "F_L", "long_step")
 (Q_STRUCTURE, Q_K_O, Q_K_P, Q_K_V, Q_K1, Q_K2, Q_K3, Q_K_I, Q_INTEGRAL_LIMIT,
  Q_FRICTION_SLOPE_MAX, Q_DELAY, Q_SAMPLED, Q_VALVE, Q_HORIZON, Q_HORIZON_MOVES,
  Q_RATE_PENALTY, Q_ITERATIONS, Q_N_SUB, Q_G_MIN, Q_I_RATED, Q_I_V_OFF, Q_DT,
- Q_F_L) = range(len(LAW_PARAMETERS))
+ Q_F_L, Q_LONG_STEP) = range(len(LAW_PARAMETERS))
 #: the law's state: these, then the ``delay`` commands in flight (oldest first), then
 #: the nominal spool (i_s, di_s) at the last delay + 1 samples (oldest first)
 LAW_STATE = ("integral", "last_command", "i_s", "di_s", "residual", "F_target")
@@ -125,6 +127,13 @@ def check_valve_horizon(dt: float, valve_bandwidth_hz: float, valve_damping: flo
                         f"the spool estimate cannot follow a faster valve")
     if not (math.isfinite(valve_damping) and 0.05 <= valve_damping <= 5.0):
         raise SettingsError(f"valve_damping = {valve_damping} must be in 0.05..5")
+
+
+def check_horizon_integrator(name: str) -> None:
+    """Refuse a horizon integrator that is not one of :data:`integrator.INTEGRATORS`."""
+    if name not in INTEGRATORS:
+        raise SettingsError(f"horizon_integrator = {name!r} must be one of "
+                            f"{', '.join(INTEGRATORS)}")
 
 
 def predict_state(m: Measurement, commands, dt: float, n_sub: int, rig_vec: np.ndarray,
@@ -246,8 +255,8 @@ def sampled_law_step(Q: np.ndarray, L: np.ndarray, rig_vec: np.ndarray, plant: n
         L[L_F_TARGET] = targets[0]
         i_unsat, residual = horizon_current(
             y, targets, weights[:horizon], int(Q[Q_HORIZON_MOVES]), L[L_LAST_COMMAND],
-            i_unsat, Q[Q_RATE_PENALTY] * (g * dt) ** 2, 2.0 * i_rated, dt, n_sub, vec, plant,
-            HORIZON_ITERATIONS)
+            i_unsat, Q[Q_RATE_PENALTY] * (g * dt) ** 2, 2.0 * i_rated, dt, n_sub,
+            Q[Q_LONG_STEP], vec, plant, HORIZON_ITERATIONS)
         L[L_RESIDUAL] = abs(residual)
         sign = 1.0 if i_unsat - Q[Q_I_V_OFF] >= 0.0 else -1.0
     elif Q[Q_SAMPLED] != 0.0:
@@ -298,7 +307,7 @@ class SampledController:
                  friction_slope_max: float = math.inf, iterations: int = 4,
                  valve_bandwidth_hz: float = 0.0, valve_damping: float = 0.7,
                  horizon: int = 0, rate_penalty: float = 0.0, horizon_moves: int = 4,
-                 terminal_share: float = 1.0) -> None:
+                 terminal_share: float = 1.0, horizon_integrator: str = "rk4") -> None:
         if structure not in SAMPLED_STRUCTURES:
             raise SettingsError(f"structure = {structure!r} must be one of {SAMPLED_STRUCTURES}")
         if not (isinstance(delay, int) and 0 <= delay <= MAX_DELAY):
@@ -327,6 +336,11 @@ class SampledController:
             raise SettingsError(f"terminal_share = {terminal_share} must be in (0, 1]")
         self.terminal_share = float(terminal_share)
         self._n_sub = substeps_for(self.dt, rig, options)
+        check_horizon_integrator(horizon_integrator)
+        self.horizon_integrator = horizon_integrator
+        # the horizon's holds: RK4 in n_sub steps, or by regime in steps up to this
+        self._long_step = (regime_step_for(self.dt, rig, options)
+                           if horizon_integrator == "regime" else self.dt / self._n_sub)
         self._g_min = g_floor(rig)
         self._q = np.zeros(len(LAW_PARAMETERS))
         self._weights = np.zeros(1)
@@ -349,7 +363,8 @@ class SampledController:
                   "horizon": self._horizon, "horizon_moves": self._horizon_moves,
                   "rate_penalty": self._rate_penalty, "iterations": self.iterations,
                   "n_sub": self._n_sub, "g_min": self._g_min, "i_rated": self.rig.i_rated,
-                  "i_v_off": self.rig.i_v_off, "dt": self.dt, "F_L": self.rig.F_L}
+                  "i_v_off": self.rig.i_v_off, "dt": self.dt, "F_L": self.rig.F_L,
+                  "long_step": self._long_step}
         for k, name in enumerate(LAW_PARAMETERS):
             q[k] = values[name]
         self._weights = _horizon_weights(self._horizon, self.terminal_share) \
