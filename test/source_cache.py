@@ -14,26 +14,20 @@ runs), is left alone.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 from pathlib import Path
 
+from ehydraulic_control.tools.warm import PACKAGES, sources_digest
+
 __all__ = ["configure", "source_digest"]
 
-PACKAGES = ("ehydraulic_control", "ehydraulic_sim")
 KEEP = 3
 
 
 def source_digest(root: Path) -> str:
-    """SHA-256 of the packages' .py files (paths and contents), 16 hex digits."""
-    digest = hashlib.sha256()
-    for package in PACKAGES:
-        for path in sorted((root / package).rglob("*.py")):
-            digest.update(path.relative_to(root).as_posix().encode())
-            digest.update(b"\0")
-            digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+    """The packages' sources' digest (:func:`tools.warm.sources_digest`), 16 hex digits."""
+    return sources_digest([root / package for package in PACKAGES])[:16]
 
 
 def configure(root: Path) -> Path | None:

@@ -7,14 +7,52 @@ rig's first start, or a test that starts one, would wait out its timeouts. Run o
 after the install, with ``NUMBA_CACHE_DIR`` as the nodes will see it, every later
 process loads them from the cache in well under a second.
 
+It first empties the cache when the package's sources changed since it was filled
+(:func:`fresh_cache`): numba checks a cached function against its own file only, and a
+kernel compiled with the laws it calls keeps their old code when only their files
+change (a ``git pull`` that edits ``core/`` and not ``cycle/kernel.py``).
+
     .venv/bin/python -m ehydraulic_control.tools.warm
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
 import time
+from pathlib import Path
 
-__all__ = ["main", "warm"]
+__all__ = ["fresh_cache", "main", "sources_digest", "warm"]
+
+#: the packages whose numba kernels the cache holds
+PACKAGES = ("ehydraulic_control", "ehydraulic_sim")
+#: the file in the cache that names the sources it was filled from
+STAMP = "sources.sha256"
+
+
+def sources_digest(roots: list[Path]) -> str:
+    """One digest of every ``.py`` file under ``roots`` (their paths and contents)."""
+    digest = hashlib.sha256()
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            digest.update(str(path.relative_to(root.parent)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def fresh_cache(cache: Path, roots: list[Path]) -> bool:
+    """Empty numba's cache folder ``cache`` unless its stamp names the sources under
+    ``roots`` as they are; True when it was emptied. The stamp is written either way."""
+    digest = sources_digest(roots)
+    stamp = cache / STAMP
+    if stamp.is_file() and stamp.read_text().strip() == digest:
+        return False
+    if cache.is_dir():
+        shutil.rmtree(cache)
+    cache.mkdir(parents=True)
+    stamp.write_text(digest + "\n")
+    return True
 
 
 def warm() -> dict[str, float]:
@@ -54,6 +92,12 @@ def warm() -> dict[str, float]:
 
 
 def main() -> None:
+    import importlib
+
+    roots = [Path(importlib.import_module(name).__file__).parent for name in PACKAGES]
+    if cache := os.environ.get("NUMBA_CACHE_DIR"):
+        if fresh_cache(Path(cache), roots):
+            print(f"numba's cache {cache} emptied: the sources changed since it was filled")
     spent = warm()
     print("numba's kernels compiled or loaded: " + ", ".join(
         f"{name} {seconds:.1f} s" for name, seconds in spent.items()))
