@@ -51,6 +51,7 @@ from ehydraulic_control.cycle.rig_cycle import (
     FRONT_TIMEOUT_S,
     RigCycle,
     kernel_problem,
+    loop_process_command,
     reference_rows_for,
 )
 
@@ -906,6 +907,23 @@ def test_a_stalled_front_trips_its_watch_before_the_reference_runs_dry(loop):
     k = c.counters
     assert k["cause"] == CAUSE_CODES["external"] and k["front_lost"] == 1
     assert k["run_index"] < k["ref_written"]  # not dry: the watch tripped first
+
+
+def test_the_loop_process_runs_the_fronts_own_copy_of_the_package(tmp_path):
+    """Whatever folder the front was started in: another ``ehydraulic_control`` there
+    (a checkout, when the front is the installed copy) is not the one the loop imports,
+    which would run other code from another numba cache (a cold one: a compile in the
+    start-up's time)."""
+    fake = tmp_path / "ehydraulic_control"
+    fake.mkdir()
+    (fake / "__init__.py").write_text("raise ImportError('the copy in the working folder')\n")
+    argv, env = loop_process_command()
+    assert argv[-2:] == ["-m", "ehydraulic_control.cycle.loop_process"]
+    done = subprocess.run([*argv[:-2], "-c", "import ehydraulic_control, sys; "
+                           "print(ehydraulic_control.__file__)"], env=env, cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr[-500:]
+    assert Path(done.stdout.strip()).parent == Path(b.__file__).resolve().parent.parent
 
 
 def test_the_reference_table_holds_the_fill_ahead_at_any_rate(rig):

@@ -36,6 +36,7 @@ import time
 import weakref
 from collections.abc import Callable
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -54,7 +55,8 @@ from ehydraulic_control.cycle import kernel
 from ehydraulic_control.cycle.loop_process import TABLES
 
 __all__ = ["FILL_MARGIN_S", "FRONT_TIMEOUT_S", "KERNEL_STRUCTURES", "RigCycle", "channel_table",
-           "kernel_problem", "loop_tables", "pack_law", "reference_rows_for", "settings_fields"]
+           "kernel_problem", "loop_process_command", "loop_tables", "pack_law",
+           "reference_rows_for", "settings_fields"]
 
 KERNEL_STRUCTURES = ("pid", "io_linearizing", "cascade")
 ROLES = ("piston", "p_b", "p_t")  # the kernel's x_p, p_b, p_t
@@ -184,6 +186,16 @@ def pack_law(values: np.ndarray, rig: RigParameters, s: ControllerSettings) -> N
     v[b.S_PLANT:b.S_WEIGHTS] = plant
     v[b.S_WEIGHTS:] = 0.0
     v[b.S_WEIGHTS:b.S_WEIGHTS + weights.size] = weights
+
+
+def loop_process_command() -> tuple[list[str], dict[str, str]]:
+    """The loop process's command and environment: this package's copy, the front's own
+    (first on its path; ``-P``: not a package in the working folder, which would be
+    another copy, with its own numba cache to fill)."""
+    root = str(Path(__file__).resolve().parent.parent.parent)
+    path = [root, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    return ([sys.executable, "-P", "-m", "ehydraulic_control.cycle.loop_process"],
+            os.environ | {"PYTHONPATH": os.pathsep.join(path)})
 
 
 class RigCycle:
@@ -473,9 +485,9 @@ class RigCycle:
                 "period_ns": self.period_ns, "start_ns": start_ns,
                 "tables": {name: self.tables[name].tolist() for name in TABLES},
                 "timing": asdict(self.loop_process)}
+        argv, env = loop_process_command()
         self._process = subprocess.Popen(
-            [sys.executable, "-m", "ehydraulic_control.cycle.loop_process"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            argv, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
             pass_fds=sorted({self._blocks_fd, self.ring.fd, fd_rx, fd_tx}),
             start_new_session=True)  # a terminal's Ctrl-C goes to the front, which stops it
         self._process.stdin.write(json.dumps(spec) + "\n")
