@@ -81,7 +81,8 @@ def test_bus_error_reopens_with_back_off(node_on_virtual_bus):
     node.trigger_activate()
     bridge = node.bridge
     assert bridge is not None and bridge.running
-    assert _spin(executor, lambda: bridge.counters.samples > 20, 5.0)
+    assert _spin(executor, lambda: bridge.counters.samples > 20, 5.0), (bridge.fault,
+                                                                        bridge.counters)
 
     failures = break_bus(bridge, failed_opens=2)
     backoffs = []
