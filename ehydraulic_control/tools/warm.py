@@ -84,7 +84,10 @@ def warm() -> dict[str, float]:
         timed(name, lambda s=settings: warm_up(rig, s))
     cycle = RigCycle(load_devices(default_device_file()), rig,
                      ControllerSettings(structure="pid"), 0.01, 16384)
-    timed("the rig cycle's kernel", cycle.warm_up)
+    try:
+        timed("the rig cycle's kernel", cycle.warm_up)
+    finally:
+        cycle.ring.release()  # its shared-memory file, which nothing will read
     sim = PlantSimulator(rig, 1e-3)
     timed("the simulator", sim.warm_up)
     timed("virtual_rig's SYNC work", lambda: device_cycle.warm_up(sim))
