@@ -8,7 +8,7 @@ def test_the_warm_up_compiles_the_laws_the_rig_cycle_and_the_simulator(capsys):
     from ehydraulic_control.tools import warm
 
     warm.main()
-    line = capsys.readouterr().out.strip()
+    line = capsys.readouterr().out.strip().splitlines()[-1]  # (after an emptied cache's)
     assert line.startswith("numba's kernels compiled or loaded: laws: pid "), line
     for piece in ("laws: valve-aware", "the rig cycle's kernel", "virtual_rig's SYNC work"):
         assert piece in line, line
@@ -26,6 +26,7 @@ def test_a_cache_filled_from_other_sources_is_emptied_once(tmp_path):
     cache = tmp_path / "cache"
     cache.mkdir()
     (cache / "kernel.nbi").write_text("old")
+    assert not fresh_cache(tmp_path / "new", [package])  # nothing in it: nothing emptied
     assert fresh_cache(cache, [package])  # no stamp: filled from who knows what
     assert not (cache / "kernel.nbi").exists() and (cache / STAMP).is_file()
     (cache / "kernel.nbi").write_text("new")

@@ -43,16 +43,18 @@ def sources_digest(roots: list[Path]) -> str:
 
 def fresh_cache(cache: Path, roots: list[Path]) -> bool:
     """Empty numba's cache folder ``cache`` unless its stamp names the sources under
-    ``roots`` as they are; True when it was emptied. The stamp is written either way."""
+    ``roots`` as they are; True when it held something and was emptied. The stamp is
+    written either way."""
     digest = sources_digest(roots)
     stamp = cache / STAMP
     if stamp.is_file() and stamp.read_text().strip() == digest:
         return False
+    held = cache.is_dir() and any(p.name != STAMP for p in cache.iterdir())
     if cache.is_dir():
         shutil.rmtree(cache)
     cache.mkdir(parents=True)
     stamp.write_text(digest + "\n")
-    return True
+    return held
 
 
 def warm() -> dict[str, float]:
