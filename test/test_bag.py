@@ -182,7 +182,7 @@ class _LimitedFile(io.RawIOBase):
         super().close()
 
 
-@pytest.mark.parametrize("room", range(700, 6000, 149))
+@pytest.mark.parametrize("room", [*range(700, 6000, 149), *range(701, 2600, 9)])
 def test_a_cut_file_counts_in_it_exactly_what_can_be_read_back(tmp_path, monkeypatch, room):
     """Wherever the limit cuts (a chunk, its message index, the next chunk), the messages
     counted in the file are the ones read back from it, and the rest are lost."""
@@ -204,6 +204,20 @@ def test_a_cut_file_counts_in_it_exactly_what_can_be_read_back(tmp_path, monkeyp
         read[m.topic] = read.get(m.topic, 0) + 1
     assert {t: c.messages for t, c in bag.topics.items() if c.messages} == read
     assert sum(c.messages + c.lost for c in bag.topics.values()) == sent
+
+
+def test_a_failed_stream_never_reads_a_file_of_the_same_name(tmp_path):
+    """What a failure left is read back only from the writer's own file: a writer given a
+    stream (a pipe, a test double) whose name is also a bag on disk counts nothing of
+    that bag's messages as its own."""
+    path = tmp_path / "named.mcap"
+    _bag(path, 200, compression="none", chunk_size=500).close()  # a bag by that name
+    stream, disk = _file(3000)
+    bag = _bag(path, 0, compression="none", chunk_size=500, stream=stream)
+    with pytest.raises(BagError, match="No space left on device"):
+        for k in range(200):
+            bag.write("/controller/status", _status(k), k)
+    assert bag.message_count == _in_stream(tmp_path, disk)
 
 
 def test_messages_count_once_they_reach_the_os(tmp_path):
