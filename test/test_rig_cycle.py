@@ -114,8 +114,10 @@ class Twin:
             # the kernel's RUN index counts samples; the core's reference, t - t0
             i_kernel = kernel.supervise(*args, blk["reference"], t, x_p, p_b, p_t, self.out)
             v = result.values
-            self.values.append((np.array([v["x_d"], v["dx_d"], v["e"], v["i_unsat"]]),
-                                self.out.copy()))
+            # and the velocity estimate each side took (the record's v_p)
+            self.values.append((np.array([v["x_d"], v["dx_d"], v["e"], v["i_unsat"],
+                                          v["v_p"]]),
+                                np.r_[self.out, blk["state"][b.Z_LAST_V]]))
         counters = blk["counters"]
         self.at[k] = len(self.rows)
         self.rows.append((self.core.state, self.core.fault_code, i_core, i_kernel,
@@ -136,8 +138,8 @@ def _check(twin: Twin, exact: bool = False) -> None:
             assert i_kernel == 0.0, (n, i_kernel)
         else:
             assert abs(i_kernel - i_core) <= 1e-12 * scale, (n, i_core, i_kernel)
-    # what the kernel records (x_d, ẋ_d, e, the unsaturated current) as the core has it
-    tolerance = np.array([1e-12, 1e-9, 1e-12, 1e-9 * scale]) * (0.0 if exact else 1.0)
+    # what the kernel records (x_d, ẋ_d, e, the unsaturated current, v_p) as the core has it
+    tolerance = np.array([1e-12, 1e-9, 1e-12, 1e-9 * scale, 1e-12]) * (0.0 if exact else 1.0)
     for n, (core, kern) in enumerate(twin.values):
         assert np.all(np.abs(core - kern) <= tolerance), (n, core, kern)
 
