@@ -64,6 +64,7 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
                                           "--runs", "1" if quick else "3",
                                           "--set", "structure:=io_linearizing",
                                           "--tune", "k_o:=200"],
+        "stale_trip": ["stale_trip.py", "--runs", "1" if quick else "5"],
         "sim_gaps": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
                      "1" if quick else "3"],
         "sim_gaps_subnet": ["sim_gaps.py", "--seconds", "5" if quick else "60", "--runs",
