@@ -16,10 +16,11 @@ import time
 
 import numpy as np
 import pytest
+from busutil import SYNC_ID, answer, received
 from test_can import _wait
 
 from ehydraulic_control.canopen.devices import default_device_file, load_devices
-from ehydraulic_control.canopen.frames import decode_frame, encode_frame, pdo_layout
+from ehydraulic_control.canopen.frames import pdo_layout
 from ehydraulic_control.controller.cycle_ring import VALUES, CycleRing
 from ehydraulic_control.controller.settings import (
     ControllerSettings,
@@ -32,7 +33,7 @@ from ehydraulic_control.cycle import kernel
 from ehydraulic_control.cycle.rig_cycle import loop_tables, pack_law, settings_fields
 
 DEVICES = load_devices(default_device_file())
-IO, STATUS, RPDO = DEVICES.io.tpdo[0], DEVICES.valve.tpdo[0], DEVICES.valve.rpdo[0]
+RPDO = DEVICES.valve.rpdo[0]
 #: the second actuator's devices: the same layouts at COB-IDs of their own
 SECOND = 0x10
 PERIOD_NS = 1_000_000
@@ -68,25 +69,17 @@ class Bus(threading.Thread):
         self.running = True
 
     def run(self) -> None:
-        layout, status, command = pdo_layout(IO), pdo_layout(STATUS), pdo_layout(RPDO)
-        channels = {c.name: c for c in DEVICES.io.channels}
-        self.sock.settimeout(0.05)
-        while self.running:
-            try:
-                cid, data = decode_frame(self.sock.recv(64))
-            except (TimeoutError, OSError):
-                continue
+        command = pdo_layout(RPDO)
+        for cid, data in received(self.sock, lambda: self.running):
             if cid in self.setpoints:
                 self.setpoints[cid].append(tuple(command.decode(data)))
                 continue
-            if cid != 0x080:
+            if cid != SYNC_ID:
                 continue
             for a, shift in enumerate((0, SECOND)):
-                values = {"piston": self.x[a], "p_b": 8e6, "p_t": 8e6}
-                raw = [channels[name].to_raw(values[name]) for name in ("piston", "p_b", "p_t")]
                 try:
-                    self.out.send(encode_frame(STATUS.cob_id + shift, status.encode([0x0F, 0])))
-                    self.out.send(encode_frame(IO.cob_id + shift, layout.encode(raw)))
+                    for frame in answer(self.x[a], shift):
+                        self.out.send(frame)
                 except OSError:
                     pass
 
@@ -124,8 +117,10 @@ class Front:
 @pytest.fixture
 def two(rig):
     """The kernel in a thread with two actuators' blocks, tables and rings, on a Bus."""
+    # stale data after a second of silence: the Bus is a Python thread, which a loaded
+    # machine (a compile beside it) stalls for tens of SYNCs; this test is not about that
     settings = ControllerSettings(
-        structure="pid", limits=InterlockLimits(stale_periods=20, position_action="disable"),
+        structure="pid", limits=InterlockLimits(stale_periods=1000, position_action="disable"),
         reference=ReferenceSettings(amplitude=1e-4))
     blocks = b.new_blocks(64, actuators=2)
     front = Front(rig, blocks, settings)
@@ -135,14 +130,21 @@ def two(rig):
     from_kernel, to_bus = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     bus = Bus(to_bus, from_bus)
     bus.start()
+    rest = (*(tables[name] for name in ("tpdo_ids", "tpdo_lengths", "channels", "valve",
+                                         "rpdo")),
+            tuple(r.header for r in rings), tuple(r.stamps for r in rings),
+            tuple(r.rows for r in rings))
+    # compiled here first, on blocks told to stop (it returns at once, sends nothing), so
+    # that the wait below is the start's and not the compiler's, however busy the machine
+    scratch = {name: blocks[name].copy() for name in b.BLOCKS}
+    scratch["bus"][b.B_STOP] = 1
+    kernel.run_cycles(to_kernel.fileno(), from_kernel.fileno(), PERIOD_NS, 0,
+                      *(scratch[name] for name in b.BLOCKS), *rest)
     thread = threading.Thread(target=kernel.run_cycles, daemon=True, args=(
         to_kernel.fileno(), from_kernel.fileno(), PERIOD_NS, time.time_ns(),
-        *(blocks[name] for name in b.BLOCKS),
-        *(tables[name] for name in ("tpdo_ids", "tpdo_lengths", "channels", "valve", "rpdo")),
-        tuple(r.header for r in rings), tuple(r.stamps for r in rings),
-        tuple(r.rows for r in rings)))
+        *(blocks[name] for name in b.BLOCKS), *rest))
     thread.start()
-    assert _wait(lambda: blocks["bus"][b.B_RUNNING] == 1, 60.0)  # compiled on first use
+    assert _wait(lambda: blocks["bus"][b.B_RUNNING] == 1, 60.0)
     yield front, bus, rings
     blocks["bus"][b.B_STOP] = 1
     thread.join(5.0)

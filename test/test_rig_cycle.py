@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from busutil import SYNC_ID, answer, received
 from numba import njit
 from test_can import _wait
 
@@ -650,18 +651,12 @@ class Device(threading.Thread):
         self.running = True
 
     def run(self) -> None:
-        layout, channels = pdo_layout(IO_TPDO), DEVICES.io.channels
-        status, command = pdo_layout(VALVE_TPDO), pdo_layout(RPDO)
-        self.sock.settimeout(0.05)
-        while self.running:
-            try:
-                cid, data = decode_frame(self.sock.recv(64))
-            except (TimeoutError, OSError):
-                continue
+        command = pdo_layout(RPDO)
+        for cid, data in received(self.sock, lambda: self.running):
             if cid == RPDO.cob_id:
                 self.setpoints.append(tuple(command.decode(data)))
                 continue
-            if cid != 0x080:
+            if cid != SYNC_ID:
                 continue
             self.syncs += 1
             if self.silent:
@@ -669,12 +664,7 @@ class Device(threading.Thread):
             if self.skip:
                 self.skip -= 1
                 continue
-            x = self.syncs % self.WRAP * self.STEP if self.numbered else self.x
-            values = {"piston": x, "p_b": 8e6, "p_t": 8e6}
-            raw = [next(c for c in channels if c.name == name).to_raw(values[name])
-                   for name in ("piston", "p_b", "p_t")]
-            frames = [encode_frame(VALVE_TPDO.cob_id, status.encode([0x0F, 0])),
-                      encode_frame(IO_TPDO.cob_id, layout.encode(raw))]
+            frames = answer(self.syncs % self.WRAP * self.STEP if self.numbered else self.x)
             if self.garbage:
                 frames.append(encode_frame(IO_TPDO.cob_id, b"\x01"))
             if self.hold_back and self.syncs % self.hold_back == 0:
