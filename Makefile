@@ -14,7 +14,7 @@ export NUMBA_CACHE_DIR ?= $(abspath $(VENV))/numba-cache
 
 .PHONY: venv demo demo-can test lint bench mutants clean
 
-venv: $(VENV)/.project-installed
+venv: $(VENV)/.project-warm
 
 $(VENV)/.deps-installed: requirements.txt
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
@@ -24,11 +24,16 @@ $(VENV)/.deps-installed: requirements.txt
 
 # A plain `pip install .` so that data_files (config/, launch/, the ament
 # index marker) land under $(VENV)/share; redone whenever a source changes.
-# Then numba's kernels into its cache, from the installed copy (-P: not this tree), so
-# that no node's first start waits for the compiler.
 $(VENV)/.project-installed: $(VENV)/.deps-installed $(SOURCES)
 	rm -rf build/lib build/bdist.*  # setuptools' in-tree build would bring back moved modules
 	$(VPY) -m pip install --quiet --no-deps --force-reinstall .
+	touch $@
+
+# numba's kernels into its cache, from the installed copy (-P: not this tree), so that
+# no node's first start waits for the compiler. `make test` does not need it: the tests
+# run this tree, with a cache keyed by its sources (test/source_cache.py), which the ROS
+# tests fill first.
+$(VENV)/.project-warm: $(VENV)/.project-installed
 	$(VPY) -P -m ehydraulic_control.tools.warm
 	touch $@
 
@@ -47,10 +52,10 @@ $(VENV)/.node-installed: test/foxglove/package.json $(VENV)/.deps-installed
 		npm install --silent --no-audit --no-fund --prefix $(VENV)/node; fi
 	touch $@
 
-test: venv $(VENV)/.node-installed
+test: $(VENV)/.project-installed $(VENV)/.node-installed
 	$(VENV)/bin/ruff check ehydraulic_control ehydraulic_sim test benchmarks launch docs
 	$(VENV)/bin/lint-imports
-	cd test && ../$(VENV)/bin/python -m pytest -q
+	cd test && env -u NUMBA_CACHE_DIR ../$(VENV)/bin/python -m pytest -q
 
 # mutation testing of the safety layer (cosmic-ray); writes docs/mutants.md
 mutants: venv

@@ -18,7 +18,7 @@ import os
 import shutil
 from pathlib import Path
 
-from ehydraulic_control.tools.warm import PACKAGES, sources_digest
+from ehydraulic_control.tools.warm import PACKAGES, STAMP, sources_digest
 
 __all__ = ["configure", "source_digest"]
 
@@ -36,9 +36,13 @@ def configure(root: Path) -> Path | None:
     if "NUMBA_CACHE_DIR" in os.environ or os.environ.get("NUMBA_DISABLE_JIT") == "1":
         return None
     base = root / "build" / "numba-cache"
-    target = base / source_digest(root)
+    digest = sources_digest([root / package for package in PACKAGES])
+    target = base / digest[:16]
     try:
         target.mkdir(parents=True, exist_ok=True)
+        # its sources named as the warm-up names them, so that a test of the warm-up
+        # (tools.warm.fresh_cache) finds the cache current and keeps it
+        (target / STAMP).write_text(digest + "\n")
         os.utime(target)  # the newest
         old = sorted((d for d in base.iterdir() if d.is_dir() and d != target),
                      key=lambda d: d.stat().st_mtime)

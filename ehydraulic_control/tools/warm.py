@@ -23,12 +23,15 @@ import shutil
 import time
 from pathlib import Path
 
-__all__ = ["fresh_cache", "main", "sources_digest", "warm"]
+__all__ = ["GROUPS", "fresh_cache", "main", "sources_digest", "warm", "warm_in_parallel"]
 
 #: the packages whose numba kernels the cache holds
 PACKAGES = ("ehydraulic_control", "ehydraulic_sim")
 #: the file in the cache that names the sources it was filled from
 STAMP = "sources.sha256"
+#: what :func:`warm` compiles, in two groups of about the same time: the laws of the
+#: Python path, and the compiled loops (the rig cycle's kernel, the simulator, virtual_rig)
+GROUPS = ("laws", "loops")
 
 
 def sources_digest(roots: list[Path]) -> str:
@@ -57,8 +60,9 @@ def fresh_cache(cache: Path, roots: list[Path]) -> bool:
     return held
 
 
-def warm() -> dict[str, float]:
-    """Compile the shipped laws, the rig cycle's kernel and the simulator's; seconds each."""
+def warm(groups: tuple[str, ...] = GROUPS) -> dict[str, float]:
+    """Compile the shipped laws, the rig cycle's kernel and the simulator's (``groups`` of
+    :data:`GROUPS`); seconds each."""
     from dataclasses import replace
 
     from ehydraulic_control.canopen.devices import default_device_file, load_devices
@@ -83,7 +87,10 @@ def warm() -> dict[str, float]:
                            ("laws: valve-aware", replace(node, delay_samples=1,
                                                          valve_bandwidth_hz=150.0,
                                                          horizon=4, rate_penalty=0.1))):
-        timed(name, lambda s=settings: warm_up(rig, s))
+        if "laws" in groups:
+            timed(name, lambda s=settings: warm_up(rig, s))
+    if "loops" not in groups:
+        return spent
     cycle = RigCycle(load_devices(default_device_file()), rig,
                      ControllerSettings(structure="pid"), 0.01, 16384)
     try:
@@ -96,6 +103,30 @@ def warm() -> dict[str, float]:
     return spent
 
 
+def warm_in_parallel() -> dict[str, float]:
+    """:func:`warm`, its loops compiled in a child process while this one compiles the
+    laws: numba compiles on one core, and the two groups take about as long. The child
+    imports what this process does (the same ``-P`` and ``PYTHONPATH``); a child that
+    fails is a RuntimeError with the end of what it said."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json; from ehydraulic_control.tools.warm import warm; "
+            "print(json.dumps(warm(('loops',))))")
+    child = subprocess.Popen([sys.executable, *(["-P"] if sys.flags.safe_path else []),
+                              "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        spent = warm(("laws",))
+    finally:
+        out, err = child.communicate()
+    if child.returncode != 0 or not out.strip():
+        raise RuntimeError(f"warming the compiled loops failed (exit {child.returncode}): "
+                           f"{err.strip().splitlines()[-1:] or out.strip()}")
+    return spent | json.loads(out.strip().splitlines()[-1])
+
+
 def main() -> None:
     import importlib
 
@@ -103,7 +134,7 @@ def main() -> None:
     if cache := os.environ.get("NUMBA_CACHE_DIR"):
         if fresh_cache(Path(cache), roots):
             print(f"numba's cache {cache} emptied: the sources changed since it was filled")
-    spent = warm()
+    spent = warm_in_parallel()
     print("numba's kernels compiled or loaded: " + ", ".join(
         f"{name} {seconds:.1f} s" for name, seconds in spent.items()))
 

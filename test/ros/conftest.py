@@ -18,14 +18,14 @@ from ehydraulic_control.tools.processes import ros_probe
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
     """The nodes' kernels compiled into the tests' numba cache before any node starts
-    (tools.warm, as ``make venv`` does for the installed copy; the nodes here run the
+    (tools.warm, on both cores, as ``make venv`` does for the installed copy; the nodes here run the
     working tree, whose cache is its own). On a cold cache (a fresh clone, or any edit:
     source_cache.py) a node compiles its own, and its start-up spends its timeouts on
     the compiler: the rig cycle's kernel takes tens of seconds, and can_demo waits 30 s for
     the activation that compiles it."""
-    from ehydraulic_control.tools.warm import warm
+    from ehydraulic_control.tools.warm import warm_in_parallel
 
-    warm()
+    warm_in_parallel()
 
 
 @pytest.fixture
