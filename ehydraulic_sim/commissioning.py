@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ehydraulic_control.core.defaults import DEFAULT_RATE_HZ
-from ehydraulic_control.core.identification import Recording
+from ehydraulic_control.core.identification import OFFSETS, VALVE_SHAPE, Recording
 from ehydraulic_control.core.integrator import PlantOptions
 from ehydraulic_control.core.law_registry import default_pid_gains, make_law
 from ehydraulic_control.core.reference import Excitation
@@ -36,13 +36,18 @@ class TrueRig:
     valve_damping: float
     delay_samples: int
 
-    def truth(self) -> dict[str, float]:
-        """The values identify estimates, by name."""
+    def truth(self, plant: dict | None = None, sensors: dict | None = None
+              ) -> dict[str, float]:
+        """The values identify estimates, by name; the valve's lap and hysteresis and the
+        transducers' offsets from the ``plant`` / ``sensors`` options the run was recorded
+        with (:func:`record_excitation`), 0 without them."""
         out = {k: getattr(self.rig, k) for k in ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4",
                                                  "C_L", "i_v_off", "F_c", "F_s", "v_s",
                                                  "sigma")}
+        more = (plant or {}) | (sensors or {})
         return out | {"valve_bandwidth_hz": self.valve_bandwidth_hz,
-                      "valve_damping": self.valve_damping}
+                      "valve_damping": self.valve_damping} | {
+            k: float(more.get(k, 0.0)) for k in (*VALVE_SHAPE, *OFFSETS)}
 
 
 def draw_rig(nominal: RigParameters, seed: int) -> TrueRig:

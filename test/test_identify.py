@@ -22,29 +22,46 @@ NOMINAL = default_rig()
 # the issue's accuracy, relative
 WITHIN = {"beta_e": 0.03, "C_v1": 0.03, "C_v2": 0.03, "C_v3": 0.03, "C_v4": 0.03,
           "F_c": 0.10, "F_s": 0.10, "sigma": 0.10, "valve_bandwidth_hz": 0.10}
+# absolute: the spool's lap and play [share of i_rated], the transducers' offsets [Pa]
+WITHIN_ABS = {"valve_lap_ratio": 1e-3, "valve_hysteresis_ratio": 1e-3,
+              "pressure_offset_b": 2e4, "pressure_offset_t": 2e4}
+# what the paper's valve and sensors lack, on draw 101 (docs/plant.md's typical values)
+REAL_VALVE = {"valve_lap_ratio": 0.015, "valve_hysteresis_ratio": 0.012}
+REAL_SENSORS = {"pressure_offset_b": 8e4, "pressure_offset_t": -6e4}
 
 
-# two draws: one that identifies well and the stick-slip one whose standard errors
-# under-cover (below); benchmarks/identify.py counts the shares over 20 (docs/commissioning.md)
+# two draws: one with a lapped spool, its play and offset transducers, which identifies
+# well, and the stick-slip one whose standard errors under-cover (below), on the paper's
+# valve; benchmarks/identify.py counts the shares over 20 (docs/commissioning.md)
 @pytest.fixture(scope="module", params=[101, 102])
 def draw(request):
     true = draw_rig(NOMINAL, request.param)
-    rec, result = record_excitation(true, NOMINAL, seed=request.param)
-    return true, rec, result, identify(rec, NOMINAL)
+    real = request.param == 101
+    plant, sensors = (REAL_VALVE, REAL_SENSORS) if real else ({}, {})
+    rec, _ = record_excitation(true, NOMINAL, seed=request.param, plant=plant,
+                               sensors=sensors)
+    return true, rec, true.truth(plant, sensors), identify(rec, NOMINAL)
 
 
 def test_the_identified_rig_is_the_true_one(draw):
-    true, _, _, found = draw
+    true, _, truth, found = draw
     assert found.delay_samples == true.delay_samples, found.cost_by_delay
-    truth = true.truth()
     for name, share in WITHIN.items():
         e = found.estimates[name]
         assert e.identified, name
         assert abs(e.value - truth[name]) <= share * truth[name], \
             (name, e.value, truth[name])
-    # the test's ramps (2.5, 10, 40 mm/s) have one speed below 2 v_s: v_s is kept, named
-    assert [w[:10] for w in found.warnings] == ["v_s kept: "], found.warnings
-    assert found.estimates["v_s"].value == NOMINAL.v_s
+    for name, within in WITHIN_ABS.items():
+        e = found.estimates[name]
+        assert e.identified and abs(e.value - truth[name]) <= within, \
+            (name, e.value, truth[name])
+    if truth["valve_lap_ratio"] == 0.0:
+        # the test's ramps (2.5, 10, 40 mm/s) have one speed below 2 v_s: v_s is kept, named
+        assert [w[:10] for w in found.warnings] == ["v_s kept: "], found.warnings
+        assert found.estimates["v_s"].value == NOMINAL.v_s
+    else:  # the lapped spool's PID ramps at two speeds below 2 v_s: v_s is seen
+        assert found.warnings == [] and found.estimates["v_s"].identified
+        assert abs(found.estimates["v_s"].value / truth["v_s"] - 1.0) <= 0.10
 
 
 def test_the_standard_errors_cover_the_error(draw, request):
@@ -56,12 +73,12 @@ def test_the_standard_errors_cover_the_error(draw, request):
     if "102" in request.node.name:
         request.applymarker(pytest.mark.xfail(strict=True, reason="stick-slip: the "
                                               "standard errors under-cover"))
-    true, _, _, found = draw
-    truth = true.truth()
+    _, _, truth, found = draw
+    # an estimate the run identified has a finite standard error: a NaN is a miss
     misses = {name: (e.value - truth[name]) / e.std_error for name, e in
-              found.estimates.items() if name != "i_v_off"
-              and abs(e.value - truth[name]) > 3.0 * e.std_error}
-    assert len(misses) <= 1, misses  # of 11: about 90 % or more covered in each draw
+              found.estimates.items() if name != "i_v_off" and e.identified
+              and not abs(e.value - truth[name]) <= 3.0 * e.std_error}
+    assert len(misses) <= 1, misses  # of 15: about 90 % or more covered in each draw
     off = found.estimates["i_v_off"]
     assert abs(off.value) <= max(3.0 * off.std_error, 1e-6)  # the truth is 0 A
 
@@ -206,5 +223,7 @@ def test_every_stage_one_parameter_is_bounded_within_a_factor_of_100(monkeypatch
         identify(rec, NOMINAL)
     x0, (lo, hi) = seen[0]
     assert np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)), (lo, hi)
-    assert np.all(hi - lo <= 2 * math.log(100.0) + 1e-9) and np.all(lo < x0) and \
-        np.all(x0 < hi)
+    assert np.all(lo < x0) and np.all(x0 < hi)
+    logs = np.array([name in ident._LOG for name in ident._PRESSURE])
+    assert len(x0) == len(logs) and logs.sum() == 7
+    assert np.all((hi - lo)[logs] <= 2 * math.log(100.0) + 1e-9), (lo, hi)

@@ -12,8 +12,11 @@ by ``scipy.optimize.least_squares`` on the project's own model
    and a delay of D whole samples (the sensors' and the command's together).
    Over windows of ``window`` samples, each started from the measured
    pressures, the model runs free and is compared with the measured pressures.
-   Free: β_e, C_v1..C_v4, C_L, i_v,off, the valve's bandwidth and damping; D is
-   chosen as the delay of least cost among ``delays``.
+   Free: β_e, C_v1..C_v4, C_L, i_v,off, the valve's bandwidth and damping, and
+   what the paper's valve and sensors lack but a rig has (docs/plant.md): the
+   spool's lap (a dead band, or an underlap's doubled gain, about the null), the
+   play of its hysteresis, and each pressure transducer's offset; D is chosen as
+   the delay of least cost among ``delays``.
 2. **Friction.** The force balance of Eq. (9), F_f = F_p − m_p (a + g) − F_L,
    on the stretches of constant velocity (the excitation's ramps), where the
    acceleration is small and the friction curve is linear in F_c, F_s and σ
@@ -30,33 +33,48 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.linalg import expm
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 
-from ehydraulic_control.core.integrator import P_FLOOR, PlantOptions, plant_rhs, substeps_for
+from ehydraulic_control.core.integrator import (
+    LAP,
+    P_FLOOR,
+    PlantOptions,
+    plant_rhs,
+    substeps_for,
+    valve_opening,
+)
+from ehydraulic_control.core.integrator import RANGES as PLANT_RANGES
 from ehydraulic_control.core.model import pressure_derivatives
 from ehydraulic_control.core.rig import RigParameterError, RigParameters
 
-__all__ = ["FREE", "Estimate", "Identification", "IdentificationError", "Recording",
-           "identify"]
+__all__ = ["FREE", "OFFSETS", "VALVE_SHAPE", "Estimate", "Identification",
+           "IdentificationError", "Recording", "identify"]
 
 #: What identify estimates (rig keys, then the valve's); ``--fix`` takes these.
 FREE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off", "F_c", "F_s", "v_s",
-        "sigma", "valve_bandwidth_hz", "valve_damping")
+        "sigma", "valve_bandwidth_hz", "valve_damping", "valve_lap_ratio",
+        "valve_hysteresis_ratio", "pressure_offset_b", "pressure_offset_t")
 _FRICTION = ("F_c", "F_s", "v_s", "sigma")
+#: the valve's shape (PlantOptions' names) and the transducers' zeros (SensorOptions')
+VALVE_SHAPE = ("valve_lap_ratio", "valve_hysteresis_ratio")
+OFFSETS = ("pressure_offset_b", "pressure_offset_t")
 _PRESSURE = ("beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "i_v_off",
-             "valve_bandwidth_hz", "valve_damping")
+             "valve_bandwidth_hz", "valve_damping", *VALVE_SHAPE, *OFFSETS)
 # fitted as logarithms: positive, and a finite-difference step relative to the value
 #: how far [log] a log parameter may go from its start value (a factor of 100)
 LOG_SPAN = math.log(100.0)
 _LOG = frozenset({"beta_e", "C_v1", "C_v2", "C_v3", "C_v4", "C_L", "valve_bandwidth_hz",
                   "F_c", "F_s", "v_s", "sigma"})
 VALVE_MAX_HZ = 2000.0  # above this the fit calls the valve ideal at the run's rate
+#: the largest pressure transducer offset [Pa] fitted: 5 % of a 20 MPa span is a broken
+#: transducer, not one to correct
+OFFSET_SPAN = 1.0e6
 
 
 class IdentificationError(ValueError):
@@ -114,11 +132,21 @@ class Identification:
     warnings: list[str] = field(default_factory=list)
     skipped: int = 0
 
+    @property
+    def valve_shape(self) -> dict[str, float]:
+        """The spool's lap and hysteresis found (PlantOptions' names)."""
+        return {k: self.estimates[k].value for k in VALVE_SHAPE if k in self.estimates}
+
+    @property
+    def offsets(self) -> dict[str, float]:
+        """The pressure transducers' offsets found [Pa] (SensorOptions' names)."""
+        return {k: self.estimates[k].value for k in OFFSETS if k in self.estimates}
+
     def as_dict(self) -> dict[str, object]:
         return {"rig": self.rig.as_dict(),
                 "plant": {"valve_bandwidth_hz": self.valve_bandwidth_hz,
-                          "valve_damping": self.valve_damping},
-                "sensor": {"delay_samples": self.delay_samples},
+                          "valve_damping": self.valve_damping} | self.valve_shape,
+                "sensor": {"delay_samples": self.delay_samples} | self.offsets,
                 "estimates": {k: e.as_dict() for k, e in self.estimates.items()},
                 "residual_rms": self.residual_rms,
                 "cost_by_delay": {str(k): v for k, v in self.cost_by_delay.items()},
@@ -129,11 +157,15 @@ class Identification:
 
 
 def spool_sequence(command: np.ndarray, delay: int, n_sub: int, dt: float,
-                   bandwidth_hz: float, damping: float) -> np.ndarray:
+                   bandwidth_hz: float, damping: float, play: float = 0.0) -> np.ndarray:
     """The spool current at every sub-step: the command held over each sample,
-    ``delay`` samples late (the first command before), through the second-order
-    lag ï_s = ω² (u − i_s) − 2 ζ ω i̇_s, discretised exactly for the held input."""
+    ``delay`` samples late (the first command before), through the valve's play of
+    width ``play`` [A] (hysteresis, as the plant has it: ``start_state_into``) and the
+    second-order lag ï_s = ω² (u − i_s) − 2 ζ ω i̇_s, discretised exactly for the
+    held input."""
     u = np.concatenate([np.full(delay, command[0]), command[:len(command) - delay]])
+    if play > 0.0:
+        u = _play(u, 0.5 * play)
     u_sub = np.repeat(u, n_sub)
     if bandwidth_hz >= VALVE_MAX_HZ:
         return np.concatenate([u_sub, u_sub[-1:]])
@@ -142,6 +174,18 @@ def spool_sequence(command: np.ndarray, delay: int, n_sub: int, dt: float,
     a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * damping * w, w * w], [0.0, 0.0, 0.0]])
     m = expm(a * h)
     return _lag(u_sub, m[0, 0], m[0, 1], m[1, 0], m[1, 1], m[0, 2], m[1, 2])
+
+
+@njit(cache=True)
+def _play(u: np.ndarray, half: float) -> np.ndarray:
+    """The play (backlash) operator: the output follows the input only when it is more
+    than ``half`` away, from the first input on."""
+    out = np.empty_like(u)
+    y = u[0]
+    for k in range(u.shape[0]):
+        y = min(max(y, u[k] - half), u[k] + half)
+        out[k] = y
+    return out
 
 
 @njit(cache=True)
@@ -157,18 +201,35 @@ def _lag(u: np.ndarray, f00: float, f01: float, f10: float, f11: float, g0: floa
     return out
 
 
+def valve_spool(command: np.ndarray, delay: int, n_sub: int, dt: float,
+                values: dict[str, float], i_rated: float, plant: np.ndarray) -> np.ndarray:
+    """:func:`spool_sequence` for the fit's ``values``, and ``plant``'s lap set from
+    them (the orifices' opening in the free runs)."""
+    plant[LAP] = values.get("valve_lap_ratio", 0.0)
+    return spool_sequence(command, delay, n_sub, dt, values["valve_bandwidth_hz"],
+                          values["valve_damping"],
+                          values.get("valve_hysteresis_ratio", 0.0) * i_rated)
+
+
+def offsets_of(values: dict[str, float]) -> tuple[float, float]:
+    """The transducers' offsets [Pa] in ``values`` (0 where absent)."""
+    return values.get("pressure_offset_b", 0.0), values.get("pressure_offset_t", 0.0)
+
+
 # ---------------------------------------------------------------- the pressures
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _pressure_windows(x: np.ndarray, p_b: np.ndarray, p_t: np.ndarray,
                       spool: np.ndarray, p_S: np.ndarray, p_R: float, dt: float,
                       n_sub: int, starts: np.ndarray, length: int,
-                      rig_vec: np.ndarray, out: np.ndarray) -> None:
+                      rig_vec: np.ndarray, plant: np.ndarray, out: np.ndarray) -> None:
     """Each window's free run of Eqs. (1), (2) from its measured start (midpoint rule,
-    ``n_sub`` steps a sample); ``out[w, j]`` = (p_b, p_t) at sample start + j + 1."""
+    ``n_sub`` steps a sample), the orifices opened as the spool's lap in ``plant`` has
+    them (:func:`core.integrator.valve_opening`); ``out[w, j]`` = (p_b, p_t) at sample
+    start + j + 1. The windows are independent: run in parallel (``numba.prange``)."""
     h = dt / n_sub
-    for w in range(starts.shape[0]):
+    for w in prange(starts.shape[0]):
         m0 = starts[w]
         pb = p_b[m0]
         pt = p_t[m0]
@@ -180,8 +241,8 @@ def _pressure_windows(x: np.ndarray, p_b: np.ndarray, p_t: np.ndarray,
             ps = p_S[m]
             for s in range(n_sub):
                 k = m * n_sub + s
-                i0 = spool[k]
-                im = 0.5 * (spool[k] + spool[k + 1])
+                i0 = valve_opening(spool[k], rig_vec, plant)
+                im = valve_opening(0.5 * (spool[k] + spool[k + 1]), rig_vec, plant)
                 d1b, d1t = pressure_derivatives(xa + dx * s / n_sub, v, pb, pt, i0, ps, p_R,
                                                 rig_vec)
                 pbm = max(pb + 0.5 * h * d1b, 1.0e4)
@@ -215,6 +276,7 @@ class _PressureFit:
             np.array([rec.p_t[s + 1:s + window + 1] for s in self.starts])], axis=-1) \
             if len(starts) else np.empty((0, window, 2))
         self.command = np.nan_to_num(rec.i_v, nan=0.0)
+        self.plant = PlantOptions().vector()
         self.out = np.empty((len(starts), window, 2))
 
     def values(self, theta: np.ndarray) -> dict[str, float]:
@@ -228,13 +290,17 @@ class _PressureFit:
                          for n in self.names])
 
     def simulate(self, values: dict[str, float]) -> np.ndarray:
+        """The windows' pressures as the transducers would read them (offsets added)."""
         rig_keys = {k: v for k, v in values.items() if k in RigParameters.__dataclass_fields__}
         rig = self.start.replace(**rig_keys)
-        spool = spool_sequence(self.command, self.delay, self.n_sub, self.rec.dt,
-                               values["valve_bandwidth_hz"], values["valve_damping"])
-        _pressure_windows(self.rec.x_p, self.rec.p_b, self.rec.p_t, spool, self.p_S,
-                          rig.p_R, self.rec.dt, self.n_sub, self.starts, self.window,
-                          rig.vector(), self.out)
+        spool = valve_spool(self.command, self.delay, self.n_sub, self.rec.dt, values,
+                            rig.i_rated, self.plant)
+        off_b, off_t = offsets_of(values)
+        _pressure_windows(self.rec.x_p, self.rec.p_b - off_b, self.rec.p_t - off_t, spool,
+                          self.p_S, rig.p_R, self.rec.dt, self.n_sub, self.starts,
+                          self.window, rig.vector(), self.plant, self.out)
+        self.out[..., 0] += off_b
+        self.out[..., 1] += off_t
         return self.out
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
@@ -248,7 +314,14 @@ class _PressureFit:
 
 def _robust_covariance(jac: np.ndarray, resid: np.ndarray, clusters: np.ndarray
                        ) -> np.ndarray:
-    """(JᵀJ)⁻¹ (Σ_c J_cᵀ r_c r_cᵀ J_c) (JᵀJ)⁻¹: residuals correlated within a cluster."""
+    """(JᵀJ)⁻¹ (Σ_c J_cᵀ r_c r_cᵀ J_c) (JᵀJ)⁻¹: residuals correlated within a cluster.
+
+    Computed on the columns scaled to unit norm: a parameter in pascals beside one in
+    logarithms would otherwise fall below the pseudo-inverse's cut-off, with a
+    variance of zero."""
+    norms = np.linalg.norm(jac, axis=0)
+    norms[norms == 0.0] = 1.0
+    jac = jac / norms
     bread = np.linalg.pinv(jac.T @ jac)
     meat = np.zeros_like(bread)
     for c in np.unique(clusters):
@@ -257,7 +330,7 @@ def _robust_covariance(jac: np.ndarray, resid: np.ndarray, clusters: np.ndarray
     n, p = jac.shape
     clusters_n = len(np.unique(clusters))
     scale = clusters_n / max(clusters_n - 1, 1) * (n - 1) / max(n - p, 1)
-    return scale * bread @ meat @ bread
+    return scale * (bread @ meat @ bread) / np.outer(norms, norms)
 
 
 def _noise_std(signal: np.ndarray) -> float:
@@ -269,7 +342,7 @@ def _noise_std(signal: np.ndarray) -> float:
 # ---------------------------------------------------------------- the whole plant
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def _plant_windows(x: np.ndarray, begin: np.ndarray,
                    spool: np.ndarray, dt: float, n_sub: int, starts: np.ndarray,
                    length: int, F_L: float, rig_vec: np.ndarray, plant: np.ndarray,
@@ -277,16 +350,18 @@ def _plant_windows(x: np.ndarray, begin: np.ndarray,
     """Each window's free run of the whole plant (Eqs. (1)-(3), (7)-(9), (11), (12),
     :func:`core.integrator.plant_rhs` with the spool as its input) from the measured
     position and the window's start velocity and pressures ``begin[w]``; RK4,
-    ``n_sub`` steps a sample; ``out[w, j]`` = (x_p, p_b, p_t) at sample start + j + 1."""
+    ``n_sub`` steps a sample; ``out[w, j]`` = (x_p, p_b, p_t) at sample start + j + 1.
+    The windows are independent: run in parallel (``numba.prange``), each with its own
+    scratch."""
     h = dt / n_sub
-    y = np.empty(6)
-    tmp = np.empty(6)
-    k1 = np.empty(6)
-    k2 = np.empty(6)
-    k3 = np.empty(6)
-    k4 = np.empty(6)
     floor = plant[P_FLOOR]
-    for w in range(starts.shape[0]):
+    for w in prange(starts.shape[0]):
+        y = np.empty(6)
+        tmp = np.empty(6)
+        k1 = np.empty(6)
+        k2 = np.empty(6)
+        k3 = np.empty(6)
+        k4 = np.empty(6)
         m0 = starts[w]
         y[0] = x[m0]
         y[1] = begin[w, 0]
@@ -356,7 +431,7 @@ class _PlantFit:
         g = len(self.names)
         for name, t in zip(self.names, theta[:g], strict=True):
             values[name] = math.exp(t) if name in _LOG else float(t)
-        begin = np.column_stack([self.v0, self.p0])
+        begin = np.column_stack([self.v0, self.p0 - np.array(offsets_of(values))])
         if theta.size > g:
             offsets = theta[g:].reshape(-1, 3)
             begin = begin + offsets * np.array([1e-3, self.scale[1], self.scale[1]])
@@ -365,11 +440,14 @@ class _PlantFit:
     def simulate(self, values: dict[str, float], begin: np.ndarray) -> np.ndarray:
         rig = self.start.replace(**{k: v for k, v in values.items()
                                     if k in RigParameters.__dataclass_fields__})
-        spool = spool_sequence(self.command, self.delay, self.n_sub, self.rec.dt,
-                               values["valve_bandwidth_hz"], values["valve_damping"])
+        spool = valve_spool(self.command, self.delay, self.n_sub, self.rec.dt, values,
+                            rig.i_rated, self.plant)
         _plant_windows(self.rec.x_p, begin, spool, self.rec.dt,
                        self.n_sub, self.starts, self.window, rig.F_L, rig.vector(),
                        self.plant, self.out)
+        off_b, off_t = offsets_of(values)
+        self.out[..., 1] += off_b  # as the transducers read them
+        self.out[..., 2] += off_t
         return self.out
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:
@@ -496,6 +574,7 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
     values = {k: float(getattr(start, k)) for k in FREE if hasattr(start, k)}
     values["valve_bandwidth_hz"] = valve_start_hz
     values["valve_damping"] = valve_start_damping
+    values |= dict.fromkeys((*VALVE_SHAPE, *OFFSETS), 0.0)  # the paper's valve and sensors
     fixed = {k: values[k] for k in fix}
     warnings: list[str] = []
     sigma_p = max(_noise_std(rec.p_b), _noise_std(rec.p_t), 1.0e3)
@@ -505,6 +584,10 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
              "valve_bandwidth_hz": math.log(10.0)}
     upper = {"valve_damping": 3.0, "i_v_off": 0.5 * start.i_rated,
              "valve_bandwidth_hz": math.log(VALVE_MAX_HZ)}
+    for name in VALVE_SHAPE:  # the plant's own ranges (docs/plant.md)
+        lower[name], upper[name] = PLANT_RANGES[name][:2]
+    for name in OFFSETS:
+        lower[name], upper[name] = -OFFSET_SPAN, OFFSET_SPAN
     best = None
     costs: dict[int, float] = {}
     for delay in delays:
@@ -553,8 +636,10 @@ def identify(rec: Recording, start: RigParameters, fix: Iterable[str] = (),
     # ---- stage 2
     rig_keys = {k: v for k, v in found.items() if k in RigParameters.__dataclass_fields__}
     rig = start.replace(**rig_keys)
-    friction, friction_rms, more = _friction_fit(rec, rig, {k: fixed[k] for k in fixed if
-                                                            k in _FRICTION}, smooth)
+    off_b, off_t = offsets_of(found)  # the force balance on the pressures as they are
+    zeroed = replace(rec, p_b=rec.p_b - off_b, p_t=rec.p_t - off_t)
+    friction, friction_rms, more = _friction_fit(zeroed, rig, {k: fixed[k] for k in fixed if
+                                                               k in _FRICTION}, smooth)
     if "v_s" not in friction:  # friction not identified at all
         friction["v_s"] = Estimate(fixed.get("v_s", start.v_s), math.nan, False)
     estimates.update(friction)
@@ -683,9 +768,10 @@ def fit_traces(rec: Recording, result: Identification, first: int, count: int,
     from the measured state, for x_p, p_b, p_t (for the fit's plot)."""
     out: dict[str, np.ndarray] = {}
     for name, length in (("free_run", window), ("one_step", 1)):
-        fit = _PlantFit(rec, result.rig, [], {"valve_bandwidth_hz": result.valve_bandwidth_hz,
-                                              "valve_damping": result.valve_damping},
-                        result.delay_samples, length, 10, 1.0, 1.0, max_windows=10**9)
+        known = {"valve_bandwidth_hz": result.valve_bandwidth_hz,
+                 "valve_damping": result.valve_damping} | result.valve_shape | result.offsets
+        fit = _PlantFit(rec, result.rig, [], known, result.delay_samples, length, 10, 1.0,
+                        1.0, max_windows=10**9)
         keep = (fit.starts >= first) & (fit.starts < first + count)
         fit.starts, fit.v0, fit.p0 = fit.starts[keep], fit.v0[keep], fit.p0[keep]
         fit.out = np.empty((len(fit.starts), length, 3))

@@ -7,9 +7,11 @@ parameters under ``rig:`` (loadable as ``--rig`` by every command and as
 ``rig_file`` by every node), and beside it, under ``identification:``, what is
 not a rig parameter: the valve's bandwidth and damping (the plant's
 ``valve_bandwidth_hz``/``valve_damping``, and the sampled law's
-``valve_bandwidth_hz``), the delay in samples (the controller's
-``delay_samples``), each estimate's standard error, the residual RMS of each
-signal and the warnings.
+``valve_bandwidth_hz``), the spool's lap and hysteresis (the plant's
+``valve_lap_ratio``/``valve_hysteresis_ratio``), the delay in samples (the
+controller's ``delay_samples``), the pressure transducers' offsets [Pa] (the
+sensors' ``pressure_offset_b``/``pressure_offset_t``), each estimate's standard
+error, the residual RMS of each signal and the warnings.
 """
 
 from __future__ import annotations
@@ -104,7 +106,9 @@ def write_identified(result: Identification, path: str | Path, source: str) -> N
     extra = {
         "valve_bandwidth_hz": float(result.valve_bandwidth_hz),
         "valve_damping": float(result.valve_damping),
+        **{k: float(v) for k, v in result.valve_shape.items()},
         "delay_samples": int(result.delay_samples),
+        **{k: float(v) for k, v in result.offsets.items()},
         "std_error": {k: (None if math.isnan(e.std_error) else float(e.std_error))
                       for k, e in result.estimates.items()},
         "identified": {k: bool(e.identified) for k, e in result.estimates.items()},
@@ -116,8 +120,10 @@ def write_identified(result: Identification, path: str | Path, source: str) -> N
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     text = (f"# Identified by `ehydraulic identify` from {source} ({stamp}).\n"
             f"# rig: the rig's parameters (--rig, rig_file). identification: the valve\n"
-            f"# (plant valve_bandwidth_hz / valve_damping), the delay in samples\n"
-            f"# (controller delay_samples), standard errors, residual RMS, warnings.\n")
+            f"# (plant valve_bandwidth_hz / valve_damping / valve_lap_ratio /\n"
+            f"# valve_hysteresis_ratio), the delay in samples (controller delay_samples),\n"
+            f"# the pressure transducers' offsets [Pa], standard errors, residual RMS,\n"
+            f"# warnings.\n")
     text += yaml.safe_dump({"/**": {"ros__parameters": {"rig": rig, "identification": extra}}},
                            sort_keys=False)
     Path(path).write_text(text, encoding="utf-8")
