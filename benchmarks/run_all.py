@@ -32,6 +32,9 @@ def benchmarks(quick: bool) -> dict[str, list[str]]:
         "integrator": ["integrator.py"],
         "batch": ["batch.py"],
         "regime": ["regime.py"],
+        "stiff_methods": ["stiff_methods.py"],
+        "study": ["study.py", "--out", str(Path(tempfile.gettempdir()) / "study-quick") if quick
+                  else str(HERE.parent / "docs" / "study")] + (["--quick"] if quick else []),
         "latency": ["latency.py", "--seconds", "5" if quick else "60"],
         "sim_rate": ["sim_rate.py", "--seconds", "5" if quick else "20"],
         "delay_margin": ["delay_margin.py"],
