@@ -66,10 +66,9 @@ def one_run(domain: int, stale_periods: int, log_dir: Path) -> dict[str, float |
                 ns > since and v["state"] == FAULT for ns, v in events), 30.0)
             if not found:
                 return {"result": "no announcement in 30 s"}
-            last = max(ns for ns, _ in cycles if ns <= since) if cycles else since
             ns, values = next((ns, v) for ns, v in events if ns > since and v["state"] == FAULT)
             return {"result": "announced" if values["cause"] == STALE else "other cause",
-                    "after_last_cycle_ms": (ns - last) * 1e-6,
+                    "after_last_cycle_ms": (ns - since) * 1e-6,
                     "zero_current": float(values["i_v"] == 0.0)}
         finally:
             procs["sim"].signal(signal.SIGCONT)
